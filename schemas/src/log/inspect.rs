@@ -1,0 +1,160 @@
+//! Human- and machine-readable views of a log for `waam log info|cat`.
+
+use std::io::Write;
+
+use arrow_array::{Array, ListArray, RecordBatch};
+use arrow_cast::display::{ArrayFormatter, FormatOptions};
+
+use crate::log::reader::{LogReader, TimeRange, TopicInfo};
+use crate::{Error, Result, Timestamp};
+
+/// How `cat` prints rows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CatFormat {
+    /// Aligned columns; long lists are summarised.
+    Table,
+    /// One JSON object per row, every value in full.
+    JsonLines,
+}
+
+/// What `cat` prints.
+#[derive(Debug, Clone)]
+pub struct CatOptions {
+    pub topic: String,
+    pub limit: Option<usize>,
+    pub range: TimeRange,
+    pub format: CatFormat,
+    /// Lists longer than this print as `[n values: first ... last]` in tables.
+    pub max_list: usize,
+}
+
+/// Resolves a `--from`/`--to` value: a number with a unit (`1.5s`, `200ms`) is relative to
+/// `log_start_ns`; a bare integer is absolute ns since the epoch.
+pub fn resolve_time(spec: &str, log_start_ns: i64) -> Option<i64> {
+    let t = spec.trim();
+    let relative = t.ends_with('s');
+    let ns = Timestamp::parse_ns(t)?;
+    Some(if relative { log_start_ns.saturating_add(ns) } else { ns })
+}
+
+/// Prints rows of one topic; returns how many were printed.
+pub fn cat(reader: &LogReader, opts: &CatOptions, out: &mut dyn Write) -> Result<u64> {
+    let io = |e: std::io::Error| Error::io("<stdout>", e);
+    let mut printed = 0u64;
+    let limit = opts.limit.map_or(u64::MAX, |l| l as u64);
+    let mut json = None;
+    let mut header_done = false;
+    for batch in reader.batches(&opts.topic, opts.range)? {
+        if printed >= limit {
+            break;
+        }
+        let batch = batch?;
+        let take = (batch.num_rows() as u64).min(limit - printed) as usize;
+        let batch = batch.slice(0, take);
+        match opts.format {
+            CatFormat::JsonLines => {
+                let w = json.get_or_insert_with(|| arrow_json::LineDelimitedWriter::new(Vec::new()));
+                w.write(&batch)?;
+                out.write_all(w.get_mut()).map_err(io)?;
+                w.get_mut().clear();
+            }
+            CatFormat::Table => {
+                let lines = table_lines(&batch, opts.max_list, !header_done)?;
+                header_done = true;
+                for l in lines {
+                    writeln!(out, "{l}").map_err(io)?;
+                }
+            }
+        }
+        printed += take as u64;
+    }
+    if let Some(mut w) = json {
+        w.finish()?;
+        out.write_all(w.get_mut()).map_err(io)?;
+    }
+    Ok(printed)
+}
+
+fn table_lines(batch: &RecordBatch, max_list: usize, header: bool) -> Result<Vec<String>> {
+    let options = FormatOptions::default().with_null("null");
+    let schema = batch.schema();
+    let mut cols: Vec<Vec<String>> = Vec::new();
+    for (i, col) in batch.columns().iter().enumerate() {
+        let mut cells = Vec::with_capacity(batch.num_rows() + 1);
+        cells.push(schema.field(i).name().clone());
+        if let Some(list) = col.as_any().downcast_ref::<ListArray>() {
+            let f = ArrayFormatter::try_new(list.values().as_ref(), &options)?;
+            for r in 0..list.len() {
+                let (start, end) = (list.value_offsets()[r] as usize, list.value_offsets()[r + 1] as usize);
+                let n = end - start;
+                let show = |j: usize| f.value(start + j).to_string();
+                cells.push(if n <= max_list {
+                    format!("[{}]", (0..n).map(show).collect::<Vec<_>>().join(", "))
+                } else {
+                    let head = (0..3).map(show).collect::<Vec<_>>().join(", ");
+                    format!("[{n} values: {head}, ..., {}]", show(n - 1))
+                });
+            }
+        } else {
+            let f = ArrayFormatter::try_new(col.as_ref(), &options)?;
+            for r in 0..col.len() {
+                cells.push(f.value(r).to_string());
+            }
+        }
+        cols.push(cells);
+    }
+    let widths: Vec<usize> = cols.iter().map(|c| c.iter().map(|s| s.chars().count()).max().unwrap_or(0)).collect();
+    let first = if header { 0 } else { 1 };
+    Ok((first..=batch.num_rows())
+        .map(|r| {
+            cols.iter()
+                .zip(&widths)
+                .map(|(c, w)| format!("{:<w$}", c[r], w = *w))
+                .collect::<Vec<_>>()
+                .join("  ")
+                .trim_end()
+                .to_string()
+        })
+        .collect())
+}
+
+/// The `info` table of topics.
+pub fn topics_table(topics: &[TopicInfo]) -> Vec<String> {
+    let mut rows = vec![[
+        "topic".to_string(),
+        "schema".into(),
+        "messages".into(),
+        "rows".into(),
+        "rate_hz".into(),
+        "first".into(),
+        "last".into(),
+    ]];
+    for t in topics {
+        rows.push([
+            t.topic.clone(),
+            t.schema.clone(),
+            t.messages.to_string(),
+            t.rows.map_or("-".into(), |r| r.to_string()),
+            t.rate_hz.map_or("-".into(), |r| format!("{r:.1}")),
+            t.first_ns.map_or("-".into(), |v| Timestamp(v).to_string()),
+            t.last_ns.map_or("-".into(), |v| Timestamp(v).to_string()),
+        ]);
+    }
+    let mut widths = [0usize; 7];
+    for r in &rows {
+        for (w, c) in widths.iter_mut().zip(r) {
+            *w = (*w).max(c.len());
+        }
+    }
+    rows.iter()
+        .map(|r| {
+            r.iter()
+                .zip(widths)
+                .map(|(c, w)| format!("{c:<w$}"))
+                .collect::<Vec<_>>()
+                .join("  ")
+                .trim_end()
+                .to_string()
+        })
+        .collect()
+}

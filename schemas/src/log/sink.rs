@@ -1,0 +1,355 @@
+//! The low-level MCAP file writer shared by the live writer thread and recovery: it appends
+//! records to a file, keeps the data-section CRC and the summary, and closes the file with
+//! summary, summary offsets and footer. No threads, no clocks.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use crate::log::records::{
+    self, Attachment, AttachmentIndex, Channel, ChunkHeader, ChunkIndex, Enc, MAGIC,
+    MessageHeader, Metadata, MetadataIndex, Schema, Statistics, op,
+};
+use crate::topics::Compression;
+use crate::{Error, Result};
+
+/// Messages of one chunk being built, uncompressed, with their index.
+#[derive(Debug)]
+pub struct ChunkBuilder {
+    pub compression: Compression,
+    records: Vec<u8>,
+    start_time: u64,
+    end_time: u64,
+    index: BTreeMap<u16, Vec<(u64, u64)>>,
+    messages: u64,
+}
+
+impl ChunkBuilder {
+    pub fn new(compression: Compression) -> Self {
+        ChunkBuilder {
+            compression,
+            records: Vec::new(),
+            start_time: u64::MAX,
+            end_time: 0,
+            index: BTreeMap::new(),
+            messages: 0,
+        }
+    }
+
+    /// Appends one message.
+    pub fn push(&mut self, header: &MessageHeader, payload: &[u8]) {
+        let offset = self.records.len() as u64;
+        header.encode(payload, &mut self.records);
+        self.index.entry(header.channel_id).or_default().push((header.log_time, offset));
+        self.start_time = self.start_time.min(header.log_time);
+        self.end_time = self.end_time.max(header.log_time);
+        self.messages += 1;
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.messages == 0
+    }
+
+    /// Uncompressed bytes so far.
+    pub fn len_bytes(&self) -> usize {
+        self.records.len()
+    }
+
+    /// Span of log times in the chunk (ns).
+    pub fn span_ns(&self) -> u64 {
+        if self.is_empty() { 0 } else { self.end_time - self.start_time }
+    }
+
+    fn clear(&mut self) {
+        self.records.clear();
+        self.index.clear();
+        self.start_time = u64::MAX;
+        self.end_time = 0;
+        self.messages = 0;
+    }
+}
+
+/// What [`McapSink::finish`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SinkSummary {
+    pub bytes: u64,
+    pub messages: u64,
+    pub chunks: u32,
+    pub channel_message_counts: BTreeMap<u16, u64>,
+}
+
+/// An MCAP file being written.
+pub struct McapSink {
+    path: PathBuf,
+    out: BufWriter<File>,
+    pos: u64,
+    data_crc: crc32fast::Hasher,
+    scratch: Vec<u8>,
+    compressed: Vec<u8>,
+    zstd: zstd::bulk::Compressor<'static>,
+    schemas: Vec<Schema>,
+    channels: Vec<Channel>,
+    chunk_indexes: Vec<ChunkIndex>,
+    attachment_indexes: Vec<AttachmentIndex>,
+    metadata_indexes: Vec<MetadataIndex>,
+    stats: Statistics,
+}
+
+impl std::fmt::Debug for McapSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("McapSink").field("path", &self.path).field("pos", &self.pos).finish()
+    }
+}
+
+impl McapSink {
+    /// Creates `path` (which must not exist) and writes magic and header.
+    pub fn create(path: &Path, profile: &str, zstd_level: i32) -> Result<Self> {
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|e| Error::io(path, e))?;
+        let zstd = zstd::bulk::Compressor::new(zstd_level).map_err(|e| Error::io(path, e))?;
+        let mut sink = McapSink {
+            path: path.to_path_buf(),
+            out: BufWriter::with_capacity(1 << 18, file),
+            pos: 0,
+            data_crc: crc32fast::Hasher::new(),
+            scratch: Vec::new(),
+            compressed: Vec::new(),
+            zstd,
+            schemas: Vec::new(),
+            channels: Vec::new(),
+            chunk_indexes: Vec::new(),
+            attachment_indexes: Vec::new(),
+            metadata_indexes: Vec::new(),
+            stats: Statistics { message_start_time: u64::MAX, ..Default::default() },
+        };
+        let mut head = MAGIC.to_vec();
+        records::record(&mut head, op::HEADER, |e| {
+            e.str(profile).str(concat!("waam ", env!("CARGO_PKG_VERSION")));
+        });
+        sink.emit_data(&head)?;
+        sink.flush()?;
+        Ok(sink)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Bytes written so far.
+    pub fn position(&self) -> u64 {
+        self.pos
+    }
+
+    fn emit_data(&mut self, bytes: &[u8]) -> Result<()> {
+        self.data_crc.update(bytes);
+        self.emit(bytes)
+    }
+
+    fn emit(&mut self, bytes: &[u8]) -> Result<()> {
+        self.out.write_all(bytes).map_err(|e| Error::io(&self.path, e))?;
+        self.pos += bytes.len() as u64;
+        Ok(())
+    }
+
+    /// Hands buffered bytes to the OS (they then survive the process being killed).
+    pub fn flush(&mut self) -> Result<()> {
+        self.out.flush().map_err(|e| Error::io(&self.path, e))
+    }
+
+    /// Writes a schema record into the data section (once per schema).
+    pub fn add_schema(&mut self, schema: Schema) -> Result<()> {
+        let mut buf = Vec::new();
+        schema.encode(&mut buf);
+        self.emit_data(&buf)?;
+        self.schemas.push(schema);
+        Ok(())
+    }
+
+    /// Writes a channel record into the data section, before any chunk that uses it.
+    pub fn add_channel(&mut self, channel: Channel) -> Result<()> {
+        let mut buf = Vec::new();
+        channel.encode(&mut buf);
+        self.emit_data(&buf)?;
+        self.channels.push(channel);
+        Ok(())
+    }
+
+    pub fn add_attachment(&mut self, a: &Attachment) -> Result<()> {
+        let mut buf = Vec::new();
+        a.encode(&mut buf);
+        let offset = self.pos;
+        self.emit_data(&buf)?;
+        self.attachment_indexes.push(AttachmentIndex {
+            offset,
+            length: buf.len() as u64,
+            log_time: a.log_time,
+            create_time: a.create_time,
+            data_size: a.data.len() as u64,
+            name: a.name.clone(),
+            media_type: a.media_type.clone(),
+        });
+        self.stats.attachment_count += 1;
+        Ok(())
+    }
+
+    pub fn add_metadata(&mut self, m: &Metadata) -> Result<()> {
+        let mut buf = Vec::new();
+        m.encode(&mut buf);
+        let offset = self.pos;
+        self.emit_data(&buf)?;
+        self.metadata_indexes.push(MetadataIndex {
+            offset,
+            length: buf.len() as u64,
+            name: m.name.clone(),
+        });
+        self.stats.metadata_count += 1;
+        Ok(())
+    }
+
+    /// Compresses, writes and indexes the chunk, then empties the builder. A chunk that does
+    /// not get smaller is stored uncompressed.
+    pub fn write_chunk(&mut self, chunk: &mut ChunkBuilder) -> Result<()> {
+        if chunk.is_empty() {
+            return Ok(());
+        }
+        let crc = crc32fast::hash(&chunk.records);
+        self.compressed.clear();
+        let mut compression = chunk.compression;
+        match compression {
+            Compression::None => {}
+            Compression::Zstd => {
+                let bound = zstd::zstd_safe::compress_bound(chunk.records.len());
+                self.compressed.reserve(bound);
+                self.zstd
+                    .compress_to_buffer(&chunk.records, &mut self.compressed)
+                    .map_err(|e| Error::io(&self.path, e))?;
+            }
+            Compression::Lz4 => {
+                let mut enc = lz4_flex::frame::FrameEncoder::new(std::mem::take(&mut self.compressed));
+                enc.write_all(&chunk.records).map_err(|e| Error::io(&self.path, e))?;
+                self.compressed = enc.finish().map_err(|e| Error::io(&self.path, e.into()))?;
+            }
+        }
+        if compression != Compression::None && self.compressed.len() >= chunk.records.len() {
+            compression = Compression::None;
+        }
+        let header = ChunkHeader {
+            message_start_time: chunk.start_time,
+            message_end_time: chunk.end_time,
+            uncompressed_size: chunk.records.len() as u64,
+            uncompressed_crc: crc,
+            compression: compression.mcap_name().to_string(),
+        };
+        let body: &[u8] =
+            if compression == Compression::None { &chunk.records } else { &self.compressed };
+        let body_len = body.len() as u64;
+        let chunk_start = self.pos;
+        self.scratch.clear();
+        header.encode_prefix(body_len, &mut self.scratch);
+        let prefix = std::mem::take(&mut self.scratch);
+        self.emit_data(&prefix)?;
+        self.scratch = prefix;
+        // Borrow dance: emit the body from whichever buffer holds it.
+        if compression == Compression::None {
+            self.data_crc.update(&chunk.records);
+            self.out.write_all(&chunk.records).map_err(|e| Error::io(&self.path, e))?;
+        } else {
+            self.data_crc.update(&self.compressed);
+            self.out.write_all(&self.compressed).map_err(|e| Error::io(&self.path, e))?;
+        }
+        self.pos += body_len;
+        let chunk_length = self.pos - chunk_start;
+
+        let index_start = self.pos;
+        let mut offsets = BTreeMap::new();
+        self.scratch.clear();
+        for (channel, entries) in &chunk.index {
+            offsets.insert(*channel, index_start + self.scratch.len() as u64);
+            records::encode_message_index(*channel, entries, &mut self.scratch);
+            *self.stats.channel_message_counts.entry(*channel).or_default() += entries.len() as u64;
+        }
+        let index = std::mem::take(&mut self.scratch);
+        self.emit_data(&index)?;
+        self.chunk_indexes.push(ChunkIndex {
+            message_start_time: chunk.start_time,
+            message_end_time: chunk.end_time,
+            chunk_start_offset: chunk_start,
+            chunk_length,
+            message_index_offsets: offsets,
+            message_index_length: index.len() as u64,
+            compression: compression.mcap_name().to_string(),
+            compressed_size: body_len,
+            uncompressed_size: chunk.records.len() as u64,
+        });
+        self.scratch = index;
+        self.stats.message_count += chunk.messages;
+        self.stats.chunk_count += 1;
+        self.stats.message_start_time = self.stats.message_start_time.min(chunk.start_time);
+        self.stats.message_end_time = self.stats.message_end_time.max(chunk.end_time);
+        chunk.clear();
+        Ok(())
+    }
+
+    /// Writes DataEnd, the summary, summary offsets, footer and magic; syncs the file.
+    pub fn finish(mut self) -> Result<SinkSummary> {
+        let mut buf = Vec::new();
+        let crc = self.data_crc.clone().finalize();
+        records::record(&mut buf, op::DATA_END, |e| {
+            e.u32(crc);
+        });
+        self.emit(&buf)?;
+
+        let summary_start = self.pos;
+        let mut summary = Vec::new();
+        let mut offsets: Vec<(u8, u64, u64)> = Vec::new();
+        let mut group = |summary: &mut Vec<u8>, opcode: u8, f: &mut dyn FnMut(&mut Vec<u8>)| {
+            let start = summary.len();
+            f(summary);
+            if summary.len() > start {
+                offsets.push((opcode, summary_start + start as u64, (summary.len() - start) as u64));
+            }
+        };
+        group(&mut summary, op::SCHEMA, &mut |s| self.schemas.iter().for_each(|r| r.encode(s)));
+        group(&mut summary, op::CHANNEL, &mut |s| self.channels.iter().for_each(|r| r.encode(s)));
+        let mut stats = self.stats.clone();
+        stats.schema_count = u16::try_from(self.schemas.len()).unwrap_or(u16::MAX);
+        stats.channel_count = self.channels.len() as u32;
+        if stats.message_count == 0 {
+            stats.message_start_time = 0;
+        }
+        group(&mut summary, op::STATISTICS, &mut |s| stats.encode(s));
+        group(&mut summary, op::CHUNK_INDEX, &mut |s| {
+            self.chunk_indexes.iter().for_each(|r| r.encode(s))
+        });
+        group(&mut summary, op::ATTACHMENT_INDEX, &mut |s| {
+            self.attachment_indexes.iter().for_each(|r| r.encode(s))
+        });
+        group(&mut summary, op::METADATA_INDEX, &mut |s| {
+            self.metadata_indexes.iter().for_each(|r| r.encode(s))
+        });
+        let summary_offset_start = summary_start + summary.len() as u64;
+        for (opcode, start, length) in &offsets {
+            records::record(&mut summary, op::SUMMARY_OFFSET, |e| {
+                e.u8(*opcode).u64(*start).u64(*length);
+            });
+        }
+        summary.push(op::FOOTER);
+        Enc(&mut summary).u64(20).u64(summary_start).u64(summary_offset_start);
+        let summary_crc = crc32fast::hash(&summary);
+        Enc(&mut summary).u32(summary_crc);
+        summary.extend_from_slice(&MAGIC);
+        self.emit(&summary)?;
+        self.flush()?;
+        self.out.get_ref().sync_all().map_err(|e| Error::io(&self.path, e))?;
+        Ok(SinkSummary {
+            bytes: self.pos,
+            messages: stats.message_count,
+            chunks: stats.chunk_count,
+            channel_message_counts: stats.channel_message_counts,
+        })
+    }
+}
