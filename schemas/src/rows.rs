@@ -76,18 +76,33 @@ pub(crate) fn serde_from_batch<T: serde::de::DeserializeOwned>(
     serde_arrow::from_record_batch(batch).map_err(|e| Error::rows(schema_name, e))
 }
 
-/// Implements [`Row`] through serde_arrow for a struct with a `t_ns: i64` field.
+/// The schema serde_arrow traces from sample rows (for types whose `Deserialize` rejects the
+/// placeholder values type tracing feeds it, such as enums stored as strings). Samples must
+/// have every `Option` set, so each column gets its real type.
+pub(crate) fn sampled_schema<T: serde::Serialize>(schema_name: &str, samples: &[T]) -> SchemaRef {
+    use serde_arrow::schema::SchemaLike;
+    let fields = Vec::<FieldRef>::from_samples(samples, tracing_options())
+        .unwrap_or_else(|e| panic!("{schema_name}: the sample rows must be traceable: {e}"));
+    Arc::new(arrow_schema::Schema::new(fields))
+}
+
+/// Implements [`Row`] through serde_arrow for a struct with a `t_ns: i64` field; the schema
+/// is traced from the type, or from `samples = expr` when given.
 macro_rules! serde_row {
+    ($ty:ty, $topic:expr, samples = $samples:expr) => {
+        $crate::rows::serde_row!(@impl $ty, $topic, $crate::rows::sampled_schema::<$ty>(&Self::TOPIC.schema_name(), &$samples));
+    };
     ($ty:ty, $topic:expr) => {
+        $crate::rows::serde_row!(@impl $ty, $topic, $crate::rows::traced_schema::<$ty>(&Self::TOPIC.schema_name()));
+    };
+    (@impl $ty:ty, $topic:expr, $schema:expr) => {
         impl $crate::rows::Row for $ty {
             const TOPIC: $crate::topics::Topic = $topic;
 
             fn schema() -> arrow_schema::SchemaRef {
                 static SCHEMA: std::sync::OnceLock<arrow_schema::SchemaRef> =
                     std::sync::OnceLock::new();
-                SCHEMA
-                    .get_or_init(|| $crate::rows::traced_schema::<$ty>(&Self::TOPIC.schema_name()))
-                    .clone()
+                SCHEMA.get_or_init(|| $schema).clone()
             }
 
             fn to_batch(rows: &[Self]) -> $crate::Result<arrow_array::RecordBatch> {

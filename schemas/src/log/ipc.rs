@@ -42,6 +42,9 @@ pub fn encode_batch(batch: &RecordBatch) -> Result<Vec<u8>, ArrowError> {
     Ok(out)
 }
 
+/// The IPC end-of-stream marker (continuation, zero length).
+const END_OF_STREAM: [u8; 8] = [0xFF, 0xFF, 0xFF, 0xFF, 0, 0, 0, 0];
+
 /// Decodes the payloads of one channel.
 #[derive(Debug)]
 pub struct BatchDecoder {
@@ -52,10 +55,14 @@ pub struct BatchDecoder {
 impl BatchDecoder {
     /// From a channel's IPC schema message.
     pub fn new(schema_message: &[u8]) -> Result<Self, ArrowError> {
-        let schema_message = Buffer::from(schema_message.to_vec());
+        // The decoder finishes a message when it sees the next one's prefix: follow the schema
+        // with the IPC end-of-stream marker.
+        let mut bytes = schema_message.to_vec();
+        bytes.extend_from_slice(&END_OF_STREAM);
         let mut decoder = StreamDecoder::new();
-        let mut buf = schema_message.clone();
+        let mut buf = Buffer::from(bytes);
         decoder.decode(&mut buf)?;
+        let schema_message = Buffer::from(schema_message.to_vec());
         let schema = decoder
             .schema()
             .ok_or_else(|| ArrowError::IpcError("schema data holds no IPC Schema message".into()))?;
@@ -72,16 +79,20 @@ impl BatchDecoder {
         // A fresh decoder per message keeps messages independent (any one can be read after
         // a seek); priming it with the schema is a few hundred bytes of flatbuffer.
         let mut decoder = StreamDecoder::new();
-        let mut schema = self.schema_message.clone();
-        decoder.decode(&mut schema)?;
-        let mut buf = Buffer::from(payload.to_vec());
+        let mut bytes = Vec::with_capacity(self.schema_message.len() + payload.len());
+        bytes.extend_from_slice(&self.schema_message);
+        bytes.extend_from_slice(payload);
+        // As for the schema: a batch with an empty body is complete only once the decoder
+        // sees what follows it.
+        bytes.extend_from_slice(&END_OF_STREAM);
+        let mut buf = Buffer::from(bytes);
         let batch = decoder
             .decode(&mut buf)?
             .ok_or_else(|| ArrowError::IpcError("message holds no complete RecordBatch".into()))?;
-        if !buf.is_empty() {
+        if !buf.is_empty() && buf.as_slice() != END_OF_STREAM {
             return Err(ArrowError::IpcError(format!(
                 "{} bytes after the RecordBatch message",
-                buf.len()
+                buf.len().saturating_sub(END_OF_STREAM.len())
             )));
         }
         Ok(batch)

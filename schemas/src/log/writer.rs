@@ -118,6 +118,8 @@ pub struct LogWriter {
     next_channel: AtomicU16,
     next_schema: AtomicU16,
     schema_ids: Mutex<BTreeMap<String, u16>>,
+    /// topic -> (schema name, its publisher): asking again for a topic returns a clone.
+    registered: Mutex<BTreeMap<String, (String, RawPublisher)>>,
     thread: Option<JoinHandle<Result<CloseReport>>>,
     event_publisher: Publisher<RunEvent>,
 }
@@ -171,6 +173,7 @@ impl LogWriter {
             next_channel: AtomicU16::new(1),
             next_schema: AtomicU16::new(1),
             schema_ids: Mutex::new(BTreeMap::new()),
+            registered: Mutex::new(BTreeMap::new()),
             thread: Some(thread),
             event_publisher: Publisher::dangling(),
         };
@@ -214,11 +217,15 @@ impl LogWriter {
                 "schema name {schema_name:?}: expected name/version, e.g. waam.WeldState/1"
             )));
         }
-        let channels = self.shared.channels.lock().map_err(|_| self.stopped())?;
-        if channels.iter().any(|c| c.topic == topic) {
-            return Err(Error::Invalid(format!("topic {topic} is already registered")));
+        let mut registered = self.registered.lock().map_err(|_| self.stopped())?;
+        if let Some((existing, publisher)) = registered.get(topic) {
+            if existing == schema_name {
+                return Ok(publisher.clone());
+            }
+            return Err(Error::Invalid(format!(
+                "topic {topic} is already registered with schema {existing}, not {schema_name}"
+            )));
         }
-        drop(channels);
         let (schema_id, new_schema) = {
             let mut ids = self.schema_ids.lock().map_err(|_| self.stopped())?;
             match ids.get(schema_name) {
@@ -257,13 +264,15 @@ impl LogWriter {
         self.tx
             .send(Cmd::Register { schema: new_schema, channel, compression })
             .map_err(|_| self.stopped())?;
-        Ok(RawPublisher {
+        let publisher = RawPublisher {
             channel_id: id,
             tx: Some(self.tx.clone()),
-            shared,
+            channel: shared,
             path: self.path.clone(),
-            failure: self.shared.clone(),
-        })
+            writer: self.shared.clone(),
+        };
+        registered.insert(topic.to_string(), (schema_name.to_string(), publisher.clone()));
+        Ok(publisher)
     }
 
     /// Records a `/run/event` row (queued like any message; may be dropped when full).
@@ -338,9 +347,11 @@ pub fn part_path(path: &Path) -> PathBuf {
 pub struct RawPublisher {
     channel_id: u16,
     tx: Option<SyncSender<Cmd>>,
-    shared: Arc<ChannelShared>,
+    /// This channel's sequence and drop counters.
+    channel: Arc<ChannelShared>,
     path: PathBuf,
-    failure: Arc<Shared>,
+    /// The writer's shared state (byte budget, failure reason).
+    writer: Arc<Shared>,
 }
 
 impl RawPublisher {
@@ -360,15 +371,15 @@ impl RawPublisher {
         log_time_ns: i64,
         publish_time_ns: i64,
     ) -> Result<Publish> {
-        let Some(tx) = &self.tx else { return Err(stopped_error(&self.path, &self.failure)) };
+        let Some(tx) = &self.tx else { return Err(stopped_error(&self.path, &self.writer)) };
         let header = MessageHeader {
             channel_id: self.channel_id,
-            sequence: self.shared.sequence.fetch_add(1, Ordering::Relaxed),
+            sequence: self.channel.sequence.fetch_add(1, Ordering::Relaxed),
             log_time: crate::Timestamp(log_time_ns).to_mcap(),
             publish_time: crate::Timestamp(publish_time_ns).to_mcap(),
         };
         let bytes = payload.len();
-        let budget = &self.failure;
+        let budget = &self.writer;
         let queued = budget.queued_bytes.fetch_add(bytes, Ordering::Relaxed);
         let over_budget = queued + bytes > budget.max_queued_bytes.load(Ordering::Relaxed);
         let sent = if over_budget {
@@ -386,12 +397,12 @@ impl RawPublisher {
         match sent {
             Ok(()) => Ok(Publish::Sent),
             Err(TrySendError::Full(())) => {
-                self.shared.dropped.fetch_add(1, Ordering::Relaxed);
-                self.shared.drop_first_ns.fetch_min(log_time_ns, Ordering::Relaxed);
-                self.shared.drop_last_ns.fetch_max(log_time_ns, Ordering::Relaxed);
+                self.channel.dropped.fetch_add(1, Ordering::Relaxed);
+                self.channel.drop_first_ns.fetch_min(log_time_ns, Ordering::Relaxed);
+                self.channel.drop_last_ns.fetch_max(log_time_ns, Ordering::Relaxed);
                 Ok(Publish::Dropped)
             }
-            Err(TrySendError::Disconnected(())) => Err(stopped_error(&self.path, &self.failure)),
+            Err(TrySendError::Disconnected(())) => Err(stopped_error(&self.path, &self.writer)),
         }
     }
 }
@@ -409,7 +420,7 @@ impl<R: Row> Publisher<R> {
             raw: RawPublisher {
                 channel_id: 0,
                 tx: None,
-                shared: Arc::new(ChannelShared {
+                channel: Arc::new(ChannelShared {
                     topic: String::new(),
                     sequence: AtomicU32::new(0),
                     dropped: AtomicU64::new(0),
@@ -417,7 +428,7 @@ impl<R: Row> Publisher<R> {
                     drop_last_ns: AtomicI64::new(0),
                 }),
                 path: PathBuf::new(),
-                failure: Arc::new(Shared::default()),
+                writer: Arc::new(Shared::default()),
             },
             _row: PhantomData,
         }
