@@ -15,7 +15,6 @@ use crate::log::records::{
     self, Attachment, Channel, ChunkHeader, Dec, MAGIC, MessageHeader, Metadata, Schema, op,
 };
 use crate::log::sink::{ChunkBuilder, McapSink};
-use crate::log::writer::part_path;
 use crate::log::{PROFILE, TOPIC_STATS_METADATA};
 use crate::topics::Compression;
 use crate::{Error, Result};
@@ -184,9 +183,13 @@ pub fn recover(input: &Path, output: Option<&Path>) -> Result<RecoverReport> {
     if output.exists() {
         return Err(Error::io(&output, std::io::Error::new(std::io::ErrorKind::AlreadyExists, "output exists; choose another with --out")));
     }
-    let part = part_path(&output);
-    if part.exists() {
-        std::fs::remove_file(&part).map_err(|e| Error::io(&part, e))?;
+    // Written beside the output under a name of its own (the input may well be `out.part`),
+    // created exclusively, and renamed only when complete.
+    let mut part = output.clone().into_os_string();
+    part.push(".recovering");
+    let part = PathBuf::from(part);
+    if part == input {
+        return Err(Error::Invalid(format!("{}: choose another --out", input.display())));
     }
     let result = recover_into(input, &part, &output);
     if result.is_err() {
