@@ -1,1 +1,386 @@
-fn main() {}
+//! The `waam` command line: parses, wires the crates, prints. Logic lives in the crates.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use waam_schemas::config::{CellConfig, MaterialTable};
+use waam_schemas::log::inspect::{self, CatFormat, CatOptions};
+use waam_schemas::log::{LogReader, TimeRange};
+
+#[derive(Parser, Debug)]
+#[command(name = "waam", version, about = "Data logging and analytics for multi-robot WAAM cells")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Record a session of the reference cell, check the log and summarise it per layer.
+    ///
+    /// Until the virtual cell lands this records the synthetic reference-cell workload (every
+    /// sensor at its real rate and size) with layers, arc events and the configuration.
+    Demo(DemoArgs),
+    /// Inspect, verify and repair event logs.
+    #[command(subcommand)]
+    Log(LogCommand),
+    /// Benchmarks; `--json` prints one JSON object.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Args, Debug)]
+struct DemoArgs {
+    /// Where runs/<run_id>/ is created.
+    #[arg(long, default_value = "runs")]
+    runs: PathBuf,
+    #[arg(long, default_value = "blade")]
+    part: String,
+    #[arg(long, default_value = "ER4043")]
+    material: String,
+    #[arg(long, default_value_t = 5)]
+    layers: u32,
+    /// Multiple of real time (omit: as fast as the disk takes it).
+    #[arg(long)]
+    speed: Option<f64>,
+    /// Cell configuration (default: the embedded reference cell).
+    #[arg(long)]
+    cell: Option<PathBuf>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Subcommand, Debug)]
+enum LogCommand {
+    /// Topics with message and row counts, rates and time spans.
+    Info {
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print rows of a topic as a table or JSON lines.
+    Cat {
+        file: PathBuf,
+        /// Topic to print (may be omitted when the log has only one).
+        #[arg(long)]
+        topic: Option<String>,
+        /// At most this many rows.
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Start: `1.5s`/`200ms` after the first message, or absolute ns since the epoch.
+        #[arg(long)]
+        from: Option<String>,
+        /// End (exclusive), as for --from.
+        #[arg(long)]
+        to: Option<String>,
+        /// JSON lines, every value in full.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Verify every record, CRC, index and payload; exit 1 if anything is wrong.
+    Check {
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Rebuild a cut-off or damaged log from its complete chunks (the input is kept).
+    Recover {
+        file: PathBuf,
+        /// Output (default: x.mcap.part -> x.mcap, x.mcap -> x.recovered.mcap).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchCommand {
+    /// Write the reference-cell workload as fast as possible; compare with a plain file.
+    Log {
+        /// Seconds of cell data to write.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Repetitions per phase (the fastest counts).
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        /// Keep the log written with the default settings.
+        #[arg(long)]
+        keep: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            // The crates' messages already carry their causes; print a cause only when it
+            // adds something.
+            let mut text = String::new();
+            for cause in e.chain() {
+                let c = cause.to_string();
+                if !text.contains(&c) {
+                    if !text.is_empty() {
+                        text.push_str(": ");
+                    }
+                    text.push_str(&c);
+                }
+            }
+            eprintln!("waam: error: {text}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Demo(args) => demo(args),
+        Command::Log(cmd) => log(cmd),
+        Command::Bench(BenchCommand::Log { seconds, reps, keep, json }) => {
+            if !(seconds > 0.0 && seconds.is_finite()) {
+                bail!("--seconds: expected a positive number of seconds, found {seconds}");
+            }
+            let report = waam_schemas::bench::bench_log(&waam_schemas::bench::BenchOptions {
+                seconds,
+                reps,
+                keep,
+                dir: None,
+            })?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print_bench(&report);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn print_bench(r: &waam_schemas::bench::BenchReport) {
+    println!(
+        "{:.1} s of reference-cell data: {} messages, {} rows, {:.1} MB of Arrow IPC payload",
+        r.data_seconds,
+        r.messages,
+        r.rows,
+        r.payload_bytes as f64 / 1e6
+    );
+    println!("{:<24} {:>9} {:>9} {:>12} {:>10} {:>10} {:>9}", "phase", "wall s", "MB/s", "rows/s", "x realtime", "file MB", "vs plain");
+    for p in &r.phases {
+        println!(
+            "{:<24} {:>9.3} {:>9.1} {:>12.0} {:>10.1} {:>10.1} {:>9.2}",
+            p.name,
+            p.wall_secs,
+            p.mb_per_s,
+            p.rows_per_s,
+            p.x_realtime,
+            p.file_bytes as f64 / 1e6,
+            p.speed_vs_plain_file
+        );
+    }
+    println!("\nper-topic compression of the payloads (ratio, MB/s on one core):");
+    for (t, c) in &r.topics {
+        println!(
+            "  {t:<20} lz4 {:>5.2}x {:>7.0} MB/s   zstd-1 {:>5.2}x {:>6.0} MB/s   chosen: {}",
+            c.lz4_ratio, c.lz4_mb_per_s, c.zstd1_ratio, c.zstd1_mb_per_s, c.chosen
+        );
+    }
+    println!(
+        "\ndefault settings: {:.0}x real time (target >= 100x); compression off: {:.2} of plain-file speed (target >= 0.5)",
+        r.x_realtime_default, r.none_vs_plain_file
+    );
+    if let Some(k) = &r.kept {
+        println!("kept {}", k.display());
+    }
+}
+
+fn demo(args: DemoArgs) -> Result<ExitCode> {
+    let cell = match &args.cell {
+        Some(p) => CellConfig::load(p)?,
+        None => CellConfig::reference(),
+    };
+    let materials = MaterialTable::reference();
+    let opts = waam_ingest::synthetic::SessionOptions {
+        runs_dir: args.runs.clone(),
+        part: args.part.clone(),
+        material: args.material.clone(),
+        layers: args.layers,
+        speed: args.speed,
+        ..Default::default()
+    };
+    let bar = indicatif::ProgressBar::new(1000);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{spinner} recording [{bar:40}] {percent}% {elapsed}")
+            .expect("valid progress template")
+            .progress_chars("=> "),
+    );
+    let report = waam_ingest::synthetic::record_session(&opts, &cell, &materials, |f| {
+        bar.set_position((f * 1000.0) as u64)
+    })?;
+    bar.finish_and_clear();
+    let check = waam_schemas::log::check(&report.path)?;
+    let reader = LogReader::open(&report.path)?;
+    let layers = waam_analysis::layers::layer_summary(&reader)?;
+    if args.json {
+        let v = serde_json::json!({
+            "run_id": report.run_id,
+            "path": report.path,
+            "bytes": report.log.bytes,
+            "messages": report.log.messages,
+            "dropped": report.log.dropped,
+            "check_ok": check.ok,
+            "topics": check.topics,
+            "layers": layers,
+        });
+        println!("{}", serde_json::to_string(&v)?);
+    } else {
+        println!("recorded {} ({:.1} MB, {} messages, {} chunks)", report.path.display(), report.log.bytes as f64 / 1e6, report.log.messages, report.log.chunks);
+        println!("check: {}", if check.ok { "ok".to_string() } else { format!("{} problems", check.problems.len()) });
+        println!();
+        for l in inspect::topics_table(&check.topics) {
+            println!("{l}");
+        }
+        println!();
+        println!("{:<6} {:>7} {:>10} {:>10} {:>12} {:>10}", "layer", "arc s", "weld A", "weld V", "clamp A", "IR frames");
+        for l in &layers {
+            println!(
+                "{:<6} {:>7.2} {:>10.1} {:>10.2} {:>12.1} {:>10}",
+                l.layer, l.arc_secs, l.mean_current_a, l.mean_voltage_v, l.clamp_mean_current_a, l.ir_frames
+            );
+        }
+        println!("\nnext: waam log info {0} | waam log cat {0} --topic /weld/state --limit 5", report.path.display());
+    }
+    Ok(if check.ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}
+
+fn log(cmd: LogCommand) -> Result<ExitCode> {
+    match cmd {
+        LogCommand::Info { file, json } => {
+            let reader = LogReader::open(&file)?;
+            reader.verify_schemas()?;
+            let topics = reader.topics()?;
+            if json {
+                let v = serde_json::json!({
+                    "path": file,
+                    "bytes": reader.len_bytes(),
+                    "profile": reader.profile,
+                    "library": reader.library,
+                    "messages": reader.statistics.as_ref().map(|s| s.message_count),
+                    "chunks": reader.chunk_indexes.len(),
+                    "attachments": reader.attachment_indexes.iter().map(|a| serde_json::json!({"name": a.name, "media_type": a.media_type, "bytes": a.data_size})).collect::<Vec<_>>(),
+                    "topics": topics,
+                });
+                println!("{}", serde_json::to_string(&v)?);
+            } else {
+                println!("{}: {:.1} MB, profile {:?}, written by {}", file.display(), reader.len_bytes() as f64 / 1e6, reader.profile, reader.library);
+                if let Some(s) = &reader.statistics {
+                    let span = s.message_end_time.saturating_sub(s.message_start_time) as f64 * 1e-9;
+                    println!("{} messages in {} chunks over {span:.3} s", s.message_count, s.chunk_count);
+                }
+                if let Some(start) = inspect::start_of(&topics) {
+                    println!("starts {} (times below are relative to it)", waam_schemas::time::utc_rfc3339_ms(waam_schemas::Timestamp(start)));
+                }
+                for a in &reader.attachment_indexes {
+                    println!("attachment {} ({}, {} bytes)", a.name, a.media_type, a.data_size);
+                }
+                println!();
+                for l in inspect::topics_table(&topics) {
+                    println!("{l}");
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        LogCommand::Cat { file, topic, limit, from, to, json } => {
+            let reader = LogReader::open(&file)?;
+            let topic = match topic {
+                Some(t) => t,
+                None => {
+                    let topics: Vec<&str> = reader.channels.values().map(|c| c.topic.as_str()).collect();
+                    match topics.as_slice() {
+                        [one] => one.to_string(),
+                        _ => bail!("{}: choose a topic with --topic (topics: {})", file.display(), topics.join(", ")),
+                    }
+                }
+            };
+            // Relative times count from the log's first row, as `log info` shows them.
+            let start = inspect::start_of(&reader.topics()?).unwrap_or(0);
+            let resolve = |flag: &str, v: &Option<String>| -> Result<Option<i64>> {
+                v.as_deref()
+                    .map(|s| inspect::resolve_time(s, start).with_context(|| format!("{flag} {s:?}: expected e.g. 1.5s, 250ms or ns since the epoch")))
+                    .transpose()
+            };
+            let range = TimeRange { start_ns: resolve("--from", &from)?, end_ns: resolve("--to", &to)? };
+            let opts = CatOptions {
+                topic,
+                limit,
+                range,
+                format: if json { CatFormat::JsonLines } else { CatFormat::Table },
+                max_list: 8,
+            };
+            let stdout = std::io::stdout();
+            let mut out = std::io::BufWriter::new(stdout.lock());
+            match inspect::cat(&reader, &opts, &mut out) {
+                Ok(_) => {}
+                // A closed pipe (`| head`) is not an error.
+                Err(waam_schemas::Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::BrokenPipe => {}
+                Err(e) => return Err(e.into()),
+            }
+            let _ = out.flush();
+            Ok(ExitCode::SUCCESS)
+        }
+        LogCommand::Check { file, json } => {
+            let report = waam_schemas::log::check(&file)?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else if report.ok {
+                println!(
+                    "{}: ok ({} chunks, {} messages, {} rows; every CRC, index and Arrow payload verified)",
+                    file.display(),
+                    report.chunks,
+                    report.messages,
+                    report.rows
+                );
+            } else {
+                println!("{}: {} problem(s)", file.display(), report.problems.len());
+                for p in &report.problems {
+                    match p.offset {
+                        Some(o) => println!("  at byte {o}: {}", p.what),
+                        None => println!("  {}", p.what),
+                    }
+                }
+                if let Some(n) = report.recoverable_chunks {
+                    println!("{n} complete chunks can be recovered: waam log recover {}", file.display());
+                }
+            }
+            Ok(if report.ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+        }
+        LogCommand::Recover { file, out, json } => {
+            let report = waam_schemas::log::recover(&file, out.as_deref())?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                println!(
+                    "{} -> {}: {} chunks, {} messages recovered{}",
+                    report.input.display(),
+                    report.output.display(),
+                    report.chunks_recovered,
+                    report.messages,
+                    if report.input_complete { " (the input was complete)".to_string() } else { format!("; {} bytes after the last complete record lost ({})", report.bytes_lost, report.truncation.clone().unwrap_or_default()) }
+                );
+                for (o, why) in &report.chunks_corrupt {
+                    println!("  skipped the damaged chunk at byte {o}: {why}");
+                }
+                for (t, n) in &report.rows {
+                    println!("  {t}: {n} rows");
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

@@ -1,1 +1,11 @@
-//! placeholder
+//! waam-ingest: devices, drivers, the virtual cell, the recorder and live print sessions.
+//!
+//! This is the only crate that touches networks, devices and wall clocks, and the only one
+//! that writes a live log. Until the virtual cell lands, it records synthetic sessions of the
+//! reference cell ([`synthetic`]): every sensor stream at its real rate and size, layers with
+//! arc on/off, clock sync rows, the configuration recorded in the log.
+
+pub mod error;
+pub mod synthetic;
+
+pub use error::{Error, Result};

@@ -19,10 +19,12 @@
 //! # Ok::<(), waam_schemas::Error>(())
 //! ```
 
+pub mod bench;
 pub mod config;
 pub mod error;
 pub mod log;
 pub mod rows;
+pub mod run_id;
 pub mod time;
 pub mod topics;
 pub mod units;

@@ -80,6 +80,36 @@ impl std::fmt::Display for Timestamp {
     }
 }
 
+/// `YYYY-MM-DDTHH:MM:SS.mmmZ` of a time (UTC).
+pub fn utc_rfc3339_ms(t: Timestamp) -> String {
+    let c = utc_compact(t);
+    let ms = t.0.rem_euclid(1_000_000_000) / 1_000_000;
+    format!("{}-{}-{}T{}:{}:{}.{ms:03}Z", &c[0..4], &c[4..6], &c[6..8], &c[9..11], &c[11..13], &c[13..15])
+}
+
+/// `YYYYMMDDTHHMMSSZ` of a time (UTC), as run ids use it.
+pub fn utc_compact(t: Timestamp) -> String {
+    let secs = t.0.div_euclid(1_000_000_000);
+    let days = secs.div_euclid(86_400);
+    let rem = secs.rem_euclid(86_400);
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}{month:02}{day:02}T{:02}{:02}{:02}Z",
+        rem / 3600,
+        (rem / 60) % 60,
+        rem % 60
+    )
+}
+
 /// Where a device's timestamps come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -147,6 +177,16 @@ mod tests {
         assert_eq!(Timestamp(1_500_000_000).to_string(), "1.500000000s");
         assert_eq!(Timestamp(-1).to_mcap(), 0);
         assert_eq!(Timestamp::from_mcap(u64::MAX), Timestamp(i64::MAX));
+    }
+
+    #[test]
+    fn utc_dates() {
+        assert_eq!(utc_compact(Timestamp(0)), "19700101T000000Z");
+        // 2026-12-12T05:26:26Z = 1797053186 s (date -d @1797053186 -u).
+        assert_eq!(utc_compact(Timestamp(1_797_053_186_000_000_000)), "20261212T052626Z");
+        // A leap day.
+        assert_eq!(utc_compact(Timestamp(951_782_400_000_000_000)), "20000229T000000Z");
+        assert_eq!(utc_rfc3339_ms(Timestamp(951_782_400_123_456_789)), "2000-02-29T00:00:00.123Z");
     }
 
     #[test]

@@ -258,6 +258,19 @@ impl Publishers {
         })
     }
 
+    /// The publisher of a stream.
+    pub fn raw(&self, stream: Stream) -> &crate::log::RawPublisher {
+        match stream {
+            Stream::Joints => self.joints.raw(),
+            Stream::Weld => self.weld.raw(),
+            Stream::Ir => self.ir.raw(),
+            Stream::Audio => self.audio.raw(),
+            Stream::Current => self.current.raw(),
+            Stream::Mocap => self.mocap.raw(),
+            Stream::Laser => self.laser.raw(),
+        }
+    }
+
     /// Encodes and queues one message with the given log time.
     pub fn publish(&self, m: &Message, log_time_ns: i64) -> Result<Publish> {
         match m {
@@ -270,6 +283,21 @@ impl Publishers {
             Message::Laser(r) => self.laser.publish(std::slice::from_ref(r), log_time_ns),
         }
     }
+}
+
+/// Encodes a message as its topic's Arrow IPC payload.
+pub fn encode(m: &Message) -> Result<Vec<u8>> {
+    use crate::rows::Row;
+    let batch = match m {
+        Message::Joints(r) => JointState::to_batch(r)?,
+        Message::Weld(r) => WeldState::to_batch(r)?,
+        Message::Ir(r) => IrFrame::to_batch(std::slice::from_ref(r))?,
+        Message::Audio(r) => AudioChunk::to_batch(std::slice::from_ref(r))?,
+        Message::Current(r) => CurrentSample::to_batch(r)?,
+        Message::Mocap(r) => MocapFrame::to_batch(r)?,
+        Message::Laser(r) => LaserProfile::to_batch(std::slice::from_ref(r))?,
+    };
+    Ok(crate::log::ipc::encode_batch(&batch)?)
 }
 
 /// Rows a message holds.

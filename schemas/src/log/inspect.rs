@@ -2,7 +2,7 @@
 
 use std::io::Write;
 
-use arrow_array::{Array, ListArray, RecordBatch};
+use arrow_array::{Array, BooleanArray, Int64Array, ListArray, RecordBatch};
 use arrow_cast::display::{ArrayFormatter, FormatOptions};
 
 use crate::log::reader::{LogReader, TimeRange, TopicInfo};
@@ -44,11 +44,17 @@ pub fn cat(reader: &LogReader, opts: &CatOptions, out: &mut dyn Write) -> Result
     let limit = opts.limit.map_or(u64::MAX, |l| l as u64);
     let mut json = None;
     let mut header_done = false;
-    for batch in reader.batches(&opts.topic, opts.range)? {
+    // Messages are chosen by log time (when received: at or after their rows' t_ns), rows by
+    // their own `t_ns`: a message may start before `from`, and is received after its rows.
+    let messages = TimeRange { start_ns: opts.range.start_ns, end_ns: None };
+    for batch in reader.batches(&opts.topic, messages)? {
         if printed >= limit {
             break;
         }
-        let batch = batch?;
+        let batch = rows_in(&batch?, opts.range)?;
+        if batch.num_rows() == 0 {
+            continue;
+        }
         let take = (batch.num_rows() as u64).min(limit - printed) as usize;
         let batch = batch.slice(0, take);
         match opts.format {
@@ -73,6 +79,23 @@ pub fn cat(reader: &LogReader, opts: &CatOptions, out: &mut dyn Write) -> Result
         out.write_all(w.get_mut()).map_err(io)?;
     }
     Ok(printed)
+}
+
+/// The rows of `batch` whose `t_ns` lies in `range` (all rows of a batch without `t_ns`).
+fn rows_in(batch: &RecordBatch, range: TimeRange) -> Result<RecordBatch> {
+    let Some(t) = batch.column_by_name("t_ns").and_then(|c| c.as_any().downcast_ref::<Int64Array>())
+    else {
+        return Ok(batch.clone());
+    };
+    if range == TimeRange::ALL {
+        return Ok(batch.clone());
+    }
+    let keep: BooleanArray = t
+        .values()
+        .iter()
+        .map(|v| Some(range.start_ns.is_none_or(|s| *v >= s) && range.end_ns.is_none_or(|e| *v < e)))
+        .collect();
+    Ok(arrow_select::filter::filter_record_batch(batch, &keep)?)
 }
 
 fn table_lines(batch: &RecordBatch, max_list: usize, header: bool) -> Result<Vec<String>> {
@@ -118,8 +141,18 @@ fn table_lines(batch: &RecordBatch, max_list: usize, header: bool) -> Result<Vec
         .collect())
 }
 
-/// The `info` table of topics.
+fn relative(t: i64, start: i64) -> String {
+    format!("+{:.3}s", (t - start) as f64 * 1e-9)
+}
+
+/// The earliest time of any topic (what `info` shows times relative to).
+pub fn start_of(topics: &[TopicInfo]) -> Option<i64> {
+    topics.iter().filter_map(|t| t.first_ns).min()
+}
+
+/// The `info` table of topics; times relative to the earliest.
 pub fn topics_table(topics: &[TopicInfo]) -> Vec<String> {
+    let start = start_of(topics).unwrap_or(0);
     let mut rows = vec![[
         "topic".to_string(),
         "schema".into(),
@@ -136,8 +169,8 @@ pub fn topics_table(topics: &[TopicInfo]) -> Vec<String> {
             t.messages.to_string(),
             t.rows.map_or("-".into(), |r| r.to_string()),
             t.rate_hz.map_or("-".into(), |r| format!("{r:.1}")),
-            t.first_ns.map_or("-".into(), |v| Timestamp(v).to_string()),
-            t.last_ns.map_or("-".into(), |v| Timestamp(v).to_string()),
+            t.first_ns.map_or("-".into(), |v| relative(v, start)),
+            t.last_ns.map_or("-".into(), |v| relative(v, start)),
         ]);
     }
     let mut widths = [0usize; 7];

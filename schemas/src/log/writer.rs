@@ -281,6 +281,12 @@ impl LogWriter {
         self.event_publisher.publish(&[event], t)
     }
 
+    /// As [`LogWriter::event`] but waits for room (offline writers only).
+    pub fn event_blocking(&self, event: RunEvent) -> Result<()> {
+        let t = event.t_ns;
+        self.event_publisher.publish_blocking(&[event], t)
+    }
+
     /// Stores a file (cell config, part mesh) in the log as an MCAP attachment. Blocks while
     /// the channel is full.
     pub fn attach(&self, name: &str, media_type: &str, data: Vec<u8>, log_time_ns: i64) -> Result<()> {
@@ -358,6 +364,41 @@ impl RawPublisher {
     /// The MCAP channel id.
     pub fn channel_id(&self) -> u16 {
         self.channel_id
+    }
+
+    /// As [`RawPublisher::publish_encoded`], but waits for room instead of dropping: for
+    /// offline writers (benchmarks, replay, conversions), never for a control loop.
+    pub fn publish_encoded_blocking(
+        &self,
+        payload: Vec<u8>,
+        rows: u32,
+        (first_t_ns, last_t_ns): (i64, i64),
+        log_time_ns: i64,
+        publish_time_ns: i64,
+    ) -> Result<()> {
+        let Some(tx) = &self.tx else { return Err(stopped_error(&self.path, &self.writer)) };
+        let bytes = payload.len();
+        let budget = &self.writer;
+        // Wait while the queue holds more than its byte budget (a lone oversized message
+        // still goes through once the queue is empty).
+        loop {
+            let queued = budget.queued_bytes.load(Ordering::Relaxed);
+            if queued == 0 || queued + bytes <= budget.max_queued_bytes.load(Ordering::Relaxed) {
+                break;
+            }
+            std::thread::sleep(Duration::from_micros(50));
+        }
+        budget.queued_bytes.fetch_add(bytes, Ordering::Relaxed);
+        let header = MessageHeader {
+            channel_id: self.channel_id,
+            sequence: self.channel.sequence.fetch_add(1, Ordering::Relaxed),
+            log_time: crate::Timestamp(log_time_ns).to_mcap(),
+            publish_time: crate::Timestamp(publish_time_ns).to_mcap(),
+        };
+        tx.send(Cmd::Message { header, rows, first_t_ns, last_t_ns, payload }).map_err(|_| {
+            budget.queued_bytes.fetch_sub(bytes, Ordering::Relaxed);
+            stopped_error(&self.path, &self.writer)
+        })
     }
 
     /// Queues one encoded message of `rows` rows spanning `first_t_ns..=last_t_ns`; never
@@ -449,6 +490,17 @@ impl<R: Row> Publisher<R> {
             (lo.min(r.t_ns()), hi.max(r.t_ns()))
         });
         self.raw.publish_encoded(payload, rows.len() as u32, span, log_time_ns, publish_time_ns)
+    }
+
+    /// As [`Publisher::publish`], but waits for room instead of dropping (offline writers only).
+    pub fn publish_blocking(&self, rows: &[R], log_time_ns: i64) -> Result<()> {
+        let publish_time = rows.first().map_or(log_time_ns, Row::t_ns);
+        let batch = R::to_batch(rows)?;
+        let payload = ipc::encode_batch(&batch)?;
+        let span = rows.iter().fold((i64::MAX, i64::MIN), |(lo, hi), r| {
+            (lo.min(r.t_ns()), hi.max(r.t_ns()))
+        });
+        self.raw.publish_encoded_blocking(payload, rows.len() as u32, span, log_time_ns, publish_time)
     }
 
     /// The untyped publisher underneath.

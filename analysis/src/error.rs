@@ -1,0 +1,13 @@
+//! Errors of analysis.
+
+/// `Result` with this crate's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// What can go wrong analysing a run.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(transparent)]
+    Schemas(#[from] waam_schemas::Error),
+    #[error("{0}")]
+    Invalid(String),
+}

@@ -1,0 +1,283 @@
+//! `waam bench log`: the reference-cell workload written as fast as possible, against a plain
+//! file of the same bytes written in the same run. Figures are ratios within one invocation,
+//! so a noisy shared machine affects both sides alike.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::log::{LogWriter, WriterOptions};
+use crate::topics::Compression;
+use crate::workload::{self, Message, Publishers, Stream, Workload, log_time_of};
+use crate::{Error, Result};
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    /// Seconds of reference-cell data to write.
+    pub seconds: f64,
+    /// Repetitions of each phase; the fastest counts.
+    pub reps: usize,
+    /// Keep the log written with the default settings here.
+    pub keep: Option<PathBuf>,
+    /// Scratch directory (default: the system temp dir).
+    pub dir: Option<PathBuf>,
+}
+
+impl Default for BenchOptions {
+    fn default() -> Self {
+        BenchOptions { seconds: 10.0, reps: 3, keep: None, dir: None }
+    }
+}
+
+/// One measured phase.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Phase {
+    pub name: String,
+    pub wall_secs: f64,
+    /// Payload MB (1e6 bytes) per second.
+    pub mb_per_s: f64,
+    pub rows_per_s: f64,
+    /// Seconds of data written per second of wall time.
+    pub x_realtime: f64,
+    pub file_bytes: u64,
+    /// This phase's speed over the plain file's (1.0 = as fast as writing the bytes).
+    pub speed_vs_plain_file: f64,
+}
+
+/// Compression of one topic's payloads, measured on the workload.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TopicCompression {
+    pub payload_bytes: u64,
+    pub lz4_ratio: f64,
+    pub lz4_mb_per_s: f64,
+    pub zstd1_ratio: f64,
+    pub zstd1_mb_per_s: f64,
+    /// The catalogue's choice for the topic.
+    pub chosen: String,
+}
+
+/// Everything `waam bench log` prints.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct BenchReport {
+    pub data_seconds: f64,
+    pub messages: u64,
+    pub rows: u64,
+    pub payload_bytes: u64,
+    pub phases: Vec<Phase>,
+    pub topics: BTreeMap<String, TopicCompression>,
+    /// Target: >= 100x real time with the default compression (writer thread + producer).
+    pub x_realtime_default: f64,
+    /// Target: >= 0.5 of the plain-file speed with compression off.
+    pub none_vs_plain_file: f64,
+    pub kept: Option<PathBuf>,
+}
+
+struct Prepared {
+    /// (stream, log time, message, encoded payload), in log-time order.
+    messages: Vec<(Stream, i64, Message, Vec<u8>)>,
+    rows: u64,
+    payload_bytes: u64,
+}
+
+fn prepare(seconds: f64) -> Result<Prepared> {
+    let mut w = Workload::new(0x5EED, 1_700_000_000_000_000_000);
+    let end = w.t0_ns + (seconds * 1e9) as i64;
+    let mut messages = Vec::new();
+    let (mut rows, mut payload_bytes) = (0u64, 0u64);
+    loop {
+        let (stream, index, t) = w.next_slot();
+        if t >= end {
+            break;
+        }
+        let m = w.message(stream, index);
+        let payload = workload::encode(&m)?;
+        rows += match &m {
+            Message::Audio(a) => a.samples.len() as u64,
+            other => workload::rows_of(other) as u64,
+        };
+        payload_bytes += payload.len() as u64;
+        messages.push((stream, log_time_of(stream, t), m, payload));
+    }
+    Ok(Prepared { messages, rows, payload_bytes })
+}
+
+fn time_best(reps: usize, mut f: impl FnMut() -> Result<u64>) -> Result<(f64, u64)> {
+    let mut best = f64::INFINITY;
+    let mut bytes = 0;
+    for _ in 0..reps.max(1) {
+        let start = Instant::now();
+        bytes = f()?;
+        best = best.min(start.elapsed().as_secs_f64());
+    }
+    Ok((best, bytes))
+}
+
+fn scratch(dir: &Path, name: &str) -> PathBuf {
+    let p = dir.join(format!("waam-bench-{}-{name}.mcap", std::process::id()));
+    let _ = std::fs::remove_file(&p);
+    p
+}
+
+fn write_log(p: &Prepared, path: &Path, compression: Option<Compression>, encode: bool) -> Result<u64> {
+    let options = WriterOptions { compression, channel_capacity: 256, ..Default::default() };
+    let log = LogWriter::create(path, options)?;
+    let publishers = Publishers::register(&log)?;
+    for (stream, log_time, m, payload) in &p.messages {
+        // The producer's job in a live recorder: rows -> Arrow -> IPC bytes (or, for the
+        // writer-only phases, a copy of bytes encoded beforehand).
+        let payload = if encode { workload::encode(m)? } else { payload.clone() };
+        let rows = workload::rows_of(m) as u32;
+        let t = *log_time;
+        publishers.raw(*stream).publish_encoded_blocking(payload, rows, (t, t), t, t)?;
+    }
+    drop(publishers);
+    let report = log.close()?;
+    Ok(report.bytes)
+}
+
+fn write_plain(p: &Prepared, path: &Path) -> Result<u64> {
+    let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
+    let mut out = std::io::BufWriter::with_capacity(1 << 18, file);
+    let mut n = 0u64;
+    for (.., payload) in &p.messages {
+        // The same copy a producer hands over, then the write.
+        let owned = payload.clone();
+        out.write_all(&owned).map_err(|e| Error::io(path, e))?;
+        n += owned.len() as u64;
+    }
+    let file = out.into_inner().map_err(|e| Error::io(path, e.into_error()))?;
+    file.sync_all().map_err(|e| Error::io(path, e))?;
+    Ok(n)
+}
+
+fn topic_compression(p: &Prepared) -> Result<BTreeMap<String, TopicCompression>> {
+    let mut by_topic: BTreeMap<&'static str, (Vec<u8>, Compression)> = BTreeMap::new();
+    for (stream, _, m, payload) in &p.messages {
+        let topic = topic_of(*stream, m);
+        let e = by_topic.entry(topic.name).or_insert_with(|| (Vec::new(), topic.compression));
+        if e.0.len() < 8 << 20 {
+            e.0.extend_from_slice(payload);
+        }
+    }
+    let mut out = BTreeMap::new();
+    for (name, (bytes, chosen)) in by_topic {
+        let t = Instant::now();
+        let lz4 = lz4_flex::frame::FrameEncoder::new(Vec::new());
+        let lz4 = {
+            let mut enc = lz4;
+            enc.write_all(&bytes).map_err(|e| Error::io("lz4", e))?;
+            enc.finish().map_err(|e| Error::io("lz4", e.into()))?
+        };
+        let lz4_s = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let zstd = zstd::bulk::compress(&bytes, 1).map_err(|e| Error::io("zstd", e))?;
+        let zstd_s = t.elapsed().as_secs_f64();
+        let mb = bytes.len() as f64 / 1e6;
+        out.insert(
+            name.to_string(),
+            TopicCompression {
+                payload_bytes: bytes.len() as u64,
+                lz4_ratio: bytes.len() as f64 / lz4.len() as f64,
+                lz4_mb_per_s: mb / lz4_s,
+                zstd1_ratio: bytes.len() as f64 / zstd.len() as f64,
+                zstd1_mb_per_s: mb / zstd_s,
+                chosen: format!("{chosen:?}").to_lowercase(),
+            },
+        );
+    }
+    Ok(out)
+}
+
+fn topic_of(stream: Stream, _m: &Message) -> crate::topics::Topic {
+    use crate::topics::*;
+    match stream {
+        Stream::Joints => JOINT_STATE,
+        Stream::Weld => WELD_STATE,
+        Stream::Ir => IR_FRAME,
+        Stream::Audio => AUDIO_CHUNK,
+        Stream::Current => CURRENT_SAMPLES,
+        Stream::Mocap => MOCAP_MARKERS,
+        Stream::Laser => LASER_PROFILE,
+    }
+}
+
+/// Runs the benchmark.
+pub fn bench_log(opts: &BenchOptions) -> Result<BenchReport> {
+    let dir = opts.dir.clone().unwrap_or_else(std::env::temp_dir);
+    let p = prepare(opts.seconds)?;
+    let reps = opts.reps;
+    let mb = p.payload_bytes as f64 / 1e6;
+    let mut phases = Vec::new();
+
+    let (plain_s, plain_bytes) = {
+        let path = scratch(&dir, "plain");
+        let r = time_best(reps, || {
+            let _ = std::fs::remove_file(&path);
+            write_plain(&p, &path)
+        });
+        let _ = std::fs::remove_file(&path);
+        r?
+    };
+    let (encode_s, _) = time_best(reps, || {
+        let mut n = 0u64;
+        for (_, _, m, _) in &p.messages {
+            n += workload::encode(m)?.len() as u64;
+        }
+        Ok(n)
+    })?;
+    let phase = |name: &str, secs: f64, file_bytes: u64| Phase {
+        name: name.to_string(),
+        wall_secs: secs,
+        mb_per_s: mb / secs,
+        rows_per_s: p.rows as f64 / secs,
+        x_realtime: opts.seconds / secs,
+        file_bytes,
+        speed_vs_plain_file: plain_s / secs,
+    };
+    phases.push(phase("plain_file", plain_s, plain_bytes));
+    phases.push(phase("ipc_encode_only", encode_s, 0));
+
+    let runs: [(&str, Option<Compression>, bool); 6] = [
+        ("log_default", None, true),
+        ("log_default_preencoded", None, false),
+        ("log_none", Some(Compression::None), true),
+        ("log_none_preencoded", Some(Compression::None), false),
+        ("log_lz4_all", Some(Compression::Lz4), true),
+        ("log_zstd_all", Some(Compression::Zstd), true),
+    ];
+    let mut kept = None;
+    for (name, compression, encode) in runs {
+        let path = scratch(&dir, name);
+        let (secs, bytes) = time_best(reps, || {
+            let _ = std::fs::remove_file(&path);
+            write_log(&p, &path, compression, encode)
+        })?;
+        phases.push(phase(name, secs, bytes));
+        match (&opts.keep, name) {
+            (Some(keep), "log_default") => {
+                std::fs::rename(&path, keep)
+                    .or_else(|_| std::fs::copy(&path, keep).map(|_| ()))
+                    .map_err(|e| Error::io(keep, e))?;
+                let _ = std::fs::remove_file(&path);
+                kept = Some(keep.clone());
+            }
+            _ => {
+                let _ = std::fs::remove_file(&path);
+            }
+        }
+    }
+    let get = |n: &str| phases.iter().find(|p| p.name == n).cloned().expect("phase ran");
+    Ok(BenchReport {
+        data_seconds: opts.seconds,
+        messages: p.messages.len() as u64,
+        rows: p.rows,
+        payload_bytes: p.payload_bytes,
+        x_realtime_default: get("log_default").x_realtime,
+        none_vs_plain_file: get("log_none").speed_vs_plain_file,
+        topics: topic_compression(&p)?,
+        phases,
+        kept,
+    })
+}
