@@ -1,16 +1,44 @@
-//! `cargo bench --bench log`: the log writer against a plain file, on one second of the
-//! reference-cell workload. `waam bench log` prints the same comparison with more phases.
+//! `cargo bench --bench log`: one second of the reference-cell workload written as a log with
+//! each compression setting, and the same bytes written to a plain file, in one run.
+//! `waam bench log` prints the same comparison as ratios (and per-topic compression).
 
-use waam_schemas::bench::{BenchOptions, bench_log};
+use std::path::PathBuf;
+use std::sync::LazyLock;
+
+use divan::counter::BytesCount;
+use waam_schemas::bench::{Prepared, prepare, write_log, write_plain};
+use waam_schemas::topics::Compression;
+
+static WORKLOAD: LazyLock<Prepared> = LazyLock::new(|| prepare(1.0).expect("workload encodes"));
 
 fn main() {
     divan::main();
 }
 
-/// One full comparison run (plain file, IPC encode, writer with default, none, lz4, zstd).
-#[divan::bench(sample_count = 3)]
-fn reference_cell_one_second() -> f64 {
-    let report = bench_log(&BenchOptions { seconds: 1.0, reps: 1, ..Default::default() })
-        .expect("bench runs");
-    divan::black_box(report.x_realtime_default)
+fn scratch(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("waam-divan-{}-{name}", std::process::id()))
+}
+
+#[divan::bench(sample_count = 10)]
+fn plain_file(b: divan::Bencher<'_, '_>) {
+    let path = scratch("plain");
+    b.counter(BytesCount::new(WORKLOAD.payload_bytes)).bench(|| {
+        let _ = std::fs::remove_file(&path);
+        write_plain(&WORKLOAD, &path).expect("plain write")
+    });
+    let _ = std::fs::remove_file(&path);
+}
+
+#[divan::bench(sample_count = 10, args = ["default", "none", "lz4", "zstd"])]
+fn log(b: divan::Bencher<'_, '_>, compression: &str) {
+    let c = match compression {
+        "default" => None,
+        other => Some(Compression::parse(other).expect("a compression name")),
+    };
+    let path = scratch(&format!("log-{compression}.mcap"));
+    b.counter(BytesCount::new(WORKLOAD.payload_bytes)).bench(|| {
+        let _ = std::fs::remove_file(&path);
+        write_log(&WORKLOAD, &path, c, true).expect("log write")
+    });
+    let _ = std::fs::remove_file(&path);
 }

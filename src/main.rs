@@ -171,7 +171,10 @@ fn print_bench(r: &waam_schemas::bench::BenchReport) {
         r.rows,
         r.payload_bytes as f64 / 1e6
     );
-    println!("{:<24} {:>9} {:>9} {:>12} {:>10} {:>10} {:>9}", "phase", "wall s", "MB/s", "rows/s", "x realtime", "file MB", "vs plain");
+    println!(
+        "{:<24} {:>9} {:>9} {:>12} {:>10} {:>10} {:>9}",
+        "phase", "wall s", "MB/s", "rows/s", "x realtime", "file MB", "vs plain"
+    );
     for p in &r.phases {
         println!(
             "{:<24} {:>9.3} {:>9.1} {:>12.0} {:>10.1} {:>10.1} {:>9.2}",
@@ -216,9 +219,11 @@ fn demo(args: DemoArgs) -> Result<ExitCode> {
     };
     let bar = indicatif::ProgressBar::new(1000);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{spinner} recording [{bar:40}] {percent}% {elapsed}")
-            .expect("valid progress template")
-            .progress_chars("=> "),
+        indicatif::ProgressStyle::with_template(
+            "{spinner} recording [{bar:40}] {percent}% {elapsed}",
+        )
+        .expect("valid progress template")
+        .progress_chars("=> "),
     );
     let report = waam_ingest::synthetic::record_session(&opts, &cell, &materials, |f| {
         bar.set_position((f * 1000.0) as u64)
@@ -240,21 +245,41 @@ fn demo(args: DemoArgs) -> Result<ExitCode> {
         });
         println!("{}", serde_json::to_string(&v)?);
     } else {
-        println!("recorded {} ({:.1} MB, {} messages, {} chunks)", report.path.display(), report.log.bytes as f64 / 1e6, report.log.messages, report.log.chunks);
-        println!("check: {}", if check.ok { "ok".to_string() } else { format!("{} problems", check.problems.len()) });
+        println!(
+            "recorded {} ({:.1} MB, {} messages, {} chunks)",
+            report.path.display(),
+            report.log.bytes as f64 / 1e6,
+            report.log.messages,
+            report.log.chunks
+        );
+        println!(
+            "check: {}",
+            if check.ok { "ok".to_string() } else { format!("{} problems", check.problems.len()) }
+        );
         println!();
         for l in inspect::topics_table(&check.topics) {
             println!("{l}");
         }
         println!();
-        println!("{:<6} {:>7} {:>10} {:>10} {:>12} {:>10}", "layer", "arc s", "weld A", "weld V", "clamp A", "IR frames");
+        println!(
+            "{:<6} {:>7} {:>10} {:>10} {:>12} {:>10}",
+            "layer", "arc s", "weld A", "weld V", "clamp A", "IR frames"
+        );
         for l in &layers {
             println!(
                 "{:<6} {:>7.2} {:>10.1} {:>10.2} {:>12.1} {:>10}",
-                l.layer, l.arc_secs, l.mean_current_a, l.mean_voltage_v, l.clamp_mean_current_a, l.ir_frames
+                l.layer,
+                l.arc_secs,
+                l.mean_current_a,
+                l.mean_voltage_v,
+                l.clamp_mean_current_a,
+                l.ir_frames
             );
         }
-        println!("\nnext: waam log info {0} | waam log cat {0} --topic /weld/state --limit 5", report.path.display());
+        println!(
+            "\nnext: waam log info {0} | waam log cat {0} --topic /weld/state --limit 5",
+            report.path.display()
+        );
     }
     Ok(if check.ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
@@ -278,13 +303,26 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
                 });
                 println!("{}", serde_json::to_string(&v)?);
             } else {
-                println!("{}: {:.1} MB, profile {:?}, written by {}", file.display(), reader.len_bytes() as f64 / 1e6, reader.profile, reader.library);
+                println!(
+                    "{}: {:.1} MB, profile {:?}, written by {}",
+                    file.display(),
+                    reader.len_bytes() as f64 / 1e6,
+                    reader.profile,
+                    reader.library
+                );
                 if let Some(s) = &reader.statistics {
-                    let span = s.message_end_time.saturating_sub(s.message_start_time) as f64 * 1e-9;
-                    println!("{} messages in {} chunks over {span:.3} s", s.message_count, s.chunk_count);
+                    let span =
+                        s.message_end_time.saturating_sub(s.message_start_time) as f64 * 1e-9;
+                    println!(
+                        "{} messages in {} chunks over {span:.3} s",
+                        s.message_count, s.chunk_count
+                    );
                 }
                 if let Some(start) = inspect::start_of(&topics) {
-                    println!("starts {} (times below are relative to it)", waam_schemas::time::utc_rfc3339_ms(waam_schemas::Timestamp(start)));
+                    println!(
+                        "starts {} (times below are relative to it)",
+                        waam_schemas::time::utc_rfc3339_ms(waam_schemas::Timestamp(start))
+                    );
                 }
                 for a in &reader.attachment_indexes {
                     println!("attachment {} ({}, {} bytes)", a.name, a.media_type, a.data_size);
@@ -301,10 +339,15 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
             let topic = match topic {
                 Some(t) => t,
                 None => {
-                    let topics: Vec<&str> = reader.channels.values().map(|c| c.topic.as_str()).collect();
+                    let topics: Vec<&str> =
+                        reader.channels.values().map(|c| c.topic.as_str()).collect();
                     match topics.as_slice() {
                         [one] => one.to_string(),
-                        _ => bail!("{}: choose a topic with --topic (topics: {})", file.display(), topics.join(", ")),
+                        _ => bail!(
+                            "{}: choose a topic with --topic (topics: {})",
+                            file.display(),
+                            topics.join(", ")
+                        ),
                     }
                 }
             };
@@ -312,10 +355,15 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
             let start = inspect::start_of(&reader.topics()?).unwrap_or(0);
             let resolve = |flag: &str, v: &Option<String>| -> Result<Option<i64>> {
                 v.as_deref()
-                    .map(|s| inspect::resolve_time(s, start).with_context(|| format!("{flag} {s:?}: expected e.g. 1.5s, 250ms or ns since the epoch")))
+                    .map(|s| {
+                        inspect::resolve_time(s, start).with_context(|| {
+                            format!("{flag} {s:?}: expected e.g. 1.5s, 250ms or ns since the epoch")
+                        })
+                    })
                     .transpose()
             };
-            let range = TimeRange { start_ns: resolve("--from", &from)?, end_ns: resolve("--to", &to)? };
+            let range =
+                TimeRange { start_ns: resolve("--from", &from)?, end_ns: resolve("--to", &to)? };
             let opts = CatOptions {
                 topic,
                 limit,
@@ -328,7 +376,8 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
             match inspect::cat(&reader, &opts, &mut out) {
                 Ok(_) => {}
                 // A closed pipe (`| head`) is not an error.
-                Err(waam_schemas::Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::BrokenPipe => {}
+                Err(waam_schemas::Error::Io { source, .. })
+                    if source.kind() == std::io::ErrorKind::BrokenPipe => {}
                 Err(e) => return Err(e.into()),
             }
             let _ = out.flush();
@@ -355,7 +404,10 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
                     }
                 }
                 if let Some(n) = report.recoverable_chunks {
-                    println!("{n} complete chunks can be recovered: waam log recover {}", file.display());
+                    println!(
+                        "{n} complete chunks can be recovered: waam log recover {}",
+                        file.display()
+                    );
                 }
             }
             Ok(if report.ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
@@ -371,7 +423,15 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
                     report.output.display(),
                     report.chunks_recovered,
                     report.messages,
-                    if report.input_complete { " (the input was complete)".to_string() } else { format!("; {} bytes after the last complete record lost ({})", report.bytes_lost, report.truncation.clone().unwrap_or_default()) }
+                    if report.input_complete {
+                        " (the input was complete)".to_string()
+                    } else {
+                        format!(
+                            "; {} bytes after the last complete record lost ({})",
+                            report.bytes_lost,
+                            report.truncation.clone().unwrap_or_default()
+                        )
+                    }
                 );
                 for (o, why) in &report.chunks_corrupt {
                     println!("  skipped the damaged chunk at byte {o}: {why}");

@@ -2,7 +2,7 @@
 //! from the `/run/event` layer boundaries. Streams each topic once.
 
 use waam_schemas::log::{LogReader, TimeRange};
-use waam_schemas::rows::{CurrentSample, RunEvent, RunEventKind, Row, WeldState};
+use waam_schemas::rows::{CurrentSample, Row, RunEvent, RunEventKind, WeldState};
 
 use crate::Result;
 

@@ -7,12 +7,12 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
+use waam_schemas::Timestamp;
 use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::{CloseReport, LogWriter, Publisher, WriterOptions};
 use waam_schemas::rows::{ClockSync, RunConfig, RunEvent, RunEventKind, StageVersion, WeldCommand};
 use waam_schemas::run_id::RunId;
 use waam_schemas::workload::{Message, Publishers, Stream, Workload, log_time_of};
-use waam_schemas::Timestamp;
 
 use crate::{Error, Result};
 
@@ -71,7 +71,8 @@ pub fn record_session(
 ) -> Result<SessionReport> {
     let material = materials.get(&opts.material)?;
     let t0 = now_ns();
-    let run_id = RunId::new(Timestamp(t0), &opts.part, &opts.material, (t0 as u32) ^ std::process::id())?;
+    let run_id =
+        RunId::new(Timestamp(t0), &opts.part, &opts.material, (t0 as u32) ^ std::process::id())?;
     let dir = opts.runs_dir.join(run_id.as_str());
     std::fs::create_dir_all(&dir).map_err(|e| Error::Io { path: dir.clone(), source: e })?;
     let path = dir.join("session.mcap");
@@ -92,12 +93,23 @@ pub fn record_session(
             part: opts.part.clone(),
             material: opts.material.clone(),
             waam_version: env!("CARGO_PKG_VERSION").into(),
-            stages: vec![StageVersion { name: "synthetic".into(), version: "1".into(), config_hash: String::new() }],
+            stages: vec![StageVersion {
+                name: "synthetic".into(),
+                version: "1".into(),
+                config_hash: String::new(),
+            }],
         }],
         t0,
     )?;
     let event = |t: i64, kind: RunEventKind, layer: Option<i32>, message: String| -> Result<()> {
-        let e = RunEvent { t_ns: t, kind, source: "synthetic".into(), layer, message, ..Default::default() };
+        let e = RunEvent {
+            t_ns: t,
+            kind,
+            source: "synthetic".into(),
+            layer,
+            message,
+            ..Default::default()
+        };
         if offline {
             log.event_blocking(e)?;
         } else {
@@ -105,14 +117,20 @@ pub fn record_session(
         }
         Ok(())
     };
-    event(t0, RunEventKind::Start, None, format!("synthetic session: {} layers of {}", opts.layers, opts.part))?;
+    event(
+        t0,
+        RunEventKind::Start,
+        None,
+        format!("synthetic session: {} layers of {}", opts.layers, opts.part),
+    )?;
     let weld_cmd = log.publisher::<WeldCommand>()?;
     let clock = log.publisher::<ClockSync>()?;
     let publishers = Publishers::register(&log)?;
 
     let period = ((opts.layer_secs + opts.hop_secs) * 1e9) as i64;
     let arc = (opts.layer_secs * 1e9) as i64;
-    let layers: Vec<(i64, i64)> = (0..opts.layers as i64).map(|i| (t0 + i * period, t0 + i * period + arc)).collect();
+    let layers: Vec<(i64, i64)> =
+        (0..opts.layers as i64).map(|i| (t0 + i * period, t0 + i * period + arc)).collect();
     let end = t0 + opts.layers as i64 * period;
     let arc_on = |t: i64| layers.iter().any(|(a, b)| t >= *a && t < *b);
     let job = material.job_number(material.feed_ipm) as u16;
@@ -134,7 +152,15 @@ pub fn record_session(
             let layer = Some(i as i32);
             let control_bits = if start { 0b11 } else { 0b10 };
             put(&weld_cmd, offline)(
-                &[WeldCommand { t_ns: tb, control_bits, mode: 2, job, program: 0, feed_cmd_m_per_min: feed_m_per_min, speed_cmd_cm_per_min: (material.travel_speed_mm_per_s * 6.0) as f32 }],
+                &[WeldCommand {
+                    t_ns: tb,
+                    control_bits,
+                    mode: 2,
+                    job,
+                    program: 0,
+                    feed_cmd_m_per_min: feed_m_per_min,
+                    speed_cmd_cm_per_min: (material.travel_speed_mm_per_s * 6.0) as f32,
+                }],
                 tb,
             )?;
             if start {
@@ -147,7 +173,17 @@ pub fn record_session(
             next_layer_event += 1;
         }
         if t >= next_sync {
-            put(&clock, offline)(&[ClockSync { t_ns: t, device: "synthetic".into(), domain: "sim".into(), offset_ns: 0, drift_ppm: 0.0, error_ns: 0 }], t)?;
+            put(&clock, offline)(
+                &[ClockSync {
+                    t_ns: t,
+                    device: "synthetic".into(),
+                    domain: "sim".into(),
+                    offset_ns: 0,
+                    drift_ppm: 0.0,
+                    error_ns: 0,
+                }],
+                t,
+            )?;
             next_sync += 1_000_000_000;
         }
         let mut m = workload.message(stream, index);
@@ -157,7 +193,9 @@ pub fn record_session(
                 r.voltage_v = 0.0;
                 r.status_bits = 0b1; // ready, no arc
             }),
-            Message::Current(rows) => rows.iter_mut().filter(|r| !arc_on(r.t_ns)).for_each(|r| r.current_a = 0.0),
+            Message::Current(rows) => {
+                rows.iter_mut().filter(|r| !arc_on(r.t_ns)).for_each(|r| r.current_a = 0.0)
+            }
             _ => {}
         }
         let log_time = log_time_of(stream, t);
@@ -182,7 +220,10 @@ pub fn record_session(
 }
 
 /// Publishes rows: waiting for room when offline, never blocking when paced like a live run.
-fn put<R: waam_schemas::rows::Row>(p: &Publisher<R>, offline: bool) -> impl Fn(&[R], i64) -> Result<()> + '_ {
+fn put<R: waam_schemas::rows::Row>(
+    p: &Publisher<R>,
+    offline: bool,
+) -> impl Fn(&[R], i64) -> Result<()> + '_ {
     move |rows, t| {
         if offline {
             p.publish_blocking(rows, t)?;

@@ -74,14 +74,17 @@ pub struct BenchReport {
     pub kept: Option<PathBuf>,
 }
 
-struct Prepared {
+/// The workload generated and encoded ahead of timing.
+#[derive(Debug)]
+pub struct Prepared {
     /// (stream, log time, message, encoded payload), in log-time order.
-    messages: Vec<(Stream, i64, Message, Vec<u8>)>,
-    rows: u64,
-    payload_bytes: u64,
+    pub messages: Vec<(Stream, i64, Message, Vec<u8>)>,
+    pub rows: u64,
+    pub payload_bytes: u64,
 }
 
-fn prepare(seconds: f64) -> Result<Prepared> {
+/// Generates and encodes `seconds` of the reference-cell workload.
+pub fn prepare(seconds: f64) -> Result<Prepared> {
     let mut w = Workload::new(0x5EED, 1_700_000_000_000_000_000);
     let end = w.t0_ns + (seconds * 1e9) as i64;
     let mut messages = Vec::new();
@@ -120,7 +123,14 @@ fn scratch(dir: &Path, name: &str) -> PathBuf {
     p
 }
 
-fn write_log(p: &Prepared, path: &Path, compression: Option<Compression>, encode: bool) -> Result<u64> {
+/// Writes the workload as a log; `encode`: producers encode rows (as live), else they hand over
+/// copies of the pre-encoded payloads (the writer thread alone). Returns the file size.
+pub fn write_log(
+    p: &Prepared,
+    path: &Path,
+    compression: Option<Compression>,
+    encode: bool,
+) -> Result<u64> {
     let options = WriterOptions { compression, channel_capacity: 256, ..Default::default() };
     let log = LogWriter::create(path, options)?;
     let publishers = Publishers::register(&log)?;
@@ -137,7 +147,8 @@ fn write_log(p: &Prepared, path: &Path, compression: Option<Compression>, encode
     Ok(report.bytes)
 }
 
-fn write_plain(p: &Prepared, path: &Path) -> Result<u64> {
+/// Writes the same payload bytes to a plain buffered file and syncs it. Returns the bytes.
+pub fn write_plain(p: &Prepared, path: &Path) -> Result<u64> {
     let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
     let mut out = std::io::BufWriter::with_capacity(1 << 18, file);
     let mut n = 0u64;

@@ -1255,7 +1255,12 @@ mod tests {
         assert_eq!(d.scanner.rate_hz, 7.0);
         assert_eq!(
             cell.log,
-            LogConfig { chunk_flush_ms: 100, chunk_max_bytes: 4_194_304, channel_capacity: 4096, channel_max_bytes: 67_108_864 }
+            LogConfig {
+                chunk_flush_ms: 100,
+                chunk_max_bytes: 4_194_304,
+                channel_capacity: 4096,
+                channel_max_bytes: 67_108_864
+            }
         );
     }
 

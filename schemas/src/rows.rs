@@ -14,7 +14,9 @@ mod weld;
 
 pub use controller::{ControllerJob, ControllerStatus, JointState};
 pub use run::{ClockSync, RunConfig, RunEvent, RunEventKind, StageVersion};
-pub use sensors::{AudioChunk, CurrentSample, IrFrame, LaserProfile, MocapBody, MocapFrame, ScanFrame};
+pub use sensors::{
+    AudioChunk, CurrentSample, IrFrame, LaserProfile, MocapBody, MocapFrame, ScanFrame,
+};
 pub use weld::{WeldCommand, WeldState};
 
 use std::sync::Arc;
@@ -176,11 +178,19 @@ pub(crate) fn list_values<T: ArrowPrimitiveType>(
     Ok(prim.values().to_vec())
 }
 
-pub(crate) fn string_column(batch: &RecordBatch, schema_name: &str, name: &str) -> Result<Vec<String>> {
+pub(crate) fn string_column(
+    batch: &RecordBatch,
+    schema_name: &str,
+    name: &str,
+) -> Result<Vec<String>> {
     let a: &StringArray = column(batch, schema_name, name)?;
     Ok((0..a.len()).map(|i| a.value(i).to_string()).collect())
 }
 
-pub(crate) fn batch(schema: SchemaRef, columns: Vec<ArrayRef>, schema_name: &str) -> Result<RecordBatch> {
+pub(crate) fn batch(
+    schema: SchemaRef,
+    columns: Vec<ArrayRef>,
+    schema_name: &str,
+) -> Result<RecordBatch> {
     RecordBatch::try_new(schema, columns).map_err(|e| Error::rows(schema_name, e))
 }

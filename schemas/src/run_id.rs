@@ -9,7 +9,8 @@ use crate::{Error, Result};
 pub struct RunId(String);
 
 fn valid_word(s: &str) -> bool {
-    !s.is_empty() && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'.' || b == b'-')
+    !s.is_empty()
+        && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'.' || b == b'-')
 }
 
 impl RunId {
@@ -19,16 +20,32 @@ impl RunId {
         let clean = |s: &str| -> String {
             let s: String = s
                 .chars()
-                .map(|c| if c.is_ascii_alphanumeric() || c == '_' || c == '.' || c == '-' { c } else { '_' })
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || c == '_' || c == '.' || c == '-' {
+                        c
+                    } else {
+                        '_'
+                    }
+                })
                 .collect();
             s.replace("..", "_")
         };
-        RunId::parse(&format!("{}-{}-{}-{:04x}", utc_compact(t), clean(part), clean(material), suffix & 0xFFFF))
+        RunId::parse(&format!(
+            "{}-{}-{}-{:04x}",
+            utc_compact(t),
+            clean(part),
+            clean(material),
+            suffix & 0xFFFF
+        ))
     }
 
     /// Validates a run id.
     pub fn parse(s: &str) -> Result<Self> {
-        let bad = |why: &str| Error::Invalid(format!("run id {s:?}: {why} (expected YYYYMMDDTHHMMSSZ-part-material-tag)"));
+        let bad = |why: &str| {
+            Error::Invalid(format!(
+                "run id {s:?}: {why} (expected YYYYMMDDTHHMMSSZ-part-material-tag)"
+            ))
+        };
         if s.len() > 128 {
             return Err(bad("longer than 128 characters"));
         }
@@ -40,7 +57,9 @@ impl RunId {
         }
         let rest = rest.strip_prefix('-').ok_or_else(|| bad("no part after the time"))?;
         if !valid_word(rest) || rest.contains("..") {
-            return Err(bad("only letters, digits, '_', '.', '-' may follow the time, and no '..'"));
+            return Err(bad(
+                "only letters, digits, '_', '.', '-' may follow the time, and no '..'",
+            ));
         }
         if rest.matches('-').count() < 2 {
             return Err(bad("needs part, material and tag"));
@@ -65,7 +84,8 @@ mod tests {
 
     #[test]
     fn new_and_parse() {
-        let id = RunId::new(Timestamp(1_797_053_186_000_000_000), "blade", "ER70S-6", 0xBEEF).unwrap();
+        let id =
+            RunId::new(Timestamp(1_797_053_186_000_000_000), "blade", "ER70S-6", 0xBEEF).unwrap();
         assert_eq!(id.as_str(), "20261212T052626Z-blade-ER70S-6-beef");
         assert_eq!(RunId::parse(id.as_str()).unwrap(), id);
         let odd = RunId::new(Timestamp(0), "my part/../x", "ER4043", 1).unwrap();
@@ -74,7 +94,14 @@ mod tests {
 
     #[test]
     fn refuses_paths() {
-        for bad in ["", "../etc", "20261212T052626Z-a/b-c-d", "20261212T052626Z-..-c-d", "2026-12-12-blade-ER4043-aa", "20261212T052626Z-blade"] {
+        for bad in [
+            "",
+            "../etc",
+            "20261212T052626Z-a/b-c-d",
+            "20261212T052626Z-..-c-d",
+            "2026-12-12-blade-ER4043-aa",
+            "20261212T052626Z-blade",
+        ] {
             assert!(RunId::parse(bad).is_err(), "{bad}");
         }
     }

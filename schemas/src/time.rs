@@ -7,7 +7,9 @@
 use serde::{Deserialize, Serialize};
 
 /// Nanoseconds since the Unix epoch on the run's host clock.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize,
+)]
 #[serde(transparent)]
 pub struct Timestamp(pub i64);
 
@@ -84,7 +86,15 @@ impl std::fmt::Display for Timestamp {
 pub fn utc_rfc3339_ms(t: Timestamp) -> String {
     let c = utc_compact(t);
     let ms = t.0.rem_euclid(1_000_000_000) / 1_000_000;
-    format!("{}-{}-{}T{}:{}:{}.{ms:03}Z", &c[0..4], &c[4..6], &c[6..8], &c[9..11], &c[11..13], &c[13..15])
+    format!(
+        "{}-{}-{}T{}:{}:{}.{ms:03}Z",
+        &c[0..4],
+        &c[4..6],
+        &c[6..8],
+        &c[9..11],
+        &c[11..13],
+        &c[13..15]
+    )
 }
 
 /// `YYYYMMDDTHHMMSSZ` of a time (UTC), as run ids use it.
@@ -102,12 +112,7 @@ pub fn utc_compact(t: Timestamp) -> String {
     let day = doy - (153 * mp + 2) / 5 + 1;
     let month = if mp < 10 { mp + 3 } else { mp - 9 };
     let year = yoe + era * 400 + i64::from(month <= 2);
-    format!(
-        "{year:04}{month:02}{day:02}T{:02}{:02}{:02}Z",
-        rem / 3600,
-        (rem / 60) % 60,
-        rem % 60
-    )
+    format!("{year:04}{month:02}{day:02}T{:02}{:02}{:02}Z", rem / 3600, (rem / 60) % 60, rem % 60)
 }
 
 /// Where a device's timestamps come from.

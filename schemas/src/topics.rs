@@ -137,7 +137,9 @@ pub fn is_valid_topic_name(name: &str) -> bool {
         !rest.is_empty()
             && rest.split('/').all(|seg| {
                 !seg.is_empty()
-                    && seg.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_')
+                    && seg
+                        .bytes()
+                        .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_')
             })
     })
 }

@@ -6,11 +6,11 @@
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
+use crate::Result;
 use crate::log::{LogWriter, Publish, Publisher};
 use crate::rows::{
     AudioChunk, CurrentSample, IrFrame, JointState, LaserProfile, MocapBody, MocapFrame, WeldState,
 };
-use crate::Result;
 
 /// The streams of the workload.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -25,8 +25,15 @@ pub enum Stream {
 }
 
 impl Stream {
-    pub const ALL: [Stream; 7] =
-        [Stream::Joints, Stream::Weld, Stream::Ir, Stream::Audio, Stream::Current, Stream::Mocap, Stream::Laser];
+    pub const ALL: [Stream; 7] = [
+        Stream::Joints,
+        Stream::Weld,
+        Stream::Ir,
+        Stream::Audio,
+        Stream::Current,
+        Stream::Mocap,
+        Stream::Laser,
+    ];
 
     /// (rows per second, rows per message) of the reference cell.
     pub fn rate(self) -> (f64, usize) {
@@ -108,7 +115,9 @@ impl Workload {
     /// Message `index` of `stream`, always the same for the same seed.
     pub fn message(&self, stream: Stream, index: u64) -> Message {
         let mut rng = SmallRng::seed_from_u64(
-            self.seed ^ (stream as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03),
+            self.seed
+                ^ (stream as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03),
         );
         let t = self.message_time(stream, index);
         let (_, rows) = stream.rate();
@@ -166,7 +175,10 @@ impl Workload {
             }),
             Stream::Current => Message::Current(
                 (0..rows)
-                    .map(|k| CurrentSample { t_ns: row_t(k), current_a: 120.0 + rng.random_range(-40.0..40.0) })
+                    .map(|k| CurrentSample {
+                        t_ns: row_t(k),
+                        current_a: 120.0 + rng.random_range(-40.0..40.0),
+                    })
                     .collect(),
             ),
             Stream::Mocap => Message::Mocap(
@@ -178,9 +190,13 @@ impl Workload {
                             .iter()
                             .map(|name| MocapBody {
                                 name: (*name).to_string(),
-                                translation_mm: (0..3).map(|_| rng.random_range(-1000.0..1000.0)).collect(),
+                                translation_mm: (0..3)
+                                    .map(|_| rng.random_range(-1000.0..1000.0))
+                                    .collect(),
                                 rotation_wxyz: vec![1.0, 0.0, 0.0, 0.0],
-                                markers_mm: (0..12).map(|_| rng.random_range(-1000.0..1000.0)).collect(),
+                                markers_mm: (0..12)
+                                    .map(|_| rng.random_range(-1000.0..1000.0))
+                                    .collect(),
                                 residual_mm: rng.random_range(0.0..0.3),
                             })
                             .collect(),
@@ -190,7 +206,9 @@ impl Workload {
             Stream::Laser => Message::Laser(LaserProfile {
                 t_ns: t,
                 seq: index as u32,
-                x_mm: (0..LASER_POINTS).map(|k| -20.0 + 40.0 * k as f32 / LASER_POINTS as f32).collect(),
+                x_mm: (0..LASER_POINTS)
+                    .map(|k| -20.0 + 40.0 * k as f32 / LASER_POINTS as f32)
+                    .collect(),
                 z_mm: (0..LASER_POINTS)
                     .map(|k| {
                         let x = -20.0 + 40.0 * k as f32 / LASER_POINTS as f32;

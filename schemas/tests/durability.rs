@@ -1,5 +1,6 @@
 //! Durability and bad input: truncation at any byte, corrupted chunks, non-MCAP files,
 //! unknown schema versions, drops under back-pressure, the chunk timer.
+#![allow(clippy::unwrap_used)] // test helpers: a panic with the value is the report
 
 mod common;
 
@@ -12,9 +13,16 @@ use waam_schemas::rows::{JointState, Row, RunEvent, RunEventKind, WeldState};
 use waam_schemas::topics::Compression;
 
 /// A small log with many chunks: joint and weld rows, 2 KiB chunks.
-fn small_log(dir: &Path, compression: Option<Compression>) -> (PathBuf, Vec<JointState>, Vec<WeldState>) {
+fn small_log(
+    dir: &Path,
+    compression: Option<Compression>,
+) -> (PathBuf, Vec<JointState>, Vec<WeldState>) {
     let path = dir.join("small.mcap");
-    let log = LogWriter::create(&path, WriterOptions { chunk_max_bytes: 2048, compression, ..Default::default() }).unwrap();
+    let log = LogWriter::create(
+        &path,
+        WriterOptions { chunk_max_bytes: 2048, compression, ..Default::default() },
+    )
+    .unwrap();
     let joints = log.publisher::<JointState>().unwrap();
     let weld = log.publisher::<WeldState>().unwrap();
     let (mut js, mut ws) = (Vec::new(), Vec::new());
@@ -77,7 +85,8 @@ fn a_file_cut_at_any_byte_recovers_every_complete_chunk() {
         std::fs::write(&cut_path, &bytes[..cut]).unwrap();
         let out = dir.path().join("cut.mcap");
         let report = recover(&cut_path, Some(&out)).unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
-        let expected: u64 = ends.iter().filter(|(end, _)| *end as usize <= cut).map(|(_, n)| n).sum();
+        let expected: u64 =
+            ends.iter().filter(|(end, _)| *end as usize <= cut).map(|(_, n)| n).sum();
         assert_eq!(report.messages, expected, "cut at {cut}: every complete chunk, nothing else");
         assert!(report.chunks_corrupt.is_empty(), "cut at {cut}: {:?}", report.chunks_corrupt);
         let r = LogReader::open(&out).unwrap();
@@ -124,8 +133,14 @@ fn a_corrupted_chunk_is_found_and_skipped() {
         let report = check(&path).unwrap();
         assert!(!report.ok, "{compression:?}");
         let text = format!("{:?}", report.problems);
-        assert!(text.contains("CRC failed") || text.contains("decompress"), "{compression:?}: {text}");
-        assert!(text.contains(&victim.chunk_start_offset.to_string()), "names the chunk offset: {text}");
+        assert!(
+            text.contains("CRC failed") || text.contains("decompress"),
+            "{compression:?}: {text}"
+        );
+        assert!(
+            text.contains(&victim.chunk_start_offset.to_string()),
+            "names the chunk offset: {text}"
+        );
 
         let out = dir.path().join("fixed.mcap");
         let rec = recover(&path, Some(&out)).unwrap();
@@ -148,7 +163,10 @@ fn a_file_that_is_not_mcap_is_refused() {
     std::fs::write(&path, b"PAR1 this is a parquet file, honest").unwrap();
     let err = LogReader::open(&path).unwrap_err();
     assert!(matches!(err, Error::NotMcap { .. }), "{err}");
-    assert!(err.to_string().contains("notes.mcap") && err.to_string().contains("not an MCAP file"), "{err}");
+    assert!(
+        err.to_string().contains("notes.mcap") && err.to_string().contains("not an MCAP file"),
+        "{err}"
+    );
     assert!(matches!(check(&path).unwrap_err(), Error::NotMcap { .. }));
     let empty = dir.path().join("empty.mcap");
     std::fs::write(&empty, b"").unwrap();
@@ -162,15 +180,24 @@ fn an_unknown_schema_version_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("future.mcap");
     let log = LogWriter::create(&path, WriterOptions::default()).unwrap();
-    let raw = log.raw_publisher("/weld/state", "waam.WeldState/9", &WeldState::schema(), Compression::Zstd).unwrap();
-    let payload = waam_schemas::log::ipc::encode_batch(&WeldState::to_batch(&[common::weld(1)]).unwrap()).unwrap();
+    let raw = log
+        .raw_publisher("/weld/state", "waam.WeldState/9", &WeldState::schema(), Compression::Zstd)
+        .unwrap();
+    let payload =
+        waam_schemas::log::ipc::encode_batch(&WeldState::to_batch(&[common::weld(1)]).unwrap())
+            .unwrap();
     raw.publish_encoded(payload, 1, (1, 1), 1, 1).unwrap();
     drop(raw);
     log.close().unwrap();
     let r = LogReader::open(&path).unwrap();
     let err = r.verify_schemas().unwrap_err();
     let msg = err.to_string();
-    assert!(msg.contains("waam.WeldState/9") && msg.contains("waam.WeldState/1") && msg.contains("/weld/state"), "{msg}");
+    assert!(
+        msg.contains("waam.WeldState/9")
+            && msg.contains("waam.WeldState/1")
+            && msg.contains("/weld/state"),
+        "{msg}"
+    );
     assert!(r.read_rows::<WeldState>(TimeRange::ALL).is_err());
     let report = check(&path).unwrap();
     assert!(!report.ok && format!("{:?}", report.problems).contains("waam.WeldState/9"));
@@ -181,7 +208,8 @@ fn a_full_channel_drops_counts_and_records_a_gap() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("drops.mcap");
     // Room for 2 messages: a burst of 2000 must overflow.
-    let log = LogWriter::create(&path, WriterOptions { channel_capacity: 2, ..Default::default() }).unwrap();
+    let log = LogWriter::create(&path, WriterOptions { channel_capacity: 2, ..Default::default() })
+        .unwrap();
     let joints = log.publisher::<JointState>().unwrap();
     let mut dropped = 0;
     let mut sent = Vec::new();
@@ -199,19 +227,38 @@ fn a_full_channel_drops_counts_and_records_a_gap() {
     let r = LogReader::open(&path).unwrap();
     let rows: Vec<JointState> = r.read_rows(TimeRange::ALL).unwrap();
     assert_eq!(rows, sent, "what was accepted is all there, in order");
-    let gaps: Vec<RunEvent> = r.read_rows::<RunEvent>(TimeRange::ALL).unwrap().into_iter().filter(|e| e.kind == RunEventKind::Gap).collect();
-    assert_eq!(gaps.iter().map(|g| g.dropped_messages.unwrap()).sum::<u64>(), dropped, "gap rows account for every drop");
-    assert!(gaps.iter().all(|g| g.topic.as_deref() == Some("/robot/joint_state") && g.gap_start_ns <= g.gap_end_ns));
+    let gaps: Vec<RunEvent> = r
+        .read_rows::<RunEvent>(TimeRange::ALL)
+        .unwrap()
+        .into_iter()
+        .filter(|e| e.kind == RunEventKind::Gap)
+        .collect();
+    assert_eq!(
+        gaps.iter().map(|g| g.dropped_messages.unwrap()).sum::<u64>(),
+        dropped,
+        "gap rows account for every drop"
+    );
+    assert!(gaps.iter().all(
+        |g| g.topic.as_deref() == Some("/robot/joint_state") && g.gap_start_ns <= g.gap_end_ns
+    ));
 }
 
 #[test]
 fn the_byte_budget_bounds_memory() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("budget.mcap");
-    let log = LogWriter::create(&path, WriterOptions { channel_max_bytes: 400_000, ..Default::default() }).unwrap();
+    let log = LogWriter::create(
+        &path,
+        WriterOptions { channel_max_bytes: 400_000, ..Default::default() },
+    )
+    .unwrap();
     let ir = log.publisher::<waam_schemas::rows::IrFrame>().unwrap();
     let frame = common::ir(0, 320, 240);
-    let results: Vec<Publish> = (0..200).map(|i| ir.publish(&[waam_schemas::rows::IrFrame { t_ns: i, ..frame.clone() }], i).unwrap()).collect();
+    let results: Vec<Publish> = (0..200)
+        .map(|i| {
+            ir.publish(&[waam_schemas::rows::IrFrame { t_ns: i, ..frame.clone() }], i).unwrap()
+        })
+        .collect();
     drop(ir);
     let report = log.close().unwrap();
     let dropped = results.iter().filter(|p| **p == Publish::Dropped).count() as u64;

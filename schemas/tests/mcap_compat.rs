@@ -1,6 +1,7 @@
 //! Files written by waam are valid MCAP for other readers: an independent structural check
 //! written from the MCAP specification (not from our codec), the `mcap` crate's readers, and
 //! Arrow's plain IPC `StreamReader` on every payload.
+#![allow(clippy::unwrap_used)] // test helpers: a panic with the value is the report
 
 use std::collections::BTreeMap;
 use std::io::Cursor;
@@ -27,7 +28,13 @@ fn string(b: &[u8], at: &mut usize) -> String {
 fn sample_log(dir: &std::path::Path) -> std::path::PathBuf {
     let path = dir.join("compat.mcap");
     let log = LogWriter::create(&path, WriterOptions::default()).unwrap();
-    log.attach("cell.toml", "application/toml", waam_schemas::config::REFERENCE_CELL_TOML.as_bytes().to_vec(), 0).unwrap();
+    log.attach(
+        "cell.toml",
+        "application/toml",
+        waam_schemas::config::REFERENCE_CELL_TOML.as_bytes().to_vec(),
+        0,
+    )
+    .unwrap();
     let publishers = Publishers::register(&log).unwrap();
     let mut w = Workload::new(1, 1_000_000_000);
     loop {
@@ -75,7 +82,11 @@ fn structure_follows_the_spec() {
                     "zstd" => zstd::stream::decode_all(records).unwrap(),
                     "lz4" => {
                         let mut out = Vec::new();
-                        std::io::Read::read_to_end(&mut lz4::Decoder::new(records).unwrap(), &mut out).unwrap();
+                        std::io::Read::read_to_end(
+                            &mut lz4::Decoder::new(records).unwrap(),
+                            &mut out,
+                        )
+                        .unwrap();
                         out
                     }
                     other => panic!("compression {other}"),
@@ -101,7 +112,10 @@ fn structure_follows_the_spec() {
         at += 9 + len;
     }
     assert_eq!(ops[0], 0x01, "Header first");
-    assert!(ops.contains(&0x03) && ops.contains(&0x04) && ops.contains(&0x07) && ops.contains(&0x09), "schemas, channels, message indexes, attachment: {ops:?}");
+    assert!(
+        ops.contains(&0x03) && ops.contains(&0x04) && ops.contains(&0x07) && ops.contains(&0x09),
+        "schemas, channels, message indexes, attachment: {ops:?}"
+    );
     let summary_start = data_end.expect("DataEnd present");
 
     // Footer: summary start, summary offset start, CRC over summary through the footer fields.
@@ -110,7 +124,11 @@ fn structure_follows_the_spec() {
     assert_eq!(le64(&bytes, footer + 1), 20);
     assert_eq!(le64(&bytes, footer + 9) as usize, summary_start);
     let summary_offset_start = le64(&bytes, footer + 17) as usize;
-    assert_eq!(crc32fast::hash(&bytes[summary_start..footer + 25]), le32(&bytes, footer + 25), "summary CRC");
+    assert_eq!(
+        crc32fast::hash(&bytes[summary_start..footer + 25]),
+        le32(&bytes, footer + 25),
+        "summary CRC"
+    );
 
     // Summary offsets point at groups of records of the named opcode.
     let mut p = summary_offset_start;
@@ -173,10 +191,16 @@ fn mcap_crate_reads_it_and_payloads_are_plain_arrow_ipc() {
     let stats = summary.stats.as_ref().expect("statistics");
     let mut per_topic: BTreeMap<String, u64> = BTreeMap::new();
     let mut rows: BTreeMap<String, usize> = BTreeMap::new();
-    for m in mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::ValidateChunkCrcs.into()).unwrap() {
+    for m in
+        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::ValidateChunkCrcs.into())
+            .unwrap()
+    {
         let m = m.expect("message");
         assert_eq!(m.channel.message_encoding, "arrow");
-        assert_eq!(m.channel.metadata.get("arrow_encoding").map(String::as_str), Some("draft-1748"));
+        assert_eq!(
+            m.channel.metadata.get("arrow_encoding").map(String::as_str),
+            Some("draft-1748")
+        );
         let schema = m.channel.schema.as_ref().expect("schema");
         assert_eq!(schema.encoding, "arrow");
         // A plain IPC stream: the schema message followed by the batch message.

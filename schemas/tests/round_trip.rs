@@ -1,5 +1,6 @@
 //! rows -> MCAP file -> rows, for every topic of the catalogue (time-zero rows, empty batches),
 //! and a property test over random rows.
+#![allow(clippy::unwrap_used)] // test helpers: a panic with the value is the report
 
 mod common;
 
@@ -23,7 +24,12 @@ fn write_and_read<R: Row + PartialEq>(batches: &[Vec<R>], options: WriterOptions
     assert!(report.dropped.is_empty(), "nothing dropped: {:?}", report.dropped);
     let reader = LogReader::open(&path).expect("open");
     reader.verify_schemas().expect("known schemas");
-    let topic = reader.topics().expect("topics").into_iter().find(|t| t.topic == R::TOPIC.name).expect("topic listed");
+    let topic = reader
+        .topics()
+        .expect("topics")
+        .into_iter()
+        .find(|t| t.topic == R::TOPIC.name)
+        .expect("topic listed");
     let rows = reader.read_rows::<R>(TimeRange::ALL).expect("read");
     (rows, topic.messages)
 }
@@ -32,10 +38,20 @@ fn check<R: Row + PartialEq>(batches: Vec<Vec<R>>) {
     for compression in Compression::ALL {
         let options = WriterOptions { compression: Some(compression), ..Default::default() };
         let (rows, messages) = write_and_read(&batches, options);
-        assert_eq!(messages, batches.len() as u64, "{}: one message per batch, empty ones too", R::TOPIC.name);
+        assert_eq!(
+            messages,
+            batches.len() as u64,
+            "{}: one message per batch, empty ones too",
+            R::TOPIC.name
+        );
         // Batches were published in log-time order, so rows come back in the same order.
-        let mut expected: Vec<(usize, R)> = batches.iter().enumerate().flat_map(|(i, b)| b.iter().map(move |r| (i, r.clone()))).collect();
-        expected.sort_by_key(|(i, r)| (batches[*i].first().map_or(*i as i64, Row::t_ns), *i, r.t_ns()));
+        let mut expected: Vec<(usize, R)> = batches
+            .iter()
+            .enumerate()
+            .flat_map(|(i, b)| b.iter().map(move |r| (i, r.clone())))
+            .collect();
+        expected
+            .sort_by_key(|(i, r)| (batches[*i].first().map_or(*i as i64, Row::t_ns), *i, r.t_ns()));
         let expected: Vec<R> = expected.into_iter().map(|(_, r)| r).collect();
         assert_eq!(rows, expected, "{} with {compression:?}", R::TOPIC.name);
     }
@@ -65,7 +81,13 @@ fn every_topic_round_trips() {
 fn schemas_are_pinned() {
     fn describe<R: Row>() -> String {
         let s = R::schema();
-        let fields: Vec<String> = s.fields().iter().map(|f| format!("{}:{}{}", f.name(), f.data_type(), if f.is_nullable() { "?" } else { "" })).collect();
+        let fields: Vec<String> = s
+            .fields()
+            .iter()
+            .map(|f| {
+                format!("{}:{}{}", f.name(), f.data_type(), if f.is_nullable() { "?" } else { "" })
+            })
+            .collect();
         format!("{} {}", R::TOPIC.schema_name(), fields.join(","))
     }
     let all = [
@@ -89,7 +111,9 @@ fn schemas_are_pinned() {
     let got = all.join("\n") + "\n";
     if got != expected {
         std::fs::write(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/schemas.txt.new"), &got).ok();
-        panic!("schemas changed (new description in tests/schemas.txt.new); bump the version of every changed schema, then replace schemas.txt:\n{got}");
+        panic!(
+            "schemas changed (new description in tests/schemas.txt.new); bump the version of every changed schema, then replace schemas.txt:\n{got}"
+        );
     }
 }
 
@@ -98,30 +122,81 @@ fn finite() -> impl Strategy<Value = f64> {
 }
 
 fn joint_strategy() -> impl Strategy<Value = JointState> {
-    (any::<i64>(), any::<u32>(), any::<i64>(), prop::collection::vec(finite(), 6), prop::collection::vec(finite(), 6), prop::collection::vec(finite(), 2), any::<u32>(), any::<i32>(), any::<i32>())
-        .prop_map(|(t_ns, seq, clk, r1, r2, s1, flags, line, step)| JointState { t_ns, seq, controller_clock_ms: clk, r1_rad: r1, r2_rad: r2, s1_rad: s1, status_flags: flags, job_line: line, job_step: step })
+    (
+        any::<i64>(),
+        any::<u32>(),
+        any::<i64>(),
+        prop::collection::vec(finite(), 6),
+        prop::collection::vec(finite(), 6),
+        prop::collection::vec(finite(), 2),
+        any::<u32>(),
+        any::<i32>(),
+        any::<i32>(),
+    )
+        .prop_map(|(t_ns, seq, clk, r1, r2, s1, flags, line, step)| JointState {
+            t_ns,
+            seq,
+            controller_clock_ms: clk,
+            r1_rad: r1,
+            r2_rad: r2,
+            s1_rad: s1,
+            status_flags: flags,
+            job_line: line,
+            job_step: step,
+        })
 }
 
 fn event_strategy() -> impl Strategy<Value = RunEvent> {
-    (any::<i64>(), prop::sample::select(RunEventKind::ALL.to_vec()), ".{0,12}", prop::option::of(any::<i32>()), prop::option::of("/[a-z]{1,5}"), prop::option::of(any::<u64>()), prop::option::of(any::<i64>()), ".{0,40}")
-        .prop_map(|(t_ns, kind, source, layer, topic, dropped, start, message)| RunEvent { t_ns, kind, source, layer, topic, dropped_messages: dropped, gap_start_ns: start, gap_end_ns: start, message })
+    (
+        any::<i64>(),
+        prop::sample::select(RunEventKind::ALL.to_vec()),
+        ".{0,12}",
+        prop::option::of(any::<i32>()),
+        prop::option::of("/[a-z]{1,5}"),
+        prop::option::of(any::<u64>()),
+        prop::option::of(any::<i64>()),
+        ".{0,40}",
+    )
+        .prop_map(|(t_ns, kind, source, layer, topic, dropped, start, message)| RunEvent {
+            t_ns,
+            kind,
+            source,
+            layer,
+            topic,
+            dropped_messages: dropped,
+            gap_start_ns: start,
+            gap_end_ns: start,
+            message,
+        })
 }
 
 fn ir_strategy() -> impl Strategy<Value = IrFrame> {
     (any::<i64>(), 0u16..12, 0u16..12).prop_flat_map(|(t, w, h)| {
-        prop::collection::vec(any::<u16>(), w as usize * h as usize).prop_map(move |counts| IrFrame { counts, ..common::ir(t, w, h) })
+        prop::collection::vec(any::<u16>(), w as usize * h as usize)
+            .prop_map(move |counts| IrFrame { counts, ..common::ir(t, w, h) })
     })
 }
 
 fn audio_strategy() -> impl Strategy<Value = AudioChunk> {
-    (any::<i64>(), any::<u64>(), prop::collection::vec(-1.0f32..1.0, 0..600)).prop_map(|(t_ns, first, samples)| AudioChunk { t_ns, first_sample: first, sample_rate_hz: 44100.0, samples })
+    (any::<i64>(), any::<u64>(), prop::collection::vec(-1.0f32..1.0, 0..600)).prop_map(
+        |(t_ns, first, samples)| AudioChunk {
+            t_ns,
+            first_sample: first,
+            sample_rate_hz: 44100.0,
+            samples,
+        },
+    )
 }
 
-fn publish_random<R: Row + PartialEq>(batches: Vec<Vec<R>>, chunk_max_bytes: usize) -> Result<(), TestCaseError> {
+fn publish_random<R: Row + PartialEq>(
+    batches: Vec<Vec<R>>,
+    chunk_max_bytes: usize,
+) -> Result<(), TestCaseError> {
     // Log times ascend with the batch index, whatever the rows' own times.
     let dir = tempfile::tempdir().expect("tempdir");
     let path = dir.path().join("p.mcap");
-    let log = LogWriter::create(&path, WriterOptions { chunk_max_bytes, ..Default::default() }).expect("create");
+    let log = LogWriter::create(&path, WriterOptions { chunk_max_bytes, ..Default::default() })
+        .expect("create");
     let p = log.publisher::<R>().expect("register");
     for (i, b) in batches.iter().enumerate() {
         p.publish_at(b, i as i64, i as i64).expect("publish");

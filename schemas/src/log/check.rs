@@ -100,7 +100,9 @@ pub fn check(path: &Path) -> Result<CheckReport> {
                 let topic = reader.channels.get(ch).map_or("?", |c| c.topic.as_str());
                 report.problems.push(Problem {
                     offset: None,
-                    what: format!("statistics say {n} messages on {topic}, the chunks hold {found}"),
+                    what: format!(
+                        "statistics say {n} messages on {topic}, the chunks hold {found}"
+                    ),
                 });
             }
         }
@@ -126,7 +128,12 @@ fn check_data_crc(reader: &LogReader, report: &mut CheckReport) -> Result<()> {
     // DataEnd is the 13-byte record just before the summary.
     let data_end = reader.summary_start.saturating_sub(13);
     let mut rec = [0u8; 13];
-    read_at(reader.path(), &std::fs::File::open(reader.path()).map_err(|e| Error::io(reader.path(), e))?, data_end, &mut rec)?;
+    read_at(
+        reader.path(),
+        &std::fs::File::open(reader.path()).map_err(|e| Error::io(reader.path(), e))?,
+        data_end,
+        &mut rec,
+    )?;
     if rec[0] != op::DATA_END {
         report.problems.push(Problem {
             offset: Some(data_end),
@@ -170,12 +177,13 @@ fn check_chunk(
     let mut in_chunk: BTreeMap<u16, u64> = BTreeMap::new();
     let mut d = Dec::new(&records);
     while !d.is_empty() {
-        let (opcode, body) = d.record().map_err(|e| corrupt(reader, at, format!("in chunk: {e}")))?;
+        let (opcode, body) =
+            d.record().map_err(|e| corrupt(reader, at, format!("in chunk: {e}")))?;
         if opcode != op::MESSAGE {
             continue;
         }
-        let (h, payload) =
-            MessageHeader::decode(body).map_err(|e| corrupt(reader, at, format!("in chunk: {e}")))?;
+        let (h, payload) = MessageHeader::decode(body)
+            .map_err(|e| corrupt(reader, at, format!("in chunk: {e}")))?;
         if h.log_time < ci.message_start_time || h.log_time > ci.message_end_time {
             report.problems.push(Problem {
                 offset: Some(at),
@@ -195,7 +203,10 @@ fn check_chunk(
                 Ok(b) => report.rows += b.num_rows() as u64,
                 Err(e) => report.problems.push(Problem {
                     offset: Some(at),
-                    what: format!("{topic} message {}: Arrow payload does not decode: {e}", h.sequence),
+                    what: format!(
+                        "{topic} message {}: Arrow payload does not decode: {e}",
+                        h.sequence
+                    ),
                 }),
             },
         }

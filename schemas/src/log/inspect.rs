@@ -59,7 +59,8 @@ pub fn cat(reader: &LogReader, opts: &CatOptions, out: &mut dyn Write) -> Result
         let batch = batch.slice(0, take);
         match opts.format {
             CatFormat::JsonLines => {
-                let w = json.get_or_insert_with(|| arrow_json::LineDelimitedWriter::new(Vec::new()));
+                let w =
+                    json.get_or_insert_with(|| arrow_json::LineDelimitedWriter::new(Vec::new()));
                 w.write(&batch)?;
                 out.write_all(w.get_mut()).map_err(io)?;
                 w.get_mut().clear();
@@ -83,7 +84,8 @@ pub fn cat(reader: &LogReader, opts: &CatOptions, out: &mut dyn Write) -> Result
 
 /// The rows of `batch` whose `t_ns` lies in `range` (all rows of a batch without `t_ns`).
 fn rows_in(batch: &RecordBatch, range: TimeRange) -> Result<RecordBatch> {
-    let Some(t) = batch.column_by_name("t_ns").and_then(|c| c.as_any().downcast_ref::<Int64Array>())
+    let Some(t) =
+        batch.column_by_name("t_ns").and_then(|c| c.as_any().downcast_ref::<Int64Array>())
     else {
         return Ok(batch.clone());
     };
@@ -93,7 +95,9 @@ fn rows_in(batch: &RecordBatch, range: TimeRange) -> Result<RecordBatch> {
     let keep: BooleanArray = t
         .values()
         .iter()
-        .map(|v| Some(range.start_ns.is_none_or(|s| *v >= s) && range.end_ns.is_none_or(|e| *v < e)))
+        .map(|v| {
+            Some(range.start_ns.is_none_or(|s| *v >= s) && range.end_ns.is_none_or(|e| *v < e))
+        })
         .collect();
     Ok(arrow_select::filter::filter_record_batch(batch, &keep)?)
 }
@@ -108,7 +112,8 @@ fn table_lines(batch: &RecordBatch, max_list: usize, header: bool) -> Result<Vec
         if let Some(list) = col.as_any().downcast_ref::<ListArray>() {
             let f = ArrayFormatter::try_new(list.values().as_ref(), &options)?;
             for r in 0..list.len() {
-                let (start, end) = (list.value_offsets()[r] as usize, list.value_offsets()[r + 1] as usize);
+                let (start, end) =
+                    (list.value_offsets()[r] as usize, list.value_offsets()[r + 1] as usize);
                 let n = end - start;
                 let show = |j: usize| f.value(start + j).to_string();
                 cells.push(if n <= max_list {
@@ -126,7 +131,8 @@ fn table_lines(batch: &RecordBatch, max_list: usize, header: bool) -> Result<Vec
         }
         cols.push(cells);
     }
-    let widths: Vec<usize> = cols.iter().map(|c| c.iter().map(|s| s.chars().count()).max().unwrap_or(0)).collect();
+    let widths: Vec<usize> =
+        cols.iter().map(|c| c.iter().map(|s| s.chars().count()).max().unwrap_or(0)).collect();
     let first = if header { 0 } else { 1 };
     Ok((first..=batch.num_rows())
         .map(|r| {

@@ -63,9 +63,9 @@ impl BatchDecoder {
         let mut buf = Buffer::from(bytes);
         decoder.decode(&mut buf)?;
         let schema_message = Buffer::from(schema_message.to_vec());
-        let schema = decoder
-            .schema()
-            .ok_or_else(|| ArrowError::IpcError("schema data holds no IPC Schema message".into()))?;
+        let schema = decoder.schema().ok_or_else(|| {
+            ArrowError::IpcError("schema data holds no IPC Schema message".into())
+        })?;
         Ok(BatchDecoder { schema_message, schema })
     }
 

@@ -90,8 +90,10 @@ impl LogReader {
         let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
         let len = file.metadata().map_err(|e| Error::io(&path, e))?.len();
         check_magic(&path, &file, len)?;
-        let corrupt = |offset: u64, what: String| Error::Corrupt { path: path.clone(), offset, what };
-        let truncated = |what: &str| Error::Truncated { path: path.clone(), len, what: what.into() };
+        let corrupt =
+            |offset: u64, what: String| Error::Corrupt { path: path.clone(), offset, what };
+        let truncated =
+            |what: &str| Error::Truncated { path: path.clone(), len, what: what.into() };
 
         let tail_len = (FOOTER_RECORD_LEN + MAGIC.len()) as u64;
         if len < MAGIC.len() as u64 + tail_len {
@@ -107,7 +109,10 @@ impl LogReader {
             .record()
             .map_err(|e| corrupt(footer_offset, format!("footer: {e}")))?;
         if opcode != op::FOOTER {
-            return Err(corrupt(footer_offset, format!("expected a Footer record, found opcode {opcode:#04x}")));
+            return Err(corrupt(
+                footer_offset,
+                format!("expected a Footer record, found opcode {opcode:#04x}"),
+            ));
         }
         let footer = Footer::decode(body).map_err(|e| corrupt(footer_offset, e.to_string()))?;
         if footer.summary_start == 0 {
@@ -175,7 +180,9 @@ impl LogReader {
                     reader.channels.insert(c.id, c);
                 }
                 op::STATISTICS => reader.statistics = Some(Statistics::decode(body).map_err(bad)?),
-                op::CHUNK_INDEX => reader.chunk_indexes.push(ChunkIndex::decode(body).map_err(bad)?),
+                op::CHUNK_INDEX => {
+                    reader.chunk_indexes.push(ChunkIndex::decode(body).map_err(bad)?)
+                }
                 op::ATTACHMENT_INDEX => {
                     reader.attachment_indexes.push(AttachmentIndex::decode(body).map_err(bad)?)
                 }
@@ -189,7 +196,10 @@ impl LogReader {
             if c.schema_id != 0 && !reader.schemas.contains_key(&c.schema_id) {
                 return Err(corrupt(
                     footer.summary_start,
-                    format!("channel {} refers to schema {} which is not in the summary", c.topic, c.schema_id),
+                    format!(
+                        "channel {} refers to schema {} which is not in the summary",
+                        c.topic, c.schema_id
+                    ),
                 ));
             }
         }
@@ -197,7 +207,10 @@ impl LogReader {
             if ci.chunk_start_offset.saturating_add(ci.chunk_length) > footer.summary_start {
                 return Err(corrupt(
                     footer.summary_start,
-                    format!("chunk index points past the data section (chunk at {})", ci.chunk_start_offset),
+                    format!(
+                        "chunk index points past the data section (chunk at {})",
+                        ci.chunk_start_offset
+                    ),
                 ));
             }
         }
@@ -267,10 +280,10 @@ impl LogReader {
             match topics::split_schema_name(name) {
                 None => return Err(unknown("name/version schema names".into())),
                 Some((base, version)) => {
-                    if let Some(t) = topics::by_schema(base) {
-                        if t.version != version {
-                            return Err(unknown(known(base)));
-                        }
+                    if let Some(t) = topics::by_schema(base)
+                        && t.version != version
+                    {
+                        return Err(unknown(known(base)));
                     }
                 }
             }
@@ -289,7 +302,10 @@ impl LogReader {
 
     /// The decoder of a channel's payloads.
     pub fn decoder(&self, channel_id: u16) -> Result<BatchDecoder> {
-        let c = self.channels.get(&channel_id).ok_or_else(|| Error::Invalid(format!("no channel {channel_id}")))?;
+        let c = self
+            .channels
+            .get(&channel_id)
+            .ok_or_else(|| Error::Invalid(format!("no channel {channel_id}")))?;
         let s = self.schemas.get(&c.schema_id).ok_or_else(|| Error::Corrupt {
             path: self.path.clone(),
             offset: self.summary_start,
@@ -304,14 +320,18 @@ impl LogReader {
 
     /// A metadata record by name.
     pub fn metadata(&self, name: &str) -> Result<Option<Metadata>> {
-        let Some(idx) = self.metadata_indexes.iter().find(|m| m.name == name) else { return Ok(None) };
+        let Some(idx) = self.metadata_indexes.iter().find(|m| m.name == name) else {
+            return Ok(None);
+        };
         let body = self.record_at(idx.offset, idx.length, op::METADATA)?;
         Metadata::decode(&body).map(Some).map_err(|e| self.corrupt(idx.offset, e.to_string()))
     }
 
     /// An attachment by name (CRC checked).
     pub fn attachment(&self, name: &str) -> Result<Option<Attachment>> {
-        let Some(idx) = self.attachment_indexes.iter().find(|a| a.name == name) else { return Ok(None) };
+        let Some(idx) = self.attachment_indexes.iter().find(|a| a.name == name) else {
+            return Ok(None);
+        };
         let body = self.record_at(idx.offset, idx.length, op::ATTACHMENT)?;
         Attachment::decode(&body).map(Some).map_err(|e| self.corrupt(idx.offset, e.to_string()))
     }
@@ -333,23 +353,34 @@ impl LogReader {
             .values()
             .map(|c| {
                 let get = |k: &str| {
-                    stats.as_ref().and_then(|m| m.metadata.get(&format!("{}.{k}", c.topic))).and_then(|v| v.parse::<i64>().ok())
+                    stats
+                        .as_ref()
+                        .and_then(|m| m.metadata.get(&format!("{}.{k}", c.topic)))
+                        .and_then(|v| v.parse::<i64>().ok())
                 };
                 let messages = counts.and_then(|m| m.get(&c.id)).copied().unwrap_or(0);
                 let rows = get("rows").map(|r| r as u64);
                 let (first_ns, last_ns) = match (get("first_t_ns"), get("last_t_ns")) {
                     (Some(a), Some(b)) => (Some(a), Some(b)),
-                    _ => spans.get(&c.id).map_or((None, None), |(a, b)| (Some(*a as i64), Some(*b as i64))),
+                    _ => spans
+                        .get(&c.id)
+                        .map_or((None, None), |(a, b)| (Some(*a as i64), Some(*b as i64))),
                 };
                 let n = rows.unwrap_or(messages);
                 let rate_hz = match (first_ns, last_ns) {
-                    (Some(a), Some(b)) if b > a && n > 1 => Some((n - 1) as f64 / ((b - a) as f64 * 1e-9)),
+                    (Some(a), Some(b)) if b > a && n > 1 => {
+                        Some((n - 1) as f64 / ((b - a) as f64 * 1e-9))
+                    }
                     _ => None,
                 };
                 TopicInfo {
                     channel_id: c.id,
                     topic: c.topic.clone(),
-                    schema: self.schemas.get(&c.schema_id).map(|s| s.name.clone()).unwrap_or_default(),
+                    schema: self
+                        .schemas
+                        .get(&c.schema_id)
+                        .map(|s| s.name.clone())
+                        .unwrap_or_default(),
                     messages,
                     rows,
                     first_ns,
@@ -371,13 +402,20 @@ impl LogReader {
             .chunk_indexes
             .iter()
             .filter(|ci| range.overlaps(ci.message_start_time, ci.message_end_time))
-            .filter(|ci| ci.message_index_offsets.keys().any(|k| channels.contains(k)) || ci.message_index_offsets.is_empty())
+            .filter(|ci| {
+                ci.message_index_offsets.keys().any(|k| channels.contains(k))
+                    || ci.message_index_offsets.is_empty()
+            })
             .collect();
         Ok(Messages { reader: self, pending, active: Vec::new(), channels, range, failed: false })
     }
 
     /// Record batches of one topic in `range`, in log-time order.
-    pub fn batches(&self, topic: &str, range: TimeRange) -> Result<impl Iterator<Item = Result<RecordBatch>> + '_> {
+    pub fn batches(
+        &self,
+        topic: &str,
+        range: TimeRange,
+    ) -> Result<impl Iterator<Item = Result<RecordBatch>> + '_> {
         let channel = self.channel(topic)?.id;
         let decoder = self.decoder(channel)?;
         let path = self.path.clone();
@@ -387,7 +425,10 @@ impl LogReader {
             decoder.decode(&m.payload).map_err(|e| Error::Corrupt {
                 path: path.clone(),
                 offset: 0,
-                what: format!("{topic} message {}: Arrow IPC payload does not decode: {e}", m.header.sequence),
+                what: format!(
+                    "{topic} message {}: Arrow IPC payload does not decode: {e}",
+                    m.header.sequence
+                ),
             })
         }))
     }
@@ -415,7 +456,8 @@ impl LogReader {
     pub fn read_chunk(&self, index: &ChunkIndex) -> Result<Vec<u8>> {
         let body = self.record_at(index.chunk_start_offset, index.chunk_length, op::CHUNK)?;
         let at = index.chunk_start_offset;
-        let (header, data) = ChunkHeader::decode(&body).map_err(|e| self.corrupt(at, format!("chunk: {e}")))?;
+        let (header, data) =
+            ChunkHeader::decode(&body).map_err(|e| self.corrupt(at, format!("chunk: {e}")))?;
         decode_chunk_records(&header, data).map_err(|what| self.corrupt(at, what))
     }
 
@@ -426,15 +468,23 @@ impl LogReader {
     /// The body of the record at `offset` whose whole length (prefix included) is `length`.
     fn record_at(&self, offset: u64, length: u64, opcode: u8) -> Result<Vec<u8>> {
         if length < records::RECORD_PREFIX as u64 || offset.saturating_add(length) > self.len {
-            return Err(self.corrupt(offset, format!("{} record of {length} bytes does not fit the file", op::name(opcode))));
+            return Err(self.corrupt(
+                offset,
+                format!("{} record of {length} bytes does not fit the file", op::name(opcode)),
+            ));
         }
         let mut buf = vec![0; length as usize];
         read_at(&self.path, &self.file, offset, &mut buf)?;
-        let (found, body) = Dec::new(&buf).record().map_err(|e| self.corrupt(offset, e.to_string()))?;
+        let (found, body) =
+            Dec::new(&buf).record().map_err(|e| self.corrupt(offset, e.to_string()))?;
         if found != opcode {
             return Err(self.corrupt(
                 offset,
-                format!("expected a {} record, found {} ({found:#04x})", op::name(opcode), op::name(found)),
+                format!(
+                    "expected a {} record, found {} ({found:#04x})",
+                    op::name(opcode),
+                    op::name(found)
+                ),
             ));
         }
         Ok(body.to_vec())
@@ -442,7 +492,10 @@ impl LogReader {
 }
 
 /// Decompresses a chunk's records and checks size and CRC.
-pub fn decode_chunk_records(header: &ChunkHeader, data: &[u8]) -> std::result::Result<Vec<u8>, String> {
+pub fn decode_chunk_records(
+    header: &ChunkHeader,
+    data: &[u8],
+) -> std::result::Result<Vec<u8>, String> {
     let records = records::decompress(&header.compression, data, header.uncompressed_size)
         .map_err(|e| format!("chunk does not decompress: {e}"))?;
     if header.uncompressed_crc != 0 {
@@ -496,7 +549,10 @@ pub struct Messages<'a> {
 
 impl std::fmt::Debug for Messages<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Messages").field("pending", &self.pending.len()).field("active", &self.active.len()).finish()
+        f.debug_struct("Messages")
+            .field("pending", &self.pending.len())
+            .field("active", &self.active.len())
+            .finish()
     }
 }
 
@@ -507,12 +563,13 @@ impl Messages<'_> {
         let mut d = Dec::new(&records);
         while !d.is_empty() {
             let at = d.pos();
-            let (opcode, body) = d
-                .record()
-                .map_err(|e| self.reader.corrupt(index.chunk_start_offset, format!("in chunk: {e}")))?;
+            let (opcode, body) = d.record().map_err(|e| {
+                self.reader.corrupt(index.chunk_start_offset, format!("in chunk: {e}"))
+            })?;
             if opcode == op::MESSAGE {
-                let (h, _) = MessageHeader::decode(body)
-                    .map_err(|e| self.reader.corrupt(index.chunk_start_offset, format!("in chunk: {e}")))?;
+                let (h, _) = MessageHeader::decode(body).map_err(|e| {
+                    self.reader.corrupt(index.chunk_start_offset, format!("in chunk: {e}"))
+                })?;
                 if self.channels.contains(&h.channel_id) && self.range.contains(h.log_time) {
                     entries.push((h.log_time, at));
                 }
@@ -534,28 +591,26 @@ impl Iterator for Messages<'_> {
             return None;
         }
         loop {
-            let best = self
-                .active
-                .iter()
-                .enumerate()
-                .map(|(i, c)| (c.entries[c.next].0, i))
-                .min();
-            if let Some(next) = self.pending.front() {
-                if best.is_none_or(|(t, _)| next.message_start_time <= t) {
-                    let next = self.pending.pop_front().expect("front exists");
-                    if let Err(e) = self.open(next) {
-                        self.failed = true;
-                        return Some(Err(e));
-                    }
-                    continue;
+            let best = self.active.iter().enumerate().map(|(i, c)| (c.entries[c.next].0, i)).min();
+            if let Some(next) = self.pending.front()
+                && best.is_none_or(|(t, _)| next.message_start_time <= t)
+            {
+                let next = self.pending.pop_front().expect("front exists");
+                if let Err(e) = self.open(next) {
+                    self.failed = true;
+                    return Some(Err(e));
                 }
+                continue;
             }
             let (_, i) = best?;
             let chunk = &mut self.active[i];
             let (_, at) = chunk.entries[chunk.next];
             chunk.next += 1;
-            let (_, body) = Dec::new(&chunk.records[at..]).record().expect("record was parsed when the chunk opened");
-            let (header, payload) = MessageHeader::decode(body).expect("header was parsed when the chunk opened");
+            let (_, body) = Dec::new(&chunk.records[at..])
+                .record()
+                .expect("record was parsed when the chunk opened");
+            let (header, payload) =
+                MessageHeader::decode(body).expect("header was parsed when the chunk opened");
             let msg = MessageRef { header, payload: payload.to_vec() };
             if chunk.next == chunk.entries.len() {
                 self.active.swap_remove(i);

@@ -603,8 +603,13 @@ impl Footer {
 }
 
 /// Decompresses chunk records, checking the declared size.
-pub fn decompress(compression: &str, data: &[u8], uncompressed_size: u64) -> Result<Vec<u8>, String> {
-    let size = usize::try_from(uncompressed_size).map_err(|_| "uncompressed size too large".to_string())?;
+pub fn decompress(
+    compression: &str,
+    data: &[u8],
+    uncompressed_size: u64,
+) -> Result<Vec<u8>, String> {
+    let size = usize::try_from(uncompressed_size)
+        .map_err(|_| "uncompressed size too large".to_string())?;
     let out = match compression {
         "" => data.to_vec(),
         "zstd" => zstd::bulk::decompress(data, size).map_err(|e| format!("zstd: {e}"))?,

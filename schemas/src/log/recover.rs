@@ -118,7 +118,14 @@ pub fn scan(
                 match decoded {
                     Ok((header, records)) => {
                         s.good_chunks += 1;
-                        on_chunk(&s, ScannedChunk { offset: body_at - records::RECORD_PREFIX as u64, header, records })?;
+                        on_chunk(
+                            &s,
+                            ScannedChunk {
+                                offset: body_at - records::RECORD_PREFIX as u64,
+                                header,
+                                records,
+                            },
+                        )?;
                     }
                     Err(e) => s.bad_chunks.push((body_at - records::RECORD_PREFIX as u64, e)),
                 }
@@ -181,7 +188,13 @@ struct TopicAcc {
 pub fn recover(input: &Path, output: Option<&Path>) -> Result<RecoverReport> {
     let output = output.map_or_else(|| default_output(input), Path::to_path_buf);
     if output.exists() {
-        return Err(Error::io(&output, std::io::Error::new(std::io::ErrorKind::AlreadyExists, "output exists; choose another with --out")));
+        return Err(Error::io(
+            &output,
+            std::io::Error::new(
+                std::io::ErrorKind::AlreadyExists,
+                "output exists; choose another with --out",
+            ),
+        ));
     }
     // Written beside the output under a name of its own (the input may well be `out.part`),
     // created exclusively, and renamed only when complete.
@@ -232,7 +245,10 @@ fn recover_into(input: &Path, part: &Path, output: &Path) -> Result<RecoverRepor
         let a = acc.entry(h.channel_id).or_default();
         if let Some(batch) = decoder.as_ref().and_then(|d| d.decode(payload).ok()) {
             a.rows += batch.num_rows() as u64;
-            if let Some(t) = batch.column_by_name("t_ns").and_then(|c| c.as_any().downcast_ref::<Int64Array>().cloned()) {
+            if let Some(t) = batch
+                .column_by_name("t_ns")
+                .and_then(|c| c.as_any().downcast_ref::<Int64Array>().cloned())
+            {
                 for i in 0..t.len() {
                     let v = t.value(i);
                     a.first = Some(a.first.map_or(v, |f| f.min(v)));
@@ -245,7 +261,8 @@ fn recover_into(input: &Path, part: &Path, output: &Path) -> Result<RecoverRepor
     let scan = scan(
         input,
         |scan, chunk| {
-            let compression = Compression::parse(&chunk.header.compression).unwrap_or(Compression::Zstd);
+            let compression =
+                Compression::parse(&chunk.header.compression).unwrap_or(Compression::Zstd);
             let mut builder = ChunkBuilder::new(compression);
             let mut d = Dec::new(&chunk.records);
             while !d.is_empty() {

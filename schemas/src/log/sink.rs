@@ -8,8 +8,8 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use crate::log::records::{
-    self, Attachment, AttachmentIndex, Channel, ChunkHeader, ChunkIndex, Enc, MAGIC,
-    MessageHeader, Metadata, MetadataIndex, Schema, Statistics, op,
+    self, Attachment, AttachmentIndex, Channel, ChunkHeader, ChunkIndex, Enc, MAGIC, MessageHeader,
+    Metadata, MetadataIndex, Schema, Statistics, op,
 };
 use crate::topics::Compression;
 use crate::{Error, Result};
@@ -229,7 +229,8 @@ impl McapSink {
                     .map_err(|e| Error::io(&self.path, e))?;
             }
             Compression::Lz4 => {
-                let mut enc = lz4_flex::frame::FrameEncoder::new(std::mem::take(&mut self.compressed));
+                let mut enc =
+                    lz4_flex::frame::FrameEncoder::new(std::mem::take(&mut self.compressed));
                 enc.write_all(&chunk.records).map_err(|e| Error::io(&self.path, e))?;
                 self.compressed = enc.finish().map_err(|e| Error::io(&self.path, e.into()))?;
             }
@@ -310,7 +311,11 @@ impl McapSink {
             let start = summary.len();
             f(summary);
             if summary.len() > start {
-                offsets.push((opcode, summary_start + start as u64, (summary.len() - start) as u64));
+                offsets.push((
+                    opcode,
+                    summary_start + start as u64,
+                    (summary.len() - start) as u64,
+                ));
             }
         };
         group(&mut summary, op::SCHEMA, &mut |s| self.schemas.iter().for_each(|r| r.encode(s)));

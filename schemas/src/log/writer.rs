@@ -156,11 +156,12 @@ impl LogWriter {
             std::thread::Builder::new()
                 .name("waam-log-writer".into())
                 .spawn(move || {
-                    let result = WriterThread::new(sink, options, shared.clone(), final_path).run(rx);
-                    if let Err(e) = &result {
-                        if let Ok(mut f) = shared.failure.lock() {
-                            *f = Some(e.to_string());
-                        }
+                    let result =
+                        WriterThread::new(sink, options, shared.clone(), final_path).run(rx);
+                    if let Err(e) = &result
+                        && let Ok(mut f) = shared.failure.lock()
+                    {
+                        *f = Some(e.to_string());
                     }
                     result
                 })
@@ -189,12 +190,8 @@ impl LogWriter {
     /// Registers the topic of `R` and returns a publisher for it.
     pub fn publisher<R: Row>(&self) -> Result<Publisher<R>> {
         let topic = R::TOPIC;
-        let raw = self.raw_publisher(
-            topic.name,
-            &topic.schema_name(),
-            &R::schema(),
-            topic.compression,
-        )?;
+        let raw =
+            self.raw_publisher(topic.name, &topic.schema_name(), &R::schema(), topic.compression)?;
         Ok(Publisher { raw, _row: PhantomData })
     }
 
@@ -289,7 +286,13 @@ impl LogWriter {
 
     /// Stores a file (cell config, part mesh) in the log as an MCAP attachment. Blocks while
     /// the channel is full.
-    pub fn attach(&self, name: &str, media_type: &str, data: Vec<u8>, log_time_ns: i64) -> Result<()> {
+    pub fn attach(
+        &self,
+        name: &str,
+        media_type: &str,
+        data: Vec<u8>,
+        log_time_ns: i64,
+    ) -> Result<()> {
         let t = crate::Timestamp(log_time_ns).to_mcap();
         let a = Attachment {
             log_time: t,
@@ -332,12 +335,8 @@ impl Drop for LogWriter {
 }
 
 fn stopped_error(path: &Path, shared: &Shared) -> Error {
-    let reason = shared
-        .failure
-        .lock()
-        .ok()
-        .and_then(|f| f.clone())
-        .unwrap_or_else(|| "closed".to_string());
+    let reason =
+        shared.failure.lock().ok().and_then(|f| f.clone()).unwrap_or_else(|| "closed".to_string());
     Error::WriterStopped { path: path.to_path_buf(), reason }
 }
 
@@ -426,11 +425,12 @@ impl RawPublisher {
         let sent = if over_budget {
             Err(TrySendError::Full(()))
         } else {
-            tx.try_send(Cmd::Message { header, rows, first_t_ns, last_t_ns, payload })
-                .map_err(|e| match e {
+            tx.try_send(Cmd::Message { header, rows, first_t_ns, last_t_ns, payload }).map_err(
+                |e| match e {
                     TrySendError::Full(_) => TrySendError::Full(()),
                     TrySendError::Disconnected(_) => TrySendError::Disconnected(()),
-                })
+                },
+            )
         };
         if sent.is_err() {
             budget.queued_bytes.fetch_sub(bytes, Ordering::Relaxed);
@@ -483,12 +483,17 @@ impl<R: Row> Publisher<R> {
     }
 
     /// As [`Publisher::publish`] with an explicit device time.
-    pub fn publish_at(&self, rows: &[R], log_time_ns: i64, publish_time_ns: i64) -> Result<Publish> {
+    pub fn publish_at(
+        &self,
+        rows: &[R],
+        log_time_ns: i64,
+        publish_time_ns: i64,
+    ) -> Result<Publish> {
         let batch = R::to_batch(rows)?;
         let payload = ipc::encode_batch(&batch)?;
-        let span = rows.iter().fold((i64::MAX, i64::MIN), |(lo, hi), r| {
-            (lo.min(r.t_ns()), hi.max(r.t_ns()))
-        });
+        let span = rows
+            .iter()
+            .fold((i64::MAX, i64::MIN), |(lo, hi), r| (lo.min(r.t_ns()), hi.max(r.t_ns())));
         self.raw.publish_encoded(payload, rows.len() as u32, span, log_time_ns, publish_time_ns)
     }
 
@@ -497,10 +502,16 @@ impl<R: Row> Publisher<R> {
         let publish_time = rows.first().map_or(log_time_ns, Row::t_ns);
         let batch = R::to_batch(rows)?;
         let payload = ipc::encode_batch(&batch)?;
-        let span = rows.iter().fold((i64::MAX, i64::MIN), |(lo, hi), r| {
-            (lo.min(r.t_ns()), hi.max(r.t_ns()))
-        });
-        self.raw.publish_encoded_blocking(payload, rows.len() as u32, span, log_time_ns, publish_time)
+        let span = rows
+            .iter()
+            .fold((i64::MAX, i64::MIN), |(lo, hi), r| (lo.min(r.t_ns()), hi.max(r.t_ns())));
+        self.raw.publish_encoded_blocking(
+            payload,
+            rows.len() as u32,
+            span,
+            log_time_ns,
+            publish_time,
+        )
     }
 
     /// The untyped publisher underneath.
@@ -596,7 +607,13 @@ impl WriterThread {
         }
     }
 
-    fn message(&mut self, header: MessageHeader, rows: u32, span: (i64, i64), payload: &[u8]) -> Result<()> {
+    fn message(
+        &mut self,
+        header: MessageHeader,
+        rows: u32,
+        span: (i64, i64),
+        payload: &[u8],
+    ) -> Result<()> {
         let compression =
             self.channel_compression.get(&header.channel_id).copied().unwrap_or(Compression::Zstd);
         if let Some(s) = self.stats.get_mut(&header.channel_id) {
@@ -677,7 +694,8 @@ impl WriterThread {
                 publish_time: crate::Timestamp(first).to_mcap(),
             };
             self.event_sequence += 1;
-            let compression = self.channel_compression.get(&event_channel).copied().unwrap_or(Compression::Zstd);
+            let compression =
+                self.channel_compression.get(&event_channel).copied().unwrap_or(Compression::Zstd);
             if let Some(s) = self.stats.get_mut(&event_channel) {
                 s.rows += 1;
                 s.first_t_ns = Some(s.first_t_ns.map_or(first, |t| t.min(first)));
@@ -708,7 +726,10 @@ impl WriterThread {
                 meta.insert(format!("{}.last_t_ns", s.topic), b.to_string());
             }
         }
-        self.sink.add_metadata(&Metadata { name: crate::log::TOPIC_STATS_METADATA.into(), metadata: meta })?;
+        self.sink.add_metadata(&Metadata {
+            name: crate::log::TOPIC_STATS_METADATA.into(),
+            metadata: meta,
+        })?;
         let part = self.sink.path().to_path_buf();
         let summary = self.sink.finish()?;
         std::fs::rename(&part, &self.final_path).map_err(|e| Error::io(&part, e))?;

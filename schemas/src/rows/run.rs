@@ -113,14 +113,18 @@ pub struct RunEvent {
     pub gap_end_ns: Option<i64>,
     pub message: String,
 }
-serde_row!(RunEvent, topics::RUN_EVENT, samples = [RunEvent {
-    layer: Some(0),
-    topic: Some(String::new()),
-    dropped_messages: Some(0),
-    gap_start_ns: Some(0),
-    gap_end_ns: Some(0),
-    ..RunEvent::default()
-}]);
+serde_row!(
+    RunEvent,
+    topics::RUN_EVENT,
+    samples = [RunEvent {
+        layer: Some(0),
+        topic: Some(String::new()),
+        dropped_messages: Some(0),
+        gap_start_ns: Some(0),
+        gap_end_ns: Some(0),
+        ..RunEvent::default()
+    }]
+);
 
 /// `/clock/sync`: how a device clock domain maps onto the host clock at `t_ns`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]

@@ -46,8 +46,16 @@ impl Row for IrFrame {
                     Field::new("height", DataType::UInt16, false),
                     Field::new("format", DataType::Utf8, false),
                     Field::new("counts", list_of(DataType::UInt16), false),
-                    Field::new("world_from_camera_translation_mm", list_of(DataType::Float64), false),
-                    Field::new("world_from_camera_rotation_wxyz", list_of(DataType::Float64), false),
+                    Field::new(
+                        "world_from_camera_translation_mm",
+                        list_of(DataType::Float64),
+                        false,
+                    ),
+                    Field::new(
+                        "world_from_camera_rotation_wxyz",
+                        list_of(DataType::Float64),
+                        false,
+                    ),
                 ]))
             })
             .clone()

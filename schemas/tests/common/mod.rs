@@ -1,5 +1,5 @@
 //! Sample rows of every topic, with time-zero rows and edge values.
-#![allow(dead_code)]
+#![allow(dead_code, clippy::unwrap_used)]
 
 use waam_schemas::rows::*;
 
@@ -45,7 +45,6 @@ pub fn ir(t: i64, w: u16, h: u16) -> IrFrame {
     }
 }
 
-
 /// Three batches of each: one with a time-zero row, one empty, one ordinary.
 pub fn run_config() -> Vec<Vec<RunConfig>> {
     let r = |t| RunConfig {
@@ -56,13 +55,23 @@ pub fn run_config() -> Vec<Vec<RunConfig>> {
         part: "blade".into(),
         material: "ER4043".into(),
         waam_version: "0.1.0".into(),
-        stages: vec![StageVersion { name: "slice".into(), version: "1".into(), config_hash: "ab".into() }],
+        stages: vec![StageVersion {
+            name: "slice".into(),
+            version: "1".into(),
+            config_hash: "ab".into(),
+        }],
     };
     vec![vec![r(0)], vec![], vec![r(5)]]
 }
 
 pub fn run_event() -> Vec<Vec<RunEvent>> {
-    let e = |t, kind| RunEvent { t_ns: t, kind, source: "recorder".into(), message: "m".into(), ..Default::default() };
+    let e = |t, kind| RunEvent {
+        t_ns: t,
+        kind,
+        source: "recorder".into(),
+        message: "m".into(),
+        ..Default::default()
+    };
     let gap = RunEvent {
         t_ns: 9,
         kind: RunEventKind::Gap,
@@ -77,13 +86,24 @@ pub fn run_event() -> Vec<Vec<RunEvent>> {
     vec![
         vec![e(0, RunEventKind::Start)],
         vec![],
-        RunEventKind::ALL.iter().enumerate().map(|(i, k)| RunEvent { layer: Some(i as i32), ..e(i as i64 + 1, *k) }).collect(),
+        RunEventKind::ALL
+            .iter()
+            .enumerate()
+            .map(|(i, k)| RunEvent { layer: Some(i as i32), ..e(i as i64 + 1, *k) })
+            .collect(),
         vec![gap],
     ]
 }
 
 pub fn clock_sync() -> Vec<Vec<ClockSync>> {
-    let c = |t| ClockSync { t_ns: t, device: "controller".into(), domain: "controller".into(), offset_ns: -5, drift_ppm: 12.5, error_ns: 300 };
+    let c = |t| ClockSync {
+        t_ns: t,
+        device: "controller".into(),
+        domain: "controller".into(),
+        offset_ns: -5,
+        drift_ppm: 12.5,
+        error_ns: 300,
+    };
     vec![vec![c(0)], vec![], vec![c(1_000_000_000), c(2_000_000_000)]]
 }
 
@@ -121,7 +141,15 @@ pub fn joint_state() -> Vec<Vec<JointState>> {
 }
 
 pub fn weld_command() -> Vec<Vec<WeldCommand>> {
-    let c = |t| WeldCommand { t_ns: t, control_bits: 0b11, mode: 2, job: 211, program: 0, feed_cmd_m_per_min: 2.794, speed_cmd_cm_per_min: 54.0 };
+    let c = |t| WeldCommand {
+        t_ns: t,
+        control_bits: 0b11,
+        mode: 2,
+        job: 211,
+        program: 0,
+        feed_cmd_m_per_min: 2.794,
+        speed_cmd_cm_per_min: 54.0,
+    };
     vec![vec![c(0)], vec![], vec![c(7)]]
 }
 
@@ -134,12 +162,27 @@ pub fn ir_frame() -> Vec<Vec<IrFrame>> {
 }
 
 pub fn audio_chunk() -> Vec<Vec<AudioChunk>> {
-    let a = |t, first: u64| AudioChunk { t_ns: t, first_sample: first, sample_rate_hz: 44100.0, samples: (0..441).map(|i| (i as f32 * 0.01).sin()).collect() };
-    vec![vec![a(0, 0)], vec![], vec![a(10_000_000, 441), AudioChunk { samples: vec![], ..a(20_000_000, 882) }]]
+    let a = |t, first: u64| AudioChunk {
+        t_ns: t,
+        first_sample: first,
+        sample_rate_hz: 44100.0,
+        samples: (0..441).map(|i| (i as f32 * 0.01).sin()).collect(),
+    };
+    vec![
+        vec![a(0, 0)],
+        vec![],
+        vec![a(10_000_000, 441), AudioChunk { samples: vec![], ..a(20_000_000, 882) }],
+    ]
 }
 
 pub fn current_samples() -> Vec<Vec<CurrentSample>> {
-    vec![vec![CurrentSample { t_ns: 0, current_a: 0.0 }], vec![], (1..101).map(|i| CurrentSample { t_ns: i * 1_000_000, current_a: 100.0 + i as f32 }).collect()]
+    vec![
+        vec![CurrentSample { t_ns: 0, current_a: 0.0 }],
+        vec![],
+        (1..101)
+            .map(|i| CurrentSample { t_ns: i * 1_000_000, current_a: 100.0 + i as f32 })
+            .collect(),
+    ]
 }
 
 pub fn mocap_markers() -> Vec<Vec<MocapFrame>> {
@@ -147,11 +190,27 @@ pub fn mocap_markers() -> Vec<Vec<MocapFrame>> {
         t_ns: t,
         frame,
         bodies: vec![
-            MocapBody { name: "r1_base".into(), translation_mm: vec![0.0, 1.0, 2.0], rotation_wxyz: vec![1.0, 0.0, 0.0, 0.0], markers_mm: vec![1.0; 9], residual_mm: 0.1 },
-            MocapBody { name: "r1_tool".into(), translation_mm: vec![3.0, 4.0, 5.0], rotation_wxyz: vec![0.0, 1.0, 0.0, 0.0], markers_mm: vec![], residual_mm: 0.0 },
+            MocapBody {
+                name: "r1_base".into(),
+                translation_mm: vec![0.0, 1.0, 2.0],
+                rotation_wxyz: vec![1.0, 0.0, 0.0, 0.0],
+                markers_mm: vec![1.0; 9],
+                residual_mm: 0.1,
+            },
+            MocapBody {
+                name: "r1_tool".into(),
+                translation_mm: vec![3.0, 4.0, 5.0],
+                rotation_wxyz: vec![0.0, 1.0, 0.0, 0.0],
+                markers_mm: vec![],
+                residual_mm: 0.0,
+            },
         ],
     };
-    vec![vec![f(0, 0)], vec![], vec![f(4_166_667, 1), MocapFrame { bodies: vec![], ..f(8_333_333, 2) }]]
+    vec![
+        vec![f(0, 0)],
+        vec![],
+        vec![f(4_166_667, 1), MocapFrame { bodies: vec![], ..f(8_333_333, 2) }],
+    ]
 }
 
 pub fn laser_profile() -> Vec<Vec<LaserProfile>> {

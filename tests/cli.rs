@@ -1,0 +1,225 @@
+//! The `waam` command line on good and bad input: exit codes, messages that name the file
+//! and what is wrong, never a panic, nothing half-written.
+#![allow(clippy::unwrap_used)] // test helpers: a panic with the value is the report
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use waam_schemas::log::{LogWriter, WriterOptions};
+use waam_schemas::rows::{Row, WeldState};
+use waam_schemas::topics::Compression;
+
+fn waam(args: &[&str], cwd: &Path) -> Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_waam"))
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .expect("waam runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "waam {args:?} panicked: {stderr}");
+    out
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Records a 2-layer demo session and returns its session.mcap.
+fn demo(dir: &Path) -> PathBuf {
+    let o = waam(&["demo", "--layers", "2", "--runs", "runs"], dir);
+    assert!(o.status.success(), "demo: {}", stderr(&o));
+    assert!(stdout(&o).contains("check: ok"), "{}", stdout(&o));
+    let runs: Vec<_> =
+        std::fs::read_dir(dir.join("runs")).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(runs.len(), 1);
+    let session = runs[0].join("session.mcap");
+    assert!(session.exists() && !runs[0].join("session.mcap.part").exists());
+    session
+}
+
+#[test]
+fn demo_info_cat_check() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = demo(dir.path());
+    let s = session.to_str().unwrap();
+
+    let o = waam(&["log", "info", s, "--json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let info: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let topic = |name: &str| {
+        info["topics"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|t| t["topic"] == name)
+            .cloned()
+            .unwrap_or_else(|| panic!("{name} listed"))
+    };
+    // 2 layers of 1 s arc + 0.25 s hop = 2.5 s of data at the reference rates.
+    assert_eq!(topic("/weld/state")["rows"], 250);
+    assert_eq!(topic("/robot/joint_state")["rows"], 625);
+    assert_eq!(topic("/current/samples")["rows"], 2500);
+    assert_eq!(topic("/ir/frame")["rows"], 75);
+    let rate = topic("/robot/joint_state")["rate_hz"].as_f64().unwrap();
+    assert!((rate - 250.0).abs() < 0.5, "{rate}");
+    assert!(info["attachments"].as_array().unwrap().iter().any(|a| a["name"] == "cell.toml"));
+
+    let o =
+        waam(&["log", "cat", s, "--topic", "/weld/state", "--limit", "3", "--json"], dir.path());
+    assert!(o.status.success());
+    let lines: Vec<serde_json::Value> =
+        stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 3);
+    assert!(lines[0]["current_a"].as_f64().unwrap() > 90.0, "the arc burns in layer 0");
+    let t0 = lines[0]["t_ns"].as_i64().unwrap();
+    assert_eq!(lines[1]["t_ns"].as_i64().unwrap() - t0, 10_000_000, "100 Hz");
+
+    // Rows by their own time: 1.00 s to 1.05 s after the start holds 5 weld rows.
+    let o = waam(
+        &["log", "cat", s, "--topic", "/weld/state", "--from", "1s", "--to", "1.05s", "--json"],
+        dir.path(),
+    );
+    assert_eq!(stdout(&o).lines().count(), 5, "{}", stdout(&o));
+
+    let o = waam(&["log", "cat", s, "--topic", "/ir/frame", "--limit", "1"], dir.path());
+    assert!(stdout(&o).contains("[76800 values:"), "long lists are summarised: {}", stdout(&o));
+
+    let o = waam(&["log", "check", s, "--json"], dir.path());
+    assert!(o.status.success());
+    let check: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(check["ok"], true);
+}
+
+#[test]
+fn bad_input_gets_a_clear_error_and_a_nonzero_exit() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = demo(dir.path());
+    let s = session.to_str().unwrap();
+    let bytes = std::fs::read(&session).unwrap();
+
+    // Not MCAP.
+    let not = dir.path().join("notes.mcap");
+    std::fs::write(&not, b"hello, world").unwrap();
+    for cmd in ["info", "check"] {
+        let o = waam(&["log", cmd, not.to_str().unwrap()], dir.path());
+        assert_eq!(o.status.code(), Some(1), "{cmd}");
+        assert!(
+            stderr(&o).contains("notes.mcap") && stderr(&o).contains("not an MCAP file"),
+            "{}",
+            stderr(&o)
+        );
+    }
+    // Missing file.
+    let o = waam(&["log", "info", "missing.mcap"], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("missing.mcap"));
+
+    // Truncated: info and check fail and point at recover; recover repairs it.
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let o = waam(&["log", "info", cut.to_str().unwrap()], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("truncated") && stderr(&o).contains("recover"), "{}", stderr(&o));
+    let o = waam(&["log", "check", cut.to_str().unwrap()], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stdout(&o).contains("can be recovered"), "{}", stdout(&o));
+    let o = waam(&["log", "recover", cut.to_str().unwrap(), "--json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rec: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!(rec["messages"].as_u64().unwrap() > 0);
+    let o = waam(
+        &["log", "check", dir.path().join("cut.recovered.mcap").to_str().unwrap()],
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", stdout(&o));
+
+    // A corrupted chunk.
+    let bad = dir.path().join("bad.mcap");
+    let mut b = bytes.clone();
+    let mid = b.len() / 2;
+    for x in &mut b[mid..mid + 16] {
+        *x ^= 0xA5;
+    }
+    std::fs::write(&bad, &b).unwrap();
+    let o = waam(&["log", "check", bad.to_str().unwrap()], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    let out = stdout(&o);
+    assert!(
+        out.contains("CRC failed") || out.contains("decompress") || out.contains("record"),
+        "{out}"
+    );
+
+    // Unknown schema version.
+    let future = dir.path().join("future.mcap");
+    let log = LogWriter::create(&future, WriterOptions::default()).unwrap();
+    let raw = log
+        .raw_publisher("/weld/state", "waam.WeldState/9", &WeldState::schema(), Compression::Zstd)
+        .unwrap();
+    drop(raw);
+    log.close().unwrap();
+    for cmd in ["info", "check"] {
+        let o = waam(&["log", cmd, future.to_str().unwrap()], dir.path());
+        assert_eq!(o.status.code(), Some(1), "{cmd}");
+        let text = stderr(&o) + &stdout(&o);
+        assert!(text.contains("waam.WeldState/9") && text.contains("future.mcap"), "{text}");
+    }
+
+    // Bad arguments.
+    let o = waam(&["log", "cat", s, "--topic", "/nope"], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        stderr(&o).contains("no topic /nope") && stderr(&o).contains("/weld/state"),
+        "{}",
+        stderr(&o)
+    );
+    let o = waam(&["log", "cat", s, "--topic", "/weld/state", "--from", "soon"], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--from"), "{}", stderr(&o));
+    let o = waam(&["log", "cat", s], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--topic"));
+}
+
+#[test]
+fn bench_log_prints_one_json_object() {
+    let dir = tempfile::tempdir().unwrap();
+    let keep = dir.path().join("kept.mcap");
+    let o = waam(
+        &[
+            "bench",
+            "log",
+            "--seconds",
+            "0.5",
+            "--reps",
+            "1",
+            "--keep",
+            keep.to_str().unwrap(),
+            "--json",
+        ],
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).expect("one JSON object");
+    for key in
+        ["x_realtime_default", "none_vs_plain_file", "payload_bytes", "rows", "phases", "topics"]
+    {
+        assert!(v.get(key).is_some(), "{key}");
+    }
+    assert!(v["x_realtime_default"].as_f64().unwrap() > 0.0);
+    // The kept log is the workload: 0.5 s of IR at 30 FPS = 15 frames.
+    let o = waam(&["log", "info", keep.to_str().unwrap(), "--json"], dir.path());
+    let info: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let ir = info["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["topic"] == "/ir/frame")
+        .unwrap()
+        .clone();
+    assert_eq!(ir["rows"], 15);
+    let o = waam(&["bench", "log", "--seconds", "0"], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+}
