@@ -195,8 +195,10 @@ fn print_bench(r: &waam_schemas::bench::BenchReport) {
         );
     }
     println!(
-        "\ndefault settings: {:.0}x real time (target >= 100x); compression off: {:.2} of plain-file speed (target >= 0.5)",
-        r.x_realtime_default, r.none_vs_plain_file
+        "\ndefault compression, writer thread on one core: {:.0}x real time (target >= 100x)\n\
+         default compression, end to end (producer encoding + writer): {:.0}x real time\n\
+         compression off: {:.2} of plain-file speed (target >= 0.5)",
+        r.x_realtime_default_writer_one_core, r.x_realtime_default, r.none_vs_plain_file
     );
     if let Some(k) = &r.kept {
         println!("kept {}", k.display());

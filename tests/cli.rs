@@ -203,9 +203,15 @@ fn bench_log_prints_one_json_object() {
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).expect("one JSON object");
-    for key in
-        ["x_realtime_default", "none_vs_plain_file", "payload_bytes", "rows", "phases", "topics"]
-    {
+    for key in [
+        "x_realtime_default",
+        "x_realtime_default_writer_one_core",
+        "none_vs_plain_file",
+        "payload_bytes",
+        "rows",
+        "phases",
+        "topics",
+    ] {
         assert!(v.get(key).is_some(), "{key}");
     }
     assert!(v["x_realtime_default"].as_f64().unwrap() > 0.0);

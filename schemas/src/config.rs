@@ -414,6 +414,9 @@ pub struct LogConfig {
     /// Bytes the channel may hold at once; beyond it messages are dropped (and reported as a
     /// gap) rather than queued, so a stalled disk cannot grow memory. Default 64 MiB.
     pub channel_max_bytes: u64,
+    /// Zstandard level of `zstd` chunks. Default -5 (a fast level: the writer thread must
+    /// keep 100x real time of the reference cell on one core; `waam bench log` measures it).
+    pub zstd_level: i32,
 }
 
 impl Default for LogConfig {
@@ -423,6 +426,7 @@ impl Default for LogConfig {
             chunk_max_bytes: 4 * 1024 * 1024,
             channel_capacity: 4096,
             channel_max_bytes: 64 * 1024 * 1024,
+            zstd_level: -5,
         }
     }
 }
@@ -1259,7 +1263,8 @@ mod tests {
                 chunk_flush_ms: 100,
                 chunk_max_bytes: 4_194_304,
                 channel_capacity: 4096,
-                channel_max_bytes: 67_108_864
+                channel_max_bytes: 67_108_864,
+                zstd_level: -5,
             }
         );
     }

@@ -11,7 +11,7 @@ pub enum Compression {
     None,
     /// LZ4 frame: fast, modest ratio.
     Lz4,
-    /// Zstandard (level 1 by default): best ratio for structured, low-rate rows.
+    /// Zstandard (level `[log] zstd_level`, -5 by default): best ratio for structured rows.
     Zstd,
 }
 
@@ -101,7 +101,7 @@ topics! {
         "what was written to the weld source: job, control bits, mode, feed command";
     WELD_STATE = "/weld/state", "waam.WeldState"/1, 100.0 Hz, 10 rows, Zstd,
         "weld source readings: voltage, current, wire speed, energy, status and error bits";
-    IR_FRAME = "/ir/frame", "waam.IrFrame"/1, 30.0 Hz, 1 rows, Lz4,
+    IR_FRAME = "/ir/frame", "waam.IrFrame"/1, 30.0 Hz, 1 rows, None,
         "IR camera frame: 320x240 u16 counts, format and the camera pose in the world";
     AUDIO_CHUNK = "/audio/chunk", "waam.AudioChunk"/1, 44100.0 Hz, 441 rows, Zstd,
         "microphone: f32 samples from a first sample index at a sample rate (a row per chunk)";

@@ -304,7 +304,7 @@ impl Publishers {
 }
 
 /// Encodes a message as its topic's Arrow IPC payload.
-pub fn encode(m: &Message) -> Result<Vec<u8>> {
+pub fn encode(m: &Message) -> Result<crate::log::ipc::Payload> {
     use crate::rows::Row;
     let batch = match m {
         Message::Joints(r) => JointState::to_batch(r)?,
@@ -315,7 +315,7 @@ pub fn encode(m: &Message) -> Result<Vec<u8>> {
         Message::Mocap(r) => MocapFrame::to_batch(r)?,
         Message::Laser(r) => LaserProfile::to_batch(std::slice::from_ref(r))?,
     };
-    Ok(crate::log::ipc::encode_batch(&batch)?)
+    Ok(crate::log::ipc::encode_batch_parts(&batch)?)
 }
 
 /// Rows a message holds.

@@ -7,13 +7,23 @@ use arrow_array::RecordBatch;
 use arrow_buffer::Buffer;
 use arrow_ipc::reader::StreamDecoder;
 use arrow_ipc::writer::{
-    CompressionContext, DictionaryTracker, IpcDataGenerator, IpcWriteOptions, write_message,
+    CompressionContext, DictionaryTracker, EncodedData, IpcDataGenerator, IpcWriteOptions,
+    write_message,
 };
 use arrow_schema::{ArrowError, Schema, SchemaRef};
 
+/// Buffer alignment of our IPC messages: 8 bytes, the IPC format's minimum (64 is only
+/// advised for SIMD reads straight from the file; payloads are copied out of chunks anyway).
+const ALIGNMENT: usize = 8;
+
+fn write_options() -> IpcWriteOptions {
+    IpcWriteOptions::try_new(ALIGNMENT, false, arrow_ipc::MetadataVersion::V5)
+        .expect("8-byte alignment and IPC V5 are valid options")
+}
+
 /// The IPC `Schema` message of `schema` (the MCAP schema record's data).
 pub fn encode_schema(schema: &Schema) -> Vec<u8> {
-    let options = IpcWriteOptions::default();
+    let options = write_options();
     let mut tracker = DictionaryTracker::new(false);
     let encoded =
         IpcDataGenerator {}.schema_to_bytes_with_dictionary_tracker(schema, &mut tracker, &options);
@@ -22,14 +32,46 @@ pub fn encode_schema(schema: &Schema) -> Vec<u8> {
     out
 }
 
-/// One batch as an encapsulated IPC `RecordBatch` message (an MCAP message payload).
-pub fn encode_batch(batch: &RecordBatch) -> Result<Vec<u8>, ArrowError> {
-    let options = IpcWriteOptions::default();
+/// An encoded message payload in two parts, so the Arrow body is never copied again after
+/// Arrow's encoder wrote it: `head` (continuation marker, length, flatbuffer metadata,
+/// padding) and `body` (the buffers). The payload bytes are `head ++ body`.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Payload {
+    pub head: Vec<u8>,
+    pub body: Vec<u8>,
+}
+
+impl Payload {
+    /// Total bytes.
+    pub fn len(&self) -> usize {
+        self.head.len() + self.body.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The payload as one contiguous buffer.
+    pub fn to_vec(&self) -> Vec<u8> {
+        let mut v = Vec::with_capacity(self.len());
+        v.extend_from_slice(&self.head);
+        v.extend_from_slice(&self.body);
+        v
+    }
+}
+
+impl From<Vec<u8>> for Payload {
+    fn from(head: Vec<u8>) -> Self {
+        Payload { head, body: Vec::new() }
+    }
+}
+
+fn encode_record_batch(batch: &RecordBatch) -> Result<EncodedData, ArrowError> {
     let mut tracker = DictionaryTracker::new(false);
     let (dictionaries, encoded) = IpcDataGenerator {}.encode(
         batch,
         &mut tracker,
-        &options,
+        &write_options(),
         &mut CompressionContext::default(),
     )?;
     if !dictionaries.is_empty() {
@@ -37,8 +79,29 @@ pub fn encode_batch(batch: &RecordBatch) -> Result<Vec<u8>, ArrowError> {
             "waam log payloads carry no dictionaries; use plain string columns".into(),
         ));
     }
+    Ok(encoded)
+}
+
+/// One batch as an encapsulated IPC `RecordBatch` message, in two parts (see [`Payload`]).
+pub fn encode_batch_parts(batch: &RecordBatch) -> Result<Payload, ArrowError> {
+    let mut encoded = encode_record_batch(batch)?;
+    // Arrow's encoder pads every buffer, so the body needs no padding of its own: writing the
+    // message without its body gives exactly the bytes that precede the body.
+    let body = std::mem::take(&mut encoded.arrow_data);
+    if body.len() % ALIGNMENT != 0 {
+        return Err(ArrowError::IpcError("Arrow body not aligned".into()));
+    }
+    let mut head = Vec::with_capacity(encoded.ipc_message.len() + 16);
+    write_message(&mut head, encoded, &write_options())?;
+    Ok(Payload { head, body })
+}
+
+/// One batch as one contiguous encapsulated IPC `RecordBatch` message, written by Arrow's
+/// own `write_message`.
+pub fn encode_batch(batch: &RecordBatch) -> Result<Vec<u8>, ArrowError> {
+    let encoded = encode_record_batch(batch)?;
     let mut out = Vec::with_capacity(encoded.ipc_message.len() + encoded.arrow_data.len() + 16);
-    write_message(&mut out, encoded, &options)?;
+    write_message(&mut out, encoded, &write_options())?;
     Ok(out)
 }
 
@@ -96,5 +159,32 @@ impl BatchDecoder {
             )));
         }
         Ok(batch)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rows::{IrFrame, Row, WeldState};
+
+    #[test]
+    fn parts_are_the_contiguous_message_split() {
+        let weld =
+            WeldState::to_batch(&[WeldState { t_ns: 3, current_a: 1.5, ..Default::default() }])
+                .unwrap();
+        let empty = WeldState::to_batch(&[]).unwrap();
+        let ir = IrFrame::to_batch(&[IrFrame {
+            width: 3,
+            height: 1,
+            counts: vec![1, 2, 3],
+            ..Default::default()
+        }])
+        .unwrap();
+        for b in [weld, empty, ir] {
+            let parts = encode_batch_parts(&b).unwrap();
+            assert_eq!(parts.to_vec(), encode_batch(&b).unwrap());
+            let decoder = BatchDecoder::new(&encode_schema(&b.schema())).unwrap();
+            assert_eq!(decoder.decode(&parts.to_vec()).unwrap(), b);
+        }
     }
 }

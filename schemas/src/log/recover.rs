@@ -275,7 +275,7 @@ fn recover_into(input: &Path, part: &Path, output: &Path) -> Result<RecoverRepor
                     continue; // a message whose channel record was lost cannot be interpreted
                 }
                 count_rows(scan, &h, payload);
-                builder.push(&h, payload);
+                builder.push(&h, payload.to_vec().into());
                 messages += 1;
             }
             sink.write_chunk(&mut builder)?;
@@ -289,7 +289,7 @@ fn recover_into(input: &Path, part: &Path, output: &Path) -> Result<RecoverRepor
     for (h, payload) in &pending_loose {
         if ensure_channel(&mut sink, &scan, h.channel_id)? {
             count_rows(&scan, h, payload);
-            loose.push(h, payload);
+            loose.push(h, payload.clone().into());
             messages += 1;
         }
     }

@@ -7,6 +7,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+use crate::log::ipc::Payload;
 use crate::log::records::{
     self, Attachment, AttachmentIndex, Channel, ChunkHeader, ChunkIndex, Enc, MAGIC, MessageHeader,
     Metadata, MetadataIndex, Schema, Statistics, op,
@@ -14,22 +15,33 @@ use crate::log::records::{
 use crate::topics::Compression;
 use crate::{Error, Result};
 
-/// Messages of one chunk being built, uncompressed, with their index.
+/// Messages of one chunk being built, uncompressed, with their index. Payloads are kept as
+/// they arrived (no copy); the chunk CRC is computed as they come in.
 #[derive(Debug)]
 pub struct ChunkBuilder {
     pub compression: Compression,
-    records: Vec<u8>,
+    /// Message record headers (opcode, length, channel, sequence, times), back to back.
+    heads: Vec<u8>,
+    payloads: Vec<Payload>,
+    len: usize,
+    crc: crc32fast::Hasher,
     start_time: u64,
     end_time: u64,
     index: BTreeMap<u16, Vec<(u64, u64)>>,
     messages: u64,
 }
 
+/// Bytes of a message record before its payload.
+const MESSAGE_RECORD_HEAD: usize = records::RECORD_PREFIX + records::MESSAGE_HEADER_LEN;
+
 impl ChunkBuilder {
     pub fn new(compression: Compression) -> Self {
         ChunkBuilder {
             compression,
-            records: Vec::new(),
+            heads: Vec::new(),
+            payloads: Vec::new(),
+            len: 0,
+            crc: crc32fast::Hasher::new(),
             start_time: u64::MAX,
             end_time: 0,
             index: BTreeMap::new(),
@@ -38,9 +50,18 @@ impl ChunkBuilder {
     }
 
     /// Appends one message.
-    pub fn push(&mut self, header: &MessageHeader, payload: &[u8]) {
-        let offset = self.records.len() as u64;
-        header.encode(payload, &mut self.records);
+    pub fn push(&mut self, header: &MessageHeader, payload: Payload) {
+        let offset = self.len as u64;
+        let at = self.heads.len();
+        header.encode(&[], &mut self.heads);
+        // The record length covers the payload too.
+        let record_len = (records::MESSAGE_HEADER_LEN + payload.len()) as u64;
+        self.heads[at + 1..at + 9].copy_from_slice(&record_len.to_le_bytes());
+        self.crc.update(&self.heads[at..]);
+        self.crc.update(&payload.head);
+        self.crc.update(&payload.body);
+        self.len += MESSAGE_RECORD_HEAD + payload.len();
+        self.payloads.push(payload);
         self.index.entry(header.channel_id).or_default().push((header.log_time, offset));
         self.start_time = self.start_time.min(header.log_time);
         self.end_time = self.end_time.max(header.log_time);
@@ -53,7 +74,7 @@ impl ChunkBuilder {
 
     /// Uncompressed bytes so far.
     pub fn len_bytes(&self) -> usize {
-        self.records.len()
+        self.len
     }
 
     /// Span of log times in the chunk (ns).
@@ -61,12 +82,12 @@ impl ChunkBuilder {
         if self.is_empty() { 0 } else { self.end_time - self.start_time }
     }
 
-    fn clear(&mut self) {
-        self.records.clear();
-        self.index.clear();
-        self.start_time = u64::MAX;
-        self.end_time = 0;
-        self.messages = 0;
+    /// The uncompressed records, piece by piece, in order.
+    fn pieces(&self) -> impl Iterator<Item = &[u8]> {
+        self.payloads.iter().enumerate().flat_map(|(i, p)| {
+            let head = &self.heads[i * MESSAGE_RECORD_HEAD..(i + 1) * MESSAGE_RECORD_HEAD];
+            [head, p.head.as_slice(), p.body.as_slice()]
+        })
     }
 }
 
@@ -113,7 +134,9 @@ impl McapSink {
         let zstd = zstd::bulk::Compressor::new(zstd_level).map_err(|e| Error::io(path, e))?;
         let mut sink = McapSink {
             path: path.to_path_buf(),
-            out: BufWriter::with_capacity(1 << 18, file),
+            // Small records gather in the buffer; payloads larger than it (IR frames) go to the
+            // file without another copy.
+            out: BufWriter::with_capacity(1 << 16, file),
             pos: 0,
             data_crc: crc32fast::Hasher::new(),
             scratch: Vec::new(),
@@ -211,69 +234,77 @@ impl McapSink {
     }
 
     /// Compresses, writes and indexes the chunk, then empties the builder. A chunk that does
-    /// not get smaller is stored uncompressed.
+    /// not get smaller is stored uncompressed, written straight from the payloads.
     pub fn write_chunk(&mut self, chunk: &mut ChunkBuilder) -> Result<()> {
         if chunk.is_empty() {
             return Ok(());
         }
-        let crc = crc32fast::hash(&chunk.records);
-        self.compressed.clear();
+        let io = |path: &Path, e: std::io::Error| Error::io(path, e);
         let mut compression = chunk.compression;
-        match compression {
-            Compression::None => {}
-            Compression::Zstd => {
-                let bound = zstd::zstd_safe::compress_bound(chunk.records.len());
-                self.compressed.reserve(bound);
-                self.zstd
-                    .compress_to_buffer(&chunk.records, &mut self.compressed)
-                    .map_err(|e| Error::io(&self.path, e))?;
+        self.compressed.clear();
+        if compression != Compression::None {
+            // Compressors want one buffer; a copy is cheap next to compressing it.
+            self.scratch.clear();
+            self.scratch.reserve(chunk.len);
+            for piece in chunk.pieces() {
+                self.scratch.extend_from_slice(piece);
             }
-            Compression::Lz4 => {
-                let mut enc =
-                    lz4_flex::frame::FrameEncoder::new(std::mem::take(&mut self.compressed));
-                enc.write_all(&chunk.records).map_err(|e| Error::io(&self.path, e))?;
-                self.compressed = enc.finish().map_err(|e| Error::io(&self.path, e.into()))?;
+            match compression {
+                Compression::Zstd => {
+                    let bound = zstd::zstd_safe::compress_bound(self.scratch.len());
+                    self.compressed.reserve(bound);
+                    self.zstd
+                        .compress_to_buffer(&self.scratch, &mut self.compressed)
+                        .map_err(|e| io(&self.path, e))?;
+                }
+                Compression::Lz4 => {
+                    let mut enc =
+                        lz4_flex::frame::FrameEncoder::new(std::mem::take(&mut self.compressed));
+                    enc.write_all(&self.scratch).map_err(|e| io(&self.path, e))?;
+                    self.compressed = enc.finish().map_err(|e| io(&self.path, e.into()))?;
+                }
+                Compression::None => unreachable!("handled above"),
             }
-        }
-        if compression != Compression::None && self.compressed.len() >= chunk.records.len() {
-            compression = Compression::None;
+            if self.compressed.len() >= chunk.len {
+                compression = Compression::None;
+            }
         }
         let header = ChunkHeader {
             message_start_time: chunk.start_time,
             message_end_time: chunk.end_time,
-            uncompressed_size: chunk.records.len() as u64,
-            uncompressed_crc: crc,
+            uncompressed_size: chunk.len as u64,
+            uncompressed_crc: chunk.crc.clone().finalize(),
             compression: compression.mcap_name().to_string(),
         };
-        let body: &[u8] =
-            if compression == Compression::None { &chunk.records } else { &self.compressed };
-        let body_len = body.len() as u64;
+        let body_len =
+            if compression == Compression::None { chunk.len } else { self.compressed.len() } as u64;
         let chunk_start = self.pos;
-        self.scratch.clear();
-        header.encode_prefix(body_len, &mut self.scratch);
-        let prefix = std::mem::take(&mut self.scratch);
+        let mut prefix = Vec::with_capacity(64);
+        header.encode_prefix(body_len, &mut prefix);
         self.emit_data(&prefix)?;
-        self.scratch = prefix;
-        // Borrow dance: emit the body from whichever buffer holds it.
         if compression == Compression::None {
-            self.data_crc.update(&chunk.records);
-            self.out.write_all(&chunk.records).map_err(|e| Error::io(&self.path, e))?;
+            // The bytes are the records the chunk CRC already covers: extend the data-section
+            // CRC with it instead of hashing them again.
+            self.data_crc.combine(&chunk.crc);
+            for piece in chunk.pieces() {
+                self.out.write_all(piece).map_err(|e| io(&self.path, e))?;
+            }
         } else {
             self.data_crc.update(&self.compressed);
-            self.out.write_all(&self.compressed).map_err(|e| Error::io(&self.path, e))?;
+            self.out.write_all(&self.compressed).map_err(|e| io(&self.path, e))?;
         }
         self.pos += body_len;
         let chunk_length = self.pos - chunk_start;
 
         let index_start = self.pos;
         let mut offsets = BTreeMap::new();
-        self.scratch.clear();
+        let mut index = std::mem::take(&mut self.scratch);
+        index.clear();
         for (channel, entries) in &chunk.index {
-            offsets.insert(*channel, index_start + self.scratch.len() as u64);
-            records::encode_message_index(*channel, entries, &mut self.scratch);
+            offsets.insert(*channel, index_start + index.len() as u64);
+            records::encode_message_index(*channel, entries, &mut index);
             *self.stats.channel_message_counts.entry(*channel).or_default() += entries.len() as u64;
         }
-        let index = std::mem::take(&mut self.scratch);
         self.emit_data(&index)?;
         self.chunk_indexes.push(ChunkIndex {
             message_start_time: chunk.start_time,
@@ -284,14 +315,14 @@ impl McapSink {
             message_index_length: index.len() as u64,
             compression: compression.mcap_name().to_string(),
             compressed_size: body_len,
-            uncompressed_size: chunk.records.len() as u64,
+            uncompressed_size: chunk.len as u64,
         });
         self.scratch = index;
         self.stats.message_count += chunk.messages;
         self.stats.chunk_count += 1;
         self.stats.message_start_time = self.stats.message_start_time.min(chunk.start_time);
         self.stats.message_end_time = self.stats.message_end_time.max(chunk.end_time);
-        chunk.clear();
+        *chunk = ChunkBuilder::new(chunk.compression);
         Ok(())
     }
 

@@ -20,6 +20,7 @@ use std::time::{Duration, Instant};
 use arrow_schema::Schema as ArrowSchema;
 
 use crate::config::LogConfig;
+use crate::log::ipc::Payload;
 use crate::log::records::{Attachment, Channel, MessageHeader, Metadata, Schema};
 use crate::log::sink::{ChunkBuilder, McapSink};
 use crate::log::{ARROW_ENCODING, ARROW_ENCODING_DRAFT, ARROW_ENCODING_KEY, PROFILE, ipc};
@@ -40,6 +41,7 @@ pub struct WriterOptions {
     pub channel_max_bytes: usize,
     /// `None`: each topic's catalogue compression. `Some(c)`: every topic uses `c`.
     pub compression: Option<Compression>,
+    /// Level of `zstd` chunks (negative levels are zstd's fast modes).
     pub zstd_level: i32,
 }
 
@@ -57,7 +59,7 @@ impl From<&LogConfig> for WriterOptions {
             channel_capacity: c.channel_capacity,
             channel_max_bytes: usize::try_from(c.channel_max_bytes).unwrap_or(usize::MAX),
             compression: None,
-            zstd_level: 1,
+            zstd_level: c.zstd_level,
         }
     }
 }
@@ -84,7 +86,7 @@ pub struct CloseReport {
 
 enum Cmd {
     Register { schema: Option<Schema>, channel: Channel, compression: Compression },
-    Message { header: MessageHeader, rows: u32, first_t_ns: i64, last_t_ns: i64, payload: Vec<u8> },
+    Message { header: MessageHeader, rows: u32, first_t_ns: i64, last_t_ns: i64, payload: Payload },
     Attach(Attachment),
     Close,
 }
@@ -369,13 +371,14 @@ impl RawPublisher {
     /// offline writers (benchmarks, replay, conversions), never for a control loop.
     pub fn publish_encoded_blocking(
         &self,
-        payload: Vec<u8>,
+        payload: impl Into<Payload>,
         rows: u32,
         (first_t_ns, last_t_ns): (i64, i64),
         log_time_ns: i64,
         publish_time_ns: i64,
     ) -> Result<()> {
         let Some(tx) = &self.tx else { return Err(stopped_error(&self.path, &self.writer)) };
+        let payload = payload.into();
         let bytes = payload.len();
         let budget = &self.writer;
         // Wait while the queue holds more than its byte budget (a lone oversized message
@@ -405,7 +408,7 @@ impl RawPublisher {
     /// timestamp mapped onto the host clock.
     pub fn publish_encoded(
         &self,
-        payload: Vec<u8>,
+        payload: impl Into<Payload>,
         rows: u32,
         (first_t_ns, last_t_ns): (i64, i64),
         log_time_ns: i64,
@@ -418,6 +421,7 @@ impl RawPublisher {
             log_time: crate::Timestamp(log_time_ns).to_mcap(),
             publish_time: crate::Timestamp(publish_time_ns).to_mcap(),
         };
+        let payload = payload.into();
         let bytes = payload.len();
         let budget = &self.writer;
         let queued = budget.queued_bytes.fetch_add(bytes, Ordering::Relaxed);
@@ -490,7 +494,7 @@ impl<R: Row> Publisher<R> {
         publish_time_ns: i64,
     ) -> Result<Publish> {
         let batch = R::to_batch(rows)?;
-        let payload = ipc::encode_batch(&batch)?;
+        let payload = ipc::encode_batch_parts(&batch)?;
         let span = rows
             .iter()
             .fold((i64::MAX, i64::MIN), |(lo, hi), r| (lo.min(r.t_ns()), hi.max(r.t_ns())));
@@ -501,7 +505,7 @@ impl<R: Row> Publisher<R> {
     pub fn publish_blocking(&self, rows: &[R], log_time_ns: i64) -> Result<()> {
         let publish_time = rows.first().map_or(log_time_ns, Row::t_ns);
         let batch = R::to_batch(rows)?;
-        let payload = ipc::encode_batch(&batch)?;
+        let payload = ipc::encode_batch_parts(&batch)?;
         let span = rows
             .iter()
             .fold((i64::MAX, i64::MIN), |(lo, hi), r| (lo.min(r.t_ns()), hi.max(r.t_ns())));
@@ -579,7 +583,7 @@ impl WriterThread {
                 None => {}
                 Some(Cmd::Message { header, rows, first_t_ns, last_t_ns, payload }) => {
                     self.shared.queued_bytes.fetch_sub(payload.len(), Ordering::Relaxed);
-                    self.message(header, rows, (first_t_ns, last_t_ns), &payload)?;
+                    self.message(header, rows, (first_t_ns, last_t_ns), payload)?;
                 }
                 Some(Cmd::Register { schema, channel, compression }) => {
                     if let Some(s) = schema {
@@ -612,7 +616,7 @@ impl WriterThread {
         header: MessageHeader,
         rows: u32,
         span: (i64, i64),
-        payload: &[u8],
+        payload: Payload,
     ) -> Result<()> {
         let compression =
             self.channel_compression.get(&header.channel_id).copied().unwrap_or(Compression::Zstd);
@@ -686,7 +690,7 @@ impl WriterThread {
                 gap_end_ns: Some(last),
                 message: format!("log channel full: {n} messages of {} dropped", ch.topic),
             };
-            let payload = ipc::encode_batch(&RunEvent::to_batch(&[event])?)?;
+            let payload = ipc::encode_batch_parts(&RunEvent::to_batch(&[event])?)?;
             let header = MessageHeader {
                 channel_id: event_channel,
                 sequence: u32::MAX - self.event_sequence,
@@ -705,7 +709,7 @@ impl WriterThread {
                 .open
                 .entry(compression)
                 .or_insert_with(|| (ChunkBuilder::new(compression), Instant::now()));
-            chunk.push(&header, &payload);
+            chunk.push(&header, payload);
         }
         Ok(())
     }
