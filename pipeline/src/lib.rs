@@ -1,1 +1,14 @@
-//! placeholder
+//! waam-pipeline: the deterministic stages (DESIGN.md §1, §3). No sockets, no wall clock, no
+//! unseeded randomness: the same input events and config give the same output, bit for bit.
+//!
+//! - [`mesh`]: triangle meshes, STL/OBJ/PLY, validation.
+//! - [`parts`]: the five test parts as exact geometry.
+//! - [`slice`]: the slice stage (projection and analytic slicers, spiral warping).
+
+pub mod error;
+pub mod mesh;
+pub mod parts;
+pub mod slice;
+pub mod vec3;
+
+pub use error::{Error, MeshProblem, Result};

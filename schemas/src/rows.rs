@@ -8,11 +8,13 @@
 //! (`tests/schemas.rs`): changing one without bumping its version fails the build.
 
 mod controller;
+mod plan;
 mod run;
 mod sensors;
 mod weld;
 
 pub use controller::{ControllerJob, ControllerStatus, JointState};
+pub use plan::SlicePoint;
 pub use run::{ClockSync, RunConfig, RunEvent, RunEventKind, StageVersion};
 pub use sensors::{
     AudioChunk, CurrentSample, IrFrame, LaserProfile, MocapBody, MocapFrame, ScanFrame,

@@ -113,6 +113,8 @@ topics! {
         "line-scanner profile: x[], z[] (mm) and intensity[] in the scanner frame";
     SCAN_FRAME = "/scan/frame", "waam.ScanFrame"/1, 7.0 Hz, 1 rows, Zstd,
         "3D scanner frame: points (and optional triangles) with the scanner pose";
+    PLAN_SLICES = "/plan/slices", "waam.SlicePoint"/1, 0.0 Hz, 1 rows, Zstd,
+        "dense non-planar layers: points, normals, tangents, increment directions, segments (a message per layer)";
 }
 
 /// The catalogue entry of a topic name.

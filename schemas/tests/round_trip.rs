@@ -73,6 +73,7 @@ fn every_topic_round_trips() {
     check(common::mocap_markers());
     check(common::laser_profile());
     check(common::scan_frame());
+    check(common::slice_points());
 }
 
 /// Every catalogue topic has a row type whose schema is pinned here: changing a schema
@@ -105,6 +106,7 @@ fn schemas_are_pinned() {
         describe::<MocapFrame>(),
         describe::<LaserProfile>(),
         describe::<ScanFrame>(),
+        describe::<SlicePoint>(),
     ];
     assert_eq!(all.len(), topics::CATALOGUE.len(), "a row type for every topic");
     let expected = include_str!("schemas.txt");

@@ -235,3 +235,27 @@ pub fn scan_frame() -> Vec<Vec<ScanFrame>> {
     };
     vec![vec![s(0)], vec![], vec![s(142_857_143)]]
 }
+
+pub fn slice_points() -> Vec<Vec<SlicePoint>> {
+    let p = |layer: u32, index: u32| SlicePoint {
+        t_ns: 0,
+        layer,
+        segment: index % 2,
+        index,
+        closed: layer == 0,
+        x_mm: 13.16 + f64::from(index),
+        y_mm: -0.5,
+        z_mm: 0.1 * f64::from(layer),
+        nx: 1.0,
+        ny: 0.0,
+        nz: -0.1,
+        tx: 0.0,
+        ty: -1.0,
+        tz: 0.0,
+        ax: 0.1,
+        ay: 0.0,
+        az: 1.0,
+        height_mm: 0.1 * f64::from(layer),
+    };
+    vec![vec![p(0, 0), p(0, 1)], vec![], vec![p(2, 0), p(2, 1), p(2, 2)]]
+}
