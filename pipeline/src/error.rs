@@ -44,9 +44,7 @@ pub enum MeshProblem {
         "edge between vertices {a} and {b} is shared by {count} triangles (non-manifold; at most 2 allowed)"
     )]
     NonManifold { a: u32, b: u32, count: usize },
-    #[error(
-        "the part is {extent_mm:.3} mm across, implausible for a WAAM part in {units}; {hint}"
-    )]
+    #[error("the part is {extent_mm:.3} mm across, implausible for a WAAM part in {units}; {hint}")]
     Units { extent_mm: f64, units: &'static str, hint: &'static str },
 }
 

@@ -104,7 +104,8 @@ impl Mesh {
     /// failed write leaves nothing half-written.
     pub fn write(&self, path: impl AsRef<Path>, format: Format) -> Result<()> {
         let path = path.as_ref();
-        let io_err = |e: std::io::Error| Error::Io { path: path.to_path_buf(), message: e.to_string() };
+        let io_err =
+            |e: std::io::Error| Error::Io { path: path.to_path_buf(), message: e.to_string() };
         let mut out = Vec::new();
         match format {
             Format::StlBinary => {
@@ -131,7 +132,8 @@ impl Mesh {
                 let n = (b - a).cross(&(c - a)).try_normalize(0.0).unwrap_or_default();
                 stl_io::Triangle {
                     normal: stl_io::Vector::new([n.x as f32, n.y as f32, n.z as f32]),
-                    vertices: [a, b, c].map(|p| stl_io::Vector::new([p.x as f32, p.y as f32, p.z as f32])),
+                    vertices: [a, b, c]
+                        .map(|p| stl_io::Vector::new([p.x as f32, p.y as f32, p.z as f32])),
                 }
             })
             .collect()
@@ -320,7 +322,8 @@ impl Mesh {
 
     /// How many triangles use each undirected edge (a < b).
     pub fn edge_use(&self) -> HashMap<(u32, u32), usize> {
-        let mut edges: HashMap<(u32, u32), usize> = HashMap::with_capacity(self.triangles.len() * 2);
+        let mut edges: HashMap<(u32, u32), usize> =
+            HashMap::with_capacity(self.triangles.len() * 2);
         for t in &self.triangles {
             for k in 0..3 {
                 let (a, b) = (t[k], t[(k + 1) % 3]);
@@ -368,7 +371,11 @@ fn parse_stl(bytes: &[u8]) -> std::result::Result<Mesh, String> {
     }
     let mesh = stl_io::read_stl(&mut Cursor::new(data)).map_err(|e| format!("STL: {e}"))?;
     Ok(Mesh {
-        vertices: mesh.vertices.iter().map(|v| v3(v.0[0].into(), v.0[1].into(), v.0[2].into())).collect(),
+        vertices: mesh
+            .vertices
+            .iter()
+            .map(|v| v3(v.0[0].into(), v.0[1].into(), v.0[2].into()))
+            .collect(),
         triangles: mesh
             .faces
             .iter()
@@ -380,16 +387,18 @@ fn parse_stl(bytes: &[u8]) -> std::result::Result<Mesh, String> {
 fn parse_obj(bytes: &[u8]) -> std::result::Result<Mesh, String> {
     let opts = tobj::LoadOptions { triangulate: true, single_index: false, ..Default::default() };
     let mut reader: &mut dyn BufRead = &mut Cursor::new(bytes);
-    let (models, _) = tobj::load_obj_buf(&mut reader, &opts, |_| Err(tobj::LoadError::OpenFileFailed))
-        .map_err(|e| format!("OBJ: {e}"))?;
+    let (models, _) =
+        tobj::load_obj_buf(&mut reader, &opts, |_| Err(tobj::LoadError::OpenFileFailed))
+            .map_err(|e| format!("OBJ: {e}"))?;
     let mut mesh = Mesh::default();
     for m in models {
         let base = mesh.vertices.len() as u32;
         mesh.vertices.extend(
             m.mesh.positions.chunks_exact(3).map(|p| v3(p[0].into(), p[1].into(), p[2].into())),
         );
-        mesh.triangles
-            .extend(m.mesh.indices.chunks_exact(3).map(|t| [t[0] + base, t[1] + base, t[2] + base]));
+        mesh.triangles.extend(
+            m.mesh.indices.chunks_exact(3).map(|t| [t[0] + base, t[1] + base, t[2] + base]),
+        );
     }
     Ok(mesh)
 }

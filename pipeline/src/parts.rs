@@ -280,12 +280,8 @@ impl Diamond {
     /// The point at perimeter fraction u in [0, 1) (corners at u = 0, 1/4, 1/2, 3/4), height z.
     pub fn point(&self, u: f64, z: f64) -> Vec3 {
         let k = 1.0 - self.taper * z;
-        let corners = [
-            (self.half_x, 0.0),
-            (0.0, self.half_y),
-            (-self.half_x, 0.0),
-            (0.0, -self.half_y),
-        ];
+        let corners =
+            [(self.half_x, 0.0), (0.0, self.half_y), (-self.half_x, 0.0), (0.0, -self.half_y)];
         let q = (u.rem_euclid(1.0)) * 4.0;
         let side = (q.floor() as usize).min(3);
         let f = q - side as f64;

@@ -340,7 +340,8 @@ fn merge(pieces: Vec<(Vec<Sample>, bool)>, spacing: f64) -> Vec<(Vec<Sample>, bo
     if out.len() > 1 {
         let first_open = !out[0].1;
         let n = out.len();
-        if first_open && !out[n - 1].1 && touch(&out[n - 1].0[out[n - 1].0.len() - 1], &out[0].0[0]) {
+        if first_open && !out[n - 1].1 && touch(&out[n - 1].0[out[n - 1].0.len() - 1], &out[0].0[0])
+        {
             let (mut last, _) = out.pop().unwrap_or_default();
             last.extend(std::mem::take(&mut out[0].0));
             out[0].0 = last;

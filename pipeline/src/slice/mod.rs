@@ -291,9 +291,9 @@ pub(crate) fn resample(samples: &[Sample], closed: bool, spacing: f64) -> Vec<Sa
             a.p * (1.0 - f) + b.p * f
         } else {
             a.p * (2.0 * f3 - 3.0 * f2 + 1.0)
-            + tangents[seg] * (len * (f3 - 2.0 * f2 + f))
-            + b.p * (3.0 * f2 - 2.0 * f3)
-            + tangents[seg + 1] * (len * (f3 - f2))
+                + tangents[seg] * (len * (f3 - 2.0 * f2 + f))
+                + b.p * (3.0 * f2 - 2.0 * f3)
+                + tangents[seg + 1] * (len * (f3 - f2))
         };
         out.push(Sample { p, n });
     }

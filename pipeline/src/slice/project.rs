@@ -61,7 +61,8 @@ impl<'m> Projector<'m> {
             normals: mesh.vertex_normals(),
             vertex_triangles,
             boundary,
-            k: NonZero::new(k.clamp(3, mesh.vertices.len().max(3))).unwrap_or(NonZero::<usize>::MIN),
+            k: NonZero::new(k.clamp(3, mesh.vertices.len().max(3)))
+                .unwrap_or(NonZero::<usize>::MIN),
             near_sq: near_mm * near_mm,
             far_sq: far_mm * far_mm,
         }
@@ -74,7 +75,8 @@ impl<'m> Projector<'m> {
     /// Proj(q): `None` when q lies beyond the surface (outside the neighbours' hull, beyond a
     /// boundary edge, or far from every vertex).
     pub fn project(&self, q: Vec3) -> Option<Sample> {
-        let near = self.tree.query(&[q.x, q.y, q.z]).nearest_n::<SquaredEuclidean<f64>>(self.k).execute();
+        let near =
+            self.tree.query(&[q.x, q.y, q.z]).nearest_n::<SquaredEuclidean<f64>>(self.k).execute();
         let nearest = near.first()?.distance;
         if nearest > self.far_sq {
             return None;
@@ -97,7 +99,11 @@ impl<'m> Projector<'m> {
     /// (no containment test beyond the boundary-edge check).
     pub fn snap(&self, q: Vec3) -> Option<Sample> {
         const SNAP_NEIGHBOURS: NonZero<usize> = NonZero::new(8).expect("8 > 0");
-        let near = self.tree.query(&[q.x, q.y, q.z]).nearest_n::<SquaredEuclidean<f64>>(SNAP_NEIGHBOURS).execute();
+        let near = self
+            .tree
+            .query(&[q.x, q.y, q.z])
+            .nearest_n::<SquaredEuclidean<f64>>(SNAP_NEIGHBOURS)
+            .execute();
         let idx: Vec<u32> = near.iter().map(|n| n.item).collect();
         self.snap_from(q, &idx)
     }
@@ -108,7 +114,8 @@ impl<'m> Projector<'m> {
         // well-shaped mesh lies on one of them.
         for &v in near.iter().take(8) {
             for &t in &self.vertex_triangles[v as usize] {
-                let [a, b, c] = self.mesh.triangles[t as usize].map(|i| self.mesh.vertices[i as usize]);
+                let [a, b, c] =
+                    self.mesh.triangles[t as usize].map(|i| self.mesh.vertices[i as usize]);
                 let (p, bary) = closest_on_triangle(q, a, b, c);
                 let d = (p - q).norm_squared();
                 if best.is_none_or(|(bd, bt, _)| d < bd || (d == bd && t < bt)) {
@@ -272,8 +279,9 @@ mod tests {
 
     #[test]
     fn plane_fit_and_hull() {
-        let pts: Vec<Vec3> =
-            (0..25).map(|i| v3(f64::from(i % 5), f64::from(i / 5), 0.1 * f64::from(i % 5))).collect();
+        let pts: Vec<Vec3> = (0..25)
+            .map(|i| v3(f64::from(i % 5), f64::from(i / 5), 0.1 * f64::from(i % 5)))
+            .collect();
         let (c, n) = fit_plane(&pts).unwrap();
         let expected = v3(-0.1, 0.0, 1.0).normalize();
         assert!(n.dot(&expected).abs() > 1.0 - 1e-12, "{n}");

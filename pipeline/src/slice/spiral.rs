@@ -26,7 +26,9 @@ pub fn spiral_warp(slices: &Slices) -> Slices {
         for (k, &s) in fractions.iter().enumerate() {
             let below_at = at_fraction(&lo_pts, &lo_f, s);
             let p = hi_pts[k].p * s + below_at.p * (1.0 - s);
-            let n = (hi_pts[k].n * s + below_at.n * (1.0 - s)).try_normalize(0.0).unwrap_or(hi_pts[k].n);
+            let n = (hi_pts[k].n * s + below_at.n * (1.0 - s))
+                .try_normalize(0.0)
+                .unwrap_or(hi_pts[k].n);
             points.push(p);
             normals.push(n);
         }
