@@ -27,9 +27,61 @@ enum Command {
     /// Inspect, verify and repair event logs.
     #[command(subcommand)]
     Log(LogCommand),
+    /// Slice a mesh or a test part into dense non-planar layers (`/plan/slices`).
+    Slice(SliceArgs),
+    /// The five test parts (blade, cup, bell, funnel, diamond).
+    #[command(subcommand)]
+    Part(PartCommand),
     /// Benchmarks; `--json` prints one JSON object.
     #[command(subcommand)]
     Bench(BenchCommand),
+}
+
+#[derive(Args, Debug)]
+struct SliceArgs {
+    /// A mesh file (.stl, .obj, .ply) or a test part name.
+    source: String,
+    /// Layer separation along the increment direction (mm).
+    #[arg(long, default_value_t = 0.1)]
+    h: f64,
+    /// Point spacing along a layer (mm).
+    #[arg(long, default_value_t = 0.5)]
+    spacing: f64,
+    /// Mesh vertices of the local plane fit.
+    #[arg(long, default_value_t = 50)]
+    neighbours: usize,
+    /// Units of the mesh file: mm or in.
+    #[arg(long, default_value = "mm")]
+    units: String,
+    /// Join consecutive closed layers into one continuous spiral.
+    #[arg(long)]
+    spiral: bool,
+    /// Planar base layers of concentric circles (analytic parts).
+    #[arg(long, default_value_t = 0)]
+    base_layers: usize,
+    /// Slice test parts of revolution with the projection slicer on their mesh.
+    #[arg(long)]
+    mesh_slicer: bool,
+    /// Threads (default: all cores); the result does not depend on it.
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long, default_value = "slices.mcap")]
+    out: PathBuf,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Subcommand, Debug)]
+enum PartCommand {
+    /// Write a test part's surface as a mesh (.stl binary, .obj, .ply; --ascii for ASCII STL).
+    Export {
+        name: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        ascii: bool,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -114,6 +166,13 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Slice the dense blade and the cup; layers/s and points/s, against one thread.
+    Slice {
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -143,6 +202,61 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Demo(args) => demo(args),
         Command::Log(cmd) => log(cmd),
+        Command::Slice(args) => slice(args),
+        Command::Part(PartCommand::Export { name, out, ascii }) => {
+            let part = waam_pipeline::parts::Part::from_name(&name).with_context(|| {
+                format!("unknown part {name:?} (expected blade, cup, bell, funnel or diamond)")
+            })?;
+            let format = match waam_pipeline::mesh::Format::from_path(&out)? {
+                waam_pipeline::mesh::Format::StlBinary if ascii => {
+                    waam_pipeline::mesh::Format::StlAscii
+                }
+                f => f,
+            };
+            let mesh = part.mesh();
+            mesh.write(&out, format)?;
+            println!(
+                "{}: {} vertices, {} triangles -> {}",
+                part.name(),
+                mesh.vertices.len(),
+                mesh.triangles.len(),
+                out.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(BenchCommand::Slice { reps, json }) => {
+            let r = waam_pipeline::bench::bench_slice(reps)?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{:<14} {:>7} {:>7} {:>8} {:>9} {:>10} {:>12} {:>8}",
+                    "case",
+                    "threads",
+                    "layers",
+                    "points",
+                    "seconds",
+                    "layers/s",
+                    "points/s",
+                    "speedup"
+                );
+                for c in &r.cases {
+                    println!(
+                        "{:<14} {:>7} {:>7} {:>8} {:>9.3} {:>10.0} {:>12.0} {:>8.2}",
+                        c.name,
+                        c.threads,
+                        c.layers,
+                        c.points,
+                        c.seconds,
+                        c.layers_per_s,
+                        c.points_per_s,
+                        c.speedup_vs_one_thread
+                    );
+                }
+                println!("dense blade: {:.3} s (target < 1 s)", r.blade_seconds);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Bench(BenchCommand::Log { seconds, reps, keep, json }) => {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 bail!("--seconds: expected a positive number of seconds, found {seconds}");
@@ -161,6 +275,69 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn slice(args: SliceArgs) -> Result<ExitCode> {
+    use waam_pipeline::slice::{
+        SliceConfig, SliceSummary, slice_source, spiral_warp, write_slices,
+    };
+    let units: waam_pipeline::mesh::Units =
+        args.units.parse().map_err(|e: String| anyhow::anyhow!("--units: {e}"))?;
+    let cfg = SliceConfig {
+        h_mm: args.h,
+        spacing_mm: args.spacing,
+        neighbours: args.neighbours,
+        spiral: args.spiral,
+        base_layers: args.base_layers,
+        ..Default::default()
+    };
+    cfg.validate().map_err(|e| anyhow::anyhow!("--{}", e.to_string().replace("_mm", "")))?;
+    let pool = rayon_pool(args.threads)?;
+    let bar = indicatif::ProgressBar::new_spinner();
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{spinner} slicing {msg} {elapsed}")
+            .expect("valid progress template"),
+    );
+    let mut count = 0usize;
+    let (slices, mesh) = pool.install(|| {
+        slice_source(&args.source, units, &cfg, args.mesh_slicer, &mut |layer| {
+            count += 1;
+            if count.is_multiple_of(10) {
+                bar.set_message(format!("layer {count}, height {:.1} mm", layer.height_mm));
+                bar.tick();
+            }
+        })
+    })?;
+    bar.finish_and_clear();
+    let slices = if cfg.spiral { spiral_warp(&slices) } else { slices };
+    let summary: SliceSummary = write_slices(&args.out, &slices, Some(&mesh))?;
+    if args.json {
+        println!("{}", serde_json::to_string(&summary)?);
+    } else {
+        println!(
+            "{}: {} layers, {} segments, {} points; height reached {:.2} mm (top z {:.2} mm), stopped: {:?}\nwrote {}",
+            summary.source,
+            summary.layers,
+            summary.segments,
+            summary.points,
+            summary.height_reached_mm,
+            summary.top_z_mm,
+            summary.stop,
+            args.out.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn rayon_pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if let Some(n) = threads {
+        if n == 0 {
+            bail!("--threads: expected at least 1");
+        }
+        b = b.num_threads(n);
+    }
+    Ok(b.build()?)
 }
 
 fn print_bench(r: &waam_schemas::bench::BenchReport) {

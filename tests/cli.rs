@@ -229,3 +229,45 @@ fn bench_log_prints_one_json_object() {
     let o = waam(&["bench", "log", "--seconds", "0"], dir.path());
     assert_eq!(o.status.code(), Some(1));
 }
+
+#[test]
+fn part_export_then_slice_the_mesh() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let o = waam(&["part", "export", "cup", "--out", "cup.stl"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = waam(&["slice", "cup.stl", "--h", "0.5", "--out", "slices.mcap", "--json"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    // The cup's profile is ~57 mm long: ~115 layers 0.5 mm apart.
+    let layers = v["layers"].as_u64().unwrap();
+    assert!((105..=125).contains(&layers), "{layers} layers");
+    assert!((v["top_z_mm"].as_f64().unwrap() - 50.0).abs() < 0.5);
+    let o = waam(&["log", "check", "slices.mcap"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = waam(&["log", "cat", "slices.mcap", "--topic", "/plan/slices", "--limit", "3"], d);
+    assert!(o.status.success() && stdout(&o).contains("height_mm"), "{}", stdout(&o));
+
+    // Bad input: a broken mesh names the file and exits non-zero, writing nothing.
+    std::fs::write(d.join("broken.stl"), b"solid x\nfacet normal 0 0 1\nouter loop\n").unwrap();
+    let o = waam(&["slice", "broken.stl", "--out", "broken.mcap"], d);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("broken.stl"), "{}", stderr(&o));
+    assert!(!d.join("broken.mcap").exists() && !d.join("broken.mcap.part").exists());
+    let o = waam(&["slice", "cup", "--h", "0", "--out", "x.mcap"], d);
+    assert!(!o.status.success() && stderr(&o).contains("--h"), "{}", stderr(&o));
+    let o = waam(&["slice", "cup.stl", "--units", "furlongs"], d);
+    assert!(!o.status.success() && stderr(&o).contains("--units"), "{}", stderr(&o));
+}
+
+#[test]
+fn bench_slice_prints_one_json_object() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = waam(&["bench", "slice", "--reps", "1", "--json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(stdout(&o).trim()).unwrap();
+    let cases = v["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 6);
+    assert!(cases.iter().all(|c| c["points_per_s"].as_f64().unwrap() > 0.0));
+    assert!(v["blade_seconds"].as_f64().unwrap() > 0.0);
+}

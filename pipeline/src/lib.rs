@@ -5,6 +5,7 @@
 //! - [`parts`]: the five test parts as exact geometry.
 //! - [`slice`]: the slice stage (projection and analytic slicers, spiral warping).
 
+pub mod bench;
 pub mod error;
 pub mod mesh;
 pub mod parts;

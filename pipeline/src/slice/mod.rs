@@ -12,7 +12,9 @@ mod stage;
 pub use analytic::slice_revolution;
 pub use mesh_slicer::slice_mesh;
 pub use spiral::spiral_warp;
-pub use stage::{SliceSummary, read_slices, slices_from_rows, slices_to_rows, write_slices};
+pub use stage::{
+    SliceSummary, read_slices, slice_source, slices_from_rows, slices_to_rows, write_slices,
+};
 
 use serde::{Deserialize, Serialize};
 

@@ -164,3 +164,36 @@ pub fn read_slices(path: &Path) -> Result<Vec<Layer>> {
     let rows = reader.read_rows::<SlicePoint>(TimeRange::ALL)?;
     Ok(slices_from_rows(&rows))
 }
+
+/// Slices a test part by name or a mesh file: surfaces of revolution with the analytic slicer
+/// unless `force_mesh`, everything else with the projection slicer. Returns the slices and
+/// the mesh that was (or would be) sliced, for the attachment.
+pub fn slice_source(
+    source: &str,
+    units: crate::mesh::Units,
+    cfg: &super::SliceConfig,
+    force_mesh: bool,
+    progress: &mut dyn FnMut(&Layer),
+) -> Result<(Slices, Mesh)> {
+    use crate::parts::Part;
+    if let Some(part) = Part::from_name(source) {
+        let mesh = part.mesh();
+        let slices = match part.revolution() {
+            Some(rev) if !force_mesh => super::slice_revolution(rev, source, cfg, progress)?,
+            _ => super::slice_mesh(&mesh, source, cfg, progress)?,
+        };
+        return Ok((slices, mesh));
+    }
+    let path = Path::new(source);
+    if !path.exists() {
+        let parts: Vec<&str> = Part::ALL.iter().map(|p| p.name()).collect();
+        return Err(crate::Error::Io {
+            path: path.to_path_buf(),
+            message: format!("no such mesh file, and not a test part ({})", parts.join(", ")),
+        });
+    }
+    let mesh = Mesh::read(path, units)?;
+    // The plate is the mesh's lowest z.
+    let slices = super::slice_mesh(&mesh, source, cfg, progress)?;
+    Ok((slices, mesh))
+}
