@@ -82,13 +82,16 @@ impl<'m> Projector<'m> {
             return None;
         }
         let idx: Vec<u32> = near.iter().map(|n| n.item).collect();
-        let pts: Vec<Vec3> = idx.iter().map(|&i| self.mesh.vertices[i as usize]).collect();
-        let (centroid, normal) = fit_plane(&pts)?;
-        let qp = q - normal * (q - centroid).dot(&normal);
         // Close to a vertex the point is inside (the plane fit of a sharp fold would fail the
-        // hull test); the boundary check of the snap still catches the mesh's edges.
-        if nearest > self.near_sq && !inside_hull(&pts, centroid, normal, qp) {
-            return None;
+        // hull test); the boundary check of the snap still catches the mesh's edges. Only
+        // farther points pay for the plane fit and the hull.
+        if nearest > self.near_sq {
+            let pts: Vec<Vec3> = idx.iter().map(|&i| self.mesh.vertices[i as usize]).collect();
+            let (centroid, normal) = fit_plane(&pts)?;
+            let qp = q - normal * (q - centroid).dot(&normal);
+            if !inside_hull(&pts, centroid, normal, qp) {
+                return None;
+            }
         }
         // The closest point of the mesh to q itself: at a sharp fold the fitted plane cuts
         // inside the corner, and snapping its projection would pull points along the fold.
