@@ -7,8 +7,10 @@
 
 pub mod bench;
 pub mod error;
+pub mod kin;
 pub mod mesh;
 pub mod parts;
+pub mod program;
 pub mod slice;
 pub mod vec3;
 

@@ -1,0 +1,116 @@
+//! The universal motion primitives every dialect is generated from (REFERENCE.md §5): moveJ,
+//! moveL and moveC for one or several synchronised motion groups, with joint or Cartesian
+//! targets, speeds and blending, plus arc on/set/off. `script.rs` gives it a text form; the
+//! dialect emitters (`inform.rs`, `rapid.rs`, `fanuc.rs`) translate it.
+//!
+//! Units: joint values in rad, lengths in mm, linear speeds in mm/s, joint speeds in percent
+//! of each joint's maximum speed (as INFORM `VJ`, RAPID and TP `%`).
+
+/// What kind of mechanism a motion group is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GroupKind {
+    /// A 6-dof arm that carries a tool (INFORM `RBn`).
+    Robot,
+    /// An external-axis station, e.g. a positioner (INFORM `STn`).
+    Station,
+}
+
+/// One motion group of the program: its name (`r1`, `s1`, `r2`), kind, number of joints,
+/// the controller tool number, and the encoder scale that pulse-based dialects need.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Group {
+    pub name: String,
+    pub kind: GroupKind,
+    pub dof: usize,
+    /// Controller tool file (INFORM `///TOOL`, TP `UT`); robots only.
+    pub tool_number: Option<u8>,
+    /// Encoder pulses per joint degree (`dof` entries).
+    pub pulses_per_deg: Vec<f64>,
+    /// Joint speed limits (rad/s, `dof` entries): what 100 % joint speed means.
+    pub velocity_limits_rad_per_s: Vec<f64>,
+}
+
+/// Where a group goes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Target {
+    /// Joint values (rad), one per joint of the group.
+    Joints(Vec<f64>),
+    /// A TCP pose in the robot's base frame: translation (mm) and unit quaternion (w, x, y, z).
+    Pose { translation_mm: [f64; 3], rotation_wxyz: [f64; 4] },
+}
+
+/// How fast a group moves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Speed {
+    /// TCP speed along a line or arc (mm/s).
+    Linear { mm_per_s: f64 },
+    /// Joint speed as a percentage of the joints' maximum speeds (0 < pct <= 100).
+    Joint { percent: f64 },
+}
+
+/// The interpolation of one group's move.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MoveKind {
+    /// Joint interpolation.
+    J,
+    /// Linear TCP interpolation.
+    L,
+    /// Circular TCP interpolation from the current point through `via` to the target.
+    C { via: Target },
+}
+
+/// One group's part of a motion instruction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GroupMove {
+    /// Index into [`Program::groups`].
+    pub group: usize,
+    pub kind: MoveKind,
+    pub target: Target,
+    pub speed: Speed,
+}
+
+/// The weld setting of an arc-on or arc-set instruction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum WeldSetting {
+    /// A weld-source job number (Fronius job, INFORM `ASF#(job)`).
+    Job(u32),
+    /// A wire-feed rate (inches per minute); dialects that need a job resolve it with the
+    /// material's job offset.
+    FeedIpm(f64),
+}
+
+/// One instruction of a program.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Instruction {
+    /// A synchronised move: every listed group starts together and arrives together. The
+    /// first move is the master (INFORM writes the others after `+`).
+    Move {
+        moves: Vec<GroupMove>,
+        /// Blending level 0 (stop exactly, INFORM `PL=0`, RAPID `fine`, TP `FINE`) to 8.
+        blend: u8,
+    },
+    ArcOn(WeldSetting),
+    ArcSet(WeldSetting),
+    ArcOff,
+    /// Free text carried into the dialect as a comment (no newlines).
+    Comment(String),
+}
+
+/// A complete motion program.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Program {
+    /// Program name as given; dialects sanitise it to what their controller accepts.
+    pub name: String,
+    pub groups: Vec<Group>,
+    pub instructions: Vec<Instruction>,
+}
+
+/// Forward kinematics as the emitters need it: dialects whose linear moves take Cartesian
+/// targets (RAPID `robtarget`) turn joint targets into TCP poses with this. Implemented by
+/// the planner's cell kinematics; tests may implement it with anything.
+pub trait Forward {
+    /// The TCP pose of group `group` (index into [`Program::groups`]) at `joints`, in that
+    /// robot's base frame: translation (mm) and unit quaternion (w, x, y, z). `None` for a
+    /// station or an unknown group.
+    fn base_from_tcp(&self, group: usize, joints: &[f64]) -> Option<([f64; 3], [f64; 4])>;
+}
