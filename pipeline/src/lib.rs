@@ -10,6 +10,7 @@ pub mod error;
 pub mod kin;
 pub mod mesh;
 pub mod parts;
+pub mod plan;
 pub mod program;
 pub mod slice;
 pub mod vec3;
