@@ -6,6 +6,7 @@
 //! - [`slice`]: the slice stage (projection and analytic slicers, spiral warping).
 
 pub mod bench;
+pub mod calibrate;
 pub mod error;
 pub mod kin;
 pub mod mesh;

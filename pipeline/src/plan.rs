@@ -18,6 +18,7 @@
 
 pub mod gravity;
 pub mod placement;
+pub mod stage;
 
 
 use nalgebra::{Point3, Rotation3, Translation3, UnitQuaternion};

@@ -14,7 +14,7 @@ mod sensors;
 mod weld;
 
 pub use controller::{ControllerJob, ControllerStatus, JointState};
-pub use plan::SlicePoint;
+pub use plan::{LayerWaypoint, PartPlacement, ProgramText, SlicePoint};
 pub use run::{ClockSync, RunConfig, RunEvent, RunEventKind, StageVersion};
 pub use sensors::{
     AudioChunk, CurrentSample, IrFrame, LaserProfile, MocapBody, MocapFrame, ScanFrame,

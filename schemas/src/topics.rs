@@ -115,6 +115,12 @@ topics! {
         "3D scanner frame: points (and optional triangles) with the scanner pose";
     PLAN_SLICES = "/plan/slices", "waam.SlicePoint"/1, 0.0 Hz, 1 rows, Zstd,
         "dense non-planar layers: points, normals, tangents, increment directions, segments (a message per layer)";
+    PLAN_PLACEMENT = "/plan/placement", "waam.PartPlacement"/1, 0.0 Hz, 1 rows, Zstd,
+        "the part's pose on the positioner plate";
+    PLAN_LAYER_MOTION = "/plan/layer_motion", "waam.LayerWaypoint"/1, 0.0 Hz, 1 rows, Zstd,
+        "coordinated waypoints of a printed layer: joints of every mechanism, torch pose, speeds (a message per layer)";
+    PLAN_PROGRAM = "/plan/program", "waam.ProgramText"/1, 0.0 Hz, 1 rows, Zstd,
+        "a generated robot program: dialect, name, file, text, sha256";
 }
 
 /// The catalogue entry of a topic name.

@@ -107,6 +107,9 @@ fn schemas_are_pinned() {
         describe::<LaserProfile>(),
         describe::<ScanFrame>(),
         describe::<SlicePoint>(),
+        describe::<PartPlacement>(),
+        describe::<LayerWaypoint>(),
+        describe::<ProgramText>(),
     ];
     assert_eq!(all.len(), topics::CATALOGUE.len(), "a row type for every topic");
     let expected = include_str!("schemas.txt");

@@ -7,7 +7,7 @@ mod analytic;
 mod mesh_slicer;
 pub mod project;
 mod spiral;
-mod stage;
+pub mod stage;
 
 pub use analytic::slice_revolution;
 pub use mesh_slicer::slice_mesh;

@@ -50,8 +50,12 @@ impl SliceSummary {
 
 /// The rows of every layer (one `Vec` per layer, in order).
 pub fn slices_to_rows(slices: &Slices) -> Vec<Vec<SlicePoint>> {
-    slices
-        .layers
+    slices_to_rows_of(&slices.layers)
+}
+
+/// The rows of every layer of `layers` (one `Vec` per layer, in order).
+pub fn slices_to_rows_of(layers: &[Layer]) -> Vec<Vec<SlicePoint>> {
+    layers
         .iter()
         .enumerate()
         .map(|(li, layer)| {

@@ -39,3 +39,77 @@ pub struct SlicePoint {
     pub height_mm: f64,
 }
 serde_row!(SlicePoint, topics::PLAN_SLICES);
+
+/// `/plan/placement`: the part's pose on the positioner plate (one row per plan).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct PartPlacement {
+    pub t_ns: i64,
+    /// The part (a test-part name or a mesh file name).
+    pub part: String,
+    /// `plate_from_part`: translation (mm) and rotation (w, x, y, z).
+    pub plate_from_part_translation_mm: Vec<f64>,
+    pub plate_from_part_rotation_wxyz: Vec<f64>,
+    /// Centre of the layer-0 footprint in the part frame (x, y; z = its lowest point), mm.
+    pub footprint_centre_mm: Vec<f64>,
+}
+serde_row!(PartPlacement, topics::PLAN_PLACEMENT);
+
+/// `/plan/layer_motion`: one waypoint of a printed layer (a message per layer). Joint
+/// vectors in rad; the welding robot, the positioner and (when planned) the monitoring robot.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct LayerWaypoint {
+    pub t_ns: i64,
+    /// Printed layer from 0.
+    pub layer: u32,
+    /// The dense slice (`/plan/slices` layer) it prints.
+    pub slice_layer: u32,
+    /// Height of that slice along the increments (mm).
+    pub height_mm: f64,
+    pub segment: u32,
+    pub index: u32,
+    /// `traverse`, `descend`, `lead_in`, `weld_start`, `weld`, `lead_out`, `retract`.
+    pub kind: String,
+    /// Inside the positioner's singular zone (increment not exactly vertical).
+    pub singular: bool,
+    /// Wire-tip target and increment direction in the part frame.
+    pub tip_mm: Vec<f64>,
+    pub increment: Vec<f64>,
+    pub welder_q_rad: Vec<f64>,
+    pub positioner_q_rad: Vec<f64>,
+    /// Empty when the monitoring robot is not planned.
+    pub monitor_q_rad: Vec<f64>,
+    /// The torch (wire tip) pose in the world: translation (mm), rotation (w, x, y, z).
+    pub world_from_tip_translation_mm: Vec<f64>,
+    pub world_from_tip_rotation_wxyz: Vec<f64>,
+    /// The move from the previous waypoint: duration (s), the welding robot's TCP speed
+    /// (mm/s), and joint speeds in % of the limits.
+    pub duration_s: f64,
+    pub welder_speed_mm_per_s: f64,
+    pub welder_percent: f64,
+    pub positioner_percent: f64,
+    pub monitor_percent: f64,
+    /// Relative travel speed, wire feed and weld-source job of the layer.
+    pub travel_speed_mm_per_s: f64,
+    pub feed_ipm: f64,
+    pub weld_job: u32,
+}
+serde_row!(LayerWaypoint, topics::PLAN_LAYER_MOTION);
+
+/// `/plan/program`: one generated robot program (a job file).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ProgramText {
+    pub t_ns: i64,
+    /// The printed layer it runs (u32::MAX for a program that is not one layer's, e.g. a master job).
+    pub layer: u32,
+    /// `inform`, `rapid` or `fanuc`.
+    pub dialect: String,
+    /// Job, module or program name as the controller sees it.
+    pub name: String,
+    /// File name the program is written to (`BLADE_L0003.JBI`).
+    pub file_name: String,
+    pub text: String,
+    /// Lower-case hex SHA-256 of `text`.
+    pub sha256: String,
+    pub lines: u32,
+}
+serde_row!(ProgramText, topics::PLAN_PROGRAM);
