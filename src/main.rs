@@ -10,6 +10,8 @@ use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::inspect::{self, CatFormat, CatOptions};
 use waam_schemas::log::{LogReader, TimeRange};
 
+mod stages;
+
 #[derive(Parser, Debug)]
 #[command(name = "waam", version, about = "Data logging and analytics for multi-robot WAAM cells")]
 struct Cli {
@@ -29,6 +31,13 @@ enum Command {
     Log(LogCommand),
     /// Slice a mesh or a test part into dense non-planar layers (`/plan/slices`).
     Slice(SliceArgs),
+    /// Plan coordinated motion from slices: placement, gravity-aligned positioner, welding
+    /// and monitoring robots (`/plan/placement`, `/plan/layer_motion`).
+    Plan(stages::PlanArgs),
+    /// Generate robot programs from a plan, one per layer (INFORM, RAPID or FANUC TP).
+    Program(stages::ProgramArgs),
+    /// Estimate base-to-base poses (and the torch TCP) from motion capture; write cell.toml.
+    Calibrate(stages::CalibrateArgs),
     /// The five test parts (blade, cup, bell, funnel, diamond).
     #[command(subcommand)]
     Part(PartCommand),
@@ -173,6 +182,13 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// IK solves per second against FK; plan and emit the dense blade and the cup.
+    Plan {
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -203,6 +219,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Demo(args) => demo(args),
         Command::Log(cmd) => log(cmd),
         Command::Slice(args) => slice(args),
+        Command::Plan(args) => stages::plan_cmd(args),
+        Command::Program(args) => stages::program_cmd(args),
+        Command::Calibrate(args) => stages::calibrate_cmd(args),
+        Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),
         Command::Part(PartCommand::Export { name, out, ascii }) => {
             let part = waam_pipeline::parts::Part::from_name(&name).with_context(|| {
                 format!("unknown part {name:?} (expected blade, cup, bell, funnel or diamond)")

@@ -84,3 +84,138 @@ pub fn bench_slice(reps: usize) -> Result<SliceBench> {
         .fold(f64::INFINITY, f64::min);
     Ok(SliceBench { cases: out, blade_seconds })
 }
+
+/// Everything `waam bench plan` prints.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlanBench {
+    /// Closed-form IK of the welding robot, every branch, one thread (solves/s).
+    pub ik_solves_per_s: f64,
+    /// The same with the nearest-branch choice the planner uses (solves/s).
+    pub ik_nearest_per_s: f64,
+    /// Forward kinematics of the same poses: the baseline, in the same process (evaluations/s).
+    pub fk_per_s: f64,
+    /// IK time over FK time.
+    pub ik_over_fk: f64,
+    /// Mean branches per solve.
+    pub branches_per_solve: f64,
+    pub cases: Vec<PlanCase>,
+}
+
+/// Planning and emitting one part.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlanCase {
+    pub name: String,
+    pub slice_layers: usize,
+    pub printed_layers: usize,
+    pub waypoints: usize,
+    /// Best of the repetitions (s).
+    pub plan_seconds: f64,
+    /// Generating the INFORM jobs of every layer (s).
+    pub emit_seconds: f64,
+    pub jobs: usize,
+    pub waypoints_per_s: f64,
+}
+
+/// Runs `waam bench plan` with `reps` repetitions.
+pub fn bench_plan(reps: usize) -> Result<PlanBench> {
+    use crate::kin::{CellKinematics, Joints6};
+    use crate::plan::{PlanConfig, plan};
+    use crate::program::from_plan::{cell_groups, layer_program};
+    use crate::program::inform;
+    use waam_schemas::config::{CellConfig, MaterialTable};
+
+    let cell = CellConfig::reference();
+    let kin = CellKinematics::from_config(&cell)?;
+    let arm = &kin.welder;
+    // Deterministic joint vectors spread over the limits (a fixed LCG: no clock, no entropy).
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    let mut uniform = || {
+        state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let n = 100_000;
+    let qs: Vec<Joints6> = (0..n)
+        .map(|_| std::array::from_fn(|i| arm.chain.lower_rad[i] + uniform() * (arm.chain.upper_rad[i] - arm.chain.lower_rad[i])))
+        .collect();
+    let poses: Vec<_> = qs.iter().map(|q| arm.chain.fk(q)).collect();
+    let best = |f: &mut dyn FnMut() -> f64| {
+        let mut t_best = f64::INFINITY;
+        let mut out = 0.0;
+        for _ in 0..reps.max(1) {
+            let t = std::time::Instant::now();
+            out = f();
+            t_best = t_best.min(t.elapsed().as_secs_f64());
+        }
+        (t_best, out)
+    };
+    let (fk_s, _) = best(&mut || qs.iter().map(|q| arm.chain.fk(q).translation.x).sum());
+    let mut sols = Vec::with_capacity(32);
+    let (ik_s, branches) = best(&mut || {
+        let mut total = 0usize;
+        for p in &poses {
+            arm.ik.solve(p, &[0.0; 6], &mut sols);
+            total += sols.len();
+        }
+        total as f64
+    });
+    let (near_s, _) = best(&mut || {
+        let mut found = 0.0;
+        for (p, q) in poses.iter().zip(&qs) {
+            if arm.ik.nearest(p, q, &mut sols).is_some() {
+                found += 1.0;
+            }
+        }
+        found
+    });
+    let materials = MaterialTable::reference();
+    let material = materials.get("ER4043")?;
+    let cfg = SliceConfig::default();
+    let parts: Vec<(&str, Vec<crate::slice::Layer>)> = vec![
+        ("blade", slice_mesh(&Part::Blade.mesh(), "blade", &cfg, &mut |_| {})?.layers),
+        ("cup", slice_revolution(Revolution::Cup, "cup", &cfg, &mut |_| {})?.layers),
+    ];
+    let groups = cell_groups(&cell, true)?;
+    let mut cases = Vec::new();
+    for (name, layers) in &parts {
+        let mut plan_s = f64::INFINITY;
+        let mut last = None;
+        for _ in 0..reps.max(1) {
+            let t = std::time::Instant::now();
+            let p = plan(layers, &cell, material, &PlanConfig::default())?;
+            plan_s = plan_s.min(t.elapsed().as_secs_f64());
+            last = Some(p);
+        }
+        let p = last.expect("at least one repetition");
+        let rows = crate::plan::stage::plan_rows(&p);
+        let opts = inform::InformOptions { date: "2026/01/01 00:00".into(), max_lines: 2000, job_offset: None };
+        let mut emit_s = f64::INFINITY;
+        let mut jobs = 0;
+        for _ in 0..reps.max(1) {
+            let t = std::time::Instant::now();
+            jobs = 0;
+            for (i, layer) in rows.iter().enumerate() {
+                let program = layer_program(&format!("{}_L{i:04}", name.to_uppercase()), &groups, layer)?;
+                jobs += inform::emit(&program, &opts).map_err(|e| crate::Error::Stage { stage: "bench", message: e.to_string() })?.len();
+            }
+            emit_s = emit_s.min(t.elapsed().as_secs_f64());
+        }
+        cases.push(PlanCase {
+            name: name.to_string(),
+            slice_layers: layers.len(),
+            printed_layers: p.layers.len(),
+            waypoints: p.waypoints(),
+            plan_seconds: plan_s,
+            emit_seconds: emit_s,
+            jobs,
+            waypoints_per_s: p.waypoints() as f64 / plan_s,
+        });
+    }
+    Ok(PlanBench {
+        ik_solves_per_s: n as f64 / ik_s,
+        ik_nearest_per_s: n as f64 / near_s,
+        fk_per_s: n as f64 / fk_s,
+        ik_over_fk: ik_s / fk_s,
+        branches_per_solve: branches / n as f64,
+        cases,
+    })
+}

@@ -200,6 +200,8 @@ const MAX_ATTR_COMMENT: usize = 16;
 
 /// Writes `program` as one TP `.LS` program (see the module documentation for the layout).
 pub fn emit(program: &Program, options: &FanucOptions) -> Result<String, FanucError> {
+    // TP coordinated motion needs the multi-group option: speeds are written base-frame.
+    let program = &program.uncoordinated();
     let groups = &program.groups;
     if groups.len() > MAX_GROUPS {
         return Err(FanucError::TooManyGroups { count: groups.len() });
@@ -493,7 +495,9 @@ fn speed_text(n: usize, group: &Group, master: &GroupMove) -> Result<String, Fan
             group: group.name.clone(),
             percent,
         }),
-        (Speed::Linear { mm_per_s }, _) => Ok(format!("{}mm/sec", mm_per_s.round().max(1.0))),
+        (Speed::Linear { mm_per_s } | Speed::Relative { mm_per_s, .. }, _) => {
+            Ok(format!("{}mm/sec", mm_per_s.round().max(1.0)))
+        }
     }
 }
 

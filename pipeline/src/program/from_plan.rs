@@ -6,6 +6,10 @@
 //! positioner and the monitoring robot. The arc is struck on arriving at `weld_start` and put
 //! out after the last `weld` waypoint.
 //!
+//! Along the path (lead-in, weld, lead-out) the welding robot's speed is
+//! [`Speed::Relative`]: the travel speed relative to the part, for coordinated motion (INFORM
+//! `SMOVL`), together with the base-frame speed for dialects written without coordination.
+//!
 //! Speeds are quantised here, to INFORM's resolution (V 0.1 mm/s, VJ 0.01 %), the coarsest of
 //! the dialects whose coordinated moves we verify. A synchronised move lasts as long as its
 //! slowest group; the group whose speed quantises with the smallest relative error leads
@@ -85,10 +89,9 @@ pub fn layer_program(name: &str, groups: &[Group], rows: &[LayerWaypoint]) -> Re
     let monitor = groups.len() > 2;
     let mut instructions = Vec::with_capacity(rows.len() + 8);
     if let Some(first) = rows.first() {
-        instructions.push(Instruction::Comment(format!(
-            "layer {} (slice {}, height {:.2} mm), {} mm/s, {} ipm",
-            first.layer, first.slice_layer, first.height_mm, first.travel_speed_mm_per_s, first.feed_ipm
-        )));
+        // INFORM comments hold 32 characters.
+        instructions.push(Instruction::Comment(format!("layer {} slice {} h {:.2}mm", first.layer, first.slice_layer, first.height_mm)));
+        instructions.push(Instruction::Comment(format!("{} mm/s {} ipm job {}", first.travel_speed_mm_per_s, first.feed_ipm, first.weld_job)));
     }
     let mut arc = false;
     for (i, w) in rows.iter().enumerate() {
@@ -115,7 +118,20 @@ pub fn layer_program(name: &str, groups: &[Group], rows: &[LayerWaypoint]) -> Re
             }
         } else {
             let (v, s_pct, m_pct) = quantised(w.welder_speed_mm_per_s * w.duration_s, w.positioner_percent, w.monitor_percent, w.duration_s);
-            moves.push(GroupMove { group: 0, kind: MoveKind::L, target: joints(&w.welder_q_rad), speed: Speed::Linear { mm_per_s: v } });
+            // When the positioner moves, the robot is its slave: coordinated motion at the
+            // speed relative to the part (from the tip targets in the part frame), with the
+            // base-frame speed for dialects without coordination.
+            let prev = i.checked_sub(1).map(|k| &rows[k]);
+            let positioner_moves = prev.is_some_and(|p| p.positioner_q_rad != w.positioner_q_rad);
+            let speed = match prev {
+                Some(p) if positioner_moves && p.tip_mm.len() == 3 && w.tip_mm.len() == 3 => {
+                    let d: f64 = p.tip_mm.iter().zip(&w.tip_mm).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+                    let relative = ((d / w.duration_s) / V_QUANTUM_MM_PER_S).round().max(1.0) * V_QUANTUM_MM_PER_S;
+                    Speed::Relative { mm_per_s: relative, base_mm_per_s: v }
+                }
+                _ => Speed::Linear { mm_per_s: v },
+            };
+            moves.push(GroupMove { group: 0, kind: MoveKind::L, target: joints(&w.welder_q_rad), speed });
             moves.push(GroupMove { group: 1, kind: MoveKind::J, target: joints(&w.positioner_q_rad), speed: Speed::Joint { percent: s_pct } });
             if monitor {
                 moves.push(GroupMove { group: 2, kind: MoveKind::J, target: joints(&w.monitor_q_rad), speed: Speed::Joint { percent: m_pct } });

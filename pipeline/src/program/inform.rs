@@ -138,16 +138,22 @@ pub enum InformError {
     #[error("line {line}, column {column}: NPOS says {declared} {kind} positions, found {found}")]
     NposMismatch { line: usize, column: usize, kind: VarKind, declared: usize, found: usize },
     /// A motion refers to a position variable that `//POS` does not define.
-    #[error("line {line}, column {column}: unknown position variable {name}; expected one defined in //POS")]
+    #[error(
+        "line {line}, column {column}: unknown position variable {name}; expected one defined in //POS"
+    )]
     UnknownVariable { line: usize, column: usize, name: String },
     /// A position variable is defined twice.
-    #[error("line {line}, column {column}: position variable {name} is defined again (first on line {first})")]
+    #[error(
+        "line {line}, column {column}: position variable {name} is defined again (first on line {first})"
+    )]
     DuplicateVariable { line: usize, column: usize, name: String, first: usize },
     /// A position variable has the wrong number of values (line of its definition).
     #[error("line {line}, column {column}: {name} has {found} values, expected {expected}")]
     ValueCount { line: usize, column: usize, name: String, expected: String, found: usize },
     /// A job name in the text is not a valid job name.
-    #[error("line {line}, column {column}: invalid job name `{found}`; expected 1 to 32 characters A-Z, 0-9, `_` or `-`")]
+    #[error(
+        "line {line}, column {column}: invalid job name `{found}`; expected 1 to 32 characters A-Z, 0-9, `_` or `-`"
+    )]
     BadJobName { line: usize, column: usize, found: String },
     /// Well-formed text that cannot mean anything (a group mismatch, a lone `MOVC`, …).
     #[error("line {line}, column {column}: {message}")]
@@ -165,7 +171,9 @@ pub enum InformError {
     #[error("instruction {index}: {message}")]
     Instruction { index: usize, message: String },
     /// A wire-feed setting without [`InformOptions::job_offset`].
-    #[error("instruction {index}: WeldSetting::FeedIpm({ipm}) needs InformOptions::job_offset to pick the weld job")]
+    #[error(
+        "instruction {index}: WeldSetting::FeedIpm({ipm}) needs InformOptions::job_offset to pick the weld job"
+    )]
     MissingJobOffset { index: usize, ipm: f64 },
     /// The program cannot be split into pages within the limits.
     #[error("paging: {0}")]
@@ -215,7 +223,11 @@ pub struct InformOptions {
 impl Default for InformOptions {
     /// Date `2000/01/01 00:00`, [`DEFAULT_MAX_LINES`], no job offset.
     fn default() -> Self {
-        Self { date: "2000/01/01 00:00".to_string(), max_lines: DEFAULT_MAX_LINES, job_offset: None }
+        Self {
+            date: "2000/01/01 00:00".to_string(),
+            max_lines: DEFAULT_MAX_LINES,
+            job_offset: None,
+        }
     }
 }
 
@@ -266,7 +278,9 @@ pub fn sanitize_job_name(name: &str) -> Result<String> {
 /// Whether `name` is a job name as the parser accepts it (1..32 of `A-Z`, `0-9`, `_`, `-`).
 fn valid_job_name(name: &str) -> bool {
     (1..=MAX_JOB_NAME_LEN).contains(&name.chars().count())
-        && name.chars().all(|c| c.is_ascii_uppercase() || c.is_ascii_digit() || c == '_' || c == '-')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_uppercase() || c.is_ascii_digit() || c == '_' || c == '-')
 }
 
 /// Whether `date` is `yyyy/mm/dd hh:mm` with plausible fields.
@@ -436,7 +450,9 @@ impl fmt::Display for VarKind {
 /// are the same variable.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct VarRef {
+    /// Which kind of variable.
     pub kind: VarKind,
+    /// Its number (`C00003` → 3).
     pub index: u32,
 }
 
@@ -481,6 +497,7 @@ pub enum ControlGroupKind {
 /// An INFORM control group such as `RB1` or `ST1`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct ControlGroup {
+    /// Robot, base or station.
     pub kind: ControlGroupKind,
     /// 1-based number (`RB2` → 2).
     pub number: u8,
@@ -533,9 +550,11 @@ pub enum PositionValue {
     Pulse(Vec<i64>),
     /// x, y, z (mm) and Rx, Ry, Rz (degrees, R = Rz·Ry·Rx) (`///RECTAN`).
     Cartesian {
+        /// The `///POSTYPE` frame.
         frame: Frame,
         /// The `///RCONF` flags in effect (empty when none was given).
         rconf: Vec<i32>,
+        /// x, y, z (mm), Rx, Ry, Rz (degrees).
         values: [f64; 6],
     },
 }
@@ -543,9 +562,11 @@ pub enum PositionValue {
 /// One position variable of `//POS`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PositionVar {
+    /// Its name.
     pub var: VarRef,
     /// The `///TOOL` in effect (`None` before any `///TOOL` line).
     pub tool: Option<u8>,
+    /// Pulses or Cartesian values.
     pub value: PositionValue,
     /// Source line of the definition.
     pub line: usize,
@@ -556,11 +577,17 @@ pub struct PositionVar {
 /// The `///NPOS` counts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Npos {
+    /// Robot positions `C`.
     pub c: usize,
+    /// Base positions `BC`.
     pub bc: usize,
+    /// Station positions `EC`.
     pub ec: usize,
+    /// Robot position variables `P`.
     pub p: usize,
+    /// Base position variables `BP`.
     pub bp: usize,
+    /// Station position variables `EX`.
     pub ex: usize,
 }
 
@@ -594,14 +621,18 @@ impl Npos {
 pub struct GroupLine {
     /// Source line.
     pub line: usize,
+    /// The control groups, as listed (`RB1,ST1`).
     pub members: Vec<ControlGroup>,
 }
 
 /// A motion instruction mnemonic.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Motion {
+    /// Joint interpolation.
     MovJ,
+    /// Linear interpolation.
     MovL,
+    /// Circular interpolation (three consecutive points).
     MovC,
     /// Spline.
     MovS,
@@ -609,8 +640,11 @@ pub enum Motion {
     IMov,
     /// `SMOVx`: the `MOVx` of a synchronised (coordinated) slave.
     SMovJ,
+    /// Synchronised `MOVL`.
     SMovL,
+    /// Synchronised `MOVC`.
     SMovC,
+    /// Synchronised `MOVS`.
     SMovS,
 }
 
@@ -657,7 +691,9 @@ impl Motion {
 /// One position of a motion part, with the control group it moves.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PartPosition {
+    /// The control group the position moves (from the variable kind and the part's slot).
     pub group: ControlGroup,
+    /// The variable referenced.
     pub var: VarRef,
     /// Source column of the reference.
     pub column: usize,
@@ -666,11 +702,13 @@ pub struct PartPosition {
 /// One group slot's part of a motion line: `MOVL C00004 EC00002 V=11.0` or `+MOVJ EC00003`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MovePart {
+    /// The mnemonic.
     pub motion: Motion,
     /// The `///GROUPn` slot (0-based: the first part is `GROUP1`, the first `+` part `GROUP2`).
     pub slot: usize,
     /// Source column of the mnemonic.
     pub column: usize,
+    /// The positions of the part, one per control group of its slot at most.
     pub positions: Vec<PartPosition>,
     /// `V=` (mm/s).
     pub v: Option<f64>,
@@ -700,26 +738,46 @@ impl MovePart {
 /// One instruction of `//INST`.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ParsedInstruction {
+    /// `NOP`, the first instruction.
     Nop,
+    /// `END`, the last instruction.
     End,
     /// A motion line: one part per group slot, the master first.
     Move(Vec<MovePart>),
     /// `ARCON [ASF#(n)]`.
-    ArcOn { asf: Option<u32> },
+    ArcOn {
+        /// The weld job, when given.
+        asf: Option<u32>,
+    },
     /// `ARCSET [ASF#(n)]`.
-    ArcSet { asf: Option<u32> },
+    ArcSet {
+        /// The weld job, when given.
+        asf: Option<u32>,
+    },
     /// `ARCOF`.
     ArcOff,
     /// `CALL JOB:name`.
-    Call { job: String },
+    Call {
+        /// The called job's name.
+        job: String,
+    },
     /// `'text` (the text after the apostrophe).
     Comment(String),
     /// `TIMER T=s`.
-    Timer { seconds: f64 },
+    Timer {
+        /// The wait (s).
+        seconds: f64,
+    },
     /// `DOUT …` (arguments verbatim).
-    Dout { args: String },
+    Dout {
+        /// Everything after `DOUT`.
+        args: String,
+    },
     /// `WAIT …` (arguments verbatim).
-    Wait { args: String },
+    Wait {
+        /// Everything after `WAIT`.
+        args: String,
+    },
 }
 
 /// An instruction with its source line (what a virtual controller reports as the job line).
@@ -727,6 +785,7 @@ pub enum ParsedInstruction {
 pub struct ParsedLine {
     /// 1-based line number in the file.
     pub line: usize,
+    /// The instruction.
     pub instruction: ParsedInstruction,
 }
 
@@ -903,7 +962,9 @@ pub fn parse(text: &str) -> Result<ParsedJob> {
             (!text.is_empty()).then(|| SrcLine {
                 no: i + 1,
                 text,
-                indent: end_trimmed.get(..end_trimmed.len() - text.len()).map_or(0, |s| s.chars().count()),
+                indent: end_trimmed
+                    .get(..end_trimmed.len() - text.len())
+                    .map_or(0, |s| s.chars().count()),
             })
         })
         .collect();
@@ -923,10 +984,15 @@ pub fn parse(text: &str) -> Result<ParsedJob> {
         return Err(syntax(first.no, first.col(0), "`/JOB`", first.text));
     }
     let l = at(1, "`//NAME <name>`")?;
-    let name_at = l.directive("//NAME").ok_or_else(|| syntax(l.no, l.col(0), "`//NAME <name>`", l.text))?;
+    let name_at =
+        l.directive("//NAME").ok_or_else(|| syntax(l.no, l.col(0), "`//NAME <name>`", l.text))?;
     let name = l.arg(name_at);
     if !valid_job_name(name) {
-        return Err(InformError::BadJobName { line: l.no, column: l.col(name_at), found: name.to_string() });
+        return Err(InformError::BadJobName {
+            line: l.no,
+            column: l.col(name_at),
+            found: name.to_string(),
+        });
     }
     let mut i = 2;
 
@@ -946,7 +1012,12 @@ pub fn parse(text: &str) -> Result<ParsedJob> {
             if let Some(b) = l.directive("///NPOS") {
                 let items = l.list(b);
                 if items.len() != 6 {
-                    return Err(syntax(l.no, l.col(b), "six counts `nC,nBC,nEC,nP,nBP,nEX`", l.arg(b)));
+                    return Err(syntax(
+                        l.no,
+                        l.col(b),
+                        "six counts `nC,nBC,nEC,nP,nBP,nEX`",
+                        l.arg(b),
+                    ));
                 }
                 let mut cols = Vec::with_capacity(6);
                 for (kind, item) in VarKind::ALL.into_iter().zip(&items) {
@@ -959,14 +1030,17 @@ pub fn parse(text: &str) -> Result<ParsedJob> {
                 npos_at = Some((l.no, cols));
             } else if let Some(b) = l.directive("///TOOL") {
                 let t = l.arg(b);
-                st.tool = Some(t.parse().map_err(|_| syntax(l.no, l.col(b), "a tool number 0..255", t))?);
+                st.tool =
+                    Some(t.parse().map_err(|_| syntax(l.no, l.col(b), "a tool number 0..255", t))?);
             } else if let Some(b) = l.directive("///POSTYPE") {
                 st.postype = Some(match l.arg(b) {
                     "PULSE" => PosType::Pulse,
                     "ROBOT" => PosType::Robot,
                     "BASE" => PosType::Base,
                     "USER" => PosType::User,
-                    other => return Err(syntax(l.no, l.col(b), "PULSE, ROBOT, BASE or USER", other)),
+                    other => {
+                        return Err(syntax(l.no, l.col(b), "PULSE, ROBOT, BASE or USER", other));
+                    }
                 });
             } else if let Some(b) = l.directive("///PULSE") {
                 if b != l.text.len() {
@@ -978,17 +1052,25 @@ pub fn parse(text: &str) -> Result<ParsedJob> {
                     return Err(syntax(l.no, l.col(b), "end of line", l.arg(b)));
                 }
                 if st.postype.is_none_or(|p| p == PosType::Pulse) {
-                    return Err(syntax(l.no, l.col(0), "`///POSTYPE ROBOT`, `BASE` or `USER` before `///RECTAN`", l.text));
+                    return Err(syntax(
+                        l.no,
+                        l.col(0),
+                        "`///POSTYPE ROBOT`, `BASE` or `USER` before `///RECTAN`",
+                        l.text,
+                    ));
                 }
             } else if let Some(b) = l.directive("///RCONF") {
                 st.rconf = l
                     .list(b)
                     .iter()
-                    .map(|t| t.text.parse().map_err(|_| syntax(l.no, t.col, "an integer flag", t.text)))
+                    .map(|t| {
+                        t.text.parse().map_err(|_| syntax(l.no, t.col, "an integer flag", t.text))
+                    })
                     .collect::<Result<_>>()?;
             } else if let Some(b) = l.directive("///USER") {
                 let u = l.arg(b);
-                st.user = u.parse().map_err(|_| syntax(l.no, l.col(b), "a user frame number", u))?;
+                st.user =
+                    u.parse().map_err(|_| syntax(l.no, l.col(b), "a user frame number", u))?;
             } else if l.text.starts_with("//") {
                 return Err(syntax(
                     l.no,
@@ -998,12 +1080,12 @@ pub fn parse(text: &str) -> Result<ParsedJob> {
                 ));
             } else {
                 let var = parse_position_line(&l, &st)?;
-                if let Some(&first) = defined.get(&var.var) {
+                if let Some(first) = defined.get(&var.var).and_then(|&i| positions.get(i)) {
                     return Err(InformError::DuplicateVariable {
                         line: l.no,
                         column: l.col(0),
                         name: var.var.to_string(),
-                        first,
+                        first: first.line,
                     });
                 }
                 defined.insert(var.var, positions.len());
@@ -1091,15 +1173,19 @@ pub fn parse(text: &str) -> Result<ParsedJob> {
 
 /// `C00000=1,2,3,4,5,6` under the current `///POSTYPE`.
 fn parse_position_line(l: &SrcLine<'_>, st: &PosState) -> Result<PositionVar> {
-    let eq = l.text.find('=').ok_or_else(|| syntax(l.no, l.col(0), "a position line `NAME=values`", l.text))?;
+    let eq = l
+        .text
+        .find('=')
+        .ok_or_else(|| syntax(l.no, l.col(0), "a position line `NAME=values`", l.text))?;
     let name = l.text.get(..eq).unwrap_or("").trim_end();
     let var = VarRef::parse(name).ok_or_else(|| {
         syntax(l.no, l.col(0), "a position variable name (C, BC, EC, P, BP or EX and digits)", name)
     })?;
     let items = l.list(eq + 1);
     let column = items.first().map_or(l.col(eq + 1), |t| t.col);
-    let postype =
-        st.postype.ok_or_else(|| syntax(l.no, l.col(0), "`///POSTYPE` before position data", name))?;
+    let postype = st
+        .postype
+        .ok_or_else(|| syntax(l.no, l.col(0), "`///POSTYPE` before position data", name))?;
     let count_error = |expected: &str| InformError::ValueCount {
         line: l.no,
         column,
@@ -1110,7 +1196,11 @@ fn parse_position_line(l: &SrcLine<'_>, st: &PosState) -> Result<PositionVar> {
     let value = if postype == PosType::Pulse {
         let pulses = items
             .iter()
-            .map(|t| t.text.parse::<i64>().map_err(|_| syntax(l.no, t.col, "an integer pulse count", t.text)))
+            .map(|t| {
+                t.text
+                    .parse::<i64>()
+                    .map_err(|_| syntax(l.no, t.col, "an integer pulse count", t.text))
+            })
             .collect::<Result<Vec<_>>>()?;
         let robot = var.kind.group_kind() == ControlGroupKind::Robot;
         if robot && !(6..=7).contains(&pulses.len()) {
@@ -1126,7 +1216,8 @@ fn parse_position_line(l: &SrcLine<'_>, st: &PosState) -> Result<PositionVar> {
         }
         let mut values = [0.0; 6];
         for (v, t) in values.iter_mut().zip(&items) {
-            *v = parse_decimal(t.text).ok_or_else(|| syntax(l.no, t.col, "a decimal number", t.text))?;
+            *v = parse_decimal(t.text)
+                .ok_or_else(|| syntax(l.no, t.col, "a decimal number", t.text))?;
         }
         let frame = match postype {
             PosType::Base => Frame::Base,
@@ -1152,10 +1243,18 @@ fn parse_group_line(l: &SrcLine<'_>, rest: &str, previous: &[GroupLine]) -> Resu
         let g = ControlGroup::parse(item.text)
             .ok_or_else(|| syntax(l.no, item.col, "a control group RBn, BSn or STn", item.text))?;
         if members.iter().any(|m| m.kind == g.kind) {
-            return Err(invalid(l.no, item.col, format!("a group line takes one control group of each kind, found a second: {g}")));
+            return Err(invalid(
+                l.no,
+                item.col,
+                format!("a group line takes one control group of each kind, found a second: {g}"),
+            ));
         }
         if previous.iter().flat_map(|p| &p.members).any(|m| *m == g) {
-            return Err(invalid(l.no, item.col, format!("{g} is already in an earlier ///GROUP line")));
+            return Err(invalid(
+                l.no,
+                item.col,
+                format!("{g} is already in an earlier ///GROUP line"),
+            ));
         }
         members.push(g);
     }
@@ -1210,16 +1309,27 @@ fn parse_instruction(l: &SrcLine<'_>, groups: &[GroupLine]) -> Result<ParsedInst
             ParsedInstruction::ArcOff
         }
         "CALL" => {
-            let t = rest.first().ok_or_else(|| syntax(l.no, l.col(l.text.len()), "`JOB:<name>`", ""))?;
-            let job = t.text.strip_prefix("JOB:").ok_or_else(|| syntax(l.no, t.col, "`JOB:<name>`", t.text))?;
+            let t = rest
+                .first()
+                .ok_or_else(|| syntax(l.no, l.col(l.text.len()), "`JOB:<name>`", ""))?;
+            let job = t
+                .text
+                .strip_prefix("JOB:")
+                .ok_or_else(|| syntax(l.no, t.col, "`JOB:<name>`", t.text))?;
             if !valid_job_name(job) {
-                return Err(InformError::BadJobName { line: l.no, column: t.col + 4, found: job.to_string() });
+                return Err(InformError::BadJobName {
+                    line: l.no,
+                    column: t.col + 4,
+                    found: job.to_string(),
+                });
             }
             no_more(l, rest.get(1..).unwrap_or(&[]))?;
             ParsedInstruction::Call { job: job.to_string() }
         }
         "TIMER" => {
-            let t = rest.first().ok_or_else(|| syntax(l.no, l.col(l.text.len()), "`T=<seconds>`", ""))?;
+            let t = rest
+                .first()
+                .ok_or_else(|| syntax(l.no, l.col(l.text.len()), "`T=<seconds>`", ""))?;
             let seconds = t
                 .text
                 .strip_prefix("T=")
@@ -1238,7 +1348,11 @@ fn parse_instruction(l: &SrcLine<'_>, groups: &[GroupLine]) -> Result<ParsedInst
             }
         }
         other => {
-            return Err(InformError::UnknownInstruction { line: l.no, column: head.col, found: other.to_string() });
+            return Err(InformError::UnknownInstruction {
+                line: l.no,
+                column: head.col,
+                found: other.to_string(),
+            });
         }
     })
 }
@@ -1270,7 +1384,12 @@ fn parse_move(l: &SrcLine<'_>, toks: &[Tok<'_>], groups: &[GroupLine]) -> Result
                 return Err(invalid(
                     l.no,
                     col,
-                    format!("part {} of the line needs ///GROUP{}, the job declares {} group line(s)", slot + 1, slot + 1, groups.len()),
+                    format!(
+                        "part {} of the line needs ///GROUP{}, the job declares {} group line(s)",
+                        slot + 1,
+                        slot + 1,
+                        groups.len()
+                    ),
                 ));
             }
             parts.push(MovePart {
@@ -1293,7 +1412,9 @@ fn parse_move(l: &SrcLine<'_>, toks: &[Tok<'_>], groups: &[GroupLine]) -> Result
         };
         if let Some((key, value)) = text.split_once('=') {
             parse_tag(l, part, key, value, text, col)?;
-        } else if matches!(text, "NWAIT" | "FPT" | "BF" | "RF" | "TF") || parse_hash_arg(text, "UF").is_some() {
+        } else if matches!(text, "NWAIT" | "FPT" | "BF" | "RF" | "TF")
+            || parse_hash_arg(text, "UF").is_some()
+        {
             part.tags.push(text.to_string());
         } else if let Some(var) = VarRef::parse(text) {
             let members = groups.get(part.slot).map_or(&[][..], |g| &g.members[..]);
@@ -1333,13 +1454,24 @@ fn parse_move(l: &SrcLine<'_>, toks: &[Tok<'_>], groups: &[GroupLine]) -> Result
     }
     for part in &parts {
         if part.positions.is_empty() {
-            return Err(invalid(l.no, part.column, format!("{} has no position variable", part.motion.mnemonic())));
+            return Err(invalid(
+                l.no,
+                part.column,
+                format!("{} has no position variable", part.motion.mnemonic()),
+            ));
         }
     }
     Ok(parts)
 }
 
-fn parse_tag(l: &SrcLine<'_>, part: &mut MovePart, key: &str, value: &str, text: &str, col: usize) -> Result<()> {
+fn parse_tag(
+    l: &SrcLine<'_>,
+    part: &mut MovePart,
+    key: &str,
+    value: &str,
+    text: &str,
+    col: usize,
+) -> Result<()> {
     let positive = || parse_decimal(value).filter(|v| *v > 0.0);
     let speed_set = part.v.is_some() || part.vj.is_some() || part.vr.is_some() || part.ve.is_some();
     let is_speed = matches!(key, "V" | "VJ" | "VR" | "VE");
@@ -1347,7 +1479,9 @@ fn parse_tag(l: &SrcLine<'_>, part: &mut MovePart, key: &str, value: &str, text:
         return Err(invalid(l.no, col, format!("a part takes one speed, found a second: {text}")));
     }
     match key {
-        "V" => part.v = Some(positive().ok_or_else(|| syntax(l.no, col, "V=<mm/s> above 0", text))?),
+        "V" => {
+            part.v = Some(positive().ok_or_else(|| syntax(l.no, col, "V=<mm/s> above 0", text))?)
+        }
         "VJ" => {
             part.vj = Some(
                 positive()
@@ -1355,11 +1489,20 @@ fn parse_tag(l: &SrcLine<'_>, part: &mut MovePart, key: &str, value: &str, text:
                     .ok_or_else(|| syntax(l.no, col, "VJ=<percent> in 0..100", text))?,
             )
         }
-        "VR" => part.vr = Some(positive().ok_or_else(|| syntax(l.no, col, "VR=<deg/s> above 0", text))?),
-        "VE" => part.ve = Some(positive().ok_or_else(|| syntax(l.no, col, "VE=<percent> above 0", text))?),
+        "VR" => {
+            part.vr = Some(positive().ok_or_else(|| syntax(l.no, col, "VR=<deg/s> above 0", text))?)
+        }
+        "VE" => {
+            part.ve =
+                Some(positive().ok_or_else(|| syntax(l.no, col, "VE=<percent> above 0", text))?)
+        }
         "PL" => {
             if part.pl.is_some() {
-                return Err(invalid(l.no, col, format!("a part takes one PL, found a second: {text}")));
+                return Err(invalid(
+                    l.no,
+                    col,
+                    format!("a part takes one PL, found a second: {text}"),
+                ));
             }
             part.pl = Some(
                 value
@@ -1370,7 +1513,9 @@ fn parse_tag(l: &SrcLine<'_>, part: &mut MovePart, key: &str, value: &str, text:
             );
         }
         "ACC" | "DEC" => {
-            value.parse::<u32>().map_err(|_| syntax(l.no, col, format!("{key}=<percent>"), text))?;
+            value
+                .parse::<u32>()
+                .map_err(|_| syntax(l.no, col, format!("{key}=<percent>"), text))?;
             part.tags.push(text.to_string());
         }
         _ => {
@@ -1484,14 +1629,18 @@ impl<'a> Converter<'a> {
 
     fn run(&mut self, job: &ParsedJob) -> Result<()> {
         self.stack.push(job.name.clone());
-        let vars: BTreeMap<VarRef, &PositionVar> = job.positions.iter().map(|p| (p.var, p)).collect();
+        let vars: BTreeMap<VarRef, &PositionVar> =
+            job.positions.iter().map(|p| (p.var, p)).collect();
         let mut pending: Vec<(usize, &[MovePart])> = Vec::new();
         let lone_circle = |pending: &[(usize, &[MovePart])]| {
             let (line, parts) = pending.first().copied().unwrap_or((0, &[]));
             invalid(
                 line,
                 parts.first().map_or(1, |p| p.column),
-                format!("expected three consecutive MOVC lines (start, via, end), found {}", pending.len()),
+                format!(
+                    "expected three consecutive MOVC lines (start, via, end), found {}",
+                    pending.len()
+                ),
             )
         };
         for pl in &job.instructions {
@@ -1512,16 +1661,25 @@ impl<'a> Converter<'a> {
                 ParsedInstruction::Nop | ParsedInstruction::End => {}
                 ParsedInstruction::Move(parts) => {
                     let (resolved, blend) = self.resolve(pl.line, parts, &vars)?;
-                    let moves = resolved.iter().map(|r| self.group_move(r, r.plain_kind())).collect();
+                    let moves =
+                        resolved.iter().map(|r| self.group_move(r, r.plain_kind())).collect();
                     self.push_move(moves, &resolved, blend);
                 }
                 ParsedInstruction::ArcOn { asf } | ParsedInstruction::ArcSet { asf } => {
                     let is_on = matches!(pl.instruction, ParsedInstruction::ArcOn { .. });
                     let job_no = asf.ok_or_else(|| {
-                        invalid(pl.line, 1, "expected ASF#(<job>): the program needs the weld job number")
+                        invalid(
+                            pl.line,
+                            1,
+                            "expected ASF#(<job>): the program needs the weld job number",
+                        )
                     })?;
                     let w = WeldSetting::Job(job_no);
-                    self.out.push(if is_on { Instruction::ArcOn(w) } else { Instruction::ArcSet(w) });
+                    self.out.push(if is_on {
+                        Instruction::ArcOn(w)
+                    } else {
+                        Instruction::ArcSet(w)
+                    });
                 }
                 ParsedInstruction::ArcOff => self.out.push(Instruction::ArcOff),
                 ParsedInstruction::Comment(s) => self.out.push(Instruction::Comment(s.clone())),
@@ -1534,11 +1692,17 @@ impl<'a> Converter<'a> {
                         return Err(invalid(
                             pl.line,
                             1,
-                            format!("CALL JOB:{name}: the called job is not given (to_program reads one job; link follows calls)"),
+                            format!(
+                                "CALL JOB:{name}: the called job is not given (to_program reads one job; link follows calls)"
+                            ),
                         ));
                     };
                     if self.stack.iter().any(|s| s == name) || self.stack.len() >= MAX_CALL_DEPTH {
-                        return Err(invalid(pl.line, 1, format!("CALL JOB:{name}: recursive or too deeply nested call")));
+                        return Err(invalid(
+                            pl.line,
+                            1,
+                            format!("CALL JOB:{name}: recursive or too deeply nested call"),
+                        ));
                     }
                     self.run(called)?;
                 }
@@ -1566,7 +1730,11 @@ impl<'a> Converter<'a> {
 
     /// Three `MOVC` lines: start (a move of its own only when it is not where the groups
     /// are), via, end.
-    fn circle(&mut self, lines: &[(usize, &[MovePart])], vars: &BTreeMap<VarRef, &PositionVar>) -> Result<()> {
+    fn circle(
+        &mut self,
+        lines: &[(usize, &[MovePart])],
+        vars: &BTreeMap<VarRef, &PositionVar>,
+    ) -> Result<()> {
         let [(l1, p1), (l2, p2), (l3, p3)] = lines else { return Ok(()) };
         let (start, b1) = self.resolve(*l1, p1, vars)?;
         let (via, _) = self.resolve(*l2, p2, vars)?;
@@ -1579,7 +1747,14 @@ impl<'a> Converter<'a> {
         for r in &end {
             let kind = if r.interp == Interp::Circular && !r.riding {
                 let v = via.iter().find(|v| v.group == r.group).ok_or_else(|| {
-                    invalid(*l2, 1, format!("the MOVC via line has no position for group {}", self.groups[r.group].name))
+                    invalid(
+                        *l2,
+                        1,
+                        format!(
+                            "the MOVC via line has no position for group {}",
+                            self.groups[r.group].name
+                        ),
+                    )
                 })?;
                 MoveKind::C { via: v.target.clone() }
             } else {
@@ -1597,13 +1772,17 @@ impl<'a> Converter<'a> {
         parts: &[MovePart],
         vars: &BTreeMap<VarRef, &'v PositionVar>,
     ) -> Result<(Vec<Resolved<'v>>, u8)> {
-        let master = parts.first().ok_or_else(|| invalid(line, 1, "a motion line without parts"))?;
-        let master_speed = master
-            .speed()
-            .ok_or_else(|| invalid(line, master.column, "expected V= or VJ= on the first part of the line"))?;
+        let master =
+            parts.first().ok_or_else(|| invalid(line, 1, "a motion line without parts"))?;
+        let master_speed = master.speed().ok_or_else(|| {
+            invalid(line, master.column, "expected V= or VJ= on the first part of the line")
+        })?;
         let mut out: Vec<Resolved<'v>> = Vec::new();
         for part in parts {
-            let speed = part.speed().unwrap_or(master_speed);
+            let part_speed = part.speed().unwrap_or(master_speed);
+            // SMOVL/SMOVC: the robot's V is relative to the station's part (coordinated motion);
+            // the base-frame speed is not in the job, so it is reported as the same value.
+            let coordinated = matches!(part.motion, Motion::SMovL | Motion::SMovC);
             let interp = match part.motion {
                 Motion::MovJ | Motion::SMovJ => Interp::Joint,
                 Motion::MovL | Motion::SMovL => Interp::Linear,
@@ -1612,14 +1791,21 @@ impl<'a> Converter<'a> {
                     return Err(invalid(
                         line,
                         part.column,
-                        format!("{} cannot be converted to a program; expected MOVJ, MOVL, MOVC or their SMOV forms", part.motion.mnemonic()),
+                        format!(
+                            "{} cannot be converted to a program; expected MOVJ, MOVL, MOVC or their SMOV forms",
+                            part.motion.mnemonic()
+                        ),
                     ));
                 }
             };
             let has_robot = part.positions.iter().any(|p| p.group.kind == ControlGroupKind::Robot);
             for pos in &part.positions {
                 let gi = self.group_index(pos.group).ok_or_else(|| {
-                    invalid(line, pos.column, format!("{} of {} is not among the given groups", pos.group, pos.var))
+                    invalid(
+                        line,
+                        pos.column,
+                        format!("{} of {} is not among the given groups", pos.group, pos.var),
+                    )
                 })?;
                 let var = vars.get(&pos.var).ok_or_else(|| InformError::UnknownVariable {
                     line,
@@ -1627,10 +1813,20 @@ impl<'a> Converter<'a> {
                     name: pos.var.to_string(),
                 })?;
                 if out.iter().any(|r| r.group == gi) {
-                    return Err(invalid(line, pos.column, format!("{} moves twice on one line", pos.group)));
+                    return Err(invalid(
+                        line,
+                        pos.column,
+                        format!("{} moves twice on one line", pos.group),
+                    ));
                 }
                 let target = self.target(gi, var)?;
                 let riding = self.groups[gi].kind == GroupKind::Station && has_robot;
+                let speed = match (coordinated, self.groups[gi].kind, part_speed) {
+                    (true, GroupKind::Robot, Speed::Linear { mm_per_s }) => {
+                        Speed::Relative { mm_per_s, base_mm_per_s: mm_per_s }
+                    }
+                    (_, _, s) => s,
+                };
                 out.push(Resolved { group: gi, value: &var.value, target, interp, riding, speed });
             }
         }
@@ -1649,7 +1845,7 @@ impl<'a> Converter<'a> {
             .iter()
             .enumerate()
             .filter(|(_, gr)| gr.kind == kind)
-            .nth(usize::from(g.number) - 1)
+            .nth(usize::from(g.number).checked_sub(1)?)
             .map(|(i, _)| i)
     }
 
@@ -1667,17 +1863,33 @@ impl<'a> Converter<'a> {
                     });
                 }
                 if g.pulses_per_deg.iter().any(|k| !k.is_finite() || *k == 0.0) {
-                    return Err(invalid(var.line, var.column, format!("group {} has a zero or non-finite pulse scale", g.name)));
+                    return Err(invalid(
+                        var.line,
+                        var.column,
+                        format!("group {} has a zero or non-finite pulse scale", g.name),
+                    ));
                 }
-                let joints = pulses.iter().zip(&g.pulses_per_deg).map(|(&p, &k)| (p as f64 / k).to_radians()).collect();
+                let joints = pulses
+                    .iter()
+                    .zip(&g.pulses_per_deg)
+                    .map(|(&p, &k)| (p as f64 / k).to_radians())
+                    .collect();
                 Ok(Target::Joints(joints))
             }
             PositionValue::Cartesian { frame, values, .. } => {
                 if g.kind != GroupKind::Robot {
-                    return Err(invalid(var.line, var.column, format!("{} is Cartesian but group {} is a station", var.var, g.name)));
+                    return Err(invalid(
+                        var.line,
+                        var.column,
+                        format!("{} is Cartesian but group {} is a station", var.var, g.name),
+                    ));
                 }
                 if let Frame::User(n) = frame {
-                    return Err(invalid(var.line, var.column, format!("{} is in user frame {n}; expected ROBOT or BASE", var.var)));
+                    return Err(invalid(
+                        var.line,
+                        var.column,
+                        format!("{} is in user frame {n}; expected ROBOT or BASE", var.var),
+                    ));
                 }
                 let (translation_mm, rotation_wxyz) = yaskawa_to_pose(*values);
                 Ok(Target::Pose { translation_mm, rotation_wxyz })
@@ -1701,8 +1913,10 @@ struct Layout {
 impl Layout {
     fn new(program: &Program) -> Result<Self> {
         let groups = &program.groups;
-        let robots: Vec<usize> = (0..groups.len()).filter(|&g| groups[g].kind == GroupKind::Robot).collect();
-        let stations: Vec<usize> = (0..groups.len()).filter(|&g| groups[g].kind == GroupKind::Station).collect();
+        let robots: Vec<usize> =
+            (0..groups.len()).filter(|&g| groups[g].kind == GroupKind::Robot).collect();
+        let stations: Vec<usize> =
+            (0..groups.len()).filter(|&g| groups[g].kind == GroupKind::Station).collect();
         for g in groups {
             let dof_ok = match g.kind {
                 GroupKind::Robot => (6..=7).contains(&g.dof),
@@ -1717,7 +1931,10 @@ impl Layout {
                 )));
             }
             if g.pulses_per_deg.iter().any(|k| !k.is_finite() || *k == 0.0) {
-                return Err(InformError::Layout(format!("group {} has a zero or non-finite pulse scale", g.name)));
+                return Err(InformError::Layout(format!(
+                    "group {} has a zero or non-finite pulse scale",
+                    g.name
+                )));
             }
         }
         let slots = match (robots.as_slice(), stations.as_slice()) {
@@ -1790,11 +2007,13 @@ struct Unit {
 
 impl Unit {
     fn vars(&self) -> impl Iterator<Item = &VarPlan> {
-        self.lines.iter().flat_map(|l| match l {
-            BodyLine::Text(_) => &[][..],
-            BodyLine::Motion(parts) => &parts[..],
-        })
-        .flat_map(|p| &p.vars)
+        self.lines
+            .iter()
+            .flat_map(|l| match l {
+                BodyLine::Text(_) => &[][..],
+                BodyLine::Motion(parts) => &parts[..],
+            })
+            .flat_map(|p| &p.vars)
     }
 }
 
@@ -1899,7 +2118,8 @@ pub fn emit(program: &Program, options: &InformOptions) -> Result<Vec<Job>> {
         .find(|g| g.kind == GroupKind::Robot)
         .and_then(|g| g.tool_number)
         .unwrap_or(0);
-    let mut em = Emitter { program, options, layout, ec_tool, prev: vec![None; program.groups.len()] };
+    let mut em =
+        Emitter { program, options, layout, ec_tool, prev: vec![None; program.groups.len()] };
     let units = em.prepare()?;
     let slots = em.layout.slots.len();
     let max = options.max_lines;
@@ -1933,7 +2153,9 @@ pub fn emit(program: &Program, options: &InformOptions) -> Result<Vec<Job>> {
         let text = em.render(&page, &units[range]);
         let n = text.lines().count();
         if n > max {
-            return Err(InformError::Paging(format!("page {page} came out with {n} lines, above {max}")));
+            return Err(InformError::Paging(format!(
+                "page {page} came out with {n} lines, above {max}"
+            )));
         }
         jobs.push(Job { name: page, text });
     }
@@ -1991,10 +2213,16 @@ impl Emitter<'_> {
             let text = |s: String| vec![BodyLine::Text(s)];
             let (lines, arcof) = match ins {
                 Instruction::Move { moves, blend } => (self.motion(index, moves, *blend)?, false),
-                Instruction::ArcOn(w) => (text(format!("ARCON ASF#({})", self.weld_job(index, *w)?)), false),
-                Instruction::ArcSet(w) => (text(format!("ARCSET ASF#({})", self.weld_job(index, *w)?)), false),
+                Instruction::ArcOn(w) => {
+                    (text(format!("ARCON ASF#({})", self.weld_job(index, *w)?)), false)
+                }
+                Instruction::ArcSet(w) => {
+                    (text(format!("ARCSET ASF#({})", self.weld_job(index, *w)?)), false)
+                }
                 Instruction::ArcOff => (text("ARCOF".to_string()), true),
-                Instruction::Comment(s) => (comment_lines(s).into_iter().map(BodyLine::Text).collect(), false),
+                Instruction::Comment(s) => {
+                    (comment_lines(s).into_iter().map(BodyLine::Text).collect(), false)
+                }
             };
             units.push(Unit { index, lines, arcof });
         }
@@ -2005,7 +2233,8 @@ impl Emitter<'_> {
         match w {
             WeldSetting::Job(n) => Ok(n),
             WeldSetting::FeedIpm(ipm) => {
-                let offset = self.options.job_offset.ok_or(InformError::MissingJobOffset { index, ipm })?;
+                let offset =
+                    self.options.job_offset.ok_or(InformError::MissingJobOffset { index, ipm })?;
                 let job = (ipm / 10.0).round();
                 if !job.is_finite() || job < 0.0 || job > f64::from(u32::MAX - offset) {
                     return Err(InformError::Instruction {
@@ -2031,16 +2260,22 @@ impl Emitter<'_> {
         }
         let mut by_group: Vec<Option<&GroupMove>> = vec![None; groups.len()];
         for gm in moves {
-            let slot = by_group.get_mut(gm.group).ok_or_else(|| err(format!("group index {} is out of range", gm.group)))?;
+            let slot = by_group
+                .get_mut(gm.group)
+                .ok_or_else(|| err(format!("group index {} is out of range", gm.group)))?;
             if slot.is_some() {
                 return Err(err(format!("group {} moves twice", groups[gm.group].name)));
             }
             let (value, ok) = match gm.speed {
                 Speed::Linear { mm_per_s } => (mm_per_s, mm_per_s.is_finite() && mm_per_s >= 0.0),
                 Speed::Joint { percent } => (percent, percent.is_finite() && percent >= 0.0),
+                Speed::Relative { mm_per_s, .. } => (mm_per_s, mm_per_s.is_finite() && mm_per_s >= 0.0),
             };
             if !ok {
-                return Err(err(format!("group {}: speed {value} is not a speed", groups[gm.group].name)));
+                return Err(err(format!(
+                    "group {}: speed {value} is not a speed",
+                    groups[gm.group].name
+                )));
             }
             *slot = Some(gm);
         }
@@ -2076,7 +2311,9 @@ impl Emitter<'_> {
         for k in 0..n_lines {
             let mut parts: Vec<PartPlan> = Vec::new();
             let target_at = |g: usize| {
-                targets[g].get(k).ok_or_else(|| err(format!("internal: no target {k} of group {g}")))
+                targets[g]
+                    .get(k)
+                    .ok_or_else(|| err(format!("internal: no target {k} of group {g}")))
             };
             for (s, slot) in self.layout.slots.iter().enumerate() {
                 let robot = slot.iter().copied().find(|&g| groups[g].kind == GroupKind::Robot);
@@ -2085,10 +2322,14 @@ impl Emitter<'_> {
                 let master = parts.is_empty();
                 if let Some(r) = robot.filter(moving) {
                     let gm = by_group[r].ok_or_else(|| err("internal: robot move".to_string()))?;
-                    let (mnemonic, interp) = match gm.kind {
-                        MoveKind::J => ("MOVJ", Interp::Joint),
-                        MoveKind::L => ("MOVL", Interp::Linear),
-                        MoveKind::C { .. } => ("MOVC", Interp::Circular),
+                    // A coordinated (relative) speed makes the robot the station's slave: SMOVx.
+                    let coordinated = matches!(gm.speed, Speed::Relative { .. });
+                    let (mnemonic, interp) = match (&gm.kind, coordinated) {
+                        (MoveKind::J, _) => ("MOVJ", Interp::Joint),
+                        (MoveKind::L, false) => ("MOVL", Interp::Linear),
+                        (MoveKind::L, true) => ("SMOVL", Interp::Linear),
+                        (MoveKind::C { .. }, false) => ("MOVC", Interp::Circular),
+                        (MoveKind::C { .. }, true) => ("SMOVC", Interp::Circular),
                     };
                     let mut vars = vec![self.var(index, r, target_at(r)?)?];
                     if let Some(st) = station.filter(moving) {
@@ -2097,13 +2338,25 @@ impl Emitter<'_> {
                     let tail = speed_tag(index, &groups[r], interp, gm.speed, master)?;
                     parts.push(PartPlan { mnemonic, vars, tail: tail.into_iter().collect() });
                 } else if let Some(st) = station.filter(moving) {
-                    let gm = by_group[st].ok_or_else(|| err("internal: station move".to_string()))?;
+                    let gm =
+                        by_group[st].ok_or_else(|| err("internal: station move".to_string()))?;
                     let vars = vec![self.var(index, st, target_at(st)?)?];
-                    let tail = speed_tag(index, &groups[st], Interp::Joint, gm.speed, master)?;
-                    parts.push(PartPlan { mnemonic: "MOVJ", vars, tail: tail.into_iter().collect() });
+                    // The station of a coordinated move sets the pace itself: no speed.
+                    let slaved = moves.iter().any(|m| matches!(m.speed, Speed::Relative { .. }));
+                    let tail = if slaved && !master {
+                        None
+                    } else {
+                        speed_tag(index, &groups[st], Interp::Joint, gm.speed, master)?
+                    };
+                    parts.push(PartPlan {
+                        mnemonic: "MOVJ",
+                        vars,
+                        tail: tail.into_iter().collect(),
+                    });
                 } else if s == 0 {
                     // GROUP1 leads every line: hold it where it is.
-                    let hold = robot.or(station).ok_or_else(|| err("internal: empty slot".to_string()))?;
+                    let hold =
+                        robot.or(station).ok_or_else(|| err("internal: empty slot".to_string()))?;
                     let g = &groups[hold];
                     let at = self.prev[hold].clone().ok_or_else(|| {
                         err(format!(
@@ -2112,7 +2365,9 @@ impl Emitter<'_> {
                         ))
                     })?;
                     let (mnemonic, interp) = match (g.kind, first_moving.speed) {
-                        (GroupKind::Robot, Speed::Linear { .. }) => ("MOVL", Interp::Linear),
+                        (GroupKind::Robot, Speed::Linear { .. } | Speed::Relative { .. }) => {
+                            ("MOVL", Interp::Linear)
+                        }
                         _ => ("MOVJ", Interp::Joint),
                     };
                     let vars = vec![self.var(index, hold, &at)?];
@@ -2137,7 +2392,10 @@ impl Emitter<'_> {
     /// The position variable of group `gi` at `target`.
     fn var(&self, index: usize, gi: usize, target: &Target) -> Result<VarPlan> {
         let g = &self.program.groups[gi];
-        let err = |message: String| InformError::Instruction { index, message: format!("group {}: {message}", g.name) };
+        let err = |message: String| InformError::Instruction {
+            index,
+            message: format!("group {}: {message}", g.name),
+        };
         match target {
             Target::Joints(joints) => {
                 let pulses = to_pulses(g, joints).map_err(err)?;
@@ -2152,11 +2410,19 @@ impl Emitter<'_> {
                 if g.kind != GroupKind::Robot {
                     return Err(err("a station takes joint targets only".to_string()));
                 }
-                let v = pose_to_yaskawa(*translation_mm, *rotation_wxyz)
-                    .ok_or_else(|| err("the pose is not finite or its quaternion is zero".to_string()))?;
-                let values: Vec<String> =
-                    v.iter().enumerate().map(|(i, x)| fmt_fixed(*x, if i < 3 { 3 } else { 4 })).collect();
-                Ok(VarPlan { kind: VarKind::P, tool: g.tool_number.unwrap_or(0), values: values.join(",") })
+                let v = pose_to_yaskawa(*translation_mm, *rotation_wxyz).ok_or_else(|| {
+                    err("the pose is not finite or its quaternion is zero".to_string())
+                })?;
+                let values: Vec<String> = v
+                    .iter()
+                    .enumerate()
+                    .map(|(i, x)| fmt_fixed(*x, if i < 3 { 3 } else { 4 }))
+                    .collect();
+                Ok(VarPlan {
+                    kind: VarKind::P,
+                    tool: g.tool_number.unwrap_or(0),
+                    values: values.join(","),
+                })
             }
         }
     }
@@ -2183,7 +2449,10 @@ impl Emitter<'_> {
                                 VarKind::Ec => &mut ec,
                                 _ => &mut p,
                             };
-                            let r = VarRef { kind: v.kind, index: u32::try_from(list.len()).unwrap_or(u32::MAX) };
+                            let r = VarRef {
+                                kind: v.kind,
+                                index: u32::try_from(list.len()).unwrap_or(u32::MAX),
+                            };
                             s.push(' ');
                             s.push_str(&r.to_string());
                             list.push((v.tool, format!("{r}={}", v.values)));
@@ -2265,20 +2534,35 @@ fn join_lines(lines: &[String]) -> String {
 }
 
 /// The speed tag of a part, `None` for a `+` part whose speed INFORM cannot write there.
-fn speed_tag(index: usize, group: &Group, interp: Interp, speed: Speed, master: bool) -> Result<Option<String>> {
+fn speed_tag(
+    index: usize,
+    group: &Group,
+    interp: Interp,
+    speed: Speed,
+    master: bool,
+) -> Result<Option<String>> {
     match (interp, speed) {
-        (Interp::Joint, Speed::Joint { percent }) => Ok(Some(format!("VJ={:.2}", quantize_joint_speed(percent)))),
-        (Interp::Linear | Interp::Circular, Speed::Linear { mm_per_s }) => {
-            Ok(Some(format!("V={:.1}", quantize_linear_speed(mm_per_s))))
+        (Interp::Joint, Speed::Joint { percent }) => {
+            Ok(Some(format!("VJ={:.2}", quantize_joint_speed(percent))))
         }
+        (
+            Interp::Linear | Interp::Circular,
+            Speed::Linear { mm_per_s } | Speed::Relative { mm_per_s, .. },
+        ) => Ok(Some(format!("V={:.1}", quantize_linear_speed(mm_per_s)))),
         _ if !master => Ok(None),
         (Interp::Joint, _) => Err(InformError::Instruction {
             index,
-            message: format!("group {}: MOVJ needs a joint speed (VJ, percent), found a linear speed", group.name),
+            message: format!(
+                "group {}: MOVJ needs a joint speed (VJ, percent), found a linear speed",
+                group.name
+            ),
         }),
         _ => Err(InformError::Instruction {
             index,
-            message: format!("group {}: MOVL and MOVC need a linear speed (V, mm/s), found a joint speed", group.name),
+            message: format!(
+                "group {}: MOVL and MOVC need a linear speed (V, mm/s), found a joint speed",
+                group.name
+            ),
         }),
     }
 }
@@ -2312,7 +2596,8 @@ fn midpoint(a: &Target, b: &Target) -> Option<Target> {
 
 /// A comment as `'` lines of at most [`MAX_COMMENT_LEN`] printable ASCII characters.
 fn comment_lines(s: &str) -> Vec<String> {
-    let clean: Vec<char> = s.trim_end().chars().map(|c| if (' '..='~').contains(&c) { c } else { '?' }).collect();
+    let clean: Vec<char> =
+        s.trim_end().chars().map(|c| if (' '..='~').contains(&c) { c } else { '?' }).collect();
     let lines: Vec<String> = clean
         .chunks(MAX_COMMENT_LEN)
         .map(|chunk| chunk.iter().collect::<String>().trim_end().to_string())
@@ -2327,11 +2612,11 @@ fn comment_lines(s: &str) -> Vec<String> {
 mod tests {
     use super::*;
 
-    const AAA: &str = include_str!("/work/shared/data/inform-samples/AAA.JBI");
-    const R1_MOVE: &str = include_str!("/work/shared/data/inform-samples/R1-MOVE.JBI");
-    const R1_R2_S1: &str = include_str!("/work/shared/data/inform-samples/R1-R2-S1.JBI");
-    const R1_S1_SAMPLE: &str = include_str!("/work/shared/data/inform-samples/R1-S1-SAMPLE.JBI");
-    const S1_MOV: &str = include_str!("/work/shared/data/inform-samples/S1-MOV.JBI");
+    const AAA: &str = include_str!("../../tests/data/inform-samples/AAA.JBI");
+    const R1_MOVE: &str = include_str!("../../tests/data/inform-samples/R1-MOVE.JBI");
+    const R1_R2_S1: &str = include_str!("../../tests/data/inform-samples/R1-R2-S1.JBI");
+    const R1_S1_SAMPLE: &str = include_str!("../../tests/data/inform-samples/R1-S1-SAMPLE.JBI");
+    const S1_MOV: &str = include_str!("../../tests/data/inform-samples/S1-MOV.JBI");
 
     fn ma2010() -> Group {
         Group {
@@ -2339,7 +2624,14 @@ mod tests {
             kind: GroupKind::Robot,
             dof: 6,
             tool_number: Some(12),
-            pulses_per_deg: vec![1341.380023, 1907.674052, 1592.888923, 1022.862207, 980.2392898, 454.754161],
+            pulses_per_deg: vec![
+                1341.380023,
+                1907.674052,
+                1592.888923,
+                1022.862207,
+                980.2392898,
+                454.754161,
+            ],
             velocity_limits_rad_per_s: vec![3.438, 3.316, 3.665, 7.156, 7.156, 10.647],
         }
     }
@@ -2361,7 +2653,14 @@ mod tests {
             kind: GroupKind::Robot,
             dof: 6,
             tool_number: Some(2),
-            pulses_per_deg: vec![1435.350459, 1300.317471, 1422.222174, 969.9555508, 980.2392898, 454.754161],
+            pulses_per_deg: vec![
+                1435.350459,
+                1300.317471,
+                1422.222174,
+                969.9555508,
+                980.2392898,
+                454.754161,
+            ],
             velocity_limits_rad_per_s: vec![4.014, 3.491, 4.014, 7.505, 7.505, 10.996],
         }
     }
@@ -2386,7 +2685,10 @@ mod tests {
         let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
         let h = angle_deg.to_radians() / 2.0;
         let s = h.sin() / n;
-        Target::Pose { translation_mm: t, rotation_wxyz: [h.cos(), axis[0] * s, axis[1] * s, axis[2] * s] }
+        Target::Pose {
+            translation_mm: t,
+            rotation_wxyz: [h.cos(), axis[0] * s, axis[1] * s, axis[2] * s],
+        }
     }
 
     fn mv(moves: Vec<GroupMove>, blend: u8) -> Instruction {
@@ -2402,6 +2704,10 @@ mod tests {
         match s {
             Speed::Linear { mm_per_s } => lin(quantize_linear_speed(mm_per_s)),
             Speed::Joint { percent } => jnt(quantize_joint_speed(percent)),
+            Speed::Relative { mm_per_s, base_mm_per_s } => Speed::Relative {
+                mm_per_s: quantize_linear_speed(mm_per_s),
+                base_mm_per_s: quantize_linear_speed(base_mm_per_s),
+            },
         }
     }
 
@@ -2413,7 +2719,12 @@ mod tests {
     fn assert_same_target(g: &Group, expected: &Target, actual: &Target, what: &str) {
         match (expected, actual) {
             (Target::Joints(e), Target::Joints(a)) => {
-                assert_eq!(to_pulses(g, e).unwrap(), to_pulses(g, a).unwrap(), "{what}: pulses of {}", g.name);
+                assert_eq!(
+                    to_pulses(g, e).unwrap(),
+                    to_pulses(g, a).unwrap(),
+                    "{what}: pulses of {}",
+                    g.name
+                );
             }
             (
                 Target::Pose { translation_mm: te, rotation_wxyz: qe },
@@ -2437,7 +2748,10 @@ mod tests {
         assert_eq!(expected.instructions.len(), actual.instructions.len(), "instruction count");
         for (i, (e, a)) in expected.instructions.iter().zip(&actual.instructions).enumerate() {
             match (e, a) {
-                (Instruction::Move { moves: me, blend: be }, Instruction::Move { moves: ma, blend: ba }) => {
+                (
+                    Instruction::Move { moves: me, blend: be },
+                    Instruction::Move { moves: ma, blend: ba },
+                ) => {
                     assert_eq!(be, ba, "instruction {i}: blend");
                     assert_eq!(me.len(), ma.len(), "instruction {i}: groups");
                     for (x, y) in me.iter().zip(ma) {
@@ -2446,7 +2760,9 @@ mod tests {
                         let g = &expected.groups[x.group];
                         assert_same_target(g, &x.target, &y.target, &what);
                         match (&x.kind, &y.kind) {
-                            (MoveKind::C { via: v1 }, MoveKind::C { via: v2 }) => assert_same_target(g, v1, v2, &what),
+                            (MoveKind::C { via: v1 }, MoveKind::C { via: v2 }) => {
+                                assert_same_target(g, v1, v2, &what)
+                            }
                             (k1, k2) => assert_eq!(k1, k2, "{what}: kind"),
                         }
                         assert_eq!(quantized(x.speed), y.speed, "{what}: speed of {}", g.name);
@@ -2503,15 +2819,24 @@ mod tests {
         assert_eq!(job.date.as_deref(), Some("2023/02/06 16:49"));
         assert_eq!(job.attr.as_deref(), Some("SC,RW"));
         assert_eq!(job.groups.len(), 1);
-        assert_eq!(job.groups[0].members, vec![ControlGroup { kind: ControlGroupKind::Robot, number: 1 }]);
+        assert_eq!(
+            job.groups[0].members,
+            vec![ControlGroup { kind: ControlGroupKind::Robot, number: 1 }]
+        );
         // MOVL C00003 V=83.3 is line 22.
         let ParsedInstruction::Move(parts) = job.instruction_at_line(22).unwrap() else { panic!() };
         assert_eq!(parts.len(), 1);
         assert_eq!(parts[0].motion, Motion::MovL);
         assert_eq!(parts[0].positions[0].var, var_ref("C00003"));
         assert_eq!(parts[0].v, Some(83.3));
-        assert_eq!(job.instructions.first().unwrap(), &ParsedLine { line: 18, instruction: ParsedInstruction::Nop });
-        assert_eq!(job.instructions.last().unwrap(), &ParsedLine { line: 25, instruction: ParsedInstruction::End });
+        assert_eq!(
+            job.instructions.first().unwrap(),
+            &ParsedLine { line: 18, instruction: ParsedInstruction::Nop }
+        );
+        assert_eq!(
+            job.instructions.last().unwrap(),
+            &ParsedLine { line: 25, instruction: ParsedInstruction::End }
+        );
 
         let program = to_program(&job, &[ma2010()]).unwrap();
         assert_eq!(program.instructions.len(), 6);
@@ -2520,7 +2845,10 @@ mod tests {
         assert_eq!(moves[0].kind, MoveKind::L);
         assert_eq!(moves[0].speed, lin(83.3));
         let Target::Joints(j) = &moves[0].target else { panic!() };
-        assert_eq!(to_pulses(&ma2010(), j).unwrap(), vec![27444, -46438, -64636, -14046, -21223, 6588]);
+        assert_eq!(
+            to_pulses(&ma2010(), j).unwrap(),
+            vec![27444, -46438, -64636, -14046, -21223, 6588]
+        );
         assert!((j[0].to_degrees() - 27444.0 / 1341.380023).abs() < 1e-12);
     }
 
@@ -2532,7 +2860,10 @@ mod tests {
         assert_eq!(job.npos.c, 0);
         assert_eq!(job.positions.iter().filter(|p| p.var.kind == VarKind::Ec).count(), 4);
         assert_eq!(pulses(&job, "EC00001"), vec![70924, 108240]);
-        assert_eq!(job.groups[0].members, vec![ControlGroup { kind: ControlGroupKind::Station, number: 1 }]);
+        assert_eq!(
+            job.groups[0].members,
+            vec![ControlGroup { kind: ControlGroupKind::Station, number: 1 }]
+        );
         let moves = moves_of(&job);
         assert_eq!(moves.len(), 4);
         assert!(moves.iter().all(|m| m[0].motion == Motion::MovJ && m[0].vj == Some(10.0)));
@@ -2549,12 +2880,18 @@ mod tests {
         let job = parse(R1_S1_SAMPLE).unwrap();
         assert_eq!(job.npos, Npos { c: 5, ec: 5, ..Npos::default() });
         assert_eq!(job.groups.len(), 2);
-        assert_eq!(job.groups[1].members, vec![ControlGroup { kind: ControlGroupKind::Station, number: 1 }]);
+        assert_eq!(
+            job.groups[1].members,
+            vec![ControlGroup { kind: ControlGroupKind::Station, number: 1 }]
+        );
         // Line 26: MOVL C00002 V=11.0  +MOVJ EC00002 VJ=0.78
         let ParsedInstruction::Move(parts) = job.instruction_at_line(26).unwrap() else { panic!() };
         assert_eq!((parts[0].motion, parts[0].v, parts[0].slot), (Motion::MovL, Some(11.0), 0));
         assert_eq!((parts[1].motion, parts[1].vj, parts[1].slot), (Motion::MovJ, Some(0.78), 1));
-        assert_eq!(parts[1].positions[0].group, ControlGroup { kind: ControlGroupKind::Station, number: 1 });
+        assert_eq!(
+            parts[1].positions[0].group,
+            ControlGroup { kind: ControlGroupKind::Station, number: 1 }
+        );
         // Line 27: SMOVL C00003 V=11.0  +MOVJ EC00003 (no station speed).
         let ParsedInstruction::Move(parts) = job.instruction_at_line(27).unwrap() else { panic!() };
         assert_eq!(parts[0].motion, Motion::SMovL);
@@ -2582,7 +2919,8 @@ mod tests {
         let rb2 = ControlGroup { kind: ControlGroupKind::Robot, number: 2 };
         assert_eq!(job.groups[0].members, vec![rb1, st1]);
         assert_eq!(job.groups[1].members, vec![rb2]);
-        let PositionValue::Cartesian { frame, rconf, values } = &job.position(var_ref("P00001")).unwrap().value
+        let PositionValue::Cartesian { frame, rconf, values } =
+            &job.position(var_ref("P00001")).unwrap().value
         else {
             panic!()
         };
@@ -2591,10 +2929,10 @@ mod tests {
         assert_eq!(*values, [1643.8, -1180.0, -230.0, 179.003, -13.063, -24.758]);
         // Line 44: MOVL C00004 EC00002 V=11.0  +MOVL C00005 V=11.0
         let ParsedInstruction::Move(parts) = job.instruction_at_line(44).unwrap() else { panic!() };
-        assert_eq!(parts[0].positions.iter().map(|p| (p.group, p.var)).collect::<Vec<_>>(), vec![
-            (rb1, var_ref("C00004")),
-            (st1, var_ref("EC00002"))
-        ]);
+        assert_eq!(
+            parts[0].positions.iter().map(|p| (p.group, p.var)).collect::<Vec<_>>(),
+            vec![(rb1, var_ref("C00004")), (st1, var_ref("EC00002"))]
+        );
         assert_eq!(parts[1].positions[0].group, rb2);
         // Line 47: MOVL P000 EX000 V=23.0  +MOVL P001: P000 is P00000.
         let ParsedInstruction::Move(parts) = job.instruction_at_line(47).unwrap() else { panic!() };
@@ -2625,7 +2963,10 @@ mod tests {
         let ParsedInstruction::Move(parts) = job.instruction_at_line(14).unwrap() else { panic!() };
         assert_eq!((parts[0].motion, parts[0].vj, parts[0].pl), (Motion::MovJ, Some(1.0), Some(0)));
         let program = to_program(&job, &[ma2010()]).unwrap();
-        assert_eq!(program.instructions, vec![mv(vec![gm(0, MoveKind::J, &[0.0; 6], jnt(1.0))], 0)]);
+        assert_eq!(
+            program.instructions,
+            vec![mv(vec![gm(0, MoveKind::J, &[0.0; 6], jnt(1.0))], 0)]
+        );
     }
 
     #[test]
@@ -2639,13 +2980,18 @@ mod tests {
         let b = parse(&messy).unwrap();
         assert_eq!(a.positions, b.positions);
         assert_eq!(a.groups, b.groups);
-        let strip = |j: &ParsedJob| -> Vec<(usize, Vec<(Motion, Vec<VarRef>, Option<Speed>)>)> {
+        type Stripped = Vec<(usize, Vec<(Motion, Vec<VarRef>, Option<Speed>)>)>;
+        let strip = |j: &ParsedJob| -> Stripped {
             j.instructions
                 .iter()
                 .filter_map(|l| match &l.instruction {
                     ParsedInstruction::Move(p) => Some((
                         l.line,
-                        p.iter().map(|p| (p.motion, p.positions.iter().map(|x| x.var).collect(), p.speed())).collect(),
+                        p.iter()
+                            .map(|p| {
+                                (p.motion, p.positions.iter().map(|x| x.var).collect(), p.speed())
+                            })
+                            .collect(),
                     )),
                     _ => None,
                 })
@@ -2667,25 +3013,42 @@ mod tests {
             groups: vec![ma2010(), d500b()],
             instructions: vec![
                 Instruction::Comment("approach".to_string()),
-                mv(vec![
-                    gm(r, MoveKind::J, &[0.1, -0.2, 0.3, 0.0, -0.5, 1.0], jnt(10.0)),
-                    gm(s, MoveKind::J, &[-0.3, 1.2], jnt(10.0)),
-                ], 0),
+                mv(
+                    vec![
+                        gm(r, MoveKind::J, &[0.1, -0.2, 0.3, 0.0, -0.5, 1.0], jnt(10.0)),
+                        gm(s, MoveKind::J, &[-0.3, 1.2], jnt(10.0)),
+                    ],
+                    0,
+                ),
                 Instruction::ArcOn(WeldSetting::Job(215)),
-                mv(vec![
-                    gm(r, MoveKind::L, &[0.12, -0.21, 0.31, 0.01, -0.52, 1.01], lin(11.04)),
-                    gm(s, MoveKind::J, &[-0.25, 1.25], jnt(0.784)),
-                ], 3),
-                mv(vec![gm(r, MoveKind::L, &[0.14, -0.2, 0.3, 0.02, -0.5, 1.02], lin(8.0)), gm(s, MoveKind::J, &[-0.2, 1.3], jnt(0.5))], 0),
-                mv(vec![
-                    GroupMove {
-                        group: r,
-                        kind: MoveKind::C { via: Target::Joints(vec![0.16, -0.19, 0.29, 0.02, -0.49, 1.03]) },
-                        target: Target::Joints(vec![0.18, -0.2, 0.3, 0.03, -0.5, 1.04]),
-                        speed: lin(9.0),
-                    },
-                    gm(s, MoveKind::J, &[-0.1, 1.4], jnt(1.0)),
-                ], 2),
+                mv(
+                    vec![
+                        gm(r, MoveKind::L, &[0.12, -0.21, 0.31, 0.01, -0.52, 1.01], lin(11.04)),
+                        gm(s, MoveKind::J, &[-0.25, 1.25], jnt(0.784)),
+                    ],
+                    3,
+                ),
+                mv(
+                    vec![
+                        gm(r, MoveKind::L, &[0.14, -0.2, 0.3, 0.02, -0.5, 1.02], lin(8.0)),
+                        gm(s, MoveKind::J, &[-0.2, 1.3], jnt(0.5)),
+                    ],
+                    0,
+                ),
+                mv(
+                    vec![
+                        GroupMove {
+                            group: r,
+                            kind: MoveKind::C {
+                                via: Target::Joints(vec![0.16, -0.19, 0.29, 0.02, -0.49, 1.03]),
+                            },
+                            target: Target::Joints(vec![0.18, -0.2, 0.3, 0.03, -0.5, 1.04]),
+                            speed: lin(9.0),
+                        },
+                        gm(s, MoveKind::J, &[-0.1, 1.4], jnt(1.0)),
+                    ],
+                    2,
+                ),
                 Instruction::ArcSet(WeldSetting::Job(216)),
                 mv(vec![gm(r, MoveKind::L, &[0.2, -0.2, 0.3, 0.03, -0.5, 1.05], lin(0.01))], 0),
                 Instruction::ArcOff,
@@ -2703,8 +3066,15 @@ mod tests {
         assert!(text.contains("MOVL C00006 V=0.1\n"), "{text}");
         assert!(text.contains("MOVJ C00007 VJ=100.00 PL=8\n"), "{text}");
         assert!(text.contains("'approach\nMOVJ"), "{text}");
-        assert!(text.contains("ARCON ASF#(215)\n") && text.contains("ARCSET ASF#(216)\n") && text.contains("ARCOF\n"));
-        assert!(text.starts_with("/JOB\n//NAME TWO_GROUPS\n//POS\n///NPOS 8,0,6,0,0,0\n///TOOL 12\n"), "{text}");
+        assert!(
+            text.contains("ARCON ASF#(215)\n")
+                && text.contains("ARCSET ASF#(216)\n")
+                && text.contains("ARCOF\n")
+        );
+        assert!(
+            text.starts_with("/JOB\n//NAME TWO_GROUPS\n//POS\n///NPOS 8,0,6,0,0,0\n///TOOL 12\n"),
+            "{text}"
+        );
         assert!(!text.contains("///TOOL 0"), "station positions carry RB1's tool: {text}");
         assert!(text.ends_with("\nEND\n"));
         assert_equivalent(&program, &back);
@@ -2731,12 +3101,15 @@ mod tests {
         let lone = Program {
             name: "X".to_string(),
             groups: vec![ma2010()],
-            instructions: vec![mv(vec![GroupMove {
-                group: 0,
-                kind: MoveKind::C { via: Target::Joints(vec![0.1; 6]) },
-                target: Target::Joints(vec![0.2; 6]),
-                speed: lin(5.0),
-            }], 0)],
+            instructions: vec![mv(
+                vec![GroupMove {
+                    group: 0,
+                    kind: MoveKind::C { via: Target::Joints(vec![0.1; 6]) },
+                    target: Target::Joints(vec![0.2; 6]),
+                    speed: lin(5.0),
+                }],
+                0,
+            )],
         };
         let e = emit(&lone, &options()).unwrap_err();
         assert!(matches!(e, InformError::Instruction { index: 0, .. }), "{e}");
@@ -2744,41 +3117,67 @@ mod tests {
 
     fn three_group_program() -> Program {
         let (r1, s1, r2) = (0, 1, 2);
-        let p = |x: f64, angle: f64| pose_target([900.0 + x, -1180.25, -230.0], [0.3, -1.0, 0.2], angle);
+        let p = |x: f64, angle: f64| {
+            pose_target([900.0 + x, -1180.25, -230.0], [0.3, -1.0, 0.2], angle)
+        };
         Program {
             name: "three groups".to_string(),
             groups: vec![ma2010(), d500b(), ma1440()],
             instructions: vec![
-                mv(vec![
-                    gm(r1, MoveKind::J, &[0.1, -0.2, 0.3, 0.0, -0.5, 1.0], jnt(10.0)),
-                    gm(s1, MoveKind::J, &[-0.3, 1.2], jnt(10.0)),
-                    gm(r2, MoveKind::J, &[-0.4, 0.3, -0.2, 0.1, 0.6, -1.0], jnt(10.0)),
-                ], 0),
+                mv(
+                    vec![
+                        gm(r1, MoveKind::J, &[0.1, -0.2, 0.3, 0.0, -0.5, 1.0], jnt(10.0)),
+                        gm(s1, MoveKind::J, &[-0.3, 1.2], jnt(10.0)),
+                        gm(r2, MoveKind::J, &[-0.4, 0.3, -0.2, 0.1, 0.6, -1.0], jnt(10.0)),
+                    ],
+                    0,
+                ),
                 Instruction::ArcOn(WeldSetting::FeedIpm(215.0)),
-                mv(vec![
-                    gm(r1, MoveKind::L, &[0.11, -0.2, 0.3, 0.0, -0.5, 1.0], lin(11.0)),
-                    gm(s1, MoveKind::J, &[-0.29, 1.21], lin(11.0)),
-                    GroupMove { group: r2, kind: MoveKind::L, target: p(0.0, 170.0), speed: lin(11.0) },
-                ], 0),
-                mv(vec![
-                    GroupMove {
-                        group: r1,
-                        kind: MoveKind::C { via: Target::Joints(vec![0.12, -0.19, 0.3, 0.0, -0.5, 1.0]) },
-                        target: Target::Joints(vec![0.13, -0.2, 0.3, 0.0, -0.5, 1.0]),
-                        speed: lin(9.0),
-                    },
-                    gm(s1, MoveKind::J, &[-0.28, 1.22], lin(9.0)),
-                    GroupMove {
-                        group: r2,
-                        kind: MoveKind::C { via: p(5.0, 172.5) },
-                        target: p(10.0, 175.0),
-                        speed: lin(9.0),
-                    },
-                ], 1),
+                mv(
+                    vec![
+                        gm(r1, MoveKind::L, &[0.11, -0.2, 0.3, 0.0, -0.5, 1.0], lin(11.0)),
+                        gm(s1, MoveKind::J, &[-0.29, 1.21], lin(11.0)),
+                        GroupMove {
+                            group: r2,
+                            kind: MoveKind::L,
+                            target: p(0.0, 170.0),
+                            speed: lin(11.0),
+                        },
+                    ],
+                    0,
+                ),
+                mv(
+                    vec![
+                        GroupMove {
+                            group: r1,
+                            kind: MoveKind::C {
+                                via: Target::Joints(vec![0.12, -0.19, 0.3, 0.0, -0.5, 1.0]),
+                            },
+                            target: Target::Joints(vec![0.13, -0.2, 0.3, 0.0, -0.5, 1.0]),
+                            speed: lin(9.0),
+                        },
+                        gm(s1, MoveKind::J, &[-0.28, 1.22], lin(9.0)),
+                        GroupMove {
+                            group: r2,
+                            kind: MoveKind::C { via: p(5.0, 172.5) },
+                            target: p(10.0, 175.0),
+                            speed: lin(9.0),
+                        },
+                    ],
+                    1,
+                ),
                 Instruction::ArcSet(WeldSetting::FeedIpm(180.4)),
                 mv(vec![gm(r1, MoveKind::L, &[0.14, -0.2, 0.3, 0.0, -0.5, 1.0], lin(12.0))], 0),
                 // Only the scanner moves: GROUP1's robot is held.
-                mv(vec![GroupMove { group: r2, kind: MoveKind::L, target: p(20.0, -179.0), speed: lin(30.0) }], 0),
+                mv(
+                    vec![GroupMove {
+                        group: r2,
+                        kind: MoveKind::L,
+                        target: p(20.0, -179.0),
+                        speed: lin(30.0),
+                    }],
+                    0,
+                ),
                 Instruction::ArcOff,
             ],
         }
@@ -2792,10 +3191,21 @@ mod tests {
         assert!(text.contains("///GROUP1 RB1,ST1\n///GROUP2 RB2\n"), "{text}");
         assert!(text.contains("MOVJ C00000 EC00000 VJ=10.00  +MOVJ C00001 VJ=10.00\n"), "{text}");
         assert!(text.contains("MOVL C00002 EC00001 V=11.0  +MOVL P00000 V=11.0\n"), "{text}");
-        assert!(text.contains("ARCON ASF#(122)\n") && text.contains("ARCSET ASF#(118)\n"), "{text}");
+        assert!(
+            text.contains("ARCON ASF#(122)\n") && text.contains("ARCSET ASF#(118)\n"),
+            "{text}"
+        );
         assert!(text.contains("///TOOL 12\n///POSTYPE PULSE\n///PULSE\nC00000="), "{text}");
-        assert!(text.contains("///TOOL 2\nC00001=") && text.contains("///TOOL 12\nC00002="), "{text}");
-        assert!(text.contains("///RCONF 1,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0\n///TOOL 2\nP00000="), "{text}");
+        assert!(
+            text.contains("///TOOL 2\nC00001=") && text.contains("///TOOL 12\nC00002="),
+            "{text}"
+        );
+        assert!(
+            text.contains(
+                "///RCONF 1,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0\n///TOOL 2\nP00000="
+            ),
+            "{text}"
+        );
         assert!(text.contains("MOVL C00007 V=30.0  +MOVL P00004 V=30.0\n"), "held RB1: {text}");
         assert!(text.contains("///POSTYPE ROBOT\n///RECTAN\n///RCONF 1,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0\n"));
 
@@ -2819,11 +3229,20 @@ mod tests {
     #[test]
     fn roundtrip_cartesian() {
         let mut instructions = vec![mv(vec![gm(0, MoveKind::J, &[0.0; 6], jnt(5.0))], 0)];
-        let axes = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.3, -0.7, 0.2], [-1.0, 2.0, 3.0]];
+        let axes =
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.3, -0.7, 0.2], [-1.0, 2.0, 3.0]];
         for (i, axis) in axes.iter().enumerate() {
             for angle in [-179.9, -120.0, -45.5, 0.0, 33.3, 90.0, 179.99] {
                 let t = [1643.8 - i as f64 * 0.1234, -1180.0 + angle, -230.0004];
-                instructions.push(mv(vec![GroupMove { group: 0, kind: MoveKind::L, target: pose_target(t, *axis, angle), speed: lin(20.0) }], 1));
+                instructions.push(mv(
+                    vec![GroupMove {
+                        group: 0,
+                        kind: MoveKind::L,
+                        target: pose_target(t, *axis, angle),
+                        speed: lin(20.0),
+                    }],
+                    1,
+                ));
             }
         }
         let program = Program { name: "poses".to_string(), groups: vec![ma2010()], instructions };
@@ -2836,7 +3255,7 @@ mod tests {
     fn yaskawa_angles_convention_and_gimbal_lock() {
         // Rz(30)·Ry(20)·Rx(10), built from its three rotations.
         let (_, q) = yaskawa_to_pose([0.0, 0.0, 0.0, 10.0, 20.0, 30.0]);
-        let h = |d: f64| (d as f64).to_radians() / 2.0;
+        let h = |d: f64| d.to_radians() / 2.0;
         let qz = [h(30.0).cos(), 0.0, 0.0, h(30.0).sin()];
         let qy = [h(20.0).cos(), 0.0, h(20.0).sin(), 0.0];
         let qx = [h(10.0).cos(), h(10.0).sin(), 0.0, 0.0];
@@ -2868,10 +3287,13 @@ mod tests {
             if k % 250 == 10 {
                 instructions.push(Instruction::ArcOn(WeldSetting::Job(200 + (k / 250) as u32)));
             }
-            instructions.push(mv(vec![
-                gm(0, MoveKind::L, &wave(k, 6, 0.0), lin(8.0 + (k % 7) as f64)),
-                gm(1, MoveKind::J, &wave(k, 2, 1.0), jnt(1.0 + (k % 5) as f64 * 0.25)),
-            ], (k % 3) as u8));
+            instructions.push(mv(
+                vec![
+                    gm(0, MoveKind::L, &wave(k, 6, 0.0), lin(8.0 + (k % 7) as f64)),
+                    gm(1, MoveKind::J, &wave(k, 2, 1.0), jnt(1.0 + (k % 5) as f64 * 0.25)),
+                ],
+                (k % 3) as u8,
+            ));
             if k % 250 == 200 {
                 instructions.push(Instruction::ArcOff);
             }
@@ -2906,12 +3328,18 @@ mod tests {
             assert!(lines <= opts.max_lines, "{} has {lines} lines", job.name);
             let page = parse(&job.text).unwrap();
             assert_eq!(page.name, job.name);
-            let body: Vec<&ParsedInstruction> = page.instructions.iter().map(|l| &l.instruction).collect();
+            let body: Vec<&ParsedInstruction> =
+                page.instructions.iter().map(|l| &l.instruction).collect();
             assert_eq!(body.first(), Some(&&ParsedInstruction::Nop));
             let last_instruction = body[body.len() - 2];
             if i + 2 < jobs.len() {
                 // ARCOF every 250 moves (~760 lines): every full page ends after one.
-                assert_eq!(last_instruction, &ParsedInstruction::ArcOff, "{} does not end after ARCOF", job.name);
+                assert_eq!(
+                    last_instruction,
+                    &ParsedInstruction::ArcOff,
+                    "{} does not end after ARCOF",
+                    job.name
+                );
                 assert!(lines > opts.max_lines / 2, "{} has only {lines} lines", job.name);
             }
             // Each page is standalone: it converts alone.
@@ -2937,25 +3365,45 @@ mod tests {
                 Target::Joints(b)
             };
             let circle = k % 5 == 3;
-            let r1_kind = if circle { MoveKind::C { via: Target::Joints(wave(k, 6, 0.05)) } } else { MoveKind::L };
-            let mut moves = vec![GroupMove { group: 0, kind: r1_kind, target: Target::Joints(a), speed: lin(10.0) }];
+            let r1_kind = if circle {
+                MoveKind::C { via: Target::Joints(wave(k, 6, 0.05)) }
+            } else {
+                MoveKind::L
+            };
+            let mut moves = vec![GroupMove {
+                group: 0,
+                kind: r1_kind,
+                target: Target::Joints(a),
+                speed: lin(10.0),
+            }];
             if k % 3 != 0 {
                 moves.push(gm(1, MoveKind::J, &s, lin(10.0)));
             }
             if !circle {
-                moves.push(GroupMove { group: 2, kind: MoveKind::L, target: r2_target, speed: lin(10.0) });
+                moves.push(GroupMove {
+                    group: 2,
+                    kind: MoveKind::L,
+                    target: r2_target,
+                    speed: lin(10.0),
+                });
             }
             instructions.push(mv(moves, 1));
             if k % 37 == 0 {
-                instructions.push(Instruction::Comment(format!("step {k} of a long comment that has to be split")));
+                instructions.push(Instruction::Comment(format!(
+                    "step {k} of a long comment that has to be split"
+                )));
             }
         }
-        let program = Program { name: "a very long job name that is cut down".to_string(), groups: vec![ma2010(), d500b(), ma1440()], instructions };
-        for max in [40, 61, 150] {
+        let program = Program {
+            name: "a very long job name that is cut down".to_string(),
+            groups: vec![ma2010(), d500b(), ma1440()],
+            instructions,
+        };
+        for max in [100, 157, 400] {
             let opts = InformOptions { max_lines: max, ..options() };
             let jobs = emit(&program, &opts).unwrap();
             let base = &jobs[0].name;
-            assert_eq!(base, "A_VERY_LONG_JOB_NAME_THAT_IS_");
+            assert_eq!(base, "A_VERY_LONG_JOB_NAME_THAT_IS");
             assert!(jobs.iter().all(|j| j.name.len() <= MAX_JOB_NAME_LEN));
             let mut parsed = vec![parse(&jobs[0].text).unwrap()];
             for job in &jobs[1..] {
@@ -3001,7 +3449,8 @@ mod tests {
 
     #[test]
     fn page_too_small_is_an_error() {
-        let e = emit(&two_group_program(), &InformOptions { max_lines: 12, ..options() }).unwrap_err();
+        let e =
+            emit(&two_group_program(), &InformOptions { max_lines: 12, ..options() }).unwrap_err();
         assert!(matches!(e, InformError::Instruction { .. }), "{e}");
     }
 
@@ -3015,26 +3464,37 @@ mod tests {
             groups: vec![ma2010(), d500b(), ma1440()],
             instructions: vec![
                 Instruction::Comment("layer 1 of a small wall".to_string()),
-                mv(vec![
-                    gm(0, MoveKind::J, &[0.0, 0.1, -0.1, 0.0, -0.6, 0.0], jnt(10.0)),
-                    gm(1, MoveKind::J, &[-0.25, 1.5], jnt(10.0)),
-                    gm(2, MoveKind::J, &[-0.3, 0.2, -0.1, 0.0, 0.5, 0.0], jnt(10.0)),
-                ], 0),
+                mv(
+                    vec![
+                        gm(0, MoveKind::J, &[0.0, 0.1, -0.1, 0.0, -0.6, 0.0], jnt(10.0)),
+                        gm(1, MoveKind::J, &[-0.25, 1.5], jnt(10.0)),
+                        gm(2, MoveKind::J, &[-0.3, 0.2, -0.1, 0.0, 0.5, 0.0], jnt(10.0)),
+                    ],
+                    0,
+                ),
                 Instruction::ArcOn(WeldSetting::Job(215)),
-                mv(vec![
-                    gm(0, MoveKind::L, &[0.05, 0.1, -0.1, 0.0, -0.6, 0.0], lin(11.0)),
-                    gm(1, MoveKind::J, &[-0.2, 1.5], lin(11.0)),
-                    GroupMove { group: 2, kind: MoveKind::L, target: p(0.0), speed: lin(11.0) },
-                ], 0),
-                mv(vec![
-                    GroupMove {
-                        group: 0,
-                        kind: MoveKind::C { via: Target::Joints(vec![0.07, 0.12, -0.1, 0.0, -0.6, 0.0]) },
-                        target: Target::Joints(vec![0.09, 0.1, -0.1, 0.0, -0.6, 0.0]),
-                        speed: lin(8.0),
-                    },
-                    GroupMove { group: 2, kind: MoveKind::L, target: p(10.0), speed: lin(8.0) },
-                ], 2),
+                mv(
+                    vec![
+                        gm(0, MoveKind::L, &[0.05, 0.1, -0.1, 0.0, -0.6, 0.0], lin(11.0)),
+                        gm(1, MoveKind::J, &[-0.2, 1.5], lin(11.0)),
+                        GroupMove { group: 2, kind: MoveKind::L, target: p(0.0), speed: lin(11.0) },
+                    ],
+                    0,
+                ),
+                mv(
+                    vec![
+                        GroupMove {
+                            group: 0,
+                            kind: MoveKind::C {
+                                via: Target::Joints(vec![0.07, 0.12, -0.1, 0.0, -0.6, 0.0]),
+                            },
+                            target: Target::Joints(vec![0.09, 0.1, -0.1, 0.0, -0.6, 0.0]),
+                            speed: lin(8.0),
+                        },
+                        GroupMove { group: 2, kind: MoveKind::L, target: p(10.0), speed: lin(8.0) },
+                    ],
+                    2,
+                ),
                 Instruction::ArcSet(WeldSetting::Job(216)),
                 Instruction::ArcOff,
                 mv(vec![gm(0, MoveKind::J, &[0.0, 0.1, -0.1, 0.0, -0.6, 0.0], jnt(25.0))], 0),
@@ -3065,27 +3525,47 @@ mod tests {
         let text = AAA.replace("MOVJ C00000", "MOVJ C00001");
         let e = parse(&text).unwrap_err();
         assert!(matches!(e, InformError::UnknownVariable { line: 14, column: 6, .. }), "{e}");
-        assert!(e.to_string().starts_with("line 14, column 6: unknown position variable C00001"), "{e}");
+        assert!(
+            e.to_string().starts_with("line 14, column 6: unknown position variable C00001"),
+            "{e}"
+        );
     }
 
     #[test]
     fn error_bad_pulse_count() {
         let text = AAA.replace("C00000=0,0,0,0,0,0", "C00000=0,0,0,0,0");
         let e = parse(&text).unwrap_err();
-        assert_eq!(e.to_string(), "line 8, column 8: C00000 has 5 values, expected 6 or 7 pulses for a robot");
+        assert_eq!(
+            e.to_string(),
+            "line 8, column 8: C00000 has 5 values, expected 6 or 7 pulses for a robot"
+        );
         // One station position with three pulses among two-pulse ones.
         let text = S1_MOV.replace("EC00002=-83889,279840", "EC00002=-83889,279840,5");
         let e = parse(&text).unwrap_err();
         assert_eq!(e.line(), Some(10), "{e}");
-        assert!(e.to_string().contains("EC00002 has 3 values, expected 2 pulses for ST1 like EC00000"), "{e}");
+        assert!(
+            e.to_string().contains("EC00002 has 3 values, expected 2 pulses for ST1 like EC00000"),
+            "{e}"
+        );
         // The group's axes: a 3-axis station cannot take the 2-pulse positions.
-        let three_axes = Group { dof: 3, pulses_per_deg: vec![1.0; 3], velocity_limits_rad_per_s: vec![1.0; 3], ..d500b() };
+        let three_axes = Group {
+            dof: 3,
+            pulses_per_deg: vec![1.0; 3],
+            velocity_limits_rad_per_s: vec![1.0; 3],
+            ..d500b()
+        };
         let e = to_program(&parse(S1_MOV).unwrap(), &[three_axes]).unwrap_err();
-        assert_eq!(e.to_string(), "line 8, column 9: EC00000 has 2 values, expected 3 pulses for group s1 (3 axes)");
+        assert_eq!(
+            e.to_string(),
+            "line 8, column 9: EC00000 has 2 values, expected 3 pulses for group s1 (3 axes)"
+        );
         // A job for RB2 when the cell has one robot.
         let e = to_program(&parse(R1_R2_S1).unwrap(), &[ma2010(), d500b()]).unwrap_err();
         assert_eq!(e.line(), Some(42), "{e}");
-        assert!(e.to_string().contains("column 37: RB2 of C00001 is not among the given groups"), "{e}");
+        assert!(
+            e.to_string().contains("column 37: RB2 of C00001 is not among the given groups"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -3093,16 +3573,25 @@ mod tests {
         let text = AAA.replace("END", "SPEED VJ=5\nEND");
         let e = parse(&text).unwrap_err();
         assert!(matches!(e, InformError::UnknownInstruction { line: 15, column: 1, .. }), "{e}");
-        assert!(e.to_string().contains("unknown instruction `SPEED`; expected NOP, END, MOVJ"), "{e}");
+        assert!(
+            e.to_string().contains("unknown instruction `SPEED`; expected NOP, END, MOVJ"),
+            "{e}"
+        );
         let text = AAA.replace("VJ=1.0 PL=0", "VJ=1.0 PL=9");
-        assert_eq!(parse(&text).unwrap_err().to_string(), "line 14, column 20: expected PL=<0..8>, found `PL=9`");
+        assert_eq!(
+            parse(&text).unwrap_err().to_string(),
+            "line 14, column 20: expected PL=<0..8>, found `PL=9`"
+        );
         let text = AAA.replace("VJ=1.0 PL=0", "VJ=1.0 BOGUS");
         assert_eq!(parse(&text).unwrap_err().line(), Some(14));
         // Harmless ones are kept.
         let text = AAA.replace("END", "TIMER T=0.50\nDOUT OT#(1) ON\nWAIT IN#(2)=ON T=1.00\nEND");
         let job = parse(&text).unwrap();
         assert_eq!(job.instruction_at_line(15), Some(&ParsedInstruction::Timer { seconds: 0.5 }));
-        assert_eq!(job.instruction_at_line(16), Some(&ParsedInstruction::Dout { args: "OT#(1) ON".to_string() }));
+        assert_eq!(
+            job.instruction_at_line(16),
+            Some(&ParsedInstruction::Dout { args: "OT#(1) ON".to_string() })
+        );
         assert_eq!(to_program(&job, &[ma2010()]).unwrap().instructions.len(), 1);
     }
 
@@ -3125,16 +3614,24 @@ mod tests {
     fn error_structure() {
         let e = parse(&AAA.replace("END\n", "")).unwrap_err();
         assert!(e.to_string().contains("expected `END`, found end of file"), "{e}");
-        let e = parse(&AAA.replace("C00000=0,0,0,0,0,0", "C00000=0,0,0,0,0,0\nC00000=0,0,0,0,0,0")).unwrap_err();
+        let e = parse(&AAA.replace("C00000=0,0,0,0,0,0", "C00000=0,0,0,0,0,0\nC00000=0,0,0,0,0,0"))
+            .unwrap_err();
         assert!(matches!(e, InformError::DuplicateVariable { line: 9, first: 8, .. }), "{e}");
-        let e = parse(&R1_MOVE.replace("MOVL C00001 V=83.3", "MOVL C00001 V=83.3  +MOVJ EC00000 VJ=1.0")).unwrap_err();
+        let e = parse(
+            &R1_MOVE.replace("MOVL C00001 V=83.3", "MOVL C00001 V=83.3  +MOVJ EC00000 VJ=1.0"),
+        )
+        .unwrap_err();
         assert_eq!(e.line(), Some(20), "{e}");
-        let e = parse(&R1_MOVE.replace("MOVL C00001 V=83.3", "MOVL C00001 V=83.3 VJ=1.0")).unwrap_err();
+        let e =
+            parse(&R1_MOVE.replace("MOVL C00001 V=83.3", "MOVL C00001 V=83.3 VJ=1.0")).unwrap_err();
         assert_eq!(e.line(), Some(20), "{e}");
         // A lone MOVC cannot be converted.
         let job = parse(&R1_MOVE.replace("MOVL C00002", "MOVC C00002")).unwrap();
         let e = to_program(&job, &[ma2010()]).unwrap_err();
-        assert_eq!(e.to_string(), "line 21, column 1: expected three consecutive MOVC lines (start, via, end), found 1");
+        assert_eq!(
+            e.to_string(),
+            "line 21, column 1: expected three consecutive MOVC lines (start, via, end), found 1"
+        );
         // CALL needs link.
         let job = parse(&AAA.replace("END", "CALL JOB:R1-MOVE\nEND")).unwrap();
         assert_eq!(to_program(&job, &[ma2010()]).unwrap_err().line(), Some(15));
@@ -3148,15 +3645,25 @@ mod tests {
         program.instructions.push(Instruction::ArcOn(WeldSetting::FeedIpm(200.0)));
         let e = emit(&program, &options()).unwrap_err();
         assert!(matches!(e, InformError::MissingJobOffset { index: 10, .. }), "{e}");
-        let e = emit(&two_group_program(), &InformOptions { date: "2026-12-13".to_string(), ..options() }).unwrap_err();
+        let e = emit(
+            &two_group_program(),
+            &InformOptions { date: "2026-12-13".to_string(), ..options() },
+        )
+        .unwrap_err();
         assert!(matches!(e, InformError::InvalidOption { option: "date", .. }), "{e}");
         // MOVJ with a linear speed on the master part.
         let mut program = two_group_program();
         program.instructions = vec![mv(vec![gm(0, MoveKind::J, &[0.0; 6], lin(5.0))], 0)];
-        assert!(matches!(emit(&program, &options()), Err(InformError::Instruction { index: 0, .. })));
+        assert!(matches!(
+            emit(&program, &options()),
+            Err(InformError::Instruction { index: 0, .. })
+        ));
         // Wrong joint count.
         program.instructions = vec![mv(vec![gm(0, MoveKind::J, &[0.0; 5], jnt(5.0))], 0)];
-        assert!(matches!(emit(&program, &options()), Err(InformError::Instruction { index: 0, .. })));
+        assert!(matches!(
+            emit(&program, &options()),
+            Err(InformError::Instruction { index: 0, .. })
+        ));
         // Two stations.
         program.groups = vec![ma2010(), d500b(), d500b()];
         assert!(matches!(emit(&program, &options()), Err(InformError::Layout(_))));

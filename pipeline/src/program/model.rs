@@ -46,6 +46,22 @@ pub enum Speed {
     Linear { mm_per_s: f64 },
     /// Joint speed as a percentage of the joints' maximum speeds (0 < pct <= 100).
     Joint { percent: f64 },
+    /// Coordinated motion of a robot with the station moving in the same instruction: the
+    /// TCP speed relative to the part the station carries (`mm_per_s`, what the weld sees),
+    /// and the TCP speed in the robot's base frame that gives the same duration
+    /// (`base_mm_per_s`, for dialects written without coordinated motion). Robots only.
+    Relative { mm_per_s: f64, base_mm_per_s: f64 },
+}
+
+impl Speed {
+    /// The speed as a dialect without coordinated motion sees it: [`Speed::Relative`]
+    /// becomes its base-frame linear speed.
+    pub fn uncoordinated(self) -> Speed {
+        match self {
+            Speed::Relative { base_mm_per_s, .. } => Speed::Linear { mm_per_s: base_mm_per_s },
+            other => other,
+        }
+    }
 }
 
 /// The interpolation of one group's move.
@@ -103,6 +119,22 @@ pub struct Program {
     pub name: String,
     pub groups: Vec<Group>,
     pub instructions: Vec<Instruction>,
+}
+
+impl Program {
+    /// The program with every [`Speed::Relative`] replaced by its base-frame linear speed:
+    /// what dialects emitted without coordinated motion use.
+    pub fn uncoordinated(&self) -> Program {
+        let mut p = self.clone();
+        for i in &mut p.instructions {
+            if let Instruction::Move { moves, .. } = i {
+                for m in moves {
+                    m.speed = m.speed.uncoordinated();
+                }
+            }
+        }
+        p
+    }
 }
 
 /// Forward kinematics as the emitters need it: dialects whose linear moves take Cartesian

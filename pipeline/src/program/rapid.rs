@@ -217,6 +217,8 @@ pub fn emit(
     fk: &dyn Forward,
     options: &RapidOptions,
 ) -> Result<Vec<RapidModule>, RapidError> {
+    // Targets are base-frame robtargets, so coordinated speeds are written base-frame.
+    let program = &program.uncoordinated();
     let layout = Layout::new(program)?;
     validate(program, &layout)?;
     let mut emitter = Emitter::new(program, fk, options, &layout);
@@ -802,7 +804,7 @@ impl<'a> Emitter<'a> {
     fn speeddata(&self, t: usize, moves: &[GroupMove]) -> String {
         let robot = self.tasks[t].robot;
         let v_tcp = match moves.iter().find(|m| m.group == robot).map(|m| m.speed) {
-            Some(Speed::Linear { mm_per_s }) => mm_per_s,
+            Some(Speed::Linear { mm_per_s } | Speed::Relative { mm_per_s, .. }) => mm_per_s,
             Some(Speed::Joint { percent }) => V_TCP_PER_100_PERCENT * percent / 100.0,
             None => DEFAULT_V_TCP,
         };

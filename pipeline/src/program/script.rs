@@ -200,6 +200,13 @@ fn push_instruction(out: &mut String, groups: &[Group], instruction: &Instructio
                         out.push_str(&number_text(percent));
                         out.push('%');
                     }
+                    Speed::Relative { mm_per_s, base_mm_per_s } => {
+                        out.push_str("relative ");
+                        out.push_str(&number_text(mm_per_s));
+                        out.push_str("mm/s base ");
+                        out.push_str(&number_text(base_mm_per_s));
+                        out.push_str("mm/s");
+                    }
                 }
             }
             if *blend != 0 {
@@ -840,6 +847,14 @@ fn parse_target(line: &mut Line<'_>, group: &Group) -> Result<(Target, usize), S
 }
 
 fn parse_speed(line: &mut Line<'_>) -> Result<Speed, ScriptError> {
+    if line.eat_word("relative") {
+        let mm_per_s = parse_linear(line, "a relative speed like \"9mm/s\"")?;
+        if !line.eat_word("base") {
+            return Err(line.error("\"base\" and the base-frame speed after a relative speed"));
+        }
+        let base_mm_per_s = parse_linear(line, "a base-frame speed like \"16.5mm/s\"")?;
+        return Ok(Speed::Relative { mm_per_s, base_mm_per_s });
+    }
     let word = line.peek_word().unwrap_or("");
     let speed = if let Some(value) = word.strip_suffix("mm/s").and_then(decimal) {
         if !(value.is_finite() && value > 0.0) {
@@ -856,6 +871,18 @@ fn parse_speed(line: &mut Line<'_>) -> Result<Speed, ScriptError> {
     };
     line.bump();
     Ok(speed)
+}
+
+/// A `<number>mm/s` word above 0.
+fn parse_linear(line: &mut Line<'_>, expected: &str) -> Result<f64, ScriptError> {
+    let word = line.peek_word().unwrap_or("");
+    match word.strip_suffix("mm/s").and_then(decimal) {
+        Some(v) if v.is_finite() && v > 0.0 => {
+            line.bump();
+            Ok(v)
+        }
+        _ => Err(line.error(expected)),
+    }
 }
 
 fn parse_weld(line: &mut Line<'_>) -> Result<WeldSetting, ScriptError> {
@@ -1262,6 +1289,7 @@ comment "layer \"0\" done \\ # not a comment"
         let speed = prop_oneof![
             positive().prop_map(|mm_per_s| Speed::Linear { mm_per_s }),
             percent().prop_map(|percent| Speed::Joint { percent }),
+            (positive(), positive()).prop_map(|(mm_per_s, base_mm_per_s)| Speed::Relative { mm_per_s, base_mm_per_s }),
         ];
         (0..if robot { 3 } else { 2 }, any::<bool>())
             .prop_flat_map(move |(kind, pose)| {
