@@ -271,3 +271,59 @@ fn bench_slice_prints_one_json_object() {
     assert!(cases.iter().all(|c| c["points_per_s"].as_f64().unwrap() > 0.0));
     assert!(v["blade_seconds"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn slice_plan_program_chain_and_its_bad_inputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let o = waam(&["slice", "cup", "--out", "cup.mcap"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = waam(&["plan", "cup.mcap", "--layers", "4", "--out", "plan.mcap", "--json"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(summary["layers"], 4);
+    assert_eq!(summary["weld_job"], 211, "ER4043 at 110 ipm: 200 + 11");
+    for (dialect, ext) in [("inform", "JBI"), ("rapid", "mod"), ("fanuc", "LS")] {
+        let out = format!("jobs-{dialect}");
+        let o = waam(&["program", "plan.mcap", "--dialect", dialect, "--out", &out, "--date", "2026-12-13 12:00:00"], d);
+        assert!(o.status.success(), "{dialect}: {}", stderr(&o));
+        let files: Vec<String> = std::fs::read_dir(d.join(&out))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(files.iter().filter(|f| f.ends_with(ext)).count() >= 4, "{dialect}: {files:?}");
+        assert!(files.contains(&"program.mcap".to_string()));
+        assert!(!files.iter().any(|f| f.ends_with(".part")), "{files:?}");
+    }
+    let job = std::fs::read_to_string(d.join("jobs-inform/CUP_L0000.JBI")).unwrap();
+    assert!(job.starts_with("/JOB\n//NAME CUP_L0000\n") && job.contains("ARCON ASF#(211)") && job.contains("SMOVL"));
+
+    // Not a slice file: the error names it, nothing is written.
+    std::fs::write(d.join("junk.mcap"), b"not an mcap file").unwrap();
+    let o = waam(&["plan", "junk.mcap", "--out", "p2.mcap"], d);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("junk.mcap"), "{}", stderr(&o));
+    assert!(!d.join("p2.mcap").exists() && !d.join("p2.mcap.part").exists());
+    // A log without slices.
+    let o = waam(&["plan", "jobs-inform/program.mcap", "--out", "p2.mcap"], d);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("/plan/slices"), "{}", stderr(&o));
+    // Unknown material, bad config key, bad dialect, a slice file given to `program`.
+    let o = waam(&["plan", "cup.mcap", "--material", "ER999", "--out", "p2.mcap"], d);
+    assert!(!o.status.success() && stderr(&o).contains("ER999"), "{}", stderr(&o));
+    std::fs::write(d.join("plan.toml"), "waypoint_spacing = 5\n").unwrap();
+    let o = waam(&["plan", "cup.mcap", "--config", "plan.toml", "--out", "p2.mcap"], d);
+    assert!(!o.status.success() && stderr(&o).contains("plan.toml") && stderr(&o).contains("waypoint_spacing"), "{}", stderr(&o));
+    std::fs::write(d.join("plan.toml"), "waypoint_spacing_mm = -5\n").unwrap();
+    let o = waam(&["plan", "cup.mcap", "--config", "plan.toml", "--out", "p2.mcap"], d);
+    assert!(!o.status.success() && stderr(&o).contains("waypoint_spacing_mm"), "{}", stderr(&o));
+    let o = waam(&["program", "plan.mcap", "--dialect", "kuka", "--out", "x"], d);
+    assert!(!o.status.success() && stderr(&o).contains("kuka"), "{}", stderr(&o));
+    let o = waam(&["program", "cup.mcap", "--out", "x"], d);
+    assert!(!o.status.success() && stderr(&o).contains("cup.mcap"), "{}", stderr(&o));
+    assert!(!d.join("x").join("program.mcap").exists());
+    // Calibration needs motion capture.
+    let o = waam(&["calibrate", "plan.mcap", "--out", "cal.toml"], d);
+    assert!(!o.status.success() && stderr(&o).contains("/robot/joint_state"), "{}", stderr(&o));
+    assert!(!d.join("cal.toml").exists());
+}
