@@ -327,3 +327,47 @@ fn slice_plan_program_chain_and_its_bad_inputs() {
     assert!(!o.status.success() && stderr(&o).contains("/robot/joint_state"), "{}", stderr(&o));
     assert!(!d.join("cal.toml").exists());
 }
+
+#[test]
+fn calibrate_from_a_log_of_joints_and_markers() {
+    use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
+    use waam_pipeline::kin::Chain;
+    use waam_pipeline::kin::chain::pose_iso;
+    use waam_schemas::rows::{JointState, MocapBody, MocapFrame};
+    let dir = tempfile::tempdir().unwrap();
+    let cell = waam_schemas::config::CellConfig::reference();
+    // Truth: r2's base 2 mm and 0.2° off the configured pose; the mocap frame arbitrary.
+    let r2_truth = pose_iso(&cell.robots["r2"].world_from_base)
+        * Isometry3::from_parts(Translation3::new(2.0, -1.0, 0.5), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2f64.to_radians()));
+    let mocap_from_world = Isometry3::from_parts(Translation3::new(500.0, -300.0, 1200.0), UnitQuaternion::from_euler_angles(0.0, 0.0, 1.0));
+    let r1 = Chain::from_config("r1", &cell.robots["r1"]).unwrap();
+    let r2 = Chain::from_config("r2", &cell.robots["r2"]).unwrap();
+    let tcp = [-44.37, 0.0, 470.0];
+    let cam = [100.0, 0.0, 0.0];
+    let path = dir.path().join("markers.mcap");
+    let log = LogWriter::create(&path, WriterOptions::default()).unwrap();
+    let js = log.publisher::<JointState>().unwrap();
+    let mc = log.publisher::<MocapFrame>().unwrap();
+    for k in 0..400i64 {
+        // Slow sweeps of every joint; joint states every 4 ms, mocap frames in between.
+        let s = k as f64 * 0.01;
+        let q1: Vec<f64> = (0..6).map(|j| 0.5 * (s * (1.0 + 0.3 * j as f64)).sin()).collect();
+        let q2: Vec<f64> = (0..6).map(|j| 0.4 * (s * (1.2 + 0.2 * j as f64) + 1.0).sin()).collect();
+        let t = 1_000_000_000 + k * 4_000_000;
+        js.publish_blocking(&[JointState { t_ns: t, seq: k as u32, r1_rad: q1.clone(), r2_rad: q2.clone(), s1_rad: vec![0.0, 0.0], ..Default::default() }], t).unwrap();
+        let body = |name: &str, chain: &Chain, q: &[f64], base: Isometry3<f64>, p: [f64; 3]| {
+            let m = mocap_from_world * base * chain.fk(q) * Point3::from(p);
+            MocapBody { name: name.into(), translation_mm: vec![m.x, m.y, m.z], rotation_wxyz: vec![1.0, 0.0, 0.0, 0.0], markers_mm: vec![], residual_mm: 0.1 }
+        };
+        let bodies = vec![body("r1_tool", &r1, &q1, Isometry3::identity(), tcp), body("r2_tool", &r2, &q2, r2_truth, cam)];
+        mc.publish_blocking(&[MocapFrame { t_ns: t, frame: k as u64, bodies }], t).unwrap();
+    }
+    drop((js, mc));
+    log.close().unwrap();
+    let o = waam(&["calibrate", "markers.mcap", "--out", "cal.toml", "--json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let cal = waam_schemas::config::CellConfig::load(&dir.path().join("cal.toml")).unwrap();
+    let got = pose_iso(&cal.robots["r2"].world_from_base);
+    assert!((got.translation.vector - r2_truth.translation.vector).norm() < 0.01, "{:?}", got.translation);
+    assert!(got.rotation.angle_to(&r2_truth.rotation) < 1e-5);
+}

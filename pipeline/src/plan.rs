@@ -535,6 +535,15 @@ impl<'a> Planner<'a> {
             s_mm.push(acc);
         }
         let aligned = gravity::align_path(&self.kin.positioner, &dirs, &s_mm, self.positioner_q[1], &self.zone);
+        for (i, q) in aligned.q.iter().enumerate() {
+            if let Some((j, v)) = self.kin.positioner.chain.limit_violation(q) {
+                let c = &self.kin.positioner.chain;
+                return Err(failure(layer, seg, i, format!(
+                    "the positioner ({}) would need joint {} at {:.1}° to align the increment direction, outside its limits [{:.1}°, {:.1}°]",
+                    c.name, j + 1, v.to_degrees(), c.lower_rad[j].to_degrees(), c.upper_rad[j].to_degrees()
+                )));
+            }
+        }
         // Above the start: traverse (joint move) then descend.
         let first_q = aligned.q[0];
         let world_from_part = (self.world_from_part)(&first_q);

@@ -123,3 +123,26 @@ fn blade_and_cup_plans_put_the_tip_on_the_path_with_vertical_increments() {
         assert!(r.worst_speed_error < 0.01, "{name}: relative speed off by {:.2}%", 100.0 * r.worst_speed_error);
     }
 }
+
+#[test]
+fn failures_name_the_layer_segment_and_waypoint() {
+    let materials = MaterialTable::reference();
+    let material = materials.get("ER4043").unwrap();
+    let layers = cup_slices();
+    // The positioner cannot tilt far enough for the cup's flaring wall.
+    let mut cell = CellConfig::reference();
+    let s1 = cell.robots.get_mut("s1").unwrap();
+    s1.lower_limits_rad[0] = -0.05;
+    s1.upper_limits_rad[0] = 0.05;
+    let e = plan(&layers, &cell, material, &PlanConfig::default()).unwrap_err().to_string();
+    assert!(e.contains("layer 0, segment 0, waypoint") && e.contains("positioner (s1) would need joint 1"), "{e}");
+    // The welding robot too far away.
+    let mut cell = CellConfig::reference();
+    cell.robots.get_mut("r1").unwrap().world_from_base.translation_mm = [-2500.0, 0.0, 0.0];
+    let e = plan(&layers, &cell, material, &PlanConfig::default()).unwrap_err().to_string();
+    assert!(e.contains("layer 0, segment 0, waypoint 0") && e.contains("welding robot (r1) cannot reach"), "{e}");
+    // A travel speed the turntable cannot keep up with on the cup's small radius.
+    let cfg = PlanConfig { travel_speed_mm_per_s: Some(200.0), ..PlanConfig::default() };
+    let e = plan(&layers, &CellConfig::reference(), material, &cfg).unwrap_err().to_string();
+    assert!(e.contains("positioner would need") && e.contains("200.0 mm/s"), "{e}");
+}
