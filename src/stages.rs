@@ -52,7 +52,8 @@ pub fn plan_cmd(args: PlanArgs) -> Result<ExitCode> {
     let mut cfg = match &args.config {
         Some(p) => {
             let text = std::fs::read_to_string(p).with_context(|| format!("{}", p.display()))?;
-            toml::from_str::<PlanConfig>(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
+            toml::from_str::<PlanConfig>(&text)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
         }
         None => PlanConfig::default(),
     };
@@ -67,7 +68,8 @@ pub fn plan_cmd(args: PlanArgs) -> Result<ExitCode> {
     }
     cfg.validate().map_err(|e| anyhow::anyhow!("plan config: {e}"))?;
     let slices = read_slice_file(&args.slices)?;
-    let motion = plan(&slices.layers, &cell, material, &cfg).map_err(|e| anyhow::anyhow!("{}: {e}", args.slices.display()))?;
+    let motion = plan(&slices.layers, &cell, material, &cfg)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.slices.display()))?;
     let summary = write_plan(
         &args.out,
         &slices.layers,
@@ -134,21 +136,34 @@ pub struct ProgramArgs {
 }
 
 pub fn program_cmd(args: ProgramArgs) -> Result<ExitCode> {
-    let dialect: Dialect = args.dialect.parse().map_err(|e: String| anyhow::anyhow!("--dialect: {e}"))?;
+    let dialect: Dialect =
+        args.dialect.parse().map_err(|e: String| anyhow::anyhow!("--dialect: {e}"))?;
     let date = match args.date {
         Some(d) => d,
         None => {
-            let now_ns = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64);
+            let now_ns = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as i64);
             let c = waam_schemas::time::utc_compact(waam_schemas::time::Timestamp(now_ns));
-            format!("{}-{}-{} {}:{}:{}", &c[0..4], &c[4..6], &c[6..8], &c[9..11], &c[11..13], &c[13..15])
+            format!(
+                "{}-{}-{} {}:{}:{}",
+                &c[0..4],
+                &c[4..6],
+                &c[6..8],
+                &c[9..11],
+                &c[11..13],
+                &c[13..15]
+            )
         }
     };
     if args.max_lines < 100 {
         bail!("--max-lines: expected at least 100, found {}", args.max_lines);
     }
     let plan = read_plan(&args.plan)?;
-    let options = ProgramOptions { dialect, date, monitor: !args.no_monitor, max_lines: args.max_lines };
-    let programs = generate(&plan, &options).map_err(|e| anyhow::anyhow!("{}: {e}", args.plan.display()))?;
+    let options =
+        ProgramOptions { dialect, date, monitor: !args.no_monitor, max_lines: args.max_lines };
+    let programs =
+        generate(&plan, &options).map_err(|e| anyhow::anyhow!("{}: {e}", args.plan.display()))?;
     let summary = write_programs(&args.out, &programs, &plan, &options)?;
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
@@ -190,16 +205,23 @@ pub fn calibrate_cmd(args: CalibrateArgs) -> Result<ExitCode> {
         Some(p) => CellConfig::load(p)?,
         None => CellConfig::reference(),
     };
-    let log = if args.input.is_dir() { args.input.join("session.mcap") } else { args.input.clone() };
+    let log =
+        if args.input.is_dir() { args.input.join("session.mcap") } else { args.input.clone() };
     let reader = LogReader::open(&log)?;
     let joints = reader.read_rows::<JointState>(TimeRange::ALL)?;
     let frames = reader.read_rows::<MocapFrame>(TimeRange::ALL)?;
     if joints.is_empty() || frames.is_empty() {
-        bail!("{}: needs /robot/joint_state and /mocap/markers rows (found {} and {})", log.display(), joints.len(), frames.len());
+        bail!(
+            "{}: needs /robot/joint_state and /mocap/markers rows (found {} and {})",
+            log.display(),
+            joints.len(),
+            frames.len()
+        );
     }
     // Joint feedback comes every 4 ms; a mocap frame more than 10 ms from both neighbours is skipped.
     let obs = observations(&joints, &frames, 10_000_000);
-    let cal = calibrate(&cell, &obs, &args.reference).map_err(|e| anyhow::anyhow!("{}: {e}", log.display()))?;
+    let cal = calibrate(&cell, &obs, &args.reference)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", log.display()))?;
     cal.apply(&mut cell, args.tcp);
     cell.validate(&args.out.display().to_string())?;
     let text = cell.to_toml_string();
@@ -246,12 +268,25 @@ pub fn bench_plan_cmd(reps: usize, json: bool) -> Result<ExitCode> {
         r.branches_per_solve,
         r.ik_nearest_per_s
     );
-    println!("FK baseline {:.0}/s: an IK solve costs {:.1} FK evaluations", r.fk_per_s, r.ik_over_fk);
-    println!("{:<8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>6} {:>12}", "part", "slices", "layers", "waypoints", "plan s", "emit s", "jobs", "waypoints/s");
+    println!(
+        "FK baseline {:.0}/s: an IK solve costs {:.1} FK evaluations",
+        r.fk_per_s, r.ik_over_fk
+    );
+    println!(
+        "{:<8} {:>7} {:>7} {:>9} {:>9} {:>9} {:>6} {:>12}",
+        "part", "slices", "layers", "waypoints", "plan s", "emit s", "jobs", "waypoints/s"
+    );
     for c in &r.cases {
         println!(
             "{:<8} {:>7} {:>7} {:>9} {:>9.3} {:>9.3} {:>6} {:>12.0}",
-            c.name, c.slice_layers, c.printed_layers, c.waypoints, c.plan_seconds, c.emit_seconds, c.jobs, c.waypoints_per_s
+            c.name,
+            c.slice_layers,
+            c.printed_layers,
+            c.waypoints,
+            c.plan_seconds,
+            c.emit_seconds,
+            c.jobs,
+            c.waypoints_per_s
         );
     }
     Ok(ExitCode::SUCCESS)

@@ -285,7 +285,19 @@ fn slice_plan_program_chain_and_its_bad_inputs() {
     assert_eq!(summary["weld_job"], 211, "ER4043 at 110 ipm: 200 + 11");
     for (dialect, ext) in [("inform", "JBI"), ("rapid", "mod"), ("fanuc", "LS")] {
         let out = format!("jobs-{dialect}");
-        let o = waam(&["program", "plan.mcap", "--dialect", dialect, "--out", &out, "--date", "2026-12-13 12:00:00"], d);
+        let o = waam(
+            &[
+                "program",
+                "plan.mcap",
+                "--dialect",
+                dialect,
+                "--out",
+                &out,
+                "--date",
+                "2026-12-13 12:00:00",
+            ],
+            d,
+        );
         assert!(o.status.success(), "{dialect}: {}", stderr(&o));
         let files: Vec<String> = std::fs::read_dir(d.join(&out))
             .unwrap()
@@ -296,7 +308,11 @@ fn slice_plan_program_chain_and_its_bad_inputs() {
         assert!(!files.iter().any(|f| f.ends_with(".part")), "{files:?}");
     }
     let job = std::fs::read_to_string(d.join("jobs-inform/CUP_L0000.JBI")).unwrap();
-    assert!(job.starts_with("/JOB\n//NAME CUP_L0000\n") && job.contains("ARCON ASF#(211)") && job.contains("SMOVL"));
+    assert!(
+        job.starts_with("/JOB\n//NAME CUP_L0000\n")
+            && job.contains("ARCON ASF#(211)")
+            && job.contains("SMOVL")
+    );
 
     // Not a slice file: the error names it, nothing is written.
     std::fs::write(d.join("junk.mcap"), b"not an mcap file").unwrap();
@@ -313,7 +329,13 @@ fn slice_plan_program_chain_and_its_bad_inputs() {
     assert!(!o.status.success() && stderr(&o).contains("ER999"), "{}", stderr(&o));
     std::fs::write(d.join("plan.toml"), "waypoint_spacing = 5\n").unwrap();
     let o = waam(&["plan", "cup.mcap", "--config", "plan.toml", "--out", "p2.mcap"], d);
-    assert!(!o.status.success() && stderr(&o).contains("plan.toml") && stderr(&o).contains("waypoint_spacing"), "{}", stderr(&o));
+    assert!(
+        !o.status.success()
+            && stderr(&o).contains("plan.toml")
+            && stderr(&o).contains("waypoint_spacing"),
+        "{}",
+        stderr(&o)
+    );
     std::fs::write(d.join("plan.toml"), "waypoint_spacing_mm = -5\n").unwrap();
     let o = waam(&["plan", "cup.mcap", "--config", "plan.toml", "--out", "p2.mcap"], d);
     assert!(!o.status.success() && stderr(&o).contains("waypoint_spacing_mm"), "{}", stderr(&o));
@@ -338,8 +360,14 @@ fn calibrate_from_a_log_of_joints_and_markers() {
     let cell = waam_schemas::config::CellConfig::reference();
     // Truth: r2's base 2 mm and 0.2° off the configured pose; the mocap frame arbitrary.
     let r2_truth = pose_iso(&cell.robots["r2"].world_from_base)
-        * Isometry3::from_parts(Translation3::new(2.0, -1.0, 0.5), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2f64.to_radians()));
-    let mocap_from_world = Isometry3::from_parts(Translation3::new(500.0, -300.0, 1200.0), UnitQuaternion::from_euler_angles(0.0, 0.0, 1.0));
+        * Isometry3::from_parts(
+            Translation3::new(2.0, -1.0, 0.5),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2f64.to_radians()),
+        );
+    let mocap_from_world = Isometry3::from_parts(
+        Translation3::new(500.0, -300.0, 1200.0),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, 1.0),
+    );
     let r1 = Chain::from_config("r1", &cell.robots["r1"]).unwrap();
     let r2 = Chain::from_config("r2", &cell.robots["r2"]).unwrap();
     let tcp = [-44.37, 0.0, 470.0];
@@ -354,12 +382,32 @@ fn calibrate_from_a_log_of_joints_and_markers() {
         let q1: Vec<f64> = (0..6).map(|j| 0.5 * (s * (1.0 + 0.3 * j as f64)).sin()).collect();
         let q2: Vec<f64> = (0..6).map(|j| 0.4 * (s * (1.2 + 0.2 * j as f64) + 1.0).sin()).collect();
         let t = 1_000_000_000 + k * 4_000_000;
-        js.publish_blocking(&[JointState { t_ns: t, seq: k as u32, r1_rad: q1.clone(), r2_rad: q2.clone(), s1_rad: vec![0.0, 0.0], ..Default::default() }], t).unwrap();
+        js.publish_blocking(
+            &[JointState {
+                t_ns: t,
+                seq: k as u32,
+                r1_rad: q1.clone(),
+                r2_rad: q2.clone(),
+                s1_rad: vec![0.0, 0.0],
+                ..Default::default()
+            }],
+            t,
+        )
+        .unwrap();
         let body = |name: &str, chain: &Chain, q: &[f64], base: Isometry3<f64>, p: [f64; 3]| {
             let m = mocap_from_world * base * chain.fk(q) * Point3::from(p);
-            MocapBody { name: name.into(), translation_mm: vec![m.x, m.y, m.z], rotation_wxyz: vec![1.0, 0.0, 0.0, 0.0], markers_mm: vec![], residual_mm: 0.1 }
+            MocapBody {
+                name: name.into(),
+                translation_mm: vec![m.x, m.y, m.z],
+                rotation_wxyz: vec![1.0, 0.0, 0.0, 0.0],
+                markers_mm: vec![],
+                residual_mm: 0.1,
+            }
         };
-        let bodies = vec![body("r1_tool", &r1, &q1, Isometry3::identity(), tcp), body("r2_tool", &r2, &q2, r2_truth, cam)];
+        let bodies = vec![
+            body("r1_tool", &r1, &q1, Isometry3::identity(), tcp),
+            body("r2_tool", &r2, &q2, r2_truth, cam),
+        ];
         mc.publish_blocking(&[MocapFrame { t_ns: t, frame: k as u64, bodies }], t).unwrap();
     }
     drop((js, mc));
@@ -368,6 +416,10 @@ fn calibrate_from_a_log_of_joints_and_markers() {
     assert!(o.status.success(), "{}", stderr(&o));
     let cal = waam_schemas::config::CellConfig::load(&dir.path().join("cal.toml")).unwrap();
     let got = pose_iso(&cal.robots["r2"].world_from_base);
-    assert!((got.translation.vector - r2_truth.translation.vector).norm() < 0.01, "{:?}", got.translation);
+    assert!(
+        (got.translation.vector - r2_truth.translation.vector).norm() < 0.01,
+        "{:?}",
+        got.translation
+    );
     assert!(got.rotation.angle_to(&r2_truth.rotation) < 1e-5);
 }

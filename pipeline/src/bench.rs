@@ -130,12 +130,18 @@ pub fn bench_plan(reps: usize) -> Result<PlanBench> {
     // Deterministic joint vectors spread over the limits (a fixed LCG: no clock, no entropy).
     let mut state = 0x9E37_79B9_7F4A_7C15u64;
     let mut uniform = || {
-        state = state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        state =
+            state.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
         (state >> 11) as f64 / (1u64 << 53) as f64
     };
     let n = 100_000;
     let qs: Vec<Joints6> = (0..n)
-        .map(|_| std::array::from_fn(|i| arm.chain.lower_rad[i] + uniform() * (arm.chain.upper_rad[i] - arm.chain.lower_rad[i])))
+        .map(|_| {
+            std::array::from_fn(|i| {
+                arm.chain.lower_rad[i]
+                    + uniform() * (arm.chain.upper_rad[i] - arm.chain.lower_rad[i])
+            })
+        })
         .collect();
     let poses: Vec<_> = qs.iter().map(|q| arm.chain.fk(q)).collect();
     let best = |f: &mut dyn FnMut() -> f64| {
@@ -187,15 +193,22 @@ pub fn bench_plan(reps: usize) -> Result<PlanBench> {
         }
         let p = last.expect("at least one repetition");
         let rows = crate::plan::stage::plan_rows(&p);
-        let opts = inform::InformOptions { date: "2026/01/01 00:00".into(), max_lines: 2000, job_offset: None };
+        let opts = inform::InformOptions {
+            date: "2026/01/01 00:00".into(),
+            max_lines: 2000,
+            job_offset: None,
+        };
         let mut emit_s = f64::INFINITY;
         let mut jobs = 0;
         for _ in 0..reps.max(1) {
             let t = std::time::Instant::now();
             jobs = 0;
             for (i, layer) in rows.iter().enumerate() {
-                let program = layer_program(&format!("{}_L{i:04}", name.to_uppercase()), &groups, layer)?;
-                jobs += inform::emit(&program, &opts).map_err(|e| crate::Error::Stage { stage: "bench", message: e.to_string() })?.len();
+                let program =
+                    layer_program(&format!("{}_L{i:04}", name.to_uppercase()), &groups, layer)?;
+                jobs += inform::emit(&program, &opts)
+                    .map_err(|e| crate::Error::Stage { stage: "bench", message: e.to_string() })?
+                    .len();
             }
             emit_s = emit_s.min(t.elapsed().as_secs_f64());
         }

@@ -52,7 +52,8 @@ pub fn kabsch(src: &[Vec3], dst: &[Vec3], weights: &[f64]) -> Option<Iso> {
     if src.len() < 3 || total <= 0.0 {
         return None;
     }
-    let mean = |v: &[Vec3]| v.iter().zip(weights).fold(Vec3::zeros(), |acc, (p, w)| acc + p * *w) / total;
+    let mean =
+        |v: &[Vec3]| v.iter().zip(weights).fold(Vec3::zeros(), |acc, (p, w)| acc + p * *w) / total;
     let (cs, cd) = (mean(src), mean(dst));
     let mut h = Matrix3::zeros();
     for ((s, d), w) in src.iter().zip(dst).zip(weights) {
@@ -72,9 +73,17 @@ pub fn kabsch(src: &[Vec3], dst: &[Vec3], weights: &[f64]) -> Option<Iso> {
 
 /// Fits one mechanism's base in the mocap frame and its body origin on the flange, starting
 /// from `initial_point_in_flange`; `name` is for error messages.
-pub fn fit_body(chain: &Chain, obs: &[Observation], initial_point_in_flange: Vec3, name: &str) -> Result<BodyFit> {
+pub fn fit_body(
+    chain: &Chain,
+    obs: &[Observation],
+    initial_point_in_flange: Vec3,
+    name: &str,
+) -> Result<BodyFit> {
     if obs.len() < 6 {
-        return Err(Error::Stage { stage: "calibrate", message: format!("{name}: {} observations, at least 6 needed", obs.len()) });
+        return Err(Error::Stage {
+            stage: "calibrate",
+            message: format!("{name}: {} observations, at least 6 needed", obs.len()),
+        });
     }
     let flanges: Vec<Iso> = obs.iter().map(|o| chain.fk(&o.q)).collect();
     let dst: Vec<Vec3> = obs.iter().map(|o| o.point_in_mocap).collect();
@@ -84,7 +93,10 @@ pub fn fit_body(chain: &Chain, obs: &[Observation], initial_point_in_flange: Vec
     for round in 0..4 {
         for _ in 0..50 {
             let src: Vec<Vec3> = flanges.iter().map(|f| (f * Point3::from(point)).coords).collect();
-            pose = kabsch(&src, &dst, &weights).ok_or_else(|| Error::Stage { stage: "calibrate", message: format!("{name}: degenerate marker data (all points collinear?)") })?;
+            pose = kabsch(&src, &dst, &weights).ok_or_else(|| Error::Stage {
+                stage: "calibrate",
+                message: format!("{name}: degenerate marker data (all points collinear?)"),
+            })?;
             // o = mean of R_iᵀ (pose⁻¹ m_i - p_i) over the inliers.
             let inv = pose.inverse();
             let mut sum = Vec3::zeros();
@@ -109,7 +121,8 @@ pub fn fit_body(chain: &Chain, obs: &[Observation], initial_point_in_flange: Vec
         if round == 3 {
             break;
         }
-        let mut sorted: Vec<f64> = residuals.iter().zip(&weights).filter(|(_, w)| **w > 0.0).map(|(r, _)| *r).collect();
+        let mut sorted: Vec<f64> =
+            residuals.iter().zip(&weights).filter(|(_, w)| **w > 0.0).map(|(r, _)| *r).collect();
         sorted.sort_by(f64::total_cmp);
         let median = sorted.get(sorted.len() / 2).copied().unwrap_or(0.0);
         let mut dev: Vec<f64> = sorted.iter().map(|r| (r - median).abs()).collect();
@@ -169,7 +182,11 @@ impl Calibration {
                     robot: name.clone(),
                     world_from_base_translation_mm: p.translation_mm,
                     world_from_base_rotation_wxyz: p.rotation_wxyz,
-                    point_in_flange_mm: [f.point_in_flange.x, f.point_in_flange.y, f.point_in_flange.z],
+                    point_in_flange_mm: [
+                        f.point_in_flange.x,
+                        f.point_in_flange.y,
+                        f.point_in_flange.z,
+                    ],
                     rms_mm: f.rms_mm,
                     inliers: f.inliers,
                     outliers: f.outliers,
@@ -186,11 +203,12 @@ impl Calibration {
                 r.world_from_base = iso_pose(pose);
             }
         }
-        if torch_tcp {
-            if let (Some(fit), Some(tool)) = (self.fits.get(&self.reference), cell.tools.get_mut("torch")) {
-                let p = fit.point_in_flange;
-                tool.flange_from_tcp.translation_mm = [p.x, p.y, p.z];
-            }
+        if torch_tcp
+            && let (Some(fit), Some(tool)) =
+                (self.fits.get(&self.reference), cell.tools.get_mut("torch"))
+        {
+            let p = fit.point_in_flange;
+            tool.flange_from_tcp.translation_mm = [p.x, p.y, p.z];
         }
     }
 }
@@ -206,14 +224,20 @@ pub fn observations(
     let mut out: BTreeMap<String, Vec<Observation>> = BTreeMap::new();
     for f in frames {
         let i = joints.partition_point(|j| j.t_ns <= f.t_ns);
-        let (Some(a), Some(b)) = (i.checked_sub(1).and_then(|k| joints.get(k)), joints.get(i).or_else(|| joints.get(i - 1))) else {
+        let (Some(a), Some(b)) = (
+            i.checked_sub(1).and_then(|k| joints.get(k)),
+            joints.get(i).or_else(|| joints.get(i - 1)),
+        ) else {
             continue;
         };
         if b.t_ns - a.t_ns > max_gap_ns || f.t_ns - a.t_ns > max_gap_ns {
             continue;
         }
-        let u = if b.t_ns > a.t_ns { (f.t_ns - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64 } else { 0.0 };
-        let lerp = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| p + (q - p) * u).collect::<Vec<f64>>();
+        let u =
+            if b.t_ns > a.t_ns { (f.t_ns - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64 } else { 0.0 };
+        let lerp = |x: &[f64], y: &[f64]| {
+            x.iter().zip(y).map(|(p, q)| p + (q - p) * u).collect::<Vec<f64>>()
+        };
         for body in &f.bodies {
             let Some(robot) = body.name.strip_suffix("_tool") else { continue };
             let q = match robot {
@@ -226,7 +250,9 @@ pub fn observations(
                 continue;
             }
             let t = &body.translation_mm;
-            out.entry(robot.to_string()).or_default().push(Observation { q, point_in_mocap: Vec3::new(t[0], t[1], t[2]) });
+            out.entry(robot.to_string())
+                .or_default()
+                .push(Observation { q, point_in_mocap: Vec3::new(t[0], t[1], t[2]) });
         }
     }
     out
@@ -235,10 +261,19 @@ pub fn observations(
 /// Calibrates every mechanism observed in `obs` against the reference `reference` (its base
 /// is the world frame). Initial body origins: the torch TCP for the welder, the plate tool
 /// for the positioner, the flange otherwise.
-pub fn calibrate(cell: &CellConfig, obs: &BTreeMap<String, Vec<Observation>>, reference: &str) -> Result<Calibration> {
+pub fn calibrate(
+    cell: &CellConfig,
+    obs: &BTreeMap<String, Vec<Observation>>,
+    reference: &str,
+) -> Result<Calibration> {
     let mut fits = BTreeMap::new();
     for (name, o) in obs {
-        let cfg = cell.robots.get(name).ok_or_else(|| Error::config(format!("robots.{name}"), "observed in the marker data but not in the cell"))?;
+        let cfg = cell.robots.get(name).ok_or_else(|| {
+            Error::config(
+                format!("robots.{name}"),
+                "observed in the marker data but not in the cell",
+            )
+        })?;
         let chain = Chain::from_config(name, cfg)?;
         let initial = cell
             .tools
@@ -249,7 +284,9 @@ pub fn calibrate(cell: &CellConfig, obs: &BTreeMap<String, Vec<Observation>>, re
     }
     let reference_fit = fits.get(reference).ok_or_else(|| Error::Stage {
         stage: "calibrate",
-        message: format!("no observations of the reference robot {reference} (a body named {reference}_tool)"),
+        message: format!(
+            "no observations of the reference robot {reference} (a body named {reference}_tool)"
+        ),
     })?;
     let base_from_mocap = reference_fit.mocap_from_base.inverse();
     let world_from_base = fits
@@ -258,7 +295,9 @@ pub fn calibrate(cell: &CellConfig, obs: &BTreeMap<String, Vec<Observation>>, re
             let pose = if name == reference {
                 pose_iso(&cell.robots[name].world_from_base)
             } else {
-                pose_iso(&cell.robots[reference].world_from_base) * base_from_mocap * f.mocap_from_base
+                pose_iso(&cell.robots[reference].world_from_base)
+                    * base_from_mocap
+                    * f.mocap_from_base
             };
             (name.clone(), pose)
         })

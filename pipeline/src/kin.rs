@@ -36,13 +36,20 @@ impl Arm {
 
     /// Every in-limit joint vector that puts the TCP at `world_from_tcp`.
     pub fn solve(&self, world_from_tcp: &Iso, hint: &Joints6, out: &mut Vec<Joints6>) {
-        let base_from_flange = self.chain.world_from_base.inverse() * world_from_tcp * self.flange_from_tcp.inverse();
+        let base_from_flange =
+            self.chain.world_from_base.inverse() * world_from_tcp * self.flange_from_tcp.inverse();
         self.ik.solve(&base_from_flange, hint, out);
     }
 
     /// The in-limit joint vector nearest `previous` that puts the TCP at `world_from_tcp`.
-    pub fn nearest(&self, world_from_tcp: &Iso, previous: &Joints6, scratch: &mut Vec<Joints6>) -> Option<Joints6> {
-        let base_from_flange = self.chain.world_from_base.inverse() * world_from_tcp * self.flange_from_tcp.inverse();
+    pub fn nearest(
+        &self,
+        world_from_tcp: &Iso,
+        previous: &Joints6,
+        scratch: &mut Vec<Joints6>,
+    ) -> Option<Joints6> {
+        let base_from_flange =
+            self.chain.world_from_base.inverse() * world_from_tcp * self.flange_from_tcp.inverse();
         self.ik.nearest(&base_from_flange, previous, scratch)
     }
 }
@@ -71,7 +78,8 @@ impl Positioner {
     pub fn align(&self, dir_in_plate: &Vec3) -> Option<[Joints2; 2]> {
         let base_rot = self.chain.world_from_base.rotation;
         // R_base(q) · R_flange · R_plate · a = R_worldᵀ z: subproblem 2 on (h1, h2).
-        let a_last = self.chain.flange_rotation * (self.flange_from_plate.rotation * dir_in_plate.normalize());
+        let a_last = self.chain.flange_rotation
+            * (self.flange_from_plate.rotation * dir_in_plate.normalize());
         let goal = base_rot.inverse() * v3(0.0, 0.0, 1.0);
         let sols = sp2(&self.chain.h[0], &self.chain.h[1], &a_last, &goal).ok()?;
         match sols.as_slice() {
@@ -84,7 +92,8 @@ impl Positioner {
     /// The tilt that brings `dir_in_plate` as close to world +z as possible with the
     /// turntable held at `q2` (for the singular zone, where q2 is held).
     pub fn best_tilt(&self, dir_in_plate: &Vec3, q2: f64) -> f64 {
-        let a_last = self.chain.flange_rotation * (self.flange_from_plate.rotation * dir_in_plate.normalize());
+        let a_last = self.chain.flange_rotation
+            * (self.flange_from_plate.rotation * dir_in_plate.normalize());
         let v = rot(&self.chain.h[1], q2) * a_last;
         let goal = self.chain.world_from_base.rotation.inverse() * v3(0.0, 0.0, 1.0);
         subproblems::sp1(&self.chain.h[0], &v, &goal).unwrap_or(0.0)
@@ -115,17 +124,19 @@ impl CellKinematics {
             cell.tools.get(name).ok_or_else(|| Error::config(format!("tools.{name}"), "missing"))
         };
         let robot = |name: &str, field: &str| {
-            cell.robots
-                .get(name)
-                .ok_or_else(|| Error::config(field.to_string(), format!("robot {name:?} is not in [robots]")))
+            cell.robots.get(name).ok_or_else(|| {
+                Error::config(field.to_string(), format!("robot {name:?} is not in [robots]"))
+            })
         };
         let torch = tool("torch")?;
         let stickout = torch.stickout_mm.unwrap_or(0.0);
-        let welder_chain = Chain::from_config(&torch.mount, robot(&torch.mount, "tools.torch.mount")?)?;
+        let welder_chain =
+            Chain::from_config(&torch.mount, robot(&torch.mount, "tools.torch.mount")?)?;
         let welder = Arm {
             ik: ArmIk::new(&welder_chain)?,
             chain: welder_chain,
-            flange_from_tcp: chain::transform_iso(&torch.flange_from_tcp) * Translation3::new(0.0, 0.0, stickout),
+            flange_from_tcp: chain::transform_iso(&torch.flange_from_tcp)
+                * Translation3::new(0.0, 0.0, stickout),
         };
         let plate = tool("plate")?;
         let positioner = Positioner {
@@ -140,8 +151,13 @@ impl CellKinematics {
         }
         let monitor = match cell.tools.get("ir_camera") {
             Some(cam) => {
-                let c = Chain::from_config(&cam.mount, robot(&cam.mount, "tools.ir_camera.mount")?)?;
-                Some(Arm { ik: ArmIk::new(&c)?, chain: c, flange_from_tcp: chain::transform_iso(&cam.flange_from_tcp) })
+                let c =
+                    Chain::from_config(&cam.mount, robot(&cam.mount, "tools.ir_camera.mount")?)?;
+                Some(Arm {
+                    ik: ArmIk::new(&c)?,
+                    chain: c,
+                    flange_from_tcp: chain::transform_iso(&cam.flange_from_tcp),
+                })
             }
             None => None,
         };

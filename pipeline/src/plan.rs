@@ -20,7 +20,6 @@ pub mod gravity;
 pub mod placement;
 pub mod stage;
 
-
 use nalgebra::{Point3, Rotation3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 use waam_schemas::config::{CellConfig, Material};
@@ -113,10 +112,18 @@ impl PlanConfig {
     /// Checks every field; errors name it.
     pub fn validate(&self) -> Result<()> {
         let positive = |field: &str, v: f64| {
-            if v.is_finite() && v > 0.0 { Ok(()) } else { Err(Error::config(field, format!("must be > 0, got {v}"))) }
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::config(field, format!("must be > 0, got {v}")))
+            }
         };
         let non_negative = |field: &str, v: f64| {
-            if v.is_finite() && v >= 0.0 { Ok(()) } else { Err(Error::config(field, format!("must be >= 0, got {v}"))) }
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(Error::config(field, format!("must be >= 0, got {v}")))
+            }
         };
         positive("waypoint_spacing_mm", self.waypoint_spacing_mm)?;
         if let Some(v) = self.travel_speed_mm_per_s {
@@ -133,16 +140,28 @@ impl PlanConfig {
         non_negative("hop_mm", self.hop_mm)?;
         positive("hop_speed_mm_per_s", self.hop_speed_mm_per_s)?;
         if !(self.traverse_percent > 0.0 && self.traverse_percent <= 100.0) {
-            return Err(Error::config("traverse_percent", format!("must be in (0, 100], got {}", self.traverse_percent)));
+            return Err(Error::config(
+                "traverse_percent",
+                format!("must be in (0, 100], got {}", self.traverse_percent),
+            ));
         }
         if !(self.singular_tilt_rad >= 0.0 && self.singular_tilt_rad < 0.5) {
-            return Err(Error::config("singular_tilt_rad", format!("must be in [0, 0.5) rad, got {}", self.singular_tilt_rad)));
+            return Err(Error::config(
+                "singular_tilt_rad",
+                format!("must be in [0, 0.5) rad, got {}", self.singular_tilt_rad),
+            ));
         }
         if !(self.singular_turn_share > 0.0 && self.singular_turn_share <= 1.0) {
-            return Err(Error::config("singular_turn_share", format!("must be in (0, 1], got {}", self.singular_turn_share)));
+            return Err(Error::config(
+                "singular_turn_share",
+                format!("must be in (0, 1], got {}", self.singular_turn_share),
+            ));
         }
-        if !(self.lead_angle_rad.abs() < 0.8) {
-            return Err(Error::config("lead_angle_rad", format!("{} rad is beyond ±45°", self.lead_angle_rad)));
+        if self.lead_angle_rad.is_nan() || self.lead_angle_rad.abs() >= 0.8 {
+            return Err(Error::config(
+                "lead_angle_rad",
+                format!("{} rad is beyond ±45°", self.lead_angle_rad),
+            ));
         }
         Ok(())
     }
@@ -271,7 +290,10 @@ impl MotionPlan {
 
 /// Why a plan failed, with where.
 fn failure(layer: u32, segment: u32, index: usize, what: impl std::fmt::Display) -> Error {
-    Error::Stage { stage: "plan", message: format!("layer {layer}, segment {segment}, waypoint {index}: {what}") }
+    Error::Stage {
+        stage: "plan",
+        message: format!("layer {layer}, segment {segment}, waypoint {index}: {what}"),
+    }
 }
 
 /// A point of a path to plan through (part frame).
@@ -285,7 +307,12 @@ struct PathPoint {
 }
 
 /// Plans every printed layer of `layers` (the dense slices).
-pub fn plan(layers: &[Layer], cell: &CellConfig, material: &Material, cfg: &PlanConfig) -> Result<MotionPlan> {
+pub fn plan(
+    layers: &[Layer],
+    cell: &CellConfig,
+    material: &Material,
+    cfg: &PlanConfig,
+) -> Result<MotionPlan> {
     cfg.validate()?;
     let kin = CellKinematics::from_config(cell)?;
     let placement = place(layers, &cfg.placement);
@@ -297,7 +324,10 @@ pub fn plan(layers: &[Layer], cell: &CellConfig, material: &Material, cfg: &Plan
     if picks.is_empty() {
         return Err(Error::Stage {
             stage: "plan",
-            message: format!("the slices reach no printed layer: layer height {dh} mm, slices up to {:.3} mm", layers.last().map_or(0.0, |l| l.height_mm)),
+            message: format!(
+                "the slices reach no printed layer: layer height {dh} mm, slices up to {:.3} mm",
+                layers.last().map_or(0.0, |l| l.height_mm)
+            ),
         });
     }
     let mut out = Vec::with_capacity(picks.len());
@@ -309,7 +339,12 @@ pub fn plan(layers: &[Layer], cell: &CellConfig, material: &Material, cfg: &Plan
             let path = planner.path(seg, reverse);
             planner.plan_segment(printed as u32, si as u32, &path, &mut waypoints)?;
         }
-        out.push(LayerMotion { layer: printed as u32, slice_layer: slice_index as u32, height_mm: layer.height_mm, waypoints });
+        out.push(LayerMotion {
+            layer: printed as u32,
+            slice_layer: slice_index as u32,
+            height_mm: layer.height_mm,
+            waypoints,
+        });
     }
     Ok(MotionPlan {
         placement,
@@ -330,12 +365,13 @@ pub fn pick_layers(layers: &[Layer], dh: f64, max: Option<usize>) -> Vec<usize> 
     let mut k = 1usize;
     while (k as f64) * dh <= top + 1e-9 && max.is_none_or(|m| out.len() < m) {
         let target = k as f64 * dh;
-        let best = (0..layers.len())
-            .min_by(|&a, &b| (layers[a].height_mm - target).abs().total_cmp(&(layers[b].height_mm - target).abs()));
-        if let Some(b) = best {
-            if layers[b].segments.iter().any(|s| s.len() >= 2) {
-                out.push(b);
-            }
+        let best = (0..layers.len()).min_by(|&a, &b| {
+            (layers[a].height_mm - target).abs().total_cmp(&(layers[b].height_mm - target).abs())
+        });
+        if let Some(b) = best
+            && layers[b].segments.iter().any(|s| s.len() >= 2)
+        {
+            out.push(b);
         }
         k += 1;
     }
@@ -362,7 +398,13 @@ struct Planner<'a> {
 }
 
 impl<'a> Planner<'a> {
-    fn new(kin: &'a CellKinematics, cell: &CellConfig, placement: &Placement, cfg: &'a PlanConfig, v_r: f64) -> Self {
+    fn new(
+        kin: &'a CellKinematics,
+        cell: &CellConfig,
+        placement: &Placement,
+        cfg: &'a PlanConfig,
+        v_r: f64,
+    ) -> Self {
         let plate_from_part = placement.plate_from_part;
         let work = kin.positioner.world_from_plate(&[0.0, 0.0]).translation.vector;
         let horizontal_towards = |target: Vec3| {
@@ -402,14 +444,17 @@ impl<'a> Planner<'a> {
     /// The segment resampled into waypoints every d_r (evenly), with lead-in/out for open paths.
     fn path(&self, seg: &Segment, reverse: bool) -> Vec<PathPoint> {
         let n = seg.len();
-        let order: Vec<usize> = if reverse && !seg.closed { (0..n).rev().collect() } else { (0..n).collect() };
+        let order: Vec<usize> =
+            if reverse && !seg.closed { (0..n).rev().collect() } else { (0..n).collect() };
         let sign = if reverse && !seg.closed { -1.0 } else { 1.0 };
-        let mut pts: Vec<(Vec3, Vec3, Vec3)> =
-            order.iter().map(|&i| (seg.points[i], seg.increments[i], seg.tangents[i] * sign)).collect();
-        if seg.closed {
-            if let Some(&first) = pts.first() {
-                pts.push(first);
-            }
+        let mut pts: Vec<(Vec3, Vec3, Vec3)> = order
+            .iter()
+            .map(|&i| (seg.points[i], seg.increments[i], seg.tangents[i] * sign))
+            .collect();
+        if seg.closed
+            && let Some(&first) = pts.first()
+        {
+            pts.push(first);
         }
         let mut s = vec![0.0];
         for w in pts.windows(2) {
@@ -441,11 +486,19 @@ impl<'a> Planner<'a> {
             let first = out[0];
             let last = out[out.len() - 1];
             if self.cfg.lead_in_mm > 0.0 {
-                let lead = PathPoint { p: first.p - first.t * self.cfg.lead_in_mm, kind: WaypointKind::LeadIn, ..first };
+                let lead = PathPoint {
+                    p: first.p - first.t * self.cfg.lead_in_mm,
+                    kind: WaypointKind::LeadIn,
+                    ..first
+                };
                 out.insert(0, lead);
             }
             if self.cfg.lead_out_mm > 0.0 {
-                out.push(PathPoint { p: last.p + last.t * self.cfg.lead_out_mm, kind: WaypointKind::LeadOut, ..last });
+                out.push(PathPoint {
+                    p: last.p + last.t * self.cfg.lead_out_mm,
+                    kind: WaypointKind::LeadOut,
+                    ..last
+                });
             }
         }
         out
@@ -461,14 +514,14 @@ impl<'a> Planner<'a> {
             _ => (self.torch_x, down),
         };
         let mut x = x;
-        if self.cfg.lead_angle_rad != 0.0 {
-            if let Some(t) = horizontal_travel {
-                // Tilt the wire towards the travel direction (push) about t × z.
-                let axis = nalgebra::Unit::new_normalize(t.cross(&Vec3::z()));
-                let r = Rotation3::from_axis_angle(&axis, self.cfg.lead_angle_rad);
-                z = r * z;
-                x = r * x;
-            }
+        if self.cfg.lead_angle_rad != 0.0
+            && let Some(t) = horizontal_travel
+        {
+            // Tilt the wire towards the travel direction (push) about t × z.
+            let axis = nalgebra::Unit::new_normalize(t.cross(&Vec3::z()));
+            let r = Rotation3::from_axis_angle(&axis, self.cfg.lead_angle_rad);
+            z = r * z;
+            x = r * x;
         }
         let x = (x - z * z.dot(&x)).normalize();
         let y = z.cross(&x);
@@ -502,11 +555,20 @@ impl<'a> Planner<'a> {
     /// The monitoring robot's joints aiming the camera at `tip`. The viewing azimuth is free:
     /// the previous one is kept when reachable, otherwise the nearest reachable one in steps
     /// of 2.5° either side (so the view moves only when it must).
-    fn solve_monitor(&mut self, tip: &Vec3, layer: u32, seg: u32, index: usize) -> Result<Option<Joints6>> {
-        let Some(m) = self.kin.monitor.as_ref().filter(|_| self.cfg.monitor) else { return Ok(None) };
+    fn solve_monitor(
+        &mut self,
+        tip: &Vec3,
+        layer: u32,
+        seg: u32,
+        index: usize,
+    ) -> Result<Option<Joints6>> {
+        let Some(m) = self.kin.monitor.as_ref().filter(|_| self.cfg.monitor) else {
+            return Ok(None);
+        };
         let step = 2.5f64.to_radians();
         for k in 0..=144 {
-            let offset = if k % 2 == 1 { (k / 2 + 1) as f64 * step } else { -((k / 2) as f64) * step };
+            let offset =
+                if k % 2 == 1 { (k / 2 + 1) as f64 * step } else { -((k / 2) as f64) * step };
             let azimuth = self.monitor_azimuth + offset;
             let pose = self.camera_pose(tip, azimuth);
             if let Some(q) = m.nearest(&pose, &self.monitor_q, &mut self.scratch) {
@@ -514,14 +576,25 @@ impl<'a> Planner<'a> {
                 return Ok(Some(q));
             }
         }
-        Err(failure(layer, seg, index, format!(
-            "the monitoring robot ({}) cannot aim the camera at the torch at ({:.1}, {:.1}, {:.1}) mm from {:.0} mm at any azimuth",
-            m.chain.name, tip.x, tip.y, tip.z, self.aim_distance_mm
-        )))
+        Err(failure(
+            layer,
+            seg,
+            index,
+            format!(
+                "the monitoring robot ({}) cannot aim the camera at the torch at ({:.1}, {:.1}, {:.1}) mm from {:.0} mm at any azimuth",
+                m.chain.name, tip.x, tip.y, tip.z, self.aim_distance_mm
+            ),
+        ))
     }
 
     /// Plans one segment: hop to it, weld it, retract.
-    fn plan_segment(&mut self, layer: u32, seg: u32, path: &[PathPoint], out: &mut Vec<Waypoint>) -> Result<()> {
+    fn plan_segment(
+        &mut self,
+        layer: u32,
+        seg: u32,
+        path: &[PathPoint],
+        out: &mut Vec<Waypoint>,
+    ) -> Result<()> {
         if path.len() < 2 {
             return Ok(());
         }
@@ -534,14 +607,29 @@ impl<'a> Planner<'a> {
             }
             s_mm.push(acc);
         }
-        let aligned = gravity::align_path(&self.kin.positioner, &dirs, &s_mm, self.positioner_q[1], &self.zone);
+        let aligned = gravity::align_path(
+            &self.kin.positioner,
+            &dirs,
+            &s_mm,
+            self.positioner_q[1],
+            &self.zone,
+        );
         for (i, q) in aligned.q.iter().enumerate() {
             if let Some((j, v)) = self.kin.positioner.chain.limit_violation(q) {
                 let c = &self.kin.positioner.chain;
-                return Err(failure(layer, seg, i, format!(
-                    "the positioner ({}) would need joint {} at {:.1}° to align the increment direction, outside its limits [{:.1}°, {:.1}°]",
-                    c.name, j + 1, v.to_degrees(), c.lower_rad[j].to_degrees(), c.upper_rad[j].to_degrees()
-                )));
+                return Err(failure(
+                    layer,
+                    seg,
+                    i,
+                    format!(
+                        "the positioner ({}) would need joint {} at {:.1}° to align the increment direction, outside its limits [{:.1}°, {:.1}°]",
+                        c.name,
+                        j + 1,
+                        v.to_degrees(),
+                        c.lower_rad[j].to_degrees(),
+                        c.upper_rad[j].to_degrees()
+                    ),
+                ));
             }
         }
         // Above the start: traverse (joint move) then descend.
@@ -551,10 +639,23 @@ impl<'a> Planner<'a> {
         let travel0 = world_from_part.rotation * path[0].t;
         let above = start_tip.coords + Vec3::z() * self.cfg.hop_mm;
         let pose = self.torch_pose(&above, &travel0);
-        self.push_hop(WaypointKind::Traverse, layer, seg, &path[0], first_q, pose, aligned.singular[0], out)?;
+        self.push_hop(
+            WaypointKind::Traverse,
+            layer,
+            seg,
+            &path[0],
+            first_q,
+            pose,
+            aligned.singular[0],
+            out,
+        )?;
         let pose = self.torch_pose(&start_tip.coords, &travel0);
         // Without a lead-in the descent ends where the weld starts: the arc is struck there.
-        let descend = if path[0].kind == WaypointKind::WeldStart { WaypointKind::WeldStart } else { WaypointKind::Descend };
+        let descend = if path[0].kind == WaypointKind::WeldStart {
+            WaypointKind::WeldStart
+        } else {
+            WaypointKind::Descend
+        };
         self.push_hop(descend, layer, seg, &path[0], first_q, pose, aligned.singular[0], out)?;
         for (i, pp) in path.iter().enumerate().skip(1) {
             let q_s = aligned.q[i];
@@ -567,18 +668,41 @@ impl<'a> Planner<'a> {
             let d_rel = (pp.p - path[i - 1].p).norm();
             let duration = d_rel / self.v_r;
             let d_1 = (tip - prev.world_from_tip.translation.vector).norm();
-            let positioner_percent = percent(&self.kin.positioner.chain.velocity_rad_per_s, &prev.positioner_q, &q_s, duration);
+            let positioner_percent = percent(
+                &self.kin.positioner.chain.velocity_rad_per_s,
+                &prev.positioner_q,
+                &q_s,
+                duration,
+            );
             let monitor_percent = match (monitor_q, prev.monitor_q) {
-                (Some(m), Some(pm)) => self.kin.monitor.as_ref().map_or(0.0, |mm| percent(&mm.chain.velocity_rad_per_s, &pm, &m, duration)),
+                (Some(m), Some(pm)) => self
+                    .kin
+                    .monitor
+                    .as_ref()
+                    .map_or(0.0, |mm| percent(&mm.chain.velocity_rad_per_s, &pm, &m, duration)),
                 _ => 0.0,
             };
-            let welder_percent = percent(&self.kin.welder.chain.velocity_rad_per_s, &prev.welder_q, &welder_q, duration);
-            for (who, pct) in [("welding robot", welder_percent), ("positioner", positioner_percent), ("monitoring robot", monitor_percent)] {
+            let welder_percent = percent(
+                &self.kin.welder.chain.velocity_rad_per_s,
+                &prev.welder_q,
+                &welder_q,
+                duration,
+            );
+            for (who, pct) in [
+                ("welding robot", welder_percent),
+                ("positioner", positioner_percent),
+                ("monitoring robot", monitor_percent),
+            ] {
                 if pct > 100.0 {
-                    return Err(failure(layer, seg, i, format!(
-                        "the {who} would need {pct:.0}% of its joint speed limit to keep {:.1} mm/s relative speed",
-                        self.v_r
-                    )));
+                    return Err(failure(
+                        layer,
+                        seg,
+                        i,
+                        format!(
+                            "the {who} would need {pct:.0}% of its joint speed limit to keep {:.1} mm/s relative speed",
+                            self.v_r
+                        ),
+                    ));
                 }
             }
             out.push(Waypoint {
@@ -616,7 +740,17 @@ impl<'a> Planner<'a> {
 
     /// A non-welding move (traverse, descend, retract) to `pose` with the positioner at `q_s`.
     #[allow(clippy::too_many_arguments)]
-    fn push_hop(&mut self, kind: WaypointKind, layer: u32, seg: u32, at: &PathPoint, q_s: Joints2, pose: Iso, singular: bool, out: &mut Vec<Waypoint>) -> Result<()> {
+    fn push_hop(
+        &mut self,
+        kind: WaypointKind,
+        layer: u32,
+        seg: u32,
+        at: &PathPoint,
+        q_s: Joints2,
+        pose: Iso,
+        singular: bool,
+        out: &mut Vec<Waypoint>,
+    ) -> Result<()> {
         let index = out.len();
         let welder_q = self.solve_welder(&pose, layer, seg, index)?;
         let tip = pose.translation.vector;
@@ -632,9 +766,18 @@ impl<'a> Planner<'a> {
             (self.cfg.traverse_percent, self.cfg.traverse_percent)
         } else {
             let prev = out.last();
-            let p = prev.map_or(0.0, |w| percent(&self.kin.positioner.chain.velocity_rad_per_s, &w.positioner_q, &q_s, duration));
+            let p = prev.map_or(0.0, |w| {
+                percent(
+                    &self.kin.positioner.chain.velocity_rad_per_s,
+                    &w.positioner_q,
+                    &q_s,
+                    duration,
+                )
+            });
             let m = match (prev.and_then(|w| w.monitor_q), monitor_q, self.kin.monitor.as_ref()) {
-                (Some(a), Some(b), Some(mm)) => percent(&mm.chain.velocity_rad_per_s, &a, &b, duration),
+                (Some(a), Some(b), Some(mm)) => {
+                    percent(&mm.chain.velocity_rad_per_s, &a, &b, duration)
+                }
                 _ => 0.0,
             };
             (p.min(100.0), m.min(100.0))

@@ -6,8 +6,8 @@
 //! dialects (Yaskawa INFORM `.JBI`, ABB RAPID modules, FANUC TP `.LS`).
 
 pub mod fanuc;
-pub mod inform;
 pub mod from_plan;
+pub mod inform;
 pub mod model;
 pub mod rapid;
 pub mod script;

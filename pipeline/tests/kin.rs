@@ -39,14 +39,18 @@ fn zero_pose_matches_the_configured_links() {
     let f = c.positioner.chain.fk(&[0.0, 0.0]);
     assert!((f.translation.vector - Vector3::new(0.0, 0.0, 530.0)).norm() < 1e-12);
     let plate = c.positioner.world_from_plate(&[0.0, 0.0]);
-    assert!((plate.translation.vector - Vector3::new(1651.8, -908.3, -807.2 + 580.0)).norm() < 1e-9);
+    assert!(
+        (plate.translation.vector - Vector3::new(1651.8, -908.3, -807.2 + 580.0)).norm() < 1e-9
+    );
     // Joint 1 of the MA2010 turns about base z: +90° takes the flange from +x to +y.
     let f = c.welder.chain.fk(&[std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0, 0.0, 0.0]);
     assert!((f.translation.vector - Vector3::new(0.0, 1332.0, 960.0)).norm() < 1e-9);
     // Joint 2 (h = +y) by +90° swings the 760 mm upper arm from +z towards +x.
     let f = c.welder.chain.fk(&[0.0, std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0, 0.0]);
     // P2 = (0,0,760) -> (760,0,0); P3 + P6 = (1182, 0, 200) -> (200, 0, -1182).
-    assert!((f.translation.vector - Vector3::new(150.0 + 760.0 + 200.0, 0.0, -1182.0)).norm() < 1e-9);
+    assert!(
+        (f.translation.vector - Vector3::new(150.0 + 760.0 + 200.0, 0.0, -1182.0)).norm() < 1e-9
+    );
 }
 
 #[test]
@@ -68,8 +72,16 @@ fn jacobian_matches_finite_differences() {
                 let v = ((fp * Point3::from(tool)) - (fm * Point3::from(tool))) / (2.0 * eps);
                 let w = (fp.rotation * fm.rotation.inverse()).scaled_axis() / (2.0 * eps);
                 for r in 0..3 {
-                    assert!((j[(r, i)] - w[r]).abs() < 1e-6, "angular J[{r},{i}] {} vs {}", j[(r, i)], w[r]);
-                    assert!((j[(r + 3, i)] - v[r]).abs() < 1e-4 * (1.0 + v[r].abs()), "linear J[{r},{i}]");
+                    assert!(
+                        (j[(r, i)] - w[r]).abs() < 1e-6,
+                        "angular J[{r},{i}] {} vs {}",
+                        j[(r, i)],
+                        w[r]
+                    );
+                    assert!(
+                        (j[(r + 3, i)] - v[r]).abs() < 1e-4 * (1.0 + v[r].abs()),
+                        "linear J[{r},{i}]"
+                    );
                 }
             }
         }
@@ -122,7 +134,9 @@ fn fk_of_every_ik_branch_reproduces_the_pose() {
     let c = cell();
     let (n1, p1, r1) = check_every_branch(&c.welder, 1, 2000);
     let (n2, p2, r2) = check_every_branch(c.monitor.as_ref().expect("monitor"), 2, 2000);
-    eprintln!("MA2010: {n1} branches, worst {p1:e} mm {r1:e} rad; MA1440: {n2} branches, worst {p2:e} mm {r2:e} rad");
+    eprintln!(
+        "MA2010: {n1} branches, worst {p1:e} mm {r1:e} rad; MA1440: {n2} branches, worst {p2:e} mm {r2:e} rad"
+    );
     // Random poses have several branches on average (up to 8, more with q6's ±210°).
     assert!(n1 > 2 * 2000 && n2 > 2 * 2000);
 }
@@ -170,13 +184,21 @@ fn positioner_alignment_matches_the_published_closed_form() {
     let c = cell();
     let mut rng = SmallRng::seed_from_u64(11);
     for _ in 0..500 {
-        let a: Vector3<f64> = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(0.05..1.0))
-            .normalize();
+        let a: Vector3<f64> = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(0.05..1.0),
+        )
+        .normalize();
         let q1 = a.x.hypot(a.y).atan2(a.z);
         let q2 = a.y.atan2(a.x);
         let sols = c.positioner.align(&a).expect("not singular");
-        let wrap = |x: f64| (x + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-        let matches = |s: &[f64; 2], t1: f64, t2: f64| (s[0] - t1).abs() < 1e-9 && wrap(s[1] - t2).abs() < 1e-9;
+        let wrap = |x: f64| {
+            (x + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+        };
+        let matches = |s: &[f64; 2], t1: f64, t2: f64| {
+            (s[0] - t1).abs() < 1e-9 && wrap(s[1] - t2).abs() < 1e-9
+        };
         assert!(sols.iter().any(|s| matches(s, q1, q2)), "{sols:?} vs ({q1}, {q2})");
         assert!(sols.iter().any(|s| matches(s, -q1, q2 + std::f64::consts::PI)));
         for s in &sols {

@@ -55,26 +55,39 @@ fn check(plan: &MotionPlan, layers: &[Layer], cell: &CellConfig) -> Report {
     let kin = CellKinematics::from_config(cell).unwrap();
     let part_from_plate = plan.placement.plate_from_part.inverse();
     let v_r = plan.travel_speed_mm_per_s;
-    let mut r = Report { waypoints: 0, weld: 0, singular: 0, worst_tip_mm: 0.0, worst_vertical_deg: 0.0, worst_speed_error: 0.0 };
+    let mut r = Report {
+        waypoints: 0,
+        weld: 0,
+        singular: 0,
+        worst_tip_mm: 0.0,
+        worst_vertical_deg: 0.0,
+        worst_speed_error: 0.0,
+    };
     for lm in &plan.layers {
         let slice = &layers[lm.slice_layer as usize];
         let mut prev: Option<&waam_pipeline::plan::Waypoint> = None;
         for w in &lm.waypoints {
             r.waypoints += 1;
             // Every joint within its limits.
-            assert!(kin.welder.chain.limit_violation(&w.welder_q).is_none(), "welder joints {:?}", w.welder_q);
+            assert!(
+                kin.welder.chain.limit_violation(&w.welder_q).is_none(),
+                "welder joints {:?}",
+                w.welder_q
+            );
             assert!(kin.positioner.chain.limit_violation(&w.positioner_q).is_none());
             if let (Some(m), Some(q)) = (&kin.monitor, &w.monitor_q) {
                 assert!(m.chain.limit_violation(q).is_none());
             }
-            let tip_part = part_from_plate * Point3::from(kin.tip_in_plate(&w.welder_q, &w.positioner_q));
+            let tip_part =
+                part_from_plate * Point3::from(kin.tip_in_plate(&w.welder_q, &w.positioner_q));
             if matches!(w.kind, WaypointKind::Weld | WaypointKind::WeldStart) {
                 r.weld += 1;
                 // The tip lies on the dense slice path.
                 let (d, a) = closest_on_layer(slice, &tip_part.coords);
                 r.worst_tip_mm = r.worst_tip_mm.max(d);
                 // The slice's increment direction there, turned by the positioner.
-                let world_a = kin.positioner.world_from_plate(&w.positioner_q).rotation * (plan.placement.plate_from_part.rotation * a);
+                let world_a = kin.positioner.world_from_plate(&w.positioner_q).rotation
+                    * (plan.placement.plate_from_part.rotation * a);
                 let deg = world_a.normalize().z.clamp(-1.0, 1.0).acos().to_degrees();
                 if w.singular {
                     r.singular += 1;
@@ -83,7 +96,12 @@ fn check(plan: &MotionPlan, layers: &[Layer], cell: &CellConfig) -> Report {
                 }
             }
             // The wire tip, from FK, on the waypoint's target.
-            assert!((tip_part.coords - w.tip_in_part).norm() < 0.01, "tip {:?} vs {:?}", tip_part, w.tip_in_part);
+            assert!(
+                (tip_part.coords - w.tip_in_part).norm() < 0.01,
+                "tip {:?} vs {:?}",
+                tip_part,
+                w.tip_in_part
+            );
             if let (Some(p), WaypointKind::Weld) = (prev, w.kind) {
                 // Relative speed from both mechanisms' FK over the commanded time.
                 let t1 = kin.welder.world_from_tcp(&w.welder_q).translation.vector;
@@ -92,10 +110,19 @@ fn check(plan: &MotionPlan, layers: &[Layer], cell: &CellConfig) -> Report {
                 let q0 = p.positioner_q;
                 let q1 = w.positioner_q;
                 let pos_time = (0..2)
-                    .map(|j| (q1[j] - q0[j]).abs() / (w.positioner_percent / 100.0 * kin.positioner.chain.velocity_rad_per_s[j]).max(1e-12))
+                    .map(|j| {
+                        (q1[j] - q0[j]).abs()
+                            / (w.positioner_percent / 100.0
+                                * kin.positioner.chain.velocity_rad_per_s[j])
+                                .max(1e-12)
+                    })
                     .fold(0.0, f64::max);
                 let time = robot_time.max(pos_time);
-                let rel = (tip_part.coords - (part_from_plate * Point3::from(kin.tip_in_plate(&p.welder_q, &p.positioner_q))).coords).norm();
+                let rel = (tip_part.coords
+                    - (part_from_plate
+                        * Point3::from(kin.tip_in_plate(&p.welder_q, &p.positioner_q)))
+                    .coords)
+                    .norm();
                 let err = (rel / time / v_r - 1.0).abs();
                 r.worst_speed_error = r.worst_speed_error.max(err);
             }
@@ -111,16 +138,31 @@ fn blade_and_cup_plans_put_the_tip_on_the_path_with_vertical_increments() {
     let materials = MaterialTable::reference();
     let material = materials.get("ER4043").unwrap();
     for (name, layers) in [("blade", blade_slices()), ("cup", cup_slices())] {
-        let plan = plan(&layers, &cell, material, &PlanConfig::default()).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let plan = plan(&layers, &cell, material, &PlanConfig::default())
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
         let r = check(&plan, &layers, &cell);
         eprintln!(
             "{name}: {} layers, {} waypoints ({} weld), {} in the singular zone; tip {:.2e} mm, vertical {:.3} deg, speed error {:.2e}",
-            plan.layers.len(), r.waypoints, r.weld, r.singular, r.worst_tip_mm, r.worst_vertical_deg, r.worst_speed_error
+            plan.layers.len(),
+            r.waypoints,
+            r.weld,
+            r.singular,
+            r.worst_tip_mm,
+            r.worst_vertical_deg,
+            r.worst_speed_error
         );
         assert!(plan.layers.len() > 20, "{name}: {} layers", plan.layers.len());
         assert!(r.worst_tip_mm < 0.01, "{name}: tip {} mm off the slice", r.worst_tip_mm);
-        assert!(r.worst_vertical_deg < 0.5, "{name}: increment {} deg from vertical", r.worst_vertical_deg);
-        assert!(r.worst_speed_error < 0.01, "{name}: relative speed off by {:.2}%", 100.0 * r.worst_speed_error);
+        assert!(
+            r.worst_vertical_deg < 0.5,
+            "{name}: increment {} deg from vertical",
+            r.worst_vertical_deg
+        );
+        assert!(
+            r.worst_speed_error < 0.01,
+            "{name}: relative speed off by {:.2}%",
+            100.0 * r.worst_speed_error
+        );
     }
 }
 
@@ -135,12 +177,20 @@ fn failures_name_the_layer_segment_and_waypoint() {
     s1.lower_limits_rad[0] = -0.05;
     s1.upper_limits_rad[0] = 0.05;
     let e = plan(&layers, &cell, material, &PlanConfig::default()).unwrap_err().to_string();
-    assert!(e.contains("layer 0, segment 0, waypoint") && e.contains("positioner (s1) would need joint 1"), "{e}");
+    assert!(
+        e.contains("layer 0, segment 0, waypoint")
+            && e.contains("positioner (s1) would need joint 1"),
+        "{e}"
+    );
     // The welding robot too far away.
     let mut cell = CellConfig::reference();
     cell.robots.get_mut("r1").unwrap().world_from_base.translation_mm = [-2500.0, 0.0, 0.0];
     let e = plan(&layers, &cell, material, &PlanConfig::default()).unwrap_err().to_string();
-    assert!(e.contains("layer 0, segment 0, waypoint 0") && e.contains("welding robot (r1) cannot reach"), "{e}");
+    assert!(
+        e.contains("layer 0, segment 0, waypoint 0")
+            && e.contains("welding robot (r1) cannot reach"),
+        "{e}"
+    );
     // A travel speed the turntable cannot keep up with on the cup's small radius.
     let cfg = PlanConfig { travel_speed_mm_per_s: Some(200.0), ..PlanConfig::default() };
     let e = plan(&layers, &CellConfig::reference(), material, &cfg).unwrap_err().to_string();

@@ -11,7 +11,9 @@ use waam_pipeline::plan::stage::{PlanContext, PlanFile, read_plan, write_plan};
 use waam_pipeline::plan::{PlanConfig, plan};
 use waam_pipeline::program::from_plan::cell_groups;
 use waam_pipeline::program::model::{Instruction, Program, Speed, Target};
-use waam_pipeline::program::stage::{Dialect, ProgramOptions, generate, layer_programs, program_base_name};
+use waam_pipeline::program::stage::{
+    Dialect, ProgramOptions, generate, layer_programs, program_base_name,
+};
 use waam_pipeline::program::{fanuc, inform, rapid};
 use waam_pipeline::slice::{Layer, SliceConfig, slice_mesh, slice_revolution};
 use waam_schemas::config::{CellConfig, MaterialTable};
@@ -23,13 +25,27 @@ fn plan_file(name: &str, layers: &[Layer], max_layers: Option<usize>) -> PlanFil
     let motion = plan(layers, &cell, materials.get("ER4043").unwrap(), &cfg).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("plan.mcap");
-    let ctx = PlanContext { part: name, material: "ER4043", cell: &cell, materials: &materials, config: &cfg, prior_stages: &[] };
+    let ctx = PlanContext {
+        part: name,
+        material: "ER4043",
+        cell: &cell,
+        materials: &materials,
+        config: &cfg,
+        prior_stages: &[],
+    };
     write_plan(&path, layers, &motion, &ctx).unwrap();
     read_plan(&path).unwrap()
 }
 
 fn blade() -> Vec<Layer> {
-    slice_mesh(&Part::Blade.mesh(), "blade", &SliceConfig { h_mm: 0.2, ..SliceConfig::default() }, &mut |_| {}).unwrap().layers
+    slice_mesh(
+        &Part::Blade.mesh(),
+        "blade",
+        &SliceConfig { h_mm: 0.2, ..SliceConfig::default() },
+        &mut |_| {},
+    )
+    .unwrap()
+    .layers
 }
 
 fn cup() -> Vec<Layer> {
@@ -46,7 +62,12 @@ fn joints(t: &Target) -> &[f64] {
 /// Per weld move of a parsed program: the relative speed (part frame, by FK of the parsed
 /// pulses) under both timing models: coordinated (the SMOVL V is relative) and uncoordinated
 /// (each group at its own speed, the slowest sets the duration).
-fn speed_errors(kin: &CellKinematics, uncoordinated: &Program, parsed: &Program, v_r: f64) -> (f64, f64, usize) {
+fn speed_errors(
+    kin: &CellKinematics,
+    uncoordinated: &Program,
+    parsed: &Program,
+    v_r: f64,
+) -> (f64, f64, usize) {
     let (mut worst_coord, mut worst_base, mut n) = (0.0f64, 0.0f64, 0);
     let mut prev: Option<(Vec<f64>, Vec<f64>)> = None;
     let mut arc = false;
@@ -61,7 +82,9 @@ fn speed_errors(kin: &CellKinematics, uncoordinated: &Program, parsed: &Program,
                     let tip = |r: &[f64], s: &[f64]| kin.tip_in_plate(r, &[s[0], s[1]]);
                     let d_rel = (tip(&q1, &qs) - tip(p1, ps)).norm();
                     // Coordinated: SMOVL V is the speed relative to the part.
-                    let Speed::Relative { mm_per_s, .. } = mp[0].speed else { panic!("weld moves are coordinated: {:?}", mp[0].speed) };
+                    let Speed::Relative { mm_per_s, .. } = mp[0].speed else {
+                        panic!("weld moves are coordinated: {:?}", mp[0].speed)
+                    };
                     worst_coord = worst_coord.max((mm_per_s / v_r - 1.0).abs());
                     // Uncoordinated: the base-frame speed of the robot and the station's VJ.
                     let w0 = kin.welder.world_from_tcp(p1).translation.vector;
@@ -70,7 +93,10 @@ fn speed_errors(kin: &CellKinematics, uncoordinated: &Program, parsed: &Program,
                     let Speed::Joint { percent } = mu[1].speed else { panic!() };
                     let t_robot = (w1 - w0).norm() / v;
                     let t_station = (0..2)
-                        .map(|j| (qs[j] - ps[j]).abs() / (percent / 100.0 * kin.positioner.chain.velocity_rad_per_s[j]))
+                        .map(|j| {
+                            (qs[j] - ps[j]).abs()
+                                / (percent / 100.0 * kin.positioner.chain.velocity_rad_per_s[j])
+                        })
                         .fold(0.0, f64::max);
                     let rel = d_rel / t_robot.max(t_station);
                     worst_base = worst_base.max((rel / v_r - 1.0).abs());
@@ -92,23 +118,48 @@ fn inform_jobs_parse_back_to_the_planned_motion_and_speeds() {
         let pf = plan_file(name, &layers, None);
         let v_r = pf.layers[0][0].travel_speed_mm_per_s;
         let programs = layer_programs(&pf, &cell, true).unwrap();
-        let texts = generate(&pf, &ProgramOptions { dialect: Dialect::Inform, date: "2026-12-13 12:00:00".into(), ..Default::default() }).unwrap();
+        let texts = generate(
+            &pf,
+            &ProgramOptions {
+                dialect: Dialect::Inform,
+                date: "2026-12-13 12:00:00".into(),
+                ..Default::default()
+            },
+        )
+        .unwrap();
         let groups = cell_groups(&cell, true).unwrap();
         let (mut coord, mut base, mut moves, mut pulses_checked) = (0.0f64, 0.0f64, 0, 0);
         for ((layer, program), rows) in programs.iter().zip(&pf.layers) {
             let jobs: Vec<_> = texts.iter().filter(|t| t.layer == *layer).collect();
             assert_eq!(jobs.len(), 1, "{name} layer {layer}: one job (no paging needed)");
             assert!(jobs[0].lines <= 2000);
-            let parsed = inform::parse(&jobs[0].text).unwrap_or_else(|e| panic!("{name} layer {layer}: {e}"));
+            let parsed = inform::parse(&jobs[0].text)
+                .unwrap_or_else(|e| panic!("{name} layer {layer}: {e}"));
             let back = inform::to_program(&parsed, &groups).unwrap();
             // Pulses: every waypoint's joints, exactly as the planned radians round to pulses.
-            let moves_back: Vec<_> = back.instructions.iter().filter_map(|i| match i { Instruction::Move { moves, .. } => Some(moves), _ => None }).collect();
+            let moves_back: Vec<_> = back
+                .instructions
+                .iter()
+                .filter_map(|i| match i {
+                    Instruction::Move { moves, .. } => Some(moves),
+                    _ => None,
+                })
+                .collect();
             assert_eq!(moves_back.len(), rows.len(), "{name} layer {layer}: a move per waypoint");
             for (m, w) in moves_back.iter().zip(rows) {
                 let pulses = |chain: &waam_pipeline::kin::Chain, q: &[f64]| chain.to_pulses(q);
-                assert_eq!(pulses(&kin.welder.chain, joints(&m[0].target)), pulses(&kin.welder.chain, &w.welder_q_rad));
-                assert_eq!(pulses(&kin.positioner.chain, joints(&m[1].target)), pulses(&kin.positioner.chain, &w.positioner_q_rad));
-                assert_eq!(pulses(&kin.monitor.as_ref().unwrap().chain, joints(&m[2].target)), pulses(&kin.monitor.as_ref().unwrap().chain, &w.monitor_q_rad));
+                assert_eq!(
+                    pulses(&kin.welder.chain, joints(&m[0].target)),
+                    pulses(&kin.welder.chain, &w.welder_q_rad)
+                );
+                assert_eq!(
+                    pulses(&kin.positioner.chain, joints(&m[1].target)),
+                    pulses(&kin.positioner.chain, &w.positioner_q_rad)
+                );
+                assert_eq!(
+                    pulses(&kin.monitor.as_ref().unwrap().chain, joints(&m[2].target)),
+                    pulses(&kin.monitor.as_ref().unwrap().chain, &w.monitor_q_rad)
+                );
                 pulses_checked += 1;
             }
             let (c, b, n) = speed_errors(&kin, &program.uncoordinated(), &back, v_r);
@@ -116,7 +167,11 @@ fn inform_jobs_parse_back_to_the_planned_motion_and_speeds() {
             base = base.max(b);
             moves += n;
         }
-        eprintln!("{name}: {pulses_checked} waypoints, {moves} weld moves; relative speed error coordinated {:.3}%, uncoordinated {:.3}%", 100.0 * coord, 100.0 * base);
+        eprintln!(
+            "{name}: {pulses_checked} waypoints, {moves} weld moves; relative speed error coordinated {:.3}%, uncoordinated {:.3}%",
+            100.0 * coord,
+            100.0 * base
+        );
         assert!(moves > 500);
         assert!(coord < 0.01, "{name}: coordinated speed off by {:.2}%", 100.0 * coord);
         assert!(base < 0.01, "{name}: uncoordinated speeds off by {:.2}%", 100.0 * base);
@@ -127,21 +182,37 @@ fn inform_jobs_parse_back_to_the_planned_motion_and_speeds() {
 fn long_layers_page_under_the_line_limit_and_link_back() {
     let cell = CellConfig::reference();
     let pf = plan_file("blade", &blade(), Some(3));
-    let opts = ProgramOptions { dialect: Dialect::Inform, date: "2026-12-13 12:00:00".into(), max_lines: 100, ..Default::default() };
+    let opts = ProgramOptions {
+        dialect: Dialect::Inform,
+        date: "2026-12-13 12:00:00".into(),
+        max_lines: 100,
+        ..Default::default()
+    };
     let texts = generate(&pf, &opts).unwrap();
     let groups = cell_groups(&cell, true).unwrap();
     let programs = layer_programs(&pf, &cell, true).unwrap();
     for (layer, program) in &programs {
         let jobs: Vec<_> = texts.iter().filter(|t| t.layer == *layer).collect();
-        assert!(jobs.len() >= 3, "layer {layer}: a 100-line limit pages the layer ({} jobs)", jobs.len());
+        assert!(
+            jobs.len() >= 3,
+            "layer {layer}: a 100-line limit pages the layer ({} jobs)",
+            jobs.len()
+        );
         for j in &jobs {
             assert!(j.lines <= 100, "{}: {} lines", j.name, j.lines);
         }
         let parsed: Vec<_> = jobs.iter().map(|j| inform::parse(&j.text).unwrap()).collect();
         let linked = inform::link(&parsed, &program.name, &groups).unwrap();
-        let count = |p: &Program| p.instructions.iter().filter(|i| matches!(i, Instruction::Move { .. })).count();
+        let count = |p: &Program| {
+            p.instructions.iter().filter(|i| matches!(i, Instruction::Move { .. })).count()
+        };
         assert_eq!(count(&linked), count(program));
-        let arcs = |p: &Program| p.instructions.iter().filter(|i| matches!(i, Instruction::ArcOn(_) | Instruction::ArcOff)).count();
+        let arcs = |p: &Program| {
+            p.instructions
+                .iter()
+                .filter(|i| matches!(i, Instruction::ArcOn(_) | Instruction::ArcOff))
+                .count()
+        };
         assert_eq!(arcs(&linked), arcs(program));
     }
 }
@@ -152,21 +223,34 @@ fn names_are_sanitised_and_rapid_and_tp_programs_are_well_formed() {
     assert_eq!(program_base_name("3d.stl"), "P3D");
     let pf = plan_file("my blade-v2.stl", &blade(), Some(4));
     for dialect in [Dialect::Inform, Dialect::Rapid, Dialect::Fanuc] {
-        let texts = generate(&pf, &ProgramOptions { dialect, date: "2026-12-13 12:00:00".into(), ..Default::default() }).unwrap();
+        let texts = generate(
+            &pf,
+            &ProgramOptions { dialect, date: "2026-12-13 12:00:00".into(), ..Default::default() },
+        )
+        .unwrap();
         assert!(!texts.is_empty());
         for t in &texts {
-            assert!(t.name.chars().all(|c| c.is_ascii_uppercase() || c.is_ascii_digit() || c == '_'), "{dialect:?}: name {:?}", t.name);
+            assert!(
+                t.name.chars().all(|c| c.is_ascii_uppercase() || c.is_ascii_digit() || c == '_'),
+                "{dialect:?}: name {:?}",
+                t.name
+            );
             match dialect {
                 Dialect::Inform => {
                     inform::parse(&t.text).unwrap();
                     assert!(t.name.starts_with("MY_BLADE_V2_L000"));
                 }
-                Dialect::Rapid => rapid::check(&t.text).unwrap_or_else(|e| panic!("{}: {e}", t.file_name)),
-                Dialect::Fanuc => fanuc::check(&t.text).unwrap_or_else(|e| panic!("{}: {e}", t.file_name)),
+                Dialect::Rapid => {
+                    rapid::check(&t.text).unwrap_or_else(|e| panic!("{}: {e}", t.file_name))
+                }
+                Dialect::Fanuc => {
+                    fanuc::check(&t.text).unwrap_or_else(|e| panic!("{}: {e}", t.file_name))
+                }
             }
         }
     }
     // A RAPID layer program has a module per robot task: welder and monitor.
-    let rapid = generate(&pf, &ProgramOptions { dialect: Dialect::Rapid, ..Default::default() }).unwrap();
+    let rapid =
+        generate(&pf, &ProgramOptions { dialect: Dialect::Rapid, ..Default::default() }).unwrap();
     assert_eq!(rapid.iter().filter(|t| t.layer == 0).count(), 2);
 }

@@ -47,13 +47,20 @@ impl Chain {
         if config.h.len() != n || config.p_mm.len() != n + 1 {
             return Err(Error::config(
                 field("h"),
-                format!("{} axes and {} link vectors for dof {n}", config.h.len(), config.p_mm.len()),
+                format!(
+                    "{} axes and {} link vectors for dof {n}",
+                    config.h.len(),
+                    config.p_mm.len()
+                ),
             ));
         }
         let h: Vec<Vec3> = config.h.iter().map(|a| v3(a[0], a[1], a[2])).collect();
         for (i, axis) in h.iter().enumerate() {
             if (axis.norm() - 1.0).abs() > 1e-6 {
-                return Err(Error::config(field("h"), format!("axis {} is not a unit vector: {axis:?}", i + 1)));
+                return Err(Error::config(
+                    field("h"),
+                    format!("axis {} is not a unit vector: {axis:?}", i + 1),
+                ));
             }
         }
         let flange_rotation = match config.flange_rotation_wxyz {
@@ -82,9 +89,9 @@ impl Chain {
     pub fn fk(&self, q: &[f64]) -> Iso {
         let mut r = Matrix3::identity();
         let mut p = self.p[0];
-        for i in 0..self.dof() {
-            r *= rot(&self.h[i], q[i]);
-            p += r * self.p[i + 1];
+        for ((h, qi), link) in self.h.iter().zip(q).zip(&self.p[1..]) {
+            r *= rot(h, *qi);
+            p += r * link;
         }
         iso(&(r * self.flange_rotation), &p)
     }
@@ -96,11 +103,11 @@ impl Chain {
         let mut p = self.p[0];
         let mut axis = Vec::with_capacity(n);
         let mut origin = Vec::with_capacity(n);
-        for i in 0..n {
-            axis.push(r * self.h[i]);
+        for ((h, qi), link) in self.h.iter().zip(q).zip(&self.p[1..]) {
+            axis.push(r * h);
             origin.push(p);
-            r *= rot(&self.h[i], q[i]);
-            p += r * self.p[i + 1];
+            r *= rot(h, *qi);
+            p += r * link;
         }
         Frames { axis, origin, base_from_flange: iso(&(r * self.flange_rotation), &p) }
     }
@@ -133,12 +140,19 @@ impl Chain {
 
     /// Controller encoder pulses: round(deg x pulses per degree).
     pub fn to_pulses(&self, q: &[f64]) -> Vec<i64> {
-        q.iter().zip(&self.pulses_per_deg).map(|(r, ppd)| (r.to_degrees() * ppd).round() as i64).collect()
+        q.iter()
+            .zip(&self.pulses_per_deg)
+            .map(|(r, ppd)| (r.to_degrees() * ppd).round() as i64)
+            .collect()
     }
 
     /// Joint values (rad) of controller pulses.
     pub fn from_pulses(&self, pulses: &[i64]) -> Vec<f64> {
-        pulses.iter().zip(&self.pulses_per_deg).map(|(&n, ppd)| (n as f64 / ppd).to_radians()).collect()
+        pulses
+            .iter()
+            .zip(&self.pulses_per_deg)
+            .map(|(&n, ppd)| (n as f64 / ppd).to_radians())
+            .collect()
     }
 }
 
@@ -150,7 +164,9 @@ pub fn iso(r: &Matrix3<f64>, p: &Vec3) -> Iso {
 
 /// The rotation matrix of a (w, x, y, z) quaternion (normalised first).
 pub fn quat_matrix(q: [f64; 4]) -> Matrix3<f64> {
-    UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])).to_rotation_matrix().into_inner()
+    UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
+        .to_rotation_matrix()
+        .into_inner()
 }
 
 /// A config pose as an isometry.
@@ -175,5 +191,8 @@ pub fn iso_pose(iso: &Iso) -> Pose {
 pub fn transform_iso(t: &Transform) -> Iso {
     let r = Matrix3::from_fn(|i, j| t.rotation[i][j]);
     let rot = UnitQuaternion::from_matrix(&r);
-    Isometry3::from_parts(Translation3::new(t.translation_mm[0], t.translation_mm[1], t.translation_mm[2]), rot)
+    Isometry3::from_parts(
+        Translation3::new(t.translation_mm[0], t.translation_mm[1], t.translation_mm[2]),
+        rot,
+    )
 }

@@ -61,7 +61,9 @@ impl ArmIk {
         if p[4].cross(&h[3]).norm() > PARALLEL * p[4].norm().max(1.0)
             || p[5].cross(&h[5]).norm() > PARALLEL * p[5].norm().max(1.0)
         {
-            return Err(bad("closed-form IK needs a spherical wrist (P4 along h4, P5 along h6)".into()));
+            return Err(bad(
+                "closed-form IK needs a spherical wrist (P4 along h4, P5 along h6)".into()
+            ));
         }
         let d3 = p[3] + p[4];
         Ok(ArmIk {
@@ -83,7 +85,8 @@ impl ArmIk {
     /// the base axis, q4 with the wrist straight).
     pub fn solve(&self, base_from_flange: &Iso, hint: &Joints6, out: &mut Vec<Joints6>) {
         out.clear();
-        let r06 = base_from_flange.rotation.to_rotation_matrix().into_inner() * self.flange_rotation_t;
+        let r06 =
+            base_from_flange.rotation.to_rotation_matrix().into_inner() * self.flange_rotation_t;
         let p = base_from_flange.translation.vector;
         let h = &self.h;
         let w = p - self.p0 - r06 * self.d6;
@@ -126,9 +129,17 @@ impl ArmIk {
     }
 
     /// The solution nearest `previous` (largest joint step smallest), if any is reachable.
-    pub fn nearest(&self, base_from_flange: &Iso, previous: &Joints6, scratch: &mut Vec<Joints6>) -> Option<Joints6> {
+    pub fn nearest(
+        &self,
+        base_from_flange: &Iso,
+        previous: &Joints6,
+        scratch: &mut Vec<Joints6>,
+    ) -> Option<Joints6> {
         self.solve(base_from_flange, previous, scratch);
-        scratch.iter().copied().min_by(|a, b| distance(a, previous).total_cmp(&distance(b, previous)))
+        scratch
+            .iter()
+            .copied()
+            .min_by(|a, b| distance(a, previous).total_cmp(&distance(b, previous)))
     }
 
     /// Adds `q` with each joint wrapped by multiples of 2π into its limits (every copy that

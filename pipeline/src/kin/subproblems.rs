@@ -23,7 +23,10 @@ pub fn rot(k: &Vec3, angle: f64) -> Matrix3<f64> {
 pub enum Solutions {
     /// No exact solution; the value is the least-squares angle (for a caller that accepts
     /// an approximate answer within its own tolerance) and the residual of the equation.
-    None { best: f64, residual: f64 },
+    None {
+        best: f64,
+        residual: f64,
+    },
     One(f64),
     Two(f64, f64),
     /// Any angle solves it.
@@ -79,9 +82,12 @@ pub fn sp4(h: &Vec3, k: &Vec3, p: &Vec3, d: f64) -> Solutions {
 /// θ = θ0 ± acos(c), with `scale` converting the cosine error into the equation's units.
 #[inline]
 fn two_from_cos(theta0: f64, c: f64, scale: f64) -> Solutions {
-    if c > 1.0 || c < -1.0 {
+    if !(-1.0..=1.0).contains(&c) {
         let clamped = c.clamp(-1.0, 1.0);
-        return Solutions::None { best: theta0 + clamped.acos(), residual: (c - clamped).abs() * scale };
+        return Solutions::None {
+            best: theta0 + clamped.acos(),
+            residual: (c - clamped).abs() * scale,
+        };
     }
     let half = c.acos();
     if half == 0.0 { Solutions::One(theta0) } else { Solutions::Two(theta0 + half, theta0 - half) }

@@ -35,7 +35,13 @@ pub struct Aligned {
 /// constant for a zone at either end of the path), and the tilt is the best one for that
 /// angle. A zone too short for the turntable to turn across it within `max_turn_rad_per_mm`
 /// is widened waypoint by waypoint on both sides until it is not.
-pub fn align_path(positioner: &Positioner, dirs: &[Vec3], s_mm: &[f64], previous_q2: f64, zone: &SingularZone) -> Aligned {
+pub fn align_path(
+    positioner: &Positioner,
+    dirs: &[Vec3],
+    s_mm: &[f64],
+    previous_q2: f64,
+    zone: &SingularZone,
+) -> Aligned {
     let n = dirs.len();
     // Raw alignment: the negative-tilt branch; None where the direction is on the turntable axis.
     let raw: Vec<Option<Joints2>> = dirs
@@ -51,7 +57,8 @@ pub fn align_path(positioner: &Positioner, dirs: &[Vec3], s_mm: &[f64], previous
         }
         q2[i] = last;
     }
-    let mut singular: Vec<bool> = (0..n).map(|i| raw[i].is_none_or(|q| q[0].abs() < zone.smooth_rad)).collect();
+    let mut singular: Vec<bool> =
+        (0..n).map(|i| raw[i].is_none_or(|q| q[0].abs() < zone.smooth_rad)).collect();
     // Each run of singular waypoints: interpolate across it, widening until feasible.
     let mut i = 0;
     while i < n {

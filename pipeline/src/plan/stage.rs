@@ -80,7 +80,10 @@ pub fn read_slice_file(path: &Path) -> Result<SliceFile> {
     let run = reader.read_rows::<RunConfig>(TimeRange::ALL)?.into_iter().next();
     let rows = reader.read_rows::<SlicePoint>(TimeRange::ALL)?;
     if rows.is_empty() {
-        return Err(Error::Stage { stage: "plan", message: format!("{}: no /plan/slices rows (is it a slice file?)", path.display()) });
+        return Err(Error::Stage {
+            stage: "plan",
+            message: format!("{}: no /plan/slices rows (is it a slice file?)", path.display()),
+        });
     }
     let (part, stages) = run.map_or_else(|| (String::new(), Vec::new()), |r| (r.part, r.stages));
     Ok(SliceFile { part, stages, layers: slices_from_rows(&rows) })
@@ -141,12 +144,21 @@ pub struct PlanContext<'a> {
 }
 
 /// Writes a plan file (via `*.part` and a rename: nothing half-written on failure).
-pub fn write_plan(path: &Path, layers: &[Layer], plan: &MotionPlan, ctx: &PlanContext<'_>) -> Result<PlanSummary> {
+pub fn write_plan(
+    path: &Path,
+    layers: &[Layer],
+    plan: &MotionPlan,
+    ctx: &PlanContext<'_>,
+) -> Result<PlanSummary> {
     let summary = PlanSummary::of(plan, ctx.part, ctx.material);
     let log = LogWriter::create(path, WriterOptions::default())?;
     let mut stages = ctx.prior_stages.to_vec();
     for name in ["place", "plan"] {
-        stages.push(StageVersion { name: name.into(), version: env!("CARGO_PKG_VERSION").into(), config_hash: plan.config_hash.clone() });
+        stages.push(StageVersion {
+            name: name.into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            config_hash: plan.config_hash.clone(),
+        });
     }
     let run = log.publisher::<RunConfig>()?;
     run.publish_blocking(
@@ -162,7 +174,12 @@ pub fn write_plan(path: &Path, layers: &[Layer], plan: &MotionPlan, ctx: &PlanCo
         }],
         0,
     )?;
-    log.attach("plan_config.json", "application/json", serde_json::to_vec_pretty(ctx.config).unwrap_or_default(), 0)?;
+    log.attach(
+        "plan_config.json",
+        "application/json",
+        serde_json::to_vec_pretty(ctx.config).unwrap_or_default(),
+        0,
+    )?;
     let t = plan.placement.plate_from_part.translation.vector;
     let q = plan.placement.plate_from_part.rotation.quaternion();
     let c = plan.placement.footprint_centre_mm;
@@ -202,9 +219,20 @@ pub struct PlanFile {
 /// Reads a plan file; errors name the file and what is missing.
 pub fn read_plan(path: &Path) -> Result<PlanFile> {
     let reader = LogReader::open(path)?;
-    let missing = |what: &str| Error::Stage { stage: "program", message: format!("{}: no {what} (is it a plan file from `waam plan`?)", path.display()) };
-    let run = reader.read_rows::<RunConfig>(TimeRange::ALL)?.into_iter().next().ok_or_else(|| missing("/run/config row"))?;
-    let placement = reader.read_rows::<PartPlacement>(TimeRange::ALL)?.into_iter().next().ok_or_else(|| missing("/plan/placement row"))?;
+    let missing = |what: &str| Error::Stage {
+        stage: "program",
+        message: format!("{}: no {what} (is it a plan file from `waam plan`?)", path.display()),
+    };
+    let run = reader
+        .read_rows::<RunConfig>(TimeRange::ALL)?
+        .into_iter()
+        .next()
+        .ok_or_else(|| missing("/run/config row"))?;
+    let placement = reader
+        .read_rows::<PartPlacement>(TimeRange::ALL)?
+        .into_iter()
+        .next()
+        .ok_or_else(|| missing("/plan/placement row"))?;
     let rows = reader.read_rows::<LayerWaypoint>(TimeRange::ALL)?;
     if rows.is_empty() {
         return Err(missing("/plan/layer_motion rows"));

@@ -19,7 +19,9 @@
 use waam_schemas::config::CellConfig;
 use waam_schemas::rows::LayerWaypoint;
 
-use super::model::{Group, GroupKind, GroupMove, Instruction, MoveKind, Program, Speed, Target, WeldSetting};
+use super::model::{
+    Group, GroupKind, GroupMove, Instruction, MoveKind, Program, Speed, Target, WeldSetting,
+};
 use crate::error::{Error, Result};
 use crate::plan::WaypointKind;
 
@@ -35,7 +37,8 @@ pub fn cell_groups(cell: &CellConfig, monitor: bool) -> Result<Vec<Group>> {
             .map(|t| t.mount.clone())
             .ok_or_else(|| Error::config(format!("tools.{tool}"), "missing"))
     };
-    let mut names = vec![(mount("torch")?, GroupKind::Robot), (mount("plate")?, GroupKind::Station)];
+    let mut names =
+        vec![(mount("torch")?, GroupKind::Robot), (mount("plate")?, GroupKind::Station)];
     if monitor {
         names.push((mount("ir_camera")?, GroupKind::Robot));
     }
@@ -59,11 +62,20 @@ pub fn cell_groups(cell: &CellConfig, monitor: bool) -> Result<Vec<Group>> {
 }
 
 /// Speeds of one synchronised move, quantised so the move lasts `duration_s`.
-fn quantised(welder_mm: f64, station_pct: f64, monitor_pct: f64, duration_s: f64) -> (f64, f64, f64) {
+fn quantised(
+    welder_mm: f64,
+    station_pct: f64,
+    monitor_pct: f64,
+    duration_s: f64,
+) -> (f64, f64, f64) {
     let v = if duration_s > 0.0 { welder_mm / duration_s } else { 0.0 };
     // Relative half-quantum error of each group as leader (infinite when it barely moves).
     let err = |x: f64, q: f64| if x >= q { 0.5 * q / x } else { f64::INFINITY };
-    let candidates = [err(v, V_QUANTUM_MM_PER_S), err(station_pct, VJ_QUANTUM_PERCENT), err(monitor_pct, VJ_QUANTUM_PERCENT)];
+    let candidates = [
+        err(v, V_QUANTUM_MM_PER_S),
+        err(station_pct, VJ_QUANTUM_PERCENT),
+        err(monitor_pct, VJ_QUANTUM_PERCENT),
+    ];
     let leader = (0..3).min_by(|&a, &b| candidates[a].total_cmp(&candidates[b])).unwrap_or(0);
     let round = |x: f64, q: f64, lead: bool| {
         let steps = if lead { (x / q).round() } else { (x / q - 1e-9).ceil() };
@@ -85,17 +97,27 @@ fn quantised(welder_mm: f64, station_pct: f64, monitor_pct: f64, duration_s: f64
 
 /// The program of one printed layer. `rows` are the layer's waypoints in order.
 pub fn layer_program(name: &str, groups: &[Group], rows: &[LayerWaypoint]) -> Result<Program> {
-    let bad = |i: usize, what: String| Error::Stage { stage: "program", message: format!("{name}: waypoint {i}: {what}") };
+    let bad = |i: usize, what: String| Error::Stage {
+        stage: "program",
+        message: format!("{name}: waypoint {i}: {what}"),
+    };
     let monitor = groups.len() > 2;
     let mut instructions = Vec::with_capacity(rows.len() + 8);
     if let Some(first) = rows.first() {
         // INFORM comments hold 32 characters.
-        instructions.push(Instruction::Comment(format!("layer {} slice {} h {:.2}mm", first.layer, first.slice_layer, first.height_mm)));
-        instructions.push(Instruction::Comment(format!("{} mm/s {} ipm job {}", first.travel_speed_mm_per_s, first.feed_ipm, first.weld_job)));
+        instructions.push(Instruction::Comment(format!(
+            "layer {} slice {} h {:.2}mm",
+            first.layer, first.slice_layer, first.height_mm
+        )));
+        instructions.push(Instruction::Comment(format!(
+            "{} mm/s {} ipm job {}",
+            first.travel_speed_mm_per_s, first.feed_ipm, first.weld_job
+        )));
     }
     let mut arc = false;
     for (i, w) in rows.iter().enumerate() {
-        let kind = WaypointKind::parse(&w.kind).ok_or_else(|| bad(i, format!("unknown waypoint kind {:?}", w.kind)))?;
+        let kind = WaypointKind::parse(&w.kind)
+            .ok_or_else(|| bad(i, format!("unknown waypoint kind {:?}", w.kind)))?;
         if w.welder_q_rad.len() != groups[0].dof || w.positioner_q_rad.len() != groups[1].dof {
             return Err(bad(i, "joint vectors do not match the cell's groups".into()));
         }
@@ -111,13 +133,33 @@ pub fn layer_program(name: &str, groups: &[Group], rows: &[LayerWaypoint]) -> Re
         if kind == WaypointKind::Traverse || w.duration_s <= 0.0 {
             let pct = w.welder_percent.max(w.positioner_percent).clamp(VJ_QUANTUM_PERCENT, 100.0);
             let pct = (pct / VJ_QUANTUM_PERCENT).round() * VJ_QUANTUM_PERCENT;
-            moves.push(GroupMove { group: 0, kind: MoveKind::J, target: joints(&w.welder_q_rad), speed: Speed::Joint { percent: pct } });
-            moves.push(GroupMove { group: 1, kind: MoveKind::J, target: joints(&w.positioner_q_rad), speed: Speed::Joint { percent: pct } });
+            moves.push(GroupMove {
+                group: 0,
+                kind: MoveKind::J,
+                target: joints(&w.welder_q_rad),
+                speed: Speed::Joint { percent: pct },
+            });
+            moves.push(GroupMove {
+                group: 1,
+                kind: MoveKind::J,
+                target: joints(&w.positioner_q_rad),
+                speed: Speed::Joint { percent: pct },
+            });
             if monitor {
-                moves.push(GroupMove { group: 2, kind: MoveKind::J, target: joints(&w.monitor_q_rad), speed: Speed::Joint { percent: pct } });
+                moves.push(GroupMove {
+                    group: 2,
+                    kind: MoveKind::J,
+                    target: joints(&w.monitor_q_rad),
+                    speed: Speed::Joint { percent: pct },
+                });
             }
         } else {
-            let (v, s_pct, m_pct) = quantised(w.welder_speed_mm_per_s * w.duration_s, w.positioner_percent, w.monitor_percent, w.duration_s);
+            let (v, s_pct, m_pct) = quantised(
+                w.welder_speed_mm_per_s * w.duration_s,
+                w.positioner_percent,
+                w.monitor_percent,
+                w.duration_s,
+            );
             // When the positioner moves, the robot is its slave: coordinated motion at the
             // speed relative to the part (from the tip targets in the part frame), with the
             // base-frame speed for dialects without coordination.
@@ -125,16 +167,38 @@ pub fn layer_program(name: &str, groups: &[Group], rows: &[LayerWaypoint]) -> Re
             let positioner_moves = prev.is_some_and(|p| p.positioner_q_rad != w.positioner_q_rad);
             let speed = match prev {
                 Some(p) if positioner_moves && p.tip_mm.len() == 3 && w.tip_mm.len() == 3 => {
-                    let d: f64 = p.tip_mm.iter().zip(&w.tip_mm).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
-                    let relative = ((d / w.duration_s) / V_QUANTUM_MM_PER_S).round().max(1.0) * V_QUANTUM_MM_PER_S;
+                    let d: f64 = p
+                        .tip_mm
+                        .iter()
+                        .zip(&w.tip_mm)
+                        .map(|(a, b)| (a - b) * (a - b))
+                        .sum::<f64>()
+                        .sqrt();
+                    let relative = ((d / w.duration_s) / V_QUANTUM_MM_PER_S).round().max(1.0)
+                        * V_QUANTUM_MM_PER_S;
                     Speed::Relative { mm_per_s: relative, base_mm_per_s: v }
                 }
                 _ => Speed::Linear { mm_per_s: v },
             };
-            moves.push(GroupMove { group: 0, kind: MoveKind::L, target: joints(&w.welder_q_rad), speed });
-            moves.push(GroupMove { group: 1, kind: MoveKind::J, target: joints(&w.positioner_q_rad), speed: Speed::Joint { percent: s_pct } });
+            moves.push(GroupMove {
+                group: 0,
+                kind: MoveKind::L,
+                target: joints(&w.welder_q_rad),
+                speed,
+            });
+            moves.push(GroupMove {
+                group: 1,
+                kind: MoveKind::J,
+                target: joints(&w.positioner_q_rad),
+                speed: Speed::Joint { percent: s_pct },
+            });
             if monitor {
-                moves.push(GroupMove { group: 2, kind: MoveKind::J, target: joints(&w.monitor_q_rad), speed: Speed::Joint { percent: m_pct } });
+                moves.push(GroupMove {
+                    group: 2,
+                    kind: MoveKind::J,
+                    target: joints(&w.monitor_q_rad),
+                    speed: Speed::Joint { percent: m_pct },
+                });
             }
         }
         instructions.push(Instruction::Move { moves, blend: 0 });

@@ -2269,7 +2269,9 @@ impl Emitter<'_> {
             let (value, ok) = match gm.speed {
                 Speed::Linear { mm_per_s } => (mm_per_s, mm_per_s.is_finite() && mm_per_s >= 0.0),
                 Speed::Joint { percent } => (percent, percent.is_finite() && percent >= 0.0),
-                Speed::Relative { mm_per_s, .. } => (mm_per_s, mm_per_s.is_finite() && mm_per_s >= 0.0),
+                Speed::Relative { mm_per_s, .. } => {
+                    (mm_per_s, mm_per_s.is_finite() && mm_per_s >= 0.0)
+                }
             };
             if !ok {
                 return Err(err(format!(

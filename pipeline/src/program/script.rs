@@ -1289,7 +1289,8 @@ comment "layer \"0\" done \\ # not a comment"
         let speed = prop_oneof![
             positive().prop_map(|mm_per_s| Speed::Linear { mm_per_s }),
             percent().prop_map(|percent| Speed::Joint { percent }),
-            (positive(), positive()).prop_map(|(mm_per_s, base_mm_per_s)| Speed::Relative { mm_per_s, base_mm_per_s }),
+            (positive(), positive())
+                .prop_map(|(mm_per_s, base_mm_per_s)| Speed::Relative { mm_per_s, base_mm_per_s }),
         ];
         (0..if robot { 3 } else { 2 }, any::<bool>())
             .prop_flat_map(move |(kind, pose)| {

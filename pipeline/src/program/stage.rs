@@ -64,7 +64,12 @@ pub struct ProgramOptions {
 
 impl Default for ProgramOptions {
     fn default() -> Self {
-        ProgramOptions { dialect: Dialect::Inform, date: "2026-01-01 00:00:00".into(), monitor: true, max_lines: 2000 }
+        ProgramOptions {
+            dialect: Dialect::Inform,
+            date: "2026-01-01 00:00:00".into(),
+            monitor: true,
+            max_lines: 2000,
+        }
     }
 }
 
@@ -91,7 +96,10 @@ impl Forward for CellForward {
 /// The base of program names: the part's file stem, upper case.
 pub fn program_base_name(part: &str) -> String {
     let stem = Path::new(part).file_stem().and_then(|s| s.to_str()).unwrap_or(part);
-    let mut s: String = stem.chars().map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_uppercase() } else { '_' }).collect();
+    let mut s: String = stem
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c.to_ascii_uppercase() } else { '_' })
+        .collect();
     if !s.starts_with(|c: char| c.is_ascii_alphabetic()) {
         s.insert(0, 'P');
     }
@@ -100,8 +108,13 @@ pub fn program_base_name(part: &str) -> String {
 }
 
 /// The universal program of every printed layer of a plan.
-pub fn layer_programs(plan: &PlanFile, cell: &CellConfig, monitor: bool) -> Result<Vec<(u32, Program)>> {
-    let monitor = monitor && plan.layers.iter().all(|l| l.iter().all(|w| !w.monitor_q_rad.is_empty()));
+pub fn layer_programs(
+    plan: &PlanFile,
+    cell: &CellConfig,
+    monitor: bool,
+) -> Result<Vec<(u32, Program)>> {
+    let monitor =
+        monitor && plan.layers.iter().all(|l| l.iter().all(|w| !w.monitor_q_rad.is_empty()));
     let groups = cell_groups(cell, monitor)?;
     let base = program_base_name(&plan.run.part);
     plan.layers
@@ -117,7 +130,10 @@ pub fn layer_programs(plan: &PlanFile, cell: &CellConfig, monitor: bool) -> Resu
 pub fn generate(plan: &PlanFile, options: &ProgramOptions) -> Result<Vec<ProgramText>> {
     let cell = CellConfig::from_toml_str(&plan.run.cell_toml, "plan file /run/config cell_toml")?;
     let programs = layer_programs(plan, &cell, options.monitor)?;
-    let err = |layer: u32, e: String| Error::Stage { stage: "program", message: format!("layer {layer}: {e}") };
+    let err = |layer: u32, e: String| Error::Stage {
+        stage: "program",
+        message: format!("layer {layer}: {e}"),
+    };
     let mut out = Vec::new();
     let mut push = |layer: u32, name: String, file_name: String, text: String| {
         out.push(ProgramText {
@@ -134,7 +150,8 @@ pub fn generate(plan: &PlanFile, options: &ProgramOptions) -> Result<Vec<Program
     match options.dialect {
         Dialect::Inform => {
             let date = options.date.replace('-', "/").chars().take(16).collect::<String>();
-            let opts = inform::InformOptions { date, max_lines: options.max_lines, job_offset: None };
+            let opts =
+                inform::InformOptions { date, max_lines: options.max_lines, job_offset: None };
             for (layer, p) in &programs {
                 for job in inform::emit(p, &opts).map_err(|e| err(*layer, e.to_string()))? {
                     push(*layer, job.name.clone(), format!("{}.JBI", job.name), job.text);
@@ -142,15 +159,19 @@ pub fn generate(plan: &PlanFile, options: &ProgramOptions) -> Result<Vec<Program
             }
         }
         Dialect::Rapid => {
-            let fk = CellForward { kin: CellKinematics::from_config(&cell)?, monitor: options.monitor };
+            let fk =
+                CellForward { kin: CellKinematics::from_config(&cell)?, monitor: options.monitor };
             for (layer, p) in &programs {
-                for m in rapid::emit(p, &fk, &rapid::RapidOptions::default()).map_err(|e| err(*layer, e.to_string()))? {
+                for m in rapid::emit(p, &fk, &rapid::RapidOptions::default())
+                    .map_err(|e| err(*layer, e.to_string()))?
+                {
                     push(*layer, m.name.clone(), format!("{}_{}.mod", m.name, m.task), m.text);
                 }
             }
         }
         Dialect::Fanuc => {
-            let opts = fanuc::FanucOptions { timestamp: Some(options.date.clone()), ..Default::default() };
+            let opts =
+                fanuc::FanucOptions { timestamp: Some(options.date.clone()), ..Default::default() };
             for (layer, p) in &programs {
                 let text = fanuc::emit(p, &opts).map_err(|e| err(*layer, e.to_string()))?;
                 let name = fanuc::program_name(&p.name);
@@ -174,8 +195,16 @@ pub struct ProgramSummary {
 /// Writes the programs into `out_dir` (created if needed) and `program.mcap` beside them.
 /// Every file is written to a temporary name first and renamed when all are written, so a
 /// failure leaves nothing half-written.
-pub fn write_programs(out_dir: &Path, programs: &[ProgramText], plan: &PlanFile, options: &ProgramOptions) -> Result<ProgramSummary> {
-    let io = |path: &Path, e: std::io::Error| Error::Io { path: path.to_path_buf(), message: e.to_string() };
+pub fn write_programs(
+    out_dir: &Path,
+    programs: &[ProgramText],
+    plan: &PlanFile,
+    options: &ProgramOptions,
+) -> Result<ProgramSummary> {
+    let io = |path: &Path, e: std::io::Error| Error::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
     std::fs::create_dir_all(out_dir).map_err(|e| io(out_dir, e))?;
     let mut staged = Vec::with_capacity(programs.len());
     for p in programs {
@@ -194,7 +223,11 @@ pub fn write_programs(out_dir: &Path, programs: &[ProgramText], plan: &PlanFile,
     let write_log = || -> Result<()> {
         let log = LogWriter::create(&log_path, WriterOptions::default())?;
         let mut stages = plan.run.stages.clone();
-        stages.push(StageVersion { name: "program".into(), version: env!("CARGO_PKG_VERSION").into(), config_hash: options.dialect.as_str().into() });
+        stages.push(StageVersion {
+            name: "program".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            config_hash: options.dialect.as_str().into(),
+        });
         let run = log.publisher::<RunConfig>()?;
         run.publish_blocking(&[RunConfig { stages, ..plan.run.clone() }], 0)?;
         let rows = log.publisher::<ProgramText>()?;
