@@ -850,40 +850,10 @@ fn position_refs(content: &str) -> Vec<usize> {
 mod tests {
     use super::*;
 
+    /// The reference cell's groups: r1 (MA2010, tool 12), s1 (D500B), r2 (MA1440, tool 2).
     fn groups() -> Vec<Group> {
-        vec![
-            Group {
-                name: "r1".into(),
-                kind: GroupKind::Robot,
-                dof: 6,
-                tool_number: Some(12),
-                pulses_per_deg: vec![
-                    1341.380023,
-                    1907.674052,
-                    1592.888923,
-                    1022.862207,
-                    980.2392898,
-                    454.754161,
-                ],
-                velocity_limits_rad_per_s: vec![3.438, 3.316, 3.665, 7.156, 7.156, 10.647],
-            },
-            Group {
-                name: "s1".into(),
-                kind: GroupKind::Station,
-                dof: 2,
-                tool_number: None,
-                pulses_per_deg: vec![1994.296925, 1376.711214],
-                velocity_limits_rad_per_s: vec![1.4, 2.8],
-            },
-            Group {
-                name: "r2".into(),
-                kind: GroupKind::Robot,
-                dof: 6,
-                tool_number: Some(2),
-                pulses_per_deg: vec![1000.0; 6],
-                velocity_limits_rad_per_s: vec![3.0; 6],
-            },
-        ]
+        crate::program::from_plan::cell_groups(&waam_schemas::config::CellConfig::reference(), true)
+            .expect("the reference cell has a welder, a positioner and a monitor")
     }
 
     fn mv(group: usize, kind: MoveKind, target: Target, speed: Speed) -> GroupMove {

@@ -129,30 +129,13 @@ pub fn layer_program(name: &str, groups: &[Group], rows: &[LayerWaypoint]) -> Re
             arc = false;
         }
         let joints = |q: &[f64]| Target::Joints(q.to_vec());
-        let mut moves = Vec::with_capacity(3);
-        if kind == WaypointKind::Traverse || w.duration_s <= 0.0 {
+        // (welder kind and speed, positioner %, monitor %)
+        let (welder_kind, welder_speed, s_pct, m_pct) = if kind == WaypointKind::Traverse
+            || w.duration_s <= 0.0
+        {
             let pct = w.welder_percent.max(w.positioner_percent).clamp(VJ_QUANTUM_PERCENT, 100.0);
             let pct = (pct / VJ_QUANTUM_PERCENT).round() * VJ_QUANTUM_PERCENT;
-            moves.push(GroupMove {
-                group: 0,
-                kind: MoveKind::J,
-                target: joints(&w.welder_q_rad),
-                speed: Speed::Joint { percent: pct },
-            });
-            moves.push(GroupMove {
-                group: 1,
-                kind: MoveKind::J,
-                target: joints(&w.positioner_q_rad),
-                speed: Speed::Joint { percent: pct },
-            });
-            if monitor {
-                moves.push(GroupMove {
-                    group: 2,
-                    kind: MoveKind::J,
-                    target: joints(&w.monitor_q_rad),
-                    speed: Speed::Joint { percent: pct },
-                });
-            }
+            (MoveKind::J, Speed::Joint { percent: pct }, pct, pct)
         } else {
             let (v, s_pct, m_pct) = quantised(
                 w.welder_speed_mm_per_s * w.duration_s,
@@ -180,26 +163,29 @@ pub fn layer_program(name: &str, groups: &[Group], rows: &[LayerWaypoint]) -> Re
                 }
                 _ => Speed::Linear { mm_per_s: v },
             };
-            moves.push(GroupMove {
+            (MoveKind::L, speed, s_pct, m_pct)
+        };
+        let mut moves = vec![
+            GroupMove {
                 group: 0,
-                kind: MoveKind::L,
+                kind: welder_kind,
                 target: joints(&w.welder_q_rad),
-                speed,
-            });
-            moves.push(GroupMove {
+                speed: welder_speed,
+            },
+            GroupMove {
                 group: 1,
                 kind: MoveKind::J,
                 target: joints(&w.positioner_q_rad),
                 speed: Speed::Joint { percent: s_pct },
+            },
+        ];
+        if monitor {
+            moves.push(GroupMove {
+                group: 2,
+                kind: MoveKind::J,
+                target: joints(&w.monitor_q_rad),
+                speed: Speed::Joint { percent: m_pct },
             });
-            if monitor {
-                moves.push(GroupMove {
-                    group: 2,
-                    kind: MoveKind::J,
-                    target: joints(&w.monitor_q_rad),
-                    speed: Speed::Joint { percent: m_pct },
-                });
-            }
         }
         instructions.push(Instruction::Move { moves, blend: 0 });
         if kind == WaypointKind::WeldStart {

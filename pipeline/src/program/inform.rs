@@ -2621,50 +2621,21 @@ mod tests {
     const S1_MOV: &str = include_str!("../../tests/data/inform-samples/S1-MOV.JBI");
 
     fn ma2010() -> Group {
-        Group {
-            name: "r1".to_string(),
-            kind: GroupKind::Robot,
-            dof: 6,
-            tool_number: Some(12),
-            pulses_per_deg: vec![
-                1341.380023,
-                1907.674052,
-                1592.888923,
-                1022.862207,
-                980.2392898,
-                454.754161,
-            ],
-            velocity_limits_rad_per_s: vec![3.438, 3.316, 3.665, 7.156, 7.156, 10.647],
-        }
+        crate::program::from_plan::cell_groups(&waam_schemas::config::CellConfig::reference(), true)
+            .expect("the reference cell has a welder, a positioner and a monitor")
+            .swap_remove(0)
     }
 
     fn d500b() -> Group {
-        Group {
-            name: "s1".to_string(),
-            kind: GroupKind::Station,
-            dof: 2,
-            tool_number: None,
-            pulses_per_deg: vec![1994.296925, 1376.711214],
-            velocity_limits_rad_per_s: vec![1.4, 2.8],
-        }
+        crate::program::from_plan::cell_groups(&waam_schemas::config::CellConfig::reference(), true)
+            .expect("the reference cell has a welder, a positioner and a monitor")
+            .swap_remove(1)
     }
 
     fn ma1440() -> Group {
-        Group {
-            name: "r2".to_string(),
-            kind: GroupKind::Robot,
-            dof: 6,
-            tool_number: Some(2),
-            pulses_per_deg: vec![
-                1435.350459,
-                1300.317471,
-                1422.222174,
-                969.9555508,
-                980.2392898,
-                454.754161,
-            ],
-            velocity_limits_rad_per_s: vec![4.014, 3.491, 4.014, 7.505, 7.505, 10.996],
-        }
+        crate::program::from_plan::cell_groups(&waam_schemas::config::CellConfig::reference(), true)
+            .expect("the reference cell has a welder, a positioner and a monitor")
+            .swap_remove(2)
     }
 
     fn options() -> InformOptions {
