@@ -116,7 +116,8 @@ pub fn plan_cmd(args: PlanArgs) -> Result<ExitCode> {
 pub struct ProgramArgs {
     /// A plan file from `waam plan`.
     plan: PathBuf,
-    /// inform (Yaskawa .JBI), rapid (ABB .mod) or fanuc (TP .LS).
+    /// inform (Yaskawa .JBI), rapid (ABB .mod), fanuc (TP .LS) or script (the universal
+    /// motion script .wms).
     #[arg(long, default_value = "inform")]
     dialect: String,
     /// Output folder (created if needed).

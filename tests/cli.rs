@@ -283,7 +283,8 @@ fn slice_plan_program_chain_and_its_bad_inputs() {
     let summary: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(summary["layers"], 4);
     assert_eq!(summary["weld_job"], 211, "ER4043 at 110 ipm: 200 + 11");
-    for (dialect, ext) in [("inform", "JBI"), ("rapid", "mod"), ("fanuc", "LS")] {
+    for (dialect, ext) in [("inform", "JBI"), ("rapid", "mod"), ("fanuc", "LS"), ("script", "wms")]
+    {
         let out = format!("jobs-{dialect}");
         let o = waam(
             &[

@@ -14,7 +14,7 @@ use waam_pipeline::program::model::{Instruction, Program, Speed, Target};
 use waam_pipeline::program::stage::{
     Dialect, ProgramOptions, generate, layer_programs, program_base_name,
 };
-use waam_pipeline::program::{fanuc, inform, rapid};
+use waam_pipeline::program::{fanuc, inform, rapid, script};
 use waam_pipeline::slice::{Layer, SliceConfig, slice_mesh, slice_revolution};
 use waam_schemas::config::{CellConfig, MaterialTable};
 
@@ -245,6 +245,15 @@ fn names_are_sanitised_and_rapid_and_tp_programs_are_well_formed() {
                 }
                 Dialect::Fanuc => {
                     fanuc::check(&t.text).unwrap_or_else(|e| panic!("{}: {e}", t.file_name))
+                }
+                Dialect::Script => {
+                    let programs = layer_programs(&pf, &CellConfig::reference(), true).unwrap();
+                    let original = &programs.iter().find(|(l, _)| *l == t.layer).unwrap().1;
+                    assert_eq!(
+                        &script::parse(&t.text).unwrap(),
+                        original,
+                        "the motion script round-trips"
+                    );
                 }
             }
         }

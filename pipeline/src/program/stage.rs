@@ -26,6 +26,8 @@ pub enum Dialect {
     Rapid,
     /// FANUC TP (`.LS`).
     Fanuc,
+    /// The universal motion script (`.wms`, [`super::script`]): what every dialect is made from.
+    Script,
 }
 
 impl std::str::FromStr for Dialect {
@@ -35,7 +37,8 @@ impl std::str::FromStr for Dialect {
             "inform" => Ok(Dialect::Inform),
             "rapid" => Ok(Dialect::Rapid),
             "fanuc" => Ok(Dialect::Fanuc),
-            _ => Err(format!("unknown dialect {s:?} (expected inform, rapid or fanuc)")),
+            "script" => Ok(Dialect::Script),
+            _ => Err(format!("unknown dialect {s:?} (expected inform, rapid, fanuc or script)")),
         }
     }
 }
@@ -46,6 +49,7 @@ impl Dialect {
             Dialect::Inform => "inform",
             Dialect::Rapid => "rapid",
             Dialect::Fanuc => "fanuc",
+            Dialect::Script => "script",
         }
     }
 }
@@ -167,6 +171,11 @@ pub fn generate(plan: &PlanFile, options: &ProgramOptions) -> Result<Vec<Program
                 {
                     push(*layer, m.name.clone(), format!("{}_{}.mod", m.name, m.task), m.text);
                 }
+            }
+        }
+        Dialect::Script => {
+            for (layer, p) in &programs {
+                push(*layer, p.name.clone(), format!("{}.wms", p.name), super::script::write(p));
             }
         }
         Dialect::Fanuc => {
