@@ -13,4 +13,10 @@ pub enum Error {
     Io { path: std::path::PathBuf, source: std::io::Error },
     #[error("{0}")]
     Invalid(String),
+    /// A (virtual or real) device refused or failed; `device` names it.
+    #[error("{device}: {message}")]
+    Device { device: String, message: String },
+    /// A pipeline stage failed.
+    #[error(transparent)]
+    Pipeline(#[from] waam_pipeline::Error),
 }
