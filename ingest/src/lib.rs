@@ -9,6 +9,7 @@ pub mod error;
 /// The virtual cell (ingest::sim): devices on the simulation clock.
 pub mod sim {
     pub mod controller;
+    pub mod deposition;
 }
 pub mod synthetic;
 

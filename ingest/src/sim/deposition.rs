@@ -1,0 +1,213 @@
+//! The virtual cell's world model: beads deposited along the wire tip's path relative to the
+//! part (REFERENCE.md §7). While the arc burns, each step of the tip adds a bead element whose
+//! height follows the fitted model `ln(dh) = a ln(v) + b` (v the relative travel speed) and
+//! whose width follows from volume conservation, `A = (π d²/4) f / v = 2/3 w h` (parabolic
+//! bead). Two effects make the as-built part differ from the plan, as on a real cell:
+//! - seeded variation: a smooth random factor on the height (correlation length
+//!   `variation_length_mm`, standard deviation `height_sigma`);
+//! - heat build-up: the part's temperature rises with the arc energy and cools towards the
+//!   ambient; a hotter part gives flatter, wider beads (`height_per_kelvin`).
+//!
+//! The coefficients of heat build-up and variation are *assumed* (no source gave them) and
+//! live in [`DepositionModel`]. The as-built geometry is a list of bead elements in the part
+//! frame; sensors query it (`height_near`) and the truth log records it.
+
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+use waam_pipeline::vec3::Vec3;
+use waam_schemas::config::Material;
+
+/// Settings of the deposition model (all *assumed* except the material's).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepositionModel {
+    /// Standard deviation of the multiplicative height variation.
+    pub height_sigma: f64,
+    /// Correlation length of that variation along the path (mm).
+    pub variation_length_mm: f64,
+    /// Relative height change per kelvin above ambient (negative: hotter is flatter).
+    pub height_per_kelvin: f64,
+    /// Temperature rise per kJ of arc energy (K/kJ) and the cooling time constant (s).
+    pub kelvin_per_kj: f64,
+    pub cooling_time_s: f64,
+    /// Arc power (W) for the heat input: the weld source's mean V·I while arcing.
+    pub arc_power_w: f64,
+}
+
+impl Default for DepositionModel {
+    fn default() -> Self {
+        DepositionModel {
+            height_sigma: 0.03,
+            variation_length_mm: 15.0,
+            height_per_kelvin: -0.0004,
+            kelvin_per_kj: 1.5,
+            cooling_time_s: 120.0,
+            arc_power_w: 1800.0,
+        }
+    }
+}
+
+/// One deposited bead element: a straight piece of bead in the part frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bead {
+    pub layer: u32,
+    pub start: Vec3,
+    pub end: Vec3,
+    pub height_mm: f64,
+    pub width_mm: f64,
+}
+
+/// The part as built so far.
+#[derive(Debug, Clone)]
+pub struct Deposition {
+    model: DepositionModel,
+    /// Wire cross-section (mm²).
+    wire_area_mm2: f64,
+    /// Height-model fit (a, b) at the feed in use.
+    fit: (f64, f64),
+    rng: SmallRng,
+    /// The smooth random factor (an Ornstein-Uhlenbeck process along the path).
+    variation: f64,
+    /// Part temperature above ambient (K).
+    pub excess_temperature_k: f64,
+    pub beads: Vec<Bead>,
+    /// Total deposited volume (mm³).
+    pub volume_mm3: f64,
+}
+
+impl Deposition {
+    /// A fresh part for `material` printed at `feed_ipm`; `seed` fixes the variation.
+    pub fn new(model: DepositionModel, material: &Material, feed_ipm: f64, seed: u64) -> Self {
+        let fit = material.height_fit(feed_ipm).map_or_else(
+            // Without a fit: the material's mean height at its nominal speed, slope -0.5.
+            || (-0.5, material.mean_layer_height_mm.ln() + 0.5 * material.travel_speed_mm_per_s.ln()),
+            |f| (f.a, f.b),
+        );
+        Deposition {
+            model,
+            wire_area_mm2: std::f64::consts::PI * material.diameter_mm * material.diameter_mm / 4.0,
+            fit,
+            rng: SmallRng::seed_from_u64(seed),
+            variation: 0.0,
+            excess_temperature_k: 0.0,
+            beads: Vec::new(),
+            volume_mm3: 0.0,
+        }
+    }
+
+    /// The model's nominal bead at relative speed `v` and feed `feed_ipm` (height, width), mm.
+    pub fn nominal_bead(&self, v_mm_per_s: f64, feed_ipm: f64) -> (f64, f64) {
+        let h = (self.fit.0 * v_mm_per_s.ln() + self.fit.1).exp();
+        let feed_mm_per_s = feed_ipm * 25.4 / 60.0;
+        let area = self.wire_area_mm2 * feed_mm_per_s / v_mm_per_s;
+        (h, 1.5 * area / h)
+    }
+
+    /// Advances the part's temperature by `dt_s` (arc on or off).
+    pub fn cool(&mut self, dt_s: f64, arc_on: bool) {
+        let heat = if arc_on { self.model.arc_power_w * dt_s / 1000.0 * self.model.kelvin_per_kj } else { 0.0 };
+        self.excess_temperature_k = self.excess_temperature_k * (-dt_s / self.model.cooling_time_s).exp() + heat;
+    }
+
+    /// Deposits the bead of the tip moving from `from` to `to` (part frame) in `dt_s` with
+    /// the arc burning at `feed_ipm`. Returns the element (none for a tip at rest).
+    pub fn deposit(&mut self, layer: u32, from: Vec3, to: Vec3, dt_s: f64, feed_ipm: f64) -> Option<Bead> {
+        let d = (to - from).norm();
+        if d < 1e-6 || dt_s <= 0.0 {
+            return None;
+        }
+        let v = d / dt_s;
+        let (h0, _) = self.nominal_bead(v, feed_ipm);
+        // Ornstein-Uhlenbeck step over the distance travelled.
+        let theta = d / self.model.variation_length_mm;
+        let noise: f64 = self.rng.random_range(-1.0..1.0) * 3f64.sqrt();
+        self.variation = self.variation * (-theta).exp() + self.model.height_sigma * (1.0 - (-2.0 * theta).exp()).sqrt() * noise;
+        let factor = (1.0 + self.variation) * (1.0 + self.model.height_per_kelvin * self.excess_temperature_k).max(0.2);
+        let h = h0 * factor;
+        let feed_mm_per_s = feed_ipm * 25.4 / 60.0;
+        let area = self.wire_area_mm2 * feed_mm_per_s / v;
+        let w = 1.5 * area / h;
+        self.volume_mm3 += area * d;
+        let bead = Bead { layer, start: from, end: to, height_mm: h, width_mm: w };
+        self.beads.push(bead);
+        Some(bead)
+    }
+
+    /// Mean bead height of a layer (mm), the truth the tracker estimates.
+    pub fn layer_height_mm(&self, layer: u32) -> Option<f64> {
+        let (mut sum, mut len) = (0.0, 0.0);
+        for b in self.beads.iter().filter(|b| b.layer == layer) {
+            let l = (b.end - b.start).norm();
+            sum += b.height_mm * l;
+            len += l;
+        }
+        (len > 0.0).then(|| sum / len)
+    }
+
+    /// The bead element nearest `p` within `radius_mm` (for sensors looking at the part).
+    pub fn nearest_bead(&self, p: &Vec3, radius_mm: f64) -> Option<(&Bead, f64)> {
+        self.beads
+            .iter()
+            .rev()
+            .map(|b| (b, segment_distance(&b.start, &b.end, p)))
+            .filter(|(_, d)| *d <= radius_mm)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+}
+
+fn segment_distance(a: &Vec3, b: &Vec3, p: &Vec3) -> f64 {
+    let ab = b - a;
+    let u = if ab.norm_squared() > 0.0 { ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0) } else { 0.0 };
+    (a + ab * u - p).norm()
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use waam_schemas::config::MaterialTable;
+
+    #[test]
+    fn nominal_bead_follows_the_fit_and_conserves_volume() {
+        let materials = MaterialTable::reference();
+        let m = materials.get("ER4043").unwrap();
+        let dep = Deposition::new(DepositionModel::default(), m, 110.0, 1);
+        // ER4043 at 100 ipm (nearest fit to 110): ln dh = -0.620 ln v + 1.849.
+        let (h, w) = dep.nominal_bead(9.0, 110.0);
+        let expected_h = (-0.620 * 9f64.ln() + 1.849).exp();
+        assert!((h - expected_h).abs() < 1e-12, "{h} vs {expected_h}");
+        // Volume: (π 1.2²/4) · (110 · 25.4/60 mm/s) / 9 mm/s = 2/3 w h.
+        let area = std::f64::consts::PI * 1.44 / 4.0 * (110.0 * 25.4 / 60.0) / 9.0;
+        assert!((2.0 / 3.0 * w * h - area).abs() < 1e-12);
+    }
+
+    #[test]
+    fn deposits_vary_smoothly_and_heat_flattens_them() {
+        let materials = MaterialTable::reference();
+        let m = materials.get("ER4043").unwrap();
+        let mut cold = Deposition::new(DepositionModel { height_sigma: 0.0, ..DepositionModel::default() }, m, 110.0, 1);
+        let mut hot = cold.clone();
+        hot.excess_temperature_k = 300.0;
+        let a = Vec3::zeros();
+        let b = Vec3::new(0.036, 0.0, 0.0); // 9 mm/s for 4 ms
+        let hc = cold.deposit(0, a, b, 0.004, 110.0).unwrap().height_mm;
+        let hh = hot.deposit(0, a, b, 0.004, 110.0).unwrap().height_mm;
+        assert!(hh < hc * 0.9, "hot {hh} vs cold {hc}");
+        // Volume is conserved either way.
+        assert!((cold.volume_mm3 - hot.volume_mm3).abs() < 1e-12);
+        // With variation: the mean over a long bead stays near nominal, the spread near sigma.
+        let mut dep = Deposition::new(DepositionModel::default(), m, 110.0, 7);
+        let mut hs = Vec::new();
+        for k in 0..20000 {
+            let from = Vec3::new(0.036 * k as f64, 0.0, 0.0);
+            hs.push(dep.deposit(0, from, from + Vec3::new(0.036, 0.0, 0.0), 0.004, 110.0).unwrap().height_mm);
+        }
+        let (h0, _) = dep.nominal_bead(9.0, 110.0);
+        let mean = hs.iter().sum::<f64>() / hs.len() as f64;
+        let sd = (hs.iter().map(|h| (h / h0 - 1.0).powi(2)).sum::<f64>() / hs.len() as f64).sqrt();
+        assert!((mean / h0 - 1.0).abs() < 0.02, "mean {mean} vs {h0}");
+        assert!(sd > 0.015 && sd < 0.05, "relative spread {sd}");
+        // Smooth: neighbouring elements 0.036 mm apart differ far less than the spread.
+        let step = hs.windows(2).map(|w| (w[1] - w[0]).abs() / h0).fold(0.0, f64::max);
+        assert!(step < 0.01, "{step}");
+    }
+}
