@@ -10,6 +10,7 @@ pub mod error;
 pub mod sim {
     pub mod controller;
     pub mod deposition;
+    pub mod ir;
 }
 pub mod synthetic;
 

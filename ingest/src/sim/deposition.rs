@@ -46,15 +46,22 @@ impl Default for DepositionModel {
     }
 }
 
-/// One deposited bead element: a straight piece of bead in the part frame.
+/// One deposited bead element: a straight piece of bead in the part frame. Consecutive
+/// steps are merged into elements of up to [`ELEMENT_MM`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Bead {
     pub layer: u32,
     pub start: Vec3,
     pub end: Vec3,
+    /// Length-weighted mean height and width of the merged steps (mm).
     pub height_mm: f64,
     pub width_mm: f64,
+    /// When the element was last extended: the arc was there then (simulation seconds).
+    pub t_s: f64,
 }
+
+/// Length of the bead elements the as-built geometry is kept in (mm).
+pub const ELEMENT_MM: f64 = 1.0;
 
 /// The part as built so far.
 #[derive(Debug, Clone)]
@@ -79,7 +86,12 @@ impl Deposition {
     pub fn new(model: DepositionModel, material: &Material, feed_ipm: f64, seed: u64) -> Self {
         let fit = material.height_fit(feed_ipm).map_or_else(
             // Without a fit: the material's mean height at its nominal speed, slope -0.5.
-            || (-0.5, material.mean_layer_height_mm.ln() + 0.5 * material.travel_speed_mm_per_s.ln()),
+            || {
+                (
+                    -0.5,
+                    material.mean_layer_height_mm.ln() + 0.5 * material.travel_speed_mm_per_s.ln(),
+                )
+            },
             |f| (f.a, f.b),
         );
         Deposition {
@@ -104,13 +116,26 @@ impl Deposition {
 
     /// Advances the part's temperature by `dt_s` (arc on or off).
     pub fn cool(&mut self, dt_s: f64, arc_on: bool) {
-        let heat = if arc_on { self.model.arc_power_w * dt_s / 1000.0 * self.model.kelvin_per_kj } else { 0.0 };
-        self.excess_temperature_k = self.excess_temperature_k * (-dt_s / self.model.cooling_time_s).exp() + heat;
+        let heat = if arc_on {
+            self.model.arc_power_w * dt_s / 1000.0 * self.model.kelvin_per_kj
+        } else {
+            0.0
+        };
+        self.excess_temperature_k =
+            self.excess_temperature_k * (-dt_s / self.model.cooling_time_s).exp() + heat;
     }
 
     /// Deposits the bead of the tip moving from `from` to `to` (part frame) in `dt_s` with
     /// the arc burning at `feed_ipm`. Returns the element (none for a tip at rest).
-    pub fn deposit(&mut self, layer: u32, from: Vec3, to: Vec3, dt_s: f64, feed_ipm: f64) -> Option<Bead> {
+    pub fn deposit(
+        &mut self,
+        layer: u32,
+        from: Vec3,
+        to: Vec3,
+        dt_s: f64,
+        feed_ipm: f64,
+        t_s: f64,
+    ) -> Option<Bead> {
         let d = (to - from).norm();
         if d < 1e-6 || dt_s <= 0.0 {
             return None;
@@ -120,16 +145,31 @@ impl Deposition {
         // Ornstein-Uhlenbeck step over the distance travelled.
         let theta = d / self.model.variation_length_mm;
         let noise: f64 = self.rng.random_range(-1.0..1.0) * 3f64.sqrt();
-        self.variation = self.variation * (-theta).exp() + self.model.height_sigma * (1.0 - (-2.0 * theta).exp()).sqrt() * noise;
-        let factor = (1.0 + self.variation) * (1.0 + self.model.height_per_kelvin * self.excess_temperature_k).max(0.2);
+        self.variation = self.variation * (-theta).exp()
+            + self.model.height_sigma * (1.0 - (-2.0 * theta).exp()).sqrt() * noise;
+        let factor = (1.0 + self.variation)
+            * (1.0 + self.model.height_per_kelvin * self.excess_temperature_k).max(0.2);
         let h = h0 * factor;
         let feed_mm_per_s = feed_ipm * 25.4 / 60.0;
         let area = self.wire_area_mm2 * feed_mm_per_s / v;
         let w = 1.5 * area / h;
         self.volume_mm3 += area * d;
-        let bead = Bead { layer, start: from, end: to, height_mm: h, width_mm: w };
-        self.beads.push(bead);
-        Some(bead)
+        let step = Bead { layer, start: from, end: to, height_mm: h, width_mm: w, t_s };
+        // Merge into the last element when it continues it.
+        if let Some(last) = self.beads.last_mut()
+            && last.layer == layer
+            && (last.end - from).norm() < 1e-6
+            && (last.end - last.start).norm() < ELEMENT_MM
+        {
+            let (l0, l1) = ((last.end - last.start).norm(), d);
+            last.height_mm = (last.height_mm * l0 + h * l1) / (l0 + l1);
+            last.width_mm = (last.width_mm * l0 + w * l1) / (l0 + l1);
+            last.end = to;
+            last.t_s = t_s;
+        } else {
+            self.beads.push(step);
+        }
+        Some(step)
     }
 
     /// Mean bead height of a layer (mm), the truth the tracker estimates.
@@ -156,7 +196,11 @@ impl Deposition {
 
 fn segment_distance(a: &Vec3, b: &Vec3, p: &Vec3) -> f64 {
     let ab = b - a;
-    let u = if ab.norm_squared() > 0.0 { ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0) } else { 0.0 };
+    let u = if ab.norm_squared() > 0.0 {
+        ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     (a + ab * u - p).norm()
 }
 
@@ -184,13 +228,18 @@ mod tests {
     fn deposits_vary_smoothly_and_heat_flattens_them() {
         let materials = MaterialTable::reference();
         let m = materials.get("ER4043").unwrap();
-        let mut cold = Deposition::new(DepositionModel { height_sigma: 0.0, ..DepositionModel::default() }, m, 110.0, 1);
+        let mut cold = Deposition::new(
+            DepositionModel { height_sigma: 0.0, ..DepositionModel::default() },
+            m,
+            110.0,
+            1,
+        );
         let mut hot = cold.clone();
         hot.excess_temperature_k = 300.0;
         let a = Vec3::zeros();
         let b = Vec3::new(0.036, 0.0, 0.0); // 9 mm/s for 4 ms
-        let hc = cold.deposit(0, a, b, 0.004, 110.0).unwrap().height_mm;
-        let hh = hot.deposit(0, a, b, 0.004, 110.0).unwrap().height_mm;
+        let hc = cold.deposit(0, a, b, 0.004, 110.0, 0.0).unwrap().height_mm;
+        let hh = hot.deposit(0, a, b, 0.004, 110.0, 0.0).unwrap().height_mm;
         assert!(hh < hc * 0.9, "hot {hh} vs cold {hc}");
         // Volume is conserved either way.
         assert!((cold.volume_mm3 - hot.volume_mm3).abs() < 1e-12);
@@ -199,7 +248,18 @@ mod tests {
         let mut hs = Vec::new();
         for k in 0..20000 {
             let from = Vec3::new(0.036 * k as f64, 0.0, 0.0);
-            hs.push(dep.deposit(0, from, from + Vec3::new(0.036, 0.0, 0.0), 0.004, 110.0).unwrap().height_mm);
+            hs.push(
+                dep.deposit(
+                    0,
+                    from,
+                    from + Vec3::new(0.036, 0.0, 0.0),
+                    0.004,
+                    110.0,
+                    0.004 * k as f64,
+                )
+                .unwrap()
+                .height_mm,
+            );
         }
         let (h0, _) = dep.nominal_bead(9.0, 110.0);
         let mean = hs.iter().sum::<f64>() / hs.len() as f64;
@@ -209,5 +269,10 @@ mod tests {
         // Smooth: neighbouring elements 0.036 mm apart differ far less than the spread.
         let step = hs.windows(2).map(|w| (w[1] - w[0]).abs() / h0).fold(0.0, f64::max);
         assert!(step < 0.01, "{step}");
+        // The geometry is kept in 1 mm elements: 720 mm of bead in about 720 of them.
+        assert!((dep.beads.len() as f64 - 720.0).abs() < 30.0, "{} elements", dep.beads.len());
+        // ... and the mean layer height is the length-weighted mean of the steps.
+        let lh = dep.layer_height_mm(0).unwrap();
+        assert!((lh - mean).abs() < 1e-3 * mean, "{lh} vs {mean}");
     }
 }

@@ -1,0 +1,239 @@
+//! The virtual FLIR A320: 320x240 radiometric counts rendered from the camera's pose and
+//! intrinsics (REFERENCE.md §2, §8).
+//!
+//! The scene, in the world frame: the deposited beads, each at a temperature that decays
+//! from the melt with the time since the arc passed (plus the part's heat build-up); the
+//! flame blob at the weld pool while the arc burns; the wire between the pool and the contact
+//! tip (its length is the true stick-out); the torch nozzle as a cooler cylinder that hides
+//! what lies behind it. Temperatures become counts through the camera's radiometric
+//! calibration: `S(T) = R / (exp(B / T) - F)`, the measured signal
+//! `τ (ε S(T) + (1 - ε) S(T_refl)) + (1 - τ) S(T_atm)` and `counts = J1 S + J0`, clamped to
+//! 16 bits, with seeded noise. Temperatures and the flame's size are *assumed* and live in
+//! [`IrScene`]'s documented constants.
+
+use nalgebra::Point3;
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+use waam_pipeline::kin::Iso;
+use waam_pipeline::vec3::Vec3;
+use waam_schemas::config::IrCameraConfig;
+
+use super::deposition::Bead;
+
+/// Melt temperature the bead starts from and its cooling time constant (*assumed*, aluminium).
+const BEAD_HOT_K: f64 = 930.0;
+const BEAD_COOLING_S: f64 = 6.0;
+/// The flame: its apparent temperature and radius (*assumed*).
+const FLAME_K: f64 = 3200.0;
+const FLAME_RADIUS_MM: f64 = 3.0;
+/// Wire and nozzle temperatures (*assumed*), nozzle radius and length (mm).
+const WIRE_K: f64 = 700.0;
+const WIRE_RADIUS_MM: f64 = 0.6;
+const NOZZLE_K: f64 = 330.0;
+const NOZZLE_RADIUS_MM: f64 = 11.0;
+const NOZZLE_LENGTH_MM: f64 = 120.0;
+/// Counts noise (standard deviation, counts).
+const NOISE_COUNTS: f64 = 6.0;
+
+/// What the camera sees at one instant (world frame).
+#[derive(Debug, Clone)]
+pub struct IrScene<'a> {
+    pub world_from_camera: Iso,
+    pub world_from_part: Iso,
+    /// The wire tip (the weld pool when the arc burns).
+    pub tip: Vec3,
+    /// Unit vector from the tip up the wire to the contact tip (minus the tool z axis).
+    pub wire_axis: Vec3,
+    pub stickout_mm: f64,
+    pub arc_on: bool,
+    pub beads: &'a [Bead],
+    /// Simulation time (s), for the beads' cooling.
+    pub t_s: f64,
+    /// The part's temperature above ambient (K).
+    pub excess_temperature_k: f64,
+}
+
+/// The renderer with its noise source.
+#[derive(Debug)]
+pub struct IrCamera {
+    cfg: IrCameraConfig,
+    rng: SmallRng,
+    width: usize,
+    height: usize,
+}
+
+impl IrCamera {
+    pub fn new(cfg: &IrCameraConfig, seed: u64) -> Self {
+        IrCamera {
+            cfg: cfg.clone(),
+            rng: SmallRng::seed_from_u64(seed),
+            width: cfg.width_px as usize,
+            height: cfg.height_px as usize,
+        }
+    }
+
+    fn planck(&self, t_k: f64) -> f64 {
+        self.cfg.planck_r / ((self.cfg.planck_b / t_k.max(1.0)).exp() - self.cfg.planck_f)
+    }
+
+    /// Counts of an object at `t_k` with emissivity `emissivity`.
+    pub fn counts(&self, t_k: f64, emissivity: f64) -> f64 {
+        let c = &self.cfg;
+        let refl = self.planck(c.reflected_temp_c + 273.15);
+        let atm = self.planck(c.atmosphere_temp_c + 273.15);
+        let s = c.transmission * (emissivity * self.planck(t_k) + (1.0 - emissivity) * refl)
+            + (1.0 - c.transmission) * atm;
+        c.j1 * s + c.j0
+    }
+
+    /// Renders one frame, row-major counts.
+    pub fn render(&mut self, scene: &IrScene<'_>) -> Vec<u16> {
+        let (w, h) = (self.width, self.height);
+        let ambient_k = self.cfg.atmosphere_temp_c + 273.15;
+        let background = self.counts(ambient_k, 0.9);
+        let mut temp = vec![0.0f64; w * h];
+        let mut emis = vec![0.9f64; w * h];
+        let mut depth = vec![f64::INFINITY; w * h];
+        let camera_from_world = scene.world_from_camera.inverse();
+        let (fx, fy, cx, cy) = (self.cfg.fx_px, self.cfg.fy_px, self.cfg.cx_px, self.cfg.cy_px);
+        // Splat a disc of `radius_mm` at world point `p`: keep the nearest surface per pixel.
+        let splat = |p: Vec3,
+                     radius_mm: f64,
+                     t_k: f64,
+                     e: f64,
+                     temp: &mut [f64],
+                     emis: &mut [f64],
+                     depth: &mut [f64]| {
+            let q = camera_from_world * Point3::from(p);
+            if q.z <= 1.0 {
+                return;
+            }
+            let (u, v) = (fx * q.x / q.z + cx, fy * q.y / q.z + cy);
+            let r = (fx * radius_mm / q.z).max(0.5);
+            let (u0, u1) = ((u - r).floor().max(0.0) as usize, (u + r).ceil().min(w as f64 - 1.0));
+            let (v0, v1) = ((v - r).floor().max(0.0) as usize, (v + r).ceil().min(h as f64 - 1.0));
+            if u1 < 0.0 || v1 < 0.0 {
+                return;
+            }
+            for y in v0..=(v1 as usize) {
+                for x in u0..=(u1 as usize) {
+                    let (dx, dy) = (x as f64 + 0.5 - u, y as f64 + 0.5 - v);
+                    if dx * dx + dy * dy <= r * r {
+                        let i = y * w + x;
+                        if q.z < depth[i] {
+                            depth[i] = q.z;
+                            temp[i] = t_k;
+                            emis[i] = e;
+                        }
+                    }
+                }
+            }
+        };
+        let part_k = ambient_k + scene.excess_temperature_k;
+        for b in scene.beads {
+            let age = (scene.t_s - b.t_s).max(0.0);
+            let t_k = part_k + (BEAD_HOT_K - part_k).max(0.0) * (-age / BEAD_COOLING_S).exp();
+            let (a, e) = (
+                scene.world_from_part * Point3::from(b.start),
+                scene.world_from_part * Point3::from(b.end),
+            );
+            let n = ((e - a).norm() / 0.5).ceil().max(1.0) as usize;
+            for k in 0..=n {
+                let p = a.coords + (e.coords - a.coords) * (k as f64 / n as f64);
+                splat(
+                    p,
+                    b.width_mm / 2.0,
+                    t_k,
+                    self.cfg.emissivity,
+                    &mut temp,
+                    &mut emis,
+                    &mut depth,
+                );
+            }
+        }
+        // The torch: wire from the pool to the contact tip, then the nozzle.
+        let contact = scene.tip + scene.wire_axis * scene.stickout_mm;
+        let n = (scene.stickout_mm / 0.5).ceil().max(1.0) as usize;
+        for k in 0..=n {
+            let p = scene.tip + (contact - scene.tip) * (k as f64 / n as f64);
+            splat(p, WIRE_RADIUS_MM, WIRE_K, 0.3, &mut temp, &mut emis, &mut depth);
+        }
+        let n = (NOZZLE_LENGTH_MM / 2.0) as usize;
+        for k in 0..=n {
+            let p = contact + scene.wire_axis * (k as f64 * 2.0);
+            splat(p, NOZZLE_RADIUS_MM, NOZZLE_K, 0.6, &mut temp, &mut emis, &mut depth);
+        }
+        if scene.arc_on {
+            splat(scene.tip, FLAME_RADIUS_MM, FLAME_K, 1.0, &mut temp, &mut emis, &mut depth);
+        }
+        let mut out = Vec::with_capacity(w * h);
+        for i in 0..w * h {
+            let c = if depth[i].is_finite() { self.counts(temp[i], emis[i]) } else { background };
+            let noise = (self.rng.random_range(-1.0..1.0) + self.rng.random_range(-1.0..1.0))
+                * NOISE_COUNTS
+                * 1.2247;
+            out.push((c + noise).round().clamp(0.0, 65535.0) as u16);
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion};
+    use waam_schemas::config::CellConfig;
+
+    /// A camera 500 mm from the tip, looking along +x at it.
+    fn scene_camera() -> Iso {
+        // Camera z = world x, camera x = world -y, camera y = world -z (image down = world down).
+        let r = Matrix3::from_columns(&[-Vec3::y(), -Vec3::z(), Vec3::x()]);
+        Iso::from_parts(
+            Translation3::new(-500.0, 0.0, 0.0),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+        )
+    }
+
+    #[test]
+    fn flame_at_the_tip_projects_to_the_principal_point_and_is_hottest() {
+        let cell = CellConfig::reference();
+        let mut cam = IrCamera::new(&cell.devices.ir_camera, 1);
+        let beads = [Bead {
+            layer: 0,
+            start: Vec3::new(0.0, -20.0, -1.0),
+            end: Vec3::new(0.0, -1.0, -1.0),
+            height_mm: 1.0,
+            width_mm: 5.0,
+            t_s: 10.0,
+        }];
+        let scene = IrScene {
+            world_from_camera: scene_camera(),
+            world_from_part: Iso::identity(),
+            tip: Vec3::zeros(),
+            wire_axis: Vec3::z(),
+            stickout_mm: 15.0,
+            arc_on: true,
+            beads: &beads,
+            t_s: 10.0,
+            excess_temperature_k: 0.0,
+        };
+        let img = cam.render(&scene);
+        assert_eq!(img.len(), 320 * 240);
+        let (imax, &vmax) = img.iter().enumerate().max_by_key(|(_, v)| **v).unwrap();
+        let (x, y) = ((imax % 320) as f64, (imax / 320) as f64);
+        // The tip at (0,0,0) projects to (cx, cy) = (178.0, 137.8).
+        assert!(
+            (x - 178.0).abs() <= 4.0 && (y - 137.8).abs() <= 4.0,
+            "hottest pixel at ({x}, {y})"
+        );
+        assert_eq!(vmax, 65535, "the flame saturates");
+        // Background pixels read the ambient counts (about 8864 at 20 °C with these constants).
+        let ambient = cam.counts(293.15, 0.9);
+        assert!((img[0] as f64 - ambient).abs() < 40.0, "{} vs {ambient}", img[0]);
+        // Without the arc the pool is no longer saturated; the fresh bead is still warm.
+        let img = cam.render(&IrScene { arc_on: false, ..scene.clone() });
+        let hot = img.iter().copied().max().unwrap();
+        assert!(hot < 65535 && (hot as f64) > ambient + 500.0, "{hot}");
+    }
+}
