@@ -38,7 +38,8 @@ pub struct PlanConfig {
     pub waypoint_spacing_mm: f64,
     /// Relative travel speed v_r; the material's nominal speed when absent.
     pub travel_speed_mm_per_s: Option<f64>,
-    /// Printed layer height; the material's mean layer height when absent.
+    /// Printed layer height; when absent, the material's fitted height model at the travel
+    /// speed and feed (its mean layer height if it has no fit).
     pub layer_height_mm: Option<f64>,
     /// Wire feed; the material's nominal feed when absent.
     pub feed_ipm: Option<f64>,
@@ -317,8 +318,12 @@ pub fn plan(
     let kin = CellKinematics::from_config(cell)?;
     let placement = place(layers, &cfg.placement);
     let v_r = cfg.travel_speed_mm_per_s.unwrap_or(material.travel_speed_mm_per_s);
-    let dh = cfg.layer_height_mm.unwrap_or(material.mean_layer_height_mm);
     let feed = cfg.feed_ipm.unwrap_or(material.feed_ipm);
+    // The bead the wire will lay at this speed and feed: the fitted height model when the
+    // material has one (REFERENCE.md §7), its mean layer height otherwise.
+    let dh = cfg.layer_height_mm.unwrap_or_else(|| {
+        material.height_fit(feed).map_or(material.mean_layer_height_mm, |f| f.layer_height_mm(v_r))
+    });
     let mut planner = Planner::new(&kin, cell, &placement, cfg, v_r);
     let picks = pick_layers(layers, dh, cfg.max_layers);
     if picks.is_empty() {

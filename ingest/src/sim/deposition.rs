@@ -46,8 +46,11 @@ impl Default for DepositionModel {
     }
 }
 
-/// One deposited bead element: a straight piece of bead in the part frame. Consecutive
-/// steps are merged into elements of up to [`ELEMENT_MM`].
+/// One deposited bead element: a straight piece of bead in the part frame. `start` and
+/// `end` are on its top surface: the bead lies on the previous layer's top (or the plate)
+/// and rises by its height towards the wire tip, wherever the tip actually is, so a torch
+/// held too high leaves a longer stick-out, as on the real cell. Consecutive steps merge
+/// into elements of up to [`ELEMENT_MM`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Bead {
     pub layer: u32,
@@ -79,11 +82,24 @@ pub struct Deposition {
     pub beads: Vec<Bead>,
     /// Total deposited volume (mm³).
     pub volume_mm3: f64,
+    /// The plate surface (part-frame z) under layer 0.
+    plate_z_mm: f64,
+    /// Where each layer's elements start in `beads` (layers are printed in order).
+    layer_start: Vec<(u32, usize)>,
+    /// Element of the previous layer found last (the search starts there).
+    hint: usize,
 }
 
 impl Deposition {
-    /// A fresh part for `material` printed at `feed_ipm`; `seed` fixes the variation.
-    pub fn new(model: DepositionModel, material: &Material, feed_ipm: f64, seed: u64) -> Self {
+    /// A fresh part for `material` printed at `feed_ipm`; `seed` fixes the variation;
+    /// `plate_z_mm` is the plate surface in the part frame.
+    pub fn new(
+        model: DepositionModel,
+        material: &Material,
+        feed_ipm: f64,
+        seed: u64,
+        plate_z_mm: f64,
+    ) -> Self {
         let fit = material.height_fit(feed_ipm).map_or_else(
             // Without a fit: the material's mean height at its nominal speed, slope -0.5.
             || {
@@ -103,6 +119,9 @@ impl Deposition {
             excess_temperature_k: 0.0,
             beads: Vec::new(),
             volume_mm3: 0.0,
+            plate_z_mm,
+            layer_start: Vec::new(),
+            hint: 0,
         }
     }
 
@@ -125,8 +144,48 @@ impl Deposition {
             self.excess_temperature_k * (-dt_s / self.model.cooling_time_s).exp() + heat;
     }
 
+    /// The elements of `layer`.
+    pub fn layer_beads(&self, layer: u32) -> &[Bead] {
+        let Some(i) = self.layer_start.iter().position(|(l, _)| *l == layer) else { return &[] };
+        let start = self.layer_start[i].1;
+        let end = self.layer_start.get(i + 1).map_or(self.beads.len(), |x| x.1);
+        &self.beads[start..end]
+    }
+
+    /// Where a bead under the tip at `tip` rests: the nearest point of the previous layer's
+    /// top surface, or the plate below the tip.
+    pub fn base_under(&mut self, layer: u32, tip: &Vec3) -> Vec3 {
+        let Some(prev_layer) = layer.checked_sub(1) else {
+            return Vec3::new(tip.x, tip.y, self.plate_z_mm);
+        };
+        let Some(i) = self.layer_start.iter().position(|(l, _)| *l == prev_layer) else {
+            return Vec3::new(tip.x, tip.y, self.plate_z_mm);
+        };
+        let start = self.layer_start[i].1;
+        let end = self.layer_start.get(i + 1).map_or(self.beads.len(), |x| x.1);
+        let prev = &self.beads[start..end];
+        let n = prev.len();
+        if n == 0 {
+            return Vec3::new(tip.x, tip.y, self.plate_z_mm);
+        }
+        let nearest = |range: std::ops::Range<usize>| {
+            range
+                .map(|k| (k, segment_distance(&prev[k].start, &prev[k].end, tip)))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+        };
+        // Search near the last hit (the tip moves along the previous layer step by step);
+        // the whole layer when the best lies on the window's edge.
+        let (lo, hi) = (self.hint.min(n).saturating_sub(40), (self.hint + 40).min(n));
+        let mut best = nearest(lo..hi).map_or(0, |b| b.0);
+        if (best == lo && lo > 0) || (best + 1 == hi && hi < n) || hi <= lo {
+            best = nearest(0..n).map_or(0, |b| b.0);
+        }
+        self.hint = best;
+        closest_on_segment(&prev[best].start, &prev[best].end, tip)
+    }
+
     /// Deposits the bead of the tip moving from `from` to `to` (part frame) in `dt_s` with
-    /// the arc burning at `feed_ipm`. Returns the element (none for a tip at rest).
+    /// the arc burning at `feed_ipm`, at simulation time `t_s`. Returns the step's element.
     pub fn deposit(
         &mut self,
         layer: u32,
@@ -136,6 +195,10 @@ impl Deposition {
         feed_ipm: f64,
         t_s: f64,
     ) -> Option<Bead> {
+        if self.layer_start.last().is_none_or(|(l, _)| *l != layer) {
+            self.layer_start.push((layer, self.beads.len()));
+            self.hint = 0;
+        }
         let d = (to - from).norm();
         if d < 1e-6 || dt_s <= 0.0 {
             return None;
@@ -154,20 +217,29 @@ impl Deposition {
         let area = self.wire_area_mm2 * feed_mm_per_s / v;
         let w = 1.5 * area / h;
         self.volume_mm3 += area * d;
-        let step = Bead { layer, start: from, end: to, height_mm: h, width_mm: w, t_s };
-        // Merge into the last element when it continues it.
-        if let Some(last) = self.beads.last_mut()
-            && last.layer == layer
-            && (last.end - from).norm() < 1e-6
-            && (last.end - last.start).norm() < ELEMENT_MM
-        {
-            let (l0, l1) = ((last.end - last.start).norm(), d);
-            last.height_mm = (last.height_mm * l0 + h * l1) / (l0 + l1);
-            last.width_mm = (last.width_mm * l0 + w * l1) / (l0 + l1);
-            last.end = to;
-            last.t_s = t_s;
-        } else {
-            self.beads.push(step);
+        let base = self.base_under(layer, &to);
+        let up = (to - base).try_normalize(1e-9).unwrap_or_else(Vec3::z);
+        let top = base + up * h;
+        let in_layer = self.layer_start.last().is_some_and(|(_, s)| self.beads.len() > *s);
+        let start = match self.beads.last() {
+            Some(b) if in_layer && (b.end - top).norm() < 2.0 * d + 0.5 => b.end,
+            _ => top - (to - from),
+        };
+        let step = Bead { layer, start, end: top, height_mm: h, width_mm: w, t_s };
+        // Merge into the last element while it is shorter than an element.
+        match self.beads.last_mut() {
+            Some(last)
+                if in_layer && last.end == start && (last.end - last.start).norm() < ELEMENT_MM =>
+            {
+                let (l0, l1) = ((last.end - last.start).norm(), (top - start).norm());
+                if l0 + l1 > 0.0 {
+                    last.height_mm = (last.height_mm * l0 + h * l1) / (l0 + l1);
+                    last.width_mm = (last.width_mm * l0 + w * l1) / (l0 + l1);
+                }
+                last.end = top;
+                last.t_s = t_s;
+            }
+            _ => self.beads.push(step),
         }
         Some(step)
     }
@@ -175,33 +247,27 @@ impl Deposition {
     /// Mean bead height of a layer (mm), the truth the tracker estimates.
     pub fn layer_height_mm(&self, layer: u32) -> Option<f64> {
         let (mut sum, mut len) = (0.0, 0.0);
-        for b in self.beads.iter().filter(|b| b.layer == layer) {
+        for b in self.layer_beads(layer) {
             let l = (b.end - b.start).norm();
             sum += b.height_mm * l;
             len += l;
         }
         (len > 0.0).then(|| sum / len)
     }
-
-    /// The bead element nearest `p` within `radius_mm` (for sensors looking at the part).
-    pub fn nearest_bead(&self, p: &Vec3, radius_mm: f64) -> Option<(&Bead, f64)> {
-        self.beads
-            .iter()
-            .rev()
-            .map(|b| (b, segment_distance(&b.start, &b.end, p)))
-            .filter(|(_, d)| *d <= radius_mm)
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-    }
 }
 
-fn segment_distance(a: &Vec3, b: &Vec3, p: &Vec3) -> f64 {
+fn closest_on_segment(a: &Vec3, b: &Vec3, p: &Vec3) -> Vec3 {
     let ab = b - a;
     let u = if ab.norm_squared() > 0.0 {
         ((p - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0)
     } else {
         0.0
     };
-    (a + ab * u - p).norm()
+    a + ab * u
+}
+
+fn segment_distance(a: &Vec3, b: &Vec3, p: &Vec3) -> f64 {
+    (closest_on_segment(a, b, p) - p).norm()
 }
 
 #[cfg(test)]
@@ -214,7 +280,7 @@ mod tests {
     fn nominal_bead_follows_the_fit_and_conserves_volume() {
         let materials = MaterialTable::reference();
         let m = materials.get("ER4043").unwrap();
-        let dep = Deposition::new(DepositionModel::default(), m, 110.0, 1);
+        let dep = Deposition::new(DepositionModel::default(), m, 110.0, 1, 0.0);
         // ER4043 at 100 ipm (nearest fit to 110): ln dh = -0.620 ln v + 1.849.
         let (h, w) = dep.nominal_bead(9.0, 110.0);
         let expected_h = (-0.620 * 9f64.ln() + 1.849).exp();
@@ -233,6 +299,7 @@ mod tests {
             m,
             110.0,
             1,
+            0.0,
         );
         let mut hot = cold.clone();
         hot.excess_temperature_k = 300.0;
@@ -244,7 +311,7 @@ mod tests {
         // Volume is conserved either way.
         assert!((cold.volume_mm3 - hot.volume_mm3).abs() < 1e-12);
         // With variation: the mean over a long bead stays near nominal, the spread near sigma.
-        let mut dep = Deposition::new(DepositionModel::default(), m, 110.0, 7);
+        let mut dep = Deposition::new(DepositionModel::default(), m, 110.0, 7, 0.0);
         let mut hs = Vec::new();
         for k in 0..20000 {
             let from = Vec3::new(0.036 * k as f64, 0.0, 0.0);
@@ -274,5 +341,45 @@ mod tests {
         // ... and the mean layer height is the length-weighted mean of the steps.
         let lh = dep.layer_height_mm(0).unwrap();
         assert!((lh - mean).abs() < 1e-3 * mean, "{lh} vs {mean}");
+    }
+
+    #[test]
+    fn beads_stack_on_the_layer_below_wherever_the_tip_is() {
+        let materials = MaterialTable::reference();
+        let m = materials.get("ER4043").unwrap();
+        let model = DepositionModel {
+            height_sigma: 0.0,
+            height_per_kelvin: 0.0,
+            ..DepositionModel::default()
+        };
+        let mut dep = Deposition::new(model, m, 110.0, 3, 0.0);
+        let (h, _) = dep.nominal_bead(9.0, 110.0);
+        let step = 0.036;
+        for layer in 0..3u32 {
+            // The tip runs 0.5 mm above where the layer's top will be, back and forth.
+            let z = h * (layer as f64 + 1.0) + 0.5;
+            for k in 0..1000 {
+                let x = if layer % 2 == 0 { k as f64 * step } else { 36.0 - k as f64 * step };
+                let dx = if layer % 2 == 0 { step } else { -step };
+                dep.deposit(
+                    layer,
+                    Vec3::new(x, 0.0, z),
+                    Vec3::new(x + dx, 0.0, z),
+                    0.004,
+                    110.0,
+                    0.0,
+                );
+            }
+            for b in dep.layer_beads(layer) {
+                // Each layer's top is one bead height above the one below: the tip's 0.5 mm
+                // excess is not deposited, it is stick-out.
+                assert!(
+                    (b.end.z - h * (layer as f64 + 1.0)).abs() < 1e-6,
+                    "layer {layer}: top at {}",
+                    b.end.z
+                );
+            }
+        }
+        assert_eq!(dep.layer_beads(1).len(), dep.layer_beads(0).len());
     }
 }
