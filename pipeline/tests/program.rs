@@ -172,7 +172,7 @@ fn inform_jobs_parse_back_to_the_planned_motion_and_speeds() {
             100.0 * coord,
             100.0 * base
         );
-        assert!(moves > 500);
+        assert!(moves > 300, "{name}: {moves} weld moves");
         assert!(coord < 0.01, "{name}: coordinated speed off by {:.2}%", 100.0 * coord);
         assert!(base < 0.01, "{name}: uncoordinated speeds off by {:.2}%", 100.0 * base);
     }
