@@ -100,22 +100,28 @@ impl Mesh {
         }
     }
 
+    /// The mesh (mm) encoded in `format`, in memory (for log attachments).
+    pub fn encode(&self, format: Format) -> std::io::Result<Vec<u8>> {
+        let mut out = Vec::new();
+        match format {
+            Format::StlBinary => {
+                let tris: Vec<stl_io::Triangle> = self.stl_triangles();
+                stl_io::write_stl(&mut out, tris.iter())?;
+            }
+            Format::StlAscii => self.write_ascii_stl(&mut out)?,
+            Format::Obj => self.write_obj(&mut out)?,
+            Format::Ply => self.write_ply(&mut out)?,
+        }
+        Ok(out)
+    }
+
     /// Writes the mesh (mm) in `format`, through a temporary file renamed into place, so a
     /// failed write leaves nothing half-written.
     pub fn write(&self, path: impl AsRef<Path>, format: Format) -> Result<()> {
         let path = path.as_ref();
         let io_err =
             |e: std::io::Error| Error::Io { path: path.to_path_buf(), message: e.to_string() };
-        let mut out = Vec::new();
-        match format {
-            Format::StlBinary => {
-                let tris: Vec<stl_io::Triangle> = self.stl_triangles();
-                stl_io::write_stl(&mut out, tris.iter()).map_err(io_err)?;
-            }
-            Format::StlAscii => self.write_ascii_stl(&mut out).map_err(io_err)?,
-            Format::Obj => self.write_obj(&mut out).map_err(io_err)?,
-            Format::Ply => self.write_ply(&mut out).map_err(io_err)?,
-        }
+        let out = self.encode(format).map_err(io_err)?;
         let tmp = path.with_extension("partial");
         std::fs::write(&tmp, &out).map_err(io_err)?;
         std::fs::rename(&tmp, path).map_err(|e| {

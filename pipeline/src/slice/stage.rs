@@ -140,10 +140,9 @@ pub fn write_slices(path: &Path, slices: &Slices, mesh: Option<&Mesh>) -> Result
     let json = serde_json::to_vec_pretty(&slices.config).unwrap_or_default();
     log.attach("slice_config.json", "application/json", json, 0)?;
     if let Some(mesh) = mesh {
-        let tmp = tempfile_path(path);
-        mesh.write(&tmp, Format::StlBinary)?;
-        let bytes = std::fs::read(&tmp).unwrap_or_default();
-        let _ = std::fs::remove_file(&tmp);
+        let bytes = mesh
+            .encode(Format::StlBinary)
+            .map_err(|e| crate::Error::Io { path: path.to_path_buf(), message: e.to_string() })?;
         log.attach("part.stl", "model/stl", bytes, 0)?;
     }
     let p = log.publisher::<SlicePoint>()?;
@@ -156,11 +155,6 @@ pub fn write_slices(path: &Path, slices: &Slices, mesh: Option<&Mesh>) -> Result
     Ok(summary)
 }
 
-fn tempfile_path(path: &Path) -> std::path::PathBuf {
-    let mut name = path.file_name().map(|n| n.to_os_string()).unwrap_or_default();
-    name.push(".mesh.stl");
-    path.with_file_name(name)
-}
 
 /// Reads the layers of a slice file.
 pub fn read_slices(path: &Path) -> Result<Vec<Layer>> {
