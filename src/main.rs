@@ -31,6 +31,9 @@ enum Command {
     Log(LogCommand),
     /// Slice a mesh or a test part into dense non-planar layers (`/plan/slices`).
     Slice(SliceArgs),
+    /// Print a part on the virtual cell: slice, plan, program, execute layer by layer, record
+    /// every sample, scan; writes runs/<run_id>/session.mcap.
+    Print(stages::PrintArgs),
     /// Plan coordinated motion from slices: placement, gravity-aligned positioner, welding
     /// and monitoring robots (`/plan/placement`, `/plan/layer_motion`).
     Plan(stages::PlanArgs),
@@ -102,11 +105,17 @@ struct DemoArgs {
     part: String,
     #[arg(long, default_value = "ER4043")]
     material: String,
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 3)]
     layers: u32,
-    /// Multiple of real time (omit: as fast as the disk takes it).
+    /// Multiple of real time (omit: as fast as the machine goes).
     #[arg(long)]
     speed: Option<f64>,
+    /// Record the synthetic reference-cell workload instead of printing on the virtual cell.
+    #[arg(long)]
+    synthetic: bool,
+    /// Do not render IR frames (the costliest sensor).
+    #[arg(long)]
+    no_ir: bool,
     /// Cell configuration (default: the embedded reference cell).
     #[arg(long)]
     cell: Option<PathBuf>,
@@ -220,6 +229,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Log(cmd) => log(cmd),
         Command::Slice(args) => slice(args),
         Command::Plan(args) => stages::plan_cmd(args),
+        Command::Print(args) => stages::print_cmd(args),
         Command::Program(args) => stages::program_cmd(args),
         Command::Calibrate(args) => stages::calibrate_cmd(args),
         Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),
@@ -408,6 +418,22 @@ fn demo(args: DemoArgs) -> Result<ExitCode> {
         None => CellConfig::reference(),
     };
     let materials = MaterialTable::reference();
+    if !args.synthetic {
+        return stages::print_and_report(
+            &waam_ingest::print::PrintOptions {
+                part: args.part.clone(),
+                material: args.material.clone(),
+                runs_dir: args.runs.clone(),
+                max_layers: Some(args.layers as usize),
+                ir: !args.no_ir,
+                speed: args.speed,
+                ..Default::default()
+            },
+            &cell,
+            &materials,
+            args.json,
+        );
+    }
     let opts = waam_ingest::synthetic::SessionOptions {
         runs_dir: args.runs.clone(),
         part: args.part.clone(),

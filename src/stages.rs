@@ -292,3 +292,149 @@ pub fn bench_plan_cmd(reps: usize, json: bool) -> Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
+
+#[derive(Args, Debug)]
+pub struct PrintArgs {
+    /// A test part (blade, cup, bell, funnel, diamond) or a mesh file.
+    #[arg(long, default_value = "blade")]
+    part: String,
+    #[arg(long, default_value = "ER4043")]
+    material: String,
+    /// Print at most this many layers.
+    #[arg(long)]
+    layers: Option<usize>,
+    /// Cell configuration (default: the embedded reference cell, the virtual cell).
+    #[arg(long)]
+    cell: Option<PathBuf>,
+    /// Where runs/<run_id>/ is created.
+    #[arg(long, default_value = "runs")]
+    runs: PathBuf,
+    /// Multiple of real time (omit: as fast as the machine goes).
+    #[arg(long)]
+    speed: Option<f64>,
+    /// Seed of the virtual cell's random processes.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Do not render IR frames.
+    #[arg(long)]
+    no_ir: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
+    let cell = match &args.cell {
+        Some(p) => CellConfig::load(p)?,
+        None => CellConfig::reference(),
+    };
+    if let Some(s) = args.speed
+        && !(s > 0.0 && s.is_finite())
+    {
+        bail!("--speed: expected a positive multiple of real time, found {s}");
+    }
+    let opts = waam_ingest::print::PrintOptions {
+        part: args.part.clone(),
+        material: args.material.clone(),
+        runs_dir: args.runs.clone(),
+        max_layers: args.layers,
+        seed: args.seed,
+        ir: !args.no_ir,
+        speed: args.speed,
+        ..Default::default()
+    };
+    print_and_report(&opts, &cell, &MaterialTable::reference(), args.json)
+}
+
+/// Prints on the virtual cell with a progress bar, checks the log and summarises it.
+pub fn print_and_report(
+    opts: &waam_ingest::print::PrintOptions,
+    cell: &CellConfig,
+    materials: &MaterialTable,
+    json: bool,
+) -> Result<ExitCode> {
+    let bar = indicatif::ProgressBar::new(1);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} printing [{bar:40}] layer {pos}/{len} {msg} {elapsed}",
+        )
+        .expect("valid progress template")
+        .progress_chars("=> "),
+    );
+    let report = waam_ingest::print::print(opts, cell, materials, &mut |p| {
+        bar.set_length(p.layers as u64);
+        bar.set_position(p.layer as u64);
+        bar.set_message(format!("{:.0} s simulated", p.sim_time_s));
+    })?;
+    bar.finish_and_clear();
+    let check = waam_schemas::log::check(&report.path)?;
+    let reader = LogReader::open(&report.path)?;
+    let layers = waam_analysis::layers::layer_summary(&reader)?;
+    if json {
+        let v = serde_json::json!({
+            "run_id": report.run_id,
+            "path": report.path,
+            "bytes": report.log.bytes,
+            "messages": report.log.messages,
+            "dropped": report.log.dropped,
+            "check_ok": check.ok,
+            "layers_printed": report.layers,
+            "sim_time_s": report.sim_time_s,
+            "arc_time_s": report.arc_time_s,
+            "wall_time_s": report.wall_time_s,
+            "x_real_time": report.sim_time_s / report.wall_time_s,
+            "sent": report.sent.iter().map(|(t, n)| serde_json::json!({"topic": t, "rows": n})).collect::<Vec<_>>(),
+            "true_layer_heights_mm": report.true_layer_heights_mm,
+            "topics": check.topics,
+            "layers": layers,
+        });
+        println!("{}", serde_json::to_string(&v)?);
+    } else {
+        println!(
+            "printed {} layers of {} in {} on the virtual cell: {:.1} s simulated ({:.1} s arc) in {:.1} s ({:.1}x real time)",
+            report.layers,
+            opts.part,
+            opts.material,
+            report.sim_time_s,
+            report.arc_time_s,
+            report.wall_time_s,
+            report.sim_time_s / report.wall_time_s.max(1e-9)
+        );
+        println!(
+            "recorded {} ({:.1} MB, {} messages, {} chunks)",
+            report.path.display(),
+            report.log.bytes as f64 / 1e6,
+            report.log.messages,
+            report.log.chunks
+        );
+        println!(
+            "check: {}",
+            if check.ok { "ok".to_string() } else { format!("{} problems", check.problems.len()) }
+        );
+        println!();
+        for l in waam_schemas::log::inspect::topics_table(&check.topics) {
+            println!("{l}");
+        }
+        println!();
+        println!(
+            "{:<6} {:>7} {:>10} {:>10} {:>12} {:>10} {:>12}",
+            "layer", "arc s", "weld A", "weld V", "clamp A", "IR frames", "true h mm"
+        );
+        for (i, l) in layers.iter().enumerate() {
+            println!(
+                "{:<6} {:>7.2} {:>10.1} {:>10.2} {:>12.1} {:>10} {:>12.3}",
+                l.layer,
+                l.arc_secs,
+                l.mean_current_a,
+                l.mean_voltage_v,
+                l.clamp_mean_current_a,
+                l.ir_frames,
+                report.true_layer_heights_mm.get(i).copied().unwrap_or(f64::NAN)
+            );
+        }
+        println!(
+            "\nnext: waam log info {0} | waam log cat {0} --topic /weld/state --limit 5",
+            report.path.display()
+        );
+    }
+    Ok(if check.ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}

@@ -27,9 +27,9 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// Records a 2-layer demo session and returns its session.mcap.
+/// Records a 2-layer synthetic session (known row counts) and returns its session.mcap.
 fn demo(dir: &Path) -> PathBuf {
-    let o = waam(&["demo", "--layers", "2", "--runs", "runs"], dir);
+    let o = waam(&["demo", "--layers", "2", "--runs", "runs", "--synthetic"], dir);
     assert!(o.status.success(), "demo: {}", stderr(&o));
     assert!(stdout(&o).contains("check: ok"), "{}", stdout(&o));
     let runs: Vec<_> =
@@ -423,4 +423,24 @@ fn calibrate_from_a_log_of_joints_and_markers() {
         got.translation
     );
     assert!(got.rotation.angle_to(&r2_truth.rotation) < 1e-5);
+}
+
+#[test]
+fn demo_prints_on_the_virtual_cell() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = waam(
+        &["demo", "--part", "cup", "--layers", "1", "--no-ir", "--runs", "runs", "--json"],
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["check_ok"], true);
+    assert_eq!(v["layers_printed"], 1);
+    assert!(v["arc_time_s"].as_f64().unwrap() > 5.0, "{v}");
+    let layer = &v["layers"][0];
+    // The virtual TPS/i at ER4043 110 ipm: about 84 A mean while the arc burns.
+    let amps = layer["mean_current_a"].as_f64().unwrap();
+    assert!((amps - 83.8).abs() < 5.0, "{amps} A");
+    let o = waam(&["print", "--part", "cup", "--layers", "1", "--speed=-2"], dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("--speed"), "{}", stderr(&o));
 }

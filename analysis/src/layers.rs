@@ -21,10 +21,13 @@ pub struct LayerSummary {
     pub ir_frames: u64,
 }
 
-/// Layers from `layer_start`/`layer_end` events, with the means of the samples inside them.
+/// Layers from `layer_start`/`layer_end` events, their arc time from `arc_on`/`arc_off`
+/// events, and the means of the weld and clamp samples taken while the arc burned.
 pub fn layer_summary(reader: &LogReader) -> Result<Vec<LayerSummary>> {
     let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL)?;
     let mut layers: Vec<LayerSummary> = Vec::new();
+    let mut arcs: Vec<(i64, i64)> = Vec::new();
+    let mut arc_start = None;
     for e in &events {
         match (e.kind, e.layer) {
             (RunEventKind::LayerStart, Some(l)) => layers.push(LayerSummary {
@@ -42,13 +45,30 @@ pub fn layer_summary(reader: &LogReader) -> Result<Vec<LayerSummary>> {
             (RunEventKind::LayerEnd, Some(l)) => {
                 if let Some(s) = layers.iter_mut().rev().find(|s| s.layer == l) {
                     s.end_ns = e.t_ns;
-                    s.arc_secs = (e.t_ns - s.start_ns) as f64 * 1e-9;
+                }
+            }
+            (RunEventKind::ArcOn, _) => arc_start = Some(e.t_ns),
+            (RunEventKind::ArcOff, _) => {
+                if let Some(a) = arc_start.take() {
+                    arcs.push((a, e.t_ns));
                 }
             }
             _ => {}
         }
     }
     layers.sort_by_key(|l| l.start_ns);
+    arcs.sort_unstable();
+    // Samples count towards a layer's means only while the arc burns.
+    let burning = |t: i64| {
+        let i = arcs.partition_point(|a| a.0 <= t);
+        i > 0 && t < arcs[i - 1].1
+    };
+    for l in &mut layers {
+        l.arc_secs = arcs
+            .iter()
+            .map(|(a, b)| ((*b).min(l.end_ns) - (*a).max(l.start_ns)).max(0) as f64 * 1e-9)
+            .sum();
+    }
     let find = |layers: &[LayerSummary], t: i64| -> Option<usize> {
         let i = layers.partition_point(|l| l.start_ns <= t);
         (i > 0 && t < layers[i - 1].end_ns).then(|| i - 1)
@@ -57,7 +77,7 @@ pub fn layer_summary(reader: &LogReader) -> Result<Vec<LayerSummary>> {
     if has(WeldState::TOPIC.name) {
         for b in reader.batches(WeldState::TOPIC.name, TimeRange::ALL)? {
             for r in WeldState::from_batch(&b?)? {
-                if let Some(i) = find(&layers, r.t_ns) {
+                if let Some(i) = find(&layers, r.t_ns).filter(|_| burning(r.t_ns)) {
                     let l = &mut layers[i];
                     l.weld_rows += 1;
                     l.mean_current_a += f64::from(r.current_a);
@@ -69,7 +89,7 @@ pub fn layer_summary(reader: &LogReader) -> Result<Vec<LayerSummary>> {
     if has(CurrentSample::TOPIC.name) {
         for b in reader.batches(CurrentSample::TOPIC.name, TimeRange::ALL)? {
             for r in CurrentSample::from_batch(&b?)? {
-                if let Some(i) = find(&layers, r.t_ns) {
+                if let Some(i) = find(&layers, r.t_ns).filter(|_| burning(r.t_ns)) {
                     layers[i].clamp_rows += 1;
                     layers[i].clamp_mean_current_a += f64::from(r.current_a);
                 }

@@ -6,12 +6,9 @@
 //! arc on/off, clock sync rows, the configuration recorded in the log.
 
 pub mod error;
-/// The virtual cell (ingest::sim): devices on the simulation clock.
-pub mod sim {
-    pub mod controller;
-    pub mod deposition;
-    pub mod ir;
-}
+pub mod print;
+pub mod protocol;
+pub mod sim;
 pub mod synthetic;
 
 pub use error::{Error, Result};

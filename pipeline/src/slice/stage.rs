@@ -155,7 +155,6 @@ pub fn write_slices(path: &Path, slices: &Slices, mesh: Option<&Mesh>) -> Result
     Ok(summary)
 }
 
-
 /// Reads the layers of a slice file.
 pub fn read_slices(path: &Path) -> Result<Vec<Layer>> {
     let reader = LogReader::open(path)?;

@@ -1,0 +1,669 @@
+//! A print on the virtual cell, in process: the whole chain from a part to a recorded run.
+//!
+//! slice → plan → program, then per layer: the INFORM job is recorded as uploaded
+//! (`/controller/job`), parsed and run by the virtual controller ([`crate::sim::controller`])
+//! on the simulation clock; its arc events drive the virtual weld source through the WeldCom
+//! register map ([`crate::protocol::weldcom`], `/weld/command`); the world model deposits
+//! the bead while the arc burns; the sensors sample the world at their rates (joints 250 Hz,
+//! weld state 100 Hz, clamp current 1 kHz, audio 44.1 kHz, IR 30 FPS, motion capture 240 Hz);
+//! after the last layer the scanner scans the as-built part. Everything goes into
+//! `runs/<run_id>/session.mcap`, with layer and arc events, clock-sync rows and the
+//! configuration.
+//!
+//! This is the virtual cell without its network: devices exchange the protocols' data
+//! structures directly. The loopback services (FTP, HSES, the feedback stream, Modbus) and
+//! the drivers come next (issue 5); the device models and the recording are the same.
+
+use std::path::PathBuf;
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+use nalgebra::{Point3, Translation3, UnitQuaternion};
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+use waam_pipeline::kin::{CellKinematics, Iso};
+use waam_pipeline::plan::stage::{PlanFile, plan_rows};
+use waam_pipeline::plan::{PlanConfig, plan};
+use waam_pipeline::program::from_plan::cell_groups;
+use waam_pipeline::program::inform;
+use waam_pipeline::program::stage::{Dialect, ProgramOptions, generate};
+use waam_pipeline::slice::stage::slices_to_rows_of;
+use waam_pipeline::slice::{SliceConfig, slice_source};
+use waam_pipeline::vec3::Vec3;
+use waam_schemas::Timestamp;
+use waam_schemas::config::{CellConfig, MaterialTable};
+use waam_schemas::log::{CloseReport, LogWriter, Publisher, WriterOptions};
+use waam_schemas::rows::{
+    AudioChunk, ClockSync, ControllerJob, CurrentSample, IrFrame, JointState, LayerWaypoint,
+    MocapBody, MocapFrame, PartPlacement, Row, RunConfig, RunEvent, RunEventKind, ScanFrame,
+    SlicePoint, StageVersion, WeldCommand, WeldState,
+};
+use waam_schemas::run_id::RunId;
+
+use crate::sim::controller::{Axes, ControllerEvent, Interpreter};
+use crate::sim::deposition::{Deposition, DepositionModel};
+use crate::sim::ir::{IrCamera, IrScene};
+use crate::sim::weld::WeldLink;
+use crate::{Error, Result};
+
+/// What to print.
+#[derive(Debug, Clone)]
+pub struct PrintOptions {
+    /// A test part name or a mesh file.
+    pub part: String,
+    pub material: String,
+    pub runs_dir: PathBuf,
+    /// Print at most this many layers.
+    pub max_layers: Option<usize>,
+    pub slice: SliceConfig,
+    pub plan: PlanConfig,
+    /// Seed of every random process of the virtual cell.
+    pub seed: u64,
+    /// Render IR frames (the costliest sensor).
+    pub ir: bool,
+    /// Pace the simulation at this multiple of real time (`None`: as fast as it goes).
+    pub speed: Option<f64>,
+}
+
+impl Default for PrintOptions {
+    fn default() -> Self {
+        PrintOptions {
+            part: "blade".into(),
+            material: "ER4043".into(),
+            runs_dir: PathBuf::from("runs"),
+            max_layers: None,
+            slice: SliceConfig::default(),
+            plan: PlanConfig::default(),
+            seed: 1,
+            ir: true,
+            speed: None,
+        }
+    }
+}
+
+/// Progress of a print, for a progress bar.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PrintProgress {
+    pub layer: usize,
+    pub layers: usize,
+    pub sim_time_s: f64,
+}
+
+/// What was printed.
+#[derive(Debug, Clone)]
+pub struct PrintReport {
+    pub run_id: RunId,
+    pub path: PathBuf,
+    pub log: CloseReport,
+    pub layers: usize,
+    pub sim_time_s: f64,
+    pub arc_time_s: f64,
+    pub wall_time_s: f64,
+    /// Rows each virtual device reports having sent, by topic.
+    pub sent: Vec<(&'static str, u64)>,
+    /// True mean bead height per layer (mm), from the world model.
+    pub true_layer_heights_mm: Vec<f64>,
+}
+
+/// Rows of one topic collected into messages of `batch` rows.
+struct Batch<R: Row> {
+    publisher: Publisher<R>,
+    rows: Vec<R>,
+    batch: usize,
+    sent: u64,
+}
+
+impl<R: Row> Batch<R> {
+    fn new(log: &LogWriter, batch: usize) -> Result<Self> {
+        Ok(Batch {
+            publisher: log.publisher::<R>()?,
+            rows: Vec::with_capacity(batch),
+            batch,
+            sent: 0,
+        })
+    }
+
+    fn push(&mut self, row: R) -> Result<()> {
+        self.rows.push(row);
+        if self.rows.len() >= self.batch {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        if let Some(last) = self.rows.last() {
+            let t = last.t_ns();
+            self.publisher.publish_blocking(&self.rows, t)?;
+            self.sent += self.rows.len() as u64;
+            self.rows.clear();
+        }
+        Ok(())
+    }
+}
+
+fn now_ns() -> i64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
+}
+
+/// Per-sensor sample clocks on the simulation time line (ns from the start).
+struct Clock {
+    period_ns: f64,
+    next: f64,
+    count: u64,
+}
+
+impl Clock {
+    fn new(rate_hz: f64) -> Self {
+        Clock { period_ns: 1e9 / rate_hz, next: 0.0, count: 0 }
+    }
+
+    /// Sample times due up to `t_ns` (exclusive of the future).
+    fn due(&mut self, t_ns: f64) -> Option<f64> {
+        if self.next <= t_ns {
+            let t = self.next;
+            self.count += 1;
+            self.next = self.count as f64 * self.period_ns;
+            Some(t)
+        } else {
+            None
+        }
+    }
+}
+
+/// Prints `opts.part` on the virtual cell of `cell` and records the session.
+pub fn print(
+    opts: &PrintOptions,
+    cell: &CellConfig,
+    materials: &MaterialTable,
+    progress: &mut dyn FnMut(PrintProgress),
+) -> Result<PrintReport> {
+    let wall0 = Instant::now();
+    let material = materials.get(&opts.material)?;
+    // The stages, exactly as `waam slice | plan | program` run them.
+    let (slices, mesh) =
+        slice_source(&opts.part, waam_pipeline::mesh::Units::Mm, &opts.slice, false, &mut |_| {})?;
+    let plan_cfg =
+        PlanConfig { max_layers: opts.max_layers.or(opts.plan.max_layers), ..opts.plan.clone() };
+    let motion = plan(&slices.layers, cell, material, &plan_cfg)?;
+    let rows = plan_rows(&motion);
+    let t0 = now_ns();
+    let run_id = RunId::new(
+        Timestamp(t0),
+        &slices.source,
+        &opts.material,
+        (t0 as u32) ^ std::process::id(),
+    )?;
+    let stages = vec![
+        StageVersion {
+            name: "slice".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            config_hash: slices.config.hash(),
+        },
+        StageVersion {
+            name: "plan".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            config_hash: motion.config_hash.clone(),
+        },
+    ];
+    let run = RunConfig {
+        t_ns: t0,
+        run_id: run_id.to_string(),
+        cell_toml: cell.to_toml_string(),
+        materials_toml: materials.to_toml_string(),
+        part: slices.source.clone(),
+        material: opts.material.clone(),
+        waam_version: env!("CARGO_PKG_VERSION").into(),
+        stages,
+    };
+    let t = motion.placement.plate_from_part.translation.vector;
+    let q = motion.placement.plate_from_part.rotation.quaternion();
+    let placement = PartPlacement {
+        t_ns: t0,
+        part: slices.source.clone(),
+        plate_from_part_translation_mm: vec![t.x, t.y, t.z],
+        plate_from_part_rotation_wxyz: vec![q.w, q.i, q.j, q.k],
+        footprint_centre_mm: motion.placement.footprint_centre_mm.as_slice().to_vec(),
+    };
+    let plan_file =
+        PlanFile { run: run.clone(), placement: placement.clone(), layers: rows.clone() };
+    let jobs = generate(
+        &plan_file,
+        &ProgramOptions { dialect: Dialect::Inform, date: utc_date(t0), ..Default::default() },
+    )?;
+
+    let dir = opts.runs_dir.join(run_id.as_str());
+    std::fs::create_dir_all(&dir).map_err(|e| Error::Io { path: dir.clone(), source: e })?;
+    let log = LogWriter::create(dir.join("session.mcap"), WriterOptions::from(&cell.log))?;
+    log.attach("cell.toml", "application/toml", run.cell_toml.clone().into_bytes(), t0)?;
+    log.attach("materials.toml", "application/toml", run.materials_toml.clone().into_bytes(), t0)?;
+    let stl = mesh
+        .encode(waam_pipeline::mesh::Format::StlBinary)
+        .map_err(|e| Error::Io { path: dir.join("session.mcap"), source: e })?;
+    log.attach("part.stl", "model/stl", stl, t0)?;
+    log.publisher::<RunConfig>()?.publish_blocking(std::slice::from_ref(&run), t0)?;
+    log.publisher::<PartPlacement>()?.publish_blocking(std::slice::from_ref(&placement), t0)?;
+    // The plan the print follows, so the run replays from its own log: dense slices (the
+    // tracker picks layers from them) and the coordinated waypoints.
+    {
+        let slices_pub = log.publisher::<SlicePoint>()?;
+        for rows in slices_to_rows_of(&slices.layers) {
+            slices_pub.publish_blocking(&rows, t0)?;
+        }
+        let motion_pub = log.publisher::<LayerWaypoint>()?;
+        for r in &rows {
+            motion_pub.publish_blocking(r, t0)?;
+        }
+    }
+    let event = |t: i64, kind: RunEventKind, layer: Option<i32>, source: &str, message: String| {
+        log.event_blocking(RunEvent {
+            t_ns: t,
+            kind,
+            source: source.into(),
+            layer,
+            message,
+            ..Default::default()
+        })
+    };
+    event(
+        t0,
+        RunEventKind::Start,
+        None,
+        "recorder",
+        format!("virtual print: {} in {}, {} layers", slices.source, opts.material, rows.len()),
+    )?;
+
+    let kin = CellKinematics::from_config(cell)?;
+    let groups = cell_groups(cell, true)?;
+    let world_from_part =
+        |q: &[f64; 2]| kin.positioner.world_from_plate(q) * motion.placement.plate_from_part;
+    let mut rng = SmallRng::seed_from_u64(opts.seed);
+    let mut weld = WeldLink::new(cell, materials, opts.seed ^ 0x5eed)?;
+    let mut world = Deposition::new(
+        DepositionModel::default(),
+        material,
+        motion.feed_ipm,
+        opts.seed ^ 0xbead,
+        motion.placement.footprint_centre_mm.z,
+    );
+    let mut camera = IrCamera::new(&cell.devices.ir_camera, opts.seed ^ 0x1e);
+    let stickout = cell.tools.get("torch").and_then(|t| t.stickout_mm).unwrap_or(0.0);
+
+    let mut joints = Batch::<JointState>::new(&log, 25)?;
+    let mut weld_state = Batch::<WeldState>::new(&log, 10)?;
+    let mut weld_cmd = Batch::<WeldCommand>::new(&log, 1)?;
+    let mut current = Batch::<CurrentSample>::new(&log, 100)?;
+    let mut audio = Batch::<AudioChunk>::new(&log, 1)?;
+    let mut ir = Batch::<IrFrame>::new(&log, 1)?;
+    let mut mocap = Batch::<MocapFrame>::new(&log, 24)?;
+    let mut clock_sync = Batch::<ClockSync>::new(&log, 1)?;
+    let mut controller_job = Batch::<ControllerJob>::new(&log, 1)?;
+    let mut scan = Batch::<ScanFrame>::new(&log, 1)?;
+
+    let (mut c_joint, mut c_weld, mut c_current, mut c_audio, mut c_ir, mut c_mocap, mut c_sync) = (
+        Clock::new(cell.devices.controller.feedback_rate_hz),
+        Clock::new(cell.devices.weld_source.cycle_hz),
+        Clock::new(cell.devices.current_clamp.rate_hz as f64),
+        Clock::new(100.0),
+        Clock::new(cell.devices.ir_camera.rate_hz),
+        Clock::new(cell.devices.mocap.rate_hz),
+        Clock::new(1.0),
+    );
+    let audio_rate = cell.devices.microphone.rate_hz as f64;
+    let mut audio_index = 0u64;
+    let mut last_current = 0.0f64;
+    let dt = 0.001; // the simulation's step (s)
+    let mut sim_ns = 0.0f64;
+    let mut axes = Axes {
+        welder: plan_cfg.welder_home_rad,
+        positioner: [0.0, 0.0],
+        monitor: plan_cfg.monitor_home_rad,
+    };
+    let (mut arc_time, mut seq, mut true_heights) = (0.0, 0u32, Vec::new());
+    let n_layers = rows.len();
+    for (li, layer_rows) in rows.iter().enumerate() {
+        let layer = layer_rows[0].layer;
+        let job_texts: Vec<_> = jobs.iter().filter(|j| j.layer == layer).collect();
+        let t_host = t0 + sim_ns as i64;
+        for j in &job_texts {
+            controller_job.push(ControllerJob {
+                t_ns: t_host,
+                controller: "dx200 (virtual)".into(),
+                dialect: "inform".into(),
+                job_name: j.name.clone(),
+                program: j.text.clone(),
+                sha256: j.sha256.clone(),
+            })?;
+        }
+        let parsed = job_texts
+            .iter()
+            .map(|j| inform::parse(&j.text))
+            .collect::<std::result::Result<Vec<_>, _>>()
+            .map_err(|e| Error::Device { device: "dx200".into(), message: e.to_string() })?;
+        let entry = job_texts.first().map(|j| j.name.clone()).unwrap_or_default();
+        let program = inform::link(&parsed, &entry, &groups)
+            .map_err(|e| Error::Device { device: "dx200".into(), message: e.to_string() })?;
+        let mut controller = Interpreter::new(kin.clone(), program, axes)?;
+        event(
+            t_host,
+            RunEventKind::LayerStart,
+            Some(layer as i32),
+            "controller",
+            format!("job {entry}: layer {layer}, slice {}", layer_rows[0].slice_layer),
+        )?;
+        let mut arc = false;
+        let mut last_tip: Option<Vec3> = None;
+        while !controller.finished() {
+            // The controller interpolates at the simulation step (its feedback goes out at 250 Hz).
+            let events = controller.advance(dt)?;
+            sim_ns += dt * 1e9;
+            let t_host = t0 + sim_ns as i64;
+            if let Some(speed) = opts.speed {
+                let due = std::time::Duration::from_secs_f64(sim_ns * 1e-9 / speed);
+                if let Some(wait) = due.checked_sub(wall0.elapsed()) {
+                    std::thread::sleep(wait);
+                }
+            }
+            for e in &events {
+                match e {
+                    ControllerEvent::ArcOn { job } | ControllerEvent::ArcSet { job } => {
+                        let cmd = weld.command(true, *job as u16, t_host);
+                        weld_cmd.push(cmd)?;
+                        arc = true;
+                        event(
+                            t_host,
+                            RunEventKind::ArcOn,
+                            Some(layer as i32),
+                            "controller",
+                            format!("ARCON ASF#({job})"),
+                        )?;
+                    }
+                    ControllerEvent::ArcOff => {
+                        let cmd = weld.command(false, 0, t_host);
+                        weld_cmd.push(cmd)?;
+                        arc = false;
+                        event(
+                            t_host,
+                            RunEventKind::ArcOff,
+                            Some(layer as i32),
+                            "controller",
+                            "ARCOF".into(),
+                        )?;
+                    }
+                    ControllerEvent::Finished => {}
+                }
+            }
+            weld.step(dt);
+            let a = *controller.axes();
+            let wfp = world_from_part(&a.positioner);
+            let world_from_tip = kin.welder.world_from_tcp(&a.welder);
+            let tip_world = world_from_tip.translation.vector;
+            let tip_part = (wfp.inverse() * Point3::from(tip_world)).coords;
+            let burning = arc && weld.arc_stable();
+            world.cool(dt, burning);
+            if burning {
+                arc_time += dt;
+                if let Some(prev) = last_tip {
+                    world.deposit(layer, prev, tip_part, dt, motion.feed_ipm, sim_ns * 1e-9);
+                }
+                last_tip = Some(tip_part);
+            } else {
+                last_tip = None;
+            }
+            while let Some(t) = c_joint.due(sim_ns) {
+                seq += 1;
+                joints.push(JointState {
+                    t_ns: t0 + t as i64,
+                    seq,
+                    controller_clock_ms: (t * 1e-6) as i64,
+                    r1_rad: a.welder.to_vec(),
+                    r2_rad: a.monitor.to_vec(),
+                    s1_rad: a.positioner.to_vec(),
+                    status_flags: 0x08 | 0x800,
+                    job_line: controller.line() as i32,
+                    job_step: controller.step_count() as i32,
+                })?;
+            }
+            while let Some(t) = c_weld.due(sim_ns) {
+                weld_state.push(weld.state(t0 + t as i64))?;
+            }
+            while let Some(t) = c_current.due(sim_ns) {
+                let i_a = weld.current_a() + rng.random_range(-0.5..0.5);
+                current.push(CurrentSample { t_ns: t0 + t as i64, current_a: i_a as f32 })?;
+            }
+            while let Some(t) = c_audio.due(sim_ns) {
+                // 10 ms of sound: the arc's pressure follows the current's changes (CMT
+                // droplet detachment), plus room noise.
+                let n = (audio_rate / 100.0).round() as usize;
+                let i_now = weld.current_a();
+                let mut samples = Vec::with_capacity(n);
+                for k in 0..n {
+                    let u = k as f64 / n as f64;
+                    let di = (i_now - last_current) / n as f64;
+                    let tone = if burning {
+                        (std::f64::consts::TAU
+                            * weld.droplet_hz()
+                            * (audio_index + k as u64) as f64
+                            / audio_rate)
+                            .sin()
+                            * 0.2
+                    } else {
+                        0.0
+                    };
+                    samples.push(
+                        (tone + di * 0.01 * (1.0 - u) + rng.random_range(-0.01..0.01)) as f32,
+                    );
+                }
+                last_current = i_now;
+                audio.push(AudioChunk {
+                    t_ns: t0 + t as i64,
+                    first_sample: audio_index,
+                    sample_rate_hz: audio_rate,
+                    samples,
+                })?;
+                audio_index += n as u64;
+            }
+            while let Some(t) = c_mocap.due(sim_ns) {
+                let mut noise = || {
+                    Vec3::new(
+                        rng.random_range(-0.2..0.2),
+                        rng.random_range(-0.2..0.2),
+                        rng.random_range(-0.2..0.2),
+                    )
+                };
+                let body = |name: &str, p: Vec3| MocapBody {
+                    name: name.into(),
+                    translation_mm: p.as_slice().to_vec(),
+                    rotation_wxyz: vec![1.0, 0.0, 0.0, 0.0],
+                    markers_mm: p.as_slice().to_vec(),
+                    residual_mm: 0.2,
+                };
+                let contact = kin.welder.chain.world_from_base
+                    * kin.welder.chain.fk(&a.welder)
+                    * cell_tcp(cell);
+                let cam = kin
+                    .monitor
+                    .as_ref()
+                    .map(|m| m.world_from_tcp(&a.monitor).translation.vector)
+                    .unwrap_or_default();
+                let plate = kin.positioner.world_from_plate(&a.positioner).translation.vector;
+                mocap.push(MocapFrame {
+                    t_ns: t0 + t as i64,
+                    frame: c_mocap.count,
+                    bodies: vec![
+                        body("r1_tool", contact.translation.vector + noise()),
+                        body("r2_tool", cam + noise()),
+                        body("s1_tool", plate + noise()),
+                    ],
+                })?;
+            }
+            while let Some(t) = c_ir.due(sim_ns) {
+                if !opts.ir {
+                    continue;
+                }
+                let world_from_camera =
+                    kin.monitor.as_ref().map_or(Iso::identity(), |m| m.world_from_tcp(&a.monitor));
+                let scene = IrScene {
+                    world_from_camera,
+                    world_from_part: wfp,
+                    tip: tip_world,
+                    wire_axis: -(world_from_tip.rotation * Vec3::z()),
+                    stickout_mm: stickout,
+                    arc_on: burning,
+                    beads: &world.beads,
+                    t_s: sim_ns * 1e-9,
+                    excess_temperature_k: world.excess_temperature_k,
+                };
+                let counts = camera.render(&scene);
+                let ct = world_from_camera.translation.vector;
+                let cq = world_from_camera.rotation.quaternion();
+                ir.push(IrFrame {
+                    t_ns: t0 + t as i64,
+                    seq: c_ir.count as u32,
+                    width: cell.devices.ir_camera.width_px as u16,
+                    height: cell.devices.ir_camera.height_px as u16,
+                    format: "counts_u16".into(),
+                    counts,
+                    world_from_camera_translation_mm: vec![ct.x, ct.y, ct.z],
+                    world_from_camera_rotation_wxyz: vec![cq.w, cq.i, cq.j, cq.k],
+                })?;
+            }
+            while let Some(t) = c_sync.due(sim_ns) {
+                clock_sync.push(ClockSync {
+                    t_ns: t0 + t as i64,
+                    device: "virtual cell".into(),
+                    domain: "sim".into(),
+                    offset_ns: 0,
+                    drift_ppm: 0.0,
+                    error_ns: 0,
+                })?;
+            }
+            if sim_ns > 1e9 * 3600.0 * 24.0 {
+                return Err(Error::Device {
+                    device: "dx200".into(),
+                    message: format!("job {entry} did not finish within a day of simulated time"),
+                });
+            }
+        }
+        axes = *controller.axes();
+        true_heights.push(world.layer_height_mm(layer).unwrap_or(0.0));
+        event(
+            t0 + sim_ns as i64,
+            RunEventKind::LayerEnd,
+            Some(layer as i32),
+            "controller",
+            format!("layer {layer} done"),
+        )?;
+        progress(PrintProgress { layer: li + 1, layers: n_layers, sim_time_s: sim_ns * 1e-9 });
+    }
+    // The post-print scan: the as-built beads' top surfaces, in the scanner's frame (an
+    // unknown offset from the plate frame at rest), with noise.
+    let scanner_offset = Iso::from_parts(
+        Translation3::new(
+            rng.random_range(-5.0..5.0),
+            rng.random_range(-5.0..5.0),
+            rng.random_range(-2.0..2.0),
+        ),
+        UnitQuaternion::from_euler_angles(
+            rng.random_range(-0.03..0.03),
+            rng.random_range(-0.03..0.03),
+            rng.random_range(-0.5..0.5),
+        ),
+    );
+    let world_from_scanner = world_from_part(&[0.0, 0.0]) * scanner_offset;
+    let scanner_from_part = scanner_offset.inverse();
+    let mut points = Vec::new();
+    for b in &world.beads {
+        let dir = b.end - b.start;
+        let side = dir.cross(&Vec3::z()).try_normalize(1e-9).unwrap_or_else(Vec3::x);
+        let n = (dir.norm() / 0.5).ceil().max(1.0) as usize;
+        for k in 0..n {
+            let c = b.start + dir * (k as f64 / n as f64);
+            for s in [-0.4, -0.2, 0.0, 0.2, 0.4] {
+                // A parabolic cross-section: the top at the centre line, the toes at ±w/2.
+                let drop = b.height_mm * 4.0 * s * s;
+                let p = c + side * (s * b.width_mm) - Vec3::z() * drop;
+                let p = scanner_from_part * Point3::from(p);
+                for v in [p.x, p.y, p.z] {
+                    points.push((v + rng.random_range(-0.05..0.05)) as f32);
+                }
+            }
+        }
+    }
+    sim_ns += 1e9;
+    let st = world_from_scanner.translation.vector;
+    let sq = world_from_scanner.rotation.quaternion();
+    for (i, chunk) in points.chunks(3 * 20_000).enumerate() {
+        scan.push(ScanFrame {
+            t_ns: t0 + sim_ns as i64 + i as i64 * 142_857_143,
+            seq: i as u32,
+            points_mm: chunk.to_vec(),
+            triangles: vec![],
+            world_from_scanner_translation_mm: vec![st.x, st.y, st.z],
+            world_from_scanner_rotation_wxyz: vec![sq.w, sq.i, sq.j, sq.k],
+        })?;
+    }
+    for f in [
+        joints.flush(),
+        weld_state.flush(),
+        current.flush(),
+        audio.flush(),
+        ir.flush(),
+        mocap.flush(),
+        clock_sync.flush(),
+        weld_cmd.flush(),
+        controller_job.flush(),
+        scan.flush(),
+    ] {
+        f?;
+    }
+    let sent = vec![
+        ("/robot/joint_state", joints.sent),
+        ("/weld/state", weld_state.sent),
+        ("/weld/command", weld_cmd.sent),
+        ("/current/samples", current.sent),
+        ("/audio/chunk", audio.sent),
+        ("/ir/frame", ir.sent),
+        ("/mocap/markers", mocap.sent),
+        ("/clock/sync", clock_sync.sent),
+        ("/controller/job", controller_job.sent),
+        ("/scan/frame", scan.sent),
+    ];
+    event(t0 + sim_ns as i64, RunEventKind::Stop, None, "recorder", "print complete".into())?;
+    drop((
+        joints,
+        weld_state,
+        weld_cmd,
+        current,
+        audio,
+        ir,
+        mocap,
+        clock_sync,
+        controller_job,
+        scan,
+    ));
+    let report = log.close()?;
+    Ok(PrintReport {
+        run_id,
+        path: report.path.clone(),
+        log: report,
+        layers: n_layers,
+        sim_time_s: sim_ns * 1e-9,
+        arc_time_s: arc_time,
+        wall_time_s: wall0.elapsed().as_secs_f64(),
+        sent,
+        true_layer_heights_mm: true_heights,
+    })
+}
+
+/// The torch's contact tip on the flange (the TCP without the stick-out): the mocap body.
+fn cell_tcp(cell: &CellConfig) -> Iso {
+    cell.tools
+        .get("torch")
+        .map_or(Iso::identity(), |t| waam_pipeline::kin::chain::transform_iso(&t.flange_from_tcp))
+}
+
+/// `yyyy-mm-dd hh:mm:ss` (UTC) of a time.
+fn utc_date(t_ns: i64) -> String {
+    let c = waam_schemas::time::utc_compact(Timestamp(t_ns));
+    format!("{}-{}-{} {}:{}:{}", &c[0..4], &c[4..6], &c[6..8], &c[9..11], &c[11..13], &c[13..15])
+}

@@ -1,0 +1,10 @@
+//! Wire formats of the cell's devices as sans-IO codecs: bytes or registers to typed frames
+//! and back, without sockets. Drivers and their simulators share them.
+//!
+//! - [`hses`]: Yaskawa High-Speed Ethernet Server packets (UDP 10040).
+//! - [`feedback`]: the DX200's 250 Hz joint-feedback datagram and its sequence tracking.
+//! - [`weldcom`]: the Fronius TPS/i WeldCom (RI FB/i) Modbus register map.
+
+pub mod feedback;
+pub mod hses;
+pub mod weldcom;
