@@ -191,6 +191,14 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Print cup layers on the virtual cell with every sensor: the multiple of real time and
+    /// the recorder's CPU share.
+    Print {
+        #[arg(long, default_value_t = 3)]
+        layers: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// IK solves per second against FK; plan and emit the dense blade and the cup.
     Plan {
         #[arg(long, default_value_t = 3)]
@@ -233,6 +241,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Program(args) => stages::program_cmd(args),
         Command::Calibrate(args) => stages::calibrate_cmd(args),
         Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),
+        Command::Bench(BenchCommand::Print { layers, json }) => {
+            stages::bench_print_cmd(layers, json)
+        }
         Command::Part(PartCommand::Export { name, out, ascii }) => {
             let part = waam_pipeline::parts::Part::from_name(&name).with_context(|| {
                 format!("unknown part {name:?} (expected blade, cup, bell, funnel or diamond)")

@@ -438,3 +438,52 @@ pub fn print_and_report(
     }
     Ok(if check.ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
+
+pub fn bench_print_cmd(layers: usize, json: bool) -> Result<ExitCode> {
+    let dir = std::env::temp_dir().join(format!("waam-bench-print-{}", std::process::id()));
+    let opts = waam_ingest::print::PrintOptions {
+        part: "cup".into(),
+        runs_dir: dir.clone(),
+        max_layers: Some(layers),
+        ..Default::default()
+    };
+    let result = waam_ingest::print::print(
+        &opts,
+        &CellConfig::reference(),
+        &MaterialTable::reference(),
+        &mut |_| {},
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    let r = result?;
+    let x = r.sim_time_s / r.wall_time_s;
+    let share = r.recorder_cpu_s.zip(r.process_cpu_s).map(|(w, p)| w / p);
+    let v = serde_json::json!({
+        "part": "cup",
+        "layers": r.layers,
+        "sim_time_s": r.sim_time_s,
+        "wall_time_s": r.wall_time_s,
+        "x_real_time": x,
+        "bytes": r.log.bytes,
+        "mb_per_s_wall": r.log.bytes as f64 / 1e6 / r.wall_time_s,
+        "mb_per_s_sim": r.log.bytes as f64 / 1e6 / r.sim_time_s,
+        "recorder_cpu_s": r.recorder_cpu_s,
+        "process_cpu_s": r.process_cpu_s,
+        "recorder_cpu_share": share,
+    });
+    if json {
+        println!("{v}");
+    } else {
+        println!(
+            "virtual print of {} cup layers, every sensor on (IR 30 FPS, audio 44.1 kHz, joints 250 Hz, weld 100 Hz, clamp 1 kHz, mocap 240 Hz): {:.1} s simulated in {:.2} s = {:.1}x real time",
+            r.layers, r.sim_time_s, r.wall_time_s, x
+        );
+        println!(
+            "log {:.1} MB ({:.1} MB/s of wall time, {:.1} MB/s of cell time); recorder thread {} of the process's CPU",
+            r.log.bytes as f64 / 1e6,
+            r.log.bytes as f64 / 1e6 / r.wall_time_s,
+            r.log.bytes as f64 / 1e6 / r.sim_time_s,
+            share.map_or("(unknown on this OS)".to_string(), |s| format!("{:.1}%", 100.0 * s))
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -102,6 +102,36 @@ pub struct PrintReport {
     pub sent: Vec<(&'static str, u64)>,
     /// True mean bead height per layer (mm), from the world model.
     pub true_layer_heights_mm: Vec<f64>,
+    /// CPU time of the log writer thread and of the whole process (s), where the OS tells
+    /// (Linux `/proc`).
+    pub recorder_cpu_s: Option<f64>,
+    pub process_cpu_s: Option<f64>,
+}
+
+/// CPU seconds (user + system) from a `/proc/.../stat` line.
+fn stat_cpu_seconds(stat: &str) -> Option<f64> {
+    // Fields after the parenthesised command start at field 3; utime is 14, stime 15.
+    let rest = stat.get(stat.rfind(')')? + 2..)?;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    // USER_HZ is 100 on the Linux kernels this runs on.
+    Some(ticks / 100.0)
+}
+
+/// CPU seconds of this process's thread named `name`, if any.
+fn thread_cpu_seconds(name: &str) -> Option<f64> {
+    let tasks = std::fs::read_dir("/proc/self/task").ok()?;
+    for t in tasks.flatten() {
+        let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
+        if comm.trim_end() == name {
+            return stat_cpu_seconds(&std::fs::read_to_string(t.path().join("stat")).ok()?);
+        }
+    }
+    None
+}
+
+fn process_cpu_seconds() -> Option<f64> {
+    stat_cpu_seconds(&std::fs::read_to_string("/proc/self/stat").ok()?)
 }
 
 /// Rows of one topic collected into messages of `batch` rows.
@@ -641,7 +671,12 @@ pub fn print(
         controller_job,
         scan,
     ));
+    let cpu_before = (process_cpu_seconds(), thread_cpu_seconds("waam-log-writer"));
     let report = log.close()?;
+    // The writer's last chunk and summary are written in close (on this thread's watch).
+    let recorder_cpu_s = cpu_before.1.map(|w| {
+        w + process_cpu_seconds().zip(cpu_before.0).map_or(0.0, |(a, b)| (a - b).max(0.0))
+    });
     Ok(PrintReport {
         run_id,
         path: report.path.clone(),
@@ -652,6 +687,8 @@ pub fn print(
         wall_time_s: wall0.elapsed().as_secs_f64(),
         sent,
         true_layer_heights_mm: true_heights,
+        recorder_cpu_s,
+        process_cpu_s: process_cpu_seconds(),
     })
 }
 
