@@ -384,6 +384,9 @@ pub fn print_and_report(
             "x_real_time": report.sim_time_s / report.wall_time_s,
             "sent": report.sent.iter().map(|(t, n)| serde_json::json!({"topic": t, "rows": n})).collect::<Vec<_>>(),
             "true_layer_heights_mm": report.true_layer_heights_mm,
+            "interrupted": report.interrupted,
+            "feedback_sent": report.feedback_sent,
+            "feedback_lost": report.feedback_stats.lost(),
             "topics": check.topics,
             "layers": layers,
         });
@@ -435,6 +438,12 @@ pub fn print_and_report(
             "\nnext: waam log info {0} | waam log cat {0} --topic /weld/state --limit 5",
             report.path.display()
         );
+    }
+    if let Some(why) = &report.interrupted {
+        eprintln!(
+            "waam: the print stopped early: {why} (the log is closed and complete up to there)"
+        );
+        return Ok(ExitCode::FAILURE);
     }
     Ok(if check.ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }

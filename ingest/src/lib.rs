@@ -6,6 +6,7 @@
 //! arc on/off, clock sync rows, the configuration recorded in the log.
 
 pub mod error;
+pub mod net;
 pub mod print;
 pub mod protocol;
 pub mod sim;

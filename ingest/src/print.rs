@@ -39,6 +39,8 @@ use waam_schemas::rows::{
 };
 use waam_schemas::run_id::RunId;
 
+use crate::net::feedback::{FeedbackReceiver, FeedbackSender};
+use crate::protocol::feedback::{Feedback, SequenceEvent, StatusFlags};
 use crate::sim::controller::{Axes, ControllerEvent, Interpreter};
 use crate::sim::deposition::{Deposition, DepositionModel};
 use crate::sim::ir::{IrCamera, IrScene};
@@ -62,7 +64,22 @@ pub struct PrintOptions {
     pub ir: bool,
     /// Pace the simulation at this multiple of real time (`None`: as fast as it goes).
     pub speed: Option<f64>,
+    /// Injected faults (none by default).
+    pub faults: Faults,
 }
+
+/// Faults the virtual cell injects, for tests and drills. Every one shows in `/run/event`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Faults {
+    /// Loss and reordering of the joint-feedback datagrams.
+    pub feedback: crate::net::feedback::UdpFaults,
+    /// The controller stops sending feedback this many simulated seconds into the print.
+    pub feedback_silence_after_s: Option<f64>,
+}
+
+/// How long the joint feedback may stay silent before the interlock stops the arc and holds
+/// the robot (DESIGN.md §4).
+pub const FEEDBACK_SILENCE_LIMIT_S: f64 = 0.1;
 
 impl Default for PrintOptions {
     fn default() -> Self {
@@ -76,6 +93,7 @@ impl Default for PrintOptions {
             seed: 1,
             ir: true,
             speed: None,
+            faults: Faults::default(),
         }
     }
 }
@@ -106,6 +124,12 @@ pub struct PrintReport {
     /// (Linux `/proc`).
     pub recorder_cpu_s: Option<f64>,
     pub process_cpu_s: Option<f64>,
+    /// Why the print stopped early (the interlock), if it did.
+    pub interrupted: Option<String>,
+    /// Feedback datagrams the controller sent and the injector dropped; what the driver saw.
+    pub feedback_sent: u64,
+    pub feedback_dropped: u64,
+    pub feedback_stats: crate::protocol::feedback::SequenceStats,
 }
 
 /// CPU seconds (user + system) from a `/proc/.../stat` line.
@@ -139,7 +163,29 @@ struct Batch<R: Row> {
     publisher: Publisher<R>,
     rows: Vec<R>,
     batch: usize,
+    /// Newest rows held back from each message, so late arrivals still find their place.
+    keep: usize,
     sent: u64,
+}
+
+impl Batch<JointState> {
+    /// A row that arrived out of order: into its place among the pending rows, or as a
+    /// message of its own when its batch has gone.
+    fn push_late(&mut self, row: JointState) -> Result<()> {
+        match self.rows.first() {
+            Some(first) if row.t_ns >= first.t_ns => {
+                let i = self.rows.partition_point(|r| r.t_ns <= row.t_ns);
+                self.rows.insert(i, row);
+                Ok(())
+            }
+            _ => {
+                let t = row.t_ns;
+                self.publisher.publish_blocking(&[row], t)?;
+                self.sent += 1;
+                Ok(())
+            }
+        }
+    }
 }
 
 impl<R: Row> Batch<R> {
@@ -148,13 +194,26 @@ impl<R: Row> Batch<R> {
             publisher: log.publisher::<R>()?,
             rows: Vec::with_capacity(batch),
             batch,
+            keep: 0,
             sent: 0,
         })
     }
 
+    /// Holds the newest `keep` rows back from every message (a reorder window).
+    fn with_reorder_window(mut self, keep: usize) -> Self {
+        self.keep = keep;
+        self
+    }
+
     fn push(&mut self, row: R) -> Result<()> {
         self.rows.push(row);
-        if self.rows.len() >= self.batch {
+        if self.keep > 0 && self.rows.len() >= self.batch + self.keep {
+            let rest = self.rows.split_off(self.batch);
+            let t = self.rows.last().map_or(0, |r| r.t_ns());
+            self.publisher.publish_blocking(&self.rows, t)?;
+            self.sent += self.rows.len() as u64;
+            self.rows = rest;
+        } else if self.keep == 0 && self.rows.len() >= self.batch {
             self.flush()?;
         }
         Ok(())
@@ -307,6 +366,19 @@ pub fn print(
     let world_from_part =
         |q: &[f64; 2]| kin.positioner.world_from_plate(q) * motion.placement.plate_from_part;
     let mut rng = SmallRng::seed_from_u64(opts.seed);
+    // The joint feedback goes over UDP on loopback, from the virtual controller to the driver.
+    let mut feedback_rx = FeedbackReceiver::bind(std::net::SocketAddr::from(([127, 0, 0, 1], 0)))?;
+    let mut feedback_tx = FeedbackSender::new(feedback_rx.local_addr()?, opts.faults.feedback)?;
+    let ppd =
+        |name: &str| cell.robots.get(name).map(|r| r.pulses_per_deg.clone()).unwrap_or_default();
+    let (ppd_r1, ppd_r2, ppd_s1) = (
+        ppd(&kin.welder.chain.name),
+        kin.monitor.as_ref().map(|m| ppd(&m.chain.name)).unwrap_or_default(),
+        ppd(&kin.positioner.chain.name),
+    );
+    let mut last_rx_ns = 0.0f64;
+    let mut interrupted: Option<String> = None;
+    let mut late_in_layer = 0u64;
     let mut weld = WeldLink::new(cell, materials, opts.seed ^ 0x5eed)?;
     let mut world = Deposition::new(
         DepositionModel::default(),
@@ -318,7 +390,8 @@ pub fn print(
     let mut camera = IrCamera::new(&cell.devices.ir_camera, opts.seed ^ 0x1e);
     let stickout = cell.tools.get("torch").and_then(|t| t.stickout_mm).unwrap_or(0.0);
 
-    let mut joints = Batch::<JointState>::new(&log, 25)?;
+    // A 10-datagram (40 ms) reorder window: late feedback still lands in time order.
+    let mut joints = Batch::<JointState>::new(&log, 25)?.with_reorder_window(10);
     let mut weld_state = Batch::<WeldState>::new(&log, 10)?;
     let mut weld_cmd = Batch::<WeldCommand>::new(&log, 1)?;
     let mut current = Batch::<CurrentSample>::new(&log, 100)?;
@@ -440,18 +513,67 @@ pub fn print(
                 last_tip = None;
             }
             while let Some(t) = c_joint.due(sim_ns) {
+                let silent = opts.faults.feedback_silence_after_s.is_some_and(|s| t * 1e-9 >= s);
+                if !silent {
+                    let f = feedback_datagram(
+                        t,
+                        &a,
+                        controller.line(),
+                        controller.step_count(),
+                        (&ppd_r1, &ppd_r2, &ppd_s1),
+                    );
+                    feedback_tx.send(&f)?;
+                }
+            }
+            // The driver: whatever has arrived, in arrival order.
+            for (f, e) in feedback_rx.drain()? {
+                last_rx_ns = sim_ns;
                 seq += 1;
-                joints.push(JointState {
-                    t_ns: t0 + t as i64,
-                    seq,
-                    controller_clock_ms: (t * 1e-6) as i64,
-                    r1_rad: a.welder.to_vec(),
-                    r2_rad: a.monitor.to_vec(),
-                    s1_rad: a.positioner.to_vec(),
-                    status_flags: 0x08 | 0x800,
-                    job_line: controller.line() as i32,
-                    job_step: controller.step_count() as i32,
-                })?;
+                let row = joint_row(t0, seq, &f);
+                match e {
+                    SequenceEvent::Gap { missing, first_missing_ms, .. } => {
+                        let first = t0 + i64::from(first_missing_ms) * 1_000_000;
+                        log.event_blocking(RunEvent {
+                            t_ns: first,
+                            kind: RunEventKind::Gap,
+                            source: "feedback driver".into(),
+                            layer: Some(layer as i32),
+                            topic: Some("/robot/joint_state".into()),
+                            dropped_messages: Some(u64::from(missing)),
+                            gap_start_ns: Some(first),
+                            gap_end_ns: Some(first + i64::from(missing.saturating_sub(1)) * 4_000_000),
+                            message: format!("{missing} feedback datagram(s) missing from controller clock {first_missing_ms} ms"),
+                        })?;
+                        joints.push(row)?;
+                    }
+                    SequenceEvent::Late { .. } => {
+                        late_in_layer += 1;
+                        joints.push_late(row)?;
+                    }
+                    SequenceEvent::Duplicate { .. } => {}
+                    _ => joints.push(row)?,
+                }
+            }
+            // The interlock: feedback silent too long stops the arc and holds the robot.
+            if (sim_ns - last_rx_ns) * 1e-9 > FEEDBACK_SILENCE_LIMIT_S {
+                let silent_ms = (sim_ns - last_rx_ns) * 1e-6;
+                if arc {
+                    weld_cmd.push(weld.command(false, 0, t_host))?;
+                    event(
+                        t_host,
+                        RunEventKind::ArcOff,
+                        Some(layer as i32),
+                        "interlock",
+                        "arc off: joint feedback silent".into(),
+                    )?;
+                }
+                let why = format!(
+                    "joint feedback silent for {silent_ms:.0} ms (limit {:.0} ms): arc off, robot held",
+                    FEEDBACK_SILENCE_LIMIT_S * 1e3
+                );
+                event(t_host, RunEventKind::Fault, Some(layer as i32), "interlock", why.clone())?;
+                interrupted = Some(why);
+                break;
             }
             while let Some(t) = c_weld.due(sim_ns) {
                 weld_state.push(weld.state(t0 + t as i64))?;
@@ -576,6 +698,19 @@ pub fn print(
         }
         axes = *controller.axes();
         true_heights.push(world.layer_height_mm(layer).unwrap_or(0.0));
+        if late_in_layer > 0 {
+            event(
+                t0 + sim_ns as i64,
+                RunEventKind::Note,
+                Some(layer as i32),
+                "feedback driver",
+                format!("{late_in_layer} feedback datagram(s) arrived out of order"),
+            )?;
+            late_in_layer = 0;
+        }
+        if interrupted.is_some() {
+            break;
+        }
         event(
             t0 + sim_ns as i64,
             RunEventKind::LayerEnd,
@@ -585,52 +720,55 @@ pub fn print(
         )?;
         progress(PrintProgress { layer: li + 1, layers: n_layers, sim_time_s: sim_ns * 1e-9 });
     }
-    // The post-print scan: the as-built beads' top surfaces, in the scanner's frame (an
-    // unknown offset from the plate frame at rest), with noise.
-    let scanner_offset = Iso::from_parts(
-        Translation3::new(
-            rng.random_range(-5.0..5.0),
-            rng.random_range(-5.0..5.0),
-            rng.random_range(-2.0..2.0),
-        ),
-        UnitQuaternion::from_euler_angles(
-            rng.random_range(-0.03..0.03),
-            rng.random_range(-0.03..0.03),
-            rng.random_range(-0.5..0.5),
-        ),
-    );
-    let world_from_scanner = world_from_part(&[0.0, 0.0]) * scanner_offset;
-    let scanner_from_part = scanner_offset.inverse();
-    let mut points = Vec::new();
-    for b in &world.beads {
-        let dir = b.end - b.start;
-        let side = dir.cross(&Vec3::z()).try_normalize(1e-9).unwrap_or_else(Vec3::x);
-        let n = (dir.norm() / 0.5).ceil().max(1.0) as usize;
-        for k in 0..n {
-            let c = b.start + dir * (k as f64 / n as f64);
-            for s in [-0.4, -0.2, 0.0, 0.2, 0.4] {
-                // A parabolic cross-section: the top at the centre line, the toes at ±w/2.
-                let drop = b.height_mm * 4.0 * s * s;
-                let p = c + side * (s * b.width_mm) - Vec3::z() * drop;
-                let p = scanner_from_part * Point3::from(p);
-                for v in [p.x, p.y, p.z] {
-                    points.push((v + rng.random_range(-0.05..0.05)) as f32);
+    // The post-print scan (not after an interlock stop).
+    if interrupted.is_none() {
+        // The scanner sees the as-built beads' top surfaces in its own frame (an unknown
+        // offset from the plate frame at rest), with noise.
+        let scanner_offset = Iso::from_parts(
+            Translation3::new(
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-2.0..2.0),
+            ),
+            UnitQuaternion::from_euler_angles(
+                rng.random_range(-0.03..0.03),
+                rng.random_range(-0.03..0.03),
+                rng.random_range(-0.5..0.5),
+            ),
+        );
+        let world_from_scanner = world_from_part(&[0.0, 0.0]) * scanner_offset;
+        let scanner_from_part = scanner_offset.inverse();
+        let mut points = Vec::new();
+        for b in &world.beads {
+            let dir = b.end - b.start;
+            let side = dir.cross(&Vec3::z()).try_normalize(1e-9).unwrap_or_else(Vec3::x);
+            let n = (dir.norm() / 0.5).ceil().max(1.0) as usize;
+            for k in 0..n {
+                let c = b.start + dir * (k as f64 / n as f64);
+                for s in [-0.4, -0.2, 0.0, 0.2, 0.4] {
+                    // A parabolic cross-section: the top at the centre line, the toes at ±w/2.
+                    let drop = b.height_mm * 4.0 * s * s;
+                    let p = c + side * (s * b.width_mm) - Vec3::z() * drop;
+                    let p = scanner_from_part * Point3::from(p);
+                    for v in [p.x, p.y, p.z] {
+                        points.push((v + rng.random_range(-0.05..0.05)) as f32);
+                    }
                 }
             }
         }
-    }
-    sim_ns += 1e9;
-    let st = world_from_scanner.translation.vector;
-    let sq = world_from_scanner.rotation.quaternion();
-    for (i, chunk) in points.chunks(3 * 20_000).enumerate() {
-        scan.push(ScanFrame {
-            t_ns: t0 + sim_ns as i64 + i as i64 * 142_857_143,
-            seq: i as u32,
-            points_mm: chunk.to_vec(),
-            triangles: vec![],
-            world_from_scanner_translation_mm: vec![st.x, st.y, st.z],
-            world_from_scanner_rotation_wxyz: vec![sq.w, sq.i, sq.j, sq.k],
-        })?;
+        sim_ns += 1e9;
+        let st = world_from_scanner.translation.vector;
+        let sq = world_from_scanner.rotation.quaternion();
+        for (i, chunk) in points.chunks(3 * 20_000).enumerate() {
+            scan.push(ScanFrame {
+                t_ns: t0 + sim_ns as i64 + i as i64 * 142_857_143,
+                seq: i as u32,
+                points_mm: chunk.to_vec(),
+                triangles: vec![],
+                world_from_scanner_translation_mm: vec![st.x, st.y, st.z],
+                world_from_scanner_rotation_wxyz: vec![sq.w, sq.i, sq.j, sq.k],
+            })?;
+        }
     }
     for f in [
         joints.flush(),
@@ -689,6 +827,10 @@ pub fn print(
         true_layer_heights_mm: true_heights,
         recorder_cpu_s,
         process_cpu_s: process_cpu_seconds(),
+        interrupted,
+        feedback_sent: feedback_tx.offered - feedback_tx.dropped,
+        feedback_dropped: feedback_tx.dropped,
+        feedback_stats: feedback_rx.tracker.stats(),
     })
 }
 
@@ -703,4 +845,54 @@ fn cell_tcp(cell: &CellConfig) -> Iso {
 fn utc_date(t_ns: i64) -> String {
     let c = waam_schemas::time::utc_compact(Timestamp(t_ns));
     format!("{}-{}-{} {}:{}:{}", &c[0..4], &c[4..6], &c[6..8], &c[9..11], &c[11..13], &c[13..15])
+}
+
+/// The datagram the controller sends at simulation time `t_ns` (ns from the start).
+fn feedback_datagram(
+    t_ns: f64,
+    a: &Axes,
+    line: usize,
+    step: u32,
+    ppd: (&[f64], &[f64], &[f64]),
+) -> Feedback {
+    let pulses = |q: &[f64], p: &[f64]| -> Vec<i32> {
+        q.iter().zip(p).map(|(r, k)| (r.to_degrees() * k).round() as i32).collect()
+    };
+    let e4 = |q: &[f64]| -> Vec<i32> {
+        q.iter().map(|r| (r.to_degrees() * 1e4).round() as i32).collect()
+    };
+    let arr6 =
+        |v: Vec<i32>| -> [i32; 6] { std::array::from_fn(|i| v.get(i).copied().unwrap_or(0)) };
+    let arr2 =
+        |v: Vec<i32>| -> [i32; 2] { std::array::from_fn(|i| v.get(i).copied().unwrap_or(0)) };
+    Feedback {
+        clock_ms: (t_ns * 1e-6).round() as u32,
+        reserved: [0; 2],
+        r1_pulses: arr6(pulses(&a.welder, ppd.0)),
+        r2_pulses: arr6(pulses(&a.monitor, ppd.1)),
+        s1_pulses: arr2(pulses(&a.positioner, ppd.2)),
+        status: StatusFlags(StatusFlags::RUNNING | StatusFlags::SERVO_ON),
+        job_line: line as i32,
+        job_step: step as i32,
+        r1_deg_e4: arr6(e4(&a.welder)),
+        r2_deg_e4: arr6(e4(&a.monitor)),
+        s1_deg_e4: arr2(e4(&a.positioner)),
+    }
+}
+
+/// The `/robot/joint_state` row of a received datagram (joints from the 1e-4 degree copies).
+fn joint_row(t0: i64, seq: u32, f: &Feedback) -> JointState {
+    let rad =
+        |v: &[i32]| -> Vec<f64> { v.iter().map(|d| (f64::from(*d) * 1e-4).to_radians()).collect() };
+    JointState {
+        t_ns: t0 + i64::from(f.clock_ms) * 1_000_000,
+        seq,
+        controller_clock_ms: i64::from(f.clock_ms),
+        r1_rad: rad(&f.r1_deg_e4),
+        r2_rad: rad(&f.r2_deg_e4),
+        s1_rad: rad(&f.s1_deg_e4),
+        status_flags: f.status.0,
+        job_line: f.job_line,
+        job_step: f.job_step,
+    }
 }

@@ -21,6 +21,9 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     };
     let report = print(&opts, &cell, &MaterialTable::reference(), &mut |_| {}).unwrap();
     assert_eq!(report.layers, 2);
+    assert!(report.interrupted.is_none());
+    // Every feedback datagram the controller sent over loopback became a joint-state row.
+    assert_eq!(report.feedback_dropped, 0);
     let check = waam_schemas::log::check(&report.path).unwrap();
     assert!(check.ok, "{:?}", check.problems);
     let reader = LogReader::open(&report.path).unwrap();
@@ -32,6 +35,7 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     for (topic, sent) in &report.sent {
         assert_eq!(count(topic), *sent, "{topic}: recorded rows vs rows sent");
     }
+    assert_eq!(count("/robot/joint_state"), report.feedback_sent);
     let span = report.sim_time_s - 1.0; // the scan comes 1 s after the last layer
     for (topic, rate) in [
         ("/robot/joint_state", 250.0),
@@ -117,4 +121,80 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     for h in &report.true_layer_heights_mm {
         assert!(*h > 1.4 && *h < 1.7, "true layer height {h} mm");
     }
+}
+
+#[test]
+fn feedback_loss_and_reordering_are_logged_and_the_print_finishes() {
+    use waam_ingest::net::feedback::UdpFaults;
+    use waam_ingest::print::Faults;
+    let dir = tempfile::tempdir().unwrap();
+    let faults =
+        Faults { feedback: UdpFaults { loss: 0.05, reorder: 0.02, seed: 5 }, ..Faults::default() };
+    let opts = PrintOptions {
+        part: "cup".into(),
+        runs_dir: dir.path().to_path_buf(),
+        max_layers: Some(1),
+        ir: false,
+        faults,
+        ..PrintOptions::default()
+    };
+    let report =
+        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    assert!(report.interrupted.is_none(), "{:?}", report.interrupted);
+    let reader = LogReader::open(&report.path).unwrap();
+    let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
+    let gap_total: u64 = events
+        .iter()
+        .filter(|e| e.kind == RunEventKind::Gap)
+        .filter_map(|e| e.dropped_messages)
+        .sum();
+    // Gap events count what went missing at the time, reordered datagrams included; net of
+    // the late arrivals it is exactly what the injector dropped.
+    let s = report.feedback_stats;
+    assert_eq!(gap_total, s.missing);
+    assert_eq!(s.lost(), report.feedback_dropped, "{s:?}");
+    assert!(report.feedback_dropped > 100, "{} dropped", report.feedback_dropped);
+    let late: u64 = events
+        .iter()
+        .filter(|e| e.kind == RunEventKind::Note && e.message.contains("out of order"))
+        .map(|e| e.message.split_whitespace().next().unwrap().parse::<u64>().unwrap())
+        .sum();
+    assert_eq!(late, s.late);
+    assert!(late > 20);
+    // The joint rows: what arrived, in time order.
+    let joints: Vec<JointState> = reader.read_rows(TimeRange::ALL).unwrap();
+    assert_eq!(joints.len() as u64, report.feedback_sent);
+    assert!(joints.windows(2).all(|w| w[0].t_ns < w[1].t_ns), "joint rows in time order");
+}
+
+#[test]
+fn silent_feedback_trips_the_interlock_within_150_ms() {
+    use waam_ingest::print::Faults;
+    let dir = tempfile::tempdir().unwrap();
+    // The cup's first arc strikes about 12 s in; the feedback dies 15 s in, mid-weld.
+    let faults = Faults { feedback_silence_after_s: Some(15.0), ..Faults::default() };
+    let opts = PrintOptions {
+        part: "cup".into(),
+        runs_dir: dir.path().to_path_buf(),
+        max_layers: Some(2),
+        ir: false,
+        faults,
+        ..PrintOptions::default()
+    };
+    let report =
+        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    let why = report.interrupted.clone().expect("the interlock stops the print");
+    assert!(why.contains("feedback silent"), "{why}");
+    let check = waam_schemas::log::check(&report.path).unwrap();
+    assert!(check.ok, "the log closes cleanly after the interlock");
+    let reader = LogReader::open(&report.path).unwrap();
+    let joints: Vec<JointState> = reader.read_rows(TimeRange::ALL).unwrap();
+    let last_feedback = joints.last().unwrap().t_ns;
+    let cmds: Vec<WeldCommand> = reader.read_rows(TimeRange::ALL).unwrap();
+    let stop = cmds.iter().rfind(|c| !c.weld_start()).expect("the arc is stopped");
+    assert!(cmds.iter().any(|c| c.weld_start() && c.t_ns < last_feedback), "the arc was burning");
+    let ms = (stop.t_ns - last_feedback) as f64 * 1e-6;
+    assert!(ms > 0.0 && ms <= 150.0, "arc off {ms} ms after the last feedback");
+    let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
+    assert!(events.iter().any(|e| e.kind == RunEventKind::Fault && e.source == "interlock"));
 }
