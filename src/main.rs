@@ -481,41 +481,7 @@ fn demo(args: DemoArgs) -> Result<ExitCode> {
         });
         println!("{}", serde_json::to_string(&v)?);
     } else {
-        println!(
-            "recorded {} ({:.1} MB, {} messages, {} chunks)",
-            report.path.display(),
-            report.log.bytes as f64 / 1e6,
-            report.log.messages,
-            report.log.chunks
-        );
-        println!(
-            "check: {}",
-            if check.ok { "ok".to_string() } else { format!("{} problems", check.problems.len()) }
-        );
-        println!();
-        for l in inspect::topics_table(&check.topics) {
-            println!("{l}");
-        }
-        println!();
-        println!(
-            "{:<6} {:>7} {:>10} {:>10} {:>12} {:>10}",
-            "layer", "arc s", "weld A", "weld V", "clamp A", "IR frames"
-        );
-        for l in &layers {
-            println!(
-                "{:<6} {:>7.2} {:>10.1} {:>10.2} {:>12.1} {:>10}",
-                l.layer,
-                l.arc_secs,
-                l.mean_current_a,
-                l.mean_voltage_v,
-                l.clamp_mean_current_a,
-                l.ir_frames
-            );
-        }
-        println!(
-            "\nnext: waam log info {0} | waam log cat {0} --topic /weld/state --limit 5",
-            report.path.display()
-        );
+        stages::print_log_report(&report.path, &report.log, &check, &layers, &[]);
     }
     Ok(if check.ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }

@@ -402,42 +402,7 @@ pub fn print_and_report(
             report.wall_time_s,
             report.sim_time_s / report.wall_time_s.max(1e-9)
         );
-        println!(
-            "recorded {} ({:.1} MB, {} messages, {} chunks)",
-            report.path.display(),
-            report.log.bytes as f64 / 1e6,
-            report.log.messages,
-            report.log.chunks
-        );
-        println!(
-            "check: {}",
-            if check.ok { "ok".to_string() } else { format!("{} problems", check.problems.len()) }
-        );
-        println!();
-        for l in waam_schemas::log::inspect::topics_table(&check.topics) {
-            println!("{l}");
-        }
-        println!();
-        println!(
-            "{:<6} {:>7} {:>10} {:>10} {:>12} {:>10} {:>12}",
-            "layer", "arc s", "weld A", "weld V", "clamp A", "IR frames", "true h mm"
-        );
-        for (i, l) in layers.iter().enumerate() {
-            println!(
-                "{:<6} {:>7.2} {:>10.1} {:>10.2} {:>12.1} {:>10} {:>12.3}",
-                l.layer,
-                l.arc_secs,
-                l.mean_current_a,
-                l.mean_voltage_v,
-                l.clamp_mean_current_a,
-                l.ir_frames,
-                report.true_layer_heights_mm.get(i).copied().unwrap_or(f64::NAN)
-            );
-        }
-        println!(
-            "\nnext: waam log info {0} | waam log cat {0} --topic /weld/state --limit 5",
-            report.path.display()
-        );
+        print_log_report(&report.path, &report.log, &check, &layers, &report.true_layer_heights_mm);
     }
     if let Some(why) = &report.interrupted {
         eprintln!(
@@ -495,4 +460,52 @@ pub fn bench_print_cmd(layers: usize, json: bool) -> Result<ExitCode> {
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The human summary of a recorded run: file, check, topics, layers (with the true layer
+/// heights of a virtual print when given).
+pub fn print_log_report(
+    path: &std::path::Path,
+    log: &waam_schemas::log::CloseReport,
+    check: &waam_schemas::log::CheckReport,
+    layers: &[waam_analysis::layers::LayerSummary],
+    true_heights_mm: &[f64],
+) {
+    println!(
+        "recorded {} ({:.1} MB, {} messages, {} chunks)",
+        path.display(),
+        log.bytes as f64 / 1e6,
+        log.messages,
+        log.chunks
+    );
+    println!(
+        "check: {}",
+        if check.ok { "ok".to_string() } else { format!("{} problems", check.problems.len()) }
+    );
+    println!();
+    for l in waam_schemas::log::inspect::topics_table(&check.topics) {
+        println!("{l}");
+    }
+    println!();
+    println!(
+        "{:<6} {:>7} {:>10} {:>10} {:>12} {:>10} {:>10}",
+        "layer", "arc s", "weld A", "weld V", "clamp A", "IR frames", "true h mm"
+    );
+    for (i, l) in layers.iter().enumerate() {
+        let h = true_heights_mm.get(i).map_or("-".to_string(), |h| format!("{h:.3}"));
+        println!(
+            "{:<6} {:>7.2} {:>10.1} {:>10.2} {:>12.1} {:>10} {:>10}",
+            l.layer,
+            l.arc_secs,
+            l.mean_current_a,
+            l.mean_voltage_v,
+            l.clamp_mean_current_a,
+            l.ir_frames,
+            h
+        );
+    }
+    println!(
+        "\nnext: waam log info {0} | waam log cat {0} --topic /weld/state --limit 5",
+        path.display()
+    );
 }

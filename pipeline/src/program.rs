@@ -12,3 +12,5 @@ pub mod model;
 pub mod rapid;
 pub mod script;
 pub mod stage;
+#[cfg(test)]
+pub(crate) mod test_support;

@@ -1225,6 +1225,7 @@ fn is_predefined_speed(name: &str) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::program::test_support::{groups, j, lin, mv, pct};
 
     /// Translation = first three joints x 100 mm, rotation about z by joint 6.
     struct TestFk;
@@ -1240,28 +1241,6 @@ mod tests {
                 [half.cos(), 0.0, 0.0, half.sin()],
             ))
         }
-    }
-
-    /// The reference cell's groups: r1 (MA2010, tool 12), s1 (D500B), r2 (MA1440, tool 2).
-    fn groups() -> Vec<Group> {
-        crate::program::from_plan::cell_groups(&waam_schemas::config::CellConfig::reference(), true)
-            .expect("the reference cell has a welder, a positioner and a monitor")
-    }
-
-    fn mv(group: usize, kind: MoveKind, target: Target, speed: Speed) -> GroupMove {
-        GroupMove { group, kind, target, speed }
-    }
-
-    fn j(values: &[f64]) -> Target {
-        Target::Joints(values.to_vec())
-    }
-
-    fn lin(mm_per_s: f64) -> Speed {
-        Speed::Linear { mm_per_s }
-    }
-
-    fn pct(percent: f64) -> Speed {
-        Speed::Joint { percent }
     }
 
     /// moveJ, moveLs with the station, a moveC, arc on/set/off, comments, both robots.
