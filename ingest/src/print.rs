@@ -33,9 +33,9 @@ use waam_schemas::Timestamp;
 use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::{CloseReport, LogWriter, Publisher, WriterOptions};
 use waam_schemas::rows::{
-    AudioChunk, ClockSync, ControllerJob, CurrentSample, IrFrame, JointState, LayerWaypoint,
-    MocapBody, MocapFrame, PartPlacement, Row, RunConfig, RunEvent, RunEventKind, ScanFrame,
-    SlicePoint, StageVersion, WeldCommand, WeldState,
+    AudioChunk, ClockSync, ControllerJob, ControllerStatus, CurrentSample, IrFrame, JointState,
+    LaserProfile, LayerWaypoint, MocapBody, MocapFrame, PartPlacement, ProgramText, Row, RunConfig,
+    RunEvent, RunEventKind, ScanFrame, SlicePoint, StageVersion, WeldCommand, WeldState,
 };
 use waam_schemas::run_id::RunId;
 
@@ -44,6 +44,7 @@ use crate::protocol::feedback::{Feedback, SequenceEvent, StatusFlags};
 use crate::sim::controller::{Axes, ControllerEvent, Interpreter};
 use crate::sim::deposition::{Deposition, DepositionModel};
 use crate::sim::ir::{IrCamera, IrScene};
+use crate::sim::laser::{Laser, LaserModel};
 use crate::sim::weld::WeldLink;
 use crate::{Error, Result};
 
@@ -338,6 +339,10 @@ pub fn print(
         for rows in slices_to_rows_of(&slices.layers) {
             slices_pub.publish_blocking(&rows, t0)?;
         }
+        let program_pub = log.publisher::<ProgramText>()?;
+        for j in &jobs {
+            program_pub.publish_blocking(std::slice::from_ref(j), t0)?;
+        }
         let motion_pub = log.publisher::<LayerWaypoint>()?;
         for r in &rows {
             motion_pub.publish_blocking(r, t0)?;
@@ -401,6 +406,18 @@ pub fn print(
     let mut clock_sync = Batch::<ClockSync>::new(&log, 1)?;
     let mut controller_job = Batch::<ControllerJob>::new(&log, 1)?;
     let mut scan = Batch::<ScanFrame>::new(&log, 1)?;
+    let mut laser_rows = Batch::<LaserProfile>::new(&log, 1)?;
+    let mut status = Batch::<ControllerStatus>::new(&log, 1)?;
+    let mut laser = Laser::new(
+        LaserModel {
+            points: cell.devices.laser.points_per_profile as usize,
+            ..LaserModel::default()
+        },
+        opts.seed ^ 0x1a5e,
+    );
+    let mut c_laser = Clock::new(cell.devices.laser.rate_hz);
+    let mut last_status: Option<(bool, bool, usize)> = None;
+    let plate_z = motion.placement.footprint_centre_mm.z;
 
     let (mut c_joint, mut c_weld, mut c_current, mut c_audio, mut c_ir, mut c_mocap, mut c_sync) = (
         Clock::new(cell.devices.controller.feedback_rate_hz),
@@ -455,6 +472,7 @@ pub fn print(
         )?;
         let mut arc = false;
         let mut last_tip: Option<Vec3> = None;
+        let mut prev_tip_dir: Option<Vec3> = None;
         while !controller.finished() {
             // The controller interpolates at the simulation step (its feedback goes out at 250 Hz).
             let events = controller.advance(dt)?;
@@ -506,6 +524,9 @@ pub fn print(
             if burning {
                 arc_time += dt;
                 if let Some(prev) = last_tip {
+                    if let Some(d) = (tip_part - prev).try_normalize(1e-9) {
+                        prev_tip_dir = Some(d);
+                    }
                     world.deposit(layer, prev, tip_part, dt, motion.feed_ipm, sim_ns * 1e-9);
                 }
                 last_tip = Some(tip_part);
@@ -679,6 +700,42 @@ pub fn print(
                     world_from_camera_rotation_wxyz: vec![cq.w, cq.i, cq.j, cq.k],
                 })?;
             }
+            while let Some(t) = c_laser.due(sim_ns) {
+                // The line lies across the bead `behind_mm` back along the deposited path.
+                let up = wfp.inverse().rotation * Vec3::z();
+                let (at, travel) =
+                    behind_on_path(world.layer_beads(layer), LaserModel::default().behind_mm)
+                        .unwrap_or((tip_part, last_tip.and(prev_tip_dir).unwrap_or_else(Vec3::x)));
+                let across = travel.cross(&up).try_normalize(1e-9).unwrap_or_else(Vec3::y);
+                let mut near: Vec<_> = world.layer_beads(layer).to_vec();
+                if let Some(prev) = layer.checked_sub(1) {
+                    near.extend_from_slice(world.layer_beads(prev));
+                }
+                let (x_mm, z_mm, intensity) = laser.profile(&near, &at, &across, plate_z);
+                laser_rows.push(LaserProfile {
+                    t_ns: t0 + t as i64,
+                    seq: c_laser.count as u32,
+                    x_mm,
+                    z_mm,
+                    intensity,
+                })?;
+            }
+            let now_status = (!controller.finished(), interrupted.is_none(), controller.line());
+            if last_status != Some(now_status) {
+                status.push(ControllerStatus {
+                    t_ns: t_host,
+                    controller: "dx200 (virtual)".into(),
+                    running: now_status.0,
+                    servo_on: true,
+                    hold: interrupted.is_some(),
+                    alarm: false,
+                    alarm_code: None,
+                    job_name: Some(entry.clone()),
+                    job_line: now_status.2 as i32,
+                    job_step: controller.step_count() as i32,
+                })?;
+                last_status = Some(now_status);
+            }
             while let Some(t) = c_sync.due(sim_ns) {
                 clock_sync.push(ClockSync {
                     t_ns: t0 + t as i64,
@@ -781,6 +838,8 @@ pub fn print(
         weld_cmd.flush(),
         controller_job.flush(),
         scan.flush(),
+        laser_rows.flush(),
+        status.flush(),
     ] {
         f?;
     }
@@ -795,6 +854,8 @@ pub fn print(
         ("/clock/sync", clock_sync.sent),
         ("/controller/job", controller_job.sent),
         ("/scan/frame", scan.sent),
+        ("/laser/profile", laser_rows.sent),
+        ("/controller/status", status.sent),
     ];
     event(t0 + sim_ns as i64, RunEventKind::Stop, None, "recorder", "print complete".into())?;
     drop((
@@ -808,6 +869,8 @@ pub fn print(
         clock_sync,
         controller_job,
         scan,
+        laser_rows,
+        status,
     ));
     let cpu_before = (process_cpu_seconds(), thread_cpu_seconds("waam-log-writer"));
     let report = log.close()?;
@@ -895,4 +958,19 @@ fn joint_row(t0: i64, seq: u32, f: &Feedback) -> JointState {
         job_line: f.job_line,
         job_step: f.job_step,
     }
+}
+
+/// The point `behind_mm` back along a layer's deposited beads from their newest end, and the
+/// travel direction there; `None` while the layer is shorter than that.
+fn behind_on_path(beads: &[crate::sim::deposition::Bead], behind_mm: f64) -> Option<(Vec3, Vec3)> {
+    let mut left = behind_mm;
+    for b in beads.iter().rev() {
+        let v = b.end - b.start;
+        let l = v.norm();
+        if l >= left && l > 0.0 {
+            return Some((b.end - v * (left / l), v / l));
+        }
+        left -= l;
+    }
+    None
 }

@@ -10,5 +10,6 @@
 pub mod controller;
 pub mod deposition;
 pub mod ir;
+pub mod laser;
 pub mod weld;
 pub mod weld_source;

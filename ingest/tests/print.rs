@@ -44,6 +44,7 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
         ("/audio/chunk", 100.0),
         ("/ir/frame", 30.0),
         ("/mocap/markers", 240.0),
+        ("/laser/profile", 140.0),
         ("/clock/sync", 1.0),
     ] {
         let measured = count(topic) as f64 / span;
@@ -64,6 +65,20 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     assert_eq!(cmds.iter().filter(|c| c.weld_start()).count(), 2);
     assert_eq!(cmds.iter().filter(|c| !c.weld_start()).count(), 2);
     assert!(count("/scan/frame") >= 1);
+    // Every topic of the catalogue is in the log (DESIGN.md §2).
+    for t in waam_schemas::topics::CATALOGUE {
+        assert!(count(t.name) > 0, "{} missing from the log", t.name);
+    }
+    let status: Vec<ControllerStatus> = reader.read_rows(TimeRange::ALL).unwrap();
+    assert!(status.iter().any(|s| s.running) && status.last().is_some_and(|s| !s.running));
+    // The laser sees the last bead: a crest about a bead height above the plate level.
+    let profiles: Vec<LaserProfile> = reader.read_rows(TimeRange::ALL).unwrap();
+    let with_bead = profiles.iter().filter(|p| p.intensity.iter().any(|i| *i > 2000)).count();
+    assert!(
+        with_bead > profiles.len() / 4,
+        "{with_bead} of {} profiles see a bead",
+        profiles.len()
+    );
 
     // The torch path from the recorded joints follows the recorded plan within 0.5 mm while
     // the arc burns.
