@@ -3,3 +3,4 @@
 //! driver's end over a real socket, with fault injection on the device side.
 
 pub mod feedback;
+pub mod hses;

@@ -40,7 +40,9 @@ use waam_schemas::rows::{
 use waam_schemas::run_id::RunId;
 
 use crate::net::feedback::{FeedbackReceiver, FeedbackSender};
+use crate::net::hses::{HsesClient, HsesServer, exchange};
 use crate::protocol::feedback::{Feedback, SequenceEvent, StatusFlags};
+use crate::protocol::hses::{JobName, ReplyBody, Request, Switch};
 use crate::sim::controller::{Axes, ControllerEvent, Interpreter};
 use crate::sim::deposition::{Deposition, DepositionModel};
 use crate::sim::ir::{IrCamera, IrScene};
@@ -382,6 +384,9 @@ pub fn print(
         ppd(&kin.positioner.chain.name),
     );
     let mut last_rx_ns = 0.0f64;
+    // Host control over HSES on loopback, from the driver to the virtual controller.
+    let mut hses_server = HsesServer::bind(std::net::SocketAddr::from(([127, 0, 0, 1], 0)))?;
+    let mut hses_client = HsesClient::connect(hses_server.local_addr()?)?;
     let mut interrupted: Option<String> = None;
     let mut late_in_layer = 0u64;
     let mut weld = WeldLink::new(cell, materials, opts.seed ^ 0x5eed)?;
@@ -462,6 +467,39 @@ pub fn print(
         let entry = job_texts.first().map(|j| j.name.clone()).unwrap_or_default();
         let program = inform::link(&parsed, &entry, &groups)
             .map_err(|e| Error::Device { device: "dx200".into(), message: e.to_string() })?;
+        // Upload (the controller's job store; names checked as the controller checks them),
+        // then host control over HSES: servo on, select the job, start.
+        for j in &job_texts {
+            JobName::new(&j.name).map_err(|e| Error::Device {
+                device: "dx200".into(),
+                message: format!("upload {}: {e}", j.name),
+            })?;
+            hses_server.jobs.insert(j.name.clone());
+        }
+        let job = JobName::new(&entry)
+            .map_err(|e| Error::Device { device: "dx200".into(), message: e.to_string() })?;
+        for request in
+            [Request::Servo(Switch::On), Request::SelectJob { job, line: 0 }, Request::StartJob]
+        {
+            let what = request.kind();
+            let (reply, _) = exchange(&mut hses_client, &mut hses_server, request)?;
+            if let ReplyBody::Failure(f) = reply {
+                return Err(Error::Device {
+                    device: "dx200".into(),
+                    message: format!(
+                        "{what} refused for job {entry}: added status 0x{:04X}",
+                        f.added_status
+                    ),
+                });
+            }
+        }
+        event(
+            t_host,
+            RunEventKind::Note,
+            Some(layer as i32),
+            "hses driver",
+            format!("servo on, job {entry} selected and started over HSES"),
+        )?;
         let mut controller = Interpreter::new(kin.clone(), program, axes)?;
         event(
             t_host,
@@ -754,6 +792,7 @@ pub fn print(
             }
         }
         axes = *controller.axes();
+        hses_server.running = false;
         true_heights.push(world.layer_height_mm(layer).unwrap_or(0.0));
         if late_in_layer > 0 {
             event(

@@ -102,6 +102,8 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
         }
     }
     assert_eq!(arcs.len(), 2);
+    // Each layer's job was selected and started over HSES on loopback.
+    assert_eq!(events.iter().filter(|e| e.source == "hses driver").count(), 2);
     let joints: Vec<JointState> = reader.read_rows(TimeRange::ALL).unwrap();
     let mut worst = 0.0f64;
     let mut n = 0;

@@ -1,0 +1,325 @@
+//! Host control over HSES (REFERENCE.md §5) on loopback: the virtual controller's server end
+//! and the driver's client end, both over a real UDP socket with the codec of
+//! [`crate::protocol::hses`].
+//!
+//! The server keeps the host-visible state (servo, hold, the job store filled by uploads,
+//! the selected job) and answers as the DX200 does: a start needs servo power, no hold and a
+//! selected job; selecting a job needs it in the store. Refusals carry the controller's
+//! added-status codes. A datagram that does not decode (a bad header, a job name with path
+//! characters) is answered with "command not defined" and changes nothing.
+
+use std::collections::BTreeSet;
+use std::net::{SocketAddr, UdpSocket};
+use std::num::NonZeroU8;
+use std::time::{Duration, Instant};
+
+use crate::protocol::hses::RequestPacket;
+use crate::protocol::hses::{
+    ControllerStatus, Failure, ReplyBody, ReplyPacket, Request, RequestKind, Switch, added_status,
+    decode_reply, decode_request, encode_reply, encode_request, reply_status,
+};
+use crate::{Error, Result};
+
+/// Added status for "no such job" (*assumed*: the DX200 manuals' job-not-found code).
+pub const JOB_NOT_FOUND: u16 = 0x3040;
+
+fn io(what: &str, e: std::io::Error) -> Error {
+    Error::Device { device: "hses".into(), message: format!("{what}: {e}") }
+}
+
+/// What the host asked the controller to do (the sim acts on these).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum HostCommand {
+    Servo(bool),
+    Hold(bool),
+    Select(String),
+    Start(String),
+}
+
+/// The controller's HSES server.
+#[derive(Debug)]
+pub struct HsesServer {
+    socket: UdpSocket,
+    pub servo_on: bool,
+    pub hold: bool,
+    pub running: bool,
+    pub selected: Option<String>,
+    /// Jobs the controller holds (uploaded).
+    pub jobs: BTreeSet<String>,
+    /// Datagrams refused as malformed.
+    pub malformed: u64,
+}
+
+impl HsesServer {
+    /// Binds `addr` (127.0.0.1 by default; port 0 for an ephemeral port).
+    pub fn bind(addr: SocketAddr) -> Result<Self> {
+        let socket = UdpSocket::bind(addr).map_err(|e| io(&format!("bind {addr}"), e))?;
+        socket.set_nonblocking(true).map_err(|e| io("set_nonblocking", e))?;
+        Ok(HsesServer {
+            socket,
+            servo_on: false,
+            hold: false,
+            running: false,
+            selected: None,
+            jobs: BTreeSet::new(),
+            malformed: 0,
+        })
+    }
+
+    pub fn local_addr(&self) -> Result<SocketAddr> {
+        self.socket.local_addr().map_err(|e| io("local_addr", e))
+    }
+
+    fn status(&self) -> ControllerStatus {
+        let mut w1 = ControllerStatus::PLAY | ControllerStatus::COMMAND_REMOTE;
+        if self.running {
+            w1 |= ControllerStatus::RUNNING;
+        }
+        let mut w2 = 0;
+        if self.hold {
+            w2 |= ControllerStatus::HOLD_COMMAND;
+        }
+        if self.servo_on {
+            w2 |= ControllerStatus::SERVO_ON;
+        }
+        ControllerStatus { word1: w1, word2: w2 }
+    }
+
+    fn refuse(code: u16) -> ReplyBody {
+        ReplyBody::Failure(Failure {
+            status: NonZeroU8::new(reply_status::ABNORMAL).unwrap_or(NonZeroU8::MIN),
+            added_status_size: 1,
+            added_status: code,
+        })
+    }
+
+    /// Answers every waiting request; returns what was accepted.
+    pub fn poll(&mut self) -> Result<Vec<HostCommand>> {
+        let mut out = Vec::new();
+        let mut buf = [0u8; 1024];
+        loop {
+            let (n, from) = match self.socket.recv_from(&mut buf) {
+                Ok(x) => x,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Ok(out),
+                Err(e) => return Err(io("recv", e)),
+            };
+            let packet = match decode_request(&buf[..n]) {
+                Ok(p) => p,
+                Err(_) => {
+                    self.malformed += 1;
+                    // Without a decodable header there is no request id to answer; a
+                    // header-valid request with a bad body is answered as not defined.
+                    if let Ok((h, _)) = crate::protocol::hses::decode_header(&buf[..n]) {
+                        let reply = ReplyPacket {
+                            request_id: h.request_id,
+                            kind: RequestKind::ReadStatus,
+                            body: ReplyBody::Failure(Failure {
+                                status: NonZeroU8::new(reply_status::COMMAND_NOT_DEFINED)
+                                    .unwrap_or(NonZeroU8::MIN),
+                                added_status_size: 0,
+                                added_status: 0,
+                            }),
+                        };
+                        if let Ok(bytes) = encode_reply(&reply) {
+                            let _ = self.socket.send_to(&bytes, from);
+                        }
+                    }
+                    continue;
+                }
+            };
+            let kind = packet.request.kind();
+            let body = match &packet.request {
+                Request::ReadStatus => ReplyBody::Status(self.status()),
+                Request::ReadPosition(_) => Self::refuse(added_status::ERROR_OR_ALARM),
+                Request::Servo(s) => {
+                    self.servo_on = *s == Switch::On;
+                    out.push(HostCommand::Servo(self.servo_on));
+                    ReplyBody::Done
+                }
+                Request::Hold(s) => {
+                    self.hold = *s == Switch::On;
+                    out.push(HostCommand::Hold(self.hold));
+                    ReplyBody::Done
+                }
+                Request::SelectJob { job, .. } => {
+                    if self.running {
+                        Self::refuse(added_status::MANIPULATOR_OPERATING)
+                    } else if self.jobs.contains(job.as_str()) {
+                        self.selected = Some(job.as_str().to_string());
+                        out.push(HostCommand::Select(job.as_str().to_string()));
+                        ReplyBody::Done
+                    } else {
+                        Self::refuse(JOB_NOT_FOUND)
+                    }
+                }
+                Request::StartJob => match (&self.selected, self.servo_on, self.hold) {
+                    (_, false, _) => Self::refuse(added_status::SERVO_OFF),
+                    (_, _, true) => Self::refuse(added_status::COMMAND_HOLD),
+                    (None, _, _) => Self::refuse(JOB_NOT_FOUND),
+                    (Some(j), true, false) => {
+                        self.running = true;
+                        out.push(HostCommand::Start(j.clone()));
+                        ReplyBody::Done
+                    }
+                },
+            };
+            let reply = ReplyPacket { request_id: packet.request_id, kind, body };
+            let bytes = encode_reply(&reply)
+                .map_err(|e| Error::Device { device: "hses".into(), message: e.to_string() })?;
+            self.socket.send_to(&bytes, from).map_err(|e| io("send", e))?;
+        }
+    }
+}
+
+/// The driver's HSES client.
+#[derive(Debug)]
+pub struct HsesClient {
+    socket: UdpSocket,
+    server: SocketAddr,
+    next_id: u8,
+}
+
+impl HsesClient {
+    pub fn connect(server: SocketAddr) -> Result<Self> {
+        let socket = UdpSocket::bind("127.0.0.1:0").map_err(|e| io("bind 127.0.0.1:0", e))?;
+        socket.set_nonblocking(true).map_err(|e| io("set_nonblocking", e))?;
+        Ok(HsesClient { socket, server, next_id: 0 })
+    }
+
+    /// Sends a request; returns its id for [`HsesClient::reply`].
+    pub fn send(&mut self, request: Request) -> Result<(u8, RequestKind)> {
+        self.next_id = self.next_id.wrapping_add(1);
+        let kind = request.kind();
+        let bytes = encode_request(&RequestPacket { request_id: self.next_id, request });
+        self.socket.send_to(&bytes, self.server).map_err(|e| io("send", e))?;
+        Ok((self.next_id, kind))
+    }
+
+    /// The reply to request `id`, waiting at most `timeout` (bounded: the cell's time).
+    pub fn reply(&mut self, id: u8, kind: RequestKind, timeout: Duration) -> Result<ReplyBody> {
+        let deadline = Instant::now() + timeout;
+        let mut buf = [0u8; 1024];
+        loop {
+            match self.socket.recv_from(&mut buf) {
+                Ok((n, _)) => {
+                    let r = decode_reply(&buf[..n], kind).map_err(|e| Error::Device {
+                        device: "hses".into(),
+                        message: e.to_string(),
+                    })?;
+                    if r.request_id == id {
+                        return Ok(r.body);
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    if Instant::now() >= deadline {
+                        return Err(Error::Device {
+                            device: "hses".into(),
+                            message: format!("no reply to {kind} within {timeout:?}"),
+                        });
+                    }
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+                Err(e) => return Err(io("recv", e)),
+            }
+        }
+    }
+}
+
+/// One request and its answer with the server in the same thread (the in-process virtual
+/// cell): the client sends, the server answers, the client reads the reply.
+pub fn exchange(
+    client: &mut HsesClient,
+    server: &mut HsesServer,
+    request: Request,
+) -> Result<(ReplyBody, Vec<HostCommand>)> {
+    let (id, kind) = client.send(request)?;
+    let mut commands = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(1);
+    loop {
+        commands.extend(server.poll()?);
+        match client.reply(id, kind, Duration::from_millis(2)) {
+            Ok(body) => return Ok((body, commands)),
+            Err(e) if Instant::now() >= deadline => return Err(e),
+            Err(_) => {}
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::protocol::hses::JobName;
+
+    fn pair() -> (HsesClient, HsesServer) {
+        let server = HsesServer::bind("127.0.0.1:0".parse().unwrap()).unwrap();
+        let client = HsesClient::connect(server.local_addr().unwrap()).unwrap();
+        (client, server)
+    }
+
+    fn code(body: &ReplyBody) -> Option<u16> {
+        match body {
+            ReplyBody::Failure(f) => Some(f.added_status),
+            _ => None,
+        }
+    }
+
+    #[test]
+    fn host_control_follows_the_controller_rules() {
+        let (mut c, mut s) = pair();
+        s.jobs.insert("CUP_L0000".into());
+        // Start before servo power: refused.
+        let (r, _) = exchange(&mut c, &mut s, Request::StartJob).unwrap();
+        assert_eq!(code(&r), Some(added_status::SERVO_OFF));
+        // An unknown job: refused; the uploaded one: selected.
+        let (r, _) = exchange(
+            &mut c,
+            &mut s,
+            Request::SelectJob { job: JobName::new("NOPE").unwrap(), line: 0 },
+        )
+        .unwrap();
+        assert_eq!(code(&r), Some(JOB_NOT_FOUND));
+        let (r, cmds) = exchange(
+            &mut c,
+            &mut s,
+            Request::SelectJob { job: JobName::new("CUP_L0000").unwrap(), line: 0 },
+        )
+        .unwrap();
+        assert_eq!(r, ReplyBody::Done);
+        assert_eq!(cmds, vec![HostCommand::Select("CUP_L0000".into())]);
+        let (_, cmds) = exchange(&mut c, &mut s, Request::Servo(Switch::On)).unwrap();
+        assert_eq!(cmds, vec![HostCommand::Servo(true)]);
+        // Held: refused; released: started.
+        exchange(&mut c, &mut s, Request::Hold(Switch::On)).unwrap();
+        let (r, _) = exchange(&mut c, &mut s, Request::StartJob).unwrap();
+        assert_eq!(code(&r), Some(added_status::COMMAND_HOLD));
+        exchange(&mut c, &mut s, Request::Hold(Switch::Off)).unwrap();
+        let (r, cmds) = exchange(&mut c, &mut s, Request::StartJob).unwrap();
+        assert_eq!(r, ReplyBody::Done);
+        assert_eq!(cmds, vec![HostCommand::Start("CUP_L0000".into())]);
+        let (r, _) = exchange(&mut c, &mut s, Request::ReadStatus).unwrap();
+        let ReplyBody::Status(st) = r else { panic!("{r:?}") };
+        assert!(st.running() && st.servo_on() && !st.hold());
+    }
+
+    #[test]
+    fn job_names_with_path_characters_are_refused_on_both_sides() {
+        // The client cannot even build one.
+        assert!(JobName::new("../AAA").is_err() && JobName::new("A/B").is_err());
+        // A crafted datagram with one: the server refuses it and selects nothing.
+        let (c, mut s) = pair();
+        s.jobs.insert("AAA".into());
+        let good = encode_request(&RequestPacket {
+            request_id: 7,
+            request: Request::SelectJob { job: JobName::new("AAA").unwrap(), line: 0 },
+        });
+        let mut bad = good.clone();
+        let at = bad.windows(3).position(|w| w == b"AAA").unwrap();
+        bad[at..at + 3].copy_from_slice(b"../");
+        c.socket.send_to(&bad, s.local_addr().unwrap()).unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+        let cmds = s.poll().unwrap();
+        assert!(cmds.is_empty() && s.selected.is_none());
+        assert_eq!(s.malformed, 1);
+    }
+}
