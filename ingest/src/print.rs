@@ -35,7 +35,8 @@ use waam_schemas::log::{CloseReport, LogWriter, Publisher, WriterOptions};
 use waam_schemas::rows::{
     AudioChunk, ClockSync, ControllerJob, ControllerStatus, CurrentSample, IrFrame, JointState,
     LaserProfile, LayerWaypoint, MocapBody, MocapFrame, PartPlacement, ProgramText, Row, RunConfig,
-    RunEvent, RunEventKind, ScanFrame, SlicePoint, StageVersion, WeldCommand, WeldState,
+    RunEvent, RunEventKind, ScanFrame, SlicePoint, StageVersion, TruthBead, TruthLayer,
+    TruthStickout, WeldCommand, WeldState,
 };
 use waam_schemas::run_id::RunId;
 
@@ -326,6 +327,10 @@ pub fn print(
     let dir = opts.runs_dir.join(run_id.as_str());
     std::fs::create_dir_all(&dir).map_err(|e| Error::Io { path: dir.clone(), source: e })?;
     let log = LogWriter::create(dir.join("session.mcap"), WriterOptions::from(&cell.log))?;
+    // Ground truth goes beside the session log, never into it.
+    let truth = LogWriter::create(dir.join("truth.mcap"), WriterOptions::from(&cell.log))?;
+    let mut truth_stickout = Batch::<TruthStickout>::new(&truth, 25)?;
+    let truth_layer = truth.publisher::<TruthLayer>()?;
     log.attach("cell.toml", "application/toml", run.cell_toml.clone().into_bytes(), t0)?;
     log.attach("materials.toml", "application/toml", run.materials_toml.clone().into_bytes(), t0)?;
     let stl = mesh
@@ -423,6 +428,7 @@ pub fn print(
     let mut c_laser = Clock::new(cell.devices.laser.rate_hz);
     let mut last_status: Option<(bool, bool, usize)> = None;
     let plate_z = motion.placement.footprint_centre_mm.z;
+    let mut c_truth = Clock::new(cell.devices.controller.feedback_rate_hz);
 
     let (mut c_joint, mut c_weld, mut c_current, mut c_audio, mut c_ir, mut c_mocap, mut c_sync) = (
         Clock::new(cell.devices.controller.feedback_rate_hz),
@@ -568,8 +574,22 @@ pub fn print(
                     world.deposit(layer, prev, tip_part, dt, motion.feed_ipm, sim_ns * 1e-9);
                 }
                 last_tip = Some(tip_part);
+                // The true stick-out: nominal, plus how far the tip sits above the bead top
+                // just laid under it (negative: the wire is in the bead).
+                if let Some(b) = world.layer_beads(layer).last() {
+                    let up = wfp.inverse().rotation * Vec3::z();
+                    while c_truth.due(sim_ns).is_some() {
+                        truth_stickout.push(TruthStickout {
+                            t_ns: t_host,
+                            layer,
+                            stickout_mm: stickout + (tip_part - b.end).dot(&up),
+                        })?;
+                    }
+                }
             } else {
                 last_tip = None;
+                // No stick-out without an arc: let the truth clock pass.
+                while c_truth.due(sim_ns).is_some() {}
             }
             while let Some(t) = c_joint.due(sim_ns) {
                 let silent = opts.faults.feedback_silence_after_s.is_some_and(|s| t * 1e-9 >= s);
@@ -793,6 +813,26 @@ pub fn print(
         }
         axes = *controller.axes();
         hses_server.running = false;
+        {
+            let beads = world.layer_beads(layer);
+            let length: f64 = beads.iter().map(|b| (b.end - b.start).norm()).sum();
+            let width = if length > 0.0 {
+                beads.iter().map(|b| b.width_mm * (b.end - b.start).norm()).sum::<f64>() / length
+            } else {
+                0.0
+            };
+            truth_layer.publish_blocking(
+                &[TruthLayer {
+                    t_ns: t0 + sim_ns as i64,
+                    layer,
+                    mean_height_mm: world.layer_height_mm(layer).unwrap_or(0.0),
+                    mean_width_mm: width,
+                    length_mm: length,
+                    excess_temperature_k: world.excess_temperature_k,
+                }],
+                t0 + sim_ns as i64,
+            )?;
+        }
         true_heights.push(world.layer_height_mm(layer).unwrap_or(0.0));
         if late_in_layer > 0 {
             event(
@@ -911,6 +951,26 @@ pub fn print(
         laser_rows,
         status,
     ));
+    truth_stickout.flush()?;
+    {
+        let beads_pub = truth.publisher::<TruthBead>()?;
+        let t_end = t0 + sim_ns as i64;
+        for b in &world.beads {
+            beads_pub.publish_blocking(
+                &[TruthBead {
+                    t_ns: t_end,
+                    layer: b.layer,
+                    start_mm: b.start.as_slice().to_vec(),
+                    end_mm: b.end.as_slice().to_vec(),
+                    height_mm: b.height_mm,
+                    width_mm: b.width_mm,
+                }],
+                t_end,
+            )?;
+        }
+    }
+    drop((truth_stickout, truth_layer));
+    truth.close()?;
     let cpu_before = (process_cpu_seconds(), thread_cpu_seconds("waam-log-writer"));
     let report = log.close()?;
     // The writer's last chunk and summary are written in close (on this thread's watch).

@@ -66,9 +66,30 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     assert_eq!(cmds.iter().filter(|c| !c.weld_start()).count(), 2);
     assert!(count("/scan/frame") >= 1);
     // Every topic of the catalogue is in the log (DESIGN.md §2).
-    for t in waam_schemas::topics::CATALOGUE {
+    for t in waam_schemas::topics::CATALOGUE.iter().filter(|t| !t.name.starts_with("/truth/")) {
         assert!(count(t.name) > 0, "{} missing from the log", t.name);
     }
+    // Ground truth is beside the log, not in it.
+    assert!(check.topics.iter().all(|t| !t.topic.starts_with("/truth/")));
+    let truth = LogReader::open(report.path.with_file_name("truth.mcap")).unwrap();
+    let layers: Vec<TruthLayer> = truth.read_rows(TimeRange::ALL).unwrap();
+    assert_eq!(layers.len(), 2);
+    for (l, h) in layers.iter().zip(&report.true_layer_heights_mm) {
+        assert!(
+            (l.mean_height_mm - h).abs() < 1e-9 && l.length_mm > 50.0 && l.mean_width_mm > 3.0,
+            "{l:?}"
+        );
+    }
+    let stick: Vec<TruthStickout> = truth.read_rows(TimeRange::ALL).unwrap();
+    assert!(
+        (stick.len() as f64 / (250.0 * report.arc_time_s) - 1.0).abs() < 0.05,
+        "{} stick-out rows",
+        stick.len()
+    );
+    let mean = stick.iter().map(|s| s.stickout_mm).sum::<f64>() / stick.len() as f64;
+    assert!(mean > 13.0 && mean < 18.0, "mean true stick-out {mean} mm (nominal 15)");
+    let beads: Vec<TruthBead> = truth.read_rows(TimeRange::ALL).unwrap();
+    assert!(beads.len() > 100);
     let status: Vec<ControllerStatus> = reader.read_rows(TimeRange::ALL).unwrap();
     assert!(status.iter().any(|s| s.running) && status.last().is_some_and(|s| !s.running));
     // The laser sees the last bead: a crest about a bead height above the plate level.

@@ -11,6 +11,7 @@ mod controller;
 mod plan;
 mod run;
 mod sensors;
+mod truth;
 mod weld;
 
 pub use controller::{ControllerJob, ControllerStatus, JointState};
@@ -19,6 +20,7 @@ pub use run::{ClockSync, RunConfig, RunEvent, RunEventKind, StageVersion};
 pub use sensors::{
     AudioChunk, CurrentSample, IrFrame, LaserProfile, MocapBody, MocapFrame, ScanFrame,
 };
+pub use truth::{TruthBead, TruthLayer, TruthStickout};
 pub use weld::{WeldCommand, WeldState};
 
 use std::sync::Arc;

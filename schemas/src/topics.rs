@@ -121,6 +121,12 @@ topics! {
         "coordinated waypoints of a printed layer: joints of every mechanism, torch pose, speeds (a message per layer)";
     PLAN_PROGRAM = "/plan/program", "waam.ProgramText"/1, 0.0 Hz, 1 rows, Zstd,
         "a generated robot program: dialect, name, file, text, sha256";
+    TRUTH_LAYER = "/truth/layer", "waam.TruthLayer"/1, 0.0 Hz, 1 rows, Zstd,
+        "virtual cell ground truth (truth.mcap only): deposited height, width, length per layer";
+    TRUTH_STICKOUT = "/truth/stickout", "waam.TruthStickout"/1, 250.0 Hz, 25 rows, Zstd,
+        "virtual cell ground truth (truth.mcap only): wire stick-out while the arc burns";
+    TRUTH_BEAD = "/truth/bead", "waam.TruthBead"/1, 0.0 Hz, 1 rows, Zstd,
+        "virtual cell ground truth (truth.mcap only): the as-built bead elements";
 }
 
 /// The catalogue entry of a topic name.

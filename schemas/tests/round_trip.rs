@@ -110,6 +110,9 @@ fn schemas_are_pinned() {
         describe::<PartPlacement>(),
         describe::<LayerWaypoint>(),
         describe::<ProgramText>(),
+        describe::<TruthLayer>(),
+        describe::<TruthStickout>(),
+        describe::<TruthBead>(),
     ];
     assert_eq!(all.len(), topics::CATALOGUE.len(), "a row type for every topic");
     let expected = include_str!("schemas.txt");
