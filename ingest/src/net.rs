@@ -4,3 +4,4 @@
 
 pub mod feedback;
 pub mod hses;
+pub mod modbus;

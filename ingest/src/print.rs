@@ -42,13 +42,13 @@ use waam_schemas::run_id::RunId;
 
 use crate::net::feedback::{FeedbackReceiver, FeedbackSender};
 use crate::net::hses::{HsesClient, HsesServer, exchange};
+use crate::net::modbus::ModbusWeldLink;
 use crate::protocol::feedback::{Feedback, SequenceEvent, StatusFlags};
 use crate::protocol::hses::{JobName, ReplyBody, Request, Switch};
 use crate::sim::controller::{Axes, ControllerEvent, Interpreter};
 use crate::sim::deposition::{Deposition, DepositionModel};
 use crate::sim::ir::{IrCamera, IrScene};
 use crate::sim::laser::{Laser, LaserModel};
-use crate::sim::weld::WeldLink;
 use crate::{Error, Result};
 
 /// What to print.
@@ -394,7 +394,8 @@ pub fn print(
     let mut hses_client = HsesClient::connect(hses_server.local_addr()?)?;
     let mut interrupted: Option<String> = None;
     let mut late_in_layer = 0u64;
-    let mut weld = WeldLink::new(cell, materials, opts.seed ^ 0x5eed)?;
+    // The weld source behind its Modbus TCP server on loopback; the driver cycles at 100 Hz.
+    let mut weld = ModbusWeldLink::start(opts.seed ^ 0x5eed)?;
     let mut world = Deposition::new(
         DepositionModel::default(),
         material,
@@ -655,7 +656,7 @@ pub fn print(
                 break;
             }
             while let Some(t) = c_weld.due(sim_ns) {
-                weld_state.push(weld.state(t0 + t as i64))?;
+                weld_state.push(weld.cycle(t0 + t as i64)?)?;
             }
             while let Some(t) = c_current.due(sim_ns) {
                 let i_a = weld.current_a() + rng.random_range(-0.5..0.5);

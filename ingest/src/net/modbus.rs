@@ -1,0 +1,279 @@
+//! The Fronius TPS/i link over Modbus TCP on loopback (REFERENCE.md §6): the virtual weld
+//! source behind a tokio-modbus server, and the driver's client doing one
+//! read-write-multiple-registers call (function 23) per cycle: write the 30 registers at
+//! 0xF000, read the 30 at 0xF100.
+//!
+//! The server runs on its own thread (a current-thread tokio runtime); the driver's calls are
+//! made from the virtual cell's loop with its own runtime, so a cycle is a real TCP round
+//! trip. Commands take effect at the next cycle, as on the real link.
+
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use tokio_modbus::client::{Context, Reader};
+use tokio_modbus::prelude::{ExceptionCode, Request, Response};
+use waam_schemas::rows::{WeldCommand, WeldState};
+
+use crate::protocol::weldcom::{
+    BLOCK_LEN, ControlBits, JOB_MODE, READ_BASE, ReadBlock, WRITE_BASE, WriteBlock,
+};
+use crate::sim::weld_source::{WeldSource, WeldSourceModel};
+use crate::{Error, Result};
+
+fn dev(message: String) -> Error {
+    Error::Device { device: "fronius-tpsi".into(), message }
+}
+
+/// The server side: the simulated source answering function 23 at the WeldCom addresses.
+#[derive(Clone)]
+struct TpsiService {
+    source: Arc<Mutex<WeldSource>>,
+}
+
+impl tokio_modbus::server::Service for TpsiService {
+    type Request = Request<'static>;
+    type Response = Response;
+    type Exception = ExceptionCode;
+    type Future = std::future::Ready<std::result::Result<Response, ExceptionCode>>;
+
+    fn call(&self, req: Self::Request) -> Self::Future {
+        let answer = match req {
+            Request::ReadWriteMultipleRegisters(read_addr, read_qty, write_addr, words) => {
+                if read_addr != READ_BASE
+                    || usize::from(read_qty) != BLOCK_LEN
+                    || write_addr != WRITE_BASE
+                    || words.len() != BLOCK_LEN
+                {
+                    Err(ExceptionCode::IllegalDataAddress)
+                } else {
+                    match WriteBlock::from_registers(&words) {
+                        Ok(block) => match self.source.lock() {
+                            Ok(mut s) => {
+                                s.write(&block);
+                                Ok(Response::ReadWriteMultipleRegisters(
+                                    s.read().to_registers().to_vec(),
+                                ))
+                            }
+                            Err(_) => Err(ExceptionCode::ServerDeviceFailure),
+                        },
+                        Err(_) => Err(ExceptionCode::IllegalDataValue),
+                    }
+                }
+            }
+            _ => Err(ExceptionCode::IllegalFunction),
+        };
+        std::future::ready(answer)
+    }
+}
+
+/// The weld source on its Modbus server and the driver's connection to it.
+pub struct ModbusWeldLink {
+    source: Arc<Mutex<WeldSource>>,
+    rt: tokio::runtime::Runtime,
+    ctx: Context,
+    block: WriteBlock,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    server: Option<std::thread::JoinHandle<()>>,
+    pub addr: SocketAddr,
+    /// Cycles done (one function-23 call each).
+    pub cycles: u64,
+}
+
+impl std::fmt::Debug for ModbusWeldLink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ModbusWeldLink")
+            .field("addr", &self.addr)
+            .field("cycles", &self.cycles)
+            .finish()
+    }
+}
+
+impl ModbusWeldLink {
+    /// Starts the virtual TPS/i on 127.0.0.1 (an ephemeral port) and connects the driver.
+    pub fn start(seed: u64) -> Result<Self> {
+        let source = Arc::new(Mutex::new(WeldSource::new(WeldSourceModel::default(), seed)));
+        let listener = std::net::TcpListener::bind("127.0.0.1:0")
+            .map_err(|e| dev(format!("bind 127.0.0.1:0: {e}")))?;
+        listener.set_nonblocking(true).map_err(|e| dev(e.to_string()))?;
+        let addr = listener.local_addr().map_err(|e| dev(e.to_string()))?;
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let service = TpsiService { source: source.clone() };
+        let server = std::thread::Builder::new()
+            .name("virtual-tpsi".into())
+            .spawn(move || {
+                let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build()
+                else {
+                    return;
+                };
+                rt.block_on(async move {
+                    let Ok(listener) = tokio::net::TcpListener::from_std(listener) else { return };
+                    let server = tokio_modbus::server::tcp::Server::new(listener);
+                    let on_connected = |stream, _addr| {
+                        let service = service.clone();
+                        async move { Ok(Some((service, stream))) }
+                    };
+                    let _ = server
+                        .serve_until(&on_connected, |_e| {}, async {
+                            let _ = stop_rx.await;
+                        })
+                        .await;
+                });
+            })
+            .map_err(|e| dev(format!("cannot start the server thread: {e}")))?;
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| dev(e.to_string()))?;
+        let ctx = rt
+            .block_on(tokio_modbus::client::tcp::connect(addr))
+            .map_err(|e| dev(format!("connect {addr}: {e}")))?;
+        let block = WriteBlock {
+            control: ControlBits(0).with(ControlBits::ROBOT_READY, true),
+            working_mode: JOB_MODE,
+            ..WriteBlock::default()
+        };
+        let mut link = ModbusWeldLink {
+            source,
+            rt,
+            ctx,
+            block,
+            stop: Some(stop_tx),
+            server: Some(server),
+            addr,
+            cycles: 0,
+        };
+        link.cycle(0)?;
+        Ok(link)
+    }
+
+    fn source(&self) -> MutexGuard<'_, WeldSource> {
+        // A poisoned lock means the server thread panicked mid-call: the source state is
+        // still the last one written.
+        self.source.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Sets weld start (with `job`) or stop for the next cycle; the `/weld/command` row.
+    pub fn command(&mut self, start: bool, job: u16, t_ns: i64) -> WeldCommand {
+        self.block.control = self
+            .block
+            .control
+            .with(ControlBits::WELD_START, start)
+            .with(ControlBits::ROBOT_READY, true);
+        if start {
+            self.block.job = job;
+        }
+        let b = &self.block;
+        WeldCommand {
+            t_ns,
+            control_bits: b.control.0,
+            mode: b.working_mode,
+            job: b.job,
+            program: b.program,
+            feed_cmd_m_per_min: b.wire_feed_command_m_per_min as f32,
+            speed_cmd_cm_per_min: b.welding_speed_cm_per_min as f32,
+        }
+    }
+
+    /// One cycle: write the command registers, read the state registers; the `/weld/state` row.
+    pub fn cycle(&mut self, t_ns: i64) -> Result<WeldState> {
+        let regs = self.block.to_registers();
+        let read = self
+            .rt
+            .block_on(self.ctx.read_write_multiple_registers(
+                READ_BASE,
+                BLOCK_LEN as u16,
+                WRITE_BASE,
+                &regs,
+            ))
+            .map_err(|e| dev(format!("function 23 at {}: {e}", self.addr)))?
+            .map_err(|e| dev(format!("function 23 at {}: exception {e:?}", self.addr)))?;
+        self.cycles += 1;
+        let r = ReadBlock::from_registers(&read).map_err(|e| dev(e.to_string()))?;
+        Ok(WeldState {
+            t_ns,
+            status_bits: r.status.0,
+            error_code: r.error_code,
+            warning_code: r.warning,
+            voltage_v: r.voltage_v as f32,
+            current_a: r.current_a as f32,
+            wire_speed_m_per_min: r.wire_speed_m_per_min as f32,
+            motor_current_a: r.motor_currents_a[0] as f32,
+            energy_kj: r.energy_kj as f32,
+            wire_position_mm: r.wire_position_mm as f32,
+        })
+    }
+
+    /// Advances the source's physics.
+    pub fn step(&mut self, dt_s: f64) {
+        self.source().step(dt_s);
+    }
+
+    /// The physical arc current (A), what the clamp measures.
+    pub fn current_a(&self) -> f64 {
+        self.source().current_a()
+    }
+
+    pub fn arc_stable(&self) -> bool {
+        self.source().read().status.arc_stable()
+    }
+
+    pub fn droplet_hz(&self) -> f64 {
+        self.source().droplet_hz()
+    }
+}
+
+impl Drop for ModbusWeldLink {
+    fn drop(&mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(h) = self.server.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weld_start_over_modbus_strikes_the_arc_and_stop_ends_it() {
+        let mut link = ModbusWeldLink::start(3).unwrap();
+        let cmd = link.command(true, 211, 0);
+        assert_eq!(cmd.control_bits, 0b11);
+        // Nothing happens before the next cycle carries the command.
+        link.step(0.1);
+        assert!(!link.arc_stable());
+        link.cycle(0).unwrap();
+        for _ in 0..100 {
+            link.step(0.001);
+        }
+        let s = link.cycle(0).unwrap();
+        assert!(s.status_bits & 0b10 != 0, "arc stable after ignition: {s:?}");
+        assert_eq!(s.error_code, 0);
+        let mut sum = 0.0;
+        for _ in 0..1000 {
+            link.step(0.001);
+            sum += link.current_a();
+        }
+        assert!((sum / 1000.0 - 83.8).abs() < 5.0, "mean current {}", sum / 1000.0);
+        link.command(false, 0, 0);
+        link.cycle(0).unwrap();
+        link.step(0.001);
+        assert!(link.current_a() == 0.0 && !link.arc_stable());
+        assert!(link.cycles >= 4);
+    }
+
+    #[test]
+    fn a_bad_job_over_modbus_is_refused_by_the_source() {
+        let mut link = ModbusWeldLink::start(4).unwrap();
+        link.command(true, 999, 0);
+        link.cycle(0).unwrap();
+        link.step(0.2);
+        let s = link.cycle(0).unwrap();
+        assert_eq!(s.error_code, 14, "no such job: {s:?}");
+        assert!(!link.arc_stable());
+    }
+}
