@@ -79,7 +79,14 @@ pub struct Faults {
     pub feedback: crate::net::feedback::UdpFaults,
     /// The controller stops sending feedback this many simulated seconds into the print.
     pub feedback_silence_after_s: Option<f64>,
+    /// The weld source's Modbus server goes down at this simulated time (s) for this long (s):
+    /// no replies, connections refused.
+    pub modbus_outage_s: Option<(f64, f64)>,
 }
+
+/// How long the weld state may stay unknown while the arc should burn before the interlock
+/// holds the robot (issue 5: 200 ms).
+pub const WELD_UNKNOWN_LIMIT_S: f64 = 0.2;
 
 /// How long the joint feedback may stay silent before the interlock stops the arc and holds
 /// the robot (DESIGN.md §4).
@@ -393,6 +400,7 @@ pub fn print(
     let mut hses_server = HsesServer::bind(std::net::SocketAddr::from(([127, 0, 0, 1], 0)))?;
     let mut hses_client = HsesClient::connect(hses_server.local_addr()?)?;
     let mut interrupted: Option<String> = None;
+    let mut weld_unknown_since: Option<f64> = None;
     let mut late_in_layer = 0u64;
     // The weld source behind its Modbus TCP server on loopback; the driver cycles at 100 Hz.
     let mut weld = ModbusWeldLink::start(opts.seed ^ 0x5eed)?;
@@ -655,8 +663,63 @@ pub fn print(
                 interrupted = Some(why);
                 break;
             }
+            let down = opts
+                .faults
+                .modbus_outage_s
+                .is_some_and(|(a, d)| sim_ns * 1e-9 >= a && sim_ns * 1e-9 < a + d);
+            weld.set_down(down);
             while let Some(t) = c_weld.due(sim_ns) {
-                weld_state.push(weld.cycle(t0 + t as i64)?)?;
+                match weld.cycle(t0 + t as i64) {
+                    Ok(row) => {
+                        if let Some(since) = weld_unknown_since.take() {
+                            let ms = (t - since) * 1e-6;
+                            event(
+                                t0 + t as i64,
+                                RunEventKind::Note,
+                                Some(layer as i32),
+                                "weld driver",
+                                format!(
+                                    "weld source answering again after {ms:.0} ms ({} reconnection(s) so far)",
+                                    weld.reconnects
+                                ),
+                            )?;
+                        }
+                        weld_state.push(row)?;
+                    }
+                    Err(e) => {
+                        if weld_unknown_since.is_none() {
+                            weld_unknown_since = Some(t);
+                            event(
+                                t0 + t as i64,
+                                RunEventKind::Fault,
+                                Some(layer as i32),
+                                "weld driver",
+                                format!("weld state unknown: {e}"),
+                            )?;
+                        }
+                    }
+                }
+            }
+            if let Some(since) = weld_unknown_since
+                && arc
+                && (sim_ns - since) * 1e-9 > WELD_UNKNOWN_LIMIT_S
+            {
+                let ms = (sim_ns - since) * 1e-6;
+                weld_cmd.push(weld.command(false, 0, t_host))?;
+                event(
+                    t_host,
+                    RunEventKind::ArcOff,
+                    Some(layer as i32),
+                    "interlock",
+                    "arc off: weld state unknown".into(),
+                )?;
+                let why = format!(
+                    "weld state unknown for {ms:.0} ms (limit {:.0} ms) while welding: arc stopped, robot held",
+                    WELD_UNKNOWN_LIMIT_S * 1e3
+                );
+                event(t_host, RunEventKind::Fault, Some(layer as i32), "interlock", why.clone())?;
+                interrupted = Some(why);
+                break;
             }
             while let Some(t) = c_current.due(sim_ns) {
                 let i_a = weld.current_a() + rng.random_range(-0.5..0.5);

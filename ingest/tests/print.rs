@@ -236,3 +236,75 @@ fn silent_feedback_trips_the_interlock_within_150_ms() {
     let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
     assert!(events.iter().any(|e| e.kind == RunEventKind::Fault && e.source == "interlock"));
 }
+
+#[test]
+fn a_modbus_outage_while_welding_stops_the_arc_and_holds_the_robot() {
+    use waam_ingest::print::Faults;
+    let dir = tempfile::tempdir().unwrap();
+    let faults = Faults { modbus_outage_s: Some((15.0, 2.0)), ..Faults::default() };
+    let opts = PrintOptions {
+        part: "cup".into(),
+        runs_dir: dir.path().to_path_buf(),
+        max_layers: Some(1),
+        ir: false,
+        faults,
+        ..PrintOptions::default()
+    };
+    let report =
+        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    let why = report.interrupted.clone().expect("the interlock stops the print");
+    assert!(why.contains("weld state unknown"), "{why}");
+    let reader = LogReader::open(&report.path).unwrap();
+    assert!(waam_schemas::log::check(&report.path).unwrap().ok);
+    let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
+    let first_fault = events
+        .iter()
+        .find(|e| e.kind == RunEventKind::Fault && e.source == "weld driver")
+        .expect("the driver logs the lost link");
+    let interlock =
+        events.iter().find(|e| e.kind == RunEventKind::Fault && e.source == "interlock").unwrap();
+    let ms = (interlock.t_ns - first_fault.t_ns) as f64 * 1e-6;
+    assert!(ms > 200.0 && ms < 230.0, "interlock {ms} ms after the weld state went unknown");
+    // The source's own watchdog put the arc out: the clamp reads no current 150 ms into the outage.
+    let clamp: Vec<CurrentSample> = reader.read_rows(TimeRange::ALL).unwrap();
+    let after: Vec<_> = clamp.iter().filter(|c| c.t_ns > first_fault.t_ns + 150_000_000).collect();
+    assert!(
+        !after.is_empty() && after.iter().all(|c| c.current_a.abs() < 1.0),
+        "current after the outage"
+    );
+}
+
+#[test]
+fn a_short_modbus_outage_while_travelling_recovers_and_the_print_finishes() {
+    use waam_ingest::print::Faults;
+    let dir = tempfile::tempdir().unwrap();
+    // 2 s in the arc is still off (the first traverse): the driver reconnects.
+    let faults = Faults { modbus_outage_s: Some((2.0, 0.3)), ..Faults::default() };
+    let opts = PrintOptions {
+        part: "cup".into(),
+        runs_dir: dir.path().to_path_buf(),
+        max_layers: Some(1),
+        ir: false,
+        faults,
+        ..PrintOptions::default()
+    };
+    let report =
+        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    assert!(report.interrupted.is_none(), "{:?}", report.interrupted);
+    let reader = LogReader::open(&report.path).unwrap();
+    let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
+    let lost = events
+        .iter()
+        .find(|e| e.kind == RunEventKind::Fault && e.source == "weld driver")
+        .expect("the outage is logged");
+    let back = events
+        .iter()
+        .find(|e| e.kind == RunEventKind::Note && e.source == "weld driver")
+        .expect("so is the recovery");
+    let ms = (back.t_ns - lost.t_ns) as f64 * 1e-6;
+    assert!(
+        (290.0..=1000.0).contains(&ms),
+        "recovered {ms} ms after the outage began (outage 300 ms, limit 1 s after it)"
+    );
+    assert!(report.arc_time_s > 5.0, "the layer was welded after the recovery");
+}

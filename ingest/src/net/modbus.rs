@@ -5,10 +5,14 @@
 //!
 //! The server runs on its own thread (a current-thread tokio runtime); the driver's calls are
 //! made from the virtual cell's loop with its own runtime, so a cycle is a real TCP round
-//! trip. Commands take effect at the next cycle, as on the real link.
+//! trip. Commands take effect at the next cycle, as on the real link. The source's fieldbus
+//! watchdog puts the arc out when writes stop (a lost link); the driver reconnects after a
+//! failed call. Fault injection takes the server down (no replies, connections refused).
 
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
 
 use tokio_modbus::client::{Context, Reader};
 use tokio_modbus::prelude::{ExceptionCode, Request, Response};
@@ -17,8 +21,11 @@ use waam_schemas::rows::{WeldCommand, WeldState};
 use crate::protocol::weldcom::{
     BLOCK_LEN, ControlBits, JOB_MODE, READ_BASE, ReadBlock, WRITE_BASE, WriteBlock,
 };
-use crate::sim::weld_source::{WeldSource, WeldSourceModel};
+use crate::sim::weld_source::{WATCHDOG_S, WeldSource, WeldSourceModel};
 use crate::{Error, Result};
+
+/// How long the driver waits for a cycle's reply or a connection (real time).
+pub const CALL_TIMEOUT: Duration = Duration::from_millis(20);
 
 fn dev(message: String) -> Error {
     Error::Device { device: "fronius-tpsi".into(), message }
@@ -28,15 +35,20 @@ fn dev(message: String) -> Error {
 #[derive(Clone)]
 struct TpsiService {
     source: Arc<Mutex<WeldSource>>,
+    /// Fault injection: while set the server answers nothing and refuses connections.
+    down: Arc<AtomicBool>,
 }
 
 impl tokio_modbus::server::Service for TpsiService {
     type Request = Request<'static>;
-    type Response = Response;
+    type Response = Option<Response>;
     type Exception = ExceptionCode;
-    type Future = std::future::Ready<std::result::Result<Response, ExceptionCode>>;
+    type Future = std::future::Ready<std::result::Result<Option<Response>, ExceptionCode>>;
 
     fn call(&self, req: Self::Request) -> Self::Future {
+        if self.down.load(Ordering::SeqCst) {
+            return std::future::ready(Ok(None));
+        }
         let answer = match req {
             Request::ReadWriteMultipleRegisters(read_addr, read_qty, write_addr, words) => {
                 if read_addr != READ_BASE
@@ -50,9 +62,9 @@ impl tokio_modbus::server::Service for TpsiService {
                         Ok(block) => match self.source.lock() {
                             Ok(mut s) => {
                                 s.write(&block);
-                                Ok(Response::ReadWriteMultipleRegisters(
+                                Ok(Some(Response::ReadWriteMultipleRegisters(
                                     s.read().to_registers().to_vec(),
-                                ))
+                                )))
                             }
                             Err(_) => Err(ExceptionCode::ServerDeviceFailure),
                         },
@@ -69,14 +81,17 @@ impl tokio_modbus::server::Service for TpsiService {
 /// The weld source on its Modbus server and the driver's connection to it.
 pub struct ModbusWeldLink {
     source: Arc<Mutex<WeldSource>>,
+    down: Arc<AtomicBool>,
     rt: tokio::runtime::Runtime,
-    ctx: Context,
+    /// The driver's connection; `None` after a failure until it reconnects.
+    ctx: Option<Context>,
     block: WriteBlock,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     server: Option<std::thread::JoinHandle<()>>,
     pub addr: SocketAddr,
-    /// Cycles done (one function-23 call each).
+    /// Cycles done (one function-23 call each) and reconnections made.
     pub cycles: u64,
+    pub reconnects: u64,
 }
 
 impl std::fmt::Debug for ModbusWeldLink {
@@ -91,13 +106,16 @@ impl std::fmt::Debug for ModbusWeldLink {
 impl ModbusWeldLink {
     /// Starts the virtual TPS/i on 127.0.0.1 (an ephemeral port) and connects the driver.
     pub fn start(seed: u64) -> Result<Self> {
-        let source = Arc::new(Mutex::new(WeldSource::new(WeldSourceModel::default(), seed)));
+        let source = Arc::new(Mutex::new(
+            WeldSource::new(WeldSourceModel::default(), seed).with_watchdog(WATCHDOG_S),
+        ));
+        let down = Arc::new(AtomicBool::new(false));
         let listener = std::net::TcpListener::bind("127.0.0.1:0")
             .map_err(|e| dev(format!("bind 127.0.0.1:0: {e}")))?;
         listener.set_nonblocking(true).map_err(|e| dev(e.to_string()))?;
         let addr = listener.local_addr().map_err(|e| dev(e.to_string()))?;
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let service = TpsiService { source: source.clone() };
+        let service = TpsiService { source: source.clone(), down: down.clone() };
         let server = std::thread::Builder::new()
             .name("virtual-tpsi".into())
             .spawn(move || {
@@ -110,13 +128,14 @@ impl ModbusWeldLink {
                     let server = tokio_modbus::server::tcp::Server::new(listener);
                     let on_connected = |stream, _addr| {
                         let service = service.clone();
-                        async move { Ok(Some((service, stream))) }
+                        // A source that is down refuses the connection (the stream is dropped).
+                        let up = !service.down.load(Ordering::SeqCst);
+                        async move { Ok(up.then_some((service, stream))) }
                     };
-                    let _ = server
-                        .serve_until(&on_connected, |_e| {}, async {
-                            let _ = stop_rx.await;
-                        })
-                        .await;
+                    let abort = async {
+                        let _ = stop_rx.await;
+                    };
+                    let _ = server.serve_until(&on_connected, |_e| {}, abort).await;
                 });
             })
             .map_err(|e| dev(format!("cannot start the server thread: {e}")))?;
@@ -134,13 +153,15 @@ impl ModbusWeldLink {
         };
         let mut link = ModbusWeldLink {
             source,
+            down,
             rt,
-            ctx,
+            ctx: Some(ctx),
             block,
             stop: Some(stop_tx),
             server: Some(server),
             addr,
             cycles: 0,
+            reconnects: 0,
         };
         link.cycle(0)?;
         Ok(link)
@@ -150,6 +171,12 @@ impl ModbusWeldLink {
         // A poisoned lock means the server thread panicked mid-call: the source state is
         // still the last one written.
         self.source.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Fault injection: the source stops answering and refuses connections (`true`), or
+    /// comes back (`false`).
+    pub fn set_down(&self, down: bool) {
+        self.down.store(down, Ordering::SeqCst);
     }
 
     /// Sets weld start (with `job`) or stop for the next cycle; the `/weld/command` row.
@@ -174,19 +201,55 @@ impl ModbusWeldLink {
         }
     }
 
-    /// One cycle: write the command registers, read the state registers; the `/weld/state` row.
+    /// One cycle: write the command registers, read the state registers; the `/weld/state`
+    /// row. Without a connection it reconnects first; a call that fails or gets no reply
+    /// within [`CALL_TIMEOUT`] drops the connection (the next cycle reconnects) and is an error.
     pub fn cycle(&mut self, t_ns: i64) -> Result<WeldState> {
         let regs = self.block.to_registers();
-        let read = self
-            .rt
-            .block_on(self.ctx.read_write_multiple_registers(
-                READ_BASE,
-                BLOCK_LEN as u16,
-                WRITE_BASE,
-                &regs,
-            ))
-            .map_err(|e| dev(format!("function 23 at {}: {e}", self.addr)))?
-            .map_err(|e| dev(format!("function 23 at {}: exception {e:?}", self.addr)))?;
+        let addr = self.addr;
+        if self.ctx.is_none() {
+            let connected = self.rt.block_on(async {
+                tokio::time::timeout(CALL_TIMEOUT, tokio_modbus::client::tcp::connect(addr)).await
+            });
+            match connected {
+                Ok(Ok(ctx)) => {
+                    self.ctx = Some(ctx);
+                    self.reconnects += 1;
+                }
+                Ok(Err(e)) => return Err(dev(format!("reconnect {addr}: {e}"))),
+                Err(_) => {
+                    return Err(dev(format!(
+                        "reconnect {addr}: no answer within {CALL_TIMEOUT:?}"
+                    )));
+                }
+            }
+        }
+        let Some(ctx) = self.ctx.as_mut() else {
+            return Err(dev(format!("{addr}: not connected")));
+        };
+        let reply = self.rt.block_on(async {
+            tokio::time::timeout(
+                CALL_TIMEOUT,
+                ctx.read_write_multiple_registers(READ_BASE, BLOCK_LEN as u16, WRITE_BASE, &regs),
+            )
+            .await
+        });
+        let read = match reply {
+            Ok(Ok(Ok(words))) => words,
+            Ok(Ok(Err(exception))) => {
+                return Err(dev(format!("function 23 at {addr}: exception {exception:?}")));
+            }
+            Ok(Err(e)) => {
+                self.ctx = None;
+                return Err(dev(format!("function 23 at {addr}: {e}")));
+            }
+            Err(_) => {
+                self.ctx = None;
+                return Err(dev(format!(
+                    "function 23 at {addr}: no reply within {CALL_TIMEOUT:?}"
+                )));
+            }
+        };
         self.cycles += 1;
         let r = ReadBlock::from_registers(&read).map_err(|e| dev(e.to_string()))?;
         Ok(WeldState {
@@ -244,17 +307,23 @@ mod tests {
         let cmd = link.command(true, 211, 0);
         assert_eq!(cmd.control_bits, 0b11);
         // Nothing happens before the next cycle carries the command.
-        link.step(0.1);
+        link.step(0.05);
         assert!(!link.arc_stable());
         link.cycle(0).unwrap();
-        for _ in 0..100 {
+        for k in 0..100 {
+            if k % 10 == 0 {
+                link.cycle(0).unwrap();
+            }
             link.step(0.001);
         }
         let s = link.cycle(0).unwrap();
         assert!(s.status_bits & 0b10 != 0, "arc stable after ignition: {s:?}");
         assert_eq!(s.error_code, 0);
         let mut sum = 0.0;
-        for _ in 0..1000 {
+        for k in 0..1000 {
+            if k % 10 == 0 {
+                link.cycle(0).unwrap(); // keep the fieldbus watchdog fed, as the 100 Hz driver does
+            }
             link.step(0.001);
             sum += link.current_a();
         }
@@ -263,7 +332,6 @@ mod tests {
         link.cycle(0).unwrap();
         link.step(0.001);
         assert!(link.current_a() == 0.0 && !link.arc_stable());
-        assert!(link.cycles >= 4);
     }
 
     #[test]
@@ -271,9 +339,35 @@ mod tests {
         let mut link = ModbusWeldLink::start(4).unwrap();
         link.command(true, 999, 0);
         link.cycle(0).unwrap();
-        link.step(0.2);
+        link.step(0.05);
         let s = link.cycle(0).unwrap();
         assert_eq!(s.error_code, 14, "no such job: {s:?}");
         assert!(!link.arc_stable());
+    }
+
+    #[test]
+    fn an_outage_puts_the_arc_out_and_the_driver_reconnects() {
+        let mut link = ModbusWeldLink::start(5).unwrap();
+        link.command(true, 211, 0);
+        for k in 0..90 {
+            if k % 10 == 0 {
+                link.cycle(0).unwrap();
+            }
+            link.step(0.001);
+        }
+        link.cycle(0).unwrap();
+        assert!(link.arc_stable());
+        link.set_down(true);
+        assert!(link.cycle(0).is_err(), "no reply while down");
+        // The source's watchdog: no write for more than 100 ms puts the arc out.
+        for _ in 0..150 {
+            link.step(0.001);
+        }
+        assert!(!link.arc_stable() && link.current_a() == 0.0);
+        assert!(link.cycle(0).is_err(), "refused while down");
+        link.set_down(false);
+        let s = link.cycle(0).unwrap();
+        assert!(link.reconnects >= 1);
+        assert_eq!(s.error_code, crate::sim::weld_source::COMMS_LOST_ERROR);
     }
 }

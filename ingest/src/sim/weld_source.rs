@@ -283,9 +283,26 @@ pub struct WeldSource {
     step_mean_current_a: f64,
     wire_speed_m_per_min: f64,
     inch_position_mm: f64,
+    /// Time since the last register write (s), and the fieldbus watchdog's limit (none for
+    /// a source driven without a fieldbus, as in unit tests).
+    since_write_s: f64,
+    watchdog_s: Option<f64>,
 }
 
+/// The fieldbus watchdog (*assumed*, the RI FB/i's communication timeout): a source on a
+/// fieldbus ([`WeldSource::with_watchdog`]) that hears no write for this long while welding
+/// puts the arc out and reports [`COMMS_LOST_ERROR`].
+pub const WATCHDOG_S: f64 = 0.1;
+/// Error code of a lost fieldbus (*assumed*).
+pub const COMMS_LOST_ERROR: u16 = 60;
+
 impl WeldSource {
+    /// The source with the fieldbus watchdog armed at `limit_s`.
+    pub fn with_watchdog(mut self, limit_s: f64) -> Self {
+        self.watchdog_s = Some(limit_s);
+        self
+    }
+
     /// A source at rest (no error, arc off) at simulation time 0.
     pub fn new(model: WeldSourceModel, seed: u64) -> Self {
         WeldSource {
@@ -304,6 +321,8 @@ impl WeldSource {
             step_mean_current_a: 0.0,
             wire_speed_m_per_min: 0.0,
             inch_position_mm: 0.0,
+            since_write_s: 0.0,
+            watchdog_s: None,
         }
     }
 
@@ -333,6 +352,7 @@ impl WeldSource {
         let now = block.control;
         let rising = |bit: u16| now.has(bit) && !before.has(bit);
         self.command = *block;
+        self.since_write_s = 0.0;
         let codes = self.model.error_codes;
 
         if rising(ControlBits::ERROR_RESET) {
@@ -386,6 +406,11 @@ impl WeldSource {
     pub fn step(&mut self, dt_s: f64) {
         if !(dt_s > 0.0 && dt_s.is_finite()) {
             return;
+        }
+        self.since_write_s += dt_s;
+        if self.watchdog_s.is_some_and(|w| self.since_write_s > w) && self.arc != Arc::Off {
+            self.extinguish();
+            self.error_code = COMMS_LOST_ERROR;
         }
         let mut charge_c = 0.0;
         let mut volt_s = 0.0;
