@@ -308,3 +308,22 @@ fn a_short_modbus_outage_while_travelling_recovers_and_the_print_finishes() {
     );
     assert!(report.arc_time_s > 5.0, "the layer was welded after the recovery");
 }
+
+#[test]
+fn the_blade_prints_on_the_virtual_cell() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = PrintOptions {
+        part: "blade".into(),
+        runs_dir: dir.path().to_path_buf(),
+        max_layers: Some(1),
+        ir: false,
+        ..PrintOptions::default()
+    };
+    let report =
+        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    assert!(report.interrupted.is_none() && report.layers == 1);
+    assert!(report.arc_time_s > 5.0, "arc {} s", report.arc_time_s);
+    let h = report.true_layer_heights_mm[0];
+    assert!(h > 1.4 && h < 1.7, "true layer height {h}");
+    assert!(waam_schemas::log::check(&report.path).unwrap().ok);
+}
