@@ -642,27 +642,18 @@ pub fn print(
                     _ => joints.push(row)?,
                 }
             }
-            // The interlock: feedback silent too long stops the arc and holds the robot.
-            if (sim_ns - last_rx_ns) * 1e-9 > FEEDBACK_SILENCE_LIMIT_S {
-                let silent_ms = (sim_ns - last_rx_ns) * 1e-6;
-                if arc {
-                    weld_cmd.push(weld.command(false, 0, t_host))?;
-                    event(
-                        t_host,
-                        RunEventKind::ArcOff,
-                        Some(layer as i32),
-                        "interlock",
-                        "arc off: joint feedback silent".into(),
-                    )?;
-                }
-                let why = format!(
-                    "joint feedback silent for {silent_ms:.0} ms (limit {:.0} ms): arc off, robot held",
-                    FEEDBACK_SILENCE_LIMIT_S * 1e3
-                );
-                event(t_host, RunEventKind::Fault, Some(layer as i32), "interlock", why.clone())?;
-                interrupted = Some(why);
-                break;
-            }
+            // The interlocks (DESIGN.md §4): joint feedback silent, or the weld state unknown
+            // while welding, stop the arc and hold the robot.
+            let mut trip = ((sim_ns - last_rx_ns) * 1e-9 > FEEDBACK_SILENCE_LIMIT_S).then(|| {
+                (
+                    "joint feedback silent",
+                    format!(
+                        "joint feedback silent for {:.0} ms (limit {:.0} ms): arc off, robot held",
+                        (sim_ns - last_rx_ns) * 1e-6,
+                        FEEDBACK_SILENCE_LIMIT_S * 1e3
+                    ),
+                )
+            });
             let down = opts
                 .faults
                 .modbus_outage_s
@@ -702,21 +693,29 @@ pub fn print(
             }
             if let Some(since) = weld_unknown_since
                 && arc
+                && trip.is_none()
                 && (sim_ns - since) * 1e-9 > WELD_UNKNOWN_LIMIT_S
             {
-                let ms = (sim_ns - since) * 1e-6;
-                weld_cmd.push(weld.command(false, 0, t_host))?;
-                event(
-                    t_host,
-                    RunEventKind::ArcOff,
-                    Some(layer as i32),
-                    "interlock",
-                    "arc off: weld state unknown".into(),
-                )?;
-                let why = format!(
-                    "weld state unknown for {ms:.0} ms (limit {:.0} ms) while welding: arc stopped, robot held",
-                    WELD_UNKNOWN_LIMIT_S * 1e3
-                );
+                trip = Some((
+                    "weld state unknown",
+                    format!(
+                        "weld state unknown for {:.0} ms (limit {:.0} ms) while welding: arc stopped, robot held",
+                        (sim_ns - since) * 1e-6,
+                        WELD_UNKNOWN_LIMIT_S * 1e3
+                    ),
+                ));
+            }
+            if let Some((cause, why)) = trip {
+                if arc {
+                    weld_cmd.push(weld.command(false, 0, t_host))?;
+                    event(
+                        t_host,
+                        RunEventKind::ArcOff,
+                        Some(layer as i32),
+                        "interlock",
+                        format!("arc off: {cause}"),
+                    )?;
+                }
                 event(t_host, RunEventKind::Fault, Some(layer as i32), "interlock", why.clone())?;
                 interrupted = Some(why);
                 break;
