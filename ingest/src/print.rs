@@ -82,7 +82,14 @@ pub struct Faults {
     /// The weld source's Modbus server goes down at this simulated time (s) for this long (s):
     /// no replies, connections refused.
     pub modbus_outage_s: Option<(f64, f64)>,
+    /// A servo fault: from this simulated time (s) the welding robot's joint 1 drifts from its
+    /// commanded value at this rate (rad/s), as a failing drive or a collision would make it.
+    pub welder_drift: Option<(f64, f64)>,
 }
+
+/// How far the torch may leave the planned path while welding before the interlock stops
+/// the arc and holds the robot (mm, *assumed*; DESIGN.md §4 "a configured tolerance").
+pub const PATH_DEVIATION_LIMIT_MM: f64 = 2.0;
 
 /// How long the weld state may stay unknown while the arc should burn before the interlock
 /// holds the robot (issue 5: 200 ms).
@@ -141,6 +148,8 @@ pub struct PrintReport {
     pub feedback_sent: u64,
     pub feedback_dropped: u64,
     pub feedback_stats: crate::protocol::feedback::SequenceStats,
+    /// The largest distance of the fed-back torch from the planned path while welding (mm).
+    pub worst_deviation_mm: f64,
 }
 
 /// CPU seconds (user + system) from a `/proc/.../stat` line.
@@ -401,6 +410,7 @@ pub fn print(
     let mut hses_client = HsesClient::connect(hses_server.local_addr()?)?;
     let mut interrupted: Option<String> = None;
     let mut weld_unknown_since: Option<f64> = None;
+    let mut worst_deviation_mm = 0.0f64;
     let mut late_in_layer = 0u64;
     // The weld source behind its Modbus TCP server on loopback; the driver cycles at 100 Hz.
     let mut weld = ModbusWeldLink::start(opts.seed ^ 0x5eed)?;
@@ -525,6 +535,13 @@ pub fn print(
         )?;
         let mut arc = false;
         let mut last_tip: Option<Vec3> = None;
+        let planned_path: Vec<Vec3> = layer_rows
+            .iter()
+            .filter(|w| w.kind == "weld" || w.kind == "weld_start")
+            .filter(|w| w.tip_mm.len() == 3)
+            .map(|w| Vec3::new(w.tip_mm[0], w.tip_mm[1], w.tip_mm[2]))
+            .collect();
+        let mut deviation: Option<f64> = None;
         let mut prev_tip_dir: Option<Vec3> = None;
         while !controller.finished() {
             // The controller interpolates at the simulation step (its feedback goes out at 250 Hz).
@@ -567,7 +584,12 @@ pub fn print(
                 }
             }
             weld.step(dt);
-            let a = *controller.axes();
+            let mut a = *controller.axes();
+            if let Some((from_s, rate)) = opts.faults.welder_drift
+                && sim_ns * 1e-9 > from_s
+            {
+                a.welder[0] += rate * (sim_ns * 1e-9 - from_s);
+            }
             let wfp = world_from_part(&a.positioner);
             let world_from_tip = kin.welder.world_from_tcp(&a.welder);
             let tip_world = world_from_tip.translation.vector;
@@ -618,6 +640,19 @@ pub fn print(
                 last_rx_ns = sim_ns;
                 seq += 1;
                 let row = joint_row(t0, seq, &f);
+                // The driver watches the torch against the plan while welding: the tip from
+                // the fed-back joints, in the part frame, against the layer's planned path.
+                if arc && row.r1_rad.len() == 6 && row.s1_rad.len() == 2 {
+                    let tip_plate = kin.tip_in_plate(&row.r1_rad, &[row.s1_rad[0], row.s1_rad[1]]);
+                    let tip = (motion.placement.plate_from_part.inverse()
+                        * Point3::from(tip_plate))
+                    .coords;
+                    let d = polyline_distance(&planned_path, &tip);
+                    worst_deviation_mm = worst_deviation_mm.max(d);
+                    if d > PATH_DEVIATION_LIMIT_MM && deviation.is_none() {
+                        deviation = Some(d);
+                    }
+                }
                 match e {
                     SequenceEvent::Gap { missing, first_missing_ms, .. } => {
                         let first = t0 + i64::from(first_missing_ms) * 1_000_000;
@@ -644,6 +679,12 @@ pub fn print(
             }
             // The interlocks (DESIGN.md §4): joint feedback silent, or the weld state unknown
             // while welding, stop the arc and hold the robot.
+            let off_path = deviation.map(|d| {
+                (
+                    "torch off the planned path",
+                    format!("the torch left the planned path by {d:.2} mm (limit {PATH_DEVIATION_LIMIT_MM:.1} mm) while welding: arc off, robot held"),
+                )
+            });
             let mut trip = ((sim_ns - last_rx_ns) * 1e-9 > FEEDBACK_SILENCE_LIMIT_S).then(|| {
                 (
                     "joint feedback silent",
@@ -704,6 +745,9 @@ pub fn print(
                         WELD_UNKNOWN_LIMIT_S * 1e3
                     ),
                 ));
+            }
+            if trip.is_none() {
+                trip = off_path;
             }
             if let Some((cause, why)) = trip {
                 if arc {
@@ -1056,6 +1100,7 @@ pub fn print(
         feedback_sent: feedback_tx.offered - feedback_tx.dropped,
         feedback_dropped: feedback_tx.dropped,
         feedback_stats: feedback_rx.tracker.stats(),
+        worst_deviation_mm,
     })
 }
 
@@ -1135,4 +1180,22 @@ fn behind_on_path(beads: &[crate::sim::deposition::Bead], behind_mm: f64) -> Opt
         left -= l;
     }
     None
+}
+
+/// Distance from `p` to a polyline (infinite for an empty one).
+fn polyline_distance(poly: &[Vec3], p: &Vec3) -> f64 {
+    if poly.len() == 1 {
+        return (poly[0] - p).norm();
+    }
+    poly.windows(2)
+        .map(|w| {
+            let ab = w[1] - w[0];
+            let u = if ab.norm_squared() > 0.0 {
+                ((p - w[0]).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            (w[0] + ab * u - p).norm()
+        })
+        .fold(f64::INFINITY, f64::min)
 }

@@ -155,6 +155,8 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     );
     assert!(n > 2000);
     assert!(worst < 0.5, "the recorded torch path leaves the plan by {worst} mm");
+    // The driver's own path monitor saw the same.
+    assert!(report.worst_deviation_mm < 0.5, "{}", report.worst_deviation_mm);
     // The world model deposited beads of the fitted height (heat flattens them a little).
     for h in &report.true_layer_heights_mm {
         assert!(*h > 1.4 && *h < 1.7, "true layer height {h} mm");
@@ -326,4 +328,39 @@ fn the_blade_prints_on_the_virtual_cell() {
     let h = report.true_layer_heights_mm[0];
     assert!(h > 1.4 && h < 1.7, "true layer height {h}");
     assert!(waam_schemas::log::check(&report.path).unwrap().ok);
+}
+
+#[test]
+fn a_torch_leaving_the_path_trips_the_interlock() {
+    use waam_ingest::print::{Faults, PATH_DEVIATION_LIMIT_MM};
+    let dir = tempfile::tempdir().unwrap();
+    // Joint 1 of the welder drifts at 0.01 rad/s from 15 s in, mid-weld: about 20 mm/s at the torch.
+    let faults = Faults { welder_drift: Some((15.0, 0.01)), ..Faults::default() };
+    let opts = PrintOptions {
+        part: "cup".into(),
+        runs_dir: dir.path().to_path_buf(),
+        max_layers: Some(1),
+        ir: false,
+        faults,
+        ..PrintOptions::default()
+    };
+    let report =
+        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    let why = report.interrupted.clone().expect("the interlock stops the print");
+    assert!(why.contains("left the planned path"), "{why}");
+    assert!(
+        report.worst_deviation_mm > PATH_DEVIATION_LIMIT_MM
+            && report.worst_deviation_mm < PATH_DEVIATION_LIMIT_MM + 0.5,
+        "{}",
+        report.worst_deviation_mm
+    );
+    let reader = LogReader::open(&report.path).unwrap();
+    let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
+    let trip =
+        events.iter().find(|e| e.kind == RunEventKind::Fault && e.source == "interlock").unwrap();
+    let off =
+        events.iter().find(|e| e.kind == RunEventKind::ArcOff && e.source == "interlock").unwrap();
+    assert_eq!(trip.t_ns, off.t_ns, "the arc goes off when the interlock trips");
+    let t = (trip.t_ns - events[0].t_ns) as f64 * 1e-9;
+    assert!(t > 15.0 && t < 15.5, "tripped {t} s in");
 }
