@@ -3,5 +3,6 @@
 //! driver's end over a real socket, with fault injection on the device side.
 
 pub mod feedback;
+pub mod ftp;
 pub mod hses;
 pub mod modbus;

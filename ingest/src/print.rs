@@ -405,6 +405,11 @@ pub fn print(
         ppd(&kin.positioner.chain.name),
     );
     let mut last_rx_ns = 0.0f64;
+    // The controller's FTP server for job upload, on loopback.
+    let ftp = crate::net::ftp::FtpJobServer::start(
+        &cell.devices.controller.ftp_user,
+        &cell.devices.controller.ftp_password,
+    )?;
     // Host control over HSES on loopback, from the driver to the virtual controller.
     let mut hses_server = HsesServer::bind(std::net::SocketAddr::from(([127, 0, 0, 1], 0)))?;
     let mut hses_client = HsesClient::connect(hses_server.local_addr()?)?;
@@ -484,23 +489,49 @@ pub fn print(
                 sha256: j.sha256.clone(),
             })?;
         }
+        // Upload over FTP (credentials from cell.toml), then the controller reads its job
+        // store: it runs what arrived, not what was sent.
+        let ctl = &cell.devices.controller;
+        for j in &job_texts {
+            let attempts = crate::net::ftp::upload(
+                ftp.addr,
+                &ctl.ftp_user,
+                &ctl.ftp_password,
+                &j.name,
+                &j.text,
+                3,
+            )?;
+            if attempts > 1 {
+                event(
+                    t_host,
+                    RunEventKind::Note,
+                    Some(layer as i32),
+                    "ftp driver",
+                    format!("{} uploaded after {attempts} attempts", j.name),
+                )?;
+            }
+        }
+        hses_server.jobs = ftp.jobs().into_iter().collect();
         let parsed = job_texts
             .iter()
-            .map(|j| inform::parse(&j.text))
-            .collect::<std::result::Result<Vec<_>, _>>()
-            .map_err(|e| Error::Device { device: "dx200".into(), message: e.to_string() })?;
+            .map(|j| {
+                let text = ftp.job(&j.name).ok_or_else(|| Error::Device {
+                    device: "dx200".into(),
+                    message: format!(
+                        "job {} is not in the controller's job store after upload",
+                        j.name
+                    ),
+                })?;
+                inform::parse(&text).map_err(|e| Error::Device {
+                    device: "dx200".into(),
+                    message: format!("job {}: {e}", j.name),
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
         let entry = job_texts.first().map(|j| j.name.clone()).unwrap_or_default();
         let program = inform::link(&parsed, &entry, &groups)
             .map_err(|e| Error::Device { device: "dx200".into(), message: e.to_string() })?;
-        // Upload (the controller's job store; names checked as the controller checks them),
-        // then host control over HSES: servo on, select the job, start.
-        for j in &job_texts {
-            JobName::new(&j.name).map_err(|e| Error::Device {
-                device: "dx200".into(),
-                message: format!("upload {}: {e}", j.name),
-            })?;
-            hses_server.jobs.insert(j.name.clone());
-        }
+        // Host control over HSES: servo on, select the job, start.
         let job = JobName::new(&entry)
             .map_err(|e| Error::Device { device: "dx200".into(), message: e.to_string() })?;
         for request in
