@@ -9,6 +9,27 @@ use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::{LogReader, TimeRange};
 use waam_schemas::rows::*;
 
+/// Prints `layers` layers of `part` without IR frames (the fault tests) into a temporary
+/// runs folder, kept alive by the returned guard.
+fn print_part(
+    part: &str,
+    layers: usize,
+    faults: waam_ingest::print::Faults,
+) -> (tempfile::TempDir, waam_ingest::print::PrintReport) {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = PrintOptions {
+        part: part.into(),
+        runs_dir: dir.path().to_path_buf(),
+        max_layers: Some(layers),
+        ir: false,
+        faults,
+        ..PrintOptions::default()
+    };
+    let report =
+        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    (dir, report)
+}
+
 #[test]
 fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     let dir = tempfile::tempdir().unwrap();
@@ -167,19 +188,9 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
 fn feedback_loss_and_reordering_are_logged_and_the_print_finishes() {
     use waam_ingest::net::feedback::UdpFaults;
     use waam_ingest::print::Faults;
-    let dir = tempfile::tempdir().unwrap();
     let faults =
         Faults { feedback: UdpFaults { loss: 0.05, reorder: 0.02, seed: 5 }, ..Faults::default() };
-    let opts = PrintOptions {
-        part: "cup".into(),
-        runs_dir: dir.path().to_path_buf(),
-        max_layers: Some(1),
-        ir: false,
-        faults,
-        ..PrintOptions::default()
-    };
-    let report =
-        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    let (_dir, report) = print_part("cup", 1, faults);
     assert!(report.interrupted.is_none(), "{:?}", report.interrupted);
     let reader = LogReader::open(&report.path).unwrap();
     let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
@@ -210,19 +221,9 @@ fn feedback_loss_and_reordering_are_logged_and_the_print_finishes() {
 #[test]
 fn silent_feedback_trips_the_interlock_within_150_ms() {
     use waam_ingest::print::Faults;
-    let dir = tempfile::tempdir().unwrap();
     // The cup's first arc strikes about 12 s in; the feedback dies 15 s in, mid-weld.
     let faults = Faults { feedback_silence_after_s: Some(15.0), ..Faults::default() };
-    let opts = PrintOptions {
-        part: "cup".into(),
-        runs_dir: dir.path().to_path_buf(),
-        max_layers: Some(2),
-        ir: false,
-        faults,
-        ..PrintOptions::default()
-    };
-    let report =
-        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    let (_dir, report) = print_part("cup", 2, faults);
     let why = report.interrupted.clone().expect("the interlock stops the print");
     assert!(why.contains("feedback silent"), "{why}");
     let check = waam_schemas::log::check(&report.path).unwrap();
@@ -242,18 +243,8 @@ fn silent_feedback_trips_the_interlock_within_150_ms() {
 #[test]
 fn a_modbus_outage_while_welding_stops_the_arc_and_holds_the_robot() {
     use waam_ingest::print::Faults;
-    let dir = tempfile::tempdir().unwrap();
     let faults = Faults { modbus_outage_s: Some((15.0, 2.0)), ..Faults::default() };
-    let opts = PrintOptions {
-        part: "cup".into(),
-        runs_dir: dir.path().to_path_buf(),
-        max_layers: Some(1),
-        ir: false,
-        faults,
-        ..PrintOptions::default()
-    };
-    let report =
-        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    let (_dir, report) = print_part("cup", 1, faults);
     let why = report.interrupted.clone().expect("the interlock stops the print");
     assert!(why.contains("weld state unknown"), "{why}");
     let reader = LogReader::open(&report.path).unwrap();
@@ -279,19 +270,9 @@ fn a_modbus_outage_while_welding_stops_the_arc_and_holds_the_robot() {
 #[test]
 fn a_short_modbus_outage_while_travelling_recovers_and_the_print_finishes() {
     use waam_ingest::print::Faults;
-    let dir = tempfile::tempdir().unwrap();
     // 2 s in the arc is still off (the first traverse): the driver reconnects.
     let faults = Faults { modbus_outage_s: Some((2.0, 0.3)), ..Faults::default() };
-    let opts = PrintOptions {
-        part: "cup".into(),
-        runs_dir: dir.path().to_path_buf(),
-        max_layers: Some(1),
-        ir: false,
-        faults,
-        ..PrintOptions::default()
-    };
-    let report =
-        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    let (_dir, report) = print_part("cup", 1, faults);
     assert!(report.interrupted.is_none(), "{:?}", report.interrupted);
     let reader = LogReader::open(&report.path).unwrap();
     let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
@@ -313,16 +294,7 @@ fn a_short_modbus_outage_while_travelling_recovers_and_the_print_finishes() {
 
 #[test]
 fn the_blade_prints_on_the_virtual_cell() {
-    let dir = tempfile::tempdir().unwrap();
-    let opts = PrintOptions {
-        part: "blade".into(),
-        runs_dir: dir.path().to_path_buf(),
-        max_layers: Some(1),
-        ir: false,
-        ..PrintOptions::default()
-    };
-    let report =
-        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    let (_dir, report) = print_part("blade", 1, waam_ingest::print::Faults::default());
     assert!(report.interrupted.is_none() && report.layers == 1);
     assert!(report.arc_time_s > 5.0, "arc {} s", report.arc_time_s);
     let h = report.true_layer_heights_mm[0];
@@ -333,19 +305,9 @@ fn the_blade_prints_on_the_virtual_cell() {
 #[test]
 fn a_torch_leaving_the_path_trips_the_interlock() {
     use waam_ingest::print::{Faults, PATH_DEVIATION_LIMIT_MM};
-    let dir = tempfile::tempdir().unwrap();
     // Joint 1 of the welder drifts at 0.01 rad/s from 15 s in, mid-weld: about 20 mm/s at the torch.
     let faults = Faults { welder_drift: Some((15.0, 0.01)), ..Faults::default() };
-    let opts = PrintOptions {
-        part: "cup".into(),
-        runs_dir: dir.path().to_path_buf(),
-        max_layers: Some(1),
-        ir: false,
-        faults,
-        ..PrintOptions::default()
-    };
-    let report =
-        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    let (_dir, report) = print_part("cup", 1, faults);
     let why = report.interrupted.clone().expect("the interlock stops the print");
     assert!(why.contains("left the planned path"), "{why}");
     assert!(
