@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
-use waam_schemas::config::{CellConfig, MaterialTable};
+use waam_schemas::config::MaterialTable;
 use waam_schemas::log::inspect::{self, CatFormat, CatOptions};
 use waam_schemas::log::{LogReader, TimeRange};
 
@@ -424,10 +424,7 @@ fn print_bench(r: &waam_schemas::bench::BenchReport) {
 }
 
 fn demo(args: DemoArgs) -> Result<ExitCode> {
-    let cell = match &args.cell {
-        Some(p) => CellConfig::load(p)?,
-        None => CellConfig::reference(),
-    };
+    let cell = stages::load_cell(args.cell.as_deref())?;
     let materials = MaterialTable::reference();
     if !args.synthetic {
         return stages::print_and_report(

@@ -43,10 +43,7 @@ pub struct PlanArgs {
 }
 
 pub fn plan_cmd(args: PlanArgs) -> Result<ExitCode> {
-    let cell = match &args.cell {
-        Some(p) => CellConfig::load(p)?,
-        None => CellConfig::reference(),
-    };
+    let cell = load_cell(args.cell.as_deref())?;
     let materials = MaterialTable::reference();
     let material = materials.get(&args.material)?;
     let mut cfg = match &args.config {
@@ -145,16 +142,7 @@ pub fn program_cmd(args: ProgramArgs) -> Result<ExitCode> {
             let now_ns = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_nanos() as i64);
-            let c = waam_schemas::time::utc_compact(waam_schemas::time::Timestamp(now_ns));
-            format!(
-                "{}-{}-{} {}:{}:{}",
-                &c[0..4],
-                &c[4..6],
-                &c[6..8],
-                &c[9..11],
-                &c[11..13],
-                &c[13..15]
-            )
+            waam_schemas::time::utc_date_time(waam_schemas::time::Timestamp(now_ns))
         }
     };
     if args.max_lines < 100 {
@@ -202,10 +190,7 @@ pub struct CalibrateArgs {
 }
 
 pub fn calibrate_cmd(args: CalibrateArgs) -> Result<ExitCode> {
-    let mut cell = match &args.cell {
-        Some(p) => CellConfig::load(p)?,
-        None => CellConfig::reference(),
-    };
+    let mut cell = load_cell(args.cell.as_deref())?;
     let log =
         if args.input.is_dir() { args.input.join("session.mcap") } else { args.input.clone() };
     let reader = LogReader::open(&log)?;
@@ -323,10 +308,7 @@ pub struct PrintArgs {
 }
 
 pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
-    let cell = match &args.cell {
-        Some(p) => CellConfig::load(p)?,
-        None => CellConfig::reference(),
-    };
+    let cell = load_cell(args.cell.as_deref())?;
     if let Some(s) = args.speed
         && !(s > 0.0 && s.is_finite())
     {
@@ -508,4 +490,12 @@ pub fn print_log_report(
         "\nnext: waam log info {0} | waam log cat {0} --topic /weld/state --limit 5",
         path.display()
     );
+}
+
+/// The cell configuration of `--cell`, or the embedded reference cell.
+pub fn load_cell(path: Option<&std::path::Path>) -> Result<CellConfig> {
+    Ok(match path {
+        Some(p) => CellConfig::load(p)?,
+        None => CellConfig::reference(),
+    })
 }

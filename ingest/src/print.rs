@@ -337,7 +337,11 @@ pub fn print(
         PlanFile { run: run.clone(), placement: placement.clone(), layers: rows.clone() };
     let jobs = generate(
         &plan_file,
-        &ProgramOptions { dialect: Dialect::Inform, date: utc_date(t0), ..Default::default() },
+        &ProgramOptions {
+            dialect: Dialect::Inform,
+            date: waam_schemas::time::utc_date_time(Timestamp(t0)),
+            ..Default::default()
+        },
     )?;
 
     let dir = opts.runs_dir.join(run_id.as_str());
@@ -1140,12 +1144,6 @@ fn cell_tcp(cell: &CellConfig) -> Iso {
     cell.tools
         .get("torch")
         .map_or(Iso::identity(), |t| waam_pipeline::kin::chain::transform_iso(&t.flange_from_tcp))
-}
-
-/// `yyyy-mm-dd hh:mm:ss` (UTC) of a time.
-fn utc_date(t_ns: i64) -> String {
-    let c = waam_schemas::time::utc_compact(Timestamp(t_ns));
-    format!("{}-{}-{} {}:{}:{}", &c[0..4], &c[4..6], &c[6..8], &c[9..11], &c[11..13], &c[13..15])
 }
 
 /// The datagram the controller sends at simulation time `t_ns` (ns from the start).

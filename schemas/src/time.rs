@@ -97,6 +97,12 @@ pub fn utc_rfc3339_ms(t: Timestamp) -> String {
     )
 }
 
+/// `yyyy-mm-dd hh:mm:ss` of a time (UTC), as program headers want it.
+pub fn utc_date_time(t: Timestamp) -> String {
+    let c = utc_compact(t);
+    format!("{}-{}-{} {}:{}:{}", &c[0..4], &c[4..6], &c[6..8], &c[9..11], &c[11..13], &c[13..15])
+}
+
 /// `YYYYMMDDTHHMMSSZ` of a time (UTC), as run ids use it.
 pub fn utc_compact(t: Timestamp) -> String {
     let secs = t.0.div_euclid(1_000_000_000);
