@@ -11,5 +11,6 @@ pub mod print;
 pub mod protocol;
 pub mod sim;
 pub mod synthetic;
+pub mod watch;
 
 pub use error::{Error, Result};

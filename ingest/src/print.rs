@@ -10,11 +10,16 @@
 //! `runs/<run_id>/session.mcap`, with layer and arc events, clock-sync rows and the
 //! configuration.
 //!
-//! This is the virtual cell without its network: devices exchange the protocols' data
-//! structures directly. The loopback services (FTP, HSES, the feedback stream, Modbus) and
-//! the drivers come next (issue 5); the device models and the recording are the same.
+//! The devices and the drivers talk over real sockets: job upload over FTP, host control over
+//! HSES (UDP), the joint feedback stream (UDP) and the weld source's Modbus TCP, on ephemeral
+//! loopback ports ([`Ports::Ephemeral`]) or on the ports of `cell.toml` ([`Ports::Cell`]).
+//! The cell and the drivers share one simulation clock (lockstep), so a run is reproducible
+//! from its seed and runs many times faster than real time.
 
+use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use nalgebra::{Point3, Translation3, UnitQuaternion};
@@ -49,7 +54,43 @@ use crate::sim::controller::{Axes, ControllerEvent, Interpreter};
 use crate::sim::deposition::{Deposition, DepositionModel};
 use crate::sim::ir::{IrCamera, IrScene};
 use crate::sim::laser::{Laser, LaserModel};
+use crate::watch::{StreamWatch, WatchEvent};
 use crate::{Error, Result};
+
+/// The addresses the virtual devices listen on: FTP, HSES, the driver's feedback port, Modbus.
+fn service_addresses(cell: &CellConfig, ports: Ports) -> Result<[SocketAddr; 4]> {
+    let any = SocketAddr::from(([127, 0, 0, 1], 0));
+    if ports == Ports::Ephemeral {
+        return Ok([any; 4]);
+    }
+    let ip = |field: &str, address: &str| -> Result<std::net::IpAddr> {
+        let ip = if address == "localhost" {
+            std::net::IpAddr::from([127, 0, 0, 1])
+        } else {
+            address.parse().map_err(|_| {
+                Error::Invalid(format!("cell.toml: {field} = {address:?} is not an IP address"))
+            })?
+        };
+        if !ip.is_loopback() {
+            return Err(Error::Invalid(format!(
+                "cell.toml: {field} = {address:?} is not a loopback address: the virtual cell \
+                 serves on this machine only, and a print against real devices needs the drivers \
+                 on the wall clock, which is not built yet"
+            )));
+        }
+        Ok(ip)
+    };
+    let c = &cell.devices.controller;
+    let w = &cell.devices.weld_source;
+    let cip = ip("devices.controller.address", &c.address)?;
+    let wip = ip("devices.weld_source.address", &w.address)?;
+    Ok([
+        SocketAddr::new(cip, c.ftp_port),
+        SocketAddr::new(cip, c.hses_port),
+        SocketAddr::new(std::net::IpAddr::from([127, 0, 0, 1]), c.feedback_port),
+        SocketAddr::new(wip, w.modbus_port),
+    ])
+}
 
 /// What to print.
 #[derive(Debug, Clone)]
@@ -70,6 +111,21 @@ pub struct PrintOptions {
     pub speed: Option<f64>,
     /// Injected faults (none by default).
     pub faults: Faults,
+    /// Where the virtual devices listen and the drivers connect.
+    pub ports: Ports,
+    /// Set from outside (Ctrl-C): the print stops as an operator stop does: arc off, robot
+    /// held, the log closed with everything recorded so far.
+    pub stop: Option<Arc<AtomicBool>>,
+}
+
+/// Where the virtual devices listen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Ports {
+    /// Ephemeral ports on 127.0.0.1 (tests: many prints at once).
+    #[default]
+    Ephemeral,
+    /// The addresses and ports of `cell.toml` (`[devices.controller]`, `[devices.weld_source]`).
+    Cell,
 }
 
 /// Faults the virtual cell injects, for tests and drills. Every one shows in `/run/event`.
@@ -85,6 +141,19 @@ pub struct Faults {
     /// A servo fault: from this simulated time (s) the welding robot's joint 1 drifts from its
     /// commanded value at this rate (rad/s), as a failing drive or a collision would make it.
     pub welder_drift: Option<(f64, f64)>,
+    /// Job uploads refused or cut off by the controller's FTP server.
+    pub ftp: crate::net::ftp::FtpFaults,
+    /// A sensor stops delivering: its topic (`/current/samples`, `/audio/chunk`, `/ir/frame`,
+    /// `/mocap/markers`, `/laser/profile`), from this simulated time (s), for this long (s).
+    pub sensor_stall: Option<(&'static str, f64, f64)>,
+}
+
+impl Faults {
+    /// Whether `topic`'s sensor is stalled at simulated time `t_s`.
+    fn stalled(&self, topic: &str, t_s: f64) -> bool {
+        self.sensor_stall
+            .is_some_and(|(s, from, len)| s == topic && t_s >= from && t_s < from + len)
+    }
 }
 
 /// How far the torch may leave the planned path while welding before the interlock stops
@@ -94,6 +163,9 @@ pub const PATH_DEVIATION_LIMIT_MM: f64 = 2.0;
 /// How long the weld state may stay unknown while the arc should burn before the interlock
 /// holds the robot (issue 5: 200 ms).
 pub const WELD_UNKNOWN_LIMIT_S: f64 = 0.2;
+
+/// Tries per job upload before the print stops with a fault.
+pub const UPLOAD_ATTEMPTS: u32 = 3;
 
 /// How long the joint feedback may stay silent before the interlock stops the arc and holds
 /// the robot (DESIGN.md §4).
@@ -112,6 +184,8 @@ impl Default for PrintOptions {
             ir: true,
             speed: None,
             faults: Faults::default(),
+            ports: Ports::default(),
+            stop: None,
         }
     }
 }
@@ -344,6 +418,24 @@ pub fn print(
         },
     )?;
 
+    // The virtual devices' services and the drivers' ends, before anything is written: a
+    // busy port or a wrong address leaves no half-made run behind.
+    let [ftp_bind, hses_bind, feedback_bind, modbus_bind] = service_addresses(cell, opts.ports)?;
+    // The joint feedback goes over UDP on loopback, from the virtual controller to the driver.
+    let mut feedback_rx = FeedbackReceiver::bind(feedback_bind)?;
+    let mut feedback_tx = FeedbackSender::new(feedback_rx.local_addr()?, opts.faults.feedback)?;
+    // The controller's FTP server for job upload, on loopback.
+    let ftp = crate::net::ftp::FtpJobServer::start_on(
+        ftp_bind,
+        &cell.devices.controller.ftp_user,
+        &cell.devices.controller.ftp_password,
+        opts.faults.ftp,
+    )?;
+    // Host control over HSES on loopback, from the driver to the virtual controller.
+    let mut hses_server = HsesServer::bind(hses_bind)?;
+    let mut hses_client = HsesClient::connect(hses_server.local_addr()?)?;
+    // The weld source behind its Modbus TCP server on loopback; the driver cycles at 100 Hz.
+    let mut weld = ModbusWeldLink::start_on(modbus_bind, opts.seed ^ 0x5eed)?;
     let dir = opts.runs_dir.join(run_id.as_str());
     std::fs::create_dir_all(&dir).map_err(|e| Error::Io { path: dir.clone(), source: e })?;
     let log = LogWriter::create(dir.join("session.mcap"), WriterOptions::from(&cell.log))?;
@@ -398,9 +490,6 @@ pub fn print(
     let world_from_part =
         |q: &[f64; 2]| kin.positioner.world_from_plate(q) * motion.placement.plate_from_part;
     let mut rng = SmallRng::seed_from_u64(opts.seed);
-    // The joint feedback goes over UDP on loopback, from the virtual controller to the driver.
-    let mut feedback_rx = FeedbackReceiver::bind(std::net::SocketAddr::from(([127, 0, 0, 1], 0)))?;
-    let mut feedback_tx = FeedbackSender::new(feedback_rx.local_addr()?, opts.faults.feedback)?;
     let ppd =
         |name: &str| cell.robots.get(name).map(|r| r.pulses_per_deg.clone()).unwrap_or_default();
     let (ppd_r1, ppd_r2, ppd_s1) = (
@@ -409,20 +498,28 @@ pub fn print(
         ppd(&kin.positioner.chain.name),
     );
     let mut last_rx_ns = 0.0f64;
-    // The controller's FTP server for job upload, on loopback.
-    let ftp = crate::net::ftp::FtpJobServer::start(
-        &cell.devices.controller.ftp_user,
-        &cell.devices.controller.ftp_password,
-    )?;
-    // Host control over HSES on loopback, from the driver to the virtual controller.
-    let mut hses_server = HsesServer::bind(std::net::SocketAddr::from(([127, 0, 0, 1], 0)))?;
-    let mut hses_client = HsesClient::connect(hses_server.local_addr()?)?;
     let mut interrupted: Option<String> = None;
     let mut weld_unknown_since: Option<f64> = None;
     let mut worst_deviation_mm = 0.0f64;
     let mut late_in_layer = 0u64;
-    // The weld source behind its Modbus TCP server on loopback; the driver cycles at 100 Hz.
-    let mut weld = ModbusWeldLink::start(opts.seed ^ 0x5eed)?;
+    // The recorder's watch on each sensor stream (a sensor that stops is a fault and a gap).
+    const CURRENT: usize = 0;
+    const AUDIO: usize = 1;
+    const IR: usize = 2;
+    const MOCAP: usize = 3;
+    const LASER: usize = 4;
+    let d = &cell.devices;
+    let mut watches = [
+        StreamWatch::new("/current/samples", d.current_clamp.rate_hz as f64, 0.0),
+        StreamWatch::new("/audio/chunk", 100.0, 0.0),
+        StreamWatch::new("/ir/frame", d.ir_camera.rate_hz, 0.0),
+        StreamWatch::new("/mocap/markers", d.mocap.rate_hz, 0.0),
+        StreamWatch::new("/laser/profile", d.laser.rate_hz, 0.0),
+    ];
+    let mut watched: Vec<WatchEvent> = Vec::new();
+    let stop_requested = || opts.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst));
+    let mut layers_done = 0usize;
+    let mut c_progress = Clock::new(4.0);
     let mut world = Deposition::new(
         DepositionModel::default(),
         material,
@@ -497,23 +594,55 @@ pub fn print(
         // store: it runs what arrived, not what was sent.
         let ctl = &cell.devices.controller;
         for j in &job_texts {
-            let attempts = crate::net::ftp::upload(
+            let mut failures = Vec::new();
+            let uploaded = crate::net::ftp::upload_reporting(
                 ftp.addr,
                 &ctl.ftp_user,
                 &ctl.ftp_password,
                 &j.name,
                 &j.text,
-                3,
-            )?;
-            if attempts > 1 {
+                UPLOAD_ATTEMPTS,
+                &mut |attempt, why| failures.push(format!("attempt {attempt}: {why}")),
+            );
+            for f in &failures {
                 event(
                     t_host,
                     RunEventKind::Note,
                     Some(layer as i32),
                     "ftp driver",
-                    format!("{} uploaded after {attempts} attempts", j.name),
+                    format!("upload of {}.JBI failed, {f}", j.name),
                 )?;
             }
+            match uploaded {
+                Ok(attempts) if attempts > 1 => event(
+                    t_host,
+                    RunEventKind::Note,
+                    Some(layer as i32),
+                    "ftp driver",
+                    format!("{} uploaded after {attempts} attempts", j.name),
+                )?,
+                Ok(_) => {}
+                Err(e) => {
+                    let why = format!("layer {layer} not started: {e}");
+                    event(
+                        t_host,
+                        RunEventKind::Fault,
+                        Some(layer as i32),
+                        "ftp driver",
+                        why.clone(),
+                    )?;
+                    interrupted = Some(why);
+                    break;
+                }
+            }
+        }
+        if interrupted.is_none() && stop_requested() {
+            let why = format!("operator stop before layer {layer}");
+            event(t_host, RunEventKind::Fault, Some(layer as i32), "operator", why.clone())?;
+            interrupted = Some(why);
+        }
+        if interrupted.is_some() {
+            break;
         }
         hses_server.jobs = ftp.jobs().into_iter().collect();
         let parsed = job_texts
@@ -583,6 +712,9 @@ pub fn print(
             let events = controller.advance(dt)?;
             sim_ns += dt * 1e9;
             let t_host = t0 + sim_ns as i64;
+            while c_progress.due(sim_ns).is_some() {
+                progress(PrintProgress { layer: li, layers: n_layers, sim_time_s: sim_ns * 1e-9 });
+            }
             if let Some(speed) = opts.speed {
                 let due = std::time::Duration::from_secs_f64(sim_ns * 1e-9 / speed);
                 if let Some(wait) = due.checked_sub(wall0.elapsed()) {
@@ -784,6 +916,12 @@ pub fn print(
             if trip.is_none() {
                 trip = off_path;
             }
+            if trip.is_none() && stop_requested() {
+                trip = Some((
+                    "operator stop",
+                    "operator stop (Ctrl-C): arc off, robot held, log closed".to_string(),
+                ));
+            }
             if let Some((cause, why)) = trip {
                 if arc {
                     weld_cmd.push(weld.command(false, 0, t_host))?;
@@ -800,10 +938,18 @@ pub fn print(
                 break;
             }
             while let Some(t) = c_current.due(sim_ns) {
+                if opts.faults.stalled(watches[CURRENT].topic, t * 1e-9) {
+                    continue;
+                }
+                watched.extend(watches[CURRENT].sample(t * 1e-9));
                 let i_a = weld.current_a() + rng.random_range(-0.5..0.5);
                 current.push(CurrentSample { t_ns: t0 + t as i64, current_a: i_a as f32 })?;
             }
             while let Some(t) = c_audio.due(sim_ns) {
+                if opts.faults.stalled(watches[AUDIO].topic, t * 1e-9) {
+                    continue;
+                }
+                watched.extend(watches[AUDIO].sample(t * 1e-9));
                 // 10 ms of sound: the arc's pressure follows the current's changes (CMT
                 // droplet detachment), plus room noise.
                 let n = (audio_rate / 100.0).round() as usize;
@@ -836,6 +982,10 @@ pub fn print(
                 audio_index += n as u64;
             }
             while let Some(t) = c_mocap.due(sim_ns) {
+                if opts.faults.stalled(watches[MOCAP].topic, t * 1e-9) {
+                    continue;
+                }
+                watched.extend(watches[MOCAP].sample(t * 1e-9));
                 let mut noise = || {
                     Vec3::new(
                         rng.random_range(-0.2..0.2),
@@ -870,9 +1020,10 @@ pub fn print(
                 })?;
             }
             while let Some(t) = c_ir.due(sim_ns) {
-                if !opts.ir {
+                if !opts.ir || opts.faults.stalled(watches[IR].topic, t * 1e-9) {
                     continue;
                 }
+                watched.extend(watches[IR].sample(t * 1e-9));
                 let world_from_camera =
                     kin.monitor.as_ref().map_or(Iso::identity(), |m| m.world_from_tcp(&a.monitor));
                 let scene = IrScene {
@@ -901,6 +1052,10 @@ pub fn print(
                 })?;
             }
             while let Some(t) = c_laser.due(sim_ns) {
+                if opts.faults.stalled(watches[LASER].topic, t * 1e-9) {
+                    continue;
+                }
+                watched.extend(watches[LASER].sample(t * 1e-9));
                 // The line lies across the bead `behind_mm` back along the deposited path.
                 let up = wfp.inverse().rotation * Vec3::z();
                 let (at, travel) =
@@ -919,6 +1074,14 @@ pub fn print(
                     z_mm,
                     intensity,
                 })?;
+            }
+            for (i, w) in watches.iter_mut().enumerate() {
+                if i != IR || opts.ir {
+                    watched.extend(w.check(sim_ns * 1e-9));
+                }
+            }
+            for w in watched.drain(..) {
+                log.event_blocking(watch_event(t0, layer, &w))?;
             }
             let now_status = (!controller.finished(), interrupted.is_none(), controller.line());
             if last_status != Some(now_status) {
@@ -996,6 +1159,7 @@ pub fn print(
             "controller",
             format!("layer {layer} done"),
         )?;
+        layers_done += 1;
         progress(PrintProgress { layer: li + 1, layers: n_layers, sim_time_s: sim_ns * 1e-9 });
     }
     // The post-print scan (not after an interlock stop).
@@ -1078,7 +1242,17 @@ pub fn print(
         ("/laser/profile", laser_rows.sent),
         ("/controller/status", status.sent),
     ];
-    event(t0 + sim_ns as i64, RunEventKind::Stop, None, "recorder", "print complete".into())?;
+    // A sensor still silent at the end: its gap runs to the end of the run.
+    for w in watches.iter_mut().filter(|w| w.is_silent()) {
+        if let Some(e) = w.sample(sim_ns * 1e-9) {
+            log.event_blocking(watch_event(t0, n_layers.saturating_sub(1) as u32, &e))?;
+        }
+    }
+    let end = match &interrupted {
+        None => "print complete".to_string(),
+        Some(why) => format!("print stopped after {layers_done} of {n_layers} layer(s): {why}"),
+    };
+    event(t0 + sim_ns as i64, RunEventKind::Stop, None, "recorder", end)?;
     drop((
         joints,
         weld_state,
@@ -1123,7 +1297,7 @@ pub fn print(
         run_id,
         path: report.path.clone(),
         log: report,
-        layers: n_layers,
+        layers: layers_done,
         sim_time_s: sim_ns * 1e-9,
         arc_time_s: arc_time,
         wall_time_s: wall0.elapsed().as_secs_f64(),
@@ -1137,6 +1311,40 @@ pub fn print(
         feedback_stats: feedback_rx.tracker.stats(),
         worst_deviation_mm,
     })
+}
+
+/// The `/run/event` row of what the recorder's stream watch saw.
+fn watch_event(t0: i64, layer: u32, w: &WatchEvent) -> RunEvent {
+    let ns = |s: f64| t0 + (s * 1e9) as i64;
+    match *w {
+        WatchEvent::Silent { topic, last_s, silent_s } => RunEvent {
+            t_ns: ns(last_s + silent_s),
+            kind: RunEventKind::Fault,
+            source: "recorder".into(),
+            layer: Some(layer as i32),
+            topic: Some(topic.into()),
+            gap_start_ns: Some(ns(last_s)),
+            message: format!(
+                "{topic}: no samples for {:.0} ms, the sensor has stopped; the other streams go on",
+                silent_s * 1e3
+            ),
+            ..Default::default()
+        },
+        WatchEvent::Resumed { topic, gap_start_s, resumed_s, missing } => RunEvent {
+            t_ns: ns(resumed_s),
+            kind: RunEventKind::Gap,
+            source: "recorder".into(),
+            layer: Some(layer as i32),
+            topic: Some(topic.into()),
+            dropped_messages: Some(missing),
+            gap_start_ns: Some(ns(gap_start_s)),
+            gap_end_ns: Some(ns(resumed_s)),
+            message: format!(
+                "{topic}: {missing} sample(s) missing over {:.0} ms",
+                (resumed_s - gap_start_s) * 1e3
+            ),
+        },
+    }
 }
 
 /// The torch's contact tip on the flange (the TCP without the stick-out): the mocap body.

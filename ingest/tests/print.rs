@@ -16,8 +16,20 @@ fn print_part(
     layers: usize,
     faults: waam_ingest::print::Faults,
 ) -> (tempfile::TempDir, waam_ingest::print::PrintReport) {
+    let (dir, report) = try_print(part, layers, faults, &CellConfig::reference(), |_| {});
+    (dir, report.unwrap())
+}
+
+/// [`print_part`] on `cell`, with `adjust` applied to the options, keeping the error.
+fn try_print(
+    part: &str,
+    layers: usize,
+    faults: waam_ingest::print::Faults,
+    cell: &CellConfig,
+    adjust: impl FnOnce(&mut PrintOptions),
+) -> (tempfile::TempDir, waam_ingest::Result<waam_ingest::print::PrintReport>) {
     let dir = tempfile::tempdir().unwrap();
-    let opts = PrintOptions {
+    let mut opts = PrintOptions {
         part: part.into(),
         runs_dir: dir.path().to_path_buf(),
         max_layers: Some(layers),
@@ -25,9 +37,15 @@ fn print_part(
         faults,
         ..PrintOptions::default()
     };
-    let report =
-        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    adjust(&mut opts);
+    let report = print(&opts, cell, &MaterialTable::reference(), &mut |_| {});
     (dir, report)
+}
+
+/// The `/run/event` rows of a recorded print.
+fn events_of(report: &waam_ingest::print::PrintReport) -> Vec<RunEvent> {
+    assert!(waam_schemas::log::check(&report.path).unwrap().ok, "the log closes cleanly");
+    LogReader::open(&report.path).unwrap().read_rows(TimeRange::ALL).unwrap()
 }
 
 #[test]
@@ -325,4 +343,146 @@ fn a_torch_leaving_the_path_trips_the_interlock() {
     assert_eq!(trip.t_ns, off.t_ns, "the arc goes off when the interlock trips");
     let t = (trip.t_ns - events[0].t_ns) as f64 * 1e-9;
     assert!(t > 15.0 && t < 15.5, "tripped {t} s in");
+}
+
+#[test]
+fn a_refused_then_cut_upload_is_retried_and_the_print_goes_on() {
+    use waam_ingest::net::ftp::FtpFaults;
+    use waam_ingest::print::Faults;
+    let faults = Faults { ftp: FtpFaults { refuse: 1, cut: 1 }, ..Faults::default() };
+    let (_dir, report) = print_part("cup", 1, faults);
+    assert!(report.interrupted.is_none() && report.layers == 1, "{:?}", report.interrupted);
+    let events = events_of(&report);
+    let ftp: Vec<_> = events.iter().filter(|e| e.source == "ftp driver").collect();
+    assert_eq!(ftp.len(), 3, "{ftp:?}");
+    assert!(ftp[0].message.contains("attempt 1") && ftp[0].message.contains("550"));
+    assert!(ftp[1].message.contains("attempt 2") && ftp[1].message.contains("426"));
+    assert!(ftp[2].message.contains("after 3 attempts"));
+    // What ran is what was sent: the layer welded in full.
+    assert!(report.arc_time_s > 5.0);
+}
+
+#[test]
+fn an_upload_that_keeps_failing_stops_the_print_with_a_clear_fault() {
+    use waam_ingest::net::ftp::FtpFaults;
+    use waam_ingest::print::{Faults, UPLOAD_ATTEMPTS};
+    let faults = Faults { ftp: FtpFaults { refuse: 0, cut: 10 }, ..Faults::default() };
+    let (_dir, report) = print_part("cup", 2, faults);
+    let why = report.interrupted.clone().expect("the print stops");
+    assert!(why.contains("not started") && why.contains("426"), "{why}");
+    assert_eq!(report.layers, 0);
+    assert_eq!(report.arc_time_s, 0.0, "no arc without a complete job");
+    let events = events_of(&report);
+    let notes = events.iter().filter(|e| e.source == "ftp driver" && e.kind == RunEventKind::Note);
+    assert_eq!(notes.count() as u32, UPLOAD_ATTEMPTS);
+    let fault = events.iter().find(|e| e.kind == RunEventKind::Fault).unwrap();
+    assert!(fault.source == "ftp driver" && fault.message.contains(".JBI"), "{fault:?}");
+    let stop = events.last().unwrap();
+    assert!(stop.kind == RunEventKind::Stop && stop.message.contains("after 0 of"), "{stop:?}");
+}
+
+#[test]
+fn a_sensor_that_stops_is_a_fault_and_a_gap_and_the_recording_goes_on() {
+    use waam_ingest::print::Faults;
+    // Motion capture goes quiet for 2 s from 10 s in.
+    let faults = Faults { sensor_stall: Some(("/mocap/markers", 10.0, 2.0)), ..Faults::default() };
+    let (_dir, report) = print_part("cup", 1, faults);
+    assert!(report.interrupted.is_none() && report.layers == 1);
+    let events = events_of(&report);
+    let t0 = events[0].t_ns;
+    let fault = events
+        .iter()
+        .find(|e| e.kind == RunEventKind::Fault && e.topic.as_deref() == Some("/mocap/markers"))
+        .expect("the stop is reported");
+    let at = (fault.t_ns - t0) as f64 * 1e-9;
+    assert!(at > 10.0 && at < 10.06, "reported {at} s in (stopped at 10 s)");
+    let gap = events
+        .iter()
+        .find(|e| e.kind == RunEventKind::Gap && e.topic.as_deref() == Some("/mocap/markers"))
+        .expect("the gap is recorded when it ends");
+    let (start, end) = (gap.gap_start_ns.unwrap() - t0, gap.gap_end_ns.unwrap() - t0);
+    assert!((start as f64 * 1e-9 - 10.0).abs() < 0.01 && (end as f64 * 1e-9 - 12.0).abs() < 0.01);
+    let missing = gap.dropped_messages.unwrap();
+    assert!((479..=481).contains(&missing), "{missing} of 480 frames");
+    // Nothing in the gap, everything around it; the other streams kept their rate.
+    let reader = LogReader::open(&report.path).unwrap();
+    let mocap: Vec<MocapFrame> = reader.read_rows(TimeRange::ALL).unwrap();
+    let inside = mocap.iter().filter(|m| m.t_ns - t0 > start && m.t_ns - t0 < end).count();
+    assert_eq!(inside, 0);
+    let span = report.sim_time_s - 1.0;
+    let expected = (240.0 * (span - 2.0)) as i64;
+    assert!((mocap.len() as i64 - expected).abs() < 3, "{} mocap frames", mocap.len());
+    let current: Vec<CurrentSample> = reader.read_rows(TimeRange::ALL).unwrap();
+    assert!((current.len() as f64 / span / 1000.0 - 1.0).abs() < 0.01);
+    // Only the stalled stream was reported.
+    assert!(events.iter().filter(|e| e.source == "recorder" && e.topic.is_some()).count() == 2);
+}
+
+#[test]
+fn a_stop_request_stops_the_arc_holds_the_robot_and_closes_the_log() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let stop = Arc::new(AtomicBool::new(false));
+    // Ctrl-C 15 s into the cup's first layer, mid-weld (the arc strikes about 12 s in). The
+    // flag is set from the progress callback, which the print calls 4 times a simulated second.
+    let dir = tempfile::tempdir().unwrap();
+    let opts = PrintOptions {
+        part: "cup".into(),
+        runs_dir: dir.path().to_path_buf(),
+        max_layers: Some(3),
+        ir: false,
+        stop: Some(stop.clone()),
+        ..PrintOptions::default()
+    };
+    let report = print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |p| {
+        if p.sim_time_s >= 15.0 {
+            stop.store(true, Ordering::SeqCst);
+        }
+    });
+    let report = report.unwrap();
+    let why = report.interrupted.clone().expect("stopped");
+    assert!(why.contains("operator stop"), "{why}");
+    assert_eq!(report.layers, 0);
+    assert!((report.sim_time_s - 15.0).abs() < 0.01, "stopped {} s in", report.sim_time_s);
+    let events = events_of(&report);
+    let reader = LogReader::open(&report.path).unwrap();
+    let cmds: Vec<WeldCommand> = reader.read_rows(TimeRange::ALL).unwrap();
+    assert!(cmds.len() >= 2 && cmds.last().is_some_and(|c| !c.weld_start()), "{cmds:?}");
+    let off = events.iter().find(|e| e.kind == RunEventKind::ArcOff).unwrap();
+    assert!(off.source == "interlock" && off.message.contains("operator stop"), "{off:?}");
+    assert!(events.iter().any(|e| e.kind == RunEventKind::Fault && e.message.contains("operator")));
+    assert!(events.last().is_some_and(|e| e.kind == RunEventKind::Stop));
+}
+
+#[test]
+fn the_print_serves_on_the_cell_toml_ports_and_refuses_a_remote_address() {
+    use waam_ingest::print::Ports;
+    let free = || std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let free_udp =
+        || std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let mut cell = CellConfig::reference();
+    cell.devices.controller.ftp_port = free();
+    cell.devices.controller.hses_port = free_udp();
+    cell.devices.controller.feedback_port = free_udp();
+    cell.devices.weld_source.modbus_port = free();
+    let (_dir, report) = try_print("cup", 1, Default::default(), &cell, |o| o.ports = Ports::Cell);
+    let report = report.unwrap();
+    assert!(report.interrupted.is_none() && report.layers == 1);
+    // A port already in use: a clear error naming the service and the address.
+    let busy = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    cell.devices.weld_source.modbus_port = busy.local_addr().unwrap().port();
+    let (_dir, e) = try_print("cup", 1, Default::default(), &cell, |o| o.ports = Ports::Cell);
+    let e = e.unwrap_err().to_string();
+    assert!(
+        e.contains("Modbus") && e.contains(&cell.devices.weld_source.modbus_port.to_string()),
+        "{e}"
+    );
+    // Not this machine: refused before anything listens.
+    cell.devices.weld_source.address = "192.168.1.20".into();
+    let (dir, e) = try_print("cup", 1, Default::default(), &cell, |o| o.ports = Ports::Cell);
+    let e = e.unwrap_err().to_string();
+    assert!(e.contains("devices.weld_source.address") && e.contains("loopback"), "{e}");
+    // Nothing half-written.
+    let runs: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+    assert!(runs.is_empty(), "{runs:?}");
 }

@@ -9,8 +9,14 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use std::fmt::Debug;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, Ordering};
+
 use async_trait::async_trait;
-use unftp_core::auth::{AuthenticationError, Authenticator, Credentials, Principal};
+use unftp_core::auth::{AuthenticationError, Authenticator, Credentials, Principal, UserDetail};
+use unftp_core::storage::{self, Fileinfo, StorageBackend};
+use unftp_sbe_fs::Filesystem;
 
 use crate::protocol::hses::JobName;
 use crate::{Error, Result};
@@ -43,6 +49,123 @@ impl Authenticator for CellAuth {
     }
 }
 
+/// Upload faults the virtual controller injects (fault drills and tests).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FtpFaults {
+    /// The first this many `STOR`s are refused (550, as a controller whose job memory is
+    /// locked or full answers); nothing is stored.
+    pub refuse: u32,
+    /// The next this many `STOR`s are cut off half-way (426): half the file reaches the
+    /// job folder, as when the cable is pulled during a transfer.
+    pub cut: u32,
+}
+
+/// The job folder on disk behind the injected faults.
+#[derive(Debug)]
+struct FaultyJobStore {
+    inner: Filesystem,
+    refuse: Arc<AtomicU32>,
+    cut: Arc<AtomicU32>,
+}
+
+/// Takes one from `n` if it is above zero.
+fn take_one(n: &AtomicU32) -> bool {
+    n.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |v| v.checked_sub(1)).is_ok()
+}
+
+#[async_trait]
+impl<User: UserDetail> StorageBackend<User> for FaultyJobStore {
+    type Metadata = <Filesystem as StorageBackend<User>>::Metadata;
+
+    fn enter(&mut self, user: &User) -> std::io::Result<()> {
+        StorageBackend::<User>::enter(&mut self.inner, user)
+    }
+    fn supported_features(&self) -> u32 {
+        StorageBackend::<User>::supported_features(&self.inner)
+    }
+    async fn metadata<P: AsRef<Path> + Send + Debug>(
+        &self,
+        user: &User,
+        path: P,
+    ) -> storage::Result<Self::Metadata> {
+        self.inner.metadata(user, path).await
+    }
+    async fn list<P: AsRef<Path> + Send + Debug>(
+        &self,
+        user: &User,
+        path: P,
+    ) -> storage::Result<Vec<Fileinfo<PathBuf, Self::Metadata>>> {
+        self.inner.list(user, path).await
+    }
+    async fn get<P: AsRef<Path> + Send + Debug>(
+        &self,
+        user: &User,
+        path: P,
+        start_pos: u64,
+    ) -> storage::Result<Box<dyn tokio::io::AsyncRead + Send + Sync + Unpin>> {
+        self.inner.get(user, path, start_pos).await
+    }
+    async fn put<
+        P: AsRef<Path> + Send + Debug,
+        R: tokio::io::AsyncRead + Send + Sync + Unpin + 'static,
+    >(
+        &self,
+        user: &User,
+        mut input: R,
+        path: P,
+        start_pos: u64,
+    ) -> storage::Result<u64> {
+        use tokio::io::AsyncReadExt;
+        if take_one(&self.refuse) {
+            return Err(storage::ErrorKind::PermissionDenied.into());
+        }
+        if take_one(&self.cut) {
+            let mut all = Vec::new();
+            input.read_to_end(&mut all).await.map_err(storage::Error::from)?;
+            all.truncate(all.len() / 2);
+            self.inner.put(user, std::io::Cursor::new(all), path, start_pos).await?;
+            return Err(storage::ErrorKind::ConnectionClosed.into());
+        }
+        self.inner.put(user, input, path, start_pos).await
+    }
+    async fn del<P: AsRef<Path> + Send + Debug>(
+        &self,
+        user: &User,
+        path: P,
+    ) -> storage::Result<()> {
+        self.inner.del(user, path).await
+    }
+    async fn mkd<P: AsRef<Path> + Send + Debug>(
+        &self,
+        user: &User,
+        path: P,
+    ) -> storage::Result<()> {
+        self.inner.mkd(user, path).await
+    }
+    async fn rename<P: AsRef<Path> + Send + Debug>(
+        &self,
+        user: &User,
+        from: P,
+        to: P,
+    ) -> storage::Result<()> {
+        self.inner.rename(user, from, to).await
+    }
+    async fn rmd<P: AsRef<Path> + Send + Debug>(
+        &self,
+        user: &User,
+        path: P,
+    ) -> storage::Result<()> {
+        self.inner.rmd(user, path).await
+    }
+    async fn cwd<P: AsRef<Path> + Send + Debug>(
+        &self,
+        user: &User,
+        path: P,
+    ) -> storage::Result<()> {
+        self.inner.cwd(user, path).await
+    }
+}
+
 /// The controller's FTP server and its job folder.
 #[derive(Debug)]
 pub struct FtpJobServer {
@@ -55,15 +178,28 @@ pub struct FtpJobServer {
 impl FtpJobServer {
     /// Serves a fresh folder (with `JOB/`) on 127.0.0.1 at an ephemeral port.
     pub fn start(user: &str, password: &str) -> Result<Self> {
+        Self::start_on(SocketAddr::from(([127, 0, 0, 1], 0)), user, password, FtpFaults::default())
+    }
+
+    /// Serves a fresh folder (with `JOB/`) on `bind` (port 0: an ephemeral one), with
+    /// injected upload faults.
+    pub fn start_on(
+        bind: SocketAddr,
+        user: &str,
+        password: &str,
+        faults: FtpFaults,
+    ) -> Result<Self> {
         static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
         let n = N.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
         let root = std::env::temp_dir().join(format!("waam-dx200-{}-{n}", std::process::id()));
         std::fs::create_dir_all(root.join("JOB"))
             .map_err(|e| Error::Io { path: root.clone(), source: e })?;
-        // Learn a free loopback port, then hand it to the server.
-        let addr = std::net::TcpListener::bind("127.0.0.1:0")
+        // Learn a free port (or check the configured one is free), then hand it to the server.
+        let addr = std::net::TcpListener::bind(bind)
             .and_then(|l| l.local_addr())
-            .map_err(|e| dev(format!("bind 127.0.0.1:0: {e}")))?;
+            .map_err(|e| dev(format!("cannot listen for FTP on {bind}: {e}")))?;
+        let (refuse, cut) =
+            (Arc::new(AtomicU32::new(faults.refuse)), Arc::new(AtomicU32::new(faults.cut)));
         let auth = std::sync::Arc::new(CellAuth { user: user.into(), password: password.into() });
         let home = root.clone();
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
@@ -77,9 +213,10 @@ impl FtpJobServer {
                 };
                 rt.block_on(async move {
                     let server = libunftp::ServerBuilder::with_authenticator(
-                        Box::new(move || {
-                            unftp_sbe_fs::Filesystem::new(home.clone())
-                                .expect("the job folder exists")
+                        Box::new(move || FaultyJobStore {
+                            inner: Filesystem::new(home.clone()).expect("the job folder exists"),
+                            refuse: refuse.clone(),
+                            cut: cut.clone(),
                         }),
                         auth,
                     )
@@ -163,6 +300,19 @@ pub fn upload(
     text: &str,
     attempts: u32,
 ) -> Result<u32> {
+    upload_reporting(addr, user, password, name, text, attempts, &mut |_, _| {})
+}
+
+/// [`upload`], telling `failed(attempt, why)` about each failed attempt.
+pub fn upload_reporting(
+    addr: SocketAddr,
+    user: &str,
+    password: &str,
+    name: &str,
+    text: &str,
+    attempts: u32,
+    failed: &mut dyn FnMut(u32, &str),
+) -> Result<u32> {
     let job = JobName::new(name).map_err(|e| dev(format!("upload {name}: {e}")))?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -198,7 +348,10 @@ pub fn upload(
         });
         match result {
             Ok(()) => return Ok(attempt),
-            Err(e) => last = e,
+            Err(e) => {
+                failed(attempt, &e);
+                last = e;
+            }
         }
     }
     Err(dev(format!(
@@ -228,6 +381,29 @@ mod tests {
         assert!(upload(server.addr, "nobody", "secret", "BBB", job, 1).is_err());
         assert!(server.job("BBB").is_none());
         assert_eq!(server.jobs(), vec!["AAA".to_string()]);
+    }
+
+    #[test]
+    fn a_refused_or_cut_upload_is_retried_and_never_leaves_a_short_job() {
+        let bind = SocketAddr::from(([127, 0, 0, 1], 0));
+        let server =
+            FtpJobServer::start_on(bind, "ftp", "pw", FtpFaults { refuse: 1, cut: 1 }).unwrap();
+        let job = "/JOB\n//NAME CCC\n//INST\nNOP\nNOP\nNOP\nEND\n";
+        let mut failures = Vec::new();
+        let n = upload_reporting(server.addr, "ftp", "pw", "CCC", job, 3, &mut |a, e| {
+            failures.push((a, e.to_string()))
+        })
+        .unwrap();
+        assert_eq!(n, 3);
+        assert_eq!(failures.len(), 2);
+        assert!(failures[0].1.contains("STOR") && failures[0].1.contains("550"), "{failures:?}");
+        assert!(failures[1].1.contains("STOR") && failures[1].1.contains("426"), "{failures:?}");
+        assert_eq!(server.job("CCC").as_deref(), Some(job));
+        // More faults than attempts: a clear error naming the job, the address and the cause.
+        let server =
+            FtpJobServer::start_on(bind, "ftp", "pw", FtpFaults { refuse: 0, cut: 5 }).unwrap();
+        let e = upload(server.addr, "ftp", "pw", "CCC", job, 2).unwrap_err().to_string();
+        assert!(e.contains("CCC.JBI") && e.contains("2 attempt") && e.contains("426"), "{e}");
     }
 
     #[test]

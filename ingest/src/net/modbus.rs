@@ -78,45 +78,35 @@ impl tokio_modbus::server::Service for TpsiService {
     }
 }
 
-/// The weld source on its Modbus server and the driver's connection to it.
-pub struct ModbusWeldLink {
+/// The virtual TPS/i: the simulated source behind its Modbus TCP server (its own thread).
+pub struct TpsiServer {
     source: Arc<Mutex<WeldSource>>,
     down: Arc<AtomicBool>,
-    rt: tokio::runtime::Runtime,
-    /// The driver's connection; `None` after a failure until it reconnects.
-    ctx: Option<Context>,
-    block: WriteBlock,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
-    server: Option<std::thread::JoinHandle<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
     pub addr: SocketAddr,
-    /// Cycles done (one function-23 call each) and reconnections made.
-    pub cycles: u64,
-    pub reconnects: u64,
 }
 
-impl std::fmt::Debug for ModbusWeldLink {
+impl std::fmt::Debug for TpsiServer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ModbusWeldLink")
-            .field("addr", &self.addr)
-            .field("cycles", &self.cycles)
-            .finish()
+        f.debug_struct("TpsiServer").field("addr", &self.addr).finish()
     }
 }
 
-impl ModbusWeldLink {
-    /// Starts the virtual TPS/i on 127.0.0.1 (an ephemeral port) and connects the driver.
-    pub fn start(seed: u64) -> Result<Self> {
+impl TpsiServer {
+    /// Serves the simulated source on `bind` (port 0: an ephemeral one).
+    pub fn start(bind: SocketAddr, seed: u64) -> Result<Self> {
         let source = Arc::new(Mutex::new(
             WeldSource::new(WeldSourceModel::default(), seed).with_watchdog(WATCHDOG_S),
         ));
         let down = Arc::new(AtomicBool::new(false));
-        let listener = std::net::TcpListener::bind("127.0.0.1:0")
-            .map_err(|e| dev(format!("bind 127.0.0.1:0: {e}")))?;
+        let listener = std::net::TcpListener::bind(bind)
+            .map_err(|e| dev(format!("cannot listen for Modbus TCP on {bind}: {e}")))?;
         listener.set_nonblocking(true).map_err(|e| dev(e.to_string()))?;
         let addr = listener.local_addr().map_err(|e| dev(e.to_string()))?;
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
         let service = TpsiService { source: source.clone(), down: down.clone() };
-        let server = std::thread::Builder::new()
+        let thread = std::thread::Builder::new()
             .name("virtual-tpsi".into())
             .spawn(move || {
                 let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build()
@@ -139,6 +129,66 @@ impl ModbusWeldLink {
                 });
             })
             .map_err(|e| dev(format!("cannot start the server thread: {e}")))?;
+        Ok(TpsiServer { source, down, stop: Some(stop_tx), thread: Some(thread), addr })
+    }
+
+    /// The simulated source (its physics is stepped by the cell's clock).
+    pub fn source(&self) -> MutexGuard<'_, WeldSource> {
+        // A poisoned lock means the server thread panicked mid-call: the source state is
+        // still the last one written.
+        self.source.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Fault injection: the source stops answering and refuses connections (`true`), or
+    /// comes back (`false`).
+    pub fn set_down(&self, down: bool) {
+        self.down.store(down, Ordering::SeqCst);
+    }
+}
+
+impl Drop for TpsiServer {
+    fn drop(&mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(h) = self.thread.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+/// The weld source on its Modbus server and the driver's connection to it.
+pub struct ModbusWeldLink {
+    server: TpsiServer,
+    rt: tokio::runtime::Runtime,
+    /// The driver's connection; `None` after a failure until it reconnects.
+    ctx: Option<Context>,
+    block: WriteBlock,
+    pub addr: SocketAddr,
+    /// Cycles done (one function-23 call each) and reconnections made.
+    pub cycles: u64,
+    pub reconnects: u64,
+}
+
+impl std::fmt::Debug for ModbusWeldLink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ModbusWeldLink")
+            .field("addr", &self.addr)
+            .field("cycles", &self.cycles)
+            .finish()
+    }
+}
+
+impl ModbusWeldLink {
+    /// Starts the virtual TPS/i on 127.0.0.1 (an ephemeral port) and connects the driver.
+    pub fn start(seed: u64) -> Result<Self> {
+        Self::start_on(SocketAddr::from(([127, 0, 0, 1], 0)), seed)
+    }
+
+    /// Starts the virtual TPS/i on `bind` and connects the driver to it.
+    pub fn start_on(bind: SocketAddr, seed: u64) -> Result<Self> {
+        let server = TpsiServer::start(bind, seed)?;
+        let addr = server.addr;
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
@@ -151,32 +201,20 @@ impl ModbusWeldLink {
             working_mode: JOB_MODE,
             ..WriteBlock::default()
         };
-        let mut link = ModbusWeldLink {
-            source,
-            down,
-            rt,
-            ctx: Some(ctx),
-            block,
-            stop: Some(stop_tx),
-            server: Some(server),
-            addr,
-            cycles: 0,
-            reconnects: 0,
-        };
+        let mut link =
+            ModbusWeldLink { server, rt, ctx: Some(ctx), block, addr, cycles: 0, reconnects: 0 };
         link.cycle(0)?;
         Ok(link)
     }
 
     fn source(&self) -> MutexGuard<'_, WeldSource> {
-        // A poisoned lock means the server thread panicked mid-call: the source state is
-        // still the last one written.
-        self.source.lock().unwrap_or_else(|p| p.into_inner())
+        self.server.source()
     }
 
     /// Fault injection: the source stops answering and refuses connections (`true`), or
     /// comes back (`false`).
     pub fn set_down(&self, down: bool) {
-        self.down.store(down, Ordering::SeqCst);
+        self.server.set_down(down);
     }
 
     /// Sets weld start (with `job`) or stop for the next cycle; the `/weld/command` row.
@@ -282,17 +320,6 @@ impl ModbusWeldLink {
 
     pub fn droplet_hz(&self) -> f64 {
         self.source().droplet_hz()
-    }
-}
-
-impl Drop for ModbusWeldLink {
-    fn drop(&mut self) {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
-        }
-        if let Some(h) = self.server.take() {
-            let _ = h.join();
-        }
     }
 }
 
