@@ -21,10 +21,8 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Record a session of the reference cell, check the log and summarise it per layer.
-    ///
-    /// Until the virtual cell lands this records the synthetic reference-cell workload (every
-    /// sensor at its real rate and size) with layers, arc events and the configuration.
+    /// Print the blade on the virtual cell (3 layers by default), check the log and summarise
+    /// it per layer; `--synthetic` records the synthetic reference-cell workload instead.
     Demo(DemoArgs),
     /// Inspect, verify and repair event logs.
     #[command(subcommand)]
@@ -34,6 +32,9 @@ enum Command {
     /// Print a part on the virtual cell: slice, plan, program, execute layer by layer, record
     /// every sample, scan; writes runs/<run_id>/session.mcap.
     Print(stages::PrintArgs),
+    /// Run the virtual cell alone for an external client: the controller's FTP job store, HSES
+    /// host control and joint feedback, the weld source's Modbus TCP, on the cell.toml ports.
+    Sim(stages::SimArgs),
     /// Plan coordinated motion from slices: placement, gravity-aligned positioner, welding
     /// and monitoring robots (`/plan/placement`, `/plan/layer_motion`).
     Plan(stages::PlanArgs),
@@ -238,6 +239,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Slice(args) => slice(args),
         Command::Plan(args) => stages::plan_cmd(args),
         Command::Print(args) => stages::print_cmd(args),
+        Command::Sim(args) => stages::sim_cmd(args),
         Command::Program(args) => stages::program_cmd(args),
         Command::Calibrate(args) => stages::calibrate_cmd(args),
         Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),
@@ -435,6 +437,7 @@ fn demo(args: DemoArgs) -> Result<ExitCode> {
                 max_layers: Some(args.layers as usize),
                 ir: !args.no_ir,
                 speed: args.speed,
+                stop: Some(stages::stop_on_ctrl_c()?),
                 ..Default::default()
             },
             &cell,

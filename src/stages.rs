@@ -303,8 +303,27 @@ pub struct PrintArgs {
     /// Do not render IR frames.
     #[arg(long)]
     no_ir: bool,
+    /// Serve the virtual devices on ephemeral loopback ports instead of the cell.toml ones.
+    #[arg(long)]
+    ephemeral_ports: bool,
     #[arg(long)]
     json: bool,
+}
+
+/// A flag Ctrl-C sets: the first press asks the print to stop cleanly, a second one exits.
+pub fn stop_on_ctrl_c() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            eprintln!("\nwaam: second Ctrl-C, exiting now (the log is recoverable with `waam log recover`)");
+            std::process::exit(130);
+        }
+        eprintln!("\nwaam: stopping: arc off, robot held, closing the log (Ctrl-C again to abort)");
+    })
+    .map_err(|e| anyhow::anyhow!("cannot install the Ctrl-C handler: {e}"))?;
+    Ok(stop)
 }
 
 pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
@@ -322,9 +341,93 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
         seed: args.seed,
         ir: !args.no_ir,
         speed: args.speed,
+        ports: if args.ephemeral_ports {
+            waam_ingest::print::Ports::Ephemeral
+        } else {
+            waam_ingest::print::Ports::Cell
+        },
+        stop: Some(stop_on_ctrl_c()?),
         ..Default::default()
     };
     print_and_report(&opts, &cell, &MaterialTable::reference(), args.json)
+}
+
+#[derive(Args, Debug)]
+pub struct SimArgs {
+    /// Cell configuration: the addresses and ports served (default: the reference cell).
+    #[arg(long)]
+    cell: Option<PathBuf>,
+    /// Multiple of real time.
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Stop after this many simulated seconds (default: until Ctrl-C).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Where the joint feedback goes (default: 127.0.0.1 at the cell's feedback_port).
+    #[arg(long)]
+    feedback_to: Option<std::net::SocketAddr>,
+    /// Serve on ephemeral loopback ports (printed at the start) instead of the cell.toml ones.
+    #[arg(long)]
+    ephemeral_ports: bool,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+/// `waam sim`: serves the virtual cell until Ctrl-C or `--seconds`, printing what it does.
+pub fn sim_cmd(args: SimArgs) -> Result<ExitCode> {
+    use waam_ingest::virtual_cell::{CellEvent, VirtualCell};
+    let cell = load_cell(args.cell.as_deref())?;
+    if !(args.speed > 0.0 && args.speed.is_finite()) {
+        bail!("--speed: expected a positive multiple of real time, found {}", args.speed);
+    }
+    let ports = if args.ephemeral_ports {
+        waam_ingest::print::Ports::Ephemeral
+    } else {
+        waam_ingest::print::Ports::Cell
+    };
+    let feedback_to = match (args.feedback_to, args.ephemeral_ports) {
+        (Some(a), _) => Some(a),
+        (None, true) => Some(std::net::SocketAddr::from((
+            [127, 0, 0, 1],
+            cell.devices.controller.feedback_port,
+        ))),
+        (None, false) => None,
+    };
+    let mut vcell = VirtualCell::start(&cell, ports, feedback_to, args.seed)?;
+    let a = vcell.addresses();
+    println!("virtual cell serving (Ctrl-C stops):");
+    println!("  dx200 FTP job upload   {} (user {:?})", a.ftp, cell.devices.controller.ftp_user);
+    println!("  dx200 HSES (UDP)       {}", a.hses);
+    println!(
+        "  dx200 joint feedback   -> {} (UDP, {} Hz)",
+        a.feedback_to, cell.devices.controller.feedback_rate_hz
+    );
+    println!("  TPS/i Modbus TCP       {}", a.modbus);
+    let stop = stop_on_ctrl_c()?;
+    vcell.run(
+        args.speed,
+        args.seconds,
+        &|| stop.load(std::sync::atomic::Ordering::SeqCst),
+        &mut |t, e| {
+            let what = match e {
+                CellEvent::Host(c) => format!("host: {c:?}"),
+                CellEvent::JobStarted { job, instructions } => {
+                    format!("job {job} started ({instructions} instructions)")
+                }
+                CellEvent::JobRefused { job, why } => format!("job {job} refused: {why}"),
+                CellEvent::Arc { on: true, job } => format!("arc on, weld job {job}"),
+                CellEvent::Arc { on: false, .. } => "arc off".to_string(),
+                CellEvent::JobFinished { job, .. } => format!("job {job} finished"),
+            };
+            println!("{t:10.3} s  {what}");
+        },
+    )?;
+    println!(
+        "stopped after {:.1} s simulated, {} feedback datagrams sent",
+        vcell.sim_time_s(),
+        vcell.feedback_sent
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Prints on the virtual cell with a progress bar, checks the log and summarises it.
@@ -390,7 +493,10 @@ pub fn print_and_report(
         eprintln!(
             "waam: the print stopped early: {why} (the log is closed and complete up to there)"
         );
-        return Ok(ExitCode::FAILURE);
+        let operator =
+            opts.stop.as_ref().is_some_and(|s| s.load(std::sync::atomic::Ordering::SeqCst));
+        // 130: stopped by SIGINT, as shells report it.
+        return Ok(if operator { ExitCode::from(130) } else { ExitCode::FAILURE });
     }
     Ok(if check.ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }

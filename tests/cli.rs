@@ -444,3 +444,60 @@ fn demo_prints_on_the_virtual_cell() {
     let o = waam(&["print", "--part", "cup", "--layers", "1", "--speed=-2"], dir.path());
     assert!(!o.status.success() && stderr(&o).contains("--speed"), "{}", stderr(&o));
 }
+
+#[test]
+fn ctrl_c_stops_a_print_cleanly_with_the_arc_off() {
+    let dir = tempfile::tempdir().unwrap();
+    // Paced at 10x real time, the cup's first arc strikes about 1.2 s in; SIGINT at 3 s.
+    let child = Command::new(env!("CARGO_BIN_EXE_waam"))
+        .args(["print", "--part", "cup", "--layers", "2", "--no-ir", "--speed", "10"])
+        .args(["--ephemeral-ports", "--runs", "runs", "--json"])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    interrupt(child.id());
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
+    assert!(stderr(&o).contains("operator stop"), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["check_ok"], true, "the log is closed and whole");
+    let log = v["path"].as_str().unwrap();
+    let o = waam(&["log", "cat", log, "--topic", "/weld/command", "--json"], dir.path());
+    let last = stdout(&o).lines().last().unwrap().to_string();
+    let cmd: serde_json::Value = serde_json::from_str(&last).unwrap();
+    assert_eq!(
+        cmd["control_bits"].as_u64().unwrap() & 1,
+        0,
+        "the last weld command is a stop: {cmd}"
+    );
+}
+
+/// SIGINT to `pid`, as Ctrl-C sends it (through `kill`: the crate forbids unsafe code).
+fn interrupt(pid: u32) {
+    let s = Command::new("kill").args(["-INT", &pid.to_string()]).status().unwrap();
+    assert!(s.success());
+}
+
+#[test]
+fn sim_serves_the_virtual_cell_on_loopback_and_refuses_a_remote_address() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = waam(&["sim", "--ephemeral-ports", "--seconds", "0.5", "--speed", "50"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = stdout(&o);
+    for service in ["FTP", "HSES", "Modbus"] {
+        let line = out.lines().find(|l| l.contains(service)).unwrap();
+        assert!(line.contains("127.0.0.1:"), "{line}");
+    }
+    assert!(out.contains("126 feedback datagrams"), "{out}");
+    let cell =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/cell.toml"))
+            .unwrap()
+            .replace("address = \"127.0.0.1\"", "address = \"10.0.0.5\"");
+    std::fs::write(dir.path().join("remote.toml"), cell).unwrap();
+    let o = waam(&["sim", "--cell", "remote.toml", "--seconds", "0.1"], dir.path());
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("address") && stderr(&o).contains("loopback"), "{}", stderr(&o));
+}

@@ -11,6 +11,7 @@ pub mod print;
 pub mod protocol;
 pub mod sim;
 pub mod synthetic;
+pub mod virtual_cell;
 pub mod watch;
 
 pub use error::{Error, Result};

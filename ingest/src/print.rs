@@ -54,11 +54,12 @@ use crate::sim::controller::{Axes, ControllerEvent, Interpreter};
 use crate::sim::deposition::{Deposition, DepositionModel};
 use crate::sim::ir::{IrCamera, IrScene};
 use crate::sim::laser::{Laser, LaserModel};
+use crate::virtual_cell::feedback_datagram;
 use crate::watch::{StreamWatch, WatchEvent};
 use crate::{Error, Result};
 
 /// The addresses the virtual devices listen on: FTP, HSES, the driver's feedback port, Modbus.
-fn service_addresses(cell: &CellConfig, ports: Ports) -> Result<[SocketAddr; 4]> {
+pub(crate) fn service_addresses(cell: &CellConfig, ports: Ports) -> Result<[SocketAddr; 4]> {
     let any = SocketAddr::from(([127, 0, 0, 1], 0));
     if ports == Ports::Ephemeral {
         return Ok([any; 4]);
@@ -798,6 +799,7 @@ pub fn print(
                         controller.line(),
                         controller.step_count(),
                         (&ppd_r1, &ppd_r2, &ppd_s1),
+                        StatusFlags(StatusFlags::RUNNING | StatusFlags::SERVO_ON),
                     );
                     feedback_tx.send(&f)?;
                 }
@@ -1352,39 +1354,6 @@ fn cell_tcp(cell: &CellConfig) -> Iso {
     cell.tools
         .get("torch")
         .map_or(Iso::identity(), |t| waam_pipeline::kin::chain::transform_iso(&t.flange_from_tcp))
-}
-
-/// The datagram the controller sends at simulation time `t_ns` (ns from the start).
-fn feedback_datagram(
-    t_ns: f64,
-    a: &Axes,
-    line: usize,
-    step: u32,
-    ppd: (&[f64], &[f64], &[f64]),
-) -> Feedback {
-    let pulses = |q: &[f64], p: &[f64]| -> Vec<i32> {
-        q.iter().zip(p).map(|(r, k)| (r.to_degrees() * k).round() as i32).collect()
-    };
-    let e4 = |q: &[f64]| -> Vec<i32> {
-        q.iter().map(|r| (r.to_degrees() * 1e4).round() as i32).collect()
-    };
-    let arr6 =
-        |v: Vec<i32>| -> [i32; 6] { std::array::from_fn(|i| v.get(i).copied().unwrap_or(0)) };
-    let arr2 =
-        |v: Vec<i32>| -> [i32; 2] { std::array::from_fn(|i| v.get(i).copied().unwrap_or(0)) };
-    Feedback {
-        clock_ms: (t_ns * 1e-6).round() as u32,
-        reserved: [0; 2],
-        r1_pulses: arr6(pulses(&a.welder, ppd.0)),
-        r2_pulses: arr6(pulses(&a.monitor, ppd.1)),
-        s1_pulses: arr2(pulses(&a.positioner, ppd.2)),
-        status: StatusFlags(StatusFlags::RUNNING | StatusFlags::SERVO_ON),
-        job_line: line as i32,
-        job_step: step as i32,
-        r1_deg_e4: arr6(e4(&a.welder)),
-        r2_deg_e4: arr6(e4(&a.monitor)),
-        s1_deg_e4: arr2(e4(&a.positioner)),
-    }
 }
 
 /// The `/robot/joint_state` row of a received datagram (joints from the 1e-4 degree copies).

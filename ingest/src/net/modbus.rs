@@ -72,6 +72,27 @@ impl tokio_modbus::server::Service for TpsiService {
                     }
                 }
             }
+            // A monitor (a second client, a vendor tool) may read the state block alone.
+            Request::ReadHoldingRegisters(addr, qty) | Request::ReadInputRegisters(addr, qty) => {
+                let input = matches!(req, Request::ReadInputRegisters(..));
+                let start = usize::from(addr.wrapping_sub(READ_BASE));
+                let end = start + usize::from(qty);
+                if addr < READ_BASE || qty == 0 || end > BLOCK_LEN {
+                    Err(ExceptionCode::IllegalDataAddress)
+                } else {
+                    match self.source.lock() {
+                        Ok(s) => {
+                            let words = s.read().to_registers()[start..end].to_vec();
+                            Ok(Some(if input {
+                                Response::ReadInputRegisters(words)
+                            } else {
+                                Response::ReadHoldingRegisters(words)
+                            }))
+                        }
+                        Err(_) => Err(ExceptionCode::ServerDeviceFailure),
+                    }
+                }
+            }
             _ => Err(ExceptionCode::IllegalFunction),
         };
         std::future::ready(answer)
