@@ -509,12 +509,22 @@ pub fn bench_print_cmd(layers: usize, json: bool) -> Result<ExitCode> {
         max_layers: Some(layers),
         ..Default::default()
     };
+    // Resident memory through the print: does the recorder grow with the run's length?
+    let mut rss: Vec<(f64, f64)> = Vec::new();
     let result = waam_ingest::print::print(
         &opts,
         &CellConfig::reference(),
         &MaterialTable::reference(),
-        &mut |_| {},
+        &mut |p| {
+            if let Some(mb) = proc_status_mb("VmRSS:") {
+                rss.push((p.sim_time_s, mb));
+            }
+        },
     );
+    let peak_mb = proc_status_mb("VmHWM:");
+    // After the first simulated minute (everything allocated) and at the end.
+    let rss_1min = rss.iter().find(|(t, _)| *t >= 60.0).map(|r| r.1);
+    let rss_end = rss.last().map(|r| r.1);
     let _ = std::fs::remove_dir_all(&dir);
     let r = result?;
     let x = r.sim_time_s / r.wall_time_s;
@@ -531,6 +541,9 @@ pub fn bench_print_cmd(layers: usize, json: bool) -> Result<ExitCode> {
         "recorder_cpu_s": r.recorder_cpu_s,
         "process_cpu_s": r.process_cpu_s,
         "recorder_cpu_share": share,
+        "rss_mb_after_1_min": rss_1min,
+        "rss_mb_end": rss_end,
+        "peak_rss_mb": peak_mb,
     });
     if json {
         println!("{v}");
@@ -545,6 +558,13 @@ pub fn bench_print_cmd(layers: usize, json: bool) -> Result<ExitCode> {
             r.log.bytes as f64 / 1e6 / r.wall_time_s,
             r.log.bytes as f64 / 1e6 / r.sim_time_s,
             share.map_or("(unknown on this OS)".to_string(), |s| format!("{:.1}%", 100.0 * s))
+        );
+        let mb = |m: Option<f64>| m.map_or("?".to_string(), |m| format!("{m:.0} MB"));
+        println!(
+            "resident memory {} after 1 simulated minute, {} at the end, peak {}",
+            mb(rss_1min),
+            mb(rss_end),
+            mb(peak_mb)
         );
     }
     Ok(ExitCode::SUCCESS)
@@ -604,4 +624,12 @@ pub fn load_cell(path: Option<&std::path::Path>) -> Result<CellConfig> {
         Some(p) => CellConfig::load(p)?,
         None => CellConfig::reference(),
     })
+}
+
+/// A `kB` field of `/proc/self/status` in MB (Linux), e.g. `VmRSS:`.
+fn proc_status_mb(field: &str) -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with(field))?;
+    let kb: f64 = line[field.len()..].trim().trim_end_matches("kB").trim().parse().ok()?;
+    Some(kb / 1024.0)
 }

@@ -130,15 +130,22 @@ impl IrCamera {
             }
         };
         let part_k = ambient_k + scene.excess_temperature_k;
+        let mut chain_end: Option<Vec3> = None;
         for b in scene.beads {
+            // Elements chain end to start: the start was drawn as the previous one's end.
+            let first = usize::from(chain_end != Some(b.start));
+            chain_end = Some(b.end);
             let age = (scene.t_s - b.t_s).max(0.0);
             let t_k = part_k + (BEAD_HOT_K - part_k).max(0.0) * (-age / BEAD_COOLING_S).exp();
             let (a, e) = (
                 scene.world_from_part * Point3::from(b.start),
                 scene.world_from_part * Point3::from(b.end),
             );
-            let n = ((e - a).norm() / 0.5).ceil().max(1.0) as usize;
-            for k in 0..=n {
+            // Discs of the bead's half-width every quarter width: a continuous band at least
+            // 0.97 of the bead wide, at a cost that does not grow with a finer deposit step.
+            let step = (b.width_mm / 4.0).max(0.5);
+            let n = ((e - a).norm() / step).ceil().max(1.0) as usize;
+            for k in (1 - first)..=n {
                 let p = a.coords + (e.coords - a.coords) * (k as f64 / n as f64);
                 splat(
                     p,
