@@ -9,6 +9,7 @@ pub mod error;
 pub mod net;
 pub mod print;
 pub mod protocol;
+pub mod sensors;
 pub mod sim;
 pub mod synthetic;
 pub mod virtual_cell;

@@ -39,9 +39,9 @@ use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::{CloseReport, LogWriter, Publisher, WriterOptions};
 use waam_schemas::rows::{
     AudioChunk, ClockSync, ControllerJob, ControllerStatus, CurrentSample, IrFrame, JointState,
-    LaserProfile, LayerWaypoint, MocapBody, MocapFrame, PartPlacement, ProgramText, Row, RunConfig,
-    RunEvent, RunEventKind, ScanFrame, SlicePoint, StageVersion, TruthBead, TruthLayer,
-    TruthStickout, WeldCommand, WeldState,
+    LaserProfile, LayerWaypoint, MocapFrame, PartPlacement, ProgramText, Row, RunConfig, RunEvent,
+    RunEventKind, ScanFrame, SlicePoint, StageVersion, TruthBead, TruthLayer, TruthStickout,
+    WeldCommand, WeldState,
 };
 use waam_schemas::run_id::RunId;
 
@@ -50,10 +50,12 @@ use crate::net::hses::{HsesClient, HsesServer, exchange};
 use crate::net::modbus::ModbusWeldLink;
 use crate::protocol::feedback::{Feedback, SequenceEvent, StatusFlags};
 use crate::protocol::hses::{JobName, ReplyBody, Request, Switch};
+use crate::sensors::{
+    CellView, Clock, SensorSource, VirtualClamp, VirtualIrCamera, VirtualLaser, VirtualMicrophone,
+    VirtualMocap,
+};
 use crate::sim::controller::{Axes, ControllerEvent, Interpreter};
 use crate::sim::deposition::{Deposition, DepositionModel};
-use crate::sim::ir::{IrCamera, IrScene};
-use crate::sim::laser::{Laser, LaserModel};
 use crate::virtual_cell::feedback_datagram;
 use crate::watch::{StreamWatch, WatchEvent};
 use crate::{Error, Result};
@@ -329,32 +331,6 @@ fn now_ns() -> i64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
 }
 
-/// Per-sensor sample clocks on the simulation time line (ns from the start).
-struct Clock {
-    period_ns: f64,
-    next: f64,
-    count: u64,
-}
-
-impl Clock {
-    fn new(rate_hz: f64) -> Self {
-        Clock { period_ns: 1e9 / rate_hz, next: 0.0, count: 0 }
-    }
-
-    /// Sample times due up to `t_ns` (exclusive of the future).
-    fn due(&mut self, t_ns: f64) -> Option<f64> {
-        if self.next <= t_ns {
-            let t = self.next;
-            self.count += 1;
-            self.next = self.count as f64 * self.period_ns;
-            Some(t)
-        } else {
-            None
-        }
-    }
-}
-
-/// Prints `opts.part` on the virtual cell of `cell` and records the session.
 pub fn print(
     opts: &PrintOptions,
     cell: &CellConfig,
@@ -512,7 +488,7 @@ pub fn print(
     let d = &cell.devices;
     let mut watches = [
         StreamWatch::new("/current/samples", d.current_clamp.rate_hz as f64, 0.0),
-        StreamWatch::new("/audio/chunk", 100.0, 0.0),
+        StreamWatch::new("/audio/chunk", VirtualMicrophone::CHUNK_HZ, 0.0),
         StreamWatch::new("/ir/frame", d.ir_camera.rate_hz, 0.0),
         StreamWatch::new("/mocap/markers", d.mocap.rate_hz, 0.0),
         StreamWatch::new("/laser/profile", d.laser.rate_hz, 0.0),
@@ -528,7 +504,13 @@ pub fn print(
         opts.seed ^ 0xbead,
         motion.placement.footprint_centre_mm.z,
     );
-    let mut camera = IrCamera::new(&cell.devices.ir_camera, opts.seed ^ 0x1e);
+    // The sensor sources (DESIGN.md §4), each on its own clock and noise.
+    let mut clamp = VirtualClamp::new(cell, opts.seed ^ 0xc1a);
+    let mut mic = VirtualMicrophone::new(cell, opts.seed ^ 0xa0d);
+    let mut mocap_src = VirtualMocap::new(cell, kin.clone(), opts.seed ^ 0x3c);
+    let mut ir_src = opts.ir.then(|| VirtualIrCamera::new(cell, kin.clone(), opts.seed ^ 0x1e));
+    let mut laser_src =
+        VirtualLaser::new(cell, motion.placement.footprint_centre_mm.z, opts.seed ^ 0x1a5e);
     let stickout = cell.tools.get("torch").and_then(|t| t.stickout_mm).unwrap_or(0.0);
 
     // A 10-datagram (40 ms) reorder window: late feedback still lands in time order.
@@ -544,30 +526,14 @@ pub fn print(
     let mut scan = Batch::<ScanFrame>::new(&log, 1)?;
     let mut laser_rows = Batch::<LaserProfile>::new(&log, 1)?;
     let mut status = Batch::<ControllerStatus>::new(&log, 1)?;
-    let mut laser = Laser::new(
-        LaserModel {
-            points: cell.devices.laser.points_per_profile as usize,
-            ..LaserModel::default()
-        },
-        opts.seed ^ 0x1a5e,
-    );
-    let mut c_laser = Clock::new(cell.devices.laser.rate_hz);
     let mut last_status: Option<(bool, bool, usize)> = None;
-    let plate_z = motion.placement.footprint_centre_mm.z;
     let mut c_truth = Clock::new(cell.devices.controller.feedback_rate_hz);
 
-    let (mut c_joint, mut c_weld, mut c_current, mut c_audio, mut c_ir, mut c_mocap, mut c_sync) = (
+    let (mut c_joint, mut c_weld, mut c_sync) = (
         Clock::new(cell.devices.controller.feedback_rate_hz),
         Clock::new(cell.devices.weld_source.cycle_hz),
-        Clock::new(cell.devices.current_clamp.rate_hz as f64),
-        Clock::new(100.0),
-        Clock::new(cell.devices.ir_camera.rate_hz),
-        Clock::new(cell.devices.mocap.rate_hz),
         Clock::new(1.0),
     );
-    let audio_rate = cell.devices.microphone.rate_hz as f64;
-    let mut audio_index = 0u64;
-    let mut last_current = 0.0f64;
     let dt = 0.001; // the simulation's step (s)
     let mut sim_ns = 0.0f64;
     let mut axes = Axes {
@@ -939,144 +905,50 @@ pub fn print(
                 interrupted = Some(why);
                 break;
             }
-            while let Some(t) = c_current.due(sim_ns) {
-                if opts.faults.stalled(watches[CURRENT].topic, t * 1e-9) {
-                    continue;
-                }
-                watched.extend(watches[CURRENT].sample(t * 1e-9));
-                let i_a = weld.current_a() + rng.random_range(-0.5..0.5);
-                current.push(CurrentSample { t_ns: t0 + t as i64, current_a: i_a as f32 })?;
+            // The sensors sample the cell as it is now.
+            let view = CellView {
+                sim_ns,
+                t0_ns: t0,
+                axes: &a,
+                world_from_part: wfp,
+                world_from_tip,
+                tip_part,
+                travel: last_tip.and(prev_tip_dir),
+                burning,
+                current_a: weld.current_a(),
+                droplet_hz: weld.droplet_hz(),
+                world: &world,
+                layer,
+                stickout_mm: stickout,
+            };
+            pump(
+                &mut clamp,
+                &view,
+                &opts.faults,
+                &mut watches[CURRENT],
+                &mut current,
+                &mut watched,
+            )?;
+            pump(&mut mic, &view, &opts.faults, &mut watches[AUDIO], &mut audio, &mut watched)?;
+            pump(
+                &mut mocap_src,
+                &view,
+                &opts.faults,
+                &mut watches[MOCAP],
+                &mut mocap,
+                &mut watched,
+            )?;
+            if let Some(cam) = ir_src.as_mut() {
+                pump(cam, &view, &opts.faults, &mut watches[IR], &mut ir, &mut watched)?;
             }
-            while let Some(t) = c_audio.due(sim_ns) {
-                if opts.faults.stalled(watches[AUDIO].topic, t * 1e-9) {
-                    continue;
-                }
-                watched.extend(watches[AUDIO].sample(t * 1e-9));
-                // 10 ms of sound: the arc's pressure follows the current's changes (CMT
-                // droplet detachment), plus room noise.
-                let n = (audio_rate / 100.0).round() as usize;
-                let i_now = weld.current_a();
-                let mut samples = Vec::with_capacity(n);
-                for k in 0..n {
-                    let u = k as f64 / n as f64;
-                    let di = (i_now - last_current) / n as f64;
-                    let tone = if burning {
-                        (std::f64::consts::TAU
-                            * weld.droplet_hz()
-                            * (audio_index + k as u64) as f64
-                            / audio_rate)
-                            .sin()
-                            * 0.2
-                    } else {
-                        0.0
-                    };
-                    samples.push(
-                        (tone + di * 0.01 * (1.0 - u) + rng.random_range(-0.01..0.01)) as f32,
-                    );
-                }
-                last_current = i_now;
-                audio.push(AudioChunk {
-                    t_ns: t0 + t as i64,
-                    first_sample: audio_index,
-                    sample_rate_hz: audio_rate,
-                    samples,
-                })?;
-                audio_index += n as u64;
-            }
-            while let Some(t) = c_mocap.due(sim_ns) {
-                if opts.faults.stalled(watches[MOCAP].topic, t * 1e-9) {
-                    continue;
-                }
-                watched.extend(watches[MOCAP].sample(t * 1e-9));
-                let mut noise = || {
-                    Vec3::new(
-                        rng.random_range(-0.2..0.2),
-                        rng.random_range(-0.2..0.2),
-                        rng.random_range(-0.2..0.2),
-                    )
-                };
-                let body = |name: &str, p: Vec3| MocapBody {
-                    name: name.into(),
-                    translation_mm: p.as_slice().to_vec(),
-                    rotation_wxyz: vec![1.0, 0.0, 0.0, 0.0],
-                    markers_mm: p.as_slice().to_vec(),
-                    residual_mm: 0.2,
-                };
-                let contact = kin.welder.chain.world_from_base
-                    * kin.welder.chain.fk(&a.welder)
-                    * cell_tcp(cell);
-                let cam = kin
-                    .monitor
-                    .as_ref()
-                    .map(|m| m.world_from_tcp(&a.monitor).translation.vector)
-                    .unwrap_or_default();
-                let plate = kin.positioner.world_from_plate(&a.positioner).translation.vector;
-                mocap.push(MocapFrame {
-                    t_ns: t0 + t as i64,
-                    frame: c_mocap.count,
-                    bodies: vec![
-                        body("r1_tool", contact.translation.vector + noise()),
-                        body("r2_tool", cam + noise()),
-                        body("s1_tool", plate + noise()),
-                    ],
-                })?;
-            }
-            while let Some(t) = c_ir.due(sim_ns) {
-                if !opts.ir || opts.faults.stalled(watches[IR].topic, t * 1e-9) {
-                    continue;
-                }
-                watched.extend(watches[IR].sample(t * 1e-9));
-                let world_from_camera =
-                    kin.monitor.as_ref().map_or(Iso::identity(), |m| m.world_from_tcp(&a.monitor));
-                let scene = IrScene {
-                    world_from_camera,
-                    world_from_part: wfp,
-                    tip: tip_world,
-                    wire_axis: -(world_from_tip.rotation * Vec3::z()),
-                    stickout_mm: stickout,
-                    arc_on: burning,
-                    beads: &world.beads,
-                    t_s: sim_ns * 1e-9,
-                    excess_temperature_k: world.excess_temperature_k,
-                };
-                let counts = camera.render(&scene);
-                let ct = world_from_camera.translation.vector;
-                let cq = world_from_camera.rotation.quaternion();
-                ir.push(IrFrame {
-                    t_ns: t0 + t as i64,
-                    seq: c_ir.count as u32,
-                    width: cell.devices.ir_camera.width_px as u16,
-                    height: cell.devices.ir_camera.height_px as u16,
-                    format: "counts_u16".into(),
-                    counts,
-                    world_from_camera_translation_mm: vec![ct.x, ct.y, ct.z],
-                    world_from_camera_rotation_wxyz: vec![cq.w, cq.i, cq.j, cq.k],
-                })?;
-            }
-            while let Some(t) = c_laser.due(sim_ns) {
-                if opts.faults.stalled(watches[LASER].topic, t * 1e-9) {
-                    continue;
-                }
-                watched.extend(watches[LASER].sample(t * 1e-9));
-                // The line lies across the bead `behind_mm` back along the deposited path.
-                let up = wfp.inverse().rotation * Vec3::z();
-                let (at, travel) =
-                    behind_on_path(world.layer_beads(layer), LaserModel::default().behind_mm)
-                        .unwrap_or((tip_part, last_tip.and(prev_tip_dir).unwrap_or_else(Vec3::x)));
-                let across = travel.cross(&up).try_normalize(1e-9).unwrap_or_else(Vec3::y);
-                let mut near: Vec<_> = world.layer_beads(layer).to_vec();
-                if let Some(prev) = layer.checked_sub(1) {
-                    near.extend_from_slice(world.layer_beads(prev));
-                }
-                let (x_mm, z_mm, intensity) = laser.profile(&near, &at, &across, plate_z);
-                laser_rows.push(LaserProfile {
-                    t_ns: t0 + t as i64,
-                    seq: c_laser.count as u32,
-                    x_mm,
-                    z_mm,
-                    intensity,
-                })?;
-            }
+            pump(
+                &mut laser_src,
+                &view,
+                &opts.faults,
+                &mut watches[LASER],
+                &mut laser_rows,
+                &mut watched,
+            )?;
             for (i, w) in watches.iter_mut().enumerate() {
                 if i != IR || opts.ir {
                     watched.extend(w.check(sim_ns * 1e-9));
@@ -1315,6 +1187,25 @@ pub fn print(
     })
 }
 
+/// Records what `source` has due: the rows into their batch, each seen by the stream's watch.
+fn pump<S: SensorSource>(
+    source: &mut S,
+    view: &CellView<'_>,
+    faults: &Faults,
+    watch: &mut StreamWatch,
+    batch: &mut Batch<S::Row>,
+    watched: &mut Vec<WatchEvent>,
+) -> Result<()> {
+    let topic = source.topic();
+    let mut rows = Vec::new();
+    source.poll(view, &|t_ns| !faults.stalled(topic, t_ns * 1e-9), &mut rows);
+    for row in rows {
+        watched.extend(watch.sample((row.t_ns() - view.t0_ns) as f64 * 1e-9));
+        batch.push(row)?;
+    }
+    Ok(())
+}
+
 /// The `/run/event` row of what the recorder's stream watch saw.
 fn watch_event(t0: i64, layer: u32, w: &WatchEvent) -> RunEvent {
     let ns = |s: f64| t0 + (s * 1e9) as i64;
@@ -1349,13 +1240,6 @@ fn watch_event(t0: i64, layer: u32, w: &WatchEvent) -> RunEvent {
     }
 }
 
-/// The torch's contact tip on the flange (the TCP without the stick-out): the mocap body.
-fn cell_tcp(cell: &CellConfig) -> Iso {
-    cell.tools
-        .get("torch")
-        .map_or(Iso::identity(), |t| waam_pipeline::kin::chain::transform_iso(&t.flange_from_tcp))
-}
-
 /// The `/robot/joint_state` row of a received datagram (joints from the 1e-4 degree copies).
 fn joint_row(t0: i64, seq: u32, f: &Feedback) -> JointState {
     let rad =
@@ -1371,21 +1255,6 @@ fn joint_row(t0: i64, seq: u32, f: &Feedback) -> JointState {
         job_line: f.job_line,
         job_step: f.job_step,
     }
-}
-
-/// The point `behind_mm` back along a layer's deposited beads from their newest end, and the
-/// travel direction there; `None` while the layer is shorter than that.
-fn behind_on_path(beads: &[crate::sim::deposition::Bead], behind_mm: f64) -> Option<(Vec3, Vec3)> {
-    let mut left = behind_mm;
-    for b in beads.iter().rev() {
-        let v = b.end - b.start;
-        let l = v.norm();
-        if l >= left && l > 0.0 {
-            return Some((b.end - v * (left / l), v / l));
-        }
-        left -= l;
-    }
-    None
 }
 
 /// Distance from `p` to a polyline (infinite for an empty one).
