@@ -3,6 +3,7 @@
 //!
 //! - [`mesh`]: triangle meshes, STL/OBJ/PLY, validation.
 //! - [`parts`]: the five test parts as exact geometry.
+//! - [`metrology`]: the evaluate stage (registration, bead width and error).
 //! - [`slice`]: the slice stage (projection and analytic slicers, spiral warping).
 
 pub mod bench;
@@ -10,6 +11,7 @@ pub mod calibrate;
 pub mod error;
 pub mod kin;
 pub mod mesh;
+pub mod metrology;
 pub mod parts;
 pub mod plan;
 pub mod program;

@@ -1,0 +1,497 @@
+//! The evaluate stage (REFERENCE.md §9): a scan registered to the part's CAD, then scored.
+//!
+//! - [`sample_mesh`]: a mesh to an area-weighted point cloud with normals (seeded).
+//! - [`Surface`]: the CAD as dense samples with normals in a k-d tree; point-to-surface
+//!   distance is point-to-plane at the nearest sample (exact for a plane, second order in the
+//!   sample spacing on a curved surface).
+//! - [`register`]: coarse alignment by principal axes (right-handed, the best of the four
+//!   180° flips by truncated nearest-neighbour RMSE), then point-to-plane ICP with a robust
+//!   (Tukey) kernel, stopped by Open3D's criteria (relative fitness and inlier-RMSE change
+//!   below 1e-6, or the iteration limit) and reporting Open3D's fitness and inlier RMSE.
+//! - [`bead_metrics`]: the scan split into the wall's left and right skins by the sign of the
+//!   offset from the local CAD plane (10-NN fit), width at a left point = its distance to the
+//!   CAD plus that of the right point whose foot on the CAD is nearest its own, the bead centre
+//!   halfway between the two; e_avg and e_max of the centre's distance from the CAD, mu(w),
+//!   sigma(w), sigma/mu.
+//!
+//! Everything is deterministic: sampling is seeded, parallel loops map then reduce in order.
+
+use std::num::NonZero;
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use nalgebra::{
+    Matrix3, Matrix6, Rotation3, SymmetricEigen, Translation3, UnitQuaternion, Vector6,
+};
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+
+use crate::kin::Iso;
+use crate::mesh::Mesh;
+use crate::vec3::Vec3;
+use crate::{Error, Result};
+
+fn bad(message: impl Into<String>) -> Error {
+    Error::Stage { stage: "evaluate", message: message.into() }
+}
+
+/// Points with (optional, unit) normals.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Cloud {
+    pub points: Vec<Vec3>,
+    pub normals: Vec<Vec3>,
+}
+
+impl Cloud {
+    /// Checks the cloud can be evaluated: not empty, every coordinate finite. `what` names
+    /// it in the error (`scan`, `CAD`).
+    pub fn validate(&self, what: &str) -> Result<()> {
+        if self.points.len() < 10 {
+            return Err(bad(format!("{what}: {} points, at least 10 needed", self.points.len())));
+        }
+        if let Some(i) = self.points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+            return Err(bad(format!(
+                "{what}: point {i} has a non-finite coordinate {:?}",
+                self.points[i]
+            )));
+        }
+        Ok(())
+    }
+
+    pub fn transformed(&self, t: &Iso) -> Cloud {
+        Cloud {
+            points: self.points.iter().map(|p| t.transform_point(&(*p).into()).coords).collect(),
+            normals: self.normals.iter().map(|n| t.rotation * n).collect(),
+        }
+    }
+}
+
+/// `n` points on `mesh`, area-weighted, each with its triangle's normal.
+pub fn sample_mesh(mesh: &Mesh, n: usize, seed: u64) -> Cloud {
+    let mut cum = Vec::with_capacity(mesh.triangles.len());
+    let mut total = 0.0;
+    for t in &mesh.triangles {
+        let [a, b, c] = t.map(|k| mesh.vertices[k as usize]);
+        total += (b - a).cross(&(c - a)).norm() * 0.5;
+        cum.push(total);
+    }
+    let mut rng = SmallRng::seed_from_u64(seed);
+    let mut cloud = Cloud { points: Vec::with_capacity(n), normals: Vec::with_capacity(n) };
+    if total <= 0.0 {
+        return cloud;
+    }
+    for _ in 0..n {
+        let x = rng.random_range(0.0..total);
+        let i = cum.partition_point(|c| *c < x).min(cum.len() - 1);
+        let [a, b, c] = mesh.triangles[i].map(|k| mesh.vertices[k as usize]);
+        let (mut u, mut v): (f64, f64) = (rng.random(), rng.random());
+        if u + v > 1.0 {
+            (u, v) = (1.0 - u, 1.0 - v);
+        }
+        cloud.points.push(a + (b - a) * u + (c - a) * v);
+        cloud.normals.push((b - a).cross(&(c - a)).try_normalize(0.0).unwrap_or_else(Vec3::z));
+    }
+    cloud
+}
+
+/// The CAD surface as dense oriented samples in a k-d tree.
+#[derive(Debug)]
+pub struct Surface {
+    tree: ImmutableKdTree<f64, 3>,
+    pub cloud: Cloud,
+}
+
+impl Surface {
+    /// `cloud` needs a normal per point (consistently oriented: left is along them).
+    pub fn new(cloud: Cloud) -> Result<Self> {
+        cloud.validate("CAD")?;
+        if cloud.normals.len() != cloud.points.len() {
+            return Err(bad("CAD: every sample needs a normal"));
+        }
+        let pts: Vec<[f64; 3]> = cloud.points.iter().map(|p| [p.x, p.y, p.z]).collect();
+        let tree = ImmutableKdTree::new_from_slice(&pts)
+            .map_err(|e| bad(format!("CAD: cannot index the samples: {e}")))?;
+        Ok(Surface { tree, cloud })
+    }
+
+    /// The nearest sample to `p` and the squared distance to it.
+    pub fn nearest(&self, p: &Vec3) -> (usize, f64) {
+        let n = self.tree.query(&[p.x, p.y, p.z]).nearest_one::<SquaredEuclidean<f64>>().execute();
+        (n.item as usize, n.distance)
+    }
+
+    /// The `k` nearest samples to `p`.
+    pub fn nearest_k(&self, p: &Vec3, k: usize) -> Vec<usize> {
+        let k = NonZero::new(k.max(1)).unwrap_or(NonZero::<usize>::MIN);
+        self.tree
+            .query(&[p.x, p.y, p.z])
+            .nearest_n::<SquaredEuclidean<f64>>(k)
+            .execute()
+            .into_iter()
+            .map(|n| n.item as usize)
+            .collect()
+    }
+
+    /// Signed point-to-plane distance of `p` from the surface at its nearest sample (along
+    /// the sample's normal), and that sample.
+    pub fn signed_distance(&self, p: &Vec3) -> (f64, usize) {
+        let (i, _) = self.nearest(p);
+        ((p - self.cloud.points[i]).dot(&self.cloud.normals[i]), i)
+    }
+
+    /// The local plane of the `k` samples nearest `p` (centroid, normal oriented like theirs).
+    pub fn local_plane(&self, p: &Vec3, k: usize) -> (Vec3, Vec3) {
+        let idx = self.nearest_k(p, k);
+        let pts: Vec<Vec3> = idx.iter().map(|&i| self.cloud.points[i]).collect();
+        let c = pts.iter().sum::<Vec3>() / pts.len() as f64;
+        let mut m = Matrix3::zeros();
+        for q in &pts {
+            let d = q - c;
+            m += d * d.transpose();
+        }
+        let eig = SymmetricEigen::new(m);
+        let imin =
+            (0..3).min_by(|a, b| eig.eigenvalues[*a].total_cmp(&eig.eigenvalues[*b])).unwrap_or(0);
+        let mut n: Vec3 = eig.eigenvectors.column(imin).into_owned();
+        let orient: Vec3 = idx.iter().map(|&i| self.cloud.normals[i]).sum();
+        if n.dot(&orient) < 0.0 {
+            n = -n;
+        }
+        (c, n.try_normalize(0.0).unwrap_or_else(|| self.cloud.normals[idx[0]]))
+    }
+}
+
+/// ICP settings (Open3D's names and defaults where it has them).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IcpConfig {
+    /// Correspondences farther than this are not used (mm).
+    pub max_correspondence_mm: f64,
+    pub max_iterations: usize,
+    /// Stop when fitness and inlier RMSE change by less than these, relatively.
+    pub relative_fitness: f64,
+    pub relative_rmse: f64,
+    /// Tukey's constant in robust standard deviations; the scale is 1.4826 MAD of the
+    /// residuals, floored at `min_kernel_mm` (noise-free scans would otherwise reject all).
+    pub tukey_k: f64,
+    pub min_kernel_mm: f64,
+    /// Points of the scan used by ICP and by the coarse alignment's flip test.
+    pub icp_points: usize,
+    /// ICP goes on while its last step turned or moved the scan more than these.
+    pub min_step_rad: f64,
+    pub min_step_mm: f64,
+}
+
+impl Default for IcpConfig {
+    fn default() -> Self {
+        IcpConfig {
+            max_correspondence_mm: 5.0,
+            max_iterations: 60,
+            relative_fitness: 1e-6,
+            relative_rmse: 1e-6,
+            tukey_k: 4.685,
+            min_kernel_mm: 0.3,
+            icp_points: 100_000,
+            min_step_rad: 1e-6,
+            min_step_mm: 1e-4,
+        }
+    }
+}
+
+/// The scan placed on the CAD.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Registration {
+    pub cad_from_scan: Iso,
+    /// Of the coarse alignment: which of the four flips won (0 = none).
+    pub flip: usize,
+    pub coarse_rmse_mm: f64,
+    /// Share of scan points with a correspondence within `max_correspondence_mm`.
+    pub fitness: f64,
+    /// RMSE of the point-to-plane residuals of those points (mm).
+    pub inlier_rmse_mm: f64,
+    pub iterations: usize,
+}
+
+/// A right-handed frame of principal axes (largest variance first) and the centroid.
+fn principal_frame(pts: &[Vec3]) -> (Vec3, Matrix3<f64>) {
+    let c = pts.iter().sum::<Vec3>() / pts.len() as f64;
+    let mut m = Matrix3::zeros();
+    for p in pts {
+        let d = p - c;
+        m += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(m / pts.len() as f64);
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|a, b| eig.eigenvalues[*b].total_cmp(&eig.eigenvalues[*a]));
+    let e1: Vec3 = eig.eigenvectors.column(order[0]).into_owned();
+    let e2: Vec3 = eig.eigenvectors.column(order[1]).into_owned();
+    let e3 = e1.cross(&e2);
+    (c, Matrix3::from_columns(&[e1, e2, e3]))
+}
+
+/// Every `len / n`-th point (deterministic subsample).
+fn subsample(pts: &[Vec3], n: usize) -> Vec<Vec3> {
+    let step = (pts.len() / n.max(1)).max(1);
+    pts.iter().step_by(step).copied().collect()
+}
+
+/// Root mean square nearest-sample distance of `pts` placed by `t`, each distance capped at
+/// `cap` (a partial overlap does not dominate).
+fn truncated_rmse(surface: &Surface, pts: &[Vec3], t: &Iso, cap: f64) -> f64 {
+    let sum: f64 = pts
+        .par_iter()
+        .map(|p| surface.nearest(&t.transform_point(&(*p).into()).coords).1.min(cap * cap))
+        .collect::<Vec<_>>()
+        .iter()
+        .sum();
+    (sum / pts.len().max(1) as f64).sqrt()
+}
+
+/// Coarse alignment: principal axes of both, the best of the four flips.
+pub fn coarse_align(scan: &[Vec3], surface: &Surface, cfg: &IcpConfig) -> (Iso, usize, f64) {
+    let (cs, rs) = principal_frame(scan);
+    let (cc, rc) = principal_frame(&surface.cloud.points);
+    let test = subsample(scan, cfg.icp_points.min(5_000));
+    let flips = [
+        Matrix3::identity(),
+        Matrix3::from_diagonal(&Vec3::new(-1.0, -1.0, 1.0)),
+        Matrix3::from_diagonal(&Vec3::new(-1.0, 1.0, -1.0)),
+        Matrix3::from_diagonal(&Vec3::new(1.0, -1.0, -1.0)),
+    ];
+    let cap = 4.0 * cfg.max_correspondence_mm;
+    flips
+        .iter()
+        .enumerate()
+        .map(|(k, f)| {
+            let r = rc * f * rs.transpose();
+            let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+            let t = Iso::from_parts(Translation3::from(cc - rot * cs), rot);
+            let e = truncated_rmse(surface, &test, &t, cap);
+            (t, k, e)
+        })
+        .min_by(|a, b| a.2.total_cmp(&b.2))
+        .unwrap_or((Iso::identity(), 0, f64::INFINITY))
+}
+
+/// Point-to-plane ICP of `scan` onto `surface` from `init`.
+pub fn icp(scan: &[Vec3], surface: &Surface, init: Iso, cfg: &IcpConfig) -> Registration {
+    let pts = subsample(scan, cfg.icp_points);
+    let mut t = init;
+    let (mut fitness, mut rmse) = (0.0f64, f64::INFINITY);
+    let max_sq = cfg.max_correspondence_mm * cfg.max_correspondence_mm;
+    let mut iterations = 0;
+    let mut last_step_small = false;
+    for it in 0..cfg.max_iterations {
+        iterations = it + 1;
+        // Correspondences: (point placed, residual along the sample normal, that normal).
+        let corr: Vec<Option<(Vec3, f64, Vec3)>> = pts
+            .par_iter()
+            .map(|p| {
+                let q = t.transform_point(&(*p).into()).coords;
+                let (i, d2) = surface.nearest(&q);
+                (d2 <= max_sq).then(|| {
+                    let n = surface.cloud.normals[i];
+                    (q, (q - surface.cloud.points[i]).dot(&n), n)
+                })
+            })
+            .collect();
+        let used: Vec<&(Vec3, f64, Vec3)> = corr.iter().flatten().collect();
+        if used.len() < 6 {
+            break;
+        }
+        let new_fitness = used.len() as f64 / pts.len() as f64;
+        let new_rmse = (used.iter().map(|c| c.1 * c.1).sum::<f64>() / used.len() as f64).sqrt();
+        if it > 0
+            && last_step_small
+            && (new_fitness - fitness).abs() <= cfg.relative_fitness * fitness.max(1e-12)
+            && (new_rmse - rmse).abs() <= cfg.relative_rmse * rmse.max(1e-12)
+        {
+            (fitness, rmse) = (new_fitness, new_rmse);
+            break;
+        }
+        (fitness, rmse) = (new_fitness, new_rmse);
+        // The robust scale of the residuals.
+        let mut r: Vec<f64> = used.iter().map(|c| c.1).collect();
+        let med = median(&mut r);
+        let mut dev: Vec<f64> = r.iter().map(|x| (x - med).abs()).collect();
+        let sigma = 1.4826 * median(&mut dev);
+        let c = (cfg.tukey_k * sigma).max(cfg.min_kernel_mm);
+        let mut h = Matrix6::<f64>::zeros();
+        let mut g = Vector6::<f64>::zeros();
+        for (q, r, n) in &used {
+            let u = r / c;
+            if u.abs() >= 1.0 {
+                continue;
+            }
+            let w = (1.0 - u * u).powi(2);
+            let j = Vector6::new(q.cross(n).x, q.cross(n).y, q.cross(n).z, n.x, n.y, n.z);
+            h += j * j.transpose() * w;
+            g += j * (w * r);
+        }
+        let Some(x) = h.cholesky().map(|ch| ch.solve(&(-g))) else { break };
+        let omega = Vec3::new(x[0], x[1], x[2]);
+        let step = Iso::from_parts(
+            Translation3::new(x[3], x[4], x[5]),
+            UnitQuaternion::from_scaled_axis(omega),
+        );
+        t = step * t;
+        // Open3D stops on the fitness and RMSE changes alone; on a noisy scan the RMSE is the
+        // noise's long before the pose has settled, so the last step must be small too.
+        last_step_small =
+            omega.norm() < cfg.min_step_rad && Vec3::new(x[3], x[4], x[5]).norm() < cfg.min_step_mm;
+    }
+    Registration {
+        cad_from_scan: t,
+        flip: 0,
+        coarse_rmse_mm: f64::NAN,
+        fitness,
+        inlier_rmse_mm: rmse,
+        iterations,
+    }
+}
+
+/// Coarse alignment then ICP. Fails with a clear message when the scan does not overlap the
+/// CAD (fewer than a tenth of its points within the correspondence distance).
+pub fn register(scan: &Cloud, surface: &Surface, cfg: &IcpConfig) -> Result<Registration> {
+    scan.validate("scan")?;
+    let (init, flip, coarse) = coarse_align(&scan.points, surface, cfg);
+    let mut reg = icp(&scan.points, surface, init, cfg);
+    reg.flip = flip;
+    reg.coarse_rmse_mm = coarse;
+    if reg.fitness.is_nan() || reg.fitness < 0.1 {
+        return Err(bad(format!(
+            "scan: no overlap with the CAD after alignment (fitness {:.3}: {:.1}% of the scan within {} mm of the part; coarse RMSE {:.1} mm)",
+            reg.fitness,
+            100.0 * reg.fitness,
+            cfg.max_correspondence_mm,
+            coarse
+        )));
+    }
+    Ok(reg)
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    *m
+}
+
+/// Settings of the bead metrics.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MetricsConfig {
+    /// Samples of the local CAD plane fit.
+    pub plane_neighbours: usize,
+    /// Scan points farther than this from the CAD are not part of the wall (mm).
+    pub max_offset_mm: f64,
+    /// A right point matches a left one when their feet on the CAD are this close (mm).
+    pub max_foot_gap_mm: f64,
+}
+
+impl Default for MetricsConfig {
+    fn default() -> Self {
+        MetricsConfig { plane_neighbours: 10, max_offset_mm: 5.0, max_foot_gap_mm: 1.0 }
+    }
+}
+
+/// One matched pair of skin points.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BeadPoint {
+    /// The bead centre (halfway between the skins), in the CAD frame.
+    pub centre: Vec3,
+    /// Its distance from the CAD surface (mm).
+    pub error_mm: f64,
+    pub width_mm: f64,
+}
+
+/// The wall scored against the CAD.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BeadMetrics {
+    pub e_avg_mm: f64,
+    pub e_max_mm: f64,
+    pub width_mean_mm: f64,
+    pub width_sigma_mm: f64,
+    /// sigma(w) / mu(w).
+    pub width_cv: f64,
+    pub left_points: usize,
+    pub right_points: usize,
+    /// Scan points not used: too far from the CAD, or a left point without a right match.
+    pub rejected: usize,
+    pub points: Vec<BeadPoint>,
+}
+
+/// Scores `scan` (already in the CAD frame) against `surface`.
+pub fn bead_metrics(scan: &[Vec3], surface: &Surface, cfg: &MetricsConfig) -> Result<BeadMetrics> {
+    // Offset of every point from its local CAD plane, and its foot on that plane.
+    let offsets: Vec<Option<(f64, Vec3)>> = scan
+        .par_iter()
+        .map(|p| {
+            let (c, n) = surface.local_plane(p, cfg.plane_neighbours);
+            let d = (p - c).dot(&n);
+            (d.abs() <= cfg.max_offset_mm && d.is_finite()).then(|| (d, p - n * d))
+        })
+        .collect();
+    let (mut left, mut right) = (Vec::new(), Vec::new());
+    for (p, o) in scan.iter().zip(&offsets) {
+        match o {
+            Some((d, foot)) if *d >= 0.0 => left.push((*p, *d, *foot)),
+            Some((d, foot)) => right.push((*p, -*d, *foot)),
+            None => {}
+        }
+    }
+    if left.is_empty() || right.is_empty() {
+        return Err(bad(format!(
+            "scan: {} points on the left skin and {} on the right within {} mm of the CAD: a wall needs both",
+            left.len(),
+            right.len(),
+            cfg.max_offset_mm
+        )));
+    }
+    let feet: Vec<[f64; 3]> = right.iter().map(|r| [r.2.x, r.2.y, r.2.z]).collect();
+    let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&feet)
+        .map_err(|e| bad(format!("scan: cannot index the right skin: {e}")))?;
+    let gap_sq = cfg.max_foot_gap_mm * cfg.max_foot_gap_mm;
+    let points: Vec<Option<BeadPoint>> = left
+        .par_iter()
+        .map(|(p, d, foot)| {
+            let m = tree
+                .query(&[foot.x, foot.y, foot.z])
+                .nearest_one::<SquaredEuclidean<f64>>()
+                .execute();
+            (m.distance <= gap_sq).then(|| {
+                let (q, dr, _) = right[m.item as usize];
+                let centre = (p + q) / 2.0;
+                let (c, n) = surface.local_plane(&centre, cfg.plane_neighbours);
+                BeadPoint { centre, error_mm: (centre - c).dot(&n).abs(), width_mm: d + dr }
+            })
+        })
+        .collect();
+    let unmatched = points.iter().filter(|p| p.is_none()).count();
+    let points: Vec<BeadPoint> = points.into_iter().flatten().collect();
+    if points.is_empty() {
+        return Err(bad("scan: no left skin point has a right one across the wall"));
+    }
+    let n = points.len() as f64;
+    let e_avg = points.iter().map(|p| p.error_mm).sum::<f64>() / n;
+    let e_max = points.iter().map(|p| p.error_mm).fold(0.0, f64::max);
+    let mu = points.iter().map(|p| p.width_mm).sum::<f64>() / n;
+    let var = points.iter().map(|p| (p.width_mm - mu).powi(2)).sum::<f64>() / n;
+    Ok(BeadMetrics {
+        e_avg_mm: e_avg,
+        e_max_mm: e_max,
+        width_mean_mm: mu,
+        width_sigma_mm: var.sqrt(),
+        width_cv: var.sqrt() / mu,
+        left_points: left.len(),
+        right_points: right.len(),
+        rejected: scan.len() - left.len() - right.len() + unmatched,
+        points,
+    })
+}
+
+/// Rotation angle (deg) and translation (mm) between two poses.
+pub fn pose_error(a: &Iso, b: &Iso) -> (f64, f64) {
+    let d = a.inverse() * b;
+    (d.rotation.angle().to_degrees(), d.translation.vector.norm())
+}

@@ -1,0 +1,216 @@
+//! The evaluator against ground truth: registration of scans moved by known transforms, bead
+//! metrics of synthetic walls with known widths and offsets, outliers and bad input.
+#![allow(clippy::unwrap_used)]
+
+use nalgebra::{Point3, Translation3, UnitQuaternion};
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+use waam_pipeline::kin::Iso;
+use waam_pipeline::metrology::{
+    Cloud, IcpConfig, MetricsConfig, Surface, bead_metrics, register, sample_mesh,
+};
+use waam_pipeline::parts::{Blade, Part};
+use waam_pipeline::vec3::Vec3;
+
+/// The blade's CAD as 100k oriented samples.
+fn blade_surface() -> Surface {
+    Surface::new(sample_mesh(&Part::Blade.mesh(), 100_000, 1)).unwrap()
+}
+
+/// The largest displacement `a * p - p` over the CAD samples (mm): how far a registration
+/// error moves the part.
+fn worst_displacement(t: &Iso, surface: &Surface) -> f64 {
+    surface
+        .cloud
+        .points
+        .iter()
+        .map(|p| (t.transform_point(&Point3::from(*p)).coords - p).norm())
+        .fold(0.0, f64::max)
+}
+
+/// A known pose of up to 20 mm and 20°.
+fn pose(rng: &mut SmallRng) -> Iso {
+    let axis = Vec3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+    )
+    .normalize();
+    let angle = rng.random_range(5.0f64..20.0).to_radians();
+    let dir = Vec3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+    )
+    .normalize();
+    Iso::from_parts(
+        Translation3::from(dir * rng.random_range(5.0..20.0)),
+        UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(axis), angle),
+    )
+}
+
+/// Gaussian-ish noise (sum of three uniforms) of standard deviation `sigma`.
+fn noise(rng: &mut SmallRng, sigma: f64) -> Vec3 {
+    let mut g = || (0..3).map(|_| rng.random_range(-1.0..1.0)).sum::<f64>() * sigma;
+    Vec3::new(g(), g(), g())
+}
+
+#[test]
+fn icp_recovers_known_transforms_of_a_noisy_scan_within_0_05_mm_and_0_05_deg() {
+    let cad = blade_surface();
+    let mut rng = SmallRng::seed_from_u64(42);
+    for trial in 0..4 {
+        let truth = pose(&mut rng);
+        // A scan of the part (its own samples, not the CAD's), moved and noisy (σ 0.05 mm).
+        let scan = sample_mesh(&Part::Blade.mesh(), 100_000, 100 + trial);
+        let scan = Cloud {
+            points: scan
+                .points
+                .iter()
+                .map(|p| truth.transform_point(&Point3::from(*p)).coords + noise(&mut rng, 0.05))
+                .collect(),
+            normals: vec![],
+        };
+        let reg = register(&scan, &cad, &IcpConfig::default()).unwrap();
+        let residual = reg.cad_from_scan * truth;
+        let (deg, worst) =
+            (residual.rotation.angle().to_degrees(), worst_displacement(&residual, &cad));
+        // The translation error at the part's centroid (where the rotation error adds none).
+        let c = Point3::from(cad.cloud.points.iter().sum::<Vec3>() / cad.cloud.points.len() as f64);
+        let mm = (residual.transform_point(&c) - c).norm();
+        println!(
+            "trial {trial}: truth {:.1} mm / {:.1}°, recovered to {mm:.4} mm at the centroid ({worst:.4} mm worst point) / {deg:.4}°, fitness {:.3}, inlier RMSE {:.3} mm, {} iterations, flip {}",
+            truth.translation.vector.norm(),
+            truth.rotation.angle().to_degrees(),
+            reg.fitness,
+            reg.inlier_rmse_mm,
+            reg.iterations,
+            reg.flip
+        );
+        assert!(mm < 0.05 && deg < 0.05, "trial {trial}: {mm} mm, {deg}°");
+        assert!(worst < 0.1, "trial {trial}: worst point moved {worst} mm");
+        assert!(reg.fitness > 0.99 && reg.inlier_rmse_mm < 0.1, "{reg:?}");
+    }
+}
+
+#[test]
+fn five_percent_outliers_move_the_registration_by_less_than_0_05_mm() {
+    let cad = blade_surface();
+    let mut rng = SmallRng::seed_from_u64(7);
+    let truth = pose(&mut rng);
+    let clean: Vec<Vec3> = sample_mesh(&Part::Blade.mesh(), 50_000, 9)
+        .points
+        .iter()
+        .map(|p| truth.transform_point(&Point3::from(*p)).coords + noise(&mut rng, 0.05))
+        .collect();
+    let (lo, hi) = clean
+        .iter()
+        .fold((Vec3::repeat(f64::MAX), Vec3::repeat(f64::MIN)), |(l, h), p| (l.inf(p), h.sup(p)));
+    let mut dirty = clean.clone();
+    for _ in 0..clean.len() / 19 {
+        dirty.push(Vec3::new(
+            rng.random_range(lo.x..hi.x),
+            rng.random_range(lo.y..hi.y),
+            rng.random_range(lo.z..hi.z),
+        ));
+    }
+    let cfg = IcpConfig::default();
+    let a = register(&Cloud { points: clean, normals: vec![] }, &cad, &cfg).unwrap();
+    let b = register(&Cloud { points: dirty, normals: vec![] }, &cad, &cfg).unwrap();
+    let moved = worst_displacement(&(a.cad_from_scan * b.cad_from_scan.inverse()), &cad);
+    let err = worst_displacement(&(b.cad_from_scan * truth), &cad);
+    println!(
+        "outliers moved the registration by {moved:.4} mm (worst point); {err:.4} mm from the truth"
+    );
+    assert!(moved < 0.05 && err < 0.05, "{moved} mm, {err} mm");
+    assert!(b.fitness < a.fitness, "outliers lower the fitness");
+}
+
+/// A blade wall: both skins at ±w(u, z)/2 about the centre surface displaced by `offset(u, z)`
+/// along the normal, sampled on a grid.
+fn wall(width: impl Fn(f64, f64) -> f64, offset: impl Fn(f64, f64) -> f64) -> Vec<Vec3> {
+    let blade = Blade::default();
+    let mut pts = Vec::new();
+    let e = 1e-6;
+    for i in 0..=400 {
+        for j in 2..=138 {
+            let (u, z) = (-0.98 + 1.96 * i as f64 / 400.0, j as f64 * 0.5);
+            let p = blade.point(u, z);
+            let n = (blade.point(u + e, z) - p).cross(&(blade.point(u, z + e) - p)).normalize();
+            let c = p + n * offset(u, z);
+            let w = width(u, z);
+            pts.push(c + n * (w / 2.0));
+            pts.push(c - n * (w / 2.0));
+        }
+    }
+    pts
+}
+
+#[test]
+fn bead_metrics_match_the_analytic_width_and_offset_within_5_percent() {
+    let cad = blade_surface();
+    let cfg = MetricsConfig::default();
+    // A constant offset of 0.4 mm and a width of 5 mm ± 10% sinusoidally along the chord.
+    let (w0, a, d) = (5.0, 0.1, 0.4);
+    let pts = wall(|u, _| w0 * (1.0 + a * (u * 6.0 * std::f64::consts::PI).sin()), |_, _| d);
+    let m = bead_metrics(&pts, &cad, &cfg).unwrap();
+    let cv_truth = a / 2f64.sqrt();
+    println!(
+        "e_avg {:.4} mm (truth {d}), e_max {:.4} mm, mu(w) {:.4} mm (truth {w0}), sigma/mu {:.4} (truth {cv_truth:.4}), {} pairs, {} rejected",
+        m.e_avg_mm,
+        m.e_max_mm,
+        m.width_mean_mm,
+        m.width_cv,
+        m.points.len(),
+        m.rejected
+    );
+    assert!((m.e_avg_mm / d - 1.0).abs() < 0.05);
+    assert!((m.e_max_mm / d - 1.0).abs() < 0.05);
+    assert!((m.width_mean_mm / w0 - 1.0).abs() < 0.05);
+    assert!((m.width_cv / cv_truth - 1.0).abs() < 0.05);
+    // An offset bump: 1.5 mm at the middle of the chord, fading to 0.2 mm at the ends.
+    let pts = wall(|_, _| w0, |u, _| 0.2 + 1.3 * (-u * u * 8.0).exp());
+    let m = bead_metrics(&pts, &cad, &cfg).unwrap();
+    // The mean of 0.2 + 1.3 exp(-8u²) over u in [-0.98, 0.98] (uniform grid in u; the chord
+    // arc length is close to uniform in u for this camber), by quadrature.
+    let n = 100_000;
+    let mean = (0..n)
+        .map(|k| {
+            let u = -0.98 + 1.96 * (k as f64 + 0.5) / n as f64;
+            0.2 + 1.3 * (-u * u * 8.0).exp()
+        })
+        .sum::<f64>()
+        / n as f64;
+    println!(
+        "bump: e_avg {:.4} (truth ≈ {mean:.4}), e_max {:.4} (truth 1.5), sigma/mu {:.5}",
+        m.e_avg_mm, m.e_max_mm, m.width_cv
+    );
+    assert!((m.e_max_mm / 1.5 - 1.0).abs() < 0.05);
+    assert!((m.e_avg_mm / mean - 1.0).abs() < 0.05);
+    assert!(m.width_cv < 0.01, "constant width: {}", m.width_cv);
+}
+
+#[test]
+fn bad_scans_are_clear_errors() {
+    let cad = blade_surface();
+    let cfg = IcpConfig::default();
+    let e = register(&Cloud::default(), &cad, &cfg).unwrap_err().to_string();
+    assert!(e.contains("scan") && e.contains("0 points"), "{e}");
+    let mut nan = sample_mesh(&Part::Blade.mesh(), 1000, 3);
+    nan.points[17].y = f64::NAN;
+    let e = register(&nan, &cad, &cfg).unwrap_err().to_string();
+    assert!(e.contains("point 17") && e.contains("non-finite"), "{e}");
+    // A scan of something else (a 400 mm plate): no overlap, whatever the alignment.
+    let plate = Cloud {
+        points: (0..100)
+            .flat_map(|i| (0..100).map(move |j| Vec3::new(i as f64 * 4.0, j as f64 * 4.0, 0.0)))
+            .collect(),
+        normals: vec![],
+    };
+    let e = register(&plate, &cad, &cfg).unwrap_err().to_string();
+    assert!(e.contains("no overlap"), "{e}");
+    // One skin only: not a wall.
+    let one: Vec<Vec3> = wall(|_, _| 5.0, |_, _| 0.0).into_iter().step_by(2).collect();
+    let e = bead_metrics(&one, &cad, &MetricsConfig::default()).unwrap_err().to_string();
+    assert!(e.contains("right") && e.contains("both"), "{e}");
+}
