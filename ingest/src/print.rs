@@ -1052,26 +1052,11 @@ pub fn print(
                 rng.random_range(-0.5..0.5),
             ),
         );
-        let world_from_scanner = world_from_part(&[0.0, 0.0]) * scanner_offset;
-        let scanner_from_part = scanner_offset.inverse();
-        let mut points = Vec::new();
-        for b in &world.beads {
-            let dir = b.end - b.start;
-            let side = dir.cross(&Vec3::z()).try_normalize(1e-9).unwrap_or_else(Vec3::x);
-            let n = (dir.norm() / 0.5).ceil().max(1.0) as usize;
-            for k in 0..n {
-                let c = b.start + dir * (k as f64 / n as f64);
-                for s in [-0.4, -0.2, 0.0, 0.2, 0.4] {
-                    // A parabolic cross-section: the top at the centre line, the toes at ±w/2.
-                    let drop = b.height_mm * 4.0 * s * s;
-                    let p = c + side * (s * b.width_mm) - Vec3::z() * drop;
-                    let p = scanner_from_part * Point3::from(p);
-                    for v in [p.x, p.y, p.z] {
-                        points.push((v + rng.random_range(-0.05..0.05)) as f32);
-                    }
-                }
-            }
-        }
+        // The scanner's pose as the cell knows it: where the part should be at rest. The
+        // part really sits `scanner_offset` away from that; the evaluator must find it.
+        let world_from_scanner = world_from_part(&[0.0, 0.0]);
+        let points =
+            crate::sim::scanner::scan(&world.beads, &scanner_offset.inverse(), 0.05, &mut rng);
         sim_ns += 1e9;
         let st = world_from_scanner.translation.vector;
         let sq = world_from_scanner.rotation.quaternion();

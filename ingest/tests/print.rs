@@ -486,3 +486,57 @@ fn the_print_serves_on_the_cell_toml_ports_and_refuses_a_remote_address() {
     let runs: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
     assert!(runs.is_empty(), "{runs:?}");
 }
+
+#[test]
+fn the_scan_of_a_virtual_print_registers_to_the_cad_and_measures_the_true_width() {
+    use waam_pipeline::metrology::{Cloud, IcpConfig, MetricsConfig, Surface, bead_metrics};
+    let (_dir, report) = print_part("cup", 3, waam_ingest::print::Faults::default());
+    let reader = LogReader::open(&report.path).unwrap();
+    let frames: Vec<ScanFrame> = reader.read_rows(TimeRange::ALL).unwrap();
+    let points: Vec<Vector3<f64>> = frames
+        .iter()
+        .flat_map(|f| {
+            f.points_mm.chunks(3).map(|c| Vector3::new(c[0] as f64, c[1] as f64, c[2] as f64))
+        })
+        .collect();
+    let cad = Surface::new(waam_pipeline::metrology::sample_mesh(
+        &waam_pipeline::parts::Part::Cup.mesh(),
+        200_000,
+        1,
+    ))
+    .unwrap();
+    // The recorded scanner pose is where the part should be (the identity here: the scan is
+    // in the part frame as the cell believes it); the truth is several mm and degrees away.
+    let scan = Cloud { points, normals: vec![] };
+    let reg = waam_pipeline::metrology::register_from(
+        &scan,
+        &cad,
+        &IcpConfig::wall(),
+        &[Iso::identity()],
+    )
+    .unwrap();
+    assert!(reg.fitness > 0.95, "{reg:?}");
+    let placed = scan.transformed(&reg.cad_from_scan);
+    // Three layers: the top bead's crest is a third of the wall seen; it is kept out of the
+    // skins by its nearness to the mid-surface (the default keeps every point, so that a
+    // skin bulging towards the CAD still counts).
+    let metrics = MetricsConfig { skin_fraction: 0.5, ..MetricsConfig::default() };
+    let m = bead_metrics(&placed.points, &cad, &metrics).unwrap();
+    // The truth: the beads' widths as the scanner sees them, length-weighted.
+    let truth = LogReader::open(report.path.with_file_name("truth.mcap")).unwrap();
+    let beads: Vec<TruthBead> = truth.read_rows(TimeRange::ALL).unwrap();
+    let (mut sum, mut len) = (0.0, 0.0);
+    for b in &beads {
+        let l =
+            (Vector3::from_vec(b.end_mm.clone()) - Vector3::from_vec(b.start_mm.clone())).norm();
+        sum += waam_ingest::sim::scanner::seen_width(b.width_mm) * l;
+        len += l;
+    }
+    let w_truth = sum / len;
+    println!(
+        "cup scan: fitness {:.3}, inlier RMSE {:.3} mm; mu(w) {:.3} mm (truth {w_truth:.3}), sigma/mu {:.3}, e_avg {:.3} mm, e_max {:.3} mm",
+        reg.fitness, reg.inlier_rmse_mm, m.width_mean_mm, m.width_cv, m.e_avg_mm, m.e_max_mm
+    );
+    assert!((m.width_mean_mm / w_truth - 1.0).abs() < 0.05, "{} vs {w_truth}", m.width_mean_mm);
+    assert!(m.e_avg_mm < 0.5 && m.e_max_mm < 3.0, "{m:?}");
+}

@@ -179,6 +179,18 @@ pub struct IcpConfig {
     /// ICP goes on while its last step turned or moved the scan more than these.
     pub min_step_rad: f64,
     pub min_step_mm: f64,
+    /// The scan is of a wall whose CAD is its mid-surface: both skins stand off the CAD by
+    /// half the wall's thickness (estimated as the median distance each iteration), and each
+    /// is pulled to its own offset surface. Without this a thick wall's skins can lie on the
+    /// mid-surface more cheaply in a wrong pose than straddle it in the right one.
+    pub two_skins: bool,
+}
+
+impl IcpConfig {
+    /// For scans of printed walls against their mid-surface CAD.
+    pub fn wall() -> Self {
+        IcpConfig { two_skins: true, ..IcpConfig::default() }
+    }
 }
 
 impl Default for IcpConfig {
@@ -193,6 +205,7 @@ impl Default for IcpConfig {
             icp_points: 100_000,
             min_step_rad: 1e-6,
             min_step_mm: 1e-4,
+            two_skins: false,
         }
     }
 }
@@ -298,6 +311,15 @@ pub fn icp(scan: &[Vec3], surface: &Surface, init: Iso, cfg: &IcpConfig) -> Regi
         if used.len() < 6 {
             break;
         }
+        // Two skins: each residual is measured from its own side's offset surface.
+        let half = if cfg.two_skins {
+            let mut a: Vec<f64> = used.iter().map(|c| c.1.abs()).collect();
+            median(&mut a)
+        } else {
+            0.0
+        };
+        let used: Vec<(Vec3, f64, Vec3)> =
+            used.iter().map(|(q, r, n)| (*q, r - r.signum() * half, *n)).collect();
         let new_fitness = used.len() as f64 / pts.len() as f64;
         let new_rmse = (used.iter().map(|c| c.1 * c.1).sum::<f64>() / used.len() as f64).sqrt();
         if it > 0
@@ -327,6 +349,12 @@ pub fn icp(scan: &[Vec3], surface: &Surface, init: Iso, cfg: &IcpConfig) -> Regi
             h += j * j.transpose() * w;
             g += j * (w * r);
         }
+        // Marquardt damping: a direction the scan cannot observe (rotation about the axis of
+        // a surface of revolution, sliding along a cylinder) gets no step instead of a wild one.
+        for k in 0..6 {
+            h[(k, k)] *= 1.0 + 1e-3;
+            h[(k, k)] += 1e-9;
+        }
         let Some(x) = h.cholesky().map(|ch| ch.solve(&(-g))) else { break };
         let omega = Vec3::new(x[0], x[1], x[2]);
         let step = Iso::from_parts(
@@ -352,21 +380,37 @@ pub fn icp(scan: &[Vec3], surface: &Surface, init: Iso, cfg: &IcpConfig) -> Regi
 /// Coarse alignment then ICP. Fails with a clear message when the scan does not overlap the
 /// CAD (fewer than a tenth of its points within the correspondence distance).
 pub fn register(scan: &Cloud, surface: &Surface, cfg: &IcpConfig) -> Result<Registration> {
+    register_from(scan, surface, cfg, &[])
+}
+
+/// [`register`], also trying ICP from each of `guesses` (a recorded scanner pose, a plan's
+/// placement); the result with the highest fitness (then the lowest inlier RMSE) wins.
+pub fn register_from(
+    scan: &Cloud,
+    surface: &Surface,
+    cfg: &IcpConfig,
+    guesses: &[Iso],
+) -> Result<Registration> {
     scan.validate("scan")?;
     let (init, flip, coarse) = coarse_align(&scan.points, surface, cfg);
-    let mut reg = icp(&scan.points, surface, init, cfg);
-    reg.flip = flip;
-    reg.coarse_rmse_mm = coarse;
-    if reg.fitness.is_nan() || reg.fitness < 0.1 {
+    let mut best = icp(&scan.points, surface, init, cfg);
+    best.flip = flip;
+    best.coarse_rmse_mm = coarse;
+    for g in guesses {
+        let r = icp(&scan.points, surface, *g, cfg);
+        if (r.fitness, -r.inlier_rmse_mm) > (best.fitness, -best.inlier_rmse_mm) {
+            best = Registration { flip: 0, coarse_rmse_mm: f64::NAN, ..r };
+        }
+    }
+    if best.fitness.is_nan() || best.fitness < 0.1 {
         return Err(bad(format!(
-            "scan: no overlap with the CAD after alignment (fitness {:.3}: {:.1}% of the scan within {} mm of the part; coarse RMSE {:.1} mm)",
-            reg.fitness,
-            100.0 * reg.fitness,
-            cfg.max_correspondence_mm,
-            coarse
+            "scan: no overlap with the CAD after alignment (fitness {:.3}: {:.1}% of the scan within {} mm of the part)",
+            best.fitness,
+            100.0 * best.fitness,
+            cfg.max_correspondence_mm
         )));
     }
-    Ok(reg)
+    Ok(best)
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -387,11 +431,20 @@ pub struct MetricsConfig {
     pub max_offset_mm: f64,
     /// A right point matches a left one when their feet on the CAD are this close (mm).
     pub max_foot_gap_mm: f64,
+    /// Points nearer the CAD than this share of the median distance are the wall's top (its
+    /// crest), not a skin. 0 keeps all: a skin bulging towards the CAD must not be dropped,
+    /// so only scans where the top is a large share (a few layers) should raise it.
+    pub skin_fraction: f64,
 }
 
 impl Default for MetricsConfig {
     fn default() -> Self {
-        MetricsConfig { plane_neighbours: 10, max_offset_mm: 5.0, max_foot_gap_mm: 1.0 }
+        MetricsConfig {
+            plane_neighbours: 10,
+            max_offset_mm: 5.0,
+            max_foot_gap_mm: 1.0,
+            skin_fraction: 0.0,
+        }
     }
 }
 
@@ -416,6 +469,8 @@ pub struct BeadMetrics {
     pub width_cv: f64,
     pub left_points: usize,
     pub right_points: usize,
+    /// Points on the wall's top (nearer the mid-surface than the skins).
+    pub top_points: usize,
     /// Scan points not used: too far from the CAD, or a left point without a right match.
     pub rejected: usize,
     pub points: Vec<BeadPoint>,
@@ -432,9 +487,15 @@ pub fn bead_metrics(scan: &[Vec3], surface: &Surface, cfg: &MetricsConfig) -> Re
             (d.abs() <= cfg.max_offset_mm && d.is_finite()).then(|| (d, p - n * d))
         })
         .collect();
+    // Points much nearer the mid-surface than the skins are the wall's top (the last bead's
+    // crest), not a skin: they would pair with skin points at their own height.
+    let mut abs: Vec<f64> = offsets.iter().flatten().map(|o| o.0.abs()).collect();
+    let skin_min = cfg.skin_fraction * median(&mut abs);
     let (mut left, mut right) = (Vec::new(), Vec::new());
+    let mut top = 0;
     for (p, o) in scan.iter().zip(&offsets) {
         match o {
+            Some((d, _)) if d.abs() < skin_min => top += 1,
             Some((d, foot)) if *d >= 0.0 => left.push((*p, *d, *foot)),
             Some((d, foot)) => right.push((*p, -*d, *foot)),
             None => {}
@@ -485,7 +546,8 @@ pub fn bead_metrics(scan: &[Vec3], surface: &Surface, cfg: &MetricsConfig) -> Re
         width_cv: var.sqrt() / mu,
         left_points: left.len(),
         right_points: right.len(),
-        rejected: scan.len() - left.len() - right.len() + unmatched,
+        top_points: top,
+        rejected: scan.len() - left.len() - right.len() - top + unmatched,
         points,
     })
 }

@@ -61,6 +61,8 @@ pub struct Bead {
     pub width_mm: f64,
     /// When the element was last extended: the arc was there then (simulation seconds).
     pub t_s: f64,
+    /// The build direction there (unit, part frame): from the layer below to the crest.
+    pub up: Vec3,
 }
 
 /// Length of the bead elements the as-built geometry is kept in (mm).
@@ -225,7 +227,7 @@ impl Deposition {
             Some(b) if in_layer && (b.end - top).norm() < 2.0 * d + 0.5 => b.end,
             _ => top - (to - from),
         };
-        let step = Bead { layer, start, end: top, height_mm: h, width_mm: w, t_s };
+        let step = Bead { layer, start, end: top, height_mm: h, width_mm: w, t_s, up };
         // Merge into the last element while it is shorter than an element.
         match self.beads.last_mut() {
             Some(last)

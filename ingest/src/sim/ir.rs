@@ -213,6 +213,7 @@ mod tests {
             height_mm: 1.0,
             width_mm: 5.0,
             t_s: 10.0,
+            up: Vec3::z(),
         }];
         let scene = IrScene {
             world_from_camera: scene_camera(),

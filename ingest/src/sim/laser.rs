@@ -122,6 +122,7 @@ mod tests {
             height_mm: 1.6,
             width_mm: 6.0,
             t_s: 0.0,
+            up: Vec3::z(),
         };
         let mut laser = Laser::new(LaserModel { noise_mm: 0.0, ..LaserModel::default() }, 1);
         let (x, z, i) = laser.profile(&[bead], &Vec3::new(0.0, 0.0, 1.6), &Vec3::y(), 0.0);
