@@ -32,6 +32,9 @@ enum Command {
     /// Print a part on the virtual cell: slice, plan, program, execute layer by layer, record
     /// every sample, scan; writes runs/<run_id>/session.mcap.
     Print(stages::PrintArgs),
+    /// Register a scan to the part's CAD and score it (e_avg, e_max, width, sigma/mu):
+    /// /metrology/* into evaluate.mcap beside the run.
+    Evaluate(stages::EvaluateArgs),
     /// Run the virtual cell alone for an external client: the controller's FTP job store, HSES
     /// host control and joint feedback, the weld source's Modbus TCP, on the cell.toml ports.
     Sim(stages::SimArgs),
@@ -240,6 +243,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Plan(args) => stages::plan_cmd(args),
         Command::Print(args) => stages::print_cmd(args),
         Command::Sim(args) => stages::sim_cmd(args),
+        Command::Evaluate(args) => stages::evaluate_cmd(args),
         Command::Program(args) => stages::program_cmd(args),
         Command::Calibrate(args) => stages::calibrate_cmd(args),
         Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),

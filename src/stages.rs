@@ -633,3 +633,101 @@ fn proc_status_mb(field: &str) -> Option<f64> {
     let kb: f64 = line[field.len()..].trim().trim_end_matches("kB").trim().parse().ok()?;
     Some(kb / 1024.0)
 }
+
+#[derive(Args, Debug)]
+pub struct EvaluateArgs {
+    /// A run folder (runs/<run_id>), its session.mcap, or a scan mesh (.stl, .obj, .ply).
+    source: PathBuf,
+    /// The part: a test part name or a CAD mesh (default for a run: the run's own part).
+    #[arg(long)]
+    part: Option<String>,
+    /// Where /metrology/* goes (default: evaluate.mcap beside the session, or here).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Points sampled from a scan mesh.
+    #[arg(long, default_value_t = 100_000)]
+    scan_points: usize,
+    #[arg(long)]
+    json: bool,
+}
+
+/// The session log of a run folder or the file itself.
+pub fn session_of(source: &std::path::Path) -> PathBuf {
+    if source.is_dir() { source.join("session.mcap") } else { source.to_path_buf() }
+}
+
+/// `waam evaluate`: registers the scan to the CAD and scores it; exit 1 if it cannot.
+pub fn evaluate_cmd(args: EvaluateArgs) -> Result<ExitCode> {
+    use waam_pipeline::evaluate::{
+        evaluate, input_from_run, input_from_scan_mesh, write_evaluation,
+    };
+    let session = session_of(&args.source);
+    let is_log = session.extension().is_some_and(|e| e == "mcap");
+    let (input, run, default_out) = if is_log {
+        let input = input_from_run(&session, args.part.as_deref())?;
+        let run = LogReader::open(&session)?
+            .read_rows::<waam_schemas::rows::RunConfig>(waam_schemas::log::TimeRange::ALL)?
+            .into_iter()
+            .next();
+        (input, run, session.with_file_name("evaluate.mcap"))
+    } else {
+        let Some(part) = &args.part else {
+            bail!("{}: a scan mesh needs --part <name|cad.stl>", args.source.display());
+        };
+        (
+            input_from_scan_mesh(&session, part, args.scan_points)?,
+            None,
+            PathBuf::from("evaluate.mcap"),
+        )
+    };
+    let out = args.out.clone().unwrap_or(default_out);
+    let t_ns = run.as_ref().map_or(0, |r| r.t_ns);
+    let (summary, points) = evaluate(&input, t_ns);
+    write_evaluation(&out, run.as_ref(), &summary, &points)?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&serde_json::json!({
+                "part": summary.part,
+                "out": out,
+                "scan_points": summary.scan_points,
+                "fitness": summary.fitness,
+                "inlier_rmse_mm": summary.inlier_rmse_mm,
+                "iterations": summary.iterations,
+                "e_avg_mm": summary.e_avg_mm,
+                "e_max_mm": summary.e_max_mm,
+                "width_mean_mm": summary.width_mean_mm,
+                "width_sigma_mm": summary.width_sigma_mm,
+                "width_cv": summary.width_cv,
+                "pairs": summary.pairs,
+                "problem": summary.problem,
+            }))?
+        );
+    } else if summary.problem.is_none() {
+        println!(
+            "{}: {} scan points registered to the CAD: fitness {:.3}, inlier RMSE {:.3} mm ({} ICP iterations)",
+            summary.part,
+            summary.scan_points,
+            summary.fitness,
+            summary.inlier_rmse_mm,
+            summary.iterations
+        );
+        println!("| part | e_avg mm | e_max mm | mu(w) mm | sigma(w) mm | sigma(w)/mu(w) % |");
+        println!("|---|---|---|---|---|---|");
+        println!(
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            summary.part,
+            summary.e_avg_mm,
+            summary.e_max_mm,
+            summary.width_mean_mm,
+            summary.width_sigma_mm,
+            100.0 * summary.width_cv
+        );
+        println!("wrote {} ({} points)", out.display(), points.len());
+    }
+    if let Some(p) = &summary.problem {
+        eprintln!("waam: evaluate {}: {p} (recorded in {})", args.source.display(), out.display());
+        return Ok(ExitCode::FAILURE);
+    }
+    Ok(ExitCode::SUCCESS)
+}

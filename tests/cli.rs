@@ -443,6 +443,21 @@ fn demo_prints_on_the_virtual_cell() {
     assert!((amps - 83.8).abs() < 5.0, "{amps} A");
     let o = waam(&["print", "--part", "cup", "--layers", "1", "--speed=-2"], dir.path());
     assert!(!o.status.success() && stderr(&o).contains("--speed"), "{}", stderr(&o));
+    // The run's scan, evaluated against the cup's CAD (cropped to the printed layer).
+    let run = Path::new(v["path"].as_str().unwrap()).parent().unwrap().to_path_buf();
+    let o = waam(&["evaluate", run.to_str().unwrap(), "--json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let e: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    // One layer is mostly the bead's crest: only the registration and the output are
+    // checked here (the width is scored on three layers in ingest/tests/print.rs).
+    assert!(e["fitness"].as_f64().unwrap() > 0.9 && e["pairs"].as_u64().unwrap() > 100, "{e}");
+    assert!(dir.path().join(&run).join("evaluate.mcap").exists());
+    // Bad input: a broken scan file, a scan mesh without its part.
+    std::fs::write(dir.path().join("scan.stl"), b"solid broken\nfacet normal 0 0 nan\n").unwrap();
+    let o = waam(&["evaluate", "scan.stl", "--part", "cup"], dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("scan.stl"), "{}", stderr(&o));
+    let o = waam(&["evaluate", "scan.stl"], dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("--part"), "{}", stderr(&o));
 }
 
 #[test]

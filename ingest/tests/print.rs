@@ -105,7 +105,9 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     assert_eq!(cmds.iter().filter(|c| !c.weld_start()).count(), 2);
     assert!(count("/scan/frame") >= 1);
     // Every topic of the catalogue is in the log (DESIGN.md §2).
-    for t in waam_schemas::topics::CATALOGUE.iter().filter(|t| !t.name.starts_with("/truth/")) {
+    // Truth is beside the log; the evaluator and the offline tracker write their own files.
+    let derived = |n: &str| ["/truth/", "/metrology/", "/track/"].iter().any(|p| n.starts_with(p));
+    for t in waam_schemas::topics::CATALOGUE.iter().filter(|t| !derived(t.name)) {
         assert!(count(t.name) > 0, "{} missing from the log", t.name);
     }
     // Ground truth is beside the log, not in it.

@@ -9,6 +9,7 @@
 pub mod bench;
 pub mod calibrate;
 pub mod error;
+pub mod evaluate;
 pub mod kin;
 pub mod mesh;
 pub mod metrology;

@@ -293,6 +293,7 @@ pub fn icp(scan: &[Vec3], surface: &Surface, init: Iso, cfg: &IcpConfig) -> Regi
     let max_sq = cfg.max_correspondence_mm * cfg.max_correspondence_mm;
     let mut iterations = 0;
     let mut last_step_small = false;
+    let mut last_good = t;
     for it in 0..cfg.max_iterations {
         iterations = it + 1;
         // Correspondences: (point placed, residual along the sample normal, that normal).
@@ -309,8 +310,11 @@ pub fn icp(scan: &[Vec3], surface: &Surface, init: Iso, cfg: &IcpConfig) -> Regi
             .collect();
         let used: Vec<&(Vec3, f64, Vec3)> = corr.iter().flatten().collect();
         if used.len() < 6 {
+            // Lost the part: back to the last pose that had it.
+            t = last_good;
             break;
         }
+        last_good = t;
         // Two skins: each residual is measured from its own side's offset surface.
         let half = if cfg.two_skins {
             let mut a: Vec<f64> = used.iter().map(|c| c.1.abs()).collect();
@@ -331,6 +335,13 @@ pub fn icp(scan: &[Vec3], surface: &Surface, init: Iso, cfg: &IcpConfig) -> Regi
             break;
         }
         (fitness, rmse) = (new_fitness, new_rmse);
+        if std::env::var_os("WAAM_DEBUG_ICP").is_some() {
+            eprintln!(
+                "icp it {it} two_skins {} used {} fitness {fitness:.3} rmse {rmse:.3} half {half:.3}",
+                cfg.two_skins,
+                used.len()
+            );
+        }
         // The robust scale of the residuals.
         let mut r: Vec<f64> = used.iter().map(|c| c.1).collect();
         let med = median(&mut r);
@@ -356,16 +367,20 @@ pub fn icp(scan: &[Vec3], surface: &Surface, init: Iso, cfg: &IcpConfig) -> Regi
             h[(k, k)] += 1e-9;
         }
         let Some(x) = h.cholesky().map(|ch| ch.solve(&(-g))) else { break };
-        let omega = Vec3::new(x[0], x[1], x[2]);
-        let step = Iso::from_parts(
-            Translation3::new(x[3], x[4], x[5]),
-            UnitQuaternion::from_scaled_axis(omega),
-        );
+        // A trust region: at most 3° and half the correspondence distance per step (a
+        // weakly constrained scan, a thin strip of a few layers, would otherwise leap away).
+        let (mut omega, mut shift) = (Vec3::new(x[0], x[1], x[2]), Vec3::new(x[3], x[4], x[5]));
+        let scale = (omega.norm() / 3f64.to_radians())
+            .max(shift.norm() / (0.5 * cfg.max_correspondence_mm))
+            .max(1.0);
+        omega /= scale;
+        shift /= scale;
+        let step =
+            Iso::from_parts(Translation3::from(shift), UnitQuaternion::from_scaled_axis(omega));
         t = step * t;
         // Open3D stops on the fitness and RMSE changes alone; on a noisy scan the RMSE is the
         // noise's long before the pose has settled, so the last step must be small too.
-        last_step_small =
-            omega.norm() < cfg.min_step_rad && Vec3::new(x[3], x[4], x[5]).norm() < cfg.min_step_mm;
+        last_step_small = omega.norm() < cfg.min_step_rad && shift.norm() < cfg.min_step_mm;
     }
     Registration {
         cad_from_scan: t,
@@ -392,12 +407,13 @@ pub fn register_from(
     guesses: &[Iso],
 ) -> Result<Registration> {
     scan.validate("scan")?;
+    let run = |init: Iso| icp(&scan.points, surface, init, cfg);
     let (init, flip, coarse) = coarse_align(&scan.points, surface, cfg);
-    let mut best = icp(&scan.points, surface, init, cfg);
+    let mut best = run(init);
     best.flip = flip;
     best.coarse_rmse_mm = coarse;
     for g in guesses {
-        let r = icp(&scan.points, surface, *g, cfg);
+        let r = run(*g);
         if (r.fitness, -r.inlier_rmse_mm) > (best.fitness, -best.inlier_rmse_mm) {
             best = Registration { flip: 0, coarse_rmse_mm: f64::NAN, ..r };
         }

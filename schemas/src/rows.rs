@@ -11,6 +11,7 @@ mod controller;
 mod plan;
 mod run;
 mod sensors;
+mod stages;
 mod truth;
 mod weld;
 
@@ -20,6 +21,7 @@ pub use run::{ClockSync, RunConfig, RunEvent, RunEventKind, StageVersion};
 pub use sensors::{
     AudioChunk, CurrentSample, IrFrame, LaserProfile, MocapBody, MocapFrame, ScanFrame,
 };
+pub use stages::{MetrologyPoint, MetrologySummary, TrackFrame, TrackLayer};
 pub use truth::{TruthBead, TruthLayer, TruthStickout};
 pub use weld::{WeldCommand, WeldState};
 

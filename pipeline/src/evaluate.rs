@@ -1,0 +1,264 @@
+//! The evaluate stage on files: a run's scan (or a scan mesh) and the part's CAD in,
+//! `/metrology/*` out (DESIGN.md §3). A scan that cannot be evaluated is not a crash: the
+//! summary row says why, and the caller exits non-zero.
+
+use std::path::Path;
+
+use nalgebra::{Quaternion, Translation3, UnitQuaternion};
+use waam_schemas::config::CellConfig;
+use waam_schemas::log::{LogReader, LogWriter, TimeRange, WriterOptions};
+use waam_schemas::rows::{
+    MetrologyPoint, MetrologySummary, PartPlacement, RunConfig, RunEvent, RunEventKind, ScanFrame,
+};
+
+use crate::kin::{CellKinematics, Iso};
+use crate::mesh::{Mesh, Units};
+use crate::metrology::{
+    Cloud, IcpConfig, MetricsConfig, Surface, bead_metrics, register_from, sample_mesh,
+};
+use crate::parts::Part;
+use crate::vec3::Vec3;
+use crate::{Error, Result};
+
+/// Samples of the CAD (REFERENCE.md §9: 100k for the coarse alignment; ICP uses the
+/// scan's points against all of them).
+pub const CAD_SAMPLES: usize = 200_000;
+
+/// What the evaluator reads.
+#[derive(Debug, Clone)]
+pub struct EvaluateInput {
+    /// The part's name (a test part or a mesh file) and its CAD.
+    pub part: String,
+    pub cad: Mesh,
+    pub scan: Cloud,
+    /// Initial poses of the scan on the CAD to try besides the principal axes (from the
+    /// recorded scanner pose and the placement).
+    pub guesses: Vec<Iso>,
+    /// The part as far as it was printed: the dense slices' points (part frame) with their
+    /// heights, and the printed top. CAD samples above it are not compared (a print of a few
+    /// layers is scored against those layers, not against the whole part).
+    pub printed: Option<(Vec<Vec3>, Vec<f64>, f64)>,
+}
+
+fn stage_err(message: String) -> Error {
+    Error::Stage { stage: "evaluate", message }
+}
+
+fn iso(t: &[f64], q: &[f64]) -> Option<Iso> {
+    (t.len() == 3 && q.len() == 4).then(|| {
+        Iso::from_parts(
+            Translation3::new(t[0], t[1], t[2]),
+            UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])),
+        )
+    })
+}
+
+/// The CAD of `part`: a test part by name, or a mesh file.
+pub fn cad_of(part: &str) -> Result<Mesh> {
+    match Part::from_name(part) {
+        Some(p) => Ok(p.mesh()),
+        None => Mesh::read(part, Units::Mm),
+    }
+}
+
+/// Reads the evaluator's input from a recorded run (`session.mcap`): the `/scan/frame`
+/// points, the part (`--part` or the run's own, its `part.stl` attachment first), and the
+/// scanner pose the cell recorded, placed on the part at rest, as a guess.
+pub fn input_from_run(path: &Path, part: Option<&str>) -> Result<EvaluateInput> {
+    let reader = LogReader::open(path)?;
+    let frames: Vec<ScanFrame> = reader.read_rows(TimeRange::ALL)?;
+    if frames.is_empty() {
+        return Err(stage_err(format!(
+            "{}: no /scan/frame rows (was the part scanned?)",
+            path.display()
+        )));
+    }
+    let mut points = Vec::new();
+    for (i, f) in frames.iter().enumerate() {
+        if f.points_mm.len() % 3 != 0 {
+            return Err(stage_err(format!(
+                "{}: /scan/frame {i}: points_mm has {} values, not a multiple of 3",
+                path.display(),
+                f.points_mm.len()
+            )));
+        }
+        points.extend(
+            f.points_mm.chunks(3).map(|c| Vec3::new(c[0] as f64, c[1] as f64, c[2] as f64)),
+        );
+    }
+    let run = reader.read_rows::<RunConfig>(TimeRange::ALL)?.into_iter().next();
+    let cad = match part {
+        Some(p) => cad_of(p)?,
+        None => match reader.attachment("part.stl")? {
+            Some(a) => Mesh::parse(&a.data, crate::mesh::Format::StlBinary, "part.stl")?,
+            None => cad_of(run.as_ref().map(|r| r.part.as_str()).unwrap_or_default())?,
+        },
+    };
+    let part = part
+        .map(str::to_string)
+        .or_else(|| run.as_ref().map(|r| r.part.clone()))
+        .unwrap_or_default();
+    // The scanner pose as recorded, on the part at rest (positioner at zero).
+    let mut guesses = Vec::new();
+    let placement = reader.read_rows::<PartPlacement>(TimeRange::ALL)?.into_iter().next();
+    if let (Some(run), Some(pl), Some(f)) = (&run, placement, frames.first()) {
+        let cell = CellConfig::from_toml_str(&run.cell_toml, "/run/config cell_toml")?;
+        let kin = CellKinematics::from_config(&cell)?;
+        if let (Some(plate_from_part), Some(world_from_scanner)) = (
+            iso(&pl.plate_from_part_translation_mm, &pl.plate_from_part_rotation_wxyz),
+            iso(&f.world_from_scanner_translation_mm, &f.world_from_scanner_rotation_wxyz),
+        ) {
+            let world_from_part = kin.positioner.world_from_plate(&[0.0, 0.0]) * plate_from_part;
+            guesses.push(world_from_part.inverse() * world_from_scanner);
+        }
+    }
+    // The scanner's true yaw about the build axis is not known to the cell: try a fan.
+    let guesses: Vec<Iso> = guesses
+        .iter()
+        .flat_map(|g| {
+            (-4..=4).map(move |k| Iso::rotation(Vec3::z() * (k as f64 * 10f64.to_radians())) * g)
+        })
+        .collect();
+    let slices: Vec<waam_schemas::rows::SlicePoint> = reader.read_rows(TimeRange::ALL)?;
+    let printed_top = reader
+        .read_rows::<waam_schemas::rows::LayerWaypoint>(TimeRange::ALL)?
+        .iter()
+        .map(|w| w.height_mm)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let printed = (!slices.is_empty() && printed_top.is_finite()).then(|| {
+        (
+            slices.iter().map(|p| Vec3::new(p.x_mm, p.y_mm, p.z_mm)).collect(),
+            slices.iter().map(|p| p.height_mm).collect(),
+            printed_top,
+        )
+    });
+    Ok(EvaluateInput { part, cad, scan: Cloud { points, normals: vec![] }, guesses, printed })
+}
+
+/// Reads a scan mesh (or point cloud as a mesh file) sampled to `n` points.
+pub fn input_from_scan_mesh(scan: &Path, part: &str, n: usize) -> Result<EvaluateInput> {
+    let mesh = Mesh::read(scan, Units::Mm)?;
+    Ok(EvaluateInput {
+        part: part.to_string(),
+        cad: cad_of(part)?,
+        scan: sample_mesh(&mesh, n, 2),
+        guesses: vec![],
+        printed: None,
+    })
+}
+
+/// The CAD samples whose nearest dense-slice point lies at most `top` high.
+fn crop_to_printed(cad: &Cloud, pts: &[Vec3], heights: &[f64], top: f64) -> Result<Cloud> {
+    let flat: Vec<[f64; 3]> = pts.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let tree = kiddo::ImmutableKdTree::<f64, 3>::new_from_slice(&flat)
+        .map_err(|e| stage_err(format!("slices: cannot index: {e}")))?;
+    let keep: Vec<bool> = cad
+        .points
+        .iter()
+        .map(|p| {
+            let n = tree
+                .query(&[p.x, p.y, p.z])
+                .nearest_one::<kiddo::SquaredEuclidean<f64>>()
+                .execute();
+            heights[n.item as usize] <= top
+        })
+        .collect();
+    let mut out = Cloud::default();
+    for (i, k) in keep.iter().enumerate() {
+        if *k {
+            out.points.push(cad.points[i]);
+            out.normals.push(cad.normals[i]);
+        }
+    }
+    Ok(out)
+}
+
+/// Registers and scores; a scan that cannot be evaluated gives a summary with `problem`.
+pub fn evaluate(input: &EvaluateInput, t_ns: i64) -> (MetrologySummary, Vec<MetrologyPoint>) {
+    let mut summary = MetrologySummary {
+        t_ns,
+        part: input.part.clone(),
+        scan_points: input.scan.points.len() as u64,
+        cad_points: CAD_SAMPLES as u64,
+        ..Default::default()
+    };
+    let run = || -> Result<(MetrologySummary, Vec<MetrologyPoint>)> {
+        let mut cad = sample_mesh(&input.cad, CAD_SAMPLES, 1);
+        if let Some((pts, heights, top)) = &input.printed {
+            cad = crop_to_printed(&cad, pts, heights, *top + 1.0)?;
+        }
+        let surface = Surface::new(cad)?;
+        let reg = register_from(&input.scan, &surface, &IcpConfig::wall(), &input.guesses)?;
+        let placed = input.scan.transformed(&reg.cad_from_scan);
+        let m = bead_metrics(&placed.points, &surface, &MetricsConfig::default())?;
+        let t = reg.cad_from_scan.translation.vector;
+        let q = reg.cad_from_scan.rotation.quaternion();
+        let s = MetrologySummary {
+            cad_from_scan_translation_mm: vec![t.x, t.y, t.z],
+            cad_from_scan_rotation_wxyz: vec![q.w, q.i, q.j, q.k],
+            fitness: reg.fitness,
+            inlier_rmse_mm: reg.inlier_rmse_mm,
+            iterations: reg.iterations as u32,
+            e_avg_mm: m.e_avg_mm,
+            e_max_mm: m.e_max_mm,
+            width_mean_mm: m.width_mean_mm,
+            width_sigma_mm: m.width_sigma_mm,
+            width_cv: m.width_cv,
+            pairs: m.points.len() as u64,
+            rejected_points: m.rejected as u64,
+            ..summary.clone()
+        };
+        let points = m
+            .points
+            .iter()
+            .map(|p| MetrologyPoint {
+                t_ns,
+                x_mm: p.centre.x,
+                y_mm: p.centre.y,
+                z_mm: p.centre.z,
+                error_mm: p.error_mm,
+                width_mm: p.width_mm,
+            })
+            .collect();
+        Ok((s, points))
+    };
+    match run() {
+        Ok(r) => r,
+        Err(e) => {
+            summary.problem = Some(e.to_string());
+            (summary, Vec::new())
+        }
+    }
+}
+
+/// Writes the evaluation (via `*.part` and a rename): the summary, the points, and a fault
+/// event when the scan could not be evaluated.
+pub fn write_evaluation(
+    path: &Path,
+    run: Option<&RunConfig>,
+    summary: &MetrologySummary,
+    points: &[MetrologyPoint],
+) -> Result<()> {
+    let log = LogWriter::create(path, WriterOptions::default())?;
+    if let Some(run) = run {
+        log.publisher::<RunConfig>()?.publish_blocking(std::slice::from_ref(run), summary.t_ns)?;
+    }
+    log.publisher::<MetrologySummary>()?
+        .publish_blocking(std::slice::from_ref(summary), summary.t_ns)?;
+    let pts = log.publisher::<MetrologyPoint>()?;
+    for chunk in points.chunks(10_000) {
+        pts.publish_blocking(chunk, summary.t_ns)?;
+    }
+    if let Some(problem) = &summary.problem {
+        log.event_blocking(RunEvent {
+            t_ns: summary.t_ns,
+            kind: RunEventKind::Fault,
+            source: "evaluate".into(),
+            message: problem.clone(),
+            ..Default::default()
+        })?;
+    }
+    drop(pts);
+    log.close()?;
+    Ok(())
+}
