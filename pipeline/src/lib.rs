@@ -17,6 +17,7 @@ pub mod parts;
 pub mod plan;
 pub mod program;
 pub mod slice;
+pub mod track;
 pub mod vec3;
 
 pub use error::{Error, MeshProblem, Result};

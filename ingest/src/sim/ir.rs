@@ -120,8 +120,12 @@ impl IrCamera {
                     let (dx, dy) = (x as f64 + 0.5 - u, y as f64 + 0.5 - v);
                     if dx * dx + dy * dy <= r * r {
                         let i = y * w + x;
-                        if q.z < depth[i] {
-                            depth[i] = q.z;
+                        // Each splat is a sphere seen as a disc: its front lies a radius
+                        // nearer than its centre (the flame on the pool is not hidden by
+                        // the bead it burns on).
+                        let front = q.z - radius_mm;
+                        if front < depth[i] {
+                            depth[i] = front;
                             temp[i] = t_k;
                             emis[i] = e;
                         }
@@ -167,7 +171,8 @@ impl IrCamera {
         }
         let n = (NOZZLE_LENGTH_MM / 2.0) as usize;
         for k in 0..=n {
-            let p = contact + scene.wire_axis * (k as f64 * 2.0);
+            // The nozzle's rim is at the contact tip: its discs start a radius above it.
+            let p = contact + scene.wire_axis * (NOZZLE_RADIUS_MM + k as f64 * 2.0);
             splat(p, NOZZLE_RADIUS_MM, NOZZLE_K, 0.6, &mut temp, &mut emis, &mut depth);
         }
         if scene.arc_on {

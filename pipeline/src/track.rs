@@ -1,0 +1,544 @@
+//! The tracker stage (REFERENCE.md §8), frame by frame and pure: IR frames in, `/track/frame`
+//! and `/track/layer` rows out.
+//!
+//! - The torch: an edge map of the torch's bottom cut from a reference frame
+//!   ([`TorchTemplate`]) is matched by normalised cross-correlation against the edge map of
+//!   each frame, in a window around the last match (the whole frame when lost). The template's
+//!   bottom centre is the contact tip. The edge map is Sobel magnitude over a threshold (the
+//!   "Canny-like" map without thinning: the match needs the torch's outline, not one-pixel
+//!   edges).
+//! - The flame/pool: counts above max(1e4, 0.8 x the frame's maximum), 4-connected
+//!   components of more than 10 px, the one with the highest mean; its centroid.
+//! - Wire stick-out: |pool - tip| in pixels, in mm through the pinhole model at the camera's
+//!   aim distance, corrected for the wire's foreshortening (the wire hangs along gravity; the
+//!   frame carries the camera's pose); smoothed as 0.2 new + 0.8 x the mean of the last 30.
+//! - Per layer: the mean stick-out, a height estimate, and the next dense slice:
+//!   `increment = nominal + k (target - measured)` in pixels (k = 2 slices per pixel), clamped
+//!   to [0.5, 2] x nominal.
+//!
+//! Pixel work is hand-written (a 3x3 Sobel, a flood fill, a windowed NCC) rather than taken
+//! from imageproc: it runs on a window of a few thousand pixels per frame at thousands of
+//! frames per second, and imageproc's full-frame Canny and template matching would cost more
+//! than the whole budget.
+
+use nalgebra::{Quaternion, UnitQuaternion};
+use waam_schemas::config::IrCameraConfig;
+use waam_schemas::rows::{IrFrame, TrackFrame, TrackLayer};
+
+use crate::vec3::Vec3;
+use crate::{Error, Result};
+
+fn bad(message: String) -> Error {
+    Error::Stage { stage: "track", message }
+}
+
+/// The tracker's settings (REFERENCE.md §8 where it gives them).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrackConfig {
+    /// Pool threshold: max(`pool_floor_counts`, `pool_share_of_max` x the frame maximum).
+    pub pool_floor_counts: f64,
+    pub pool_share_of_max: f64,
+    pub pool_min_area_px: u32,
+    /// Sobel magnitude (counts per pixel) above which a pixel is an edge.
+    pub edge_threshold: f64,
+    /// How far from the last match the torch is searched (px).
+    pub search_radius_px: i32,
+    /// Below this normalised cross-correlation the torch is not found.
+    pub min_ncc: f64,
+    /// Smoothing: the new sample's weight, and the history length it starts after.
+    pub smoothing_new: f64,
+    pub smoothing_history: usize,
+    /// Adaptive layers: slices per pixel of stick-out error, the target (mm, the torch's
+    /// nominal stick-out), the clamp as multiples of the nominal increment.
+    pub gain_slices_per_px: f64,
+    pub target_stickout_mm: f64,
+    pub min_increment_share: f64,
+    pub max_increment_share: f64,
+}
+
+impl Default for TrackConfig {
+    fn default() -> Self {
+        TrackConfig {
+            pool_floor_counts: 1e4,
+            pool_share_of_max: 0.8,
+            pool_min_area_px: 10,
+            edge_threshold: 60.0,
+            search_radius_px: 24,
+            min_ncc: 0.5,
+            smoothing_new: 0.2,
+            smoothing_history: 30,
+            gain_slices_per_px: 2.0,
+            target_stickout_mm: 15.0,
+            min_increment_share: 0.5,
+            max_increment_share: 2.0,
+        }
+    }
+}
+
+/// Radiometric counts to temperature (°C) with emissivity `emissivity`, inverting
+/// `counts = J1 (τ (ε S(T) + (1 - ε) S(T_refl)) + (1 - τ) S(T_atm)) + J0`, `S(T) = R / (e^(B/T) - F)`.
+pub fn counts_to_celsius(counts: f64, emissivity: f64, cam: &IrCameraConfig) -> f64 {
+    let planck = |t_k: f64| cam.planck_r / ((cam.planck_b / t_k).exp() - cam.planck_f);
+    let s = (counts - cam.j0) / cam.j1;
+    let atm = planck(cam.atmosphere_temp_c + 273.15);
+    let refl = planck(cam.reflected_temp_c + 273.15);
+    let obj = (s - (1.0 - cam.transmission) * atm) / cam.transmission;
+    let st = (obj - (1.0 - emissivity) * refl) / emissivity;
+    if st <= 0.0 {
+        return f64::NAN;
+    }
+    cam.planck_b / (cam.planck_r / st + cam.planck_f).ln() - 273.15
+}
+
+/// A binary edge map (1 = edge) of `counts` over the window `[u0, u1) x [v0, v1)`.
+fn edges(counts: &[u16], width: usize, win: (usize, usize, usize, usize), thr: f64) -> Vec<f32> {
+    let (u0, v0, u1, v1) = win;
+    let (w, h) = (u1 - u0, v1 - v0);
+    let height = counts.len() / width;
+    let at = |u: usize, v: usize| f64::from(counts[v.min(height - 1) * width + u.min(width - 1)]);
+    let thr2 = thr * thr * 16.0;
+    let mut out = vec![0.0f32; w * h];
+    for y in 0..h {
+        let v = v0 + y;
+        let (vm, vp) = (v.saturating_sub(1), v + 1);
+        for x in 0..w {
+            let u = u0 + x;
+            let (um, up) = (u.saturating_sub(1), u + 1);
+            let gx = at(up, vm) + 2.0 * at(up, v) + at(up, vp)
+                - at(um, vm)
+                - 2.0 * at(um, v)
+                - at(um, vp);
+            let gy = at(um, vp) + 2.0 * at(u, vp) + at(up, vp)
+                - at(um, vm)
+                - 2.0 * at(u, vm)
+                - at(up, vm);
+            if gx * gx + gy * gy > thr2 {
+                out[y * w + x] = 1.0;
+            }
+        }
+    }
+    out
+}
+
+/// The torch's bottom as an edge template, and where the contact tip lies in it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TorchTemplate {
+    pub width: usize,
+    pub height: usize,
+    /// Zero-mean, unit-norm edge map (row-major).
+    weights: Vec<f32>,
+    /// The contact tip (the torch's bottom centre) in template pixels.
+    pub tip: (f64, f64),
+    /// Where the tip was in the reference frame (px): the first search goes there.
+    pub reference_tip: (f64, f64),
+}
+
+impl TorchTemplate {
+    /// Half-width and height above the tip of the template window (px).
+    const HALF_W: usize = 24;
+    const ABOVE: usize = 40;
+    const BELOW: usize = 6;
+
+    /// Cuts the template from `frame`: the torch is the largest 4-connected region warmer
+    /// than the background by 80 to 1,500 counts (a nozzle, not the wire, the pool or fresh
+    /// bead); its lowest rows' centre is the contact tip.
+    pub fn from_frame(frame: &IrFrame, cfg: &TrackConfig) -> Result<Self> {
+        let (w, h) = check_frame(frame)?;
+        let mut sorted: Vec<u16> = frame.counts.clone();
+        let mid = sorted.len() / 2;
+        let background = f64::from(*sorted.select_nth_unstable(mid).1);
+        let mask: Vec<bool> = frame
+            .counts
+            .iter()
+            .map(|c| {
+                let d = f64::from(*c) - background;
+                d > 80.0 && d < 1500.0
+            })
+            .collect();
+        let comps = components(&mask, w, h);
+        let Some(torch) = comps.iter().max_by_key(|c| c.len()) else {
+            return Err(bad(format!(
+                "frame {}: no torch-like region to cut a template from",
+                frame.seq
+            )));
+        };
+        if torch.len() < 50 {
+            return Err(bad(format!(
+                "frame {}: the largest warm region has {} px, too small for the torch",
+                frame.seq,
+                torch.len()
+            )));
+        }
+        let bottom = torch.iter().map(|i| i / w).max().unwrap_or(0);
+        let low: Vec<usize> =
+            torch.iter().filter(|i| *i / w + 2 >= bottom).map(|i| i % w).collect();
+        let tip_u = low.iter().sum::<usize>() as f64 / low.len() as f64 + 0.5;
+        let tip_v = bottom as f64 + 1.0;
+        let u0 = (tip_u as usize).saturating_sub(Self::HALF_W);
+        let v0 = (tip_v as usize).saturating_sub(Self::ABOVE);
+        let u1 = (u0 + 2 * Self::HALF_W).min(w);
+        let v1 = (tip_v as usize + Self::BELOW).min(h);
+        let e = edges(&frame.counts, w, (u0, v0, u1, v1), cfg.edge_threshold);
+        let weights = normalise(&e).ok_or_else(|| {
+            bad(format!(
+                "frame {}: the torch region has no edges (threshold {})",
+                frame.seq, cfg.edge_threshold
+            ))
+        })?;
+        Ok(TorchTemplate {
+            width: u1 - u0,
+            height: v1 - v0,
+            weights,
+            tip: (tip_u - u0 as f64, tip_v - v0 as f64),
+            reference_tip: (tip_u, tip_v),
+        })
+    }
+
+    /// Bytes for storage (a log attachment): a small header and the weights.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut out = b"waam-torch-template 1\n".to_vec();
+        for v in [
+            self.width as f64,
+            self.height as f64,
+            self.tip.0,
+            self.tip.1,
+            self.reference_tip.0,
+            self.reference_tip.1,
+        ] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        for w in &self.weights {
+            out.extend_from_slice(&w.to_le_bytes());
+        }
+        out
+    }
+
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self> {
+        let head = b"waam-torch-template 1\n";
+        let body = bytes
+            .strip_prefix(head.as_slice())
+            .ok_or_else(|| bad(format!("{name}: not a torch template (bad header)")))?;
+        if body.len() < 48 {
+            return Err(bad(format!("{name}: truncated torch template")));
+        }
+        let f = |k: usize| f64::from_le_bytes(body[k * 8..k * 8 + 8].try_into().unwrap_or([0; 8]));
+        let (width, height) = (f(0) as usize, f(1) as usize);
+        let rest = &body[48..];
+        if width == 0 || height == 0 || rest.len() != width * height * 4 {
+            return Err(bad(format!(
+                "{name}: template of {width}x{height} with {} weight bytes",
+                rest.len()
+            )));
+        }
+        let weights =
+            rest.chunks(4).map(|c| f32::from_le_bytes(c.try_into().unwrap_or([0; 4]))).collect();
+        Ok(TorchTemplate { width, height, weights, tip: (f(2), f(3)), reference_tip: (f(4), f(5)) })
+    }
+}
+
+/// Zero mean, unit norm; `None` for a flat map.
+fn normalise(v: &[f32]) -> Option<Vec<f32>> {
+    let mean = v.iter().sum::<f32>() / v.len() as f32;
+    let out: Vec<f32> = v.iter().map(|x| x - mean).collect();
+    let norm = out.iter().map(|x| x * x).sum::<f32>().sqrt();
+    (norm > 1e-6).then(|| out.iter().map(|x| x / norm).collect())
+}
+
+/// 4-connected components of `mask` (pixel indices of each).
+fn components(mask: &[bool], w: usize, h: usize) -> Vec<Vec<usize>> {
+    let mut seen = vec![false; mask.len()];
+    let mut out = Vec::new();
+    let mut stack = Vec::new();
+    for start in 0..mask.len() {
+        if !mask[start] || seen[start] {
+            continue;
+        }
+        let mut comp = Vec::new();
+        seen[start] = true;
+        stack.push(start);
+        while let Some(i) = stack.pop() {
+            comp.push(i);
+            let (u, v) = (i % w, i / w);
+            let mut visit = |j: usize| {
+                if mask[j] && !seen[j] {
+                    seen[j] = true;
+                    stack.push(j);
+                }
+            };
+            if u > 0 {
+                visit(i - 1);
+            }
+            if u + 1 < w {
+                visit(i + 1);
+            }
+            if v > 0 {
+                visit(i - w);
+            }
+            if v + 1 < h {
+                visit(i + w);
+            }
+        }
+        out.push(comp);
+    }
+    out
+}
+
+fn check_frame(frame: &IrFrame) -> Result<(usize, usize)> {
+    let (w, h) = (usize::from(frame.width), usize::from(frame.height));
+    if w < 16 || h < 16 || frame.counts.len() != w * h {
+        return Err(bad(format!(
+            "frame {}: {} counts for a {w}x{h} frame (expected {})",
+            frame.seq,
+            frame.counts.len(),
+            w * h
+        )));
+    }
+    if frame.format != "counts_u16" {
+        return Err(bad(format!(
+            "frame {}: format {:?}, expected \"counts_u16\"",
+            frame.seq, frame.format
+        )));
+    }
+    Ok((w, h))
+}
+
+/// The pool: (centroid u, v, area, mean counts) of the hottest qualifying blob.
+fn pool(frame: &IrFrame, w: usize, h: usize, cfg: &TrackConfig) -> Option<(f64, f64, u32, f64)> {
+    let max = f64::from(*frame.counts.iter().max()?);
+    let thr = (cfg.pool_share_of_max * max).max(cfg.pool_floor_counts);
+    let mask: Vec<bool> = frame.counts.iter().map(|c| f64::from(*c) >= thr).collect();
+    components(&mask, w, h)
+        .into_iter()
+        .filter(|c| c.len() as u32 > cfg.pool_min_area_px)
+        .map(|c| {
+            let n = c.len() as f64;
+            let mean = c.iter().map(|i| f64::from(frame.counts[*i])).sum::<f64>() / n;
+            let u = c.iter().map(|i| (i % w) as f64 + 0.5).sum::<f64>() / n;
+            let v = c.iter().map(|i| (i / w) as f64 + 0.5).sum::<f64>() / n;
+            (u, v, c.len() as u32, mean)
+        })
+        .max_by(|a, b| a.3.total_cmp(&b.3))
+}
+
+/// The tracker's state through a print.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    pub cfg: TrackConfig,
+    cam: IrCameraConfig,
+    template: TorchTemplate,
+    last_tip: Option<(f64, f64)>,
+    history: Vec<f64>,
+    // This layer's sums.
+    frames: u32,
+    torch_found: u32,
+    pool_found: u32,
+    stick_px: Vec<f64>,
+    stick_mm: Vec<f64>,
+    pool_temp_c: Vec<f64>,
+    last_layer_stick_mm: Option<f64>,
+}
+
+impl Tracker {
+    pub fn new(cfg: TrackConfig, cam: IrCameraConfig, template: TorchTemplate) -> Self {
+        Tracker {
+            cfg,
+            cam,
+            template,
+            last_tip: None,
+            history: Vec::new(),
+            frames: 0,
+            torch_found: 0,
+            pool_found: 0,
+            stick_px: Vec::new(),
+            stick_mm: Vec::new(),
+            pool_temp_c: Vec::new(),
+            last_layer_stick_mm: None,
+        }
+    }
+
+    /// Best NCC of the template with its tip at (u, v) for (u, v) in the window.
+    fn match_torch(
+        &self,
+        frame: &IrFrame,
+        w: usize,
+        h: usize,
+        around: (f64, f64),
+        radius: i32,
+    ) -> (f64, f64, f64) {
+        let t = &self.template;
+        let (cu, cv) = (around.0 - t.tip.0, around.1 - t.tip.1);
+        let u_lo = (cu as i32 - radius).max(0) as usize;
+        let v_lo = (cv as i32 - radius).max(0) as usize;
+        let u_hi = ((cu as i32 + radius).max(0) as usize).min(w.saturating_sub(t.width));
+        let v_hi = ((cv as i32 + radius).max(0) as usize).min(h.saturating_sub(t.height));
+        if u_lo > u_hi || v_lo > v_hi {
+            return (0.0, 0.0, f64::NEG_INFINITY);
+        }
+        let win = (u_lo, v_lo, u_hi + t.width, v_hi + t.height);
+        let ww = win.2 - win.0;
+        let e = edges(&frame.counts, w, win, self.cfg.edge_threshold);
+        let n = (t.width * t.height) as f32;
+        let mut best = (0.0, 0.0, f64::NEG_INFINITY);
+        for oy in 0..=(v_hi - v_lo) {
+            for ox in 0..=(u_hi - u_lo) {
+                // NCC against a zero-mean unit template: sum(t x) / |x - mean(x)|.
+                let (mut dot, mut sum, mut sq) = (0.0f32, 0.0f32, 0.0f32);
+                for y in 0..t.height {
+                    let row = &e[(oy + y) * ww + ox..(oy + y) * ww + ox + t.width];
+                    let trow = &t.weights[y * t.width..(y + 1) * t.width];
+                    for (a, b) in row.iter().zip(trow) {
+                        dot += a * b;
+                        sum += a;
+                        sq += a * a;
+                    }
+                }
+                let var = sq - sum * sum / n;
+                if var <= 1e-6 {
+                    continue;
+                }
+                let ncc = f64::from(dot / var.sqrt());
+                if ncc > best.2 {
+                    best = ((u_lo + ox) as f64 + t.tip.0, (v_lo + oy) as f64 + t.tip.1, ncc);
+                }
+            }
+        }
+        best
+    }
+
+    /// Pixels per mm of wire at the camera's aim distance, for a camera at `rotation`
+    /// (world from camera) looking at a wire along world -z.
+    fn px_per_mm(&self, frame: &IrFrame) -> f64 {
+        let q = &frame.world_from_camera_rotation_wxyz;
+        let axis = if q.len() == 4 {
+            UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])) * Vec3::z()
+        } else {
+            Vec3::x()
+        };
+        let foreshortening = (1.0 - axis.z * axis.z).max(0.0).sqrt().max(0.1);
+        0.5 * (self.cam.fx_px + self.cam.fy_px) / self.cam.aim_distance_mm * foreshortening
+    }
+
+    /// Tracks one frame of `layer`; `arc_on` says whether the arc burns (no pool otherwise).
+    pub fn frame(&mut self, frame: &IrFrame, layer: u32, arc_on: bool) -> TrackFrame {
+        let mut row =
+            TrackFrame { t_ns: frame.t_ns, frame_seq: frame.seq, layer, ..Default::default() };
+        let (w, h) = match check_frame(frame) {
+            Ok(x) => x,
+            Err(e) => {
+                row.problem = Some(e.to_string());
+                return row;
+            }
+        };
+        if arc_on {
+            self.frames += 1;
+        }
+        let around = self.last_tip.unwrap_or(self.template.reference_tip);
+        let mut m = self.match_torch(frame, w, h, around, self.cfg.search_radius_px);
+        if m.2 < self.cfg.min_ncc {
+            // Lost: search the whole frame.
+            m = self.match_torch(frame, w, h, (w as f64 / 2.0, h as f64 / 2.0), w.max(h) as i32);
+        }
+        if m.2 >= self.cfg.min_ncc {
+            row.torch_found = true;
+            (row.torch_u_px, row.torch_v_px, row.torch_ncc) = m;
+            self.last_tip = Some((m.0, m.1));
+            if arc_on {
+                self.torch_found += 1;
+            }
+        } else {
+            row.torch_ncc = m.2.max(0.0);
+        }
+        if arc_on && let Some((u, v, area, mean)) = pool(frame, w, h, &self.cfg) {
+            row.pool_found = true;
+            (row.pool_u_px, row.pool_v_px, row.pool_area_px, row.pool_mean_counts) =
+                (u, v, area, mean);
+            self.pool_found += 1;
+            self.pool_temp_c.push(counts_to_celsius(mean, self.cam.emissivity, &self.cam));
+        }
+        if row.torch_found && row.pool_found {
+            row.stickout_px = ((row.pool_u_px - row.torch_u_px).powi(2)
+                + (row.pool_v_px - row.torch_v_px).powi(2))
+            .sqrt();
+            row.stickout_mm = row.stickout_px / self.px_per_mm(frame);
+            let n = self.cfg.smoothing_history;
+            row.stickout_smoothed_mm = if self.history.len() < n {
+                (self.history.iter().sum::<f64>() + row.stickout_mm)
+                    / (self.history.len() + 1) as f64
+            } else {
+                let mean = self.history.iter().sum::<f64>() / self.history.len() as f64;
+                self.cfg.smoothing_new * row.stickout_mm + (1.0 - self.cfg.smoothing_new) * mean
+            };
+            self.history.push(row.stickout_mm);
+            if self.history.len() > n {
+                self.history.remove(0);
+            }
+            self.stick_px.push(row.stickout_px);
+            self.stick_mm.push(row.stickout_mm);
+        }
+        row
+    }
+
+    /// Closes `layer` (printed at dense slice `slice`, nominal increment `nominal` slices,
+    /// planned height increment `planned_mm`): its estimate and the next slice.
+    pub fn end_layer(
+        &mut self,
+        t_ns: i64,
+        layer: u32,
+        slice: u32,
+        nominal: u32,
+        planned_mm: f64,
+        px_per_mm: f64,
+    ) -> TrackLayer {
+        let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+        let stick_mm = mean(&self.stick_mm);
+        let stick_px = mean(&self.stick_px);
+        // A longer stick-out than the last layer's: this layer came out lower than planned.
+        let height = match (stick_mm, self.last_layer_stick_mm) {
+            (Some(s), Some(prev)) => planned_mm - (s - prev),
+            (Some(s), None) => planned_mm - (s - self.cfg.target_stickout_mm),
+            _ => planned_mm,
+        };
+        let target_px = self.cfg.target_stickout_mm * px_per_mm;
+        let inc = match stick_px {
+            Some(px) => {
+                let raw = f64::from(nominal) + self.cfg.gain_slices_per_px * (target_px - px);
+                raw.clamp(
+                    self.cfg.min_increment_share * f64::from(nominal),
+                    self.cfg.max_increment_share * f64::from(nominal),
+                )
+                .round()
+                .max(1.0) as u32
+            }
+            None => nominal,
+        };
+        let row = TrackLayer {
+            t_ns,
+            layer,
+            frames: self.frames,
+            torch_found: self.torch_found,
+            pool_found: self.pool_found,
+            mean_stickout_mm: stick_mm.unwrap_or(f64::NAN),
+            height_estimate_mm: height,
+            mean_pool_temperature_c: mean(&self.pool_temp_c).unwrap_or(f64::NAN),
+            next_slice: slice + inc,
+            increment_slices: inc,
+            nominal_increment_slices: nominal,
+            next_speed_mm_per_s: None,
+        };
+        if stick_mm.is_some() {
+            self.last_layer_stick_mm = stick_mm;
+        }
+        self.frames = 0;
+        self.torch_found = 0;
+        self.pool_found = 0;
+        self.stick_px.clear();
+        self.stick_mm.clear();
+        self.pool_temp_c.clear();
+        row
+    }
+
+    /// Pixels per mm of wire in `frame` (for [`Tracker::end_layer`]).
+    pub fn scale_of(&self, frame: &IrFrame) -> f64 {
+        self.px_per_mm(frame)
+    }
+}
