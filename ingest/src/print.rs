@@ -119,6 +119,12 @@ pub struct PrintOptions {
     /// Set from outside (Ctrl-C): the print stops as an operator stop does: arc off, robot
     /// held, the log closed with everything recorded so far.
     pub stop: Option<Arc<AtomicBool>>,
+    /// Closed loop: the IR tracker picks each next layer's dense slice (needs `ir`); open
+    /// loop (the default: the closed loop does not beat it yet, see issue 6) prints a fixed
+    /// nominal increment while the tracker still runs and records what it would choose.
+    pub closed_loop: bool,
+    /// The tracker's settings.
+    pub track: waam_pipeline::track::TrackConfig,
 }
 
 /// Where the virtual devices listen.
@@ -189,6 +195,8 @@ impl Default for PrintOptions {
             faults: Faults::default(),
             ports: Ports::default(),
             stop: None,
+            closed_loop: false,
+            track: waam_pipeline::track::TrackConfig::default(),
         }
     }
 }
@@ -345,6 +353,19 @@ pub fn print(
     let plan_cfg =
         PlanConfig { max_layers: opts.max_layers.or(opts.plan.max_layers), ..opts.plan.clone() };
     let motion = plan(&slices.layers, cell, material, &plan_cfg)?;
+    // Every layer a fixed nominal increment of dense slices (open loop; the closed loop
+    // starts from the same first layer and then follows the tracker).
+    let slice_step_mm = match (slices.layers.first(), slices.layers.get(1)) {
+        (Some(a), Some(b)) => (b.height_mm - a.height_mm).max(1e-6),
+        _ => 0.1,
+    };
+    let nominal_increment = (motion.layer_height_mm / slice_step_mm).round().max(1.0) as u32;
+    let fixed: Vec<usize> = (0..motion.layers.len())
+        .map(|k| motion.layers[0].slice_layer as usize + k * nominal_increment as usize)
+        .take_while(|s| *s < slices.layers.len())
+        .collect();
+    let plan_cfg = PlanConfig { slices: Some(fixed), ..plan_cfg };
+    let motion = plan(&slices.layers, cell, material, &plan_cfg)?;
     let rows = plan_rows(&motion);
     let t0 = now_ns();
     let run_id = RunId::new(
@@ -384,16 +405,17 @@ pub fn print(
         plate_from_part_rotation_wxyz: vec![q.w, q.i, q.j, q.k],
         footprint_centre_mm: motion.placement.footprint_centre_mm.as_slice().to_vec(),
     };
+    let program_options = ProgramOptions {
+        dialect: Dialect::Inform,
+        date: waam_schemas::time::utc_date_time(Timestamp(t0)),
+        ..Default::default()
+    };
     let plan_file =
         PlanFile { run: run.clone(), placement: placement.clone(), layers: rows.clone() };
-    let jobs = generate(
-        &plan_file,
-        &ProgramOptions {
-            dialect: Dialect::Inform,
-            date: waam_schemas::time::utc_date_time(Timestamp(t0)),
-            ..Default::default()
-        },
-    )?;
+    let jobs = generate(&plan_file, &program_options)?;
+    let closed_loop = opts.closed_loop && opts.ir;
+    // The dense slices printed: the plan's fixed increments, or the tracker's choices.
+    let mut picks: Vec<usize> = motion.layers.iter().map(|l| l.slice_layer as usize).collect();
 
     // The virtual devices' services and the drivers' ends, before anything is written: a
     // busy port or a wrong address leaves no half-made run behind.
@@ -435,15 +457,16 @@ pub fn print(
         for rows in slices_to_rows_of(&slices.layers) {
             slices_pub.publish_blocking(&rows, t0)?;
         }
-        let program_pub = log.publisher::<ProgramText>()?;
-        for j in &jobs {
-            program_pub.publish_blocking(std::slice::from_ref(j), t0)?;
-        }
-        let motion_pub = log.publisher::<LayerWaypoint>()?;
-        for r in &rows {
-            motion_pub.publish_blocking(r, t0)?;
-        }
     }
+    // Programs and waypoints as each layer is planned (all at once in open loop).
+    let program_pub = log.publisher::<ProgramText>()?;
+    let motion_pub = log.publisher::<LayerWaypoint>()?;
+    let mut track_frames = Batch::<waam_schemas::rows::TrackFrame>::new(&log, 30)?;
+    let track_layer_pub = log.publisher::<waam_schemas::rows::TrackLayer>()?;
+    let mut tracker: Option<waam_pipeline::track::Tracker> = None;
+    let mut burning_since: Option<f64> = None;
+    let mut next_slice: Option<usize> = None;
+    let mut px_per_mm = 0.0;
     let event = |t: i64, kind: RunEventKind, layer: Option<i32>, source: &str, message: String| {
         log.event_blocking(RunEvent {
             t_ns: t,
@@ -543,9 +566,56 @@ pub fn print(
     };
     let (mut arc_time, mut seq, mut true_heights) = (0.0, 0u32, Vec::new());
     let n_layers = rows.len();
-    for (li, layer_rows) in rows.iter().enumerate() {
+    for li in 0..n_layers {
+        // This layer's waypoints and jobs: in closed loop, planned now on the slice the
+        // tracker chose (the plan of every layer so far, so its state carries over).
+        let (layer_rows, layer_jobs) = match next_slice.filter(|_| closed_loop && li > 0) {
+            Some(slice) if slice >= slices.layers.len() => {
+                event(
+                    t0 + sim_ns as i64,
+                    RunEventKind::Note,
+                    None,
+                    "tracker",
+                    format!(
+                        "the next slice {slice} lies beyond the part ({} slices): done",
+                        slices.layers.len()
+                    ),
+                )?;
+                break;
+            }
+            Some(slice) => {
+                picks.truncate(li);
+                picks.push(slice);
+                let cfg = PlanConfig { slices: Some(picks.clone()), ..plan_cfg.clone() };
+                let m = plan(&slices.layers, cell, material, &cfg)?;
+                let all = plan_rows(&m);
+                let pf = PlanFile {
+                    run: run.clone(),
+                    placement: placement.clone(),
+                    layers: all.clone(),
+                };
+                let layer_no = all[li][0].layer;
+                let js: Vec<ProgramText> = generate(&pf, &program_options)?
+                    .into_iter()
+                    .filter(|j| j.layer == layer_no)
+                    .collect();
+                (all[li].clone(), js)
+            }
+            None => {
+                let r = rows[li].clone();
+                let js: Vec<ProgramText> =
+                    jobs.iter().filter(|j| j.layer == r[0].layer).cloned().collect();
+                (r, js)
+            }
+        };
+        let layer_rows = &layer_rows;
+        let t_plan = t0 + sim_ns as i64;
+        motion_pub.publish_blocking(layer_rows, t_plan)?;
+        for j in &layer_jobs {
+            program_pub.publish_blocking(std::slice::from_ref(j), t_plan)?;
+        }
         let layer = layer_rows[0].layer;
-        let job_texts: Vec<_> = jobs.iter().filter(|j| j.layer == layer).collect();
+        let job_texts: Vec<_> = layer_jobs.iter().collect();
         let t_host = t0 + sim_ns as i64;
         for j in &job_texts {
             controller_job.push(ControllerJob {
@@ -729,6 +799,7 @@ pub fn print(
             let tip_world = world_from_tip.translation.vector;
             let tip_part = (wfp.inverse() * Point3::from(tip_world)).coords;
             let burning = arc && weld.arc_stable();
+            let mut pool_below_tip_mm = 0.0;
             world.cool(dt, burning);
             if burning {
                 arc_time += dt;
@@ -743,6 +814,7 @@ pub fn print(
                 // just laid under it (negative: the wire is in the bead).
                 if let Some(b) = world.layer_beads(layer).last() {
                     let up = wfp.inverse().rotation * Vec3::z();
+                    pool_below_tip_mm = (tip_part - b.end).dot(&up);
                     while c_truth.due(sim_ns).is_some() {
                         truth_stickout.push(TruthStickout {
                             t_ns: t_host,
@@ -920,6 +992,7 @@ pub fn print(
                 world: &world,
                 layer,
                 stickout_mm: stickout,
+                pool_below_tip_mm,
             };
             pump(
                 &mut clamp,
@@ -939,7 +1012,52 @@ pub fn print(
                 &mut watched,
             )?;
             if let Some(cam) = ir_src.as_mut() {
-                pump(cam, &view, &opts.faults, &mut watches[IR], &mut ir, &mut watched)?;
+                // The live tracker sees every frame: the torch template is cut from a frame
+                // one second into the first arc, then every frame is tracked.
+                if burning {
+                    burning_since.get_or_insert(sim_ns * 1e-9);
+                } else {
+                    burning_since = None;
+                }
+                let steady = burning_since.is_some_and(|t| sim_ns * 1e-9 - t >= 1.0);
+                let mut tracked = Vec::new();
+                let mut notes = Vec::new();
+                pump_inspect(
+                    cam,
+                    &view,
+                    &opts.faults,
+                    &mut watches[IR],
+                    &mut ir,
+                    &mut watched,
+                    &mut |f| {
+                        if tracker.is_none() && steady {
+                            match waam_pipeline::track::TorchTemplate::from_frame(f, &opts.track) {
+                                Ok(t) => {
+                                    notes.push(format!(
+                                    "torch template cut from IR frame {} (tip at {:.1}, {:.1} px)",
+                                    f.seq, t.reference_tip.0, t.reference_tip.1
+                                ));
+                                    tracker = Some(waam_pipeline::track::Tracker::new(
+                                        opts.track.clone(),
+                                        cell.devices.ir_camera.clone(),
+                                        t,
+                                    ));
+                                }
+                                Err(e) => notes.push(format!("no torch template yet: {e}")),
+                            }
+                        }
+                        if let Some(tr) = tracker.as_mut() {
+                            px_per_mm = tr.scale_of(f);
+                            tracked.push(tr.frame(f, layer, burning));
+                        }
+                    },
+                )?;
+                for n in notes {
+                    event(t_host, RunEventKind::Note, Some(layer as i32), "tracker", n)?;
+                }
+                for r in tracked {
+                    track_frames.push(r)?;
+                }
             }
             pump(
                 &mut laser_src,
@@ -1034,6 +1152,39 @@ pub fn print(
             format!("layer {layer} done"),
         )?;
         layers_done += 1;
+        if let Some(tr) = tracker.as_mut() {
+            let slice = picks.get(li).copied().unwrap_or(0);
+            let planned_mm = match li.checked_sub(1).and_then(|p| picks.get(p)) {
+                Some(prev) => slices.layers[slice].height_mm - slices.layers[*prev].height_mm,
+                None => slices.layers[slice].height_mm,
+            };
+            let row = tr.end_layer(
+                t0 + sim_ns as i64,
+                layer,
+                slice as u32,
+                nominal_increment,
+                planned_mm,
+                px_per_mm,
+            );
+            event(
+                t0 + sim_ns as i64,
+                RunEventKind::Note,
+                Some(layer as i32),
+                "tracker",
+                format!(
+                    "layer {layer}: stick-out {:.2} mm over {} frames, height estimate {:.2} mm; next slice {} (+{} slices, nominal {}){}",
+                    row.mean_stickout_mm,
+                    row.frames,
+                    row.height_estimate_mm,
+                    row.next_slice,
+                    row.increment_slices,
+                    row.nominal_increment_slices,
+                    if closed_loop { "" } else { " (open loop: not used)" }
+                ),
+            )?;
+            next_slice = Some(row.next_slice as usize);
+            track_layer_pub.publish_blocking(std::slice::from_ref(&row), t0 + sim_ns as i64)?;
+        }
         progress(PrintProgress { layer: li + 1, layers: n_layers, sim_time_s: sim_ns * 1e-9 });
     }
     // The post-print scan (not after an interlock stop).
@@ -1084,6 +1235,7 @@ pub fn print(
         scan.flush(),
         laser_rows.flush(),
         status.flush(),
+        track_frames.flush(),
     ] {
         f?;
     }
@@ -1144,7 +1296,7 @@ pub fn print(
             )?;
         }
     }
-    drop((truth_stickout, truth_layer));
+    drop((truth_stickout, truth_layer, program_pub, motion_pub, track_frames, track_layer_pub));
     truth.close()?;
     let cpu_before = (process_cpu_seconds(), thread_cpu_seconds("waam-log-writer"));
     let report = log.close()?;
@@ -1181,11 +1333,25 @@ fn pump<S: SensorSource>(
     batch: &mut Batch<S::Row>,
     watched: &mut Vec<WatchEvent>,
 ) -> Result<()> {
+    pump_inspect(source, view, faults, watch, batch, watched, &mut |_| {})
+}
+
+/// [`pump`], showing each row to `inspect` (the live tracker) before it is recorded.
+fn pump_inspect<S: SensorSource>(
+    source: &mut S,
+    view: &CellView<'_>,
+    faults: &Faults,
+    watch: &mut StreamWatch,
+    batch: &mut Batch<S::Row>,
+    watched: &mut Vec<WatchEvent>,
+    inspect: &mut dyn FnMut(&S::Row),
+) -> Result<()> {
     let topic = source.topic();
     let mut rows = Vec::new();
     source.poll(view, &|t_ns| !faults.stalled(topic, t_ns * 1e-9), &mut rows);
     for row in rows {
         watched.extend(watch.sample((row.t_ns() - view.t0_ns) as f64 * 1e-9));
+        inspect(&row);
         batch.push(row)?;
     }
     Ok(())

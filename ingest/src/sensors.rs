@@ -38,6 +38,9 @@ pub struct CellView<'a> {
     pub world: &'a Deposition,
     pub layer: u32,
     pub stickout_mm: f64,
+    /// How far below the wire's planned tip the pool lies (the bead came out lower than
+    /// planned; negative: higher): the arc burns from the wire down to the pool.
+    pub pool_below_tip_mm: f64,
 }
 
 /// A source of one topic's rows.
@@ -322,12 +325,14 @@ impl SensorSource for VirtualIrCamera {
                 .monitor
                 .as_ref()
                 .map_or(Iso::identity(), |m| m.world_from_tcp(&view.axes.monitor));
+            let wire_axis = -(view.world_from_tip.rotation * Vec3::z());
+            let drop = if view.burning { view.pool_below_tip_mm } else { 0.0 };
             let scene = IrScene {
                 world_from_camera,
                 world_from_part: view.world_from_part,
-                tip: view.world_from_tip.translation.vector,
-                wire_axis: -(view.world_from_tip.rotation * Vec3::z()),
-                stickout_mm: view.stickout_mm,
+                tip: view.world_from_tip.translation.vector - wire_axis * drop,
+                wire_axis,
+                stickout_mm: view.stickout_mm + drop,
                 arc_on: view.burning,
                 beads: &view.world.beads,
                 t_s: view.sim_ns * 1e-9,

@@ -8,12 +8,13 @@ use waam_schemas::log::{LogReader, TimeRange};
 use waam_schemas::rows::*;
 
 /// Tracks every frame of a recorded print: (frame rows, arc-on flags, truth stick-out at
-/// each frame).
+/// each frame, and the live tracker's per-layer height estimates with the true heights).
+#[allow(clippy::type_complexity)]
 fn track_print(
     part: &str,
     material: &str,
     layers: usize,
-) -> (Vec<TrackFrame>, Vec<bool>, Vec<Option<f64>>) {
+) -> (Vec<TrackFrame>, Vec<bool>, Vec<Option<f64>>, Vec<(f64, f64)>) {
     let dir = tempfile::tempdir().unwrap();
     let opts = PrintOptions {
         part: part.into(),
@@ -35,6 +36,13 @@ fn track_print(
     };
     let truth = LogReader::open(report.path.with_file_name("truth.mcap")).unwrap();
     let stick: Vec<TruthStickout> = truth.read_rows(TimeRange::ALL).unwrap();
+    let true_layers: Vec<TruthLayer> = truth.read_rows(TimeRange::ALL).unwrap();
+    let live: Vec<TrackLayer> = reader.read_rows(TimeRange::ALL).unwrap();
+    let heights: Vec<(f64, f64)> = live
+        .iter()
+        .zip(&true_layers)
+        .map(|(l, t)| (l.height_estimate_mm, t.mean_height_mm))
+        .collect();
     // The reference frame: one second into the first arc.
     let first_arc = events.iter().find(|e| e.kind == RunEventKind::ArcOn).unwrap().t_ns;
     let reference = frames.iter().find(|f| f.t_ns > first_arc + 1_000_000_000).unwrap();
@@ -53,13 +61,24 @@ fn track_print(
             stick.get(i).filter(|s| (s.t_ns - f.t_ns).abs() < 8_000_000).map(|s| s.stickout_mm),
         );
     }
-    (rows, arcs, truths)
+    (rows, arcs, truths, heights)
 }
 
 #[test]
 fn the_tracker_finds_the_torch_and_measures_the_stickout_against_the_truth() {
     for (part, material) in [("cup", "ER4043"), ("blade", "ER70S-6")] {
-        let (rows, arcs, truths) = track_print(part, material, 2);
+        let (rows, arcs, truths, heights) = track_print(part, material, 3);
+        let herr: Vec<f64> = heights.iter().map(|(e, t)| (e - t).abs()).collect();
+        let hmean = herr.iter().sum::<f64>() / herr.len() as f64;
+        let hmax = herr.iter().fold(0.0f64, |a, b| a.max(*b));
+        println!(
+            "{part} {material}: per-layer height estimate error mean {hmean:.3} mm, max {hmax:.3} mm over {} layers ({heights:?})",
+            heights.len()
+        );
+        assert_eq!(heights.len(), 3);
+        // The first layer has no layer below to compare its stick-out with (its estimate
+        // leans on the target calibrated within it); the later ones are scored.
+        assert!(herr[1..].iter().all(|e| *e < 0.5), "{heights:?}");
         let on: Vec<usize> = (0..rows.len()).filter(|i| arcs[*i] && truths[*i].is_some()).collect();
         let found = on.iter().filter(|i| rows[**i].torch_found).count();
         let signed: Vec<f64> = on
@@ -83,4 +102,103 @@ fn the_tracker_finds_the_torch_and_measures_the_stickout_against_the_truth() {
         assert!(errs.len() as f64 >= 0.85 * on.len() as f64, "pool found in {} frames", errs.len());
         assert!(mean < 1.0 && p99 < 3.0, "{mean} {p99}");
     }
+}
+
+/// A print of the cup with the live tracker: the layer-height RMS error against the dense
+/// slices it printed (after each layer, the true top of the wall, the sum of the true mean
+/// bead heights, against the height of the slice the torch followed), the tracker's
+/// decisions, and the true mean stick-out per layer.
+#[allow(clippy::type_complexity)]
+fn live_print(
+    closed_loop: bool,
+    layers: usize,
+) -> (f64, Vec<(f64, f64)>, Vec<TrackLayer>, Vec<f64>) {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = PrintOptions {
+        part: "cup".into(),
+        runs_dir: dir.path().to_path_buf(),
+        max_layers: Some(layers),
+        closed_loop,
+        seed: 11,
+        ..PrintOptions::default()
+    };
+    let report =
+        print(&opts, &CellConfig::reference(), &MaterialTable::reference(), &mut |_| {}).unwrap();
+    assert!(report.interrupted.is_none(), "{:?}", report.interrupted);
+    let reader = LogReader::open(&report.path).unwrap();
+    let waypoints: Vec<LayerWaypoint> = reader.read_rows(TimeRange::ALL).unwrap();
+    let decisions: Vec<TrackLayer> = reader.read_rows(TimeRange::ALL).unwrap();
+    let truth = LogReader::open(report.path.with_file_name("truth.mcap")).unwrap();
+    let sticks: Vec<TruthStickout> = truth.read_rows(TimeRange::ALL).unwrap();
+    let truth: Vec<TruthLayer> = truth.read_rows(TimeRange::ALL).unwrap();
+    let true_stick: Vec<f64> = (0..layers as u32)
+        .map(|l| {
+            let v: Vec<f64> =
+                sticks.iter().filter(|s| s.layer == l).map(|s| s.stickout_mm).collect();
+            v.iter().sum::<f64>() / v.len().max(1) as f64
+        })
+        .collect();
+    let mut top = 0.0;
+    let mut pairs = Vec::new();
+    for t in &truth {
+        top += t.mean_height_mm;
+        let planned = waypoints.iter().find(|w| w.layer == t.layer).unwrap().height_mm;
+        pairs.push((top, planned));
+    }
+    let rms = (pairs.iter().map(|(a, p)| (a - p).powi(2)).sum::<f64>() / pairs.len() as f64).sqrt();
+    (rms, pairs, decisions, true_stick)
+}
+
+/// Pearson correlation.
+fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let va: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
+    let vb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
+    cov / (va * vb).sqrt()
+}
+
+#[test]
+fn the_live_tracker_decides_every_layer_and_closed_loop_is_compared_with_open_loop() {
+    let layers = 12;
+    let open = std::thread::spawn(move || live_print(false, layers));
+    let (closed_rms, closed, decisions, closed_truth) = live_print(true, layers);
+    let (open_rms, open, open_decisions, open_truth) = open.join().unwrap();
+    for (i, (c, o)) in closed.iter().zip(&open).enumerate() {
+        println!(
+            "layer {i}: closed top {:.3} vs slice {:.3} ({:+.3}); open top {:.3} vs slice {:.3} ({:+.3}); stick-out measured {:.2} / true {:.2} (closed), {:.2} / {:.2} (open); next slice {} (+{})",
+            c.0,
+            c.1,
+            c.0 - c.1,
+            o.0,
+            o.1,
+            o.0 - o.1,
+            decisions[i].mean_stickout_mm,
+            closed_truth[i],
+            open_decisions[i].mean_stickout_mm,
+            open_truth[i],
+            decisions[i].next_slice,
+            decisions[i].increment_slices
+        );
+    }
+    println!(
+        "layer-height RMS error against the dense slices: closed loop {closed_rms:.3} mm, open loop {open_rms:.3} mm ({:+.0}%)",
+        100.0 * (closed_rms / open_rms - 1.0)
+    );
+    // A decision per layer, in both modes; the open loop prints the fixed increment.
+    assert_eq!(decisions.len(), layers);
+    assert_eq!(open_decisions.len(), layers);
+    assert!(open.windows(2).all(|w| ((w[1].1 - w[0].1) - 1.6).abs() < 1e-6), "{open:?}");
+    // The closed loop prints the slices it decided.
+    for (i, d) in decisions.iter().enumerate().take(layers - 1) {
+        let next = closed[i + 1].1 - closed[i].1;
+        assert!((next - 0.1 * f64::from(d.increment_slices)).abs() < 1e-6, "layer {i}");
+    }
+    // The tracker senses the wall drifting from its slices: its per-layer stick-out follows
+    // the true one.
+    let measured: Vec<f64> = open_decisions.iter().map(|d| d.mean_stickout_mm).collect();
+    let r = correlation(&measured, &open_truth);
+    println!("per-layer measured vs true stick-out correlation (open loop): {r:.3}");
+    assert!(r > 0.8, "{r}");
 }

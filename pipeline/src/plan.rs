@@ -45,6 +45,9 @@ pub struct PlanConfig {
     pub feed_ipm: Option<f64>,
     /// Print at most this many layers (all that the slices hold when absent).
     pub max_layers: Option<usize>,
+    /// The dense slices to print, in order (the tracker's choices in a closed-loop print);
+    /// when absent, one every layer height (`pick_layers`).
+    pub slices: Option<Vec<usize>>,
     /// Extension of open segments along their end tangents, travelled with the arc off.
     pub lead_in_mm: f64,
     pub lead_out_mm: f64,
@@ -89,6 +92,7 @@ impl Default for PlanConfig {
             layer_height_mm: None,
             feed_ipm: None,
             max_layers: None,
+            slices: None,
             lead_in_mm: 10.0,
             lead_out_mm: 10.0,
             hop_mm: 40.0,
@@ -325,7 +329,18 @@ pub fn plan(
         material.height_fit(feed).map_or(material.mean_layer_height_mm, |f| f.layer_height_mm(v_r))
     });
     let mut planner = Planner::new(&kin, cell, &placement, cfg, v_r);
-    let picks = pick_layers(layers, dh, cfg.max_layers);
+    let picks = match &cfg.slices {
+        Some(s) => {
+            if let Some(bad) = s.iter().find(|i| **i >= layers.len()) {
+                return Err(Error::config(
+                    "slices",
+                    format!("slice {bad} asked for, the slices hold {}", layers.len()),
+                ));
+            }
+            s.clone()
+        }
+        None => pick_layers(layers, dh, cfg.max_layers),
+    };
     if picks.is_empty() {
         return Err(Error::Stage {
             stage: "plan",

@@ -9,7 +9,8 @@
 //!   edges).
 //! - The flame/pool: counts above max(1e4, 0.8 x the frame's maximum), 4-connected
 //!   components of more than 10 px, the one with the highest mean; its centroid.
-//! - Wire stick-out: |pool - tip| in pixels, in mm through the pinhole model at the camera's
+//! - Wire stick-out: |pool - tip| in pixels (the pool at the glow's far side from the torch:
+//!   its centroid plus its equivalent radius), in mm through the pinhole model at the camera's
 //!   aim distance, corrected for the wire's foreshortening (the wire hangs along gravity; the
 //!   frame carries the camera's pose); smoothed as 0.2 new + 0.8 x the mean of the last 30.
 //! - Per layer: the mean stick-out, a height estimate, and the next dense slice:
@@ -52,6 +53,10 @@ pub struct TrackConfig {
     /// nominal stick-out), the clamp as multiples of the nominal increment.
     pub gain_slices_per_px: f64,
     pub target_stickout_mm: f64,
+    /// When above 0, the target is the mean stick-out (px) of the first this many measured
+    /// frames instead (what an operator sets from a good reference: it cancels the image
+    /// model's bias, a pixel or so here).
+    pub calibrate_target_frames: usize,
     pub min_increment_share: f64,
     pub max_increment_share: f64,
 }
@@ -69,6 +74,7 @@ impl Default for TrackConfig {
             smoothing_history: 30,
             gain_slices_per_px: 2.0,
             target_stickout_mm: 15.0,
+            calibrate_target_frames: 30,
             min_increment_share: 0.5,
             max_increment_share: 2.0,
         }
@@ -336,6 +342,10 @@ pub struct Tracker {
     stick_mm: Vec<f64>,
     pool_temp_c: Vec<f64>,
     last_layer_stick_mm: Option<f64>,
+    /// The first measured stick-outs (px, mm) while the target is being calibrated, and the
+    /// calibrated target.
+    calibration: Vec<(f64, f64)>,
+    target: Option<(f64, f64)>,
 }
 
 impl Tracker {
@@ -353,6 +363,8 @@ impl Tracker {
             stick_mm: Vec::new(),
             pool_temp_c: Vec::new(),
             last_layer_stick_mm: None,
+            calibration: Vec::new(),
+            target: None,
         }
     }
 
@@ -456,9 +468,13 @@ impl Tracker {
             self.pool_temp_c.push(counts_to_celsius(mean, self.cam.emissivity, &self.cam));
         }
         if row.torch_found && row.pool_found {
+            // The glow stands on the pool: the wire ends at the blob's far side from the
+            // torch, its centroid plus the blob's equivalent radius.
+            let r_eq = (f64::from(row.pool_area_px) / std::f64::consts::PI).sqrt();
             row.stickout_px = ((row.pool_u_px - row.torch_u_px).powi(2)
                 + (row.pool_v_px - row.torch_v_px).powi(2))
-            .sqrt();
+            .sqrt()
+                + r_eq;
             row.stickout_mm = row.stickout_px / self.px_per_mm(frame);
             let n = self.cfg.smoothing_history;
             row.stickout_smoothed_mm = if self.history.len() < n {
@@ -474,6 +490,16 @@ impl Tracker {
             }
             self.stick_px.push(row.stickout_px);
             self.stick_mm.push(row.stickout_mm);
+            let n = self.cfg.calibrate_target_frames;
+            if n > 0 && self.target.is_none() {
+                self.calibration.push((row.stickout_px, row.stickout_mm));
+                if self.calibration.len() >= n {
+                    let k = self.calibration.len() as f64;
+                    let px = self.calibration.iter().map(|c| c.0).sum::<f64>() / k;
+                    let mm = self.calibration.iter().map(|c| c.1).sum::<f64>() / k;
+                    self.target = Some((px, mm));
+                }
+            }
         }
         row
     }
@@ -493,12 +519,14 @@ impl Tracker {
         let stick_mm = mean(&self.stick_mm);
         let stick_px = mean(&self.stick_px);
         // A longer stick-out than the last layer's: this layer came out lower than planned.
+        let (target_px, target_mm) = self
+            .target
+            .unwrap_or((self.cfg.target_stickout_mm * px_per_mm, self.cfg.target_stickout_mm));
         let height = match (stick_mm, self.last_layer_stick_mm) {
             (Some(s), Some(prev)) => planned_mm - (s - prev),
-            (Some(s), None) => planned_mm - (s - self.cfg.target_stickout_mm),
+            (Some(s), None) => planned_mm - (s - target_mm),
             _ => planned_mm,
         };
-        let target_px = self.cfg.target_stickout_mm * px_per_mm;
         let inc = match stick_px {
             Some(px) => {
                 let raw = f64::from(nominal) + self.cfg.gain_slices_per_px * (target_px - px);

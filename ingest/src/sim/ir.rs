@@ -176,7 +176,10 @@ impl IrCamera {
             splat(p, NOZZLE_RADIUS_MM, NOZZLE_K, 0.6, &mut temp, &mut emis, &mut depth);
         }
         if scene.arc_on {
-            splat(scene.tip, FLAME_RADIUS_MM, FLAME_K, 1.0, &mut temp, &mut emis, &mut depth);
+            // The arc's glow stands on the pool, between it and the wire: its centre a
+            // radius above the pool, so the bead it melts does not hide it.
+            let flame = scene.tip + scene.wire_axis * FLAME_RADIUS_MM;
+            splat(flame, FLAME_RADIUS_MM, FLAME_K, 1.0, &mut temp, &mut emis, &mut depth);
         }
         let mut out = Vec::with_capacity(w * h);
         for i in 0..w * h {
