@@ -203,6 +203,14 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Tracker frames per second on recorded 320x240 IR frames (one core), against a pass
+    /// that only reads every pixel; ICP and scoring of a 100k-point scan against its CAD.
+    Track {
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// IK solves per second against FK; plan and emit the dense blade and the cup.
     Plan {
         #[arg(long, default_value_t = 3)]
@@ -247,6 +255,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Program(args) => stages::program_cmd(args),
         Command::Calibrate(args) => stages::calibrate_cmd(args),
         Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),
+        Command::Bench(BenchCommand::Track { reps, json }) => stages::bench_track_cmd(reps, json),
         Command::Bench(BenchCommand::Print { layers, json }) => {
             stages::bench_print_cmd(layers, json)
         }

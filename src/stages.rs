@@ -306,6 +306,10 @@ pub struct PrintArgs {
     /// Serve the virtual devices on ephemeral loopback ports instead of the cell.toml ones.
     #[arg(long)]
     ephemeral_ports: bool,
+    /// Let the IR tracker pick each next layer's slice (default: a fixed nominal increment,
+    /// the tracker recording what it would pick).
+    #[arg(long)]
+    closed_loop: bool,
     #[arg(long)]
     json: bool,
 }
@@ -347,6 +351,7 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
             waam_ingest::print::Ports::Cell
         },
         stop: Some(stop_on_ctrl_c()?),
+        closed_loop: args.closed_loop,
         ..Default::default()
     };
     print_and_report(&opts, &cell, &MaterialTable::reference(), args.json)
@@ -730,4 +735,139 @@ pub fn evaluate_cmd(args: EvaluateArgs) -> Result<ExitCode> {
         return Ok(ExitCode::FAILURE);
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `waam bench track`: the tracker on the IR frames of a one-layer virtual print, and the
+/// evaluator on a 100k-point blade scan; each against a baseline in the same process.
+pub fn bench_track_cmd(reps: usize, json: bool) -> Result<ExitCode> {
+    use std::time::Instant;
+    use waam_pipeline::track::{TorchTemplate, TrackConfig, Tracker};
+    let dir = std::env::temp_dir().join(format!("waam-bench-track-{}", std::process::id()));
+    let cell = CellConfig::reference();
+    let opts = waam_ingest::print::PrintOptions {
+        part: "cup".into(),
+        runs_dir: dir.clone(),
+        max_layers: Some(1),
+        ..Default::default()
+    };
+    let result = waam_ingest::print::print(&opts, &cell, &MaterialTable::reference(), &mut |_| {});
+    let (frames, events): (Vec<waam_schemas::rows::IrFrame>, Vec<waam_schemas::rows::RunEvent>) =
+        match &result {
+            Ok(r) => {
+                let reader = LogReader::open(&r.path)?;
+                (
+                    reader.read_rows(waam_schemas::log::TimeRange::ALL)?,
+                    reader.read_rows(waam_schemas::log::TimeRange::ALL)?,
+                )
+            }
+            Err(_) => (Vec::new(), Vec::new()),
+        };
+    // The arc's state at each frame, from the recorded arc events (as the live tracker has it).
+    use waam_schemas::rows::RunEventKind;
+    let arcs: Vec<bool> = frames
+        .iter()
+        .map(|f| {
+            events
+                .iter()
+                .rfind(|e| {
+                    e.t_ns <= f.t_ns && matches!(e.kind, RunEventKind::ArcOn | RunEventKind::ArcOff)
+                })
+                .is_some_and(|e| e.kind == RunEventKind::ArcOn)
+        })
+        .collect();
+    let _ = std::fs::remove_dir_all(&dir);
+    result?;
+    let cfg = TrackConfig::default();
+    // The template from the frame with the hottest pixel (the arc burning).
+    let reference = frames
+        .iter()
+        .max_by_key(|f| f.counts.iter().max().copied().unwrap_or(0))
+        .ok_or_else(|| anyhow::anyhow!("the bench print recorded no IR frames"))?;
+    let template = TorchTemplate::from_frame(reference, &cfg)?;
+    let reps = reps.max(1);
+    let mut best_track = f64::INFINITY;
+    let mut best_read = f64::INFINITY;
+    let mut checksum = 0u64;
+    let mut found_last = 0usize;
+    for _ in 0..reps {
+        let t = Instant::now();
+        for f in &frames {
+            checksum = checksum.wrapping_add(f.counts.iter().map(|c| u64::from(*c)).sum::<u64>());
+        }
+        best_read = best_read.min(t.elapsed().as_secs_f64());
+        let mut tracker =
+            Tracker::new(cfg.clone(), cell.devices.ir_camera.clone(), template.clone());
+        let t = Instant::now();
+        let mut found = 0usize;
+        for (f, arc) in frames.iter().zip(&arcs) {
+            found += usize::from(tracker.frame(f, 0, *arc).torch_found);
+        }
+        best_track = best_track.min(t.elapsed().as_secs_f64());
+        checksum = checksum.wrapping_add(found as u64);
+        found_last = found;
+    }
+    let n = frames.len() as f64;
+    let fps = n / best_track;
+    // The evaluator: a 100k-point blade scan moved by 3 mm / 5°, against its CAD.
+    let mesh = waam_pipeline::parts::Part::Blade.mesh();
+    let cad = waam_pipeline::metrology::sample_mesh(&mesh, 100_000, 1);
+    let moved = waam_pipeline::metrology::sample_mesh(&mesh, 100_000, 2).transformed(
+        &waam_pipeline::kin::Iso::from_parts(
+            nalgebra_translation(3.0),
+            nalgebra_rotation(5f64.to_radians()),
+        ),
+    );
+    let t = Instant::now();
+    let surface = waam_pipeline::metrology::Surface::new(cad)?;
+    let index_s = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let reg = waam_pipeline::metrology::register(
+        &moved,
+        &surface,
+        &waam_pipeline::metrology::IcpConfig::default(),
+    )?;
+    let icp_s = t.elapsed().as_secs_f64();
+    let v = serde_json::json!({
+        "frames": frames.len(),
+        "tracker_frames_per_s": fps,
+        "tracker_x_camera_rate": fps / cell.devices.ir_camera.rate_hz,
+        "read_only_frames_per_s": n / best_read,
+        "tracker_over_read_only": best_track / best_read,
+        "icp_scan_points": 100_000,
+        "icp_seconds": icp_s,
+        "icp_iterations": reg.iterations,
+        "icp_over_cad_index_build": icp_s / index_s,
+        "cad_index_seconds": index_s,
+        "checksum": checksum,
+        "torch_found_frames": found_last,
+        "arc_on_frames": arcs.iter().filter(|a| **a).count(),
+    });
+    if json {
+        println!("{v}");
+    } else {
+        println!(
+            "tracker: {} frames of 320x240 ({} with the arc on; torch found in {found_last}), {fps:.0} frames/s on one core ({:.0}x the camera's {} Hz; target >= 3000/s); a read-only pass over the same pixels runs {:.0} frames/s, the tracker costs {:.1} of it",
+            frames.len(),
+            arcs.iter().filter(|a| **a).count(),
+            fps / cell.devices.ir_camera.rate_hz,
+            cell.devices.ir_camera.rate_hz,
+            n / best_read,
+            best_track / best_read
+        );
+        println!(
+            "evaluator: ICP of a 100k-point blade scan (3 mm / 5° off) against 100k CAD samples: {icp_s:.2} s, {} iterations, fitness {:.3}; {:.1}x the k-d tree build ({index_s:.3} s)",
+            reg.iterations,
+            reg.fitness,
+            icp_s / index_s
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn nalgebra_translation(mm: f64) -> nalgebra::Translation3<f64> {
+    nalgebra::Translation3::new(mm / 3f64.sqrt(), mm / 3f64.sqrt(), mm / 3f64.sqrt())
+}
+
+fn nalgebra_rotation(rad: f64) -> nalgebra::UnitQuaternion<f64> {
+    nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::x_axis(), rad)
 }

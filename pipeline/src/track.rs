@@ -68,7 +68,7 @@ impl Default for TrackConfig {
             pool_share_of_max: 0.8,
             pool_min_area_px: 10,
             edge_threshold: 60.0,
-            search_radius_px: 24,
+            search_radius_px: 12,
             min_ncc: 0.5,
             smoothing_new: 0.2,
             smoothing_history: 30,
@@ -96,28 +96,24 @@ pub fn counts_to_celsius(counts: f64, emissivity: f64, cam: &IrCameraConfig) -> 
     cam.planck_b / (cam.planck_r / st + cam.planck_f).ln() - 273.15
 }
 
-/// A binary edge map (1 = edge) of `counts` over the window `[u0, u1) x [v0, v1)`.
+/// A binary edge map (1 = edge) of `counts` over the window `[u0, u1) x [v0, v1)`: Sobel
+/// magnitude above `thr` (pixels outside the frame repeat the border).
 fn edges(counts: &[u16], width: usize, win: (usize, usize, usize, usize), thr: f64) -> Vec<f32> {
     let (u0, v0, u1, v1) = win;
     let (w, h) = (u1 - u0, v1 - v0);
     let height = counts.len() / width;
-    let at = |u: usize, v: usize| f64::from(counts[v.min(height - 1) * width + u.min(width - 1)]);
-    let thr2 = thr * thr * 16.0;
+    let thr2 = (thr * thr * 16.0) as i64;
     let mut out = vec![0.0f32; w * h];
     for y in 0..h {
         let v = v0 + y;
-        let (vm, vp) = (v.saturating_sub(1), v + 1);
+        let rows = [v.saturating_sub(1), v, (v + 1).min(height - 1)]
+            .map(|r| &counts[r * width..(r + 1) * width]);
         for x in 0..w {
             let u = u0 + x;
-            let (um, up) = (u.saturating_sub(1), u + 1);
-            let gx = at(up, vm) + 2.0 * at(up, v) + at(up, vp)
-                - at(um, vm)
-                - 2.0 * at(um, v)
-                - at(um, vp);
-            let gy = at(um, vp) + 2.0 * at(u, vp) + at(up, vp)
-                - at(um, vm)
-                - 2.0 * at(u, vm)
-                - at(up, vm);
+            let (um, up) = (u.saturating_sub(1), (u + 1).min(width - 1));
+            let p = |r: usize, c: usize| i64::from(rows[r][c]);
+            let gx = p(0, up) + 2 * p(1, up) + p(2, up) - p(0, um) - 2 * p(1, um) - p(2, um);
+            let gy = p(2, um) + 2 * p(2, u) + p(2, up) - p(0, um) - 2 * p(0, u) - p(0, up);
             if gx * gx + gy * gy > thr2 {
                 out[y * w + x] = 1.0;
             }
@@ -133,6 +129,10 @@ pub struct TorchTemplate {
     pub height: usize,
     /// Zero-mean, unit-norm edge map (row-major).
     weights: Vec<f32>,
+    /// Its edge pixels (row-major indices), their share m of the template and |e - m|.
+    edge_offsets: Vec<usize>,
+    edge_share: f32,
+    edge_norm: f32,
     /// The contact tip (the torch's bottom centre) in template pixels.
     pub tip: (f64, f64),
     /// Where the tip was in the reference frame (px): the first search goes there.
@@ -191,13 +191,37 @@ impl TorchTemplate {
                 frame.seq, cfg.edge_threshold
             ))
         })?;
-        Ok(TorchTemplate {
-            width: u1 - u0,
-            height: v1 - v0,
+        Ok(TorchTemplate::with_weights(
+            u1 - u0,
+            v1 - v0,
             weights,
-            tip: (tip_u - u0 as f64, tip_v - v0 as f64),
-            reference_tip: (tip_u, tip_v),
-        })
+            (tip_u - u0 as f64, tip_v - v0 as f64),
+            (tip_u, tip_v),
+        ))
+    }
+
+    fn with_weights(
+        width: usize,
+        height: usize,
+        weights: Vec<f32>,
+        tip: (f64, f64),
+        reference_tip: (f64, f64),
+    ) -> Self {
+        let edge_offsets: Vec<usize> = (0..weights.len()).filter(|i| weights[*i] > 0.0).collect();
+        let n = weights.len().max(1) as f32;
+        let k = edge_offsets.len() as f32;
+        let m = k / n;
+        let edge_norm = (k * (1.0 - m).powi(2) + (n - k) * m * m).sqrt().max(1e-6);
+        TorchTemplate {
+            width,
+            height,
+            weights,
+            edge_offsets,
+            edge_share: m,
+            edge_norm,
+            tip,
+            reference_tip,
+        }
     }
 
     /// Bytes for storage (a log attachment): a small header and the weights.
@@ -238,7 +262,7 @@ impl TorchTemplate {
         }
         let weights =
             rest.chunks(4).map(|c| f32::from_le_bytes(c.try_into().unwrap_or([0; 4]))).collect();
-        Ok(TorchTemplate { width, height, weights, tip: (f(2), f(3)), reference_tip: (f(4), f(5)) })
+        Ok(TorchTemplate::with_weights(width, height, weights, (f(2), f(3)), (f(4), f(5))))
     }
 }
 
@@ -346,6 +370,7 @@ pub struct Tracker {
     /// calibrated target.
     calibration: Vec<(f64, f64)>,
     target: Option<(f64, f64)>,
+    since_full_search: u32,
 }
 
 impl Tracker {
@@ -365,10 +390,14 @@ impl Tracker {
             last_layer_stick_mm: None,
             calibration: Vec::new(),
             target: None,
+            since_full_search: 0,
         }
     }
 
-    /// Best NCC of the template with its tip at (u, v) for (u, v) in the window.
+    /// Best NCC of the template with its tip within `radius` of `around`, testing every
+    /// `step`-th position. The template is binary (edge or not), so against a zero-mean unit
+    /// template `sum(t x) = (sum over its edge pixels of x - m sum x) / |e - m|`: a sum over
+    /// its few hundred edge pixels plus box sums from an integral image.
     fn match_torch(
         &self,
         frame: &IrFrame,
@@ -376,6 +405,7 @@ impl Tracker {
         h: usize,
         around: (f64, f64),
         radius: i32,
+        step: usize,
     ) -> (f64, f64, f64) {
         let t = &self.template;
         let (cu, cv) = (around.0 - t.tip.0, around.1 - t.tip.1);
@@ -387,28 +417,37 @@ impl Tracker {
             return (0.0, 0.0, f64::NEG_INFINITY);
         }
         let win = (u_lo, v_lo, u_hi + t.width, v_hi + t.height);
-        let ww = win.2 - win.0;
+        let (ww, wh) = (win.2 - win.0, win.3 - win.1);
         let e = edges(&frame.counts, w, win, self.cfg.edge_threshold);
+        // Integral image, (ww + 1) x (wh + 1).
+        let mut integral = vec![0u32; (ww + 1) * (wh + 1)];
+        for y in 0..wh {
+            let mut row = 0u32;
+            for x in 0..ww {
+                row += e[y * ww + x] as u32;
+                integral[(y + 1) * (ww + 1) + x + 1] = integral[y * (ww + 1) + x + 1] + row;
+            }
+        }
+        let boxsum = |x: usize, y: usize| {
+            let (x1, y1) = (x + t.width, y + t.height);
+            (integral[y1 * (ww + 1) + x1] + integral[y * (ww + 1) + x]
+                - integral[y * (ww + 1) + x1]
+                - integral[y1 * (ww + 1) + x]) as f32
+        };
         let n = (t.width * t.height) as f32;
+        let (m, norm) = (t.edge_share, t.edge_norm);
         let mut best = (0.0, 0.0, f64::NEG_INFINITY);
-        for oy in 0..=(v_hi - v_lo) {
-            for ox in 0..=(u_hi - u_lo) {
-                // NCC against a zero-mean unit template: sum(t x) / |x - mean(x)|.
-                let (mut dot, mut sum, mut sq) = (0.0f32, 0.0f32, 0.0f32);
-                for y in 0..t.height {
-                    let row = &e[(oy + y) * ww + ox..(oy + y) * ww + ox + t.width];
-                    let trow = &t.weights[y * t.width..(y + 1) * t.width];
-                    for (a, b) in row.iter().zip(trow) {
-                        dot += a * b;
-                        sum += a;
-                        sq += a * a;
-                    }
-                }
-                let var = sq - sum * sum / n;
+        for oy in (0..=(v_hi - v_lo)).step_by(step.max(1)) {
+            for ox in (0..=(u_hi - u_lo)).step_by(step.max(1)) {
+                let sum = boxsum(ox, oy);
+                let var = sum - sum * sum / n;
                 if var <= 1e-6 {
                     continue;
                 }
-                let ncc = f64::from(dot / var.sqrt());
+                let base = oy * ww + ox;
+                let on: f32 =
+                    t.edge_offsets.iter().map(|&k| e[base + k / t.width * ww + k % t.width]).sum();
+                let ncc = f64::from((on - m * sum) / norm / var.sqrt());
                 if ncc > best.2 {
                     best = ((u_lo + ox) as f64 + t.tip.0, (v_lo + oy) as f64 + t.tip.1, ncc);
                 }
@@ -445,10 +484,17 @@ impl Tracker {
             self.frames += 1;
         }
         let around = self.last_tip.unwrap_or(self.template.reference_tip);
-        let mut m = self.match_torch(frame, w, h, around, self.cfg.search_radius_px);
-        if m.2 < self.cfg.min_ncc {
-            // Lost: search the whole frame.
-            m = self.match_torch(frame, w, h, (w as f64 / 2.0, h as f64 / 2.0), w.max(h) as i32);
+        let mut m = self.match_torch(frame, w, h, around, self.cfg.search_radius_px, 1);
+        self.since_full_search += 1;
+        if m.2 < self.cfg.min_ncc && (arc_on || self.since_full_search >= 5) {
+            // Lost: the whole frame at every third position, then around the best (every
+            // frame while welding, every fifth while the arc is off).
+            self.since_full_search = 0;
+            let coarse =
+                self.match_torch(frame, w, h, (w as f64 / 2.0, h as f64 / 2.0), w.max(h) as i32, 3);
+            if coarse.2.is_finite() {
+                m = self.match_torch(frame, w, h, (coarse.0, coarse.1), 3, 1);
+            }
         }
         if m.2 >= self.cfg.min_ncc {
             row.torch_found = true;
