@@ -35,6 +35,9 @@ enum Command {
     /// Register a scan to the part's CAD and score it (e_avg, e_max, width, sigma/mu):
     /// /metrology/* into evaluate.mcap beside the run.
     Evaluate(stages::EvaluateArgs),
+    /// Re-run a stage (track, evaluate) on a run's recorded inputs and diff its outputs
+    /// against the recorded ones; exit 1 when they differ.
+    Replay(stages::ReplayArgs),
     /// Run the virtual cell alone for an external client: the controller's FTP job store, HSES
     /// host control and joint feedback, the weld source's Modbus TCP, on the cell.toml ports.
     Sim(stages::SimArgs),
@@ -252,6 +255,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Print(args) => stages::print_cmd(args),
         Command::Sim(args) => stages::sim_cmd(args),
         Command::Evaluate(args) => stages::evaluate_cmd(args),
+        Command::Replay(args) => stages::replay_cmd(args),
         Command::Program(args) => stages::program_cmd(args),
         Command::Calibrate(args) => stages::calibrate_cmd(args),
         Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),

@@ -871,3 +871,193 @@ fn nalgebra_translation(mm: f64) -> nalgebra::Translation3<f64> {
 fn nalgebra_rotation(rad: f64) -> nalgebra::UnitQuaternion<f64> {
     nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::x_axis(), rad)
 }
+
+#[derive(Args, Debug)]
+pub struct ReplayArgs {
+    /// A run folder or its session.mcap; with --all, a folder of runs.
+    run: PathBuf,
+    /// The stage to re-run: track or evaluate.
+    #[arg(long)]
+    stage: String,
+    /// Replace the stage's settings (TOML of its config: `[track]` keys of TrackConfig).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Numbers within this (absolute) count as equal (default: bit for bit).
+    #[arg(long, default_value_t = 0.0)]
+    tolerance: f64,
+    /// Replay every run under the folder, one line each.
+    #[arg(long)]
+    all: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+/// The diff of one replay: per topic, per field.
+fn replay_one(
+    session: &std::path::Path,
+    args: &ReplayArgs,
+) -> Result<Vec<waam_pipeline::replay::TopicDiff>> {
+    use waam_pipeline::replay::diff_rows;
+    use waam_schemas::log::{LogWriter, TimeRange, WriterOptions};
+    let reader = LogReader::open(session)?;
+    let run_dir = session.parent().unwrap_or(std::path::Path::new("."));
+    let replay_dir = run_dir.join("replay");
+    std::fs::create_dir_all(&replay_dir).with_context(|| replay_dir.display().to_string())?;
+    match args.stage.as_str() {
+        "track" => {
+            let config = match &args.config {
+                Some(p) => {
+                    let text =
+                        std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
+                    Some(
+                        toml::from_str::<waam_pipeline::track::TrackConfig>(&text)
+                            .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+                    )
+                }
+                None => None,
+            };
+            let (frames, layers, inputs) = waam_pipeline::replay::replay_track(session, config)?;
+            let hash = waam_pipeline::replay::short_hash(&serde_json::to_vec(&inputs.config)?);
+            let out = replay_dir.join(format!("track-{hash}.mcap"));
+            let _ = std::fs::remove_file(&out);
+            let log = LogWriter::create(&out, WriterOptions::default())?;
+            let fp = log.publisher::<waam_schemas::rows::TrackFrame>()?;
+            for chunk in frames.chunks(30) {
+                fp.publish_blocking(chunk, chunk[0].t_ns)?;
+            }
+            let lp = log.publisher::<waam_schemas::rows::TrackLayer>()?;
+            for l in &layers {
+                lp.publish_blocking(std::slice::from_ref(l), l.t_ns)?;
+            }
+            drop((fp, lp));
+            log.close()?;
+            let rec_frames: Vec<waam_schemas::rows::TrackFrame> =
+                reader.read_rows(TimeRange::ALL)?;
+            let rec_layers: Vec<waam_schemas::rows::TrackLayer> =
+                reader.read_rows(TimeRange::ALL)?;
+            Ok(vec![
+                diff_rows("/track/frame", &rec_frames, &frames, args.tolerance),
+                diff_rows("/track/layer", &rec_layers, &layers, args.tolerance),
+            ])
+        }
+        "evaluate" => {
+            let recorded = run_dir.join("evaluate.mcap");
+            if !recorded.exists() {
+                bail!(
+                    "{}: no recorded evaluation to compare with (run `waam evaluate {}` first)",
+                    recorded.display(),
+                    run_dir.display()
+                );
+            }
+            let rec = LogReader::open(&recorded)?;
+            let rec_summary: Vec<waam_schemas::rows::MetrologySummary> =
+                rec.read_rows(TimeRange::ALL)?;
+            let rec_points: Vec<waam_schemas::rows::MetrologyPoint> =
+                rec.read_rows(TimeRange::ALL)?;
+            let input = waam_pipeline::evaluate::input_from_run(session, None)?;
+            let t_ns = rec_summary.first().map_or(0, |s| s.t_ns);
+            let (summary, points) = waam_pipeline::evaluate::evaluate(&input, t_ns);
+            let hash = waam_pipeline::replay::short_hash(b"evaluate-default");
+            let out = replay_dir.join(format!("evaluate-{hash}.mcap"));
+            let _ = std::fs::remove_file(&out);
+            waam_pipeline::evaluate::write_evaluation(&out, None, &summary, &points)?;
+            Ok(vec![
+                diff_rows(
+                    "/metrology/summary",
+                    &rec_summary,
+                    std::slice::from_ref(&summary),
+                    args.tolerance,
+                ),
+                diff_rows("/metrology/point", &rec_points, &points, args.tolerance),
+            ])
+        }
+        other => bail!("--stage {other:?}: expected track or evaluate"),
+    }
+}
+
+/// `waam replay`: re-runs a stage on recorded inputs and diffs its outputs; exit 1 on a change.
+pub fn replay_cmd(args: ReplayArgs) -> Result<ExitCode> {
+    let sessions: Vec<PathBuf> = if args.all {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(&args.run)
+            .with_context(|| args.run.display().to_string())?
+            .flatten()
+            .map(|e| e.path().join("session.mcap"))
+            .filter(|p| p.exists())
+            .collect();
+        v.sort();
+        v
+    } else {
+        vec![session_of(&args.run)]
+    };
+    let mut clean = true;
+    for s in &sessions {
+        let wall = std::time::Instant::now();
+        let diffs = match replay_one(s, &args) {
+            Ok(d) => d,
+            Err(e) if args.all => {
+                println!("{}: error: {e:#}", s.display());
+                clean = false;
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
+        let ok = diffs.iter().all(|d| d.is_clean());
+        clean &= ok;
+        if args.json {
+            println!(
+                "{}",
+                serde_json::to_string(
+                    &serde_json::json!({"session": s, "stage": args.stage, "clean": ok, "topics": diffs})
+                )?
+            );
+        } else if args.all {
+            let changed: usize =
+                diffs.iter().map(|d| d.changed_rows + d.missing_rows + d.extra_rows).sum();
+            println!(
+                "{}: {} {}",
+                s.display(),
+                args.stage,
+                if ok { "unchanged".to_string() } else { format!("{changed} row(s) differ") }
+            );
+        } else {
+            println!("replay of {} on {}:", args.stage, s.display());
+            for d in &diffs {
+                println!(
+                    "  {}: {} recorded, {} replayed: {} equal, {} changed, {} missing, {} extra",
+                    d.topic,
+                    d.recorded_rows,
+                    d.replayed_rows,
+                    d.equal_rows,
+                    d.changed_rows,
+                    d.missing_rows,
+                    d.extra_rows
+                );
+                for f in d.fields.iter().take(12) {
+                    let first = f
+                        .first_change
+                        .as_ref()
+                        .map(|(i, a, b)| format!("; first at row {i}: {a} -> {b}"))
+                        .unwrap_or_default();
+                    println!(
+                        "    {}: {} changed, {} equal, max |diff| {:.6}{first}",
+                        f.field, f.changed, f.equal, f.max_abs_diff
+                    );
+                }
+            }
+            println!(
+                "{}",
+                if ok { "no differences" } else { "REGRESSION: the replayed outputs differ" }
+            );
+            if let Some(st) = LogReader::open(s).ok().and_then(|r| r.statistics.clone()) {
+                let span =
+                    (st.message_end_time.saturating_sub(st.message_start_time)) as f64 * 1e-9;
+                let secs = wall.elapsed().as_secs_f64();
+                println!(
+                    "replayed {span:.1} s of recording in {secs:.2} s ({:.0}x real time)",
+                    span / secs.max(1e-9)
+                );
+            }
+        }
+    }
+    Ok(if clean { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}

@@ -516,3 +516,45 @@ fn sim_serves_the_virtual_cell_on_loopback_and_refuses_a_remote_address() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("address") && stderr(&o).contains("loopback"), "{}", stderr(&o));
 }
+
+#[test]
+fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression() {
+    let dir = tempfile::tempdir().unwrap();
+    let o =
+        waam(&["demo", "--part", "cup", "--layers", "2", "--runs", "runs", "--json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let run =
+        Path::new(v["path"].as_str().unwrap()).parent().unwrap().to_str().unwrap().to_string();
+    let o = waam(&["replay", &run, "--stage", "track"], dir.path());
+    assert!(o.status.success(), "{}{}", stdout(&o), stderr(&o));
+    assert!(
+        stdout(&o).contains("no differences") && stdout(&o).contains("0 changed"),
+        "{}",
+        stdout(&o)
+    );
+    // The replay's own outputs are written beside the run.
+    let replays: Vec<_> =
+        std::fs::read_dir(dir.path().join(&run).join("replay")).unwrap().collect();
+    assert_eq!(replays.len(), 1);
+    // A stricter torch match and a higher gain: a readable regression, exit 1.
+    std::fs::write(dir.path().join("t.toml"), "gain_slices_per_px = 6.0\nmin_ncc = 0.97\n")
+        .unwrap();
+    let o = waam(&["replay", &run, "--stage", "track", "--config", "t.toml"], dir.path());
+    assert_eq!(o.status.code(), Some(1), "{}", stdout(&o));
+    let out = stdout(&o);
+    assert!(out.contains("REGRESSION") && out.contains("changed"), "{out}");
+    assert!(out.contains("torch_found") || out.contains("next_slice"), "{out}");
+    // Bad input: an unknown setting, an unknown stage, nothing recorded to compare with.
+    std::fs::write(dir.path().join("bad.toml"), "gain = 1\n").unwrap();
+    let o = waam(&["replay", &run, "--stage", "track", "--config", "bad.toml"], dir.path());
+    assert!(
+        !o.status.success() && stderr(&o).contains("bad.toml") && stderr(&o).contains("gain"),
+        "{}",
+        stderr(&o)
+    );
+    let o = waam(&["replay", &run, "--stage", "paint"], dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("track or evaluate"), "{}", stderr(&o));
+    let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("waam evaluate"), "{}", stderr(&o));
+}

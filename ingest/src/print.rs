@@ -463,11 +463,28 @@ pub fn print(
     let motion_pub = log.publisher::<LayerWaypoint>()?;
     let mut track_frames = Batch::<waam_schemas::rows::TrackFrame>::new(&log, 30)?;
     let track_layer_pub = log.publisher::<waam_schemas::rows::TrackLayer>()?;
-    let mut tracker: Option<waam_pipeline::track::Tracker> = None;
-    let mut burning_since: Option<f64> = None;
     let mut next_slice: Option<usize> = None;
-    let mut px_per_mm = 0.0;
+    // The tracker stage, fed the same events and frames a replay reads from the log; what it
+    // needs besides them is recorded as `track.json`.
+    let track_inputs = waam_pipeline::track::TrackInputs {
+        config: opts.track.clone(),
+        camera: cell.devices.ir_camera.clone(),
+        nominal_increment_slices: nominal_increment,
+        slice_heights_mm: slices.layers.iter().map(|l| l.height_mm).collect(),
+    };
+    log.attach(
+        "track.json",
+        "application/json",
+        serde_json::to_vec_pretty(&track_inputs).unwrap_or_default(),
+        t0,
+    )?;
+    let stage = std::cell::RefCell::new(
+        opts.ir.then(|| waam_pipeline::track::TrackStage::new(track_inputs)),
+    );
     let event = |t: i64, kind: RunEventKind, layer: Option<i32>, source: &str, message: String| {
+        if let Some(st) = stage.borrow_mut().as_mut() {
+            st.event(kind, t, layer);
+        }
         log.event_blocking(RunEvent {
             t_ns: t,
             kind,
@@ -1012,14 +1029,8 @@ pub fn print(
                 &mut watched,
             )?;
             if let Some(cam) = ir_src.as_mut() {
-                // The live tracker sees every frame: the torch template is cut from a frame
-                // one second into the first arc, then every frame is tracked.
-                if burning {
-                    burning_since.get_or_insert(sim_ns * 1e-9);
-                } else {
-                    burning_since = None;
-                }
-                let steady = burning_since.is_some_and(|t| sim_ns * 1e-9 - t >= 1.0);
+                // The live tracker sees every frame (the template is cut one second into the
+                // first arc).
                 let mut tracked = Vec::new();
                 let mut notes = Vec::new();
                 pump_inspect(
@@ -1030,25 +1041,10 @@ pub fn print(
                     &mut ir,
                     &mut watched,
                     &mut |f| {
-                        if tracker.is_none() && steady {
-                            match waam_pipeline::track::TorchTemplate::from_frame(f, &opts.track) {
-                                Ok(t) => {
-                                    notes.push(format!(
-                                    "torch template cut from IR frame {} (tip at {:.1}, {:.1} px)",
-                                    f.seq, t.reference_tip.0, t.reference_tip.1
-                                ));
-                                    tracker = Some(waam_pipeline::track::Tracker::new(
-                                        opts.track.clone(),
-                                        cell.devices.ir_camera.clone(),
-                                        t,
-                                    ));
-                                }
-                                Err(e) => notes.push(format!("no torch template yet: {e}")),
-                            }
-                        }
-                        if let Some(tr) = tracker.as_mut() {
-                            px_per_mm = tr.scale_of(f);
-                            tracked.push(tr.frame(f, layer, burning));
+                        if let Some(st) = stage.borrow_mut().as_mut() {
+                            let (row, note) = st.frame(f);
+                            tracked.extend(row);
+                            notes.extend(note);
                         }
                     },
                 )?;
@@ -1152,20 +1148,13 @@ pub fn print(
             format!("layer {layer} done"),
         )?;
         layers_done += 1;
-        if let Some(tr) = tracker.as_mut() {
-            let slice = picks.get(li).copied().unwrap_or(0);
-            let planned_mm = match li.checked_sub(1).and_then(|p| picks.get(p)) {
-                Some(prev) => slices.layers[slice].height_mm - slices.layers[*prev].height_mm,
-                None => slices.layers[slice].height_mm,
-            };
-            let row = tr.end_layer(
-                t0 + sim_ns as i64,
-                layer,
-                slice as u32,
-                nominal_increment,
-                planned_mm,
-                px_per_mm,
-            );
+        let slice = picks.get(li).copied().unwrap_or(0);
+        let previous = li.checked_sub(1).and_then(|p| picks.get(p)).copied();
+        let decision = stage
+            .borrow_mut()
+            .as_mut()
+            .and_then(|st| st.end_layer(t0 + sim_ns as i64, layer, slice, previous));
+        if let Some(row) = decision {
             event(
                 t0 + sim_ns as i64,
                 RunEventKind::Note,

@@ -16,6 +16,7 @@ pub mod metrology;
 pub mod parts;
 pub mod plan;
 pub mod program;
+pub mod replay;
 pub mod slice;
 pub mod track;
 pub mod vec3;

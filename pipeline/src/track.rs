@@ -35,6 +35,7 @@ fn bad(message: String) -> Error {
 
 /// The tracker's settings (REFERENCE.md §8 where it gives them).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TrackConfig {
     /// Pool threshold: max(`pool_floor_counts`, `pool_share_of_max` x the frame maximum).
     pub pool_floor_counts: f64,
@@ -614,5 +615,196 @@ impl Tracker {
     /// Pixels per mm of wire in `frame` (for [`Tracker::end_layer`]).
     pub fn scale_of(&self, frame: &IrFrame) -> f64 {
         self.px_per_mm(frame)
+    }
+}
+
+/// What the tracker stage needs besides frames and events, recorded with the run
+/// (`track.json` attachment) so a replay has exactly the live inputs.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrackInputs {
+    pub config: TrackConfig,
+    pub camera: IrCameraConfig,
+    /// The nominal increment (dense slices per printed layer) and the slices' heights (mm).
+    pub nominal_increment_slices: u32,
+    pub slice_heights_mm: Vec<f64>,
+}
+
+/// The tracker stage over a run's streams: events (arc on/off, layer start) and frames in
+/// time order, layer ends as they come. Live (`waam print`) and `waam replay` drive the same
+/// code with the same inputs, so a replay on the same build is bit-identical.
+#[derive(Debug, Clone)]
+pub struct TrackStage {
+    pub inputs: TrackInputs,
+    tracker: Option<Tracker>,
+    arcs: Vec<(i64, bool)>,
+    layer_starts: Vec<(i64, u32)>,
+    px_per_mm: f64,
+}
+
+impl TrackStage {
+    /// The template is cut from the first frame this long after the first arc strikes.
+    pub const TEMPLATE_AFTER_ARC_NS: i64 = 1_000_000_000;
+
+    pub fn new(inputs: TrackInputs) -> Self {
+        TrackStage {
+            inputs,
+            tracker: None,
+            arcs: Vec::new(),
+            layer_starts: Vec::new(),
+            px_per_mm: 0.0,
+        }
+    }
+
+    /// An event of `/run/event` (the ones the tracker uses: arc on/off, layer start).
+    pub fn event(&mut self, kind: waam_schemas::rows::RunEventKind, t_ns: i64, layer: Option<i32>) {
+        use waam_schemas::rows::RunEventKind as K;
+        match kind {
+            K::ArcOn => self.arcs.push((t_ns, true)),
+            K::ArcOff => self.arcs.push((t_ns, false)),
+            K::LayerStart => self.layer_starts.push((t_ns, layer.unwrap_or(0).max(0) as u32)),
+            _ => {}
+        }
+    }
+
+    /// One IR frame: the tracked row (none before the template exists) and notes for the log.
+    pub fn frame(&mut self, f: &IrFrame) -> (Option<TrackFrame>, Option<String>) {
+        let arc = self.arcs.iter().rfind(|a| a.0 <= f.t_ns).is_some_and(|a| a.1);
+        let layer = self.layer_starts.iter().rfind(|l| l.0 <= f.t_ns).map_or(0, |l| l.1);
+        let mut note = None;
+        if self.tracker.is_none() {
+            let first_arc = self.arcs.iter().find(|a| a.1).map(|a| a.0);
+            if first_arc.is_some_and(|t| f.t_ns >= t + Self::TEMPLATE_AFTER_ARC_NS) {
+                match TorchTemplate::from_frame(f, &self.inputs.config) {
+                    Ok(t) => {
+                        note = Some(format!(
+                            "torch template cut from IR frame {} (tip at {:.1}, {:.1} px)",
+                            f.seq, t.reference_tip.0, t.reference_tip.1
+                        ));
+                        self.tracker = Some(Tracker::new(
+                            self.inputs.config.clone(),
+                            self.inputs.camera.clone(),
+                            t,
+                        ));
+                    }
+                    Err(e) => note = Some(format!("no torch template yet: {e}")),
+                }
+            }
+        }
+        let row = self.tracker.as_mut().map(|tr| {
+            self.px_per_mm = tr.scale_of(f);
+            tr.frame(f, layer, arc)
+        });
+        (row, note)
+    }
+
+    /// The end of printed `layer` at `t_ns`, printed on dense slice `slice` after the
+    /// previous layer's `previous_slice`: its decision (none before the template exists).
+    pub fn end_layer(
+        &mut self,
+        t_ns: i64,
+        layer: u32,
+        slice: usize,
+        previous_slice: Option<usize>,
+    ) -> Option<TrackLayer> {
+        let h = &self.inputs.slice_heights_mm;
+        let at = |i: usize| h.get(i).copied().unwrap_or(0.0);
+        let planned = previous_slice.map_or(at(slice), |p| at(slice) - at(p));
+        let nominal = self.inputs.nominal_increment_slices;
+        let scale = self.px_per_mm;
+        self.tracker
+            .as_mut()
+            .map(|tr| tr.end_layer(t_ns, layer, slice as u32, nominal, planned, scale))
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn frame(w: u16, h: u16, n: usize) -> IrFrame {
+        IrFrame {
+            t_ns: 0,
+            seq: 7,
+            width: w,
+            height: h,
+            format: "counts_u16".into(),
+            counts: vec![9000; n],
+            world_from_camera_translation_mm: vec![0.0; 3],
+            world_from_camera_rotation_wxyz: vec![1.0, 0.0, 0.0, 0.0],
+        }
+    }
+
+    /// A synthetic frame: a warm nozzle bar ending at row 100, a saturated pool 20 px below.
+    fn scene() -> IrFrame {
+        let mut f = frame(320, 240, 320 * 240);
+        for v in 0..100 {
+            for u in 150..180 {
+                f.counts[v * 320 + u] = 9300;
+            }
+        }
+        for v in 118..124 {
+            for u in 162..168 {
+                f.counts[v * 320 + u] = 65535;
+            }
+        }
+        f
+    }
+
+    #[test]
+    fn a_frame_of_the_wrong_size_or_format_is_a_problem_not_a_panic() {
+        let cfg = TrackConfig::default();
+        let template = TorchTemplate::from_frame(&scene(), &cfg).unwrap();
+        let cam = waam_schemas::config::CellConfig::reference().devices.ir_camera;
+        let mut tr = Tracker::new(cfg.clone(), cam, template);
+        let row = tr.frame(&frame(320, 240, 100), 0, true);
+        let p = row.problem.unwrap();
+        assert!(p.contains("frame 7") && p.contains("100 counts") && p.contains("76800"), "{p}");
+        let mut odd = scene();
+        odd.format = "temperature_f32".into();
+        assert!(tr.frame(&odd, 0, true).problem.unwrap().contains("format"));
+        assert!(TorchTemplate::from_frame(&frame(320, 240, 320 * 240), &cfg).is_err());
+        assert!(
+            TorchTemplate::from_bytes(b"nonsense", "t.bin")
+                .unwrap_err()
+                .to_string()
+                .contains("t.bin")
+        );
+    }
+
+    #[test]
+    fn the_synthetic_torch_and_pool_are_found_where_they_are_drawn() {
+        let cfg = TrackConfig::default();
+        let template = TorchTemplate::from_frame(&scene(), &cfg).unwrap();
+        // The tip: the bar's bottom centre.
+        assert!(
+            (template.reference_tip.0 - 165.0).abs() < 0.6
+                && (template.reference_tip.1 - 100.0).abs() < 1e-9
+        );
+        let round = TorchTemplate::from_bytes(&template.to_bytes(), "t").unwrap();
+        assert_eq!(round, template);
+        let cam = waam_schemas::config::CellConfig::reference().devices.ir_camera;
+        let mut tr = Tracker::new(cfg, cam, template);
+        let row = tr.frame(&scene(), 0, true);
+        assert!(row.torch_found && row.pool_found, "{row:?}");
+        assert!((row.torch_u_px - 165.0).abs() < 0.6 && (row.torch_v_px - 100.0).abs() < 0.6);
+        assert!((row.pool_u_px - 165.0).abs() < 1e-9 && (row.pool_v_px - 121.0).abs() < 1e-9);
+        // 21 px centre to tip, plus the 6x6 blob's equivalent radius.
+        let want = 21.0 + (36.0 / std::f64::consts::PI).sqrt();
+        assert!((row.stickout_px - want).abs() < 0.6, "{}", row.stickout_px);
+    }
+
+    #[test]
+    fn counts_and_temperature_invert_each_other() {
+        let cam = waam_schemas::config::CellConfig::reference().devices.ir_camera;
+        let planck = |t: f64| cam.planck_r / ((cam.planck_b / t).exp() - cam.planck_f);
+        for t_c in [50.0, 300.0, 660.0, 1200.0] {
+            let e = cam.emissivity;
+            let s = cam.transmission
+                * (e * planck(t_c + 273.15) + (1.0 - e) * planck(cam.reflected_temp_c + 273.15))
+                + (1.0 - cam.transmission) * planck(cam.atmosphere_temp_c + 273.15);
+            let counts = cam.j1 * s + cam.j0;
+            assert!((counts_to_celsius(counts, e, &cam) - t_c).abs() < 1e-6);
+        }
     }
 }
