@@ -35,6 +35,9 @@ enum Command {
     /// Register a scan to the part's CAD and score it (e_avg, e_max, width, sigma/mu):
     /// /metrology/* into evaluate.mcap beside the run.
     Evaluate(stages::EvaluateArgs),
+    /// The IR tracker's tools.
+    #[command(subcommand)]
+    Track(TrackCommand),
     /// Re-run a stage (track, evaluate) on a run's recorded inputs and diff its outputs
     /// against the recorded ones; exit 1 when they differ.
     Replay(stages::ReplayArgs),
@@ -100,6 +103,20 @@ enum PartCommand {
         out: PathBuf,
         #[arg(long)]
         ascii: bool,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum TrackCommand {
+    /// Cut the torch template from IR frame N of a run (its edge map and the contact tip).
+    Template {
+        /// A run folder or its session.mcap.
+        run: PathBuf,
+        /// The frame's sequence number (`waam log cat <run> --topic /ir/frame`).
+        #[arg(long)]
+        frame: u32,
+        #[arg(long, default_value = "torch-template.bin")]
+        out: PathBuf,
     },
 }
 
@@ -256,6 +273,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Sim(args) => stages::sim_cmd(args),
         Command::Evaluate(args) => stages::evaluate_cmd(args),
         Command::Replay(args) => stages::replay_cmd(args),
+        Command::Track(TrackCommand::Template { run, frame, out }) => {
+            stages::track_template_cmd(&run, frame, &out)
+        }
         Command::Program(args) => stages::program_cmd(args),
         Command::Calibrate(args) => stages::calibrate_cmd(args),
         Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),

@@ -1061,3 +1061,39 @@ pub fn replay_cmd(args: ReplayArgs) -> Result<ExitCode> {
     }
     Ok(if clean { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
+
+/// `waam track template`: the torch template from one IR frame of a run.
+pub fn track_template_cmd(
+    run: &std::path::Path,
+    seq: u32,
+    out: &std::path::Path,
+) -> Result<ExitCode> {
+    let session = session_of(run);
+    let frames: Vec<waam_schemas::rows::IrFrame> =
+        LogReader::open(&session)?.read_rows(waam_schemas::log::TimeRange::ALL)?;
+    let Some(frame) = frames.iter().find(|f| f.seq == seq) else {
+        bail!(
+            "{}: no /ir/frame with seq {seq} ({} frames, seq {}..={})",
+            session.display(),
+            frames.len(),
+            frames.first().map_or(0, |f| f.seq),
+            frames.last().map_or(0, |f| f.seq)
+        );
+    };
+    let t = waam_pipeline::track::TorchTemplate::from_frame(
+        frame,
+        &waam_pipeline::track::TrackConfig::default(),
+    )?;
+    let tmp = out.with_extension("part");
+    std::fs::write(&tmp, t.to_bytes()).with_context(|| tmp.display().to_string())?;
+    std::fs::rename(&tmp, out).with_context(|| out.display().to_string())?;
+    println!(
+        "torch template {}x{} px from frame {seq}: contact tip at ({:.1}, {:.1}) px; wrote {}",
+        t.width,
+        t.height,
+        t.reference_tip.0,
+        t.reference_tip.1,
+        out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}

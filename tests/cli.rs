@@ -545,6 +545,12 @@ fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression(
     let out = stdout(&o);
     assert!(out.contains("REGRESSION") && out.contains("changed"), "{out}");
     assert!(out.contains("torch_found") || out.contains("next_slice"), "{out}");
+    // The template command on a frame with the arc burning, and on one that does not exist.
+    let o = waam(&["track", "template", &run, "--frame", "600", "--out", "t.bin"], dir.path());
+    assert!(o.status.success() && stdout(&o).contains("contact tip"), "{}", stderr(&o));
+    assert!(dir.path().join("t.bin").exists());
+    let o = waam(&["track", "template", &run, "--frame", "999999"], dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("seq 999999"), "{}", stderr(&o));
     // Bad input: an unknown setting, an unknown stage, nothing recorded to compare with.
     std::fs::write(dir.path().join("bad.toml"), "gain = 1\n").unwrap();
     let o = waam(&["replay", &run, "--stage", "track", "--config", "bad.toml"], dir.path());
