@@ -120,6 +120,7 @@ fn live_print(
         max_layers: Some(layers),
         closed_loop,
         seed: 11,
+
         ..PrintOptions::default()
     };
     let report =

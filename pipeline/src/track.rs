@@ -54,9 +54,9 @@ pub struct TrackConfig {
     /// nominal stick-out), the clamp as multiples of the nominal increment.
     pub gain_slices_per_px: f64,
     pub target_stickout_mm: f64,
-    /// When above 0, the target is the mean stick-out (px) of the first this many measured
-    /// frames instead (what an operator sets from a good reference: it cancels the image
-    /// model's bias, a pixel or so here).
+    /// When above 0, the target is the mean stick-out (px) over the first layer with at least
+    /// this many measured frames instead (what an operator sets from a good reference layer:
+    /// it cancels the image model's bias, a pixel or so here).
     pub calibrate_target_frames: usize,
     pub min_increment_share: f64,
     pub max_increment_share: f64,
@@ -537,15 +537,8 @@ impl Tracker {
             }
             self.stick_px.push(row.stickout_px);
             self.stick_mm.push(row.stickout_mm);
-            let n = self.cfg.calibrate_target_frames;
-            if n > 0 && self.target.is_none() {
+            if self.cfg.calibrate_target_frames > 0 && self.target.is_none() {
                 self.calibration.push((row.stickout_px, row.stickout_mm));
-                if self.calibration.len() >= n {
-                    let k = self.calibration.len() as f64;
-                    let px = self.calibration.iter().map(|c| c.0).sum::<f64>() / k;
-                    let mm = self.calibration.iter().map(|c| c.1).sum::<f64>() / k;
-                    self.target = Some((px, mm));
-                }
             }
         }
         row
@@ -566,6 +559,16 @@ impl Tracker {
         let stick_mm = mean(&self.stick_mm);
         let stick_px = mean(&self.stick_px);
         // A longer stick-out than the last layer's: this layer came out lower than planned.
+        // Calibrated: the first layer with enough measured frames sets the target (its mean).
+        if self.target.is_none()
+            && self.cfg.calibrate_target_frames > 0
+            && self.calibration.len() >= self.cfg.calibrate_target_frames
+        {
+            let k = self.calibration.len() as f64;
+            let px = self.calibration.iter().map(|c| c.0).sum::<f64>() / k;
+            let mm = self.calibration.iter().map(|c| c.1).sum::<f64>() / k;
+            self.target = Some((px, mm));
+        }
         let (target_px, target_mm) = self
             .target
             .unwrap_or((self.cfg.target_stickout_mm * px_per_mm, self.cfg.target_stickout_mm));
