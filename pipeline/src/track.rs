@@ -9,8 +9,8 @@
 //!   edges).
 //! - The flame/pool: counts above max(1e4, 0.8 x the frame's maximum), 4-connected
 //!   components of more than 10 px, the one with the highest mean; its centroid.
-//! - Wire stick-out: |pool - tip| in pixels (the pool at the glow's far side from the torch:
-//!   its centroid plus its equivalent radius), in mm through the pinhole model at the camera's
+//! - Wire stick-out: |pool - tip| in pixels (the pool at the glow's far edge from the torch:
+//!   its top row plus its width, which the bead hiding its lower part does not move), in mm through the pinhole model at the camera's
 //!   aim distance, corrected for the wire's foreshortening (the wire hangs along gravity; the
 //!   frame carries the camera's pose); smoothed as 0.2 new + 0.8 x the mean of the last 30.
 //! - Per layer: the mean stick-out, a height estimate, and the next dense slice:
@@ -334,7 +334,15 @@ fn check_frame(frame: &IrFrame) -> Result<(usize, usize)> {
 }
 
 /// The pool: (centroid u, v, area, mean counts) of the hottest qualifying blob.
-fn pool(frame: &IrFrame, w: usize, h: usize, cfg: &TrackConfig) -> Option<(f64, f64, u32, f64)> {
+/// The pool: (centroid u, v, area, mean counts, the blob's far edge from the torch). The
+/// far edge is the blob's top row plus its width: the glow is round, and its width and top
+/// survive the bead hiding its lower part, which moves the centroid.
+fn pool(
+    frame: &IrFrame,
+    w: usize,
+    h: usize,
+    cfg: &TrackConfig,
+) -> Option<(f64, f64, u32, f64, f64)> {
     let max = f64::from(*frame.counts.iter().max()?);
     let thr = (cfg.pool_share_of_max * max).max(cfg.pool_floor_counts);
     let mask: Vec<bool> = frame.counts.iter().map(|c| f64::from(*c) >= thr).collect();
@@ -346,7 +354,10 @@ fn pool(frame: &IrFrame, w: usize, h: usize, cfg: &TrackConfig) -> Option<(f64, 
             let mean = c.iter().map(|i| f64::from(frame.counts[*i])).sum::<f64>() / n;
             let u = c.iter().map(|i| (i % w) as f64 + 0.5).sum::<f64>() / n;
             let v = c.iter().map(|i| (i / w) as f64 + 0.5).sum::<f64>() / n;
-            (u, v, c.len() as u32, mean)
+            let top = c.iter().map(|i| i / w).min().unwrap_or(0) as f64;
+            let (u0, u1) = c.iter().fold((usize::MAX, 0), |(a, b), i| (a.min(i % w), b.max(i % w)));
+            let far = top + (u1 + 1).saturating_sub(u0) as f64;
+            (u, v, c.len() as u32, mean, far)
         })
         .max_by(|a, b| a.3.total_cmp(&b.3))
 }
@@ -507,7 +518,9 @@ impl Tracker {
         } else {
             row.torch_ncc = m.2.max(0.0);
         }
-        if arc_on && let Some((u, v, area, mean)) = pool(frame, w, h, &self.cfg) {
+        let mut far_v = 0.0;
+        if arc_on && let Some((u, v, area, mean, far)) = pool(frame, w, h, &self.cfg) {
+            far_v = far;
             row.pool_found = true;
             (row.pool_u_px, row.pool_v_px, row.pool_area_px, row.pool_mean_counts) =
                 (u, v, area, mean);
@@ -515,13 +528,11 @@ impl Tracker {
             self.pool_temp_c.push(counts_to_celsius(mean, self.cam.emissivity, &self.cam));
         }
         if row.torch_found && row.pool_found {
-            // The glow stands on the pool: the wire ends at the blob's far side from the
-            // torch, its centroid plus the blob's equivalent radius.
-            let r_eq = (f64::from(row.pool_area_px) / std::f64::consts::PI).sqrt();
+            // The glow stands on the pool: the wire ends at the blob's far edge below the
+            // torch (its top row plus its width).
             row.stickout_px = ((row.pool_u_px - row.torch_u_px).powi(2)
-                + (row.pool_v_px - row.torch_v_px).powi(2))
-            .sqrt()
-                + r_eq;
+                + (far_v - row.torch_v_px).powi(2))
+            .sqrt();
             row.stickout_mm = row.stickout_px / self.px_per_mm(frame);
             let n = self.cfg.smoothing_history;
             row.stickout_smoothed_mm = if self.history.len() < n {
@@ -792,8 +803,8 @@ mod tests {
         assert!(row.torch_found && row.pool_found, "{row:?}");
         assert!((row.torch_u_px - 165.0).abs() < 0.6 && (row.torch_v_px - 100.0).abs() < 0.6);
         assert!((row.pool_u_px - 165.0).abs() < 1e-9 && (row.pool_v_px - 121.0).abs() < 1e-9);
-        // 21 px centre to tip, plus the 6x6 blob's equivalent radius.
-        let want = 21.0 + (36.0 / std::f64::consts::PI).sqrt();
+        // From the tip (row 100) to the 6x6 blob's far edge (its top, row 118, plus 6).
+        let want = 24.0;
         assert!((row.stickout_px - want).abs() < 0.6, "{}", row.stickout_px);
     }
 
