@@ -352,18 +352,25 @@ pub fn print(
         slice_source(&opts.part, waam_pipeline::mesh::Units::Mm, &opts.slice, false, &mut |_| {})?;
     let plan_cfg =
         PlanConfig { max_layers: opts.max_layers.or(opts.plan.max_layers), ..opts.plan.clone() };
-    let motion = plan(&slices.layers, cell, material, &plan_cfg)?;
     // Every layer a fixed nominal increment of dense slices (open loop; the closed loop
     // starts from the same first layer and then follows the tracker).
     let slice_step_mm = match (slices.layers.first(), slices.layers.get(1)) {
         (Some(a), Some(b)) => (b.height_mm - a.height_mm).max(1e-6),
         _ => 0.1,
     };
-    let nominal_increment = (motion.layer_height_mm / slice_step_mm).round().max(1.0) as u32;
-    let fixed: Vec<usize> = (0..motion.layers.len())
-        .map(|k| motion.layers[0].slice_layer as usize + k * nominal_increment as usize)
-        .take_while(|s| *s < slices.layers.len())
-        .collect();
+    let dh = waam_pipeline::plan::layer_height_mm(material, &plan_cfg);
+    let nominal_increment = (dh / slice_step_mm).round().max(1.0) as u32;
+    // As many layers as the plan's own picks, starting from its first.
+    let plan_picks = waam_pipeline::plan::pick_layers(&slices.layers, dh, plan_cfg.max_layers);
+    let fixed: Vec<usize> = plan_picks
+        .first()
+        .map(|f| {
+            (0..plan_picks.len())
+                .map(|k| f + k * nominal_increment as usize)
+                .take_while(|s| *s < slices.layers.len())
+                .collect()
+        })
+        .unwrap_or_default();
     let plan_cfg = PlanConfig { slices: Some(fixed), ..plan_cfg };
     let motion = plan(&slices.layers, cell, material, &plan_cfg)?;
     let rows = plan_rows(&motion);
@@ -1403,14 +1410,6 @@ fn polyline_distance(poly: &[Vec3], p: &Vec3) -> f64 {
         return (poly[0] - p).norm();
     }
     poly.windows(2)
-        .map(|w| {
-            let ab = w[1] - w[0];
-            let u = if ab.norm_squared() > 0.0 {
-                ((p - w[0]).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            (w[0] + ab * u - p).norm()
-        })
+        .map(|w| crate::sim::deposition::segment_distance(&w[0], &w[1], p))
         .fold(f64::INFINITY, f64::min)
 }

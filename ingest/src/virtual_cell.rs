@@ -86,6 +86,8 @@ pub struct VirtualCell {
     next_weld_s: f64,
     /// Feedback datagrams sent.
     pub feedback_sent: u64,
+    /// The job store's change counter when it was last listed.
+    seen_changes: Option<u32>,
 }
 
 impl VirtualCell {
@@ -161,6 +163,7 @@ impl VirtualCell {
             next_feedback_s: 0.0,
             next_weld_s: 0.0,
             feedback_sent: 0,
+            seen_changes: None,
         })
     }
 
@@ -212,7 +215,12 @@ impl VirtualCell {
     /// One simulation step of `dt_s`: host requests, the job, the weld source, the feedback.
     pub fn step(&mut self, dt_s: f64) -> Result<Vec<CellEvent>> {
         let mut out = Vec::new();
-        self.hses.jobs = self.ftp.jobs().into_iter().collect();
+        // The job store is listed again only when an upload changed it (not every step).
+        let changes = self.ftp.changes();
+        if self.seen_changes != Some(changes) {
+            self.hses.jobs = self.ftp.jobs().into_iter().collect();
+            self.seen_changes = Some(changes);
+        }
         for cmd in self.hses.poll()? {
             out.push(CellEvent::Host(cmd.clone()));
             match cmd {

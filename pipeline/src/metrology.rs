@@ -132,13 +132,6 @@ impl Surface {
             .collect()
     }
 
-    /// Signed point-to-plane distance of `p` from the surface at its nearest sample (along
-    /// the sample's normal), and that sample.
-    pub fn signed_distance(&self, p: &Vec3) -> (f64, usize) {
-        let (i, _) = self.nearest(p);
-        ((p - self.cloud.points[i]).dot(&self.cloud.normals[i]), i)
-    }
-
     /// The local plane of the `k` samples nearest `p` (centroid, normal oriented like theirs).
     pub fn local_plane(&self, p: &Vec3, k: usize) -> (Vec3, Vec3) {
         let idx = self.nearest_k(p, k);
@@ -566,10 +559,4 @@ pub fn bead_metrics(scan: &[Vec3], surface: &Surface, cfg: &MetricsConfig) -> Re
         rejected: scan.len() - left.len() - right.len() - top + unmatched,
         points,
     })
-}
-
-/// Rotation angle (deg) and translation (mm) between two poses.
-pub fn pose_error(a: &Iso, b: &Iso) -> (f64, f64) {
-    let d = a.inverse() * b;
-    (d.rotation.angle().to_degrees(), d.translation.vector.norm())
 }

@@ -311,6 +311,17 @@ struct PathPoint {
     index: u32,
 }
 
+/// The printed layer height: the configured one, else the bead the wire lays at the travel
+/// speed and feed (the material's fitted height model, REFERENCE.md §7, or its mean layer
+/// height when it has no fit).
+pub fn layer_height_mm(material: &Material, cfg: &PlanConfig) -> f64 {
+    let v_r = cfg.travel_speed_mm_per_s.unwrap_or(material.travel_speed_mm_per_s);
+    let feed = cfg.feed_ipm.unwrap_or(material.feed_ipm);
+    cfg.layer_height_mm.unwrap_or_else(|| {
+        material.height_fit(feed).map_or(material.mean_layer_height_mm, |f| f.layer_height_mm(v_r))
+    })
+}
+
 /// Plans every printed layer of `layers` (the dense slices).
 pub fn plan(
     layers: &[Layer],
@@ -323,11 +334,7 @@ pub fn plan(
     let placement = place(layers, &cfg.placement);
     let v_r = cfg.travel_speed_mm_per_s.unwrap_or(material.travel_speed_mm_per_s);
     let feed = cfg.feed_ipm.unwrap_or(material.feed_ipm);
-    // The bead the wire will lay at this speed and feed: the fitted height model when the
-    // material has one (REFERENCE.md §7), its mean layer height otherwise.
-    let dh = cfg.layer_height_mm.unwrap_or_else(|| {
-        material.height_fit(feed).map_or(material.mean_layer_height_mm, |f| f.layer_height_mm(v_r))
-    });
+    let dh = layer_height_mm(material, cfg);
     let mut planner = Planner::new(&kin, cell, &placement, cfg, v_r);
     let picks = match &cfg.slices {
         Some(s) => {

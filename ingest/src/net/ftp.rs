@@ -66,6 +66,8 @@ struct FaultyJobStore {
     inner: Filesystem,
     refuse: Arc<AtomicU32>,
     cut: Arc<AtomicU32>,
+    /// Bumped by every change of the folder (a job stored, deleted or renamed).
+    changes: Arc<AtomicU32>,
 }
 
 /// Takes one from `n` if it is above zero.
@@ -124,16 +126,21 @@ impl<User: UserDetail> StorageBackend<User> for FaultyJobStore {
             input.read_to_end(&mut all).await.map_err(storage::Error::from)?;
             all.truncate(all.len() / 2);
             self.inner.put(user, std::io::Cursor::new(all), path, start_pos).await?;
+            self.changes.fetch_add(1, Ordering::SeqCst);
             return Err(storage::ErrorKind::ConnectionClosed.into());
         }
-        self.inner.put(user, input, path, start_pos).await
+        let stored = self.inner.put(user, input, path, start_pos).await;
+        self.changes.fetch_add(1, Ordering::SeqCst);
+        stored
     }
     async fn del<P: AsRef<Path> + Send + Debug>(
         &self,
         user: &User,
         path: P,
     ) -> storage::Result<()> {
-        self.inner.del(user, path).await
+        let deleted = self.inner.del(user, path).await;
+        self.changes.fetch_add(1, Ordering::SeqCst);
+        deleted
     }
     async fn mkd<P: AsRef<Path> + Send + Debug>(
         &self,
@@ -148,7 +155,9 @@ impl<User: UserDetail> StorageBackend<User> for FaultyJobStore {
         from: P,
         to: P,
     ) -> storage::Result<()> {
-        self.inner.rename(user, from, to).await
+        let renamed = self.inner.rename(user, from, to).await;
+        self.changes.fetch_add(1, Ordering::SeqCst);
+        renamed
     }
     async fn rmd<P: AsRef<Path> + Send + Debug>(
         &self,
@@ -171,6 +180,7 @@ impl<User: UserDetail> StorageBackend<User> for FaultyJobStore {
 pub struct FtpJobServer {
     pub addr: SocketAddr,
     root: PathBuf,
+    changes: Arc<AtomicU32>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -200,6 +210,8 @@ impl FtpJobServer {
             .map_err(|e| dev(format!("cannot listen for FTP on {bind}: {e}")))?;
         let (refuse, cut) =
             (Arc::new(AtomicU32::new(faults.refuse)), Arc::new(AtomicU32::new(faults.cut)));
+        let changes = Arc::new(AtomicU32::new(0));
+        let store_changes = changes.clone();
         let auth = std::sync::Arc::new(CellAuth { user: user.into(), password: password.into() });
         let home = root.clone();
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
@@ -217,6 +229,7 @@ impl FtpJobServer {
                             inner: Filesystem::new(home.clone()).expect("the job folder exists"),
                             refuse: refuse.clone(),
                             cut: cut.clone(),
+                            changes: store_changes.clone(),
                         }),
                         auth,
                     )
@@ -251,7 +264,7 @@ impl FtpJobServer {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
-        Ok(FtpJobServer { addr, root, stop: Some(stop_tx), thread: Some(thread) })
+        Ok(FtpJobServer { addr, root, changes, stop: Some(stop_tx), thread: Some(thread) })
     }
 
     /// The uploaded job `name`, if a valid one is there.
@@ -272,6 +285,11 @@ impl FtpJobServer {
             .collect();
         out.sort();
         out
+    }
+
+    /// A counter of changes to the job folder over FTP: list the jobs again when it moves.
+    pub fn changes(&self) -> u32 {
+        self.changes.load(Ordering::SeqCst)
     }
 
     pub fn root(&self) -> &Path {

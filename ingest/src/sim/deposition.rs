@@ -268,7 +268,7 @@ fn closest_on_segment(a: &Vec3, b: &Vec3, p: &Vec3) -> Vec3 {
     a + ab * u
 }
 
-fn segment_distance(a: &Vec3, b: &Vec3, p: &Vec3) -> f64 {
+pub(crate) fn segment_distance(a: &Vec3, b: &Vec3, p: &Vec3) -> f64 {
     (closest_on_segment(a, b, p) - p).norm()
 }
 
