@@ -306,10 +306,10 @@ pub struct PrintArgs {
     /// Serve the virtual devices on ephemeral loopback ports instead of the cell.toml ones.
     #[arg(long)]
     ephemeral_ports: bool,
-    /// Let the IR tracker pick each next layer's slice (default: a fixed nominal increment,
-    /// the tracker recording what it would pick).
+    /// Print a fixed nominal increment per layer instead of the slice the IR tracker picks
+    /// (it still runs and records what it would pick), to compare with the closed loop.
     #[arg(long)]
-    closed_loop: bool,
+    open_loop: bool,
     #[arg(long)]
     json: bool,
 }
@@ -351,7 +351,7 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
             waam_ingest::print::Ports::Cell
         },
         stop: Some(stop_on_ctrl_c()?),
-        closed_loop: args.closed_loop,
+        closed_loop: !args.open_loop,
         ..Default::default()
     };
     print_and_report(&opts, &cell, &MaterialTable::reference(), args.json)

@@ -119,9 +119,9 @@ pub struct PrintOptions {
     /// Set from outside (Ctrl-C): the print stops as an operator stop does: arc off, robot
     /// held, the log closed with everything recorded so far.
     pub stop: Option<Arc<AtomicBool>>,
-    /// Closed loop: the IR tracker picks each next layer's dense slice (needs `ir`); open
-    /// loop (the default: the closed loop does not beat it yet, see issue 6) prints a fixed
-    /// nominal increment while the tracker still runs and records what it would choose.
+    /// Closed loop (the default): the IR tracker picks each next layer's dense slice (needs
+    /// `ir`). Open loop prints a fixed nominal increment while the tracker still runs and
+    /// records what it would choose, for comparison.
     pub closed_loop: bool,
     /// The tracker's settings.
     pub track: waam_pipeline::track::TrackConfig,
@@ -195,7 +195,7 @@ impl Default for PrintOptions {
             faults: Faults::default(),
             ports: Ports::default(),
             stop: None,
-            closed_loop: false,
+            closed_loop: true,
             track: waam_pipeline::track::TrackConfig::default(),
         }
     }

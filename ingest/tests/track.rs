@@ -66,8 +66,13 @@ fn track_print(
 
 #[test]
 fn the_tracker_finds_the_torch_and_measures_the_stickout_against_the_truth() {
-    for (part, material) in [("cup", "ER4043"), ("blade", "ER70S-6")] {
-        let (rows, arcs, truths, heights) = track_print(part, material, 3);
+    let cases = [("cup", "ER4043"), ("cup", "ER316L"), ("blade", "ER70S-6"), ("blade", "ER4043")];
+    let prints: Vec<_> = std::thread::scope(|s| {
+        let handles: Vec<_> =
+            cases.iter().map(|(p, m)| s.spawn(move || track_print(p, m, 3))).collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for ((part, material), (rows, arcs, truths, heights)) in cases.into_iter().zip(prints) {
         let herr: Vec<f64> = heights.iter().map(|(e, t)| (e - t).abs()).collect();
         let hmean = herr.iter().sum::<f64>() / herr.len() as f64;
         let hmax = herr.iter().fold(0.0f64, |a, b| a.max(*b));
@@ -78,7 +83,7 @@ fn the_tracker_finds_the_torch_and_measures_the_stickout_against_the_truth() {
         assert_eq!(heights.len(), 3);
         // The first layer has no layer below to compare its stick-out with (its estimate
         // leans on the target calibrated within it); the later ones are scored.
-        assert!(herr[1..].iter().all(|e| *e < 0.5), "{heights:?}");
+        assert!(herr[1..].iter().all(|e| *e < 0.25), "{heights:?}");
         let on: Vec<usize> = (0..rows.len()).filter(|i| arcs[*i] && truths[*i].is_some()).collect();
         let found = on.iter().filter(|i| rows[**i].torch_found).count();
         let signed: Vec<f64> = on
@@ -100,7 +105,7 @@ fn the_tracker_finds_the_torch_and_measures_the_stickout_against_the_truth() {
         );
         assert!(found as f64 >= 0.99 * on.len() as f64);
         assert!(errs.len() as f64 >= 0.85 * on.len() as f64, "pool found in {} frames", errs.len());
-        assert!(mean < 1.0 && p99 < 3.0, "{mean} {p99}");
+        assert!(mean < 0.5 && p99 < 1.5 && max < 2.0, "{mean} {p99} {max}");
     }
 }
 
@@ -187,6 +192,9 @@ fn the_live_tracker_decides_every_layer_and_closed_loop_is_compared_with_open_lo
         "layer-height RMS error against the dense slices: closed loop {closed_rms:.3} mm, open loop {open_rms:.3} mm ({:+.0}%)",
         100.0 * (closed_rms / open_rms - 1.0)
     );
+    // The bar: the closed loop's layer-height RMS error at least 30% below the open
+    // loop's (the published in-layer feedback result is 15%).
+    assert!(closed_rms <= 0.7 * open_rms, "closed {closed_rms:.3} mm vs open {open_rms:.3} mm");
     // A decision per layer, in both modes; the open loop prints the fixed increment.
     assert_eq!(decisions.len(), layers);
     assert_eq!(open_decisions.len(), layers);

@@ -7,10 +7,12 @@
 //!   bottom centre is the contact tip. The edge map is Sobel magnitude over a threshold (the
 //!   "Canny-like" map without thinning: the match needs the torch's outline, not one-pixel
 //!   edges).
-//! - The flame/pool: counts above max(1e4, 0.8 x the frame's maximum), 4-connected
-//!   components of more than 10 px, the one with the highest mean; its centroid.
+//! - The flame/pool: no flame in a frame whose maximum is below 1.2e4 counts; otherwise counts
+//!   above max(1e4, 0.8 x the frame's maximum), 4-connected components of more than 10 px,
+//!   the one with the highest mean.
 //! - Wire stick-out: |pool - tip| in pixels (the pool at the glow's far edge from the torch:
-//!   its top row plus its width, which the bead hiding its lower part does not move), in mm through the pinhole model at the camera's
+//!   its top edge plus its width, both interpolated to a sub-pixel at the threshold crossing,
+//!   which the bead hiding its lower part does not move), in mm through the pinhole model at the camera's
 //!   aim distance, corrected for the wire's foreshortening (the wire hangs along gravity; the
 //!   frame carries the camera's pose); smoothed as 0.2 new + 0.8 x the mean of the last 30.
 //! - Per layer: the mean stick-out, a height estimate, and the next dense slice:
@@ -41,6 +43,9 @@ pub struct TrackConfig {
     pub pool_floor_counts: f64,
     pub pool_share_of_max: f64,
     pub pool_min_area_px: u32,
+    /// No flame in a frame whose maximum stays below this (REFERENCE §8's 1.2e4 counts): the
+    /// warm wire and nozzle of a frame caught between arc-off and re-strike are not a pool.
+    pub flame_min_counts: f64,
     /// Sobel magnitude (counts per pixel) above which a pixel is an edge.
     pub edge_threshold: f64,
     /// How far from the last match the torch is searched (px).
@@ -68,6 +73,7 @@ impl Default for TrackConfig {
             pool_floor_counts: 1e4,
             pool_share_of_max: 0.8,
             pool_min_area_px: 10,
+            flame_min_counts: 1.2e4,
             edge_threshold: 60.0,
             search_radius_px: 12,
             min_ncc: 0.5,
@@ -333,9 +339,8 @@ fn check_frame(frame: &IrFrame) -> Result<(usize, usize)> {
     Ok((w, h))
 }
 
-/// The pool: (centroid u, v, area, mean counts) of the hottest qualifying blob.
 /// The pool: (centroid u, v, area, mean counts, the blob's far edge from the torch). The
-/// far edge is the blob's top row plus its width: the glow is round, and its width and top
+/// far edge is the blob's top edge plus its width: the glow is round, and its width and top
 /// survive the bead hiding its lower part, which moves the centroid.
 fn pool(
     frame: &IrFrame,
@@ -344,6 +349,9 @@ fn pool(
     cfg: &TrackConfig,
 ) -> Option<(f64, f64, u32, f64, f64)> {
     let max = f64::from(*frame.counts.iter().max()?);
+    if max < cfg.flame_min_counts {
+        return None;
+    }
     let thr = (cfg.pool_share_of_max * max).max(cfg.pool_floor_counts);
     let mask: Vec<bool> = frame.counts.iter().map(|c| f64::from(*c) >= thr).collect();
     components(&mask, w, h)
@@ -354,12 +362,81 @@ fn pool(
             let mean = c.iter().map(|i| f64::from(frame.counts[*i])).sum::<f64>() / n;
             let u = c.iter().map(|i| (i % w) as f64 + 0.5).sum::<f64>() / n;
             let v = c.iter().map(|i| (i / w) as f64 + 0.5).sum::<f64>() / n;
-            let top = c.iter().map(|i| i / w).min().unwrap_or(0) as f64;
-            let (u0, u1) = c.iter().fold((usize::MAX, 0), |(a, b), i| (a.min(i % w), b.max(i % w)));
-            let far = top + (u1 + 1).saturating_sub(u0) as f64;
-            (u, v, c.len() as u32, mean, far)
+            (u, v, c.len() as u32, mean, glow_far_edge(frame, w, &c, thr))
         })
         .max_by(|a, b| a.3.total_cmp(&b.3))
+}
+
+/// The glow's far edge below the torch (v, px) to a sub-pixel: a circle fitted (Kasa's
+/// algebraic fit) to the blob's visible upper boundary, its centre plus its radius. The
+/// boundary points are the threshold crossings, interpolated linearly between the last pixel
+/// inside and the first outside: down each column from above, and across each row from the
+/// top to the widest row (below it the bead in front hides the glow). Whole-pixel edges (0.7
+/// mm of wire here) would hide the 0.05 mm-per-layer drifts the adaptive layers must correct,
+/// since the camera follows the torch and the image barely moves. With too few points for a
+/// fit, or a fit whose diameter is not the blob's width (not round): the top row plus the
+/// width.
+fn glow_far_edge(frame: &IrFrame, w: usize, comp: &[usize], thr: f64) -> f64 {
+    let at = |x: usize, y: usize| f64::from(frame.counts[y * w + x]);
+    // How far from an inside value `a` towards an outside value `b` the threshold lies.
+    let cross = |a: f64, b: f64| if a > b { ((a - thr) / (a - b)).clamp(0.0, 1.0) } else { 0.0 };
+    let mut points: Vec<(f64, f64)> = Vec::new();
+    let mut rows: std::collections::BTreeMap<usize, (usize, usize)> = Default::default();
+    for &i in comp {
+        let (x, y) = (i % w, i / w);
+        let e = rows.entry(y).or_insert((x, x));
+        *e = (e.0.min(x), e.1.max(x));
+        if y > 0 && at(x, y - 1) < thr {
+            points.push((x as f64 + 0.5, y as f64 + 0.5 - cross(at(x, y), at(x, y - 1))));
+        }
+    }
+    let Some((&top, _)) = rows.first_key_value() else { return 0.0 };
+    let sides: Vec<(usize, f64, f64)> = rows
+        .iter()
+        .map(|(&y, &(x0, x1))| {
+            let left =
+                if x0 == 0 { 0.0 } else { x0 as f64 + 0.5 - cross(at(x0, y), at(x0 - 1, y)) };
+            let right = if x1 + 1 >= w {
+                w as f64
+            } else {
+                x1 as f64 + 0.5 + cross(at(x1, y), at(x1 + 1, y))
+            };
+            (y, left, right)
+        })
+        .collect();
+    let widest = sides.iter().map(|s| s.2 - s.1).fold(0.0, f64::max);
+    let centre_row = sides.iter().find(|s| s.2 - s.1 >= widest - 1e-9).map_or(top, |s| s.0);
+    for &(y, left, right) in sides.iter().take_while(|s| s.0 <= centre_row) {
+        points.push((left, y as f64 + 0.5));
+        points.push((right, y as f64 + 0.5));
+    }
+    let fallback = top as f64 + widest;
+    if points.len() < 6 {
+        return fallback;
+    }
+    // x^2 + y^2 + D x + E y + F = 0 in least squares, about the points' mean for conditioning.
+    let n = points.len() as f64;
+    let (mx, my) = points.iter().fold((0.0, 0.0), |a, p| (a.0 + p.0 / n, a.1 + p.1 / n));
+    let mut ata = nalgebra::Matrix3::<f64>::zeros();
+    let mut atb = nalgebra::Vector3::<f64>::zeros();
+    for &(x, y) in &points {
+        let (x, y) = (x - mx, y - my);
+        let row = nalgebra::Vector3::new(x, y, 1.0);
+        ata += row * row.transpose();
+        atb -= row * (x * x + y * y);
+    }
+    match ata.lu().solve(&atb) {
+        Some(s) => {
+            let (cx, cy) = (-s[0] / 2.0, -s[1] / 2.0);
+            let r2 = cx * cx + cy * cy - s[2];
+            if r2 > 0.0 && (2.0 * r2.sqrt() - widest).abs() < 0.25 * widest {
+                my + cy + r2.sqrt()
+            } else {
+                fallback
+            }
+        }
+        None => fallback,
+    }
 }
 
 /// The tracker's state through a print.
@@ -806,6 +883,41 @@ mod tests {
         // From the tip (row 100) to the 6x6 blob's far edge (its top, row 118, plus 6).
         let want = 24.0;
         assert!((row.stickout_px - want).abs() < 0.6, "{}", row.stickout_px);
+    }
+
+    #[test]
+    fn the_glow_edge_follows_a_sub_pixel_move() {
+        // A disc of radius 4 px drawn with its pixels' covered area (16x16 samples per pixel),
+        // moved down in tenths of a pixel: the far edge (top + width = centre + radius) must
+        // move with it, not in whole-pixel steps.
+        let cfg = TrackConfig::default();
+        let disc = |cv: f64| {
+            let mut f = frame(320, 240, 320 * 240);
+            let (cu, r) = (165.3, 4.0);
+            for v in 110..135 {
+                for u in 155..176 {
+                    let mut inside = 0;
+                    for k in 0..16 {
+                        let (x, y) = (
+                            u as f64 + (k % 4) as f64 / 4.0 + 0.125,
+                            v as f64 + (k / 4) as f64 / 4.0 + 0.125,
+                        );
+                        inside += usize::from((x - cu).powi(2) + (y - cv).powi(2) <= r * r);
+                    }
+                    f.counts[v * 320 + u] = (9000.0 + inside as f64 / 256.0 * 51000.0) as u16;
+                }
+            }
+            f
+        };
+        // The 0.8 x max threshold cuts inside the disc's rim: a constant bias, which the
+        // calibrated target cancels.
+        let far0 = pool(&disc(120.0), 320, 240, &cfg).unwrap().4;
+        assert!((far0 - 124.0).abs() < 1.0, "{far0}");
+        for step in 1..=10 {
+            let d = 0.1 * f64::from(step);
+            let far = pool(&disc(120.0 + d), 320, 240, &cfg).unwrap().4;
+            assert!((far - far0 - d).abs() < 0.15, "moved {d}: far edge moved {}", far - far0);
+        }
     }
 
     #[test]

@@ -26,6 +26,11 @@ const BEAD_COOLING_S: f64 = 6.0;
 /// The flame: its apparent temperature and radius (*assumed*).
 const FLAME_K: f64 = 3200.0;
 const FLAME_RADIUS_MM: f64 = 3.0;
+/// The flame's size flickers frame to frame, uniformly within this share of its radius
+/// (*assumed*): CMT cycles between short circuit and arcing at 70-130 Hz, far faster than
+/// the camera's 30 Hz, so each frame catches the arc at a random phase. It stands on the
+/// pool whatever its size.
+const FLAME_FLICKER: f64 = 0.2;
 /// Wire and nozzle temperatures (*assumed*), nozzle radius and length (mm).
 const WIRE_K: f64 = 700.0;
 const WIRE_RADIUS_MM: f64 = 0.6;
@@ -178,8 +183,9 @@ impl IrCamera {
         if scene.arc_on {
             // The arc's glow stands on the pool, between it and the wire: its centre a
             // radius above the pool, so the bead it melts does not hide it.
-            let flame = scene.tip + scene.wire_axis * FLAME_RADIUS_MM;
-            splat(flame, FLAME_RADIUS_MM, FLAME_K, 1.0, &mut temp, &mut emis, &mut depth);
+            let r = FLAME_RADIUS_MM * (1.0 + FLAME_FLICKER * self.rng.random_range(-1.0..1.0));
+            let flame = scene.tip + scene.wire_axis * r;
+            splat(flame, r, FLAME_K, 1.0, &mut temp, &mut emis, &mut depth);
         }
         let mut out = Vec::with_capacity(w * h);
         for i in 0..w * h {
