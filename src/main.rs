@@ -10,6 +10,7 @@ use waam_schemas::config::MaterialTable;
 use waam_schemas::log::inspect::{self, CatFormat, CatOptions};
 use waam_schemas::log::{LogReader, TimeRange};
 
+mod query;
 mod stages;
 
 #[derive(Parser, Debug)]
@@ -27,6 +28,10 @@ enum Command {
     /// Inspect, verify and repair event logs.
     #[command(subcommand)]
     Log(LogCommand),
+    /// Query past runs with SQL (read-only): a table per topic, plus `runs`.
+    Sql(query::SqlArgs),
+    /// Export runs as Hive-partitioned Parquet, one folder per table.
+    Export(query::ExportArgs),
     /// Slice a mesh or a test part into dense non-planar layers (`/plan/slices`).
     Slice(SliceArgs),
     /// Print a part on the virtual cell: slice, plan, program, execute layer by layer, record
@@ -231,6 +236,18 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// SQL over synthetic runs: a per-run aggregate from MCAP and from its Parquet export
+    /// (against the bare log reader), and a 10-second window of one run.
+    Sql {
+        #[arg(long, default_value_t = 50)]
+        runs: usize,
+        #[arg(long, default_value_t = 10.0)]
+        minutes: f64,
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// IK solves per second against FK; plan and emit the dense blade and the cup.
     Plan {
         #[arg(long, default_value_t = 3)]
@@ -267,6 +284,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
     match cli.command {
         Command::Demo(args) => demo(args),
         Command::Log(cmd) => log(cmd),
+        Command::Sql(args) => query::sql_cmd(args),
+        Command::Export(args) => query::export_cmd(args),
+        Command::Bench(BenchCommand::Sql { runs, minutes, reps, json }) => {
+            query::bench_sql_cmd(runs, minutes, reps, json)
+        }
         Command::Slice(args) => slice(args),
         Command::Plan(args) => stages::plan_cmd(args),
         Command::Print(args) => stages::print_cmd(args),

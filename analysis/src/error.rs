@@ -10,4 +10,13 @@ pub enum Error {
     Schemas(#[from] waam_schemas::Error),
     #[error("{0}")]
     Invalid(String),
+    /// A query that is refused or fails: the message says why and what exists.
+    #[error("{0}")]
+    Sql(String),
+}
+
+impl From<datafusion::error::DataFusionError> for Error {
+    fn from(e: datafusion::error::DataFusionError) -> Self {
+        Error::Sql(e.to_string())
+    }
 }

@@ -1,8 +1,18 @@
-//! waam-analysis: questions over recorded runs. SQL (DataFusion), Rerun views, exports and
-//! reports arrive with their issues; today it summarises a run per layer by streaming the
-//! log chunk by chunk.
+//! waam-analysis: questions over recorded runs, the only crate that knows DataFusion (and,
+//! with its issue, Rerun).
+//!
+//! - [`catalog`]: the runs under a folder, their logs and manifests.
+//! - [`table`]: a DataFusion table per topic across runs, with run, time and projection
+//!   pushdown through the MCAP chunk index.
+//! - [`sql`]: the read-only SQL session over runs or over their Parquet export.
+//! - [`export`]: Hive-partitioned Parquet per topic.
+//! - [`layers`]: a per-layer summary of one run, streamed chunk by chunk.
 
+pub mod catalog;
 pub mod error;
+pub mod export;
 pub mod layers;
+pub mod sql;
+pub mod table;
 
 pub use error::{Error, Result};

@@ -31,6 +31,8 @@ pub struct SessionOptions {
     /// `None`: as fast as the log takes it; `Some(x)`: x times real time.
     pub speed: Option<f64>,
     pub seed: u64,
+    /// The sensor streams recorded (events, commands, config and clock rows always are).
+    pub streams: Vec<Stream>,
 }
 
 impl Default for SessionOptions {
@@ -44,6 +46,7 @@ impl Default for SessionOptions {
             hop_secs: 0.25,
             speed: None,
             seed: 1,
+            streams: Stream::ALL.to_vec(),
         }
     }
 }
@@ -185,6 +188,9 @@ pub fn record_session(
                 t,
             )?;
             next_sync += 1_000_000_000;
+        }
+        if !opts.streams.contains(&stream) {
+            continue;
         }
         let mut m = workload.message(stream, index);
         match &mut m {

@@ -25,7 +25,7 @@ pub mod sink;
 pub mod writer;
 
 pub use check::{CheckReport, check};
-pub use reader::{LogReader, MessageRef, TimeRange, TopicInfo};
+pub use reader::{LogReader, MessageRef, Messages, MessagesOf, TimeRange, TopicInfo};
 pub use recover::{RecoverReport, recover};
 pub use writer::{CloseReport, LogWriter, Publish, Publisher, RawPublisher, WriterOptions};
 

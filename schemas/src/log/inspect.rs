@@ -44,9 +44,12 @@ pub fn cat(reader: &LogReader, opts: &CatOptions, out: &mut dyn Write) -> Result
     let limit = opts.limit.map_or(u64::MAX, |l| l as u64);
     let mut json = None;
     let mut header_done = false;
-    // Messages are chosen by log time (when received: at or after their rows' t_ns), rows by
-    // their own `t_ns`: a message may start before `from`, and is received after its rows.
-    let messages = TimeRange { start_ns: opts.range.start_ns, end_ns: None };
+    // Messages are chosen by log time (when received), rows by their own `t_ns`: the chunk
+    // index's window is the rows' widened by the topic's recorded lag and lead.
+    let messages = match reader.topics()?.iter().find(|t| t.topic == opts.topic) {
+        Some(info) => reader.log_window(info, opts.range),
+        None => TimeRange::ALL,
+    };
     for batch in reader.batches(&opts.topic, messages)? {
         if printed >= limit {
             break;

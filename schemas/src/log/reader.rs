@@ -55,6 +55,10 @@ pub struct TopicInfo {
     pub last_ns: Option<i64>,
     /// Rows (or messages) per second over the span.
     pub rate_hz: Option<f64>,
+    /// At most how far a message's log time lies after its first row and before its last
+    /// (from waam's topic statistics): see [`LogReader::log_window`].
+    pub max_lag_ns: Option<i64>,
+    pub max_lead_ns: Option<i64>,
 }
 
 /// One message as read from a chunk.
@@ -80,6 +84,8 @@ pub struct LogReader {
     pub metadata_indexes: Vec<MetadataIndex>,
     /// Where the summary starts (the DataEnd record ends there).
     pub summary_start: u64,
+    /// Chunks read (decompressed) since the log was opened: what a query cost.
+    chunks_read: std::sync::atomic::AtomicU64,
 }
 
 impl LogReader {
@@ -164,6 +170,7 @@ impl LogReader {
             attachment_indexes: Vec::new(),
             metadata_indexes: Vec::new(),
             summary_start: footer.summary_start,
+            chunks_read: Default::default(),
         };
         let mut d = Dec::new(&summary);
         while !d.is_empty() {
@@ -374,6 +381,8 @@ impl LogReader {
                     _ => None,
                 };
                 TopicInfo {
+                    max_lag_ns: get("max_lag_ns"),
+                    max_lead_ns: get("max_lead_ns"),
                     channel_id: c.id,
                     topic: c.topic.clone(),
                     schema: self
@@ -393,6 +402,35 @@ impl LogReader {
 
     /// Messages of `topics` (all when empty) in `range`, in log-time order.
     pub fn messages(&self, topics: &[&str], range: TimeRange) -> Result<Messages<'_>> {
+        let (channels, pending) = self.plan_messages(topics, range)?;
+        Ok(MessagesOf { reader: self, pending, active: Vec::new(), channels, range, failed: false })
+    }
+
+    /// [`LogReader::messages`] owning its reader: for a stream that outlives the borrow (a
+    /// query engine's partition).
+    pub fn messages_owned(
+        self: &std::sync::Arc<Self>,
+        topics: &[&str],
+        range: TimeRange,
+    ) -> Result<MessagesOf<std::sync::Arc<LogReader>>> {
+        let (channels, pending) = self.plan_messages(topics, range)?;
+        Ok(MessagesOf {
+            reader: self.clone(),
+            pending,
+            active: Vec::new(),
+            channels,
+            range,
+            failed: false,
+        })
+    }
+
+    /// The channels of `topics` and, in file order, the chunks that may hold their messages
+    /// in `range` (chunk index: time span and channels).
+    fn plan_messages(
+        &self,
+        topics: &[&str],
+        range: TimeRange,
+    ) -> Result<(BTreeSet<u16>, VecDeque<ChunkIndex>)> {
         let channels: BTreeSet<u16> = if topics.is_empty() {
             self.channels.keys().copied().collect()
         } else {
@@ -406,8 +444,9 @@ impl LogReader {
                 ci.message_index_offsets.keys().any(|k| channels.contains(k))
                     || ci.message_index_offsets.is_empty()
             })
+            .cloned()
             .collect();
-        Ok(Messages { reader: self, pending, active: Vec::new(), channels, range, failed: false })
+        Ok((channels, pending))
     }
 
     /// Record batches of one topic in `range`, in log-time order.
@@ -452,8 +491,27 @@ impl LogReader {
         Ok(rows)
     }
 
+    /// Chunks read and decompressed through this reader so far.
+    pub fn chunks_read(&self) -> u64 {
+        self.chunks_read.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// The log-time window whose messages can hold rows of `topic` with `t_ns` in `rows`:
+    /// the row window widened by the topic's recorded lag and lead. Without those statistics
+    /// (a log from another writer) anything may hold anything: the whole log.
+    pub fn log_window(&self, topic: &TopicInfo, rows: TimeRange) -> TimeRange {
+        match (topic.max_lag_ns, topic.max_lead_ns) {
+            (Some(lag), Some(lead)) => TimeRange {
+                start_ns: rows.start_ns.map(|s| s.saturating_sub(lead.max(0))),
+                end_ns: rows.end_ns.map(|e| e.saturating_add(lag.max(0)).saturating_add(1)),
+            },
+            _ => TimeRange::ALL,
+        }
+    }
+
     /// Reads and checks the chunk of `index`: its decompressed records.
     pub fn read_chunk(&self, index: &ChunkIndex) -> Result<Vec<u8>> {
+        self.chunks_read.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let body = self.record_at(index.chunk_start_offset, index.chunk_length, op::CHUNK)?;
         let at = index.chunk_start_offset;
         let (header, data) =
@@ -536,18 +594,21 @@ struct ActiveChunk {
     next: usize,
 }
 
+/// [`MessagesOf`] borrowing its reader.
+pub type Messages<'a> = MessagesOf<&'a LogReader>;
+
 /// Iterator over messages in log-time order across (possibly overlapping) chunks. Holds at
 /// most the chunks that overlap the current time: one per compression class in waam logs.
-pub struct Messages<'a> {
-    reader: &'a LogReader,
-    pending: VecDeque<&'a ChunkIndex>,
+pub struct MessagesOf<R> {
+    reader: R,
+    pending: VecDeque<ChunkIndex>,
     active: Vec<ActiveChunk>,
     channels: BTreeSet<u16>,
     range: TimeRange,
     failed: bool,
 }
 
-impl std::fmt::Debug for Messages<'_> {
+impl<R> std::fmt::Debug for MessagesOf<R> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Messages")
             .field("pending", &self.pending.len())
@@ -556,7 +617,7 @@ impl std::fmt::Debug for Messages<'_> {
     }
 }
 
-impl Messages<'_> {
+impl<R: std::ops::Deref<Target = LogReader>> MessagesOf<R> {
     fn open(&mut self, index: &ChunkIndex) -> Result<()> {
         let records = self.reader.read_chunk(index)?;
         let mut entries = Vec::new();
@@ -583,7 +644,7 @@ impl Messages<'_> {
     }
 }
 
-impl Iterator for Messages<'_> {
+impl<R: std::ops::Deref<Target = LogReader>> Iterator for MessagesOf<R> {
     type Item = Result<MessageRef>;
 
     fn next(&mut self) -> Option<Self::Item> {
@@ -596,7 +657,7 @@ impl Iterator for Messages<'_> {
                 && best.is_none_or(|(t, _)| next.message_start_time <= t)
             {
                 let next = self.pending.pop_front().expect("front exists");
-                if let Err(e) = self.open(next) {
+                if let Err(e) = self.open(&next) {
                     self.failed = true;
                     return Some(Err(e));
                 }

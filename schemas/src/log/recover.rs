@@ -182,6 +182,7 @@ struct TopicAcc {
     rows: u64,
     first: Option<i64>,
     last: Option<i64>,
+    lag_lead: Option<(i64, i64)>,
 }
 
 /// Recovers `input` into `output` (default: [`default_output`]). Refuses to overwrite.
@@ -248,12 +249,18 @@ fn recover_into(input: &Path, part: &Path, output: &Path) -> Result<RecoverRepor
             if let Some(t) = batch
                 .column_by_name("t_ns")
                 .and_then(|c| c.as_any().downcast_ref::<Int64Array>().cloned())
+                .filter(|t| !t.is_empty())
             {
-                for i in 0..t.len() {
-                    let v = t.value(i);
-                    a.first = Some(a.first.map_or(v, |f| f.min(v)));
-                    a.last = Some(a.last.map_or(v, |l| l.max(v)));
-                }
+                let (lo, hi) = t
+                    .values()
+                    .iter()
+                    .fold((i64::MAX, i64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+                a.first = Some(a.first.map_or(lo, |f| f.min(lo)));
+                a.last = Some(a.last.map_or(hi, |l| l.max(hi)));
+                let log = crate::Timestamp::from_mcap(h.log_time).0;
+                let (lag, lead) = (log.saturating_sub(lo), hi.saturating_sub(log));
+                a.lag_lead =
+                    Some(a.lag_lead.map_or((lag, lead), |(x, y)| (x.max(lag), y.max(lead))));
             }
         }
     };
@@ -308,6 +315,10 @@ fn recover_into(input: &Path, part: &Path, output: &Path) -> Result<RecoverRepor
             meta.insert(format!("{}.first_t_ns", c.topic), f.to_string());
             meta.insert(format!("{}.last_t_ns", c.topic), l.to_string());
             last_t_ns.insert(c.topic.clone(), l);
+        }
+        if let Some((lag, lead)) = a.lag_lead {
+            meta.insert(format!("{}.max_lag_ns", c.topic), lag.to_string());
+            meta.insert(format!("{}.max_lead_ns", c.topic), lead.to_string());
         }
     }
     sink.add_metadata(&Metadata { name: TOPIC_STATS_METADATA.into(), metadata: meta })?;

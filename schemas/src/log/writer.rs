@@ -530,6 +530,36 @@ struct TopicStats {
     rows: u64,
     first_t_ns: Option<i64>,
     last_t_ns: Option<i64>,
+    /// How far a message's log time lies after its first row (`lag`) and before its last
+    /// (`lead`), at most: readers turn a row-time window into the log-time window of the
+    /// chunk index with them.
+    lag_lead_ns: Option<(i64, i64)>,
+}
+
+impl TopicStats {
+    fn add(&mut self, rows: u32, span: (i64, i64), log_time_ns: i64) {
+        self.rows += u64::from(rows);
+        if rows > 0 {
+            self.first_t_ns = Some(self.first_t_ns.map_or(span.0, |t| t.min(span.0)));
+            self.last_t_ns = Some(self.last_t_ns.map_or(span.1, |t| t.max(span.1)));
+            let (lag, lead) =
+                (log_time_ns.saturating_sub(span.0), span.1.saturating_sub(log_time_ns));
+            self.lag_lead_ns =
+                Some(self.lag_lead_ns.map_or((lag, lead), |(a, b)| (a.max(lag), b.max(lead))));
+        }
+    }
+
+    fn write(&self, meta: &mut BTreeMap<String, String>) {
+        meta.insert(format!("{}.rows", self.topic), self.rows.to_string());
+        if let (Some(a), Some(b)) = (self.first_t_ns, self.last_t_ns) {
+            meta.insert(format!("{}.first_t_ns", self.topic), a.to_string());
+            meta.insert(format!("{}.last_t_ns", self.topic), b.to_string());
+        }
+        if let Some((lag, lead)) = self.lag_lead_ns {
+            meta.insert(format!("{}.max_lag_ns", self.topic), lag.to_string());
+            meta.insert(format!("{}.max_lead_ns", self.topic), lead.to_string());
+        }
+    }
 }
 
 struct WriterThread {
@@ -621,11 +651,7 @@ impl WriterThread {
         let compression =
             self.channel_compression.get(&header.channel_id).copied().unwrap_or(Compression::Zstd);
         if let Some(s) = self.stats.get_mut(&header.channel_id) {
-            s.rows += u64::from(rows);
-            if rows > 0 {
-                s.first_t_ns = Some(s.first_t_ns.map_or(span.0, |t| t.min(span.0)));
-                s.last_t_ns = Some(s.last_t_ns.map_or(span.1, |t| t.max(span.1)));
-            }
+            s.add(rows, span, crate::Timestamp::from_mcap(header.log_time).0);
         }
         // A flushed chunk is removed, so a new one starts its clock at its first message.
         let (chunk, _) = self
@@ -701,9 +727,7 @@ impl WriterThread {
             let compression =
                 self.channel_compression.get(&event_channel).copied().unwrap_or(Compression::Zstd);
             if let Some(s) = self.stats.get_mut(&event_channel) {
-                s.rows += 1;
-                s.first_t_ns = Some(s.first_t_ns.map_or(first, |t| t.min(first)));
-                s.last_t_ns = Some(s.last_t_ns.map_or(first, |t| t.max(first)));
+                s.add(1, (first, first), last);
             }
             let (chunk, _) = self
                 .open
@@ -724,11 +748,7 @@ impl WriterThread {
         }
         let mut meta = BTreeMap::new();
         for s in self.stats.values() {
-            meta.insert(format!("{}.rows", s.topic), s.rows.to_string());
-            if let (Some(a), Some(b)) = (s.first_t_ns, s.last_t_ns) {
-                meta.insert(format!("{}.first_t_ns", s.topic), a.to_string());
-                meta.insert(format!("{}.last_t_ns", s.topic), b.to_string());
-            }
+            s.write(&mut meta);
         }
         self.sink.add_metadata(&Metadata {
             name: crate::log::TOPIC_STATS_METADATA.into(),

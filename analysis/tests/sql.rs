@@ -1,0 +1,417 @@
+//! SQL over a fixture of recorded runs, every answer checked against values computed here
+//! from the rows themselves (read with the log reader, not through DataFusion).
+#![allow(clippy::unwrap_used)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use datafusion::arrow::array::{Array, AsArray, RecordBatch};
+use datafusion::arrow::datatypes::{Float64Type, Int64Type, UInt32Type, UInt64Type};
+use datafusion::arrow::util::display::{ArrayFormatter, FormatOptions};
+use waam_analysis::export::export;
+use waam_analysis::sql::{Answer, SqlSession};
+use waam_ingest::synthetic::{SessionOptions, record_session};
+use waam_schemas::config::{CellConfig, MaterialTable};
+use waam_schemas::log::{LogReader, LogWriter, TimeRange, WriterOptions};
+use waam_schemas::rows::{CurrentSample, RunEvent, RunEventKind, TrackLayer, WeldState};
+use waam_schemas::workload::Stream;
+
+/// (run id, session.mcap, part, material, layers).
+type FixtureRun = (String, PathBuf, &'static str, &'static str, u32);
+
+/// Three short runs (no IR: it would only make the fixture slow) and, in the first, a
+/// replay output. Returns the folder and each run's (id, path, part, material, layers).
+fn fixture() -> (tempfile::TempDir, Vec<FixtureRun>) {
+    let dir = tempfile::tempdir().unwrap();
+    let cell = CellConfig::reference();
+    let materials = MaterialTable::reference();
+    let mut runs = Vec::new();
+    for (i, (part, material, layers, secs)) in
+        [("blade", "ER4043", 3, 1.0), ("cup", "ER70S-6", 2, 1.0), ("blade", "ER316L", 4, 0.5)]
+            .into_iter()
+            .enumerate()
+    {
+        let opts = SessionOptions {
+            runs_dir: dir.path().to_path_buf(),
+            part: part.into(),
+            material: material.into(),
+            layers,
+            layer_secs: secs,
+            hop_secs: 0.25,
+            seed: 10 + i as u64,
+            streams: vec![Stream::Joints, Stream::Weld, Stream::Current, Stream::Audio],
+            ..SessionOptions::default()
+        };
+        let r = record_session(&opts, &cell, &materials, |_| {}).unwrap();
+        runs.push((r.run_id.to_string(), r.path.clone(), part, material, layers));
+    }
+    // A replay output of the first run: two decisions.
+    let replay = runs[0].1.parent().unwrap().join("replay");
+    std::fs::create_dir_all(&replay).unwrap();
+    let log =
+        LogWriter::create(replay.join("track-0123abcd.mcap"), WriterOptions::default()).unwrap();
+    let p = log.publisher::<TrackLayer>().unwrap();
+    for l in 0..2u32 {
+        let row = TrackLayer {
+            t_ns: 1_000 + i64::from(l),
+            layer: l,
+            increment_slices: 15 + l,
+            ..Default::default()
+        };
+        p.publish_blocking(&[row], 1_000 + i64::from(l)).unwrap();
+    }
+    drop(p);
+    log.close().unwrap();
+    (dir, runs)
+}
+
+fn rows<R: waam_schemas::rows::Row>(path: &Path) -> Vec<R> {
+    LogReader::open(path).unwrap().read_rows(TimeRange::ALL).unwrap()
+}
+
+fn col_str(a: &Answer, name: &str) -> Vec<String> {
+    a.batches
+        .iter()
+        .flat_map(|b| {
+            let c = b.column_by_name(name).unwrap();
+            let f = ArrayFormatter::try_new(c.as_ref(), &FormatOptions::default()).unwrap();
+            (0..c.len()).map(|i| f.value(i).to_string()).collect::<Vec<_>>()
+        })
+        .collect()
+}
+
+fn col_f64(a: &Answer, name: &str) -> Vec<f64> {
+    a.batches
+        .iter()
+        .flat_map(|b| {
+            let c = b.column_by_name(name).unwrap();
+            match c.data_type() {
+                datafusion::arrow::datatypes::DataType::Float64 => {
+                    c.as_primitive::<Float64Type>().values().to_vec()
+                }
+                datafusion::arrow::datatypes::DataType::Int64 => {
+                    c.as_primitive::<Int64Type>().values().iter().map(|v| *v as f64).collect()
+                }
+                datafusion::arrow::datatypes::DataType::UInt64 => {
+                    c.as_primitive::<UInt64Type>().values().iter().map(|v| *v as f64).collect()
+                }
+                datafusion::arrow::datatypes::DataType::Int32 => c
+                    .as_primitive::<datafusion::arrow::datatypes::Int32Type>()
+                    .values()
+                    .iter()
+                    .map(|v| f64::from(*v))
+                    .collect(),
+                datafusion::arrow::datatypes::DataType::UInt32 => {
+                    c.as_primitive::<UInt32Type>().values().iter().map(|v| f64::from(*v)).collect()
+                }
+                t => panic!("{name}: {t}"),
+            }
+        })
+        .collect()
+}
+
+/// Each row of an answer as text, sorted: a multiset to compare two answers by.
+fn row_set(batches: &[RecordBatch], columns: &[String]) -> Vec<String> {
+    let mut out = Vec::new();
+    for b in batches {
+        let fmts: Vec<_> = columns
+            .iter()
+            .map(|c| {
+                let a = b.column_by_name(c).unwrap_or_else(|| panic!("no column {c}"));
+                ArrayFormatter::try_new(a.as_ref(), &FormatOptions::default()).unwrap()
+            })
+            .collect();
+        for i in 0..b.num_rows() {
+            out.push(fmts.iter().map(|f| f.value(i).to_string()).collect::<Vec<_>>().join("|"));
+        }
+    }
+    out.sort();
+    out
+}
+
+/// Layer windows (start, end) of a run from its events.
+fn layer_windows(events: &[RunEvent]) -> BTreeMap<i32, (i64, i64)> {
+    let mut w = BTreeMap::new();
+    for e in events {
+        if let Some(l) = e.layer {
+            let entry = w.entry(l).or_insert((0, 0));
+            match e.kind {
+                RunEventKind::LayerStart => entry.0 = e.t_ns,
+                RunEventKind::LayerEnd => entry.1 = e.t_ns,
+                _ => {}
+            }
+        }
+    }
+    w
+}
+
+#[test]
+fn sql_over_runs_answers_what_the_rows_say() {
+    let (dir, runs) = fixture();
+    let sql = SqlSession::open(dir.path()).unwrap();
+
+    // Counts per run.
+    let a = sql
+        .query("SELECT run_id, COUNT(*) AS n FROM weld_state GROUP BY run_id ORDER BY run_id")
+        .unwrap();
+    let ids = col_str(&a, "run_id");
+    let n = col_f64(&a, "n");
+    let mut sorted = runs.clone();
+    sorted.sort_by(|a, b| a.0.cmp(&b.0));
+    assert_eq!(ids, sorted.iter().map(|r| r.0.clone()).collect::<Vec<_>>());
+    for (r, n) in sorted.iter().zip(&n) {
+        assert_eq!(*n as usize, rows::<WeldState>(&r.1).len(), "{}", r.0);
+    }
+
+    // Per-layer mean current (the arc burning) by a join of the samples with the layer
+    // windows of the run's events.
+    let a = sql
+        .query(
+            "WITH l AS (
+               SELECT s.run_id, s.layer, s.t_ns AS a, e.t_ns AS b
+               FROM run_event s JOIN run_event e
+                 ON s.run_id = e.run_id AND s.layer = e.layer
+               WHERE s.kind = 'layer_start' AND e.kind = 'layer_end')
+             SELECT l.run_id, l.layer, AVG(c.current_a) AS mean_a, COUNT(*) AS n
+             FROM current_samples c JOIN l
+               ON c.run_id = l.run_id AND c.t_ns >= l.a AND c.t_ns < l.b
+             GROUP BY l.run_id, l.layer ORDER BY l.run_id, l.layer",
+        )
+        .unwrap();
+    let (ids, layers, means, ns) =
+        (col_str(&a, "run_id"), col_f64(&a, "layer"), col_f64(&a, "mean_a"), col_f64(&a, "n"));
+    let mut k = 0;
+    for r in &sorted {
+        let samples: Vec<CurrentSample> = rows(&r.1);
+        let windows = layer_windows(&rows::<RunEvent>(&r.1));
+        assert_eq!(windows.len(), r.4 as usize);
+        for (l, (s, e)) in windows {
+            let v: Vec<f64> = samples
+                .iter()
+                .filter(|c| c.t_ns >= s && c.t_ns < e)
+                .map(|c| f64::from(c.current_a))
+                .collect();
+            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            assert_eq!((ids[k].as_str(), layers[k] as i32), (r.0.as_str(), l));
+            assert_eq!(ns[k] as usize, v.len());
+            assert!((means[k] - mean).abs() < 1e-9 * mean.abs().max(1.0), "{} vs {mean}", means[k]);
+            assert!(mean > 50.0, "the arc burns in a layer: {mean} A");
+            k += 1;
+        }
+    }
+    assert_eq!(k, ids.len());
+
+    // A join between two topics on a time window: the clamp samples in the 10 ms after each
+    // weld-source sample, and their mean, per run.
+    let a = sql
+        .query(
+            "SELECT w.run_id, COUNT(*) AS n, AVG(c.current_a) AS mean_a
+             FROM weld_state w JOIN current_samples c
+               ON w.run_id = c.run_id AND c.t_ns >= w.t_ns AND c.t_ns < w.t_ns + 10000000
+             GROUP BY w.run_id ORDER BY w.run_id",
+        )
+        .unwrap();
+    let (ns, means) = (col_f64(&a, "n"), col_f64(&a, "mean_a"));
+    for (i, r) in sorted.iter().enumerate() {
+        let weld: Vec<WeldState> = rows(&r.1);
+        let clamp: Vec<CurrentSample> = rows(&r.1);
+        let mut count = 0usize;
+        let mut sum = 0.0;
+        for w in &weld {
+            for c in clamp.iter().filter(|c| c.t_ns >= w.t_ns && c.t_ns < w.t_ns + 10_000_000) {
+                count += 1;
+                sum += f64::from(c.current_a);
+            }
+        }
+        assert_eq!(ns[i] as usize, count, "{}", r.0);
+        assert!(
+            (means[i] - sum / count as f64).abs() < 1e-6,
+            "{} vs {}",
+            means[i],
+            sum / count as f64
+        );
+    }
+
+    // The runs table: one row per run, from the manifests.
+    let a = sql
+        .query("SELECT run_id, part, material, layers, status, faults, duration_s FROM runs ORDER BY run_id")
+        .unwrap();
+    assert_eq!(col_str(&a, "part"), sorted.iter().map(|r| r.2.to_string()).collect::<Vec<_>>());
+    assert_eq!(col_str(&a, "material"), sorted.iter().map(|r| r.3.to_string()).collect::<Vec<_>>());
+    assert_eq!(col_f64(&a, "layers"), sorted.iter().map(|r| f64::from(r.4)).collect::<Vec<_>>());
+    assert!(col_str(&a, "status").iter().all(|s| s == "complete"));
+    for (d, r) in col_f64(&a, "duration_s").iter().zip(&sorted) {
+        let secs =
+            if r.2 == "blade" && r.3 == "ER316L" { 0.75 * 4.0 } else { 1.25 * f64::from(r.4) };
+        assert!((d - secs).abs() < 0.05, "{d} vs {secs}");
+    }
+    // A join of runs with a topic: rows per material.
+    let a = sql
+        .query("SELECT r.material, COUNT(*) AS n FROM runs r JOIN weld_state w ON r.run_id = w.run_id GROUP BY r.material ORDER BY r.material")
+        .unwrap();
+    let mut want: BTreeMap<&str, usize> = BTreeMap::new();
+    for r in &runs {
+        *want.entry(r.3).or_default() += rows::<WeldState>(&r.1).len();
+    }
+    assert_eq!(col_str(&a, "material"), want.keys().map(|s| s.to_string()).collect::<Vec<_>>());
+    assert_eq!(col_f64(&a, "n"), want.values().map(|n| *n as f64).collect::<Vec<_>>());
+
+    // The replay output is a table of its own, naming its file.
+    let a = sql
+        .query(
+            "SELECT run_id, replay, layer, increment_slices FROM replay_track_layer ORDER BY layer",
+        )
+        .unwrap();
+    assert_eq!(col_str(&a, "replay"), vec!["track-0123abcd"; 2]);
+    assert_eq!(col_str(&a, "run_id"), vec![runs[0].0.clone(); 2]);
+    assert_eq!(col_f64(&a, "increment_slices"), vec![15.0, 16.0]);
+
+    // `t` is the row's t_ns as a microsecond timestamp.
+    let a = sql.query("SELECT t_ns, CAST(t AS BIGINT) AS t_us FROM weld_state LIMIT 50").unwrap();
+    for (ns, us) in col_f64(&a, "t_ns").iter().zip(col_f64(&a, "t_us")) {
+        assert!((ns / 1000.0 - us).abs() < 1.0);
+    }
+}
+
+#[test]
+fn only_queries_run_and_mistakes_say_what_exists() {
+    let (dir, _) = fixture();
+    let sql = SqlSession::open(dir.path()).unwrap();
+    for q in [
+        "CREATE TABLE x AS SELECT 1",
+        "CREATE EXTERNAL TABLE x STORED AS PARQUET LOCATION '/tmp/x'",
+        "INSERT INTO weld_state SELECT * FROM weld_state",
+        "COPY weld_state TO '/tmp/waam-copy.parquet'",
+        "SET datafusion.execution.batch_size = 1",
+        "DROP TABLE weld_state",
+        "SELECT 1; SELECT 2",
+        "DELETE FROM runs",
+    ] {
+        let e = sql.query(q).unwrap_err().to_string();
+        assert!(e.contains("refused") || e.contains("one statement"), "{q}: {e}");
+    }
+    assert!(!Path::new("/tmp/waam-copy.parquet").exists());
+    // Queries do run, EXPLAIN and SHOW TABLES too.
+    assert_eq!(sql.query("SELECT 1 AS one").unwrap().num_rows(), 1);
+    assert!(sql.query("EXPLAIN SELECT * FROM weld_state").unwrap().num_rows() > 0);
+    assert!(sql.query("SHOW TABLES").unwrap().num_rows() > 5);
+    let e = sql.query("SELECT * FROM weld_sate").unwrap_err().to_string();
+    assert!(e.contains("weld_sate") && e.contains("weld_state") && e.contains("runs"), "{e}");
+    let e = sql.query("SELECT curent_a FROM weld_state").unwrap_err().to_string();
+    assert!(e.contains("curent_a") && e.contains("current_a"), "{e}");
+    let e = sql.query("SELEC 1").unwrap_err().to_string();
+    assert!(e.contains("parse"), "{e}");
+}
+
+#[test]
+fn a_narrow_time_window_reads_few_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = SessionOptions {
+        runs_dir: dir.path().to_path_buf(),
+        layers: 24,
+        layer_secs: 4.0,
+        hop_secs: 1.0,
+        streams: vec![Stream::Weld, Stream::Current, Stream::Joints],
+        ..SessionOptions::default()
+    };
+    let r = record_session(&opts, &CellConfig::reference(), &MaterialTable::reference(), |_| {})
+        .unwrap();
+    let samples: Vec<CurrentSample> = rows(&r.path);
+    let t0 = samples[0].t_ns;
+    let (a, b) = (t0 + 50_000_000_000, t0 + 60_000_000_000);
+    let want = samples.iter().filter(|s| s.t_ns >= a && s.t_ns < b).count();
+    let reader = LogReader::open(&r.path).unwrap();
+    let channel = reader.channel("/current/samples").unwrap().id;
+    let total = reader
+        .chunk_indexes
+        .iter()
+        .filter(|c| c.message_index_offsets.contains_key(&channel))
+        .count() as u64;
+
+    // (Opening reads the manifest's topics, /run/config and /run/event: count from there.)
+    let whole = SqlSession::open(dir.path()).unwrap();
+    let opened = whole.chunks_read();
+    let n = whole.query("SELECT COUNT(*) AS n FROM current_samples").unwrap();
+    assert_eq!(col_f64(&n, "n")[0] as usize, samples.len());
+    let full = whole.chunks_read() - opened;
+    assert!(full >= total, "a full scan reads every chunk of the topic: {full} < {total}");
+
+    for q in [
+        format!(
+            "SELECT COUNT(*) AS n, SUM(current_a) AS s FROM current_samples WHERE t_ns >= {a} AND t_ns < {b}"
+        ),
+        format!(
+            "SELECT COUNT(*) AS n, SUM(current_a) AS s FROM current_samples WHERE t >= to_timestamp_nanos({a}) AND t < to_timestamp_nanos({b})"
+        ),
+    ] {
+        let sql = SqlSession::open(dir.path()).unwrap();
+        let opened = sql.chunks_read();
+        let ans = sql.query(&q).unwrap();
+        assert_eq!(col_f64(&ans, "n")[0] as usize, want, "{q}");
+        let read = sql.chunks_read() - opened;
+        println!(
+            "10 s of a {:.0} s run: {read} of {total} chunks read ({:.1}%)",
+            (samples.last().unwrap().t_ns - t0) as f64 * 1e-9,
+            100.0 * read as f64 / total as f64
+        );
+        assert!(read > 0 && (read as f64) < 0.15 * total as f64, "{read} of {total}: {q}");
+    }
+    // A window on one run reads nothing of another: a run_id filter skips its logs.
+    let sql = SqlSession::open(dir.path()).unwrap();
+    let opened = sql.chunks_read();
+    let ans =
+        sql.query("SELECT COUNT(*) AS n FROM current_samples WHERE run_id = 'not-a-run'").unwrap();
+    assert_eq!(col_f64(&ans, "n")[0], 0.0);
+    assert_eq!(sql.chunks_read(), opened);
+}
+
+#[test]
+fn every_row_comes_back_from_the_parquet_export() {
+    let (dir, _) = fixture();
+    let runs = SqlSession::open(dir.path()).unwrap();
+    let out = dir.path().join("lake");
+    let report = export(&runs, &out).unwrap();
+    assert!(report.files > 10 && report.rows > 1000, "{report:?}");
+    // Exporting again onto it is refused, and leaves it as it was.
+    assert!(export(&runs, &out).unwrap_err().to_string().contains("already exists"));
+    let lake = SqlSession::open(&out).unwrap();
+    assert_eq!(lake.tables().keys().collect::<Vec<_>>(), runs.tables().keys().collect::<Vec<_>>());
+    let mut total = 0;
+    for (name, schema) in runs.tables() {
+        let cols: Vec<String> = schema.fields().iter().map(|f| f.name().clone()).collect();
+        let list = cols.iter().map(|c| format!("\"{c}\"")).collect::<Vec<_>>().join(", ");
+        let q = format!("SELECT {list} FROM \"{name}\"");
+        let a = runs.query(&q).unwrap();
+        let b = lake.query(&q).unwrap();
+        let (ra, rb) = (row_set(&a.batches, &cols), row_set(&b.batches, &cols));
+        assert_eq!(ra.len(), rb.len(), "{name}");
+        assert!(ra == rb, "{name}: values differ");
+        total += ra.len();
+    }
+    assert_eq!(total as u64, report.rows);
+    // The same SQL runs on both and answers alike.
+    let q = "SELECT run_id, COUNT(*) AS n, AVG(current_a) AS a FROM current_samples WHERE t_ns % 2 = 0 GROUP BY run_id ORDER BY run_id";
+    let (a, b) = (runs.query(q).unwrap(), lake.query(q).unwrap());
+    assert_eq!(col_str(&a, "run_id"), col_str(&b, "run_id"));
+    assert_eq!(col_f64(&a, "n"), col_f64(&b, "n"));
+    for (x, y) in col_f64(&a, "a").iter().zip(col_f64(&b, "a")) {
+        assert!((x - y).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn a_corrupt_log_is_an_error_naming_it() {
+    let (dir, runs) = fixture();
+    let bad = dir.path().join("20261214T000000Z-blade-ER4043-0001");
+    std::fs::create_dir_all(&bad).unwrap();
+    std::fs::write(bad.join("session.mcap"), b"not an mcap file at all").unwrap();
+    let e = SqlSession::open(dir.path()).unwrap_err().to_string();
+    assert!(e.contains("20261214T000000Z-blade-ER4043-0001") && e.contains("session.mcap"), "{e}");
+    // One good run on its own still opens, by folder or by file.
+    assert!(SqlSession::open(runs[0].1.parent().unwrap()).is_ok());
+    let one = SqlSession::open(&runs[1].1).unwrap();
+    let a = one.query("SELECT DISTINCT run_id FROM weld_state").unwrap();
+    assert_eq!(col_str(&a, "run_id"), vec![runs[1].0.clone()]);
+    let empty = tempfile::tempdir().unwrap();
+    assert!(SqlSession::open(empty.path()).unwrap_err().to_string().contains("no runs"));
+}
