@@ -564,3 +564,62 @@ fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression(
     let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
     assert!(!o.status.success() && stderr(&o).contains("waam evaluate"), "{}", stderr(&o));
 }
+
+#[test]
+fn sql_queries_runs_refuses_writes_and_exports_parquet() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = demo(dir.path());
+    let rows: Vec<WeldState> = waam_schemas::log::LogReader::open(&session)
+        .unwrap()
+        .read_rows(waam_schemas::log::TimeRange::ALL)
+        .unwrap();
+
+    let o = waam(&["sql", "SELECT COUNT(*) AS n FROM weld_state", "--format", "csv"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(stdout(&o), format!("n\n{}\n", rows.len()));
+    let o = waam(&["sql", "SELECT run_id, part, status FROM runs", "--format", "json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v[0]["status"], "complete");
+    let o = waam(&["sql", "--schema"], dir.path());
+    assert!(
+        stdout(&o).contains("weld_state") && stdout(&o).contains("current_a"),
+        "{}",
+        stdout(&o)
+    );
+
+    // Writes, several statements, unknown tables: exit 1 with the reason.
+    for (q, why) in [
+        ("CREATE TABLE x AS SELECT 1", "refused"),
+        ("COPY weld_state TO 'x.parquet'", "refused"),
+        ("SET datafusion.execution.batch_size = 1", "refused"),
+        ("SELECT 1; SELECT 2", "one statement"),
+        ("SELECT * FROM nope", "weld_state"),
+    ] {
+        let o = waam(&["sql", q], dir.path());
+        assert_eq!(o.status.code(), Some(1), "{q}");
+        assert!(stderr(&o).contains(why), "{q}: {}", stderr(&o));
+    }
+    assert!(!dir.path().join("x.parquet").exists());
+    let o = waam(&["sql", "SELECT 1", "--runs", "missing"], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("missing"), "{}", stderr(&o));
+
+    // Parquet: an answer to a file, and the whole export, queried back alike.
+    let o = waam(
+        &["sql", "SELECT * FROM weld_state", "--format", "parquet", "--out", "w.parquet"],
+        dir.path(),
+    );
+    assert!(o.status.success() && dir.path().join("w.parquet").exists(), "{}", stderr(&o));
+    let o = waam(&["export", "runs", "--parquet", "lake"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = waam(
+        &["sql", "SELECT COUNT(*) AS n FROM weld_state", "--runs", "lake", "--format", "csv"],
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(stdout(&o), format!("n\n{}\n", rows.len()));
+    let o = waam(&["export", "runs", "--parquet", "lake"], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("already exists"), "{}", stderr(&o));
+}
