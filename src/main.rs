@@ -22,8 +22,9 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Print the blade on the virtual cell (3 layers by default), check the log and summarise
-    /// it per layer; `--synthetic` records the synthetic reference-cell workload instead.
+    /// Print the blade on the virtual cell (3 layers by default), check the log, summarise it
+    /// per layer, score the scan against the CAD and write the run's report; `--synthetic`
+    /// records the synthetic reference-cell workload instead.
     Demo(DemoArgs),
     /// Inspect, verify and repair event logs.
     #[command(subcommand)]
@@ -32,6 +33,8 @@ enum Command {
     Sql(query::SqlArgs),
     /// Export runs as Hive-partitioned Parquet, one folder per table.
     Export(query::ExportArgs),
+    /// Write a run's report (Markdown and PNG plots), or tabulate several runs (--compare).
+    Report(query::ReportArgs),
     /// Slice a mesh or a test part into dense non-planar layers (`/plan/slices`).
     Slice(SliceArgs),
     /// Print a part on the virtual cell: slice, plan, program, execute layer by layer, record
@@ -286,6 +289,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Log(cmd) => log(cmd),
         Command::Sql(args) => query::sql_cmd(args),
         Command::Export(args) => query::export_cmd(args),
+        Command::Report(args) => query::report_cmd(args),
         Command::Bench(BenchCommand::Sql { runs, minutes, reps, json }) => {
             query::bench_sql_cmd(runs, minutes, reps, json)
         }
@@ -502,6 +506,7 @@ fn demo(args: DemoArgs) -> Result<ExitCode> {
             &cell,
             &materials,
             args.json,
+            true,
         );
     }
     let opts = waam_ingest::synthetic::SessionOptions {

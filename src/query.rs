@@ -250,3 +250,44 @@ impl Drop for Cleanup {
         let _ = std::fs::remove_dir_all(&self.0);
     }
 }
+
+#[derive(Args, Debug)]
+pub struct ReportArgs {
+    /// The run (a run folder or its session.mcap); with --compare, any number of runs or
+    /// folders of runs.
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Tabulate several runs side by side (Markdown on stdout, or --out file).
+    #[arg(long)]
+    compare: bool,
+    /// The report's folder (default `<run>/artifacts/report`), or the comparison's file.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn report_cmd(args: ReportArgs) -> Result<ExitCode> {
+    if args.compare {
+        let (md, figures) = waam_analysis::report::compare(&args.runs)?;
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&figures)?);
+        } else if let Some(out) = &args.out {
+            std::fs::write(out, md).with_context(|| format!("{}", out.display()))?;
+            eprintln!("wrote {} ({} runs)", out.display(), figures.len());
+        } else {
+            let _ = std::io::stdout().lock().write_all(md.as_bytes());
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    if args.runs.len() != 1 {
+        bail!("a report is of one run; waam report --compare <runs...> tabulates several");
+    }
+    let files = waam_analysis::report::report(&args.runs[0], args.out.as_deref())?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&files)?);
+    } else {
+        println!("wrote {} and {} plot(s)", files.markdown.display(), files.plots.len());
+    }
+    Ok(ExitCode::SUCCESS)
+}

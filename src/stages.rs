@@ -1,7 +1,7 @@
 //! `waam plan`, `waam program`, `waam calibrate`, `waam bench plan`: argument handling and
 //! printing around the pipeline's plan, program and calibrate stages.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
@@ -354,7 +354,7 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
         closed_loop: !args.open_loop,
         ..Default::default()
     };
-    print_and_report(&opts, &cell, &MaterialTable::reference(), args.json)
+    print_and_report(&opts, &cell, &MaterialTable::reference(), args.json, false)
 }
 
 #[derive(Args, Debug)]
@@ -441,6 +441,7 @@ pub fn print_and_report(
     cell: &CellConfig,
     materials: &MaterialTable,
     json: bool,
+    evaluate_and_report: bool,
 ) -> Result<ExitCode> {
     let bar = indicatif::ProgressBar::new(1);
     bar.set_style(
@@ -503,7 +504,43 @@ pub fn print_and_report(
         // 130: stopped by SIGINT, as shells report it.
         return Ok(if operator { ExitCode::from(130) } else { ExitCode::FAILURE });
     }
-    Ok(if check.ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+    if !check.ok {
+        return Ok(ExitCode::FAILURE);
+    }
+    if evaluate_and_report {
+        evaluate_and_write_report(&report.path, json)?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The end of the main job: score the scan against the CAD (`evaluate.mcap`) and write the
+/// run's report. Lines go to stderr under `--json` (stdout holds one JSON object).
+fn evaluate_and_write_report(session: &Path, json: bool) -> Result<()> {
+    use waam_pipeline::evaluate::{evaluate, input_from_run, write_evaluation};
+    let say = |s: String| if json { eprintln!("{s}") } else { println!("{s}") };
+    let input = input_from_run(session, None)?;
+    let run = LogReader::open(session)?
+        .read_rows::<waam_schemas::rows::RunConfig>(waam_schemas::log::TimeRange::ALL)?
+        .into_iter()
+        .next();
+    let (summary, points) = evaluate(&input, run.as_ref().map_or(0, |r| r.t_ns));
+    let out = session.with_file_name("evaluate.mcap");
+    write_evaluation(&out, run.as_ref(), &summary, &points)?;
+    match &summary.problem {
+        Some(p) => say(format!("evaluate: {p}")),
+        None => say(format!(
+            "evaluate: e_avg {:.2} mm, e_max {:.2} mm, width {:.2} mm, sigma/mu {:.1}% (ICP fitness {:.3}) -> {}",
+            summary.e_avg_mm,
+            summary.e_max_mm,
+            summary.width_mean_mm,
+            100.0 * summary.width_cv,
+            summary.fitness,
+            out.display()
+        )),
+    }
+    let files = waam_analysis::report::report(session, None)?;
+    say(format!("report: {} ({} plots)", files.markdown.display(), files.plots.len()));
+    Ok(())
 }
 
 pub fn bench_print_cmd(layers: usize, json: bool) -> Result<ExitCode> {

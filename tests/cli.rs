@@ -445,13 +445,16 @@ fn demo_prints_on_the_virtual_cell() {
     assert!(!o.status.success() && stderr(&o).contains("--speed"), "{}", stderr(&o));
     // The run's scan, evaluated against the cup's CAD (cropped to the printed layer).
     let run = Path::new(v["path"].as_str().unwrap()).parent().unwrap().to_path_buf();
+    // (The demo evaluated it already into evaluate.mcap, which is never overwritten.)
     let o = waam(&["evaluate", run.to_str().unwrap(), "--json"], dir.path());
+    assert!(!o.status.success() && stderr(&o).contains("evaluate.mcap"), "{}", stderr(&o));
+    let o = waam(&["evaluate", run.to_str().unwrap(), "--out", "again.mcap", "--json"], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
     let e: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     // One layer is mostly the bead's crest: only the registration and the output are
     // checked here (the width is scored on three layers in ingest/tests/print.rs).
     assert!(e["fitness"].as_f64().unwrap() > 0.9 && e["pairs"].as_u64().unwrap() > 100, "{e}");
-    assert!(dir.path().join(&run).join("evaluate.mcap").exists());
+    assert!(dir.path().join("again.mcap").exists());
     // Bad input: a broken scan file, a scan mesh without its part.
     std::fs::write(dir.path().join("scan.stl"), b"solid broken\nfacet normal 0 0 nan\n").unwrap();
     let o = waam(&["evaluate", "scan.stl", "--part", "cup"], dir.path());
@@ -561,8 +564,93 @@ fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression(
     );
     let o = waam(&["replay", &run, "--stage", "paint"], dir.path());
     assert!(!o.status.success() && stderr(&o).contains("track or evaluate"), "{}", stderr(&o));
+    // The demo evaluated the run: the evaluator replays without a difference.
+    let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
+    assert!(
+        o.status.success() && stdout(&o).contains("no differences"),
+        "{}{}",
+        stdout(&o),
+        stderr(&o)
+    );
+    // A run never evaluated has nothing to compare with.
+    std::fs::remove_file(dir.path().join(&run).join("evaluate.mcap")).unwrap();
     let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
     assert!(!o.status.success() && stderr(&o).contains("waam evaluate"), "{}", stderr(&o));
+}
+
+/// The PNG's (width, height) from its IHDR chunk.
+fn png_size(path: &Path) -> (u32, u32) {
+    let b = std::fs::read(path).unwrap();
+    assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "{} is a PNG", path.display());
+    let be = |i: usize| u32::from_be_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+    (be(16), be(20))
+}
+
+#[test]
+fn demo_evaluates_and_reports_and_runs_compare() {
+    let dir = tempfile::tempdir().unwrap();
+    let o =
+        waam(&["demo", "--part", "cup", "--layers", "2", "--runs", "runs", "--json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let session = PathBuf::from(v["path"].as_str().unwrap());
+    let run = dir.path().join(session.parent().unwrap());
+    // The evaluation it wrote, read back here: the report's accuracy row must say the same.
+    let summary: Vec<waam_schemas::rows::MetrologySummary> =
+        waam_schemas::log::LogReader::open(run.join("evaluate.mcap"))
+            .unwrap()
+            .read_rows(waam_schemas::log::TimeRange::ALL)
+            .unwrap();
+    let s = &summary[0];
+    assert!(s.problem.is_none(), "{:?}", s.problem);
+    let md = std::fs::read_to_string(run.join("artifacts/report/report.md")).unwrap();
+    let row = format!(
+        "| cup | ER4043 | {:.2} | {:.2} | {:.2} | {:.2} | {:.3} |",
+        s.e_avg_mm,
+        s.e_max_mm,
+        100.0 * s.width_cv,
+        s.width_mean_mm,
+        s.fitness
+    );
+    assert!(md.contains(&row), "{row} not in\n{md}");
+    // Two layers in the table, with the tracker's decisions from the log.
+    let track: Vec<waam_schemas::rows::TrackLayer> =
+        waam_schemas::log::LogReader::open(run.join("session.mcap"))
+            .unwrap()
+            .read_rows(waam_schemas::log::TimeRange::ALL)
+            .unwrap();
+    for t in &track {
+        let next = format!("| {} (+{}) |", t.next_slice, t.increment_slices);
+        assert!(md.contains(&next), "layer {}: {next} not in\n{md}", t.layer);
+    }
+    for png in ["layers.png", "tracker.png", "weld.png", "width.png"] {
+        assert_eq!(png_size(&run.join("artifacts/report").join(png)), (900, 420), "{png}");
+        assert!(md.contains(&format!("({png})")));
+    }
+    // A second run, then both side by side.
+    std::fs::create_dir_all(dir.path().join("syn")).unwrap();
+    let other = demo(dir.path().join("syn").as_path());
+    let o = waam(
+        &["report", "--compare", run.to_str().unwrap(), other.parent().unwrap().to_str().unwrap()],
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = stdout(&o);
+    assert_eq!(
+        table.lines().filter(|l| l.starts_with("| 2026") || l.starts_with("| 20")).count(),
+        2,
+        "{table}"
+    );
+    assert!(table.contains(&format!("{:.2}", s.e_avg_mm)), "{table}");
+    // A report of a folder holding two runs is refused with the way out.
+    std::fs::rename(
+        other.parent().unwrap(),
+        dir.path().join("runs").join(other.parent().unwrap().file_name().unwrap()),
+    )
+    .unwrap();
+    let o = waam(&["report", "runs"], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--compare"), "{}", stderr(&o));
 }
 
 #[test]

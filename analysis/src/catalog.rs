@@ -80,7 +80,13 @@ impl Catalog {
         let meta = std::fs::metadata(path)
             .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
         let mut runs = Vec::new();
-        if meta.is_file() {
+        let run_folder =
+            path.parent().filter(|_| path.file_name().is_some_and(|n| n == "session.mcap"));
+        if let Some(dir) = run_folder.filter(|_| meta.is_file()) {
+            // A run's session.mcap stands for its run folder (evaluation, replays and all).
+            let dir = if dir.as_os_str().is_empty() { Path::new(".") } else { dir };
+            runs.push(open_run(dir, run_files(dir)?)?);
+        } else if meta.is_file() {
             runs.push(open_run(
                 path.parent().unwrap_or(Path::new(".")),
                 vec![(Source::Session, path.to_path_buf())],
@@ -219,11 +225,19 @@ fn manifest(dir: &Path, session: &RunLog) -> Result<Manifest> {
         }
         _ => file_stem.unwrap_or_default(),
     };
-    let start_ns = session.topics.iter().filter_map(|t| t.first_ns).min();
-    let end_ns = session.topics.iter().filter_map(|t| t.last_ns).max();
     let faults = events.iter().filter(|e| e.kind == RunEventKind::Fault).count() as u32;
     let layers = events.iter().filter(|e| e.kind == RunEventKind::LayerEnd).count() as u32;
     let stop = events.iter().rfind(|e| e.kind == RunEventKind::Stop);
+    // The run's span: its start and stop events; lacking them, the recorded rows (plan rows
+    // carry no time of their own, t_ns 0, and do not count).
+    let start_ns = events
+        .iter()
+        .find(|e| e.kind == RunEventKind::Start)
+        .map(|e| e.t_ns)
+        .or(config.as_ref().map(|c| c.t_ns).filter(|t| *t > 0))
+        .or_else(|| session.topics.iter().filter_map(|t| t.first_ns).filter(|t| *t > 0).min());
+    let end_ns =
+        stop.map(|e| e.t_ns).or_else(|| session.topics.iter().filter_map(|t| t.last_ns).max());
     let status = match stop {
         None => "incomplete",
         Some(s) if s.message.contains("stopped") => "stopped",

@@ -6,12 +6,14 @@
 //!   pushdown through the MCAP chunk index.
 //! - [`sql`]: the read-only SQL session over runs or over their Parquet export.
 //! - [`export`]: Hive-partitioned Parquet per topic.
+//! - [`report`]: a run's report (Markdown, PNG plots) and a comparison of runs.
 //! - [`layers`]: a per-layer summary of one run, streamed chunk by chunk.
 
 pub mod catalog;
 pub mod error;
 pub mod export;
 pub mod layers;
+pub mod report;
 pub mod sql;
 pub mod table;
 
