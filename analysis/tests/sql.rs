@@ -267,9 +267,20 @@ fn sql_over_runs_answers_what_the_rows_say() {
     assert_eq!(col_f64(&a, "increment_slices"), vec![15.0, 16.0]);
 
     // `t` is the row's t_ns as a microsecond timestamp.
+    // (Compared as integers: a nanosecond time since 1970 does not fit an f64 exactly.)
     let a = sql.query("SELECT t_ns, CAST(t AS BIGINT) AS t_us FROM weld_state LIMIT 50").unwrap();
-    for (ns, us) in col_f64(&a, "t_ns").iter().zip(col_f64(&a, "t_us")) {
-        assert!((ns / 1000.0 - us).abs() < 1.0);
+    let ints = |name: &str| -> Vec<i64> {
+        a.batches
+            .iter()
+            .flat_map(|b| {
+                b.column_by_name(name).unwrap().as_primitive::<Int64Type>().values().to_vec()
+            })
+            .collect()
+    };
+    let (ns, us) = (ints("t_ns"), ints("t_us"));
+    assert_eq!(ns.len(), 50);
+    for (ns, us) in ns.iter().zip(&us) {
+        assert_eq!(ns.div_euclid(1000), *us);
     }
 }
 
