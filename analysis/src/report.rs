@@ -335,6 +335,24 @@ fn line_plot(
     Ok(true)
 }
 
+/// A line plot of a query's columns against its `x` column: (title, x label, y label), and
+/// (series name, column) pairs.
+fn query_plot(
+    session: &SqlSession,
+    sql: &str,
+    path: &Path,
+    (title, x_desc, y_desc): (&str, &str, &str),
+    series: &[(&str, &str)],
+) -> Result<bool> {
+    let a = session.query(sql)?;
+    let x = column(&a.batches, "x");
+    let data: Vec<(&str, Vec<(f64, f64)>)> = series
+        .iter()
+        .map(|(name, c)| (*name, x.iter().copied().zip(column(&a.batches, c)).collect()))
+        .collect();
+    line_plot(path, title, x_desc, y_desc, &data)
+}
+
 /// Writes the report of the run at `run` into `out` (default `<run>/artifacts/report`).
 pub fn report(run: &Path, out: Option<&Path>) -> Result<ReportFiles> {
     let session = SqlSession::open(run)?;
@@ -467,20 +485,13 @@ pub fn report(run: &Path, out: Option<&Path>) -> Result<ReportFiles> {
     add(&mut md, "tracker.png", "tracker decisions", drawn);
     if has(&session, "weld_state") {
         let _ = writeln!(md, "\n## Weld source\n");
-        let a = session.query(
-            "SELECT (t_ns - (SELECT MIN(t_ns) FROM weld_state)) / 1000000000 AS s, \
+        let drawn = query_plot(
+            &session,
+            "SELECT (t_ns - (SELECT MIN(t_ns) FROM weld_state)) / 1000000000 AS x, \
              AVG(current_a) AS i, AVG(voltage_v) AS v FROM weld_state GROUP BY 1 ORDER BY 1",
-        )?;
-        let s = column(&a.batches, "s");
-        let pts =
-            |c: &str| -> Vec<(f64, f64)> { s.iter().copied().zip(column(&a.batches, c)).collect() };
-        let p = dir.join("weld.png");
-        let drawn = line_plot(
-            &p,
-            "Current (A) and voltage (V), 1 s means",
-            "s",
-            "",
-            &[("current A", pts("i")), ("voltage V", pts("v"))],
+            &dir.join("weld.png"),
+            ("Current (A) and voltage (V), 1 s means", "s", ""),
+            &[("current A", "i"), ("voltage V", "v")],
         )?;
         add(&mut md, "weld.png", "current and voltage", drawn);
         let _ = writeln!(
@@ -491,20 +502,13 @@ pub fn report(run: &Path, out: Option<&Path>) -> Result<ReportFiles> {
         );
     }
     if has(&session, "metrology_point") {
-        let a = session.query(
-            "SELECT ROUND(z_mm) AS z, AVG(width_mm) AS w, AVG(error_mm) AS e FROM metrology_point \
+        let drawn = query_plot(
+            &session,
+            "SELECT ROUND(z_mm) AS x, AVG(width_mm) AS w, AVG(error_mm) AS e FROM metrology_point \
              WHERE width_mm > 0 GROUP BY 1 ORDER BY 1",
-        )?;
-        let z = column(&a.batches, "z");
-        let pts =
-            |c: &str| -> Vec<(f64, f64)> { z.iter().copied().zip(column(&a.batches, c)).collect() };
-        let p = dir.join("width.png");
-        let drawn = line_plot(
-            &p,
-            "Bead width and error along the build height",
-            "z mm",
-            "mm",
-            &[("width", pts("w")), ("error", pts("e"))],
+            &dir.join("width.png"),
+            ("Bead width and error along the build height", "z mm", "mm"),
+            &[("width", "w"), ("error", "e")],
         )?;
         add(&mut md, "width.png", "width along z", drawn);
     }

@@ -445,7 +445,12 @@ impl ScanShape {
             }
             if keep.true_count() < batch.num_rows() {
                 batch = filter_record_batch(&batch, &keep).map_err(waam_schemas::Error::from)?;
-                t_ns = self.times(&batch, log_time_ns)?;
+                t_ns = datafusion::arrow::compute::filter(&t_ns, &keep)
+                    .map_err(waam_schemas::Error::from)?
+                    .as_any()
+                    .downcast_ref::<Int64Array>()
+                    .cloned()
+                    .ok_or_else(|| Error::Invalid(format!("{}: t_ns filter", self.path)))?;
             }
         }
         let n = batch.num_rows();
