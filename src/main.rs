@@ -35,6 +35,11 @@ enum Command {
     Export(query::ExportArgs),
     /// Write a run's report (Markdown and PNG plots), or tabulate several runs (--compare).
     Report(query::ReportArgs),
+    /// Show a run in Rerun (the cell from the recorded joints, planned and executed paths, IR
+    /// frames with the tracker's overlays, signals, events, the scan coloured by error), or
+    /// preview a plan file's motion: an .rrd file (default `<run>/artifacts/<run_id>.rrd`) or a
+    /// running viewer (--connect).
+    View(query::ViewArgs),
     /// Slice a mesh or a test part into dense non-planar layers (`/plan/slices`).
     Slice(SliceArgs),
     /// Print a part on the virtual cell: slice, plan, program, execute layer by layer, record
@@ -290,6 +295,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Sql(args) => query::sql_cmd(args),
         Command::Export(args) => query::export_cmd(args),
         Command::Report(args) => query::report_cmd(args),
+        Command::View(args) => query::view_cmd(args),
         Command::Bench(BenchCommand::Sql { runs, minutes, reps, json }) => {
             query::bench_sql_cmd(runs, minutes, reps, json)
         }

@@ -1,4 +1,5 @@
-//! `waam sql`, `waam export` and `waam bench sql`: the analysis crate on the command line.
+//! `waam sql`, `waam export`, `waam report`, `waam view` and `waam bench sql`: the analysis
+//! crate on the command line.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -290,4 +291,103 @@ pub fn report_cmd(args: ReportArgs) -> Result<ExitCode> {
         println!("wrote {} and {} plot(s)", files.markdown.display(), files.plots.len());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args, Debug)]
+pub struct ViewArgs {
+    /// A run folder (or its session.mcap), or a plan file from `waam plan`.
+    path: PathBuf,
+    /// Write this .rrd file (open it with `rerun <file>`). Default: `<run>/artifacts/<run_id>.rrd`,
+    /// or `<plan>.rrd` beside a plan file.
+    #[arg(long, conflicts_with = "connect")]
+    rrd: Option<PathBuf>,
+    /// Stream to a running Rerun viewer instead (its gRPC address).
+    #[arg(long, num_args = 0..=1, default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
+    connect: Option<String>,
+    /// Robot poses per second (the feedback is 250 Hz).
+    #[arg(long, default_value_t = 50.0)]
+    joint_hz: f64,
+    /// IR frames per second (the camera records 30; 0 leaves them out).
+    #[arg(long, default_value_t = 10.0)]
+    ir_hz: f64,
+    /// Most raw 3D-scanner points shown.
+    #[arg(long, default_value_t = 200_000)]
+    max_scan_points: usize,
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn view_cmd(args: ViewArgs) -> Result<ExitCode> {
+    use waam_analysis::view::{Target, ViewOptions, view};
+    let target = match (&args.rrd, &args.connect) {
+        (_, Some(addr)) => Target::Connect(addr.clone()),
+        (Some(file), None) => Target::Rrd(file.clone()),
+        (None, None) => Target::Rrd(default_rrd(&args.path)?),
+    };
+    let opts = ViewOptions {
+        joint_hz: args.joint_hz,
+        ir_hz: args.ir_hz,
+        max_scan_points: args.max_scan_points,
+    };
+    let summary = view(&args.path, &target, &opts)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    let d = summary.path_deviation;
+    let what = if summary.kind == "plan" {
+        format!("{} poses over {} layers", summary.poses, summary.layers)
+    } else {
+        format!(
+            "{} layers, {} robot poses, {} IR frames ({} with tracker overlays), {} samples, {} events",
+            summary.layers,
+            summary.poses,
+            summary.ir_frames,
+            summary.track_overlays,
+            summary.series_points,
+            summary.events
+        )
+    };
+    match &summary.rrd {
+        Some(f) => println!(
+            "wrote {} ({:.1} MB): {what}; {} entities. Open it with `rerun {}`",
+            f.display(),
+            summary.rrd_bytes as f64 / 1e6,
+            summary.entities.len(),
+            f.display()
+        ),
+        None => println!("sent to the viewer: {what}; {} entities", summary.entities.len()),
+    }
+    if d.points > 0 {
+        let against = if summary.kind == "plan" {
+            "stored tip poses vs FK of the stored joints"
+        } else {
+            "executed tip (FK of the recorded joints) vs the planned weld path"
+        };
+        println!(
+            "{against}: mean {:.3} mm, max {:.3} mm over {} points",
+            d.mean_mm, d.max_mm, d.points
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `<run>/artifacts/<run_id>.rrd` for a run, `<plan>.rrd` beside a plan file.
+fn default_rrd(path: &std::path::Path) -> Result<PathBuf> {
+    let run_dir = if path.is_dir() {
+        Some(path.to_path_buf())
+    } else if path.file_name().is_some_and(|n| n == "session.mcap") {
+        path.parent().map(std::path::Path::to_path_buf)
+    } else {
+        None
+    };
+    match run_dir {
+        Some(dir) => {
+            let name = dir.file_name().map(|n| n.to_string_lossy().into_owned());
+            let name = name.filter(|n| !n.is_empty()).unwrap_or_else(|| "run".into());
+            Ok(dir.join("artifacts").join(format!("{name}.rrd")))
+        }
+        None if path.exists() => Ok(path.with_extension("rrd")),
+        None => bail!("{}: no such run or plan file", path.display()),
+    }
 }

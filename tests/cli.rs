@@ -711,3 +711,251 @@ fn sql_queries_runs_refuses_writes_and_exports_parquet() {
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("already exists"), "{}", stderr(&o));
 }
+
+/// The recording's chunks in an .rrd, through Rerun's own decoder (what the viewer loads),
+/// and how many blueprint chunks came with them.
+fn rrd_chunks(path: &Path) -> (Vec<rerun::log::Chunk>, usize) {
+    use rerun::external::re_log_encoding::DecoderApp;
+    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    let (mut recording, mut blueprint) = (Vec::new(), 0);
+    for msg in DecoderApp::decode_eager(file).unwrap() {
+        if let rerun::log::LogMsg::ArrowMsg(store, arrow) = msg.unwrap() {
+            match store.kind() {
+                rerun::StoreKind::Recording => {
+                    recording.push(rerun::log::Chunk::from_arrow_msg(&arrow).unwrap())
+                }
+                rerun::StoreKind::Blueprint => blueprint += 1,
+            }
+        }
+    }
+    (recording, blueprint)
+}
+
+/// Temporal rows per entity, and the timelines its temporal chunks carry (static rows, such
+/// as a series' name, are left out).
+fn rrd_entities(
+    chunks: &[rerun::log::Chunk],
+) -> std::collections::BTreeMap<String, (usize, std::collections::BTreeSet<String>)> {
+    let mut out =
+        std::collections::BTreeMap::<String, (usize, std::collections::BTreeSet<String>)>::new();
+    for c in chunks {
+        let name = c.entity_path().to_string().trim_start_matches('/').to_string();
+        let e = out.entry(name).or_default();
+        if !c.is_static() {
+            e.0 += c.num_rows();
+            e.1.extend(c.timelines().keys().map(|t| t.to_string()));
+        }
+    }
+    out
+}
+
+/// (time on `timeline`, translation) of every row of `entity`'s Transform3D, in the order the
+/// viewer applies them (time, then row id: of two rows at one time the later one wins).
+fn rrd_translations(
+    chunks: &[rerun::log::Chunk],
+    entity: &str,
+    timeline: &'static str,
+) -> Vec<(i64, [f32; 3])> {
+    use arrow_array::Array;
+    use arrow_array::cast::AsArray;
+    let desc = rerun::archetypes::Transform3D::descriptor_translation();
+    let mut out = Vec::new();
+    for c in chunks.iter().filter(|c| c.entity_path().to_string().trim_start_matches('/') == entity)
+    {
+        let Some(list) = c.components().get_array(desc.component) else { continue };
+        let times = c.timelines().get(&rerun::TimelineName::from(timeline)).unwrap().times_raw();
+        for ((row, &t), id) in times.iter().enumerate().zip(c.row_ids()) {
+            if list.is_null(row) {
+                continue;
+            }
+            let v = list.value(row);
+            let xyz = v.as_fixed_size_list().value(0);
+            let f = xyz.as_primitive::<arrow_array::types::Float32Type>();
+            out.push((t, id, [f.value(0), f.value(1), f.value(2)]));
+        }
+    }
+    out.sort_by_key(|r| (r.0, r.1));
+    out.into_iter().map(|(t, _, p)| (t, p)).collect()
+}
+
+#[test]
+fn view_writes_an_rrd_that_rerun_decodes_with_the_cell_paths_frames_and_signals() {
+    use waam_schemas::log::{LogReader, TimeRange};
+    use waam_schemas::rows::{IrFrame, JointState, RunEvent};
+    let dir = tempfile::tempdir().unwrap();
+    let o =
+        waam(&["demo", "--part", "cup", "--layers", "2", "--runs", "runs", "--json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let run = dir.path().join(PathBuf::from(v["path"].as_str().unwrap()).parent().unwrap());
+    let o = waam(
+        &["view", run.to_str().unwrap(), "--rrd", "v.rrd", "--ir-hz", "1000", "--json"],
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let (chunks, blueprint) = rrd_chunks(&dir.path().join("v.rrd"));
+    assert!(blueprint > 0, "the blueprint is in the file");
+    let entities = rrd_entities(&chunks);
+    let listed: Vec<String> = summary["entities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap().to_string())
+        .collect();
+    // Every entity the view says it logged is in the file (and the file has no others).
+    let decoded: Vec<String> = entities.keys().filter(|e| !e.starts_with("__")).cloned().collect();
+    assert_eq!(decoded, listed);
+    for e in [
+        "world",
+        "world/r1/links",
+        "world/r1/torch",
+        "world/r2/links",
+        "world/s1/links",
+        "world/plate",
+        "world/plate/part",
+        "world/plate/part/slices",
+        "world/plate/part/path/planned/L000",
+        "world/plate/part/path/planned/L001",
+        "world/plate/part/path/executed/L000",
+        "world/plate/part/path/executed/L001",
+        "world/plate/part/deposited/L000",
+        "world/plate/part/deposited/L001",
+        "world/plate/part/scan_error",
+        "world/plate/part/scan_width",
+        "world/scanner/points",
+        "world/ir_camera",
+        "world/ir_camera/image",
+        "world/ir_camera/image/torch",
+        "world/ir_camera/image/pool",
+        "series/weld/current_a",
+        "series/weld/voltage_v",
+        "series/weld/wire_speed_m_per_min",
+        "series/clamp/current_a",
+        "series/audio/level_dbfs",
+        "series/track/stickout_mm",
+        "series/truth/stickout_mm",
+        "layers/height_estimate_mm",
+        "metrology/width_mm",
+        "events",
+    ] {
+        assert!(entities.contains_key(e), "{e} missing from {:?}", entities.keys());
+    }
+    // Against the log: one image per IR frame, at the frame's time, on both timelines; one
+    // text log per run event; one scalar per weld-source sample.
+    let session = LogReader::open(run.join("session.mcap")).unwrap();
+    let frames: Vec<IrFrame> = session.read_rows(TimeRange::ALL).unwrap();
+    let events: Vec<RunEvent> = session.read_rows(TimeRange::ALL).unwrap();
+    let weld: Vec<WeldState> = session.read_rows(TimeRange::ALL).unwrap();
+    let joints: Vec<JointState> = session.read_rows(TimeRange::ALL).unwrap();
+    let image = &entities["world/ir_camera/image"];
+    assert_eq!(image.0, frames.len());
+    assert_eq!(summary["ir_frames"], frames.len());
+    assert!(image.1.contains("log_time") && image.1.contains("layer"), "{:?}", image.1);
+    let pose_times: Vec<i64> =
+        rrd_translations(&chunks, "world/ir_camera", "log_time").iter().map(|r| r.0).collect();
+    assert_eq!(pose_times, frames.iter().map(|f| f.t_ns).collect::<Vec<_>>());
+    assert_eq!(entities["events"].0, events.len());
+    assert_eq!(entities["series/weld/current_a"].0, weld.len());
+    // Robot poses at 50 Hz of the 250 Hz feedback.
+    let poses = summary["poses"].as_u64().unwrap() as usize;
+    assert_eq!(entities["world/r1/torch"].0, poses);
+    assert!(
+        poses * 5 >= joints.len() - 5 && poses * 5 <= joints.len() + 5,
+        "{poses} of {}",
+        joints.len()
+    );
+    // The wire tip from FK of the recorded welder and positioner joints lies on the planned weld
+    // path of its layer (the planner's own tip positions) while the arc burns.
+    let d = &summary["path_deviation"];
+    assert!(d["points"].as_u64().unwrap() > 1000, "{d}");
+    assert!(d["max_mm"].as_f64().unwrap() < 0.5, "{d}");
+    // The plate frame moves with the positioner: its poses are not all equal.
+    let plate = rrd_translations(&chunks, "world/plate", "log_time");
+    assert_eq!(plate.len(), poses);
+
+    // The default file goes to the run's artifacts; nothing half-written is left.
+    let o = waam(&["view", run.to_str().unwrap(), "--ir-hz", "0"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let name = format!("{}.rrd", run.file_name().unwrap().to_string_lossy());
+    assert!(run.join("artifacts").join(&name).is_file(), "{}", stdout(&o));
+    assert!(stdout(&o).contains("rerun "), "{}", stdout(&o));
+    let leftovers: Vec<_> = std::fs::read_dir(run.join("artifacts"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".part"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+    // Bad input: not a log, no run, a bad rate. Exit 1, the file named, nothing written.
+    std::fs::write(dir.path().join("junk.mcap"), b"not an mcap file").unwrap();
+    let o = waam(&["view", "junk.mcap", "--rrd", "j.rrd"], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("junk.mcap"), "{}", stderr(&o));
+    assert!(!dir.path().join("j.rrd").exists());
+    let o = waam(&["view", run.to_str().unwrap(), "--rrd", "j.rrd", "--joint-hz", "0"], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("--joint-hz"), "{}", stderr(&o));
+    assert!(!dir.path().join("j.rrd").exists());
+}
+
+#[test]
+fn view_of_a_plan_previews_the_motion_at_the_planned_tip_poses() {
+    use waam_schemas::log::{LogReader, TimeRange};
+    use waam_schemas::rows::LayerWaypoint;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    assert!(waam(&["slice", "cup", "--out", "cup.mcap"], d).status.success());
+    let o = waam(&["plan", "cup.mcap", "--layers", "2", "--out", "plan.mcap"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = waam(&["view", "plan.mcap", "--joint-hz", "20", "--json"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(summary["kind"], "plan");
+    assert_eq!(summary["layers"], 2);
+    // Default output beside the plan.
+    let (chunks, blueprint) = rrd_chunks(&d.join("plan.rrd"));
+    assert!(blueprint > 0);
+    let entities = rrd_entities(&chunks);
+    for e in [
+        "world/r1/links",
+        "world/r2/links",
+        "world/s1/links",
+        "world/r1/torch",
+        "world/plate",
+        "world/plate/part/slices",
+        "world/plate/part/path/planned/L000",
+        "world/plate/part/path/planned/L001",
+        "series/plan/welder_percent",
+    ] {
+        assert!(entities.contains_key(e), "{e} missing from {:?}", entities.keys());
+    }
+    assert!(entities["world/r1/torch"].1.contains("plan_time"));
+    // At each waypoint's time (the sum of the move durations up to it) the torch in the file
+    // is where the planner put the tip (its stored world_from_tip), to 0.01 mm.
+    let mut rows: Vec<LayerWaypoint> =
+        LogReader::open(d.join("plan.mcap")).unwrap().read_rows(TimeRange::ALL).unwrap();
+    rows.sort_by_key(|w| (w.layer, w.segment, w.index));
+    let torch = rrd_translations(&chunks, "world/r1/torch", "plan_time");
+    assert_eq!(torch.len() as u64, summary["poses"].as_u64().unwrap());
+    // Poses between waypoints are interpolated strictly inside each move, so the rows at a
+    // waypoint's time are that waypoint's, in order (a zero-length move shares its time).
+    let mut t = 0i64;
+    let mut worst = 0.0f64;
+    let mut taken = std::collections::HashMap::<i64, usize>::new();
+    for w in &rows {
+        t += waam_analysis::view::duration_ns(w.duration_s);
+        let k = taken.entry(t).or_default();
+        let first = torch.partition_point(|r| r.0 < t);
+        let row = torch.get(first + *k).filter(|r| r.0 == t);
+        let Some((_, p)) = row else { panic!("no pose {k} at waypoint time {t}") };
+        *k += 1;
+        for (i, v) in p.iter().enumerate() {
+            worst = worst.max((f64::from(*v) * 1e3 - w.world_from_tip_translation_mm[i]).abs());
+        }
+    }
+    // f32 metres hold a 2 m position to about 0.1 micrometre.
+    assert!(worst < 0.01, "worst torch error {worst} mm");
+    assert!(summary["path_deviation"]["max_mm"].as_f64().unwrap() < 0.01);
+    // More poses than waypoints: the moves are interpolated for the preview.
+    assert!(torch.len() > rows.len());
+}

@@ -1,5 +1,5 @@
-//! waam-analysis: questions over recorded runs, the only crate that knows DataFusion (and,
-//! with its issue, Rerun).
+//! waam-analysis: questions over recorded runs, the only crate that knows DataFusion and
+//! Rerun.
 //!
 //! - [`catalog`]: the runs under a folder, their logs and manifests.
 //! - [`table`]: a DataFusion table per topic across runs, with run, time and projection
@@ -8,6 +8,7 @@
 //! - [`export`]: Hive-partitioned Parquet per topic.
 //! - [`report`]: a run's report (Markdown, PNG plots) and a comparison of runs.
 //! - [`layers`]: a per-layer summary of one run, streamed chunk by chunk.
+//! - [`view`]: a run or a plan as a Rerun recording (`.rrd` or a live viewer).
 
 pub mod catalog;
 pub mod error;
@@ -16,5 +17,6 @@ pub mod layers;
 pub mod report;
 pub mod sql;
 pub mod table;
+pub mod view;
 
 pub use error::{Error, Result};
