@@ -869,7 +869,7 @@ fn view_writes_an_rrd_that_rerun_decodes_with_the_cell_paths_frames_and_signals(
     // path of its layer (the planner's own tip positions) while the arc burns.
     let d = &summary["path_deviation"];
     assert!(d["points"].as_u64().unwrap() > 1000, "{d}");
-    assert!(d["max_mm"].as_f64().unwrap() < 0.5, "{d}");
+    assert!(d["max_mm"].as_f64().unwrap() < 0.1, "{d}");
     // The plate frame moves with the positioner: its poses are not all equal.
     let plate = rrd_translations(&chunks, "world/plate", "log_time");
     assert_eq!(plate.len(), poses);

@@ -236,20 +236,21 @@ impl Rec {
 
     /// A per-layer value on the layer timeline only.
     fn per_layer(&mut self, entity: &str, layers: &[i64], v: &[f64]) -> Result<()> {
-        if layers.is_empty() {
+        self.columns(entity, TimeColumn::new_sequence(LAYER, layers.iter().copied()), v)
+    }
+
+    /// Scalars against one index column (nothing when empty).
+    fn columns(&mut self, entity: &str, index: TimeColumn, v: &[f64]) -> Result<()> {
+        if v.is_empty() {
             return Ok(());
         }
         self.entities.insert(entity.to_string());
-        self.series_points += layers.len() as u64;
+        self.series_points += v.len() as u64;
         let columns = Scalars::new(v.iter().copied())
             .columns_of_unit_batches()
             .map_err(|e| Error::Invalid(format!("Rerun {entity}: {e}")))?;
         self.rec
-            .send_columns(
-                entity,
-                [TimeColumn::new_sequence(LAYER, layers.iter().copied())],
-                columns,
-            )
+            .send_columns(entity, [index], columns)
             .map_err(|e| Error::Invalid(format!("Rerun {entity}: {e}")))
     }
 
@@ -539,13 +540,11 @@ fn placement_iso(p: &PartPlacement, source: &Path) -> Result<Iso> {
     })
 }
 
-fn log_cell_statics(rec: &mut Rec, cell: &CellKinematics, plate_from_part: &Iso) -> Result<()> {
+fn log_cell_statics(rec: &mut Rec, plate_from_part: &Iso) -> Result<()> {
     rec.log_static("world", &ViewCoordinates::RIGHT_HAND_Z_UP())?;
     rec.log_static("world/r1/torch", &TransformAxes3D::new(0.05))?;
     rec.log_static("world/plate", &TransformAxes3D::new(0.1))?;
-    rec.log_static("world/plate/part", &transform(plate_from_part))?;
-    let _ = cell;
-    Ok(())
+    rec.log_static("world/plate/part", &transform(plate_from_part))
 }
 
 /// Logs the three mechanisms at one set of joints; returns world_from_plate.
@@ -554,7 +553,7 @@ fn log_cell_pose(
     cell: &CellKinematics,
     r1: &[f64],
     r2: Option<&[f64]>,
-    s1: &[f64],
+    s1: &[f64; 2],
 ) -> Result<Iso> {
     let world_from_tip = cell.welder.world_from_tcp(r1);
     rec.log(
@@ -573,11 +572,10 @@ fn log_cell_pose(
                 .with_colors([Color::from_rgb(70, 140, 220)]),
         )?;
     }
-    let q2 = [s1.first().copied().unwrap_or(0.0), s1.get(1).copied().unwrap_or(0.0)];
-    let world_from_plate = cell.positioner.world_from_plate(&q2);
+    let world_from_plate = cell.positioner.world_from_plate(s1);
     rec.log(
         "world/s1/links",
-        &LineStrips3D::new([chain_strip(&cell.positioner.chain, &q2, Some(&world_from_plate))])
+        &LineStrips3D::new([chain_strip(&cell.positioner.chain, s1, Some(&world_from_plate))])
             .with_radii([0.04])
             .with_colors([Color::from_rgb(120, 120, 130)]),
     )?;
@@ -624,6 +622,16 @@ fn blueprint(plan: bool) -> Blueprint {
     .with_time_panel(TimePanel::new().with_timeline(TIME))
 }
 
+/// What a run view reads once and every part of it needs.
+struct RunCtx<'a> {
+    logs: RunLogs<'a>,
+    cell: CellKinematics,
+    plate_from_part: Iso,
+    layers: Layers,
+    arcs: Vec<(i64, i64)>,
+    end_ns: i64,
+}
+
 fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSummary> {
     let catalog = Catalog::discover(path)?;
     let [run] = catalog.runs.as_slice() else {
@@ -645,21 +653,57 @@ fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSumm
     let config = logs.rows::<RunConfig>()?.into_iter().next().ok_or_else(|| {
         Error::Invalid(format!("{}: no /run/config row: not a waam run", source.display()))
     })?;
-    let cell = cell_of(&config, &source)?;
-    let placement = logs.rows::<PartPlacement>()?.into_iter().next();
-    let plate_from_part = match &placement {
+    let plate_from_part = match logs.rows::<PartPlacement>()?.first() {
         Some(p) => placement_iso(p, &source)?,
         None => Iso::identity(),
     };
     let events = logs.rows::<RunEvent>()?;
-    let layers = Layers::from_events(&events);
-    let arcs = arc_windows(&events);
+    let ctx = RunCtx {
+        cell: cell_of(&config, &source)?,
+        plate_from_part,
+        layers: Layers::from_events(&events),
+        arcs: arc_windows(&events),
+        end_ns: run.manifest.end_ns.unwrap_or(0),
+        logs,
+    };
 
     let (mut rec, part) = Rec::open(target, &run.manifest.run_id, blueprint(false))?;
-    log_cell_statics(&mut rec, &cell, &plate_from_part)?;
+    log_cell_statics(&mut rec, &ctx.plate_from_part)?;
+    log_events(&mut rec, &events, &ctx.layers)?;
+    log_slices(&mut rec, &ctx.logs.rows::<SlicePoint>()?)?;
+    let planned = log_planned(&mut rec, &ctx.logs.rows::<LayerWaypoint>()?)?;
+    let (poses, deviation) = log_motion(&mut rec, &ctx, &planned, opts.joint_hz)?;
+    log_beads(&mut rec, &ctx)?;
+    let tracks = ctx.logs.rows::<TrackFrame>()?;
+    let cam =
+        CellConfig::from_toml_str(&config.cell_toml, "cell").ok().map(|c| c.devices.ir_camera);
+    let (ir_frames, track_overlays) = log_ir(&mut rec, &ctx, &tracks, cam.as_ref(), opts.ir_hz)?;
+    log_signals(&mut rec, &ctx, &tracks)?;
+    log_per_layer(&mut rec, &ctx)?;
+    log_scans(&mut rec, &ctx.logs, opts.max_scan_points, &ctx.layers)?;
+    log_metrology(&mut rec, &ctx)?;
 
-    // Events.
-    for e in &events {
+    let (entities, series_points, rrd, rrd_bytes) = rec.finish(target, &part)?;
+    Ok(ViewSummary {
+        kind: "run",
+        source,
+        run_id: run.manifest.run_id.clone(),
+        entities,
+        layers: ctx.layers.starts.len() as u32,
+        poses,
+        ir_frames,
+        track_overlays,
+        series_points,
+        events: events.len() as u64,
+        path_deviation: deviation,
+        rrd,
+        rrd_bytes,
+    })
+}
+
+/// The run events as text logs: faults as errors, gaps as warnings.
+fn log_events(rec: &mut Rec, events: &[RunEvent], layers: &Layers) -> Result<()> {
+    for e in events {
         rec.at(e.t_ns, layers.at(e.t_ns));
         let level = match e.kind {
             RunEventKind::Fault => rerun::TextLogLevel::ERROR,
@@ -679,64 +723,76 @@ fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSumm
         }
         rec.log("events", &TextLog::new(text).with_level(level))?;
     }
+    Ok(())
+}
 
-    // Slices (static: the plan every layer came from).
-    let slices = logs.rows::<SlicePoint>()?;
-    if !slices.is_empty() {
-        rec.log_static(
-            "world/plate/part/slices",
-            &LineStrips3D::new(slice_strips(&slices))
-                .with_radii([0.0002])
-                .with_colors([Color::from_unmultiplied_rgba(180, 180, 190, 160)]),
-        )?;
+/// The sliced layers, static: the plan every layer came from.
+fn log_slices(rec: &mut Rec, slices: &[SlicePoint]) -> Result<()> {
+    if slices.is_empty() {
+        return Ok(());
     }
+    rec.log_static(
+        "world/plate/part/slices",
+        &LineStrips3D::new(slice_strips(slices))
+            .with_radii([0.0002])
+            .with_colors([Color::from_unmultiplied_rgba(180, 180, 190, 160)]),
+    )
+}
 
-    // Planned weld path per layer, at the time it was planned.
-    let plan_rows = logs.rows::<LayerWaypoint>()?;
-    let mut planned: BTreeMap<i64, Vec<Vec<[f64; 3]>>> = BTreeMap::new();
-    {
-        let mut by: BTreeMap<i64, Vec<&LayerWaypoint>> = BTreeMap::new();
-        for w in &plan_rows {
-            by.entry(i64::from(w.layer)).or_default().push(w);
-        }
-        for (layer, mut rows) in by {
-            rows.sort_by_key(|w| (w.segment, w.index));
-            let strips = planned_weld_strips(&rows);
-            rec.at(rows[0].t_ns, Some(layer));
-            rec.log(
-                &entity_layer("world/plate/part/path/planned", layer),
-                &LineStrips3D::new(strips.iter().map(|s| to_m(s)))
-                    .with_radii([0.0006])
-                    .with_colors([Color::from_rgb(90, 200, 255)]),
-            )?;
-            planned.insert(layer, strips);
-        }
+fn log_planned_layer(rec: &mut Rec, layer: i64, strips: &[Vec<[f64; 3]>]) -> Result<()> {
+    rec.log(
+        &entity_layer("world/plate/part/path/planned", layer),
+        &LineStrips3D::new(strips.iter().map(|s| to_m(s)))
+            .with_radii([0.0006])
+            .with_colors([Color::from_rgb(90, 200, 255)]),
+    )
+}
+
+/// Each layer's planned weld path at the time it was planned; returns the strips per layer.
+fn log_planned(rec: &mut Rec, rows: &[LayerWaypoint]) -> Result<BTreeMap<i64, Vec<Vec<[f64; 3]>>>> {
+    let mut by: BTreeMap<i64, Vec<&LayerWaypoint>> = BTreeMap::new();
+    for w in rows {
+        by.entry(i64::from(w.layer)).or_default().push(w);
     }
+    let mut planned = BTreeMap::new();
+    for (layer, mut rows) in by {
+        rows.sort_by_key(|w| (w.segment, w.index));
+        let strips = planned_weld_strips(&rows);
+        rec.at(rows[0].t_ns, Some(layer));
+        log_planned_layer(rec, layer, &strips)?;
+        planned.insert(layer, strips);
+    }
+    Ok(planned)
+}
 
-    // Robot poses and the executed path.
+/// The mechanisms at `joint_hz`, and the wire tip in the part frame while the arc burns (every
+/// feedback sample), measured against the layer's planned weld path.
+fn log_motion(
+    rec: &mut Rec,
+    ctx: &RunCtx<'_>,
+    planned: &BTreeMap<i64, Vec<Vec<[f64; 3]>>>,
+    joint_hz: f64,
+) -> Result<(u64, Deviation)> {
     let mut poses = 0u64;
     let mut executed: BTreeMap<i64, Vec<Vec<[f64; 3]>>> = BTreeMap::new();
     let mut deviation = Deviation::default();
-    let part_from_plate = plate_from_part.inverse();
-    let step_ns = (1e9 / opts.joint_hz) as i64;
+    let step_ns = (1e9 / joint_hz) as i64;
     let mut next_pose = i64::MIN;
     let mut was_burning = false;
-    logs.each::<JointState>(|rows| {
+    let cell = &ctx.cell;
+    ctx.logs.each::<JointState>(|rows| {
         for j in rows {
-            let layer = layers.at(j.t_ns);
-            let arc = burning(&arcs, j.t_ns);
+            let layer = ctx.layers.at(j.t_ns);
+            let arc = burning(&ctx.arcs, j.t_ns);
+            let s1 = joints2(&j.s1_rad);
             if j.t_ns >= next_pose {
-                next_pose = j.t_ns + step_ns;
+                next_pose = j.t_ns.saturating_add(step_ns);
                 rec.at(j.t_ns, layer);
-                log_cell_pose(&mut rec, &cell, &j.r1_rad, Some(&j.r2_rad), &j.s1_rad)?;
+                log_cell_pose(rec, cell, &j.r1_rad, Some(&j.r2_rad), &s1)?;
                 poses += 1;
             }
             if let (true, Some(l)) = (arc, layer) {
-                let q2 = [
-                    j.s1_rad.first().copied().unwrap_or(0.0),
-                    j.s1_rad.get(1).copied().unwrap_or(0.0),
-                ];
-                let world_from_part = cell.positioner.world_from_plate(&q2) * plate_from_part;
+                let world_from_part = cell.positioner.world_from_plate(&s1) * ctx.plate_from_part;
                 let tip = world_from_part.inverse()
                     * (cell.welder.world_from_tcp(&j.r1_rad) * Point3::origin());
                 let p = [tip.x, tip.y, tip.z];
@@ -755,10 +811,8 @@ fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSumm
         }
         Ok(())
     })?;
-    let _ = part_from_plate;
     for (layer, strips) in &executed {
-        let t = layers.end_of(*layer).unwrap_or_else(|| run.manifest.end_ns.unwrap_or(0));
-        rec.at(t, Some(*layer));
+        rec.at(ctx.layers.end_of(*layer).unwrap_or(ctx.end_ns), Some(*layer));
         rec.log(
             &entity_layer("world/plate/part/path/executed", *layer),
             &LineStrips3D::new(strips.iter().map(|s| to_m(s)))
@@ -766,16 +820,23 @@ fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSumm
                 .with_colors([Color::from_rgb(255, 80, 60)]),
         )?;
     }
+    Ok((poses, deviation))
+}
 
-    // Deposited beads (the virtual cell's ground truth), shown as each layer ends.
-    let beads = logs.rows::<TruthBead>()?;
+/// The positioner's two joints; missing ones are 0.
+fn joints2(q: &[f64]) -> [f64; 2] {
+    [q.first().copied().unwrap_or(0.0), q.get(1).copied().unwrap_or(0.0)]
+}
+
+/// The as-built beads (the virtual cell's ground truth), each layer's as it ends.
+fn log_beads(rec: &mut Rec, ctx: &RunCtx<'_>) -> Result<()> {
+    let beads = ctx.logs.rows::<TruthBead>()?;
     let mut by_layer: BTreeMap<i64, Vec<&TruthBead>> = BTreeMap::new();
     for b in &beads {
         by_layer.entry(i64::from(b.layer)).or_default().push(b);
     }
     for (layer, beads) in by_layer {
-        let t = layers.end_of(layer).unwrap_or(beads[0].t_ns);
-        rec.at(t, Some(layer));
+        rec.at(ctx.layers.end_of(layer).unwrap_or(beads[0].t_ns), Some(layer));
         rec.log(
             &entity_layer("world/plate/part/deposited", layer),
             &LineStrips3D::new(beads.iter().map(|b| [mm3(&b.start_mm), mm3(&b.end_mm)]))
@@ -783,218 +844,221 @@ fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSumm
                 .with_colors([layer_colour(layer)]),
         )?;
     }
+    Ok(())
+}
 
-    // IR frames at the camera's recorded pose, with the tracker's overlays.
-    let ir_cam =
-        CellConfig::from_toml_str(&config.cell_toml, "cell").ok().map(|c| c.devices.ir_camera);
-    let tracks = logs.rows::<TrackFrame>()?;
+/// IR frames at `ir_hz` as 16-bit images behind a pinhole at the camera's recorded pose, with
+/// the tracker's overlays of the same frame. Returns (frames, overlays).
+fn log_ir(
+    rec: &mut Rec,
+    ctx: &RunCtx<'_>,
+    tracks: &[TrackFrame],
+    cam: Option<&waam_schemas::config::IrCameraConfig>,
+    ir_hz: f64,
+) -> Result<(u64, u64)> {
+    if ir_hz <= 0.0 {
+        return Ok((0, 0));
+    }
     let track_by_seq: BTreeMap<u32, &TrackFrame> =
         tracks.iter().map(|t| (t.frame_seq, t)).collect();
-    let mut ir_frames = 0u64;
-    let mut track_overlays = 0u64;
-    let ir_step = if opts.ir_hz > 0.0 { (1e9 / opts.ir_hz) as i64 } else { i64::MAX };
-    let mut next_ir = i64::MIN;
+    let (mut frames_logged, mut overlays) = (0u64, 0u64);
+    let step = (1e9 / ir_hz) as i64;
+    let mut next = i64::MIN;
     let mut pinhole_logged = false;
-    if opts.ir_hz > 0.0 {
-        logs.each::<IrFrame>(|frames| {
-            for f in frames {
-                if f.t_ns < next_ir {
-                    continue;
-                }
-                next_ir = f.t_ns.saturating_add(ir_step);
-                if !pinhole_logged {
-                    let (fx, fy, cx, cy) = ir_cam.as_ref().map_or(
-                        (
-                            f64::from(f.width),
-                            f64::from(f.width),
-                            f64::from(f.width) / 2.0,
-                            f64::from(f.height) / 2.0,
-                        ),
-                        |c| (c.fx_px, c.fy_px, c.cx_px, c.cy_px),
-                    );
-                    rec.log_static(
-                        "world/ir_camera",
-                        &Pinhole::from_focal_length_and_resolution(
-                            [fx as f32, fy as f32],
-                            [f32::from(f.width), f32::from(f.height)],
-                        )
-                        .with_principal_point([cx as f32, cy as f32])
-                        .with_image_plane_distance(0.15),
-                    )?;
-                    pinhole_logged = true;
-                }
-                rec.at(f.t_ns, layers.at(f.t_ns));
-                if let Some(pose) =
-                    iso_of(&f.world_from_camera_translation_mm, &f.world_from_camera_rotation_wxyz)
-                {
-                    rec.log("world/ir_camera", &transform(&pose))?;
-                }
-                if f.counts.len() == usize::from(f.width) * usize::from(f.height) {
-                    rec.log(
-                        "world/ir_camera/image",
-                        &Image::from_elements(
-                            &f.counts,
-                            [u32::from(f.width), u32::from(f.height)],
-                            ColorModel::L,
-                        ),
-                    )?;
-                    ir_frames += 1;
-                }
-                if let Some(t) = track_by_seq.get(&f.seq) {
-                    log_overlays(&mut rec, t)?;
-                    track_overlays += 1;
-                }
-            }
-            Ok(())
-        })?;
-    }
-
-    // Time series.
-    let mut weld: (Vec<i64>, [Vec<f64>; 3]) = Default::default();
-    logs.each::<WeldState>(|rows| {
-        for r in rows {
-            weld.0.push(r.t_ns);
-            weld.1[0].push(f64::from(r.current_a));
-            weld.1[1].push(f64::from(r.voltage_v));
-            weld.1[2].push(f64::from(r.wire_speed_m_per_min));
-        }
-        Ok(())
-    })?;
-    for (name, v) in ["current_a", "voltage_v", "wire_speed_m_per_min"].iter().zip(&weld.1) {
-        rec.series(&format!("series/weld/{name}"), &layers, &weld.0, v)?;
-    }
-    let mut clamp: (Vec<i64>, Vec<f64>) = Default::default();
-    logs.each::<CurrentSample>(|rows| {
-        for r in rows {
-            clamp.0.push(r.t_ns);
-            clamp.1.push(f64::from(r.current_a));
-        }
-        Ok(())
-    })?;
-    rec.series("series/clamp/current_a", &layers, &clamp.0, &clamp.1)?;
-    let mut audio: (Vec<i64>, Vec<f64>) = Default::default();
-    logs.each::<AudioChunk>(|rows| {
-        for r in rows {
-            if r.samples.is_empty() {
+    ctx.logs.each::<IrFrame>(|frames| {
+        for f in frames {
+            if f.t_ns < next {
                 continue;
             }
-            let ms = r.samples.iter().map(|s| f64::from(*s).powi(2)).sum::<f64>()
-                / r.samples.len() as f64;
-            audio.0.push(r.t_ns);
-            audio.1.push(10.0 * ms.max(1e-12).log10());
+            next = f.t_ns.saturating_add(step);
+            let (w, h) = (f64::from(f.width), f64::from(f.height));
+            if !pinhole_logged {
+                // Without the camera's config, a 90-degree field of view about the centre.
+                let (fx, fy, cx, cy) = cam.map_or((w / 2.0, w / 2.0, w / 2.0, h / 2.0), |c| {
+                    (c.fx_px, c.fy_px, c.cx_px, c.cy_px)
+                });
+                rec.log_static(
+                    "world/ir_camera",
+                    &Pinhole::from_focal_length_and_resolution(
+                        [fx as f32, fy as f32],
+                        [w as f32, h as f32],
+                    )
+                    .with_principal_point([cx as f32, cy as f32])
+                    .with_image_plane_distance(0.15),
+                )?;
+                pinhole_logged = true;
+            }
+            rec.at(f.t_ns, ctx.layers.at(f.t_ns));
+            if let Some(pose) =
+                iso_of(&f.world_from_camera_translation_mm, &f.world_from_camera_rotation_wxyz)
+            {
+                rec.log("world/ir_camera", &transform(&pose))?;
+            }
+            if f.counts.len() == usize::from(f.width) * usize::from(f.height) {
+                rec.log(
+                    "world/ir_camera/image",
+                    &Image::from_elements(
+                        &f.counts,
+                        [u32::from(f.width), u32::from(f.height)],
+                        ColorModel::L,
+                    ),
+                )?;
+                frames_logged += 1;
+            }
+            if let Some(t) = track_by_seq.get(&f.seq) {
+                log_overlays(rec, t)?;
+                overlays += 1;
+            }
         }
         Ok(())
     })?;
-    rec.series("series/audio/level_dbfs", &layers, &audio.0, &audio.1)?;
-    let (tt, ts): (Vec<i64>, Vec<f64>) =
-        tracks.iter().filter(|t| t.pool_found).map(|t| (t.t_ns, t.stickout_mm)).unzip();
-    rec.series("series/track/stickout_mm", &layers, &tt, &ts)?;
-    let (tt, ts): (Vec<i64>, Vec<f64>) =
-        tracks.iter().filter(|t| t.pool_found).map(|t| (t.t_ns, t.stickout_smoothed_mm)).unzip();
-    rec.series("series/track/stickout_smoothed_mm", &layers, &tt, &ts)?;
-    let truth_stick = logs.rows::<TruthStickout>()?;
-    let (tt, ts): (Vec<i64>, Vec<f64>) =
-        truth_stick.iter().map(|t| (t.t_ns, t.stickout_mm)).unzip();
-    rec.series("series/truth/stickout_mm", &layers, &tt, &ts)?;
+    Ok((frames_logged, overlays))
+}
 
-    // Per layer.
-    let track_layers = logs.rows::<TrackLayer>()?;
-    let ls: Vec<i64> = track_layers.iter().map(|l| i64::from(l.layer)).collect();
-    let col = |f: fn(&TrackLayer) -> f64| track_layers.iter().map(f).collect::<Vec<f64>>();
+/// A scalar series: times (ns) and values.
+type Series = (Vec<i64>, Vec<f64>);
+
+/// Columns (times, values) of a topic's rows.
+fn columns<R: Row>(
+    logs: &RunLogs<'_>,
+    value: impl Fn(&R) -> Option<f64>,
+    t: impl Fn(&R) -> i64,
+) -> Result<Series> {
+    let (mut ts, mut vs) = (Vec::new(), Vec::new());
+    logs.each::<R>(|rows| {
+        for r in &rows {
+            if let Some(v) = value(r) {
+                ts.push(t(r));
+                vs.push(v);
+            }
+        }
+        Ok(())
+    })?;
+    Ok((ts, vs))
+}
+
+/// The weld source, the clamp, the microphone level, the tracker's and the true stick-out.
+fn log_signals(rec: &mut Rec, ctx: &RunCtx<'_>, tracks: &[TrackFrame]) -> Result<()> {
+    let logs = &ctx.logs;
+    let series: [(&str, &str, Series); 8] = [
+        (
+            "series/weld/current_a",
+            "weld current (A)",
+            columns::<WeldState>(logs, |r| Some(f64::from(r.current_a)), |r| r.t_ns)?,
+        ),
+        (
+            "series/weld/voltage_v",
+            "arc voltage (V)",
+            columns::<WeldState>(logs, |r| Some(f64::from(r.voltage_v)), |r| r.t_ns)?,
+        ),
+        (
+            "series/weld/wire_speed_m_per_min",
+            "wire speed (m/min)",
+            columns::<WeldState>(logs, |r| Some(f64::from(r.wire_speed_m_per_min)), |r| r.t_ns)?,
+        ),
+        (
+            "series/clamp/current_a",
+            "clamp current (A)",
+            columns::<CurrentSample>(logs, |r| Some(f64::from(r.current_a)), |r| r.t_ns)?,
+        ),
+        (
+            "series/audio/level_dbfs",
+            "microphone level (dBFS, 10 ms)",
+            columns::<AudioChunk>(logs, |r| level_dbfs(&r.samples), |r| r.t_ns)?,
+        ),
+        (
+            "series/track/stickout_mm",
+            "stick-out, per frame (mm)",
+            tracks.iter().filter(|t| t.pool_found).map(|t| (t.t_ns, t.stickout_mm)).unzip(),
+        ),
+        (
+            "series/track/stickout_smoothed_mm",
+            "stick-out, smoothed (mm)",
+            tracks
+                .iter()
+                .filter(|t| t.pool_found)
+                .map(|t| (t.t_ns, t.stickout_smoothed_mm))
+                .unzip(),
+        ),
+        (
+            "series/truth/stickout_mm",
+            "true stick-out (mm)",
+            columns::<TruthStickout>(logs, |r| Some(r.stickout_mm), |r| r.t_ns)?,
+        ),
+    ];
+    for (entity, label, (t, v)) in &series {
+        if !t.is_empty() {
+            rec.series(entity, &ctx.layers, t, v)?;
+            rec.log_static(entity, &SeriesLines::new().with_names([*label]))?;
+        }
+    }
+    Ok(())
+}
+
+/// RMS level of an audio chunk (dB full scale), None for an empty chunk.
+fn level_dbfs(samples: &[f32]) -> Option<f64> {
+    if samples.is_empty() {
+        return None;
+    }
+    let ms = samples.iter().map(|s| f64::from(*s).powi(2)).sum::<f64>() / samples.len() as f64;
+    Some(10.0 * ms.max(1e-12).log10())
+}
+
+/// The tracker's per-layer decisions and the true layers, on the layer timeline.
+fn log_per_layer(rec: &mut Rec, ctx: &RunCtx<'_>) -> Result<()> {
+    let track = ctx.logs.rows::<TrackLayer>()?;
+    let ls: Vec<i64> = track.iter().map(|l| i64::from(l.layer)).collect();
+    let col = |f: fn(&TrackLayer) -> f64| track.iter().map(f).collect::<Vec<f64>>();
     rec.per_layer("layers/height_estimate_mm", &ls, &col(|l| l.height_estimate_mm))?;
     rec.per_layer("layers/mean_stickout_mm", &ls, &col(|l| l.mean_stickout_mm))?;
     rec.per_layer("layers/next_slice", &ls, &col(|l| f64::from(l.next_slice)))?;
-    let truth_layers = logs.rows::<TruthLayer>()?;
-    let ls: Vec<i64> = truth_layers.iter().map(|l| i64::from(l.layer)).collect();
-    rec.per_layer(
-        "layers/truth_height_mm",
-        &ls,
-        &truth_layers.iter().map(|l| l.mean_height_mm).collect::<Vec<_>>(),
-    )?;
-    rec.per_layer(
-        "layers/truth_width_mm",
-        &ls,
-        &truth_layers.iter().map(|l| l.mean_width_mm).collect::<Vec<_>>(),
-    )?;
+    let truth = ctx.logs.rows::<TruthLayer>()?;
+    let ls: Vec<i64> = truth.iter().map(|l| i64::from(l.layer)).collect();
+    let col = |f: fn(&TruthLayer) -> f64| truth.iter().map(f).collect::<Vec<f64>>();
+    rec.per_layer("layers/truth_height_mm", &ls, &col(|l| l.mean_height_mm))?;
+    rec.per_layer("layers/truth_width_mm", &ls, &col(|l| l.mean_width_mm))
+}
 
-    // Scanner frames and the evaluated scan.
-    log_scans(&mut rec, &logs, opts.max_scan_points, &layers)?;
-    let summary = logs.rows::<MetrologySummary>()?.into_iter().next();
-    let points = logs.rows::<MetrologyPoint>()?;
-    if !points.is_empty() {
-        let t = summary.as_ref().map_or(points[0].t_ns, |s| s.t_ns);
-        rec.at(t, None);
-        let emax = points.iter().map(|p| p.error_mm.abs()).fold(0.0, f64::max);
-        let (wlo, whi) = points
-            .iter()
-            .filter(|p| p.width_mm.is_finite() && p.width_mm > 0.0)
-            .fold((f64::INFINITY, 0.0f64), |(lo, hi), p| (lo.min(p.width_mm), hi.max(p.width_mm)));
-        let pos: Vec<[f32; 3]> = points.iter().map(|p| mm3(&[p.x_mm, p.y_mm, p.z_mm])).collect();
-        rec.log(
-            "world/plate/part/scan_error",
-            &Points3D::new(pos.iter().copied())
-                .with_radii([0.0005])
-                .with_colors(points.iter().map(|p| ramp(p.error_mm.abs(), 0.0, emax))),
-        )?;
-        rec.log(
-            "world/plate/part/scan_width",
-            &Points3D::new(pos)
-                .with_radii([0.0005])
-                .with_colors(points.iter().map(|p| ramp(p.width_mm, wlo, whi))),
-        )?;
-        // Width along the build height, in 1 mm bins of z.
-        let mut bins: BTreeMap<i64, (f64, u64)> = BTreeMap::new();
-        for p in points.iter().filter(|p| p.width_mm.is_finite() && p.width_mm > 0.0) {
-            let e = bins.entry(p.z_mm.floor() as i64).or_default();
-            e.0 += p.width_mm;
-            e.1 += 1;
-        }
-        if !bins.is_empty() {
-            rec.entities.insert("metrology/width_mm".into());
-            rec.series_points += bins.len() as u64;
-            let columns = Scalars::new(bins.values().map(|(s, n)| s / *n as f64))
-                .columns_of_unit_batches()
-                .map_err(|e| Error::Invalid(format!("Rerun metrology/width_mm: {e}")))?;
-            rec.rec
-                .send_columns(
-                    "metrology/width_mm",
-                    [TimeColumn::new_sequence("z_mm", bins.keys().copied())],
-                    columns,
-                )
-                .map_err(|e| Error::Invalid(format!("Rerun metrology/width_mm: {e}")))?;
-        }
+/// The evaluated scan coloured by distance from the CAD and by wall width, and the width
+/// along the build height (1 mm bins of z on a `z_mm` timeline).
+fn log_metrology(rec: &mut Rec, ctx: &RunCtx<'_>) -> Result<()> {
+    let points = ctx.logs.rows::<MetrologyPoint>()?;
+    if points.is_empty() {
+        return Ok(());
     }
-    for (name, label) in [
-        ("series/weld/current_a", "weld current (A)"),
-        ("series/weld/voltage_v", "arc voltage (V)"),
-        ("series/weld/wire_speed_m_per_min", "wire speed (m/min)"),
-        ("series/clamp/current_a", "clamp current (A)"),
-        ("series/audio/level_dbfs", "microphone level (dBFS, 10 ms)"),
-        ("series/track/stickout_mm", "stick-out, per frame (mm)"),
-        ("series/track/stickout_smoothed_mm", "stick-out, smoothed (mm)"),
-        ("series/truth/stickout_mm", "true stick-out (mm)"),
-    ] {
-        if rec.entities.contains(name) {
-            rec.log_static(name, &SeriesLines::new().with_names([label]))?;
-        }
+    let summary = ctx.logs.rows::<MetrologySummary>()?;
+    rec.at(summary.first().map_or(points[0].t_ns, |s| s.t_ns), None);
+    let emax = points.iter().map(|p| p.error_mm.abs()).fold(0.0, f64::max);
+    let has_width = |p: &&MetrologyPoint| p.width_mm.is_finite() && p.width_mm > 0.0;
+    let (wlo, whi) = points
+        .iter()
+        .filter(has_width)
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), p| (lo.min(p.width_mm), hi.max(p.width_mm)));
+    let pos: Vec<[f32; 3]> = points.iter().map(|p| mm3(&[p.x_mm, p.y_mm, p.z_mm])).collect();
+    rec.log(
+        "world/plate/part/scan_error",
+        &Points3D::new(pos.iter().copied())
+            .with_radii([0.0005])
+            .with_colors(points.iter().map(|p| ramp(p.error_mm.abs(), 0.0, emax))),
+    )?;
+    rec.log(
+        "world/plate/part/scan_width",
+        &Points3D::new(pos)
+            .with_radii([0.0005])
+            .with_colors(points.iter().map(|p| ramp(p.width_mm, wlo, whi))),
+    )?;
+    let mut bins: BTreeMap<i64, (f64, u64)> = BTreeMap::new();
+    for p in points.iter().filter(has_width) {
+        let e = bins.entry(p.z_mm.floor() as i64).or_default();
+        e.0 += p.width_mm;
+        e.1 += 1;
     }
-
-    let (entities, series_points, rrd, rrd_bytes) = rec.finish(target, &part)?;
-    Ok(ViewSummary {
-        kind: "run",
-        source,
-        run_id: run.manifest.run_id.clone(),
-        entities,
-        layers: layers.starts.len() as u32,
-        poses,
-        ir_frames,
-        track_overlays,
-        series_points,
-        events: events.len() as u64,
-        path_deviation: deviation,
-        rrd,
-        rrd_bytes,
-    })
+    let means: Vec<f64> = bins.values().map(|(s, n)| s / *n as f64).collect();
+    rec.columns(
+        "metrology/width_mm",
+        TimeColumn::new_sequence("z_mm", bins.keys().copied()),
+        &means,
+    )
 }
 
 fn log_overlays(rec: &mut Rec, t: &TrackFrame) -> Result<()> {
@@ -1062,63 +1126,98 @@ pub fn duration_ns(duration_s: f64) -> i64 {
     if duration_s.is_finite() && duration_s > 0.0 { (duration_s * 1e9).round() as i64 } else { 0 }
 }
 
+/// One waypoint's joints: welder, monitor (if planned), positioner.
+#[derive(Debug, Clone)]
+struct PlanJoints {
+    r1: Vec<f64>,
+    r2: Option<Vec<f64>>,
+    s1: [f64; 2],
+}
+
+impl PlanJoints {
+    fn of(w: &LayerWaypoint) -> Option<PlanJoints> {
+        (w.welder_q_rad.len() == 6 && w.positioner_q_rad.len() == 2).then(|| PlanJoints {
+            r1: w.welder_q_rad.clone(),
+            r2: (w.monitor_q_rad.len() == 6).then(|| w.monitor_q_rad.clone()),
+            s1: joints2(&w.positioner_q_rad),
+        })
+    }
+
+    /// Joint-space interpolation towards `to` (fraction `a`).
+    fn mix(&self, to: &PlanJoints, a: f64) -> PlanJoints {
+        let mix = |x: &[f64], y: &[f64]| -> Vec<f64> {
+            x.iter().zip(y).map(|(x, y)| x + (y - x) * a).collect()
+        };
+        let s1 = mix(&self.s1, &to.s1);
+        PlanJoints {
+            r1: mix(&self.r1, &to.r1),
+            r2: match (&self.r2, &to.r2) {
+                (Some(x), Some(y)) => Some(mix(x, y)),
+                _ => None,
+            },
+            s1: joints2(&s1),
+        }
+    }
+}
+
+/// What a vendor's simulator would flag at a waypoint: the singular zone, joint speeds beyond
+/// the limits, welder joints beyond their limits.
+fn plan_checks(
+    cell: &CellKinematics,
+    w: &LayerWaypoint,
+    q: &PlanJoints,
+) -> Vec<(&'static str, String)> {
+    let mut problems = Vec::new();
+    if w.singular {
+        problems.push((rerun::TextLogLevel::WARN, "in the positioner's singular zone".to_string()));
+    }
+    for (name, pct) in [
+        ("welder", w.welder_percent),
+        ("positioner", w.positioner_percent),
+        ("monitor", w.monitor_percent),
+    ] {
+        if pct > 100.0 {
+            problems.push((
+                rerun::TextLogLevel::ERROR,
+                format!("{name} needs {pct:.0}% of its joint speed limit"),
+            ));
+        }
+    }
+    if let Some((j, by)) = cell.welder.chain.limit_violation(&q.r1) {
+        problems.push((
+            rerun::TextLogLevel::ERROR,
+            format!("welder joint {} beyond its limit by {by:.4} rad", j + 1),
+        ));
+    }
+    problems
+}
+
+fn read_first<R: Row>(reader: &LogReader, path: &Path) -> Result<R> {
+    reader.read_rows::<R>(TimeRange::ALL)?.into_iter().next().ok_or_else(|| {
+        Error::Invalid(format!(
+            "{}: no {} row (is it a plan file from `waam plan`?)",
+            path.display(),
+            R::TOPIC.name
+        ))
+    })
+}
+
 fn view_plan(
     path: &Path,
     reader: &LogReader,
     target: &Target,
     opts: &ViewOptions,
 ) -> Result<ViewSummary> {
-    let config =
-        reader.read_rows::<RunConfig>(TimeRange::ALL)?.into_iter().next().ok_or_else(|| {
-            Error::Invalid(format!(
-                "{}: no /run/config row (is it a plan file from `waam plan`?)",
-                path.display()
-            ))
-        })?;
+    let config: RunConfig = read_first(reader, path)?;
     let cell = cell_of(&config, path)?;
-    let placement =
-        reader.read_rows::<PartPlacement>(TimeRange::ALL)?.into_iter().next().ok_or_else(|| {
-            Error::Invalid(format!(
-                "{}: no /plan/placement row (is it a plan file from `waam plan`?)",
-                path.display()
-            ))
-        })?;
-    let plate_from_part = placement_iso(&placement, path)?;
+    let plate_from_part = placement_iso(&read_first::<PartPlacement>(reader, path)?, path)?;
     let mut rows = reader.read_rows::<LayerWaypoint>(TimeRange::ALL)?;
     rows.sort_by_key(|w| (w.layer, w.segment, w.index));
     let (mut rec, part) = Rec::open(target, &config.run_id, blueprint(true))?;
-    log_cell_statics(&mut rec, &cell, &plate_from_part)?;
-    let slices = reader
-        .channels
-        .values()
-        .any(|c| c.topic == SlicePoint::TOPIC.name)
-        .then(|| reader.read_rows::<SlicePoint>(TimeRange::ALL))
-        .transpose()?
-        .unwrap_or_default();
-    if !slices.is_empty() {
-        rec.log_static(
-            "world/plate/part/slices",
-            &LineStrips3D::new(slice_strips(&slices))
-                .with_radii([0.0002])
-                .with_colors([Color::from_unmultiplied_rgba(180, 180, 190, 160)]),
-        )?;
+    log_cell_statics(&mut rec, &plate_from_part)?;
+    if reader.channels.values().any(|c| c.topic == SlicePoint::TOPIC.name) {
+        log_slices(&mut rec, &reader.read_rows::<SlicePoint>(TimeRange::ALL)?)?;
     }
-    let joints = |w: &LayerWaypoint| -> Option<(Vec<f64>, Option<Vec<f64>>, Vec<f64>)> {
-        (w.welder_q_rad.len() == 6 && w.positioner_q_rad.len() == 2).then(|| {
-            (
-                w.welder_q_rad.clone(),
-                (w.monitor_q_rad.len() == 6).then(|| w.monitor_q_rad.clone()),
-                w.positioner_q_rad.clone(),
-            )
-        })
-    };
-    let mut deviation = Deviation::default();
-    let mut poses = 0u64;
-    let mut events = 0u64;
-    // Integer nanoseconds, so a waypoint's time is exactly the sum of the durations before it.
-    let mut t: i64 = 0;
-    let step = (1e9 / opts.joint_hz).round().max(1.0) as i64;
-    let mut prev: Option<(Vec<f64>, Option<Vec<f64>>, Vec<f64>)> = None;
     let mut by_layer: BTreeMap<i64, Vec<&LayerWaypoint>> = BTreeMap::new();
     for w in &rows {
         by_layer.entry(i64::from(w.layer)).or_default().push(w);
@@ -1127,119 +1226,61 @@ fn view_plan(
         rec.rec.set_time(PLAN_TIME, rerun::TimeCell::from_duration_nanos(t));
         rec.rec.set_time_sequence(LAYER, layer);
     };
+    let pose = |rec: &mut Rec, q: &PlanJoints| {
+        log_cell_pose(rec, &cell, &q.r1, q.r2.as_deref(), &q.s1).map(|_| ())
+    };
+    let (mut deviation, mut poses, mut events) = (Deviation::default(), 0u64, 0u64);
+    // Integer nanoseconds, so a waypoint's time is exactly the sum of the durations before it.
+    let mut t: i64 = 0;
+    let step = (1e9 / opts.joint_hz).round().max(1.0) as i64;
+    let mut prev: Option<PlanJoints> = None;
     let (mut tw, mut pw, mut pp) = (Vec::new(), Vec::new(), Vec::new());
     for (&layer, wps) in &by_layer {
         set_time(&rec, t, layer);
-        rec.log(
-            &entity_layer("world/plate/part/path/planned", layer),
-            &LineStrips3D::new(planned_weld_strips(wps).iter().map(|s| to_m(s)))
-                .with_radii([0.0006])
-                .with_colors([Color::from_rgb(90, 200, 255)]),
-        )?;
+        log_planned_layer(&mut rec, layer, &planned_weld_strips(wps))?;
         for w in wps {
-            let Some(q) = joints(w) else {
-                rec.log(
-                    "events",
-                    &TextLog::new(format!(
-                        "layer {layer} waypoint {}/{}: joints missing",
-                        w.segment, w.index
-                    ))
-                    .with_level(rerun::TextLogLevel::ERROR),
-                )?;
-                events += 1;
-                continue;
-            };
-            // Interpolate joint space from the previous waypoint over this move's duration.
-            let dur = duration_ns(w.duration_s);
-            if let Some(p) = &prev {
-                let n = (dur / step) as usize;
-                for k in 1..n {
-                    let a = k as f64 / n as f64;
-                    let mix = |x: &[f64], y: &[f64]| -> Vec<f64> {
-                        x.iter().zip(y).map(|(x, y)| x + (y - x) * a).collect()
-                    };
-                    set_time(&rec, t + k as i64 * step, layer);
-                    let r2 = match (&p.1, &q.1) {
-                        (Some(x), Some(y)) => Some(mix(x, y)),
-                        _ => None,
-                    };
-                    log_cell_pose(
-                        &mut rec,
-                        &cell,
-                        &mix(&p.0, &q.0),
-                        r2.as_deref(),
-                        &mix(&p.2, &q.2),
-                    )?;
-                    poses += 1;
-                }
-            }
-            t += dur;
-            set_time(&rec, t, layer);
-            log_cell_pose(&mut rec, &cell, &q.0, q.1.as_deref(), &q.2)?;
-            poses += 1;
-            tw.push(t);
-            pw.push(w.welder_percent);
-            pp.push(w.positioner_percent);
-            // The stored tip pose against FK of the stored joints.
-            if let Some(stored) =
-                iso_of(&w.world_from_tip_translation_mm, &w.world_from_tip_rotation_wxyz)
-            {
-                let fk = cell.welder.world_from_tcp(&q.0);
-                deviation.add((fk.translation.vector - stored.translation.vector).norm());
-            }
             let mut problems = Vec::new();
-            if w.singular {
-                problems.push((
-                    rerun::TextLogLevel::WARN,
-                    "in the positioner's singular zone".to_string(),
-                ));
-            }
-            for (name, pct) in [
-                ("welder", w.welder_percent),
-                ("positioner", w.positioner_percent),
-                ("monitor", w.monitor_percent),
-            ] {
-                if pct > 100.0 {
-                    problems.push((
-                        rerun::TextLogLevel::ERROR,
-                        format!("{name} needs {pct:.0}% of its joint speed limit"),
-                    ));
+            match PlanJoints::of(w) {
+                None => problems.push((rerun::TextLogLevel::ERROR, "joints missing".to_string())),
+                Some(q) => {
+                    // The move to this waypoint, interpolated in joint space over its duration.
+                    let dur = duration_ns(w.duration_s);
+                    if let Some(p) = &prev {
+                        let n = dur / step;
+                        for k in 1..n {
+                            set_time(&rec, t + k * step, layer);
+                            pose(&mut rec, &p.mix(&q, k as f64 / n as f64))?;
+                            poses += 1;
+                        }
+                    }
+                    t += dur;
+                    set_time(&rec, t, layer);
+                    pose(&mut rec, &q)?;
+                    poses += 1;
+                    tw.push(t);
+                    pw.push(w.welder_percent);
+                    pp.push(w.positioner_percent);
+                    // The stored tip pose against FK of the stored joints.
+                    if let Some(stored) =
+                        iso_of(&w.world_from_tip_translation_mm, &w.world_from_tip_rotation_wxyz)
+                    {
+                        let fk = cell.welder.world_from_tcp(&q.r1);
+                        deviation.add((fk.translation.vector - stored.translation.vector).norm());
+                    }
+                    problems = plan_checks(&cell, w, &q);
+                    prev = Some(q);
                 }
-            }
-            if let Some((j, by)) = cell.welder.chain.limit_violation(&q.0) {
-                problems.push((
-                    rerun::TextLogLevel::ERROR,
-                    format!("welder joint {} beyond its limit by {by:.4} rad", j + 1),
-                ));
             }
             for (level, text) in problems {
-                rec.log(
-                    "events",
-                    &TextLog::new(format!(
-                        "layer {layer} waypoint {}/{} ({}): {text}",
-                        w.segment, w.index, w.kind
-                    ))
-                    .with_level(level),
-                )?;
+                let at = format!("layer {layer} waypoint {}/{} ({})", w.segment, w.index, w.kind);
+                rec.log("events", &TextLog::new(format!("{at}: {text}")).with_level(level))?;
                 events += 1;
             }
-            prev = Some(q);
         }
     }
     for (name, v) in [("welder_percent", &pw), ("positioner_percent", &pp)] {
-        let entity = format!("series/plan/{name}");
-        rec.entities.insert(entity.clone());
-        rec.series_points += v.len() as u64;
-        let columns = Scalars::new(v.iter().copied())
-            .columns_of_unit_batches()
-            .map_err(|e| Error::Invalid(format!("Rerun {entity}: {e}")))?;
-        rec.rec
-            .send_columns(
-                entity.as_str(),
-                [TimeColumn::new_duration_nanos(PLAN_TIME, tw.iter().copied())],
-                columns,
-            )
-            .map_err(|e| Error::Invalid(format!("Rerun {entity}: {e}")))?;
+        let index = TimeColumn::new_duration_nanos(PLAN_TIME, tw.iter().copied());
+        rec.columns(&format!("series/plan/{name}"), index, v)?;
     }
     let (entities, series_points, rrd, rrd_bytes) = rec.finish(target, &part)?;
     Ok(ViewSummary {
