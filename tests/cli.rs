@@ -896,6 +896,13 @@ fn view_writes_an_rrd_that_rerun_decodes_with_the_cell_paths_frames_and_signals(
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("--joint-hz"), "{}", stderr(&o));
     assert!(!dir.path().join("j.rrd").exists());
+    // A viewer address where nothing listens (a loopback port just closed): a clear error at
+    // once, not a stream that waits forever.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let addr = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let o = waam(&["view", run.to_str().unwrap(), "--connect", &addr], dir.path());
+    assert_eq!(o.status.code(), Some(1));
+    assert!(stderr(&o).contains("no Rerun viewer listens"), "{}", stderr(&o));
 }
 
 #[test]

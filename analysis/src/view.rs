@@ -173,6 +173,7 @@ impl Rec {
                 (rec, part)
             }
             Target::Connect(addr) => {
+                viewer_listening(addr)?;
                 let rec = builder
                     .connect_grpc_opts(addr.clone())
                     .map_err(|e| Error::Invalid(format!("Rerun viewer at {addr}: {e}")))?;
@@ -261,7 +262,11 @@ impl Rec {
         part: &Path,
     ) -> Result<(Vec<String>, u64, Option<PathBuf>, u64)> {
         let Rec { rec, entities, series_points } = self;
-        rec.flush_blocking().map_err(|e| Error::Invalid(format!("Rerun: flushing: {e}")))?;
+        let flushed = match target {
+            Target::Rrd(_) => rec.flush_blocking(),
+            Target::Connect(_) => rec.flush_with_timeout(CONNECT_FLUSH_TIMEOUT),
+        };
+        flushed.map_err(|e| Error::Invalid(format!("Rerun: sending the recording: {e}")))?;
         drop(rec);
         let (rrd, bytes) = match target {
             Target::Rrd(file) => {
@@ -277,6 +282,35 @@ impl Rec {
             Target::Connect(_) => (None, 0),
         };
         Ok((entities.into_iter().collect(), series_points, rrd, bytes))
+    }
+}
+
+/// How long a live viewer may take to receive a whole recording.
+const CONNECT_FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(120);
+
+/// Fails fast when nothing listens at a viewer address (the SDK would buffer and wait
+/// forever): `rerun+http://host:port/proxy` or `rerun://host:port`.
+fn viewer_listening(addr: &str) -> Result<()> {
+    let rest = ["rerun+http://", "rerun+https://", "rerun://"]
+        .iter()
+        .find_map(|s| addr.strip_prefix(s))
+        .ok_or_else(|| {
+            Error::Invalid(format!(
+                "--connect {addr}: expected rerun+http://host:port/proxy (the viewer's address)"
+            ))
+        })?;
+    let host_port = rest.split('/').next().unwrap_or(rest);
+    let timeout = std::time::Duration::from_secs(2);
+    let reachable = std::net::ToSocketAddrs::to_socket_addrs(host_port)
+        .map_err(|e| Error::Invalid(format!("--connect {addr}: {host_port}: {e}")))?
+        .any(|a| std::net::TcpStream::connect_timeout(&a, timeout).is_ok());
+    if reachable {
+        Ok(())
+    } else {
+        Err(Error::Invalid(format!(
+            "--connect {addr}: no Rerun viewer listens at {host_port} (start one with `rerun`, \
+             or write a file with --rrd)"
+        )))
     }
 }
 
