@@ -310,6 +310,9 @@ pub struct ViewArgs {
     /// IR frames per second (the camera records 30; 0 leaves them out).
     #[arg(long, default_value_t = 10.0)]
     ir_hz: f64,
+    /// Laser-line profiles per second (the profiler records 140; 0 leaves them out).
+    #[arg(long, default_value_t = 10.0)]
+    profile_hz: f64,
     /// Most raw 3D-scanner points shown.
     #[arg(long, default_value_t = 200_000)]
     max_scan_points: usize,
@@ -327,6 +330,7 @@ pub fn view_cmd(args: ViewArgs) -> Result<ExitCode> {
     let opts = ViewOptions {
         joint_hz: args.joint_hz,
         ir_hz: args.ir_hz,
+        profile_hz: args.profile_hz,
         max_scan_points: args.max_scan_points,
     };
     let summary = view(&args.path, &target, &opts)?;

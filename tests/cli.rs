@@ -828,6 +828,7 @@ fn view_writes_an_rrd_that_rerun_decodes_with_the_cell_paths_frames_and_signals(
         "world/ir_camera/image",
         "world/ir_camera/image/torch",
         "world/ir_camera/image/pool",
+        "laser/profile",
         "series/weld/current_a",
         "series/weld/voltage_v",
         "series/weld/wire_speed_m_per_min",
@@ -857,6 +858,14 @@ fn view_writes_an_rrd_that_rerun_decodes_with_the_cell_paths_frames_and_signals(
     assert_eq!(pose_times, frames.iter().map(|f| f.t_ns).collect::<Vec<_>>());
     assert_eq!(entities["events"].0, events.len());
     assert_eq!(entities["series/weld/current_a"].0, weld.len());
+    // Laser profiles at 10 Hz of the profiler's 140 Hz.
+    let profiles = session.read_rows::<waam_schemas::rows::LaserProfile>(TimeRange::ALL).unwrap();
+    let shown = entities["laser/profile"].0;
+    assert!(
+        shown * 14 >= profiles.len() - 14 && shown * 14 <= profiles.len() + 14,
+        "{shown} of {}",
+        profiles.len()
+    );
     // Robot poses at 50 Hz of the 250 Hz feedback.
     let poses = summary["poses"].as_u64().unwrap() as usize;
     assert_eq!(entities["world/r1/torch"].0, poses);

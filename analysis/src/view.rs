@@ -19,6 +19,7 @@
 //! - `series/...`: weld current, voltage and wire speed, the clamp, the microphone level, the
 //!   tracker's stick-out; `layers/...`: per-layer values on the layer timeline; `metrology/...`
 //!   the width along the build height;
+//! - `laser/profile`: the laser-line profiles (the bead's measured cross section);
 //! - `events`: the run events as text logs (faults as errors, gaps as warnings).
 //!
 //! Timelines: `log_time` (the samples' own time, UTC) and `layer` (the printed layer the
@@ -41,15 +42,15 @@ use rerun::blueprint::{
     TimeSeriesView, Vertical,
 };
 use rerun::{
-    Color, ColorModel, Image, LineStrips3D, Pinhole, Points2D, Points3D, RecordingStream,
-    RecordingStreamBuilder, Scalars, SeriesLines, TextLog, TimeColumn, Transform3D,
-    TransformAxes3D, ViewCoordinates,
+    Color, ColorModel, Image, LineStrips2D, LineStrips3D, Pinhole, Points2D, Points3D,
+    RecordingStream, RecordingStreamBuilder, Scalars, SeriesLines, TextLog, TimeColumn,
+    Transform3D, TransformAxes3D, ViewCoordinates,
 };
 use waam_pipeline::kin::{CellKinematics, Chain, Iso};
 use waam_schemas::config::CellConfig;
 use waam_schemas::log::{LogReader, TimeRange};
 use waam_schemas::rows::{
-    AudioChunk, CurrentSample, IrFrame, JointState, LayerWaypoint, MetrologyPoint,
+    AudioChunk, CurrentSample, IrFrame, JointState, LaserProfile, LayerWaypoint, MetrologyPoint,
     MetrologySummary, PartPlacement, Row, RunConfig, RunEvent, RunEventKind, ScanFrame, SlicePoint,
     TrackFrame, TrackLayer, TruthBead, TruthLayer, TruthStickout, WeldState,
 };
@@ -82,13 +83,15 @@ pub struct ViewOptions {
     pub joint_hz: f64,
     /// Rate of the IR frames (Hz); the camera records 30 Hz of 150 kB frames.
     pub ir_hz: f64,
+    /// Rate of the laser-line profiles (Hz); the profiler records 140 Hz.
+    pub profile_hz: f64,
     /// Most raw scanner points shown (strided evenly over the frames).
     pub max_scan_points: usize,
 }
 
 impl Default for ViewOptions {
     fn default() -> Self {
-        ViewOptions { joint_hz: 50.0, ir_hz: 10.0, max_scan_points: 200_000 }
+        ViewOptions { joint_hz: 50.0, ir_hz: 10.0, profile_hz: 10.0, max_scan_points: 200_000 }
     }
 }
 
@@ -645,6 +648,7 @@ fn blueprint(plan: bool) -> Blueprint {
                         .into(),
                     TimeSeriesView::new("Per layer").with_origin("layers").into(),
                     TimeSeriesView::new("Width along z").with_origin("metrology").into(),
+                    Spatial2DView::new("Laser profile (mm)").with_origin("laser").into(),
                 ])
                 .into(),
                 TextLogView::new("Events").with_origin("events").into(),
@@ -713,6 +717,7 @@ fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSumm
         CellConfig::from_toml_str(&config.cell_toml, "cell").ok().map(|c| c.devices.ir_camera);
     let (ir_frames, track_overlays) = log_ir(&mut rec, &ctx, &tracks, cam.as_ref(), opts.ir_hz)?;
     log_signals(&mut rec, &ctx, &tracks)?;
+    log_profiles(&mut rec, &ctx, opts.profile_hz)?;
     log_per_layer(&mut rec, &ctx)?;
     log_scans(&mut rec, &ctx.logs, opts.max_scan_points, &ctx.layers)?;
     log_metrology(&mut rec, &ctx)?;
@@ -947,6 +952,43 @@ fn log_ir(
         Ok(())
     })?;
     Ok((frames_logged, overlays))
+}
+
+/// The laser-line profiles at `profile_hz` in the profiler's frame (x across the bead, z the
+/// distance down from the scanner, both mm, as a 2D view with y down): the measured cross
+/// section of the bead just laid, on real hardware as on the virtual cell. Points with no
+/// return (intensity 0) are left out.
+fn log_profiles(rec: &mut Rec, ctx: &RunCtx<'_>, profile_hz: f64) -> Result<()> {
+    if profile_hz <= 0.0 {
+        return Ok(());
+    }
+    let step = (1e9 / profile_hz) as i64;
+    let mut next = i64::MIN;
+    ctx.logs.each::<LaserProfile>(|profiles| {
+        for p in profiles {
+            if p.t_ns < next {
+                continue;
+            }
+            next = p.t_ns.saturating_add(step);
+            let mut strips: Vec<Vec<[f32; 2]>> = vec![Vec::new()];
+            for ((x, z), i) in p.x_mm.iter().zip(&p.z_mm).zip(&p.intensity) {
+                match (*i > 0, strips.last_mut()) {
+                    (true, Some(s)) => s.push([*x, *z]),
+                    (false, Some(s)) if !s.is_empty() => strips.push(Vec::new()),
+                    _ => {}
+                }
+            }
+            strips.retain(|s| !s.is_empty());
+            rec.at(p.t_ns, ctx.layers.at(p.t_ns));
+            rec.log(
+                "laser/profile",
+                &LineStrips2D::new(strips)
+                    .with_radii([0.1])
+                    .with_colors([Color::from_rgb(255, 60, 60)]),
+            )?;
+        }
+        Ok(())
+    })
 }
 
 /// A scalar series: times (ns) and values.
