@@ -1,11 +1,12 @@
 //! Arrow IPC payloads: a channel's schema is one encapsulated IPC `Schema` message and each
 //! MCAP message is one encapsulated IPC `RecordBatch` message (no dictionaries, no IPC body
-//! compression). Decoding uses Arrow's own `StreamDecoder`, primed with the schema message,
-//! so any plain Arrow IPC reader can read our payloads.
+//! compression), so any plain Arrow IPC reader can read our payloads. A channel's schema is
+//! parsed once; each message is then decoded on its own by Arrow's `FileDecoder` against it
+//! (a message stands alone: any one can be read after a seek).
 
 use arrow_array::RecordBatch;
 use arrow_buffer::Buffer;
-use arrow_ipc::reader::StreamDecoder;
+use arrow_ipc::reader::{FileDecoder, StreamDecoder};
 use arrow_ipc::writer::{
     CompressionContext, DictionaryTracker, EncodedData, IpcDataGenerator, IpcWriteOptions,
     write_message,
@@ -109,10 +110,15 @@ pub fn encode_batch(batch: &RecordBatch) -> Result<Vec<u8>, ArrowError> {
 const END_OF_STREAM: [u8; 8] = [0xFF, 0xFF, 0xFF, 0xFF, 0, 0, 0, 0];
 
 /// Decodes the payloads of one channel.
-#[derive(Debug)]
 pub struct BatchDecoder {
-    schema_message: Buffer,
     schema: SchemaRef,
+    decoder: FileDecoder,
+}
+
+impl std::fmt::Debug for BatchDecoder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BatchDecoder").field("schema", &self.schema).finish_non_exhaustive()
+    }
 }
 
 impl BatchDecoder {
@@ -125,11 +131,12 @@ impl BatchDecoder {
         let mut decoder = StreamDecoder::new();
         let mut buf = Buffer::from(bytes);
         decoder.decode(&mut buf)?;
-        let schema_message = Buffer::from(schema_message.to_vec());
         let schema = decoder.schema().ok_or_else(|| {
             ArrowError::IpcError("schema data holds no IPC Schema message".into())
         })?;
-        Ok(BatchDecoder { schema_message, schema })
+        // V1 accepts a message of any metadata version (each says its own).
+        let decoder = FileDecoder::new(schema.clone(), arrow_ipc::MetadataVersion::V1);
+        Ok(BatchDecoder { schema, decoder })
     }
 
     /// The channel's Arrow schema.
@@ -137,28 +144,42 @@ impl BatchDecoder {
         &self.schema
     }
 
-    /// Decodes one message payload into its batch.
+    /// Decodes one message payload (an encapsulated IPC `RecordBatch` message).
     pub fn decode(&self, payload: &[u8]) -> Result<RecordBatch, ArrowError> {
-        // A fresh decoder per message keeps messages independent (any one can be read after
-        // a seek); priming it with the schema is a few hundred bytes of flatbuffer.
-        let mut decoder = StreamDecoder::new();
-        let mut bytes = Vec::with_capacity(self.schema_message.len() + payload.len());
-        bytes.extend_from_slice(&self.schema_message);
-        bytes.extend_from_slice(payload);
-        // As for the schema: a batch with an empty body is complete only once the decoder
-        // sees what follows it.
-        bytes.extend_from_slice(&END_OF_STREAM);
-        let mut buf = Buffer::from(bytes);
-        let batch = decoder
-            .decode(&mut buf)?
-            .ok_or_else(|| ArrowError::IpcError("message holds no complete RecordBatch".into()))?;
-        if !buf.is_empty() && buf.as_slice() != END_OF_STREAM {
-            return Err(ArrowError::IpcError(format!(
+        let err = |what: String| ArrowError::IpcError(what);
+        // Continuation marker and metadata length (or, before IPC 0.15, the length alone).
+        let (prefix, meta_len) = match payload {
+            [0xFF, 0xFF, 0xFF, 0xFF, a, b, c, d, ..] => (8, i32::from_le_bytes([*a, *b, *c, *d])),
+            [a, b, c, d, ..] => (4, i32::from_le_bytes([*a, *b, *c, *d])),
+            _ => return Err(err(format!("{} bytes: too short for an IPC message", payload.len()))),
+        };
+        let meta_end = usize::try_from(meta_len)
+            .ok()
+            .filter(|&n| n > 0)
+            .map(|n| prefix + n)
+            .filter(|&end| end <= payload.len())
+            .ok_or_else(|| err("message holds no complete RecordBatch".into()))?;
+        let message = arrow_ipc::root_as_message(&payload[prefix..meta_end])
+            .map_err(|e| err(format!("IPC message header does not parse: {e}")))?;
+        if message.header_type() != arrow_ipc::MessageHeader::RecordBatch {
+            return Err(err("message holds no complete RecordBatch".into()));
+        }
+        let end = usize::try_from(message.bodyLength())
+            .ok()
+            .and_then(|body| meta_end.checked_add(body))
+            .filter(|&end| end <= payload.len())
+            .ok_or_else(|| err("message holds no complete RecordBatch".into()))?;
+        let rest = &payload[end..];
+        if !rest.is_empty() && rest != END_OF_STREAM {
+            return Err(err(format!(
                 "{} bytes after the RecordBatch message",
-                buf.len().saturating_sub(END_OF_STREAM.len())
+                rest.len().saturating_sub(END_OF_STREAM.len())
             )));
         }
-        Ok(batch)
+        let block = arrow_ipc::Block::new(0, meta_end as i32, (end - meta_end) as i64);
+        self.decoder
+            .read_record_batch(&block, &Buffer::from(&payload[..end]))?
+            .ok_or_else(|| err("message holds no complete RecordBatch".into()))
     }
 }
 
@@ -186,5 +207,27 @@ mod tests {
             let decoder = BatchDecoder::new(&encode_schema(&b.schema())).unwrap();
             assert_eq!(decoder.decode(&parts.to_vec()).unwrap(), b);
         }
+    }
+
+    #[test]
+    fn a_cut_or_padded_payload_is_an_error_not_a_panic() {
+        let rows: Vec<WeldState> = (0..10)
+            .map(|i| WeldState { t_ns: i, current_a: i as f32, ..Default::default() })
+            .collect();
+        let b = WeldState::to_batch(&rows).unwrap();
+        let payload = encode_batch(&b).unwrap();
+        let decoder = BatchDecoder::new(&encode_schema(&b.schema())).unwrap();
+        // The end-of-stream marker after the message is allowed; anything else is not.
+        let mut with_eos = payload.clone();
+        with_eos.extend_from_slice(&END_OF_STREAM);
+        assert_eq!(decoder.decode(&with_eos).unwrap(), b);
+        let mut padded = payload.clone();
+        padded.extend_from_slice(&[0; 16]);
+        assert!(decoder.decode(&padded).unwrap_err().to_string().contains("bytes after"));
+        for n in 0..payload.len() {
+            assert!(decoder.decode(&payload[..n]).is_err(), "cut at {n} of {}", payload.len());
+        }
+        // Another channel's schema message is not a RecordBatch.
+        assert!(decoder.decode(&encode_schema(&b.schema())).is_err());
     }
 }
