@@ -123,7 +123,14 @@ fn a_corrupted_chunk_is_found_and_skipped() {
         let dir = tempfile::tempdir().unwrap();
         let (path, js, _) = small_log(dir.path(), Some(compression));
         let r = LogReader::open(&path).unwrap();
-        let victim = r.chunk_indexes[r.chunk_indexes.len() / 2].clone();
+        // A middle chunk of the joint states (high-rate topics chunk alone).
+        let joints = r.channel(JointState::TOPIC.name).unwrap().id;
+        let theirs: Vec<_> = r
+            .chunk_indexes
+            .iter()
+            .filter(|c| c.message_index_offsets.contains_key(&joints))
+            .collect();
+        let victim = theirs[theirs.len() / 2].clone();
         drop(r);
         let mut bytes = std::fs::read(&path).unwrap();
         let at = (victim.chunk_start_offset + victim.chunk_length - 10) as usize;

@@ -4,8 +4,8 @@
 //! and hand the bytes over with `try_send`: a control loop is never blocked by the disk.
 //! When the channel is full the message is dropped and counted per topic; at the next chunk
 //! flush the writer records a `/run/event` gap row saying which topic lost how many
-//! messages between which times. Messages are grouped into one open chunk per compression
-//! class; a chunk closes when it is `chunk_flush_ms` old (wall time or log time) or holds
+//! messages between which times. Messages are grouped into open chunks by compression class,
+//! and the high-rate topics each into chunks of their own (`own_chunks_min_hz`); a chunk closes when it is `chunk_flush_ms` old (wall time or log time) or holds
 //! `chunk_max_bytes`, and is then handed to the OS, so a crash loses at most the open chunks.
 
 use std::collections::BTreeMap;
@@ -43,6 +43,10 @@ pub struct WriterOptions {
     pub compression: Option<Compression>,
     /// Level of `zstd` chunks (negative levels are zstd's fast modes).
     pub zstd_level: i32,
+    /// Catalogue topics at this rate or above (Hz) get chunks of their own; the others share
+    /// one open chunk per compression class. A reader of one topic then decompresses only
+    /// that topic's chunks. `f64::INFINITY`: every topic shares its class's chunks.
+    pub own_chunks_min_hz: f64,
 }
 
 impl Default for WriterOptions {
@@ -60,9 +64,19 @@ impl From<&LogConfig> for WriterOptions {
             channel_max_bytes: usize::try_from(c.channel_max_bytes).unwrap_or(usize::MAX),
             compression: None,
             zstd_level: c.zstd_level,
+            own_chunks_min_hz: OWN_CHUNKS_MIN_HZ,
         }
     }
 }
+
+/// Default of [`WriterOptions::own_chunks_min_hz`]: the weld source (100 Hz) and everything
+/// faster (joints, clamp, microphone, motion capture, laser profiles) chunk alone; events,
+/// plans, tracker rows and IR frames (an uncompressed class of their own) share.
+pub const OWN_CHUNKS_MIN_HZ: f64 = 100.0;
+
+/// Which open chunk a channel's messages go to: its compression class, and its own channel
+/// id when it chunks alone.
+type Lane = (Compression, Option<u16>);
 
 /// What a publish did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -85,8 +99,19 @@ pub struct CloseReport {
 }
 
 enum Cmd {
-    Register { schema: Option<Schema>, channel: Channel, compression: Compression },
-    Message { header: MessageHeader, rows: u32, first_t_ns: i64, last_t_ns: i64, payload: Payload },
+    Register {
+        schema: Option<Schema>,
+        channel: Channel,
+        compression: Compression,
+        own_chunks: bool,
+    },
+    Message {
+        header: MessageHeader,
+        rows: u32,
+        first_t_ns: i64,
+        last_t_ns: i64,
+        payload: Payload,
+    },
     Attach(Attachment),
     Close,
 }
@@ -124,6 +149,7 @@ pub struct LogWriter {
     registered: Mutex<BTreeMap<String, (String, RawPublisher)>>,
     thread: Option<JoinHandle<Result<CloseReport>>>,
     event_publisher: Publisher<RunEvent>,
+    own_chunks_min_hz: f64,
 }
 
 impl std::fmt::Debug for Cmd {
@@ -152,6 +178,7 @@ impl LogWriter {
         let (tx, rx) = mpsc::sync_channel(options.channel_capacity.max(1));
         let shared = Arc::new(Shared::default());
         shared.max_queued_bytes.store(options.channel_max_bytes, Ordering::Relaxed);
+        let own_chunks_min_hz = options.own_chunks_min_hz;
         let thread = {
             let shared = shared.clone();
             let final_path = path.clone();
@@ -179,6 +206,7 @@ impl LogWriter {
             registered: Mutex::new(BTreeMap::new()),
             thread: Some(thread),
             event_publisher: Publisher::dangling(),
+            own_chunks_min_hz,
         };
         writer.event_publisher = writer.publisher::<RunEvent>()?;
         Ok(writer)
@@ -260,8 +288,10 @@ impl LogWriter {
             drop_last_ns: AtomicI64::new(i64::MIN),
         });
         self.shared.channels.lock().map_err(|_| self.stopped())?.push(shared.clone());
+        let own_chunks =
+            topics::by_name(topic).is_some_and(|t| t.rate_hz >= self.own_chunks_min_hz);
         self.tx
-            .send(Cmd::Register { schema: new_schema, channel, compression })
+            .send(Cmd::Register { schema: new_schema, channel, compression, own_chunks })
             .map_err(|_| self.stopped())?;
         let publisher = RawPublisher {
             channel_id: id,
@@ -567,9 +597,9 @@ struct WriterThread {
     options: WriterOptions,
     shared: Arc<Shared>,
     final_path: PathBuf,
-    /// One open chunk per compression class, with the instant its first message arrived.
-    open: BTreeMap<Compression, (ChunkBuilder, Instant)>,
-    channel_compression: BTreeMap<u16, Compression>,
+    /// The open chunks, one per lane, with the instant each one's first message arrived.
+    open: BTreeMap<Lane, (ChunkBuilder, Instant)>,
+    channel_lane: BTreeMap<u16, Lane>,
     stats: BTreeMap<u16, TopicStats>,
     event_channel: Option<u16>,
     event_sequence: u32,
@@ -589,7 +619,7 @@ impl WriterThread {
             shared,
             final_path,
             open: BTreeMap::new(),
-            channel_compression: BTreeMap::new(),
+            channel_lane: BTreeMap::new(),
             stats: BTreeMap::new(),
             event_channel: None,
             event_sequence: 0,
@@ -615,12 +645,13 @@ impl WriterThread {
                     self.shared.queued_bytes.fetch_sub(payload.len(), Ordering::Relaxed);
                     self.message(header, rows, (first_t_ns, last_t_ns), payload)?;
                 }
-                Some(Cmd::Register { schema, channel, compression }) => {
+                Some(Cmd::Register { schema, channel, compression, own_chunks }) => {
                     if let Some(s) = schema {
                         self.sink.add_schema(s)?;
                     }
                     let compression = self.options.compression.unwrap_or(compression);
-                    self.channel_compression.insert(channel.id, compression);
+                    let lane = (compression, own_chunks.then_some(channel.id));
+                    self.channel_lane.insert(channel.id, lane);
                     if channel.topic == topics::RUN_EVENT.name {
                         self.event_channel = Some(channel.id);
                     }
@@ -648,28 +679,30 @@ impl WriterThread {
         span: (i64, i64),
         payload: Payload,
     ) -> Result<()> {
-        let compression =
-            self.channel_compression.get(&header.channel_id).copied().unwrap_or(Compression::Zstd);
+        let lane = self.lane(header.channel_id);
         if let Some(s) = self.stats.get_mut(&header.channel_id) {
             s.add(rows, span, crate::Timestamp::from_mcap(header.log_time).0);
         }
         // A flushed chunk is removed, so a new one starts its clock at its first message.
-        let (chunk, _) = self
-            .open
-            .entry(compression)
-            .or_insert_with(|| (ChunkBuilder::new(compression), Instant::now()));
+        let (chunk, _) =
+            self.open.entry(lane).or_insert_with(|| (ChunkBuilder::new(lane.0), Instant::now()));
         chunk.push(&header, payload);
         let too_big = chunk.len_bytes() >= self.options.chunk_max_bytes;
         let too_long = chunk.span_ns() >= self.options.chunk_flush_ms * 1_000_000;
         if too_big || too_long {
-            self.flush_group(compression)?;
+            self.flush_group(lane)?;
         }
         Ok(())
     }
 
+    /// A registered channel's lane (an unknown one shares the zstd chunks).
+    fn lane(&self, channel_id: u16) -> Lane {
+        self.channel_lane.get(&channel_id).copied().unwrap_or((Compression::Zstd, None))
+    }
+
     fn flush_due(&mut self, flush_after: Duration) -> Result<()> {
         let now = Instant::now();
-        let due: Vec<Compression> = self
+        let due: Vec<Lane> = self
             .open
             .iter()
             .filter(|(_, (c, opened))| !c.is_empty() && now.duration_since(*opened) >= flush_after)
@@ -681,9 +714,9 @@ impl WriterThread {
         Ok(())
     }
 
-    fn flush_group(&mut self, compression: Compression) -> Result<()> {
+    fn flush_group(&mut self, lane: Lane) -> Result<()> {
         self.record_gaps()?;
-        if let Some((mut chunk, _)) = self.open.remove(&compression) {
+        if let Some((mut chunk, _)) = self.open.remove(&lane) {
             self.sink.write_chunk(&mut chunk)?;
             self.sink.flush()?;
         }
@@ -724,15 +757,14 @@ impl WriterThread {
                 publish_time: crate::Timestamp(first).to_mcap(),
             };
             self.event_sequence += 1;
-            let compression =
-                self.channel_compression.get(&event_channel).copied().unwrap_or(Compression::Zstd);
+            let lane = self.lane(event_channel);
             if let Some(s) = self.stats.get_mut(&event_channel) {
                 s.add(1, (first, first), last);
             }
             let (chunk, _) = self
                 .open
-                .entry(compression)
-                .or_insert_with(|| (ChunkBuilder::new(compression), Instant::now()));
+                .entry(lane)
+                .or_insert_with(|| (ChunkBuilder::new(lane.0), Instant::now()));
             chunk.push(&header, payload);
         }
         Ok(())
@@ -740,7 +772,7 @@ impl WriterThread {
 
     fn close(mut self) -> Result<CloseReport> {
         self.record_gaps()?;
-        let groups: Vec<Compression> = self.open.keys().copied().collect();
+        let groups: Vec<Lane> = self.open.keys().copied().collect();
         for c in groups {
             if let Some((mut chunk, _)) = self.open.remove(&c) {
                 self.sink.write_chunk(&mut chunk)?;
