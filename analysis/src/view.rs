@@ -153,15 +153,26 @@ pub fn view(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSumm
     view_run(path, target, opts)
 }
 
-/// The recording stream and the entities logged to it.
+/// The recording stream and the entities logged to it. Dropped before [`Rec::finish`] (an
+/// error on the way), it removes its half-written `.rrd.part`.
 struct Rec {
     rec: RecordingStream,
     entities: BTreeSet<String>,
     series_points: u64,
+    part: Option<PathBuf>,
+}
+
+impl Drop for Rec {
+    fn drop(&mut self) {
+        if let Some(part) = self.part.take() {
+            // The sink closes the file when the stream goes; the name is gone either way.
+            let _ = std::fs::remove_file(part);
+        }
+    }
 }
 
 impl Rec {
-    fn open(target: &Target, recording_id: &str, blueprint: Blueprint) -> Result<(Rec, PathBuf)> {
+    fn open(target: &Target, recording_id: &str, blueprint: Blueprint) -> Result<Rec> {
         let builder = RecordingStreamBuilder::new(APP_ID)
             .recording_id(recording_id)
             .with_blueprint(blueprint);
@@ -173,19 +184,19 @@ impl Rec {
                         .map_err(|e| Error::Invalid(format!("{}: {e}", dir.display())))?;
                 }
                 let rec = builder.save(&part).map_err(|e| rerun_error(&part, e))?;
-                (rec, part)
+                (rec, Some(part))
             }
             Target::Connect(addr) => {
                 viewer_listening(addr)?;
                 let rec = builder
                     .connect_grpc_opts(addr.clone())
                     .map_err(|e| Error::Invalid(format!("Rerun viewer at {addr}: {e}")))?;
-                (rec, PathBuf::new())
+                (rec, None)
             }
         };
         // The samples carry their own time: no wall-clock `log_time` of the logging itself.
         rec.set_log_time_enabled(false);
-        Ok((Rec { rec, entities: BTreeSet::new(), series_points: 0 }, part))
+        Ok(Rec { rec, entities: BTreeSet::new(), series_points: 0, part })
     }
 
     fn log(&mut self, entity: &str, what: &impl rerun::AsComponents) -> Result<()> {
@@ -259,32 +270,31 @@ impl Rec {
     }
 
     /// Flushes and closes the stream; an `.rrd` is renamed into place only when complete.
-    fn finish(
-        self,
-        target: &Target,
-        part: &Path,
-    ) -> Result<(Vec<String>, u64, Option<PathBuf>, u64)> {
-        let Rec { rec, entities, series_points } = self;
+    fn finish(mut self, target: &Target) -> Result<(Vec<String>, u64, Option<PathBuf>, u64)> {
         let flushed = match target {
-            Target::Rrd(_) => rec.flush_blocking(),
-            Target::Connect(_) => rec.flush_with_timeout(CONNECT_FLUSH_TIMEOUT),
+            Target::Rrd(_) => self.rec.flush_blocking(),
+            Target::Connect(_) => self.rec.flush_with_timeout(CONNECT_FLUSH_TIMEOUT),
         };
         flushed.map_err(|e| Error::Invalid(format!("Rerun: sending the recording: {e}")))?;
-        drop(rec);
-        let (rrd, bytes) = match target {
-            Target::Rrd(file) => {
-                let bytes = std::fs::metadata(part).map(|m| m.len()).unwrap_or(0);
+        // The file sink writes the footer and closes the file when its stream is dropped.
+        let part = self.part.take();
+        let entities = std::mem::take(&mut self.entities).into_iter().collect();
+        let series_points = self.series_points;
+        drop(self);
+        let (rrd, bytes) = match (target, part) {
+            (Target::Rrd(file), Some(part)) => {
+                let bytes = std::fs::metadata(&part).map(|m| m.len()).unwrap_or(0);
                 if bytes == 0 {
-                    let _ = std::fs::remove_file(part);
+                    let _ = std::fs::remove_file(&part);
                     return Err(Error::Invalid(format!("{}: nothing was written", part.display())));
                 }
-                std::fs::rename(part, file)
+                std::fs::rename(&part, file)
                     .map_err(|e| Error::Invalid(format!("{}: {e}", file.display())))?;
                 (Some(file.clone()), bytes)
             }
-            Target::Connect(_) => (None, 0),
+            _ => (None, 0),
         };
-        Ok((entities.into_iter().collect(), series_points, rrd, bytes))
+        Ok((entities, series_points, rrd, bytes))
     }
 }
 
@@ -705,7 +715,7 @@ fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSumm
         logs,
     };
 
-    let (mut rec, part) = Rec::open(target, &run.manifest.run_id, blueprint(false))?;
+    let mut rec = Rec::open(target, &run.manifest.run_id, blueprint(false))?;
     log_cell_statics(&mut rec, &ctx.plate_from_part)?;
     log_events(&mut rec, &events, &ctx.layers)?;
     log_slices(&mut rec, &ctx.logs.rows::<SlicePoint>()?)?;
@@ -722,7 +732,7 @@ fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSumm
     log_scans(&mut rec, &ctx.logs, opts.max_scan_points, &ctx.layers)?;
     log_metrology(&mut rec, &ctx)?;
 
-    let (entities, series_points, rrd, rrd_bytes) = rec.finish(target, &part)?;
+    let (entities, series_points, rrd, rrd_bytes) = rec.finish(target)?;
     Ok(ViewSummary {
         kind: "run",
         source,
@@ -1289,7 +1299,7 @@ fn view_plan(
     let plate_from_part = placement_iso(&read_first::<PartPlacement>(reader, path)?, path)?;
     let mut rows = reader.read_rows::<LayerWaypoint>(TimeRange::ALL)?;
     rows.sort_by_key(|w| (w.layer, w.segment, w.index));
-    let (mut rec, part) = Rec::open(target, &config.run_id, blueprint(true))?;
+    let mut rec = Rec::open(target, &config.run_id, blueprint(true))?;
     log_cell_statics(&mut rec, &plate_from_part)?;
     if reader.channels.values().any(|c| c.topic == SlicePoint::TOPIC.name) {
         log_slices(&mut rec, &reader.read_rows::<SlicePoint>(TimeRange::ALL)?)?;
@@ -1358,7 +1368,7 @@ fn view_plan(
         let index = TimeColumn::new_duration_nanos(PLAN_TIME, tw.iter().copied());
         rec.columns(&format!("series/plan/{name}"), index, v)?;
     }
-    let (entities, series_points, rrd, rrd_bytes) = rec.finish(target, &part)?;
+    let (entities, series_points, rrd, rrd_bytes) = rec.finish(target)?;
     Ok(ViewSummary {
         kind: "plan",
         source: path.to_path_buf(),
@@ -1379,6 +1389,47 @@ fn view_plan(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_view_that_fails_half_way_leaves_no_file() {
+        use waam_schemas::log::{LogWriter, WriterOptions, ipc};
+        let dir = tempfile::tempdir().expect("temp dir");
+        let run = dir.path().join("r1");
+        std::fs::create_dir(&run).expect("run dir");
+        let log =
+            LogWriter::create(run.join("session.mcap"), WriterOptions::default()).expect("log");
+        let config = RunConfig {
+            run_id: "r1".into(),
+            cell_toml: CellConfig::reference().to_toml_string(),
+            part: "cup".into(),
+            material: "ER4043".into(),
+            ..Default::default()
+        };
+        log.publisher::<RunConfig>().expect("config").publish_blocking(&[config], 0).expect("row");
+        // A joint-state message that holds a weld-state batch: found only when it is read.
+        let joints = log
+            .raw_publisher(
+                JointState::TOPIC.name,
+                &JointState::TOPIC.schema_name(),
+                &JointState::schema(),
+                JointState::TOPIC.compression,
+            )
+            .expect("channel");
+        let weld = WeldState::to_batch(&[WeldState::default()]).expect("batch");
+        let payload = ipc::encode_batch(&weld).expect("payload");
+        joints.publish_encoded_blocking(payload, 1, (0, 0), 0, 0).expect("message");
+        drop(joints);
+        log.close().expect("close");
+        let out = dir.path().join("v.rrd");
+        let err = view(&run, &Target::Rrd(out.clone()), &ViewOptions::default())
+            .expect_err("a payload that does not decode");
+        assert!(err.to_string().contains("/robot/joint_state"), "{err}");
+        let left: Vec<String> = std::fs::read_dir(dir.path())
+            .expect("list")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(left, vec!["r1".to_string()], "nothing but the run is left");
+    }
 
     #[test]
     fn a_point_on_a_strip_is_at_distance_zero_and_off_it_at_its_offset() {
