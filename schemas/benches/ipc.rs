@@ -84,48 +84,27 @@ fn one_stream(f: &Fixture) -> usize {
     rows_of(StreamReader::try_new(f.stream.as_slice(), None).unwrap().map(|b| b.unwrap()))
 }
 
-#[divan::bench_group(sample_count = 20)]
-mod clamp_100_rows {
-    use super::*;
-
-    #[divan::bench]
-    fn batch_decoder(b: divan::Bencher<'_, '_>) {
-        let f = clamp();
-        b.bench(|| this(&f));
-    }
-
-    #[divan::bench]
-    fn baseline_primed_stream_decoder(b: divan::Bencher<'_, '_>) {
-        let f = clamp();
-        b.bench(|| primed_stream_decoder(&f));
-    }
-
-    #[divan::bench]
-    fn baseline_one_stream(b: divan::Bencher<'_, '_>) {
-        let f = clamp();
-        b.bench(|| one_stream(&f));
-    }
+/// The payloads by name: the 100-row clamp messages or the 25-row joint messages.
+fn payloads(name: &str) -> Fixture {
+    if name == "clamp_100_rows" { clamp() } else { joints() }
 }
 
-#[divan::bench_group(sample_count = 20)]
-mod joints_25_rows {
-    use super::*;
+const KINDS: [&str; 2] = ["clamp_100_rows", "joints_25_rows"];
 
-    #[divan::bench]
-    fn batch_decoder(b: divan::Bencher<'_, '_>) {
-        let f = joints();
-        b.bench(|| this(&f));
-    }
+#[divan::bench(args = KINDS, sample_count = 20)]
+fn batch_decoder(b: divan::Bencher<'_, '_>, kind: &str) {
+    let f = payloads(kind);
+    b.bench(|| this(&f));
+}
 
-    #[divan::bench]
-    fn baseline_primed_stream_decoder(b: divan::Bencher<'_, '_>) {
-        let f = joints();
-        b.bench(|| primed_stream_decoder(&f));
-    }
+#[divan::bench(args = KINDS, sample_count = 20)]
+fn baseline_primed_stream_decoder(b: divan::Bencher<'_, '_>, kind: &str) {
+    let f = payloads(kind);
+    b.bench(|| primed_stream_decoder(&f));
+}
 
-    #[divan::bench]
-    fn baseline_one_stream(b: divan::Bencher<'_, '_>) {
-        let f = joints();
-        b.bench(|| one_stream(&f));
-    }
+#[divan::bench(args = KINDS, sample_count = 20)]
+fn baseline_one_stream(b: divan::Bencher<'_, '_>, kind: &str) {
+    let f = payloads(kind);
+    b.bench(|| one_stream(&f));
 }
