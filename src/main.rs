@@ -10,6 +10,19 @@ use waam_schemas::config::MaterialTable;
 use waam_schemas::log::inspect::{self, CatFormat, CatOptions};
 use waam_schemas::log::{LogReader, TimeRange};
 
+/// `println!` that does not panic when stdout is a closed pipe (`waam ... | head`): the rest of
+/// the output is dropped and the command finishes its work, so a log it writes is still
+/// closed whole. Defined before the modules, it stands in for std's in all of them.
+macro_rules! println {
+    () => {
+        println!("")
+    };
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout().lock(), $($arg)*);
+    }};
+}
+
 mod query;
 mod stages;
 

@@ -975,3 +975,24 @@ fn view_of_a_plan_previews_the_motion_at_the_planned_tip_poses() {
     // More poses than waypoints: the moves are interpolated for the preview.
     assert!(torch.len() > rows.len());
 }
+
+#[test]
+fn a_closed_stdout_is_not_a_crash() {
+    // `waam demo | head -0`: the reader is gone before the demo prints its first line.
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_waam"))
+        .args(["demo", "--layers", "1", "--runs", "runs", "--synthetic"])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{:?}: {}", out.status, stderr(&out));
+    // The work was done: the run's log was closed whole.
+    let runs: Vec<_> = std::fs::read_dir(dir.path().join("runs")).unwrap().collect();
+    assert_eq!(runs.len(), 1);
+    let run = runs[0].as_ref().unwrap().path();
+    assert!(run.join("session.mcap").is_file() && !run.join("session.mcap.part").exists());
+}
