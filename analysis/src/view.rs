@@ -222,11 +222,6 @@ impl Rec {
 
     /// A scalar series in columns, split where the layer changes.
     fn series(&mut self, entity: &str, layers: &Layers, t_ns: &[i64], v: &[f64]) -> Result<()> {
-        if t_ns.is_empty() {
-            return Ok(());
-        }
-        self.entities.insert(entity.to_string());
-        self.series_points += t_ns.len() as u64;
         let mut start = 0;
         while start < t_ns.len() {
             let layer = layers.at(t_ns[start]);
@@ -238,12 +233,7 @@ impl Rec {
             if let Some(l) = layer {
                 index.push(TimeColumn::new_sequence(LAYER, std::iter::repeat_n(l, end - start)));
             }
-            let columns = Scalars::new(v[start..end].iter().copied())
-                .columns_of_unit_batches()
-                .map_err(|e| Error::Invalid(format!("Rerun {entity}: {e}")))?;
-            self.rec
-                .send_columns(entity, index, columns)
-                .map_err(|e| Error::Invalid(format!("Rerun {entity}: {e}")))?;
+            self.send(entity, index, &v[start..end])?;
             start = end;
         }
         Ok(())
@@ -254,8 +244,13 @@ impl Rec {
         self.columns(entity, TimeColumn::new_sequence(LAYER, layers.iter().copied()), v)
     }
 
-    /// Scalars against one index column (nothing when empty).
+    /// Scalars against one index column.
     fn columns(&mut self, entity: &str, index: TimeColumn, v: &[f64]) -> Result<()> {
+        self.send(entity, vec![index], v)
+    }
+
+    /// Scalars against index columns of the same length (nothing when empty).
+    fn send(&mut self, entity: &str, index: Vec<TimeColumn>, v: &[f64]) -> Result<()> {
         if v.is_empty() {
             return Ok(());
         }
@@ -265,7 +260,7 @@ impl Rec {
             .columns_of_unit_batches()
             .map_err(|e| Error::Invalid(format!("Rerun {entity}: {e}")))?;
         self.rec
-            .send_columns(entity, [index], columns)
+            .send_columns(entity, index, columns)
             .map_err(|e| Error::Invalid(format!("Rerun {entity}: {e}")))
     }
 
@@ -571,11 +566,13 @@ fn slice_strips(rows: &[SlicePoint]) -> Vec<Vec<[f32; 3]>> {
         .collect()
 }
 
-fn cell_of(config: &RunConfig, source: &Path) -> Result<CellKinematics> {
+/// The run's cell (`/run/config`) and its kinematics.
+fn cell_of(config: &RunConfig, source: &Path) -> Result<(CellConfig, CellKinematics)> {
     let cell =
         CellConfig::from_toml_str(&config.cell_toml, &format!("{} /run/config", source.display()))?;
-    CellKinematics::from_config(&cell)
-        .map_err(|e| Error::Invalid(format!("{}: /run/config cell_toml: {e}", source.display())))
+    let kin = CellKinematics::from_config(&cell)
+        .map_err(|e| Error::Invalid(format!("{}: /run/config cell_toml: {e}", source.display())))?;
+    Ok((cell, kin))
 }
 
 fn placement_iso(p: &PartPlacement, source: &Path) -> Result<Iso> {
@@ -706,8 +703,9 @@ fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSumm
         None => Iso::identity(),
     };
     let events = logs.rows::<RunEvent>()?;
+    let (cell_config, cell) = cell_of(&config, &source)?;
     let ctx = RunCtx {
-        cell: cell_of(&config, &source)?,
+        cell,
         plate_from_part,
         layers: Layers::from_events(&events),
         arcs: arc_windows(&events),
@@ -723,9 +721,8 @@ fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSumm
     let (poses, deviation) = log_motion(&mut rec, &ctx, &planned, opts.joint_hz)?;
     log_beads(&mut rec, &ctx)?;
     let tracks = ctx.logs.rows::<TrackFrame>()?;
-    let cam =
-        CellConfig::from_toml_str(&config.cell_toml, "cell").ok().map(|c| c.devices.ir_camera);
-    let (ir_frames, track_overlays) = log_ir(&mut rec, &ctx, &tracks, cam.as_ref(), opts.ir_hz)?;
+    let cam = &cell_config.devices.ir_camera;
+    let (ir_frames, track_overlays) = log_ir(&mut rec, &ctx, &tracks, cam, opts.ir_hz)?;
     log_signals(&mut rec, &ctx, &tracks)?;
     log_profiles(&mut rec, &ctx, opts.profile_hz)?;
     log_per_layer(&mut rec, &ctx)?;
@@ -896,13 +893,13 @@ fn log_beads(rec: &mut Rec, ctx: &RunCtx<'_>) -> Result<()> {
     Ok(())
 }
 
-/// IR frames at `ir_hz` as 16-bit images behind a pinhole at the camera's recorded pose, with
+/// IR frames at `ir_hz` as 16-bit images behind a pinhole (the cell's intrinsics) at the camera's recorded pose, with
 /// the tracker's overlays of the same frame. Returns (frames, overlays).
 fn log_ir(
     rec: &mut Rec,
     ctx: &RunCtx<'_>,
     tracks: &[TrackFrame],
-    cam: Option<&waam_schemas::config::IrCameraConfig>,
+    cam: &waam_schemas::config::IrCameraConfig,
     ir_hz: f64,
 ) -> Result<(u64, u64)> {
     if ir_hz <= 0.0 {
@@ -922,10 +919,7 @@ fn log_ir(
             next = f.t_ns.saturating_add(step);
             let (w, h) = (f64::from(f.width), f64::from(f.height));
             if !pinhole_logged {
-                // Without the camera's config, a 90-degree field of view about the centre.
-                let (fx, fy, cx, cy) = cam.map_or((w / 2.0, w / 2.0, w / 2.0, h / 2.0), |c| {
-                    (c.fx_px, c.fy_px, c.cx_px, c.cy_px)
-                });
+                let (fx, fy, cx, cy) = (cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px);
                 rec.log_static(
                     "world/ir_camera",
                     &Pinhole::from_focal_length_and_resolution(
@@ -1004,73 +998,55 @@ fn log_profiles(rec: &mut Rec, ctx: &RunCtx<'_>, profile_hz: f64) -> Result<()> 
 /// A scalar series: times (ns) and values.
 type Series = (Vec<i64>, Vec<f64>);
 
-/// Columns (times, values) of a topic's rows.
-fn columns<R: Row>(
+/// `N` series from one pass over a topic's rows, at each row's `t_ns` (a row whose values are
+/// `None` is left out).
+fn columns<R: Row, const N: usize>(
     logs: &RunLogs<'_>,
-    value: impl Fn(&R) -> Option<f64>,
-    t: impl Fn(&R) -> i64,
-) -> Result<Series> {
-    let (mut ts, mut vs) = (Vec::new(), Vec::new());
+    values: impl Fn(&R) -> Option<[f64; N]>,
+) -> Result<[Series; N]> {
+    let mut out: [Series; N] = std::array::from_fn(|_| Default::default());
     logs.each::<R>(|rows| {
         for r in &rows {
-            if let Some(v) = value(r) {
-                ts.push(t(r));
-                vs.push(v);
+            if let Some(vs) = values(r) {
+                for (s, v) in out.iter_mut().zip(vs) {
+                    s.0.push(r.t_ns());
+                    s.1.push(v);
+                }
             }
         }
         Ok(())
     })?;
-    Ok((ts, vs))
+    Ok(out)
 }
 
 /// The weld source, the clamp, the microphone level, the tracker's and the true stick-out.
 fn log_signals(rec: &mut Rec, ctx: &RunCtx<'_>, tracks: &[TrackFrame]) -> Result<()> {
     let logs = &ctx.logs;
+    let f = f64::from;
+    let [current, voltage, wire] = columns::<WeldState, 3>(logs, |r| {
+        Some([f(r.current_a), f(r.voltage_v), f(r.wire_speed_m_per_min)])
+    })?;
+    let [clamp] = columns::<CurrentSample, 1>(logs, |r| Some([f(r.current_a)]))?;
+    let [audio] = columns::<AudioChunk, 1>(logs, |r| level_dbfs(&r.samples).map(|l| [l]))?;
+    let [truth] = columns::<TruthStickout, 1>(logs, |r| Some([r.stickout_mm]))?;
+    let pool = || tracks.iter().filter(|t| t.pool_found);
     let series: [(&str, &str, Series); 8] = [
-        (
-            "series/weld/current_a",
-            "weld current (A)",
-            columns::<WeldState>(logs, |r| Some(f64::from(r.current_a)), |r| r.t_ns)?,
-        ),
-        (
-            "series/weld/voltage_v",
-            "arc voltage (V)",
-            columns::<WeldState>(logs, |r| Some(f64::from(r.voltage_v)), |r| r.t_ns)?,
-        ),
-        (
-            "series/weld/wire_speed_m_per_min",
-            "wire speed (m/min)",
-            columns::<WeldState>(logs, |r| Some(f64::from(r.wire_speed_m_per_min)), |r| r.t_ns)?,
-        ),
-        (
-            "series/clamp/current_a",
-            "clamp current (A)",
-            columns::<CurrentSample>(logs, |r| Some(f64::from(r.current_a)), |r| r.t_ns)?,
-        ),
-        (
-            "series/audio/level_dbfs",
-            "microphone level (dBFS, 10 ms)",
-            columns::<AudioChunk>(logs, |r| level_dbfs(&r.samples), |r| r.t_ns)?,
-        ),
+        ("series/weld/current_a", "weld current (A)", current),
+        ("series/weld/voltage_v", "arc voltage (V)", voltage),
+        ("series/weld/wire_speed_m_per_min", "wire speed (m/min)", wire),
+        ("series/clamp/current_a", "clamp current (A)", clamp),
+        ("series/audio/level_dbfs", "microphone level (dBFS, 10 ms)", audio),
         (
             "series/track/stickout_mm",
             "stick-out, per frame (mm)",
-            tracks.iter().filter(|t| t.pool_found).map(|t| (t.t_ns, t.stickout_mm)).unzip(),
+            pool().map(|t| (t.t_ns, t.stickout_mm)).unzip(),
         ),
         (
             "series/track/stickout_smoothed_mm",
             "stick-out, smoothed (mm)",
-            tracks
-                .iter()
-                .filter(|t| t.pool_found)
-                .map(|t| (t.t_ns, t.stickout_smoothed_mm))
-                .unzip(),
+            pool().map(|t| (t.t_ns, t.stickout_smoothed_mm)).unzip(),
         ),
-        (
-            "series/truth/stickout_mm",
-            "true stick-out (mm)",
-            columns::<TruthStickout>(logs, |r| Some(r.stickout_mm), |r| r.t_ns)?,
-        ),
+        ("series/truth/stickout_mm", "true stick-out (mm)", truth),
     ];
     for (entity, label, (t, v)) in &series {
         if !t.is_empty() {
@@ -1278,26 +1254,21 @@ fn plan_checks(
     problems
 }
 
-fn read_first<R: Row>(reader: &LogReader, path: &Path) -> Result<R> {
-    reader.read_rows::<R>(TimeRange::ALL)?.into_iter().next().ok_or_else(|| {
-        Error::Invalid(format!(
-            "{}: no {} row (is it a plan file from `waam plan`?)",
-            path.display(),
-            R::TOPIC.name
-        ))
-    })
-}
-
 fn view_plan(
     path: &Path,
     reader: &LogReader,
     target: &Target,
     opts: &ViewOptions,
 ) -> Result<ViewSummary> {
-    let config: RunConfig = read_first(reader, path)?;
-    let cell = cell_of(&config, path)?;
-    let plate_from_part = placement_iso(&read_first::<PartPlacement>(reader, path)?, path)?;
-    let mut rows = reader.read_rows::<LayerWaypoint>(TimeRange::ALL)?;
+    // The program stage's reader of plan files: the run config, the placement, the waypoints.
+    let plan = waam_pipeline::plan::stage::read_plan(path).map_err(|e| match e {
+        waam_pipeline::Error::Stage { message, .. } => Error::Invalid(message),
+        e => Error::Invalid(e.to_string()),
+    })?;
+    let config = plan.run;
+    let (_, cell) = cell_of(&config, path)?;
+    let plate_from_part = placement_iso(&plan.placement, path)?;
+    let mut rows: Vec<LayerWaypoint> = plan.layers.into_iter().flatten().collect();
     rows.sort_by_key(|w| (w.layer, w.segment, w.index));
     let mut rec = Rec::open(target, &config.run_id, blueprint(true))?;
     log_cell_statics(&mut rec, &plate_from_part)?;
