@@ -68,8 +68,13 @@ enum Command {
     /// against the recorded ones; exit 1 when they differ.
     Replay(stages::ReplayArgs),
     /// Run the virtual cell alone for an external client: the controller's FTP job store, HSES
-    /// host control and joint feedback, the weld source's Modbus TCP, on the cell.toml ports.
+    /// host control and joint feedback, the weld source's Modbus TCP, the sensor streams and
+    /// the scanner, on the cell.toml ports, on its own clock (`--speed`).
     Sim(stages::SimArgs),
+    /// Record a cell that something else drives (the pendant, the lab's scripts): read-only
+    /// drivers only (feedback, HSES status, Modbus function 4, sensor streams); Ctrl-C or
+    /// --duration ends the recording with its log closed.
+    Record(stages::RecordArgs),
     /// Plan coordinated motion from slices: placement, gravity-aligned positioner, welding
     /// and monitoring robots (`/plan/placement`, `/plan/layer_motion`).
     Plan(stages::PlanArgs),
@@ -157,7 +162,7 @@ struct DemoArgs {
     material: String,
     #[arg(long, default_value_t = 3)]
     layers: u32,
-    /// Multiple of real time (omit: as fast as the machine goes).
+    /// The cell's clock as a multiple of real time (default: 10 on the embedded virtual cell).
     #[arg(long)]
     speed: Option<f64>,
     /// Record the synthetic reference-cell workload instead of printing on the virtual cell.
@@ -166,7 +171,7 @@ struct DemoArgs {
     /// Do not render IR frames (the costliest sensor).
     #[arg(long)]
     no_ir: bool,
-    /// Cell configuration (default: the embedded reference cell).
+    /// Drive the cell this file points at (default: a virtual cell in this process).
     #[arg(long)]
     cell: Option<PathBuf>,
     /// Print the summary as JSON.
@@ -246,6 +251,10 @@ enum BenchCommand {
     Print {
         #[arg(long, default_value_t = 3)]
         layers: usize,
+        /// The cell's clock as a multiple of real time: the print keeps up or the cell
+        /// reports how far it fell behind.
+        #[arg(long, default_value_t = 20.0)]
+        speed: f64,
         #[arg(long)]
         json: bool,
     },
@@ -316,6 +325,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Plan(args) => stages::plan_cmd(args),
         Command::Print(args) => stages::print_cmd(args),
         Command::Sim(args) => stages::sim_cmd(args),
+        Command::Record(args) => stages::record_cmd(args),
         Command::Evaluate(args) => stages::evaluate_cmd(args),
         Command::Replay(args) => stages::replay_cmd(args),
         Command::Track(TrackCommand::Template { run, frame, out }) => {
@@ -325,8 +335,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Calibrate(args) => stages::calibrate_cmd(args),
         Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),
         Command::Bench(BenchCommand::Track { reps, json }) => stages::bench_track_cmd(reps, json),
-        Command::Bench(BenchCommand::Print { layers, json }) => {
-            stages::bench_print_cmd(layers, json)
+        Command::Bench(BenchCommand::Print { layers, speed, json }) => {
+            stages::bench_print_cmd(layers, speed, json)
         }
         Command::Part(PartCommand::Export { name, out, ascii }) => {
             let part = waam_pipeline::parts::Part::from_name(&name).with_context(|| {
@@ -519,6 +529,11 @@ fn demo(args: DemoArgs) -> Result<ExitCode> {
                 max_layers: Some(args.layers as usize),
                 ir: !args.no_ir,
                 speed: args.speed,
+                target: if args.cell.is_some() {
+                    waam_ingest::print::CellTarget::External
+                } else {
+                    waam_ingest::print::CellTarget::Embedded(waam_ingest::print::Ports::Ephemeral)
+                },
                 stop: Some(stages::stop_on_ctrl_c()?),
                 ..Default::default()
             },

@@ -288,24 +288,24 @@ pub struct PrintArgs {
     /// Print at most this many layers.
     #[arg(long)]
     layers: Option<usize>,
-    /// Cell configuration (default: the embedded reference cell, the virtual cell).
+    /// Drive the cell this file points at, as pure clients (`waam sim` in another process, or
+    /// the real cell). Without it: a virtual cell on threads of this process, on ephemeral
+    /// loopback ports, reached through the same sockets.
     #[arg(long)]
     cell: Option<PathBuf>,
     /// Where runs/<run_id>/ is created.
     #[arg(long, default_value = "runs")]
     runs: PathBuf,
-    /// Multiple of real time (omit: as fast as the machine goes).
+    /// The cell's clock as a multiple of real time (default: 10 for the embedded virtual
+    /// cell; the `clock_speed` of --cell, 1 unless set).
     #[arg(long)]
     speed: Option<f64>,
     /// Seed of the virtual cell's random processes.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Do not render IR frames.
+    /// Do not record IR frames.
     #[arg(long)]
     no_ir: bool,
-    /// Serve the virtual devices on ephemeral loopback ports instead of the cell.toml ones.
-    #[arg(long)]
-    ephemeral_ports: bool,
     /// Print a fixed nominal increment per layer instead of the slice the IR tracker picks
     /// (it still runs and records what it would pick), to compare with the closed loop.
     #[arg(long)]
@@ -332,6 +332,11 @@ pub fn stop_on_ctrl_c() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>>
 
 pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
     let cell = load_cell(args.cell.as_deref())?;
+    let target = if args.cell.is_some() {
+        waam_ingest::print::CellTarget::External
+    } else {
+        waam_ingest::print::CellTarget::Embedded(waam_ingest::print::Ports::Ephemeral)
+    };
     if let Some(s) = args.speed
         && !(s > 0.0 && s.is_finite())
     {
@@ -345,11 +350,8 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
         seed: args.seed,
         ir: !args.no_ir,
         speed: args.speed,
-        ports: if args.ephemeral_ports {
-            waam_ingest::print::Ports::Ephemeral
-        } else {
-            waam_ingest::print::Ports::Cell
-        },
+        target,
+        faults: cell.faults.clone(),
         stop: Some(stop_on_ctrl_c()?),
         closed_loop: !args.open_loop,
         ..Default::default()
@@ -362,9 +364,16 @@ pub struct SimArgs {
     /// Cell configuration: the addresses and ports served (default: the reference cell).
     #[arg(long)]
     cell: Option<PathBuf>,
-    /// Multiple of real time.
-    #[arg(long, default_value_t = 1.0)]
-    speed: f64,
+    /// The cell's clock as a multiple of real time (default: the cell's `clock_speed`, 1).
+    /// A client must run at the same speed (`waam print --speed`, or `clock_speed`).
+    #[arg(long)]
+    speed: Option<f64>,
+    /// Where the ground truth goes (default: `sim-truth-<start>.mcap` here).
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Do not render IR frames.
+    #[arg(long)]
+    no_ir: bool,
     /// Stop after this many simulated seconds (default: until Ctrl-C).
     #[arg(long)]
     seconds: Option<f64>,
@@ -380,16 +389,13 @@ pub struct SimArgs {
 
 /// `waam sim`: serves the virtual cell until Ctrl-C or `--seconds`, printing what it does.
 pub fn sim_cmd(args: SimArgs) -> Result<ExitCode> {
-    use waam_ingest::virtual_cell::{CellEvent, VirtualCell};
+    use waam_ingest::virtual_cell::{CellEvent, Ports, VirtualCell, VirtualCellOptions};
     let cell = load_cell(args.cell.as_deref())?;
-    if !(args.speed > 0.0 && args.speed.is_finite()) {
-        bail!("--speed: expected a positive multiple of real time, found {}", args.speed);
+    let speed = args.speed.unwrap_or(cell.cell.clock_speed);
+    if !(speed > 0.0 && speed.is_finite()) {
+        bail!("--speed: expected a positive multiple of real time, found {speed}");
     }
-    let ports = if args.ephemeral_ports {
-        waam_ingest::print::Ports::Ephemeral
-    } else {
-        waam_ingest::print::Ports::Cell
-    };
+    let ports = if args.ephemeral_ports { Ports::Ephemeral } else { Ports::Cell };
     let feedback_to = match (args.feedback_to, args.ephemeral_ports) {
         (Some(a), _) => Some(a),
         (None, true) => Some(std::net::SocketAddr::from((
@@ -398,9 +404,22 @@ pub fn sim_cmd(args: SimArgs) -> Result<ExitCode> {
         ))),
         (None, false) => None,
     };
-    let mut vcell = VirtualCell::start(&cell, ports, feedback_to, args.seed)?;
+    let clock = waam_ingest::clock::CellClock::start(speed);
+    let truth = args.truth.clone().unwrap_or_else(|| {
+        PathBuf::from(format!("sim-truth-{}.mcap", clock.origin_ns() / 1_000_000_000))
+    });
+    let opts = VirtualCellOptions {
+        ports,
+        feedback_to,
+        seed: args.seed,
+        ir: !args.no_ir,
+        faults: cell.faults.clone(),
+        materials: MaterialTable::reference(),
+        truth: Some(truth.clone()),
+    };
+    let mut vcell = VirtualCell::start(&cell, opts, clock)?;
     let a = vcell.addresses();
-    println!("virtual cell serving (Ctrl-C stops):");
+    println!("virtual cell serving at {speed}x real time (Ctrl-C stops):");
     println!("  dx200 FTP job upload   {} (user {:?})", a.ftp, cell.devices.controller.ftp_user);
     println!("  dx200 HSES (UDP)       {}", a.hses);
     println!(
@@ -408,31 +427,104 @@ pub fn sim_cmd(args: SimArgs) -> Result<ExitCode> {
         a.feedback_to, cell.devices.controller.feedback_rate_hz
     );
     println!("  TPS/i Modbus TCP       {}", a.modbus);
+    println!(
+        "  sensor streams (Arrow IPC over TCP): clamp {}, microphone {}, IR {}, mocap {}, laser {}; scanner {}",
+        a.current, a.audio, a.ir, a.mocap, a.laser, a.scan
+    );
+    println!("  ground truth           {}", truth.display());
     let stop = stop_on_ctrl_c()?;
-    vcell.run(
-        args.speed,
-        args.seconds,
-        &|| stop.load(std::sync::atomic::Ordering::SeqCst),
-        &mut |t, e| {
+    let run =
+        vcell.run(args.seconds, &|| stop.load(std::sync::atomic::Ordering::SeqCst), &mut |t, e| {
             let what = match e {
                 CellEvent::Host(c) => format!("host: {c:?}"),
                 CellEvent::JobStarted { job, instructions } => {
                     format!("job {job} started ({instructions} instructions)")
                 }
                 CellEvent::JobRefused { job, why } => format!("job {job} refused: {why}"),
-                CellEvent::Arc { on: true, job } => format!("arc on, weld job {job}"),
-                CellEvent::Arc { on: false, .. } => "arc off".to_string(),
+                CellEvent::Arc { on: true, job } => {
+                    format!("the job asks for the arc, weld job {job}")
+                }
+                CellEvent::Arc { on: false, .. } => "the job ends the arc".to_string(),
                 CellEvent::JobFinished { job, .. } => format!("job {job} finished"),
+                CellEvent::Burning(true) => "arc burning".to_string(),
+                CellEvent::Burning(false) => "arc out".to_string(),
+                CellEvent::Scanned { points } => format!("scanned the part: {points} points"),
             };
             println!("{t:10.3} s  {what}");
-        },
-    )?;
+        });
+    let report = vcell.finish()?;
+    run?;
     println!(
-        "stopped after {:.1} s simulated, {} feedback datagrams sent",
-        vcell.sim_time_s(),
-        vcell.feedback_sent
+        "stopped after {:.1} s of cell time: {} feedback datagrams sent, {} Modbus writes and {} reads received, {} HSES commands; largest lag behind the clock {:.0} ms; truth in {}",
+        report.sim_time_s,
+        report.feedback_sent,
+        report.modbus_writes,
+        report.modbus_reads,
+        report.hses_commands,
+        report.max_lag_s * 1e3,
+        report.truth.as_deref().map_or_else(|| "-".into(), |p| p.display().to_string())
     );
     Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args, Debug)]
+pub struct RecordArgs {
+    /// The cell to record (its devices' addresses).
+    #[arg(long)]
+    cell: PathBuf,
+    /// Where runs/<run_id>/ is created.
+    #[arg(long, default_value = "runs")]
+    runs: PathBuf,
+    /// Stop after this many seconds of cell time (default: until Ctrl-C).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// The cell's clock as a multiple of real time (default: the cell's `clock_speed`).
+    #[arg(long)]
+    speed: Option<f64>,
+    /// Do not record the IR camera.
+    #[arg(long)]
+    no_ir: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn record_cmd(args: RecordArgs) -> Result<ExitCode> {
+    let cell = load_cell(Some(&args.cell))?;
+    if let Some(d) = args.duration
+        && !(d > 0.0 && d.is_finite())
+    {
+        bail!("--duration: expected a positive number of seconds, found {d}");
+    }
+    let opts = waam_ingest::print::record::RecordOptions {
+        runs_dir: args.runs.clone(),
+        duration_s: args.duration,
+        ir: !args.no_ir,
+        speed: args.speed,
+        stop: Some(stop_on_ctrl_c()?),
+    };
+    let r = waam_ingest::print::record::record(&opts, &cell, &MaterialTable::reference())?;
+    let check = waam_schemas::log::check(&r.path)?;
+    if args.json {
+        let v = serde_json::json!({
+            "path": r.path,
+            "seconds": r.seconds,
+            "jobs": r.jobs,
+            "check_ok": check.ok,
+            "received": r.received.iter().map(|(t, n)| serde_json::json!({"topic": t, "rows": n})).collect::<Vec<_>>(),
+        });
+        println!("{v}");
+    } else {
+        println!(
+            "recorded {:.1} s of cell time ({} job(s) seen) into {}: {} messages, {} bytes; check: {}",
+            r.seconds,
+            r.jobs,
+            r.path.display(),
+            r.log.messages,
+            r.log.bytes,
+            if check.ok { "ok" } else { "problems" }
+        );
+    }
+    Ok(if check.ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
 }
 
 /// Prints on the virtual cell with a progress bar, checks the log and summarises it.
@@ -473,18 +565,20 @@ pub fn print_and_report(
             "arc_time_s": report.arc_time_s,
             "wall_time_s": report.wall_time_s,
             "x_real_time": report.sim_time_s / report.wall_time_s,
-            "sent": report.sent.iter().map(|(t, n)| serde_json::json!({"topic": t, "rows": n})).collect::<Vec<_>>(),
-            "true_layer_heights_mm": report.true_layer_heights_mm,
+            "speed": report.speed,
+            "received": report.received.iter().map(|(t, n)| serde_json::json!({"topic": t, "rows": n})).collect::<Vec<_>>(),
+            "true_layer_heights_mm": report.true_layer_heights_mm(),
             "interrupted": report.interrupted,
-            "feedback_sent": report.feedback_sent,
+            "trip": report.trip,
             "feedback_lost": report.feedback_stats.lost(),
+            "cell_max_lag_s": report.cell.as_ref().map(|c| c.max_lag_s),
             "topics": check.topics,
             "layers": layers,
         });
         println!("{}", serde_json::to_string(&v)?);
     } else {
         println!(
-            "printed {} layers of {} in {} on the virtual cell: {:.1} s simulated ({:.1} s arc) in {:.1} s ({:.1}x real time)",
+            "printed {} layers of {} in {}: {:.1} s of cell time ({:.1} s arc) in {:.1} s ({:.1}x real time)",
             report.layers,
             opts.part,
             opts.material,
@@ -493,7 +587,13 @@ pub fn print_and_report(
             report.wall_time_s,
             report.sim_time_s / report.wall_time_s.max(1e-9)
         );
-        print_log_report(&report.path, &report.log, &check, &layers, &report.true_layer_heights_mm);
+        print_log_report(
+            &report.path,
+            &report.log,
+            &check,
+            &layers,
+            report.true_layer_heights_mm(),
+        );
     }
     if let Some(why) = &report.interrupted {
         eprintln!(
@@ -543,12 +643,13 @@ fn evaluate_and_write_report(session: &Path, json: bool) -> Result<()> {
     Ok(())
 }
 
-pub fn bench_print_cmd(layers: usize, json: bool) -> Result<ExitCode> {
+pub fn bench_print_cmd(layers: usize, speed: f64, json: bool) -> Result<ExitCode> {
     let dir = std::env::temp_dir().join(format!("waam-bench-print-{}", std::process::id()));
     let opts = waam_ingest::print::PrintOptions {
         part: "cup".into(),
         runs_dir: dir.clone(),
         max_layers: Some(layers),
+        speed: Some(speed),
         ..Default::default()
     };
     // Resident memory through the print: does the recorder grow with the run's length?
@@ -577,6 +678,10 @@ pub fn bench_print_cmd(layers: usize, json: bool) -> Result<ExitCode> {
         "sim_time_s": r.sim_time_s,
         "wall_time_s": r.wall_time_s,
         "x_real_time": x,
+        "speed": speed,
+        "cell_max_lag_s": r.cell.as_ref().map(|c| c.max_lag_s),
+        "stream_rows_dropped": r.cell.as_ref().map(|c| c.stream_dropped),
+        "interrupted": r.interrupted,
         "bytes": r.log.bytes,
         "mb_per_s_wall": r.log.bytes as f64 / 1e6 / r.wall_time_s,
         "mb_per_s_sim": r.log.bytes as f64 / 1e6 / r.sim_time_s,

@@ -469,7 +469,7 @@ fn ctrl_c_stops_a_print_cleanly_with_the_arc_off() {
     // Paced at 10x real time, the cup's first arc strikes about 1.2 s in; SIGINT at 3 s.
     let child = Command::new(env!("CARGO_BIN_EXE_waam"))
         .args(["print", "--part", "cup", "--layers", "2", "--no-ir", "--speed", "10"])
-        .args(["--ephemeral-ports", "--runs", "runs", "--json"])
+        .args(["--runs", "runs", "--json"])
         .current_dir(dir.path())
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -510,6 +510,13 @@ fn sim_serves_the_virtual_cell_on_loopback_and_refuses_a_remote_address() {
         assert!(line.contains("127.0.0.1:"), "{line}");
     }
     assert!(out.contains("126 feedback datagrams"), "{out}");
+    // Its ground truth is a complete log of its own.
+    let truth: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    assert_eq!(truth.len(), 1, "{truth:?}");
     let cell =
         std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/cell.toml"))
             .unwrap()
@@ -819,8 +826,8 @@ fn view_writes_an_rrd_that_rerun_decodes_with_the_cell_paths_frames_and_signals(
         "world/plate/part/path/planned/L001",
         "world/plate/part/path/executed/L000",
         "world/plate/part/path/executed/L001",
-        "world/plate/part/deposited/L000",
-        "world/plate/part/deposited/L001",
+        "world/plate/deposited/L000",
+        "world/plate/deposited/L001",
         "world/plate/part/scan_error",
         "world/plate/part/scan_width",
         "world/scanner/points",
@@ -995,4 +1002,169 @@ fn a_closed_stdout_is_not_a_crash() {
     assert_eq!(runs.len(), 1);
     let run = runs[0].as_ref().unwrap().path();
     assert!(run.join("session.mcap").is_file() && !run.join("session.mcap.part").exists());
+}
+
+/// A free loopback port (TCP or UDP).
+fn free_port(udp: bool) -> u16 {
+    if udp {
+        std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    } else {
+        std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    }
+}
+
+/// The reference cell on free loopback ports, its clock at `speed`.
+fn cell_on_free_ports(speed: f64) -> waam_schemas::config::CellConfig {
+    let mut cell = waam_schemas::config::CellConfig::reference();
+    cell.cell.clock_speed = speed;
+    let c = &mut cell.devices.controller;
+    (c.ftp_port, c.hses_port, c.feedback_port) =
+        (free_port(false), free_port(true), free_port(true));
+    cell.devices.weld_source.modbus_port = free_port(false);
+    let s = &mut cell.devices.streams;
+    (s.current_port, s.audio_port, s.ir_port) =
+        (free_port(false), free_port(false), free_port(false));
+    (s.mocap_port, s.laser_port, s.scan_port) =
+        (free_port(false), free_port(false), free_port(false));
+    cell
+}
+
+/// `waam sim` in a process of its own, serving `cell.toml` in `dir`, with its truth log.
+fn spawn_sim(dir: &Path, extra: &[&str]) -> std::process::Child {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_waam"))
+        .args(["sim", "--cell", "cell.toml", "--truth", "truth.mcap"])
+        .args(extra)
+        .current_dir(dir)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Serving once it says so (its first line), at most 30 s.
+    use std::io::BufRead;
+    let out = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let first = rx.recv_timeout(std::time::Duration::from_secs(30)).unwrap();
+    assert!(first.contains("serving"), "{first}");
+    child
+}
+
+#[test]
+fn print_is_a_pure_client_of_waam_sim_in_another_process() {
+    use waam_schemas::log::{LogReader, TimeRange};
+    use waam_schemas::rows::*;
+    let dir = tempfile::tempdir().unwrap();
+    let cell = cell_on_free_ports(20.0);
+    std::fs::write(dir.path().join("cell.toml"), cell.to_toml_string()).unwrap();
+    let sim = spawn_sim(dir.path(), &["--seed", "3"]);
+    let o = waam(
+        &[
+            "print",
+            "--cell",
+            "cell.toml",
+            "--part",
+            "cup",
+            "--layers",
+            "2",
+            "--runs",
+            "runs",
+            "--json",
+        ],
+        dir.path(),
+    );
+    interrupt(sim.id());
+    let s = sim.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(s.status.success(), "{}", stderr(&s));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["check_ok"], true);
+    assert_eq!(v["layers_printed"], 2);
+    assert_eq!(v["speed"], 20.0);
+    let log = LogReader::open(v["path"].as_str().unwrap()).unwrap();
+    // Every topic at its nominal rate within 2% over the time it was recorded.
+    fn rate<R: Row>(log: &LogReader) -> (usize, f64) {
+        let rows: Vec<R> = log.read_rows(TimeRange::ALL).unwrap();
+        let (a, b) = (rows[0].t_ns(), rows[rows.len() - 1].t_ns());
+        (rows.len(), (rows.len() - 1) as f64 / ((b - a) as f64 * 1e-9))
+    }
+    let rates = [
+        ("/robot/joint_state", 250.0, rate::<JointState>(&log)),
+        ("/weld/state", 100.0, rate::<WeldState>(&log)),
+        ("/current/samples", 1000.0, rate::<CurrentSample>(&log)),
+        ("/audio/chunk", 100.0, rate::<AudioChunk>(&log)),
+        ("/ir/frame", 30.0, rate::<IrFrame>(&log)),
+        ("/mocap/markers", 240.0, rate::<MocapFrame>(&log)),
+        ("/laser/profile", 140.0, rate::<LaserProfile>(&log)),
+    ];
+    for (topic, nominal, (_, measured)) in &rates {
+        assert!(
+            (measured / nominal - 1.0).abs() < 0.02,
+            "{topic}: {measured:.2} Hz vs {nominal} Hz"
+        );
+    }
+    // What the devices sent is what was recorded: the sim's own count of the rows each
+    // stream wrote to its client.
+    let truth = LogReader::open(dir.path().join("truth.mcap")).unwrap();
+    let rx: Vec<TruthDevice> = truth.read_rows(TimeRange::ALL).unwrap();
+    for (topic, _, (n, _)) in &rates[2..7] {
+        let written: i64 = rx
+            .iter()
+            .filter(|d| d.command == "stream_closed" && d.detail.starts_with(&format!("{topic} ")))
+            .map(|d| d.value)
+            .sum();
+        assert_eq!(written, *n as i64, "{topic}: written by the sim vs recorded");
+    }
+    // Every weld start and stop the recorder logged reached the source.
+    let cmds: Vec<WeldCommand> = log.read_rows(TimeRange::ALL).unwrap();
+    let starts = rx.iter().filter(|d| d.command == "weld_start").count();
+    assert_eq!(starts, cmds.iter().filter(|c| c.weld_start()).count());
+    assert_eq!(starts, 2);
+    // The sim's clock is not the recorder's: the measured offsets are recorded.
+    let sync: Vec<ClockSync> = log.read_rows(TimeRange::ALL).unwrap();
+    let secs = v["sim_time_s"].as_f64().unwrap();
+    for device in ["dx200 feedback", "current clamp", "ir camera", "laser profiler"] {
+        let n = sync.iter().filter(|r| r.device == device).count() as f64;
+        assert!(n > 0.9 * secs - 2.0 && n < secs + 1.0, "{device}: {n} sync rows in {secs} s");
+    }
+    let events: Vec<RunEvent> = log.read_rows(TimeRange::ALL).unwrap();
+    assert!(
+        events.iter().all(|e| e.kind != RunEventKind::Fault),
+        "{:?}",
+        events.iter().filter(|e| e.kind == RunEventKind::Fault).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn kill_9_of_the_sim_mid_arc_trips_the_print_which_exits_1_with_its_log_closed() {
+    use waam_schemas::log::{LogReader, TimeRange};
+    use waam_schemas::rows::*;
+    let dir = tempfile::tempdir().unwrap();
+    let cell = cell_on_free_ports(10.0);
+    std::fs::write(dir.path().join("cell.toml"), cell.to_toml_string()).unwrap();
+    let mut sim = spawn_sim(dir.path(), &["--no-ir"]);
+    let child = Command::new(env!("CARGO_BIN_EXE_waam"))
+        .args(["print", "--cell", "cell.toml", "--part", "cup", "--layers", "2", "--no-ir"])
+        .args(["--runs", "runs", "--json"])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The cup's first arc strikes about 12 s of cell time in (1.2 s here); kill at 2.5 s.
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    sim.kill().unwrap();
+    let _ = sim.wait();
+    let o = child.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("feedback silent"), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["check_ok"], true, "the log is closed and whole");
+    let log = LogReader::open(v["path"].as_str().unwrap()).unwrap();
+    let cmds: Vec<WeldCommand> = log.read_rows(TimeRange::ALL).unwrap();
+    assert!(cmds.iter().any(|c| c.weld_start()), "killed mid-arc");
+    assert!(cmds.last().is_some_and(|c| !c.weld_start()));
 }

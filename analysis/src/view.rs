@@ -10,7 +10,7 @@
 //!   - `path/planned/Lnnn` and `path/executed/Lnnn`: the planned weld path of each layer and
 //!     the wire tip while the arc burned, from the recorded joints of both the welder and the
 //!     positioner;
-//!   - `deposited/Lnnn`: the as-built beads (`truth.mcap`, virtual cell only);
+//!   - `world/plate/deposited/Lnnn`: the as-built beads (`truth.mcap`, virtual cell only; plate frame);
 //!   - `scan_error` and `scan_width`: the evaluated scan coloured by distance from the CAD and
 //!     by wall width (`evaluate.mcap`);
 //! - `world/scanner/points`: the raw 3D-scanner frames;
@@ -884,7 +884,7 @@ fn log_beads(rec: &mut Rec, ctx: &RunCtx<'_>) -> Result<()> {
     for (layer, beads) in by_layer {
         rec.at(ctx.layers.end_of(layer).unwrap_or(beads[0].t_ns), Some(layer));
         rec.log(
-            &entity_layer("world/plate/part/deposited", layer),
+            &entity_layer("world/plate/deposited", layer),
             &LineStrips3D::new(beads.iter().map(|b| [mm3(&b.start_mm), mm3(&b.end_mm)]))
                 .with_radii(beads.iter().map(|b| (0.5 * b.width_mm * MM) as f32))
                 .with_colors([layer_colour(layer)]),

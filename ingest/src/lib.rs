@@ -5,12 +5,14 @@
 //! reference cell ([`synthetic`]): every sensor stream at its real rate and size, layers with
 //! arc on/off, clock sync rows, the configuration recorded in the log.
 
+pub mod clock;
 pub mod error;
 pub mod net;
 pub mod print;
 pub mod protocol;
 pub mod sensors;
 pub mod sim;
+pub mod streams;
 pub mod synthetic;
 pub mod virtual_cell;
 pub mod watch;

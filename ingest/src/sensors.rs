@@ -405,10 +405,12 @@ impl SensorSource for VirtualLaser {
             let (at, travel) = behind_on_path(view.world.layer_beads(layer), self.behind_mm)
                 .unwrap_or((view.tip_part, view.travel.unwrap_or_else(Vec3::x)));
             let across = travel.cross(&up).try_normalize(1e-9).unwrap_or_else(Vec3::y);
+            // Only the beads the line can reach (a 40 mm line: within 30 mm of its centre).
+            let reach = |b: &&Bead| (b.start - at).norm() < 30.0 || (b.end - at).norm() < 30.0;
             self.near.clear();
-            self.near.extend_from_slice(view.world.layer_beads(layer));
+            self.near.extend(view.world.layer_beads(layer).iter().filter(reach).cloned());
             if let Some(prev) = layer.checked_sub(1) {
-                self.near.extend_from_slice(view.world.layer_beads(prev));
+                self.near.extend(view.world.layer_beads(prev).iter().filter(reach).cloned());
             }
             let (x_mm, z_mm, intensity) =
                 self.laser.profile(&self.near, &at, &across, self.plate_z_mm);

@@ -1,34 +1,107 @@
-//! The virtual cell on its own (`waam sim`): the DX200's FTP job store, its HSES host-control
-//! server and joint-feedback stream, and the TPS/i's Modbus TCP server, all served for an
-//! external client (our drivers in another process, a vendor tool, a test).
+//! The virtual cell: every device of the cell behind its own socket, on the cell's clock
+//! (`waam sim`, or threads inside `waam print` / `waam demo`).
 //!
-//! The controller acts on what arrives over the network only: a job uploaded over FTP, then
-//! servo on, select and start over HSES, runs on the interpreter; its `ARCON`/`ARCOF` go to
-//! the weld source as the controller's fieldbus does on the real cell (the command block is
-//! written every weld cycle, so the source's watchdog sees a live link); the joints stream
-//! out at the feedback rate to the driver's port. A hold pauses the job and puts the arc out;
-//! a start after it resumes; servo off stops it.
+//! - **DX200**: the FTP job store, the HSES host-control server, the INFORM interpreter
+//!   moving the 14 axes, and the 250 Hz joint-feedback stream to the recording PC. The job's
+//!   `ARCON ASF#(n)` / `ARCOF` reach the host in the feedback datagram (status bit
+//!   [`StatusFlags::ARC_COMMAND`] and the weld job in word 1): the host, the weld source's
+//!   fieldbus master, turns them into the command block.
+//! - **TPS/i**: the Modbus TCP server with the WeldCom map; the arc strikes when its master
+//!   writes weld start, deposits at the wire feed of the job it decoded, and goes out by
+//!   itself when the master falls silent past its watchdog.
+//! - **The world**: the deposition model (beads in the plate frame, where the wire really
+//!   is), part temperature.
+//! - **Sensors**: clamp, microphone, motion capture, IR camera, laser profiler, each served as
+//!   an Arrow IPC stream over TCP ([`crate::streams`]), and the 3-D scanner on request.
 //!
-//! The clock is the simulation's, paced against the wall clock by [`VirtualCell::run`].
+//! The cell acts on what arrives over its sockets only, and writes its ground truth (the
+//! beads, the true stick-out, and what each device received, stamped on the device's clock:
+//! `/truth/device`) to its own `truth.mcap`, never to a session log.
+//!
+//! The clock: host monotonic time times the speed factor ([`CellClock`]). The cell steps its
+//! world in 1 ms steps to keep up with it; when the host cannot keep up the cell falls
+//! behind, and the largest lag is reported.
 
 use std::net::SocketAddr;
-use std::time::{Duration, Instant};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
-use waam_pipeline::kin::CellKinematics;
+use nalgebra::{Point3, Translation3, UnitQuaternion};
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+use waam_pipeline::kin::{CellKinematics, Iso};
 use waam_pipeline::program::from_plan::cell_groups;
 use waam_pipeline::program::inform;
 use waam_pipeline::program::model::Group;
-use waam_schemas::config::CellConfig;
+use waam_pipeline::vec3::Vec3;
+use waam_schemas::config::{CellConfig, FaultsConfig, MaterialTable};
+use waam_schemas::log::{LogWriter, Publisher, WriterOptions};
+use waam_schemas::rows::{
+    AudioChunk, CurrentSample, IrFrame, LaserProfile, MocapFrame, Row, ScanFrame, TruthBead,
+    TruthDevice, TruthLayer, TruthStickout,
+};
 
+use crate::clock::CellClock;
 use crate::net::feedback::{FeedbackSender, UdpFaults};
 use crate::net::ftp::{FtpFaults, FtpJobServer};
 use crate::net::hses::{HostCommand, HsesServer};
 use crate::net::modbus::TpsiServer;
-use crate::print::{Ports, service_addresses};
 use crate::protocol::feedback::{Feedback, StatusFlags};
-use crate::protocol::weldcom::{ControlBits, JOB_MODE, WriteBlock};
+use crate::sensors::{
+    CellView, Clock, SensorSource, VirtualClamp, VirtualIrCamera, VirtualLaser, VirtualMicrophone,
+    VirtualMocap,
+};
 use crate::sim::controller::{Axes, ControllerEvent, Interpreter};
+use crate::sim::deposition::{Deposition, DepositionModel};
+use crate::sim::weld_source::ArcState;
+use crate::streams::StreamServer;
 use crate::{Error, Result};
+
+/// The simulation step (s of cell time).
+pub const STEP_S: f64 = 0.001;
+
+/// Where the virtual devices listen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Ports {
+    /// Ephemeral ports on 127.0.0.1 (tests: many cells at once).
+    #[default]
+    Ephemeral,
+    /// The addresses and ports of `cell.toml`.
+    Cell,
+}
+
+/// What the virtual cell is started with.
+#[derive(Debug, Clone)]
+pub struct VirtualCellOptions {
+    pub ports: Ports,
+    /// Where the joint feedback goes (default: `feedback_host:feedback_port` of cell.toml).
+    pub feedback_to: Option<SocketAddr>,
+    /// Seed of every random process of the cell.
+    pub seed: u64,
+    /// Render IR frames (the costliest sensor).
+    pub ir: bool,
+    pub faults: FaultsConfig,
+    /// The wires the weld source's jobs may feed (the deposition model's materials).
+    pub materials: MaterialTable,
+    /// Where the ground truth goes (it can also be set later, before the first job).
+    pub truth: Option<PathBuf>,
+}
+
+impl Default for VirtualCellOptions {
+    fn default() -> Self {
+        VirtualCellOptions {
+            ports: Ports::Ephemeral,
+            feedback_to: None,
+            seed: 1,
+            ir: true,
+            faults: FaultsConfig::default(),
+            materials: MaterialTable::reference(),
+            truth: None,
+        }
+    }
+}
 
 /// Where the virtual cell's services listen, and where its feedback goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -38,6 +111,78 @@ pub struct CellAddresses {
     pub modbus: SocketAddr,
     /// The driver's feedback port the controller streams to.
     pub feedback_to: SocketAddr,
+    pub current: SocketAddr,
+    pub audio: SocketAddr,
+    pub ir: SocketAddr,
+    pub mocap: SocketAddr,
+    pub laser: SocketAddr,
+    pub scan: SocketAddr,
+}
+
+impl CellAddresses {
+    /// `cell` with its device addresses and ports set to these (what the drivers of an
+    /// embedded cell on ephemeral ports connect to).
+    pub fn apply(&self, cell: &CellConfig) -> CellConfig {
+        let mut c = cell.clone();
+        let d = &mut c.devices;
+        d.controller.address = self.ftp.ip().to_string();
+        d.controller.ftp_port = self.ftp.port();
+        d.controller.hses_port = self.hses.port();
+        d.controller.feedback_host = self.feedback_to.ip().to_string();
+        d.controller.feedback_port = self.feedback_to.port();
+        d.weld_source.address = self.modbus.ip().to_string();
+        d.weld_source.modbus_port = self.modbus.port();
+        let s = &mut d.streams;
+        s.address = self.current.ip().to_string();
+        s.current_port = self.current.port();
+        s.audio_port = self.audio.port();
+        s.ir_port = self.ir.port();
+        s.mocap_port = self.mocap.port();
+        s.laser_port = self.laser.port();
+        s.scan_port = self.scan.port();
+        c
+    }
+}
+
+/// An IP address of cell.toml: loopback, or any address with `cell.allow_remote`.
+pub fn cell_ip(cell: &CellConfig, field: &str, address: &str) -> Result<std::net::IpAddr> {
+    let ip = if address == "localhost" {
+        std::net::IpAddr::from([127, 0, 0, 1])
+    } else {
+        address.parse().map_err(|_| {
+            Error::Invalid(format!("cell.toml: {field} = {address:?} is not an IP address"))
+        })?
+    };
+    if !ip.is_loopback() && !cell.cell.allow_remote {
+        return Err(Error::Invalid(format!(
+            "cell.toml: {field} = {address:?} is not a loopback address; a cell off this \
+             machine must be allowed on purpose with `allow_remote = true` under [cell]"
+        )));
+    }
+    Ok(ip)
+}
+
+/// The addresses of cell.toml, checked ([`cell_ip`]).
+pub fn config_addresses(cell: &CellConfig) -> Result<CellAddresses> {
+    let c = &cell.devices.controller;
+    let w = &cell.devices.weld_source;
+    let s = &cell.devices.streams;
+    let cip = cell_ip(cell, "devices.controller.address", &c.address)?;
+    let fip = cell_ip(cell, "devices.controller.feedback_host", &c.feedback_host)?;
+    let wip = cell_ip(cell, "devices.weld_source.address", &w.address)?;
+    let sip = cell_ip(cell, "devices.streams.address", &s.address)?;
+    Ok(CellAddresses {
+        ftp: SocketAddr::new(cip, c.ftp_port),
+        hses: SocketAddr::new(cip, c.hses_port),
+        modbus: SocketAddr::new(wip, w.modbus_port),
+        feedback_to: SocketAddr::new(fip, c.feedback_port),
+        current: SocketAddr::new(sip, s.current_port),
+        audio: SocketAddr::new(sip, s.audio_port),
+        ir: SocketAddr::new(sip, s.ir_port),
+        mocap: SocketAddr::new(sip, s.mocap_port),
+        laser: SocketAddr::new(sip, s.laser_port),
+        scan: SocketAddr::new(sip, s.scan_port),
+    })
 }
 
 /// What the virtual cell did, for its console and for tests.
@@ -53,6 +198,7 @@ pub enum CellEvent {
         job: String,
         why: String,
     },
+    /// The job asks for the arc (`ARCON`/`ARCSET`) or ends it.
     Arc {
         on: bool,
         job: u32,
@@ -61,48 +207,144 @@ pub enum CellEvent {
         job: String,
         sim_time_s: f64,
     },
+    /// The source struck or lost the arc.
+    Burning(bool),
+    Scanned {
+        points: usize,
+    },
 }
 
-/// The virtual cell serving its protocols.
+/// What the virtual cell reports when it stops.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct CellReport {
+    pub sim_time_s: f64,
+    pub feedback_sent: u64,
+    pub feedback_dropped: u64,
+    /// Rows each sensor stream wrote to its clients (all connections, ended ones).
+    pub stream_rows: Vec<(&'static str, u64)>,
+    /// Rows dropped for a client's full queue.
+    pub stream_dropped: u64,
+    /// Modbus calls that wrote the command block, and read-only calls.
+    pub modbus_writes: u64,
+    pub modbus_reads: u64,
+    /// HSES requests that changed the controller (servo, hold, select, start).
+    pub hses_commands: u64,
+    /// Jobs uploaded (job-store changes).
+    pub uploads: u64,
+    /// The largest lag of the cell behind its clock (s of cell time).
+    pub max_lag_s: f64,
+    /// Mean bead height per layer (mm), what the world model deposited.
+    pub layer_heights_mm: Vec<f64>,
+    pub arc_time_s: f64,
+    pub truth: Option<PathBuf>,
+}
+
+/// The truth log and its publishers.
+struct Truth {
+    log: LogWriter,
+    stickout: Publisher<TruthStickout>,
+    layer: Publisher<TruthLayer>,
+    device: Publisher<TruthDevice>,
+    path: PathBuf,
+}
+
+impl std::fmt::Debug for Truth {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Truth").field("path", &self.path).finish()
+    }
+}
+
+/// The sensor streams.
+#[derive(Debug)]
+struct Streams {
+    current: StreamServer<CurrentSample>,
+    audio: StreamServer<AudioChunk>,
+    ir: StreamServer<IrFrame>,
+    mocap: StreamServer<MocapFrame>,
+    laser: StreamServer<LaserProfile>,
+    scan: StreamServer<ScanFrame>,
+}
+
+/// The virtual sensors.
+#[derive(Debug)]
+struct Sensors {
+    clamp: VirtualClamp,
+    mic: VirtualMicrophone,
+    mocap: VirtualMocap,
+    ir: Option<VirtualIrCamera>,
+    laser: VirtualLaser,
+}
+
+/// The running job.
+#[derive(Debug)]
+struct Job {
+    name: String,
+    interp: Interpreter,
+    /// The layer this job deposits (set at its first arc).
+    layer: Option<u32>,
+}
+
+/// The virtual cell serving its protocols. See the module docs.
 #[derive(Debug)]
 pub struct VirtualCell {
+    clock: CellClock,
     ftp: FtpJobServer,
     hses: HsesServer,
     tpsi: TpsiServer,
     feedback: FeedbackSender,
+    streams: Streams,
+    sensors: Sensors,
     addresses: CellAddresses,
     kin: CellKinematics,
     groups: Vec<Group>,
     ppd: [Vec<f64>; 3],
     feedback_rate_hz: f64,
-    weld_cycle_hz: f64,
+    stickout_mm: f64,
+    faults: FaultsConfig,
+    materials: MaterialTable,
+    world: Deposition,
+    material: Option<String>,
     axes: Axes,
-    job: Option<(String, Interpreter)>,
-    block: WriteBlock,
-    /// The job's arc (the weld job number) as the program has it, whatever a hold did.
-    arc_job: Option<u32>,
+    job: Option<Job>,
+    /// The weld job the running program asks for (`ARCON`), whatever a hold did.
+    arc_request: Option<u32>,
+    /// The next layer number (jobs that welded so far).
+    next_layer: u32,
+    last_layer: u32,
+    last_tip: Option<Vec3>,
+    travel: Option<Vec3>,
+    burning: bool,
     sim_s: f64,
     next_feedback_s: f64,
-    next_weld_s: f64,
-    /// Feedback datagrams sent.
-    pub feedback_sent: u64,
-    /// The job store's change counter when it was last listed.
+    c_truth: Clock,
+    truth: Option<Truth>,
+    truth_pending: Vec<TruthDevice>,
+    stickout_rows: Vec<TruthStickout>,
+    rng: SmallRng,
+    seed: u64,
     seen_changes: Option<u32>,
+    report: CellReport,
 }
 
 impl VirtualCell {
-    /// Serves the cell of `cell` on `ports` (the cell.toml ports, or ephemeral ones), its
-    /// feedback going to `feedback_to` (default: the driver's port of cell.toml on loopback).
-    pub fn start(
-        cell: &CellConfig,
-        ports: Ports,
-        feedback_to: Option<SocketAddr>,
-        seed: u64,
-    ) -> Result<Self> {
-        let [ftp_bind, hses_bind, feedback_port, modbus_bind] = service_addresses(cell, ports)?;
-        let feedback_to = match (feedback_to, ports) {
+    /// Binds every service of `cell` (its ports, or ephemeral ones) on `clock`.
+    pub fn start(cell: &CellConfig, opts: VirtualCellOptions, clock: CellClock) -> Result<Self> {
+        let configured = config_addresses(cell)?;
+        let any = SocketAddr::from(([127, 0, 0, 1], 0));
+        let bind = |a: SocketAddr| -> Result<SocketAddr> {
+            if opts.ports == Ports::Ephemeral {
+                return Ok(any);
+            }
+            if !a.ip().is_loopback() {
+                return Err(Error::Invalid(format!(
+                    "the virtual cell serves on this machine only; {a} is not a loopback address"
+                )));
+            }
+            Ok(a)
+        };
+        let feedback_to = match (opts.feedback_to, opts.ports) {
             (Some(a), _) => a,
-            (None, Ports::Cell) => feedback_port,
+            (None, Ports::Cell) => configured.feedback_to,
             (None, Ports::Ephemeral) => {
                 return Err(Error::Invalid(
                     "the virtual cell on ephemeral ports needs the address to stream feedback to"
@@ -111,11 +353,35 @@ impl VirtualCell {
             }
         };
         let c = &cell.devices.controller;
-        let ftp =
-            FtpJobServer::start_on(ftp_bind, &c.ftp_user, &c.ftp_password, FtpFaults::default())?;
-        let hses = HsesServer::bind(hses_bind)?;
-        let tpsi = TpsiServer::start(modbus_bind, seed ^ 0x5eed)?;
-        let feedback = FeedbackSender::new(feedback_to, UdpFaults::default())?;
+        let f = &opts.faults;
+        let ftp = FtpJobServer::start_on(
+            bind(configured.ftp)?,
+            &c.ftp_user,
+            &c.ftp_password,
+            FtpFaults { refuse: f.ftp_refuse, cut: f.ftp_cut },
+        )?;
+        let hses = HsesServer::bind(bind(configured.hses)?)?;
+        let tpsi = TpsiServer::start_with(
+            bind(configured.modbus)?,
+            opts.seed ^ 0x5eed,
+            cell.devices.weld_source.watchdog_ms * 1e-3,
+            clock,
+        )?;
+        let feedback = FeedbackSender::new(
+            feedback_to,
+            UdpFaults { loss: f.feedback_loss, reorder: f.feedback_reorder, seed: f.feedback_seed },
+        )?;
+        // A partial batch goes out after 20 ms of cell time (so a client at speed 1 sees
+        // rows within 20 ms).
+        let age = 0.02;
+        let streams = Streams {
+            current: StreamServer::bind(bind(configured.current)?, age)?,
+            audio: StreamServer::bind(bind(configured.audio)?, age)?,
+            ir: StreamServer::bind(bind(configured.ir)?, age)?,
+            mocap: StreamServer::bind(bind(configured.mocap)?, age)?,
+            laser: StreamServer::bind(bind(configured.laser)?, age)?,
+            scan: StreamServer::bind(bind(configured.scan)?, age)?,
+        };
         let kin = CellKinematics::from_config(cell)?;
         let groups = cell_groups(cell, true)?;
         let ppd = |name: &str| {
@@ -131,40 +397,82 @@ impl VirtualCell {
             hses: hses.local_addr()?,
             modbus: tpsi.addr,
             feedback_to,
+            current: streams.current.addr,
+            audio: streams.audio.addr,
+            ir: streams.ir.addr,
+            mocap: streams.mocap.addr,
+            laser: streams.laser.addr,
+            scan: streams.scan.addr,
         };
-        let block = WriteBlock {
-            control: ControlBits(0).with(ControlBits::ROBOT_READY, true),
-            working_mode: JOB_MODE,
-            ..WriteBlock::default()
+        let seed = opts.seed;
+        let sensors = Sensors {
+            clamp: VirtualClamp::new(cell, seed ^ 0xc1a),
+            mic: VirtualMicrophone::new(cell, seed ^ 0xa0d),
+            mocap: VirtualMocap::new(cell, kin.clone(), seed ^ 0x3c),
+            ir: opts.ir.then(|| VirtualIrCamera::new(cell, kin.clone(), seed ^ 0x1e)),
+            // The plate surface is z = 0 of the plate frame.
+            laser: VirtualLaser::new(cell, 0.0, seed ^ 0x1a5e),
         };
-        Ok(VirtualCell {
+        let default_material = opts
+            .materials
+            .materials
+            .values()
+            .next()
+            .cloned()
+            .ok_or_else(|| Error::Invalid("the material table is empty".into()))?;
+        let world = Deposition::new(
+            DepositionModel::default(),
+            &default_material,
+            default_material.feed_ipm,
+            seed ^ 0xbead,
+            0.0,
+        );
+        let home = waam_pipeline::plan::PlanConfig::default();
+        let mut vc = VirtualCell {
+            clock,
             ftp,
             hses,
             tpsi,
             feedback,
+            streams,
+            sensors,
             addresses,
             kin,
             groups,
             ppd,
             feedback_rate_hz: c.feedback_rate_hz,
-            weld_cycle_hz: cell.devices.weld_source.cycle_hz,
-            axes: {
-                let home = waam_pipeline::plan::PlanConfig::default();
-                Axes {
-                    welder: home.welder_home_rad,
-                    positioner: [0.0, 0.0],
-                    monitor: home.monitor_home_rad,
-                }
+            stickout_mm: cell.tools.get("torch").and_then(|t| t.stickout_mm).unwrap_or(0.0),
+            faults: opts.faults.clone(),
+            materials: opts.materials.clone(),
+            world,
+            material: None,
+            axes: Axes {
+                welder: home.welder_home_rad,
+                positioner: [0.0, 0.0],
+                monitor: home.monitor_home_rad,
             },
             job: None,
-            block,
-            arc_job: None,
+            arc_request: None,
+            next_layer: 0,
+            last_layer: 0,
+            last_tip: None,
+            travel: None,
+            burning: false,
             sim_s: 0.0,
             next_feedback_s: 0.0,
-            next_weld_s: 0.0,
-            feedback_sent: 0,
+            c_truth: Clock::new(c.feedback_rate_hz),
+            truth: None,
+            truth_pending: Vec::new(),
+            stickout_rows: Vec::new(),
+            rng: SmallRng::seed_from_u64(seed ^ 0x5ca7),
+            seed,
             seen_changes: None,
-        })
+            report: CellReport::default(),
+        };
+        if let Some(p) = opts.truth {
+            vc.set_truth(p, cell)?;
+        }
+        Ok(vc)
     }
 
     pub fn addresses(&self) -> CellAddresses {
@@ -176,21 +484,59 @@ impl VirtualCell {
         self.sim_s
     }
 
-    pub fn axes(&self) -> &Axes {
-        &self.axes
+    pub fn clock(&self) -> CellClock {
+        self.clock
     }
 
-    /// The physical arc current (A), as a clamp would read it.
-    pub fn current_a(&self) -> f64 {
-        self.tpsi.source().current_a()
+    /// Where the ground truth goes from now on (`truth.mcap`, written as `.part` until the
+    /// cell stops).
+    pub fn set_truth(&mut self, path: PathBuf, cell: &CellConfig) -> Result<()> {
+        let log = LogWriter::create(&path, WriterOptions::from(&cell.log))?;
+        let truth = Truth {
+            stickout: log.publisher()?,
+            layer: log.publisher()?,
+            device: log.publisher()?,
+            log,
+            path,
+        };
+        self.truth = Some(truth);
+        let pending = std::mem::take(&mut self.truth_pending);
+        self.note_all(pending)?;
+        Ok(())
     }
 
-    fn set_arc(&mut self, on: bool, job: u32) {
-        self.block.control = self.block.control.with(ControlBits::WELD_START, on);
-        if on {
-            self.block.job = job as u16;
+    fn now_ns(&self) -> i64 {
+        self.clock.origin_ns() + (self.sim_s * 1e9) as i64
+    }
+
+    fn note_all(&mut self, rows: Vec<TruthDevice>) -> Result<()> {
+        if rows.is_empty() {
+            return Ok(());
         }
-        self.tpsi.source().write(&self.block);
+        match &self.truth {
+            Some(t) => {
+                let at = rows.last().map_or(0, |r| r.t_ns);
+                t.device.publish_blocking(&rows, at)?;
+            }
+            None => {
+                // Kept until the truth log opens (bounded: the first connection's writes).
+                if self.truth_pending.len() < 10_000 {
+                    self.truth_pending.extend(rows);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn note(&mut self, device: &str, command: &str, value: i64, detail: String) -> Result<()> {
+        let row = TruthDevice {
+            t_ns: self.now_ns(),
+            device: device.into(),
+            command: command.into(),
+            value,
+            detail,
+        };
+        self.note_all(vec![row])
     }
 
     fn start_job(&mut self, name: &str) -> std::result::Result<usize, String> {
@@ -208,32 +554,78 @@ impl VirtualCell {
         let n = program.instructions.len();
         let interp =
             Interpreter::new(self.kin.clone(), program, self.axes).map_err(|e| e.to_string())?;
-        self.job = Some((name.to_string(), interp));
+        self.job = Some(Job { name: name.to_string(), interp, layer: None });
         Ok(n)
     }
 
-    /// One simulation step of `dt_s`: host requests, the job, the weld source, the feedback.
-    pub fn step(&mut self, dt_s: f64) -> Result<Vec<CellEvent>> {
-        let mut out = Vec::new();
+    /// The job ends (finished, or servo off): its layer's truth, once. The job stays (its
+    /// last line and step are still reported) until another starts.
+    fn end_job(&mut self) -> Result<()> {
+        let Some(layer) = self.job.as_mut().and_then(|j| j.layer.take()) else { return Ok(()) };
+        let beads = self.world.layer_beads(layer);
+        let length: f64 = beads.iter().map(|b| (b.end - b.start).norm()).sum();
+        let width = if length > 0.0 {
+            beads.iter().map(|b| b.width_mm * (b.end - b.start).norm()).sum::<f64>() / length
+        } else {
+            0.0
+        };
+        let h = self.world.layer_height_mm(layer).unwrap_or(0.0);
+        self.report.layer_heights_mm.push(h);
+        let row = TruthLayer {
+            t_ns: self.now_ns(),
+            layer,
+            mean_height_mm: h,
+            mean_width_mm: width,
+            length_mm: length,
+            excess_temperature_k: self.world.excess_temperature_k,
+        };
+        self.flush_stickout()?;
+        if let Some(t) = &self.truth {
+            t.layer.publish_blocking(std::slice::from_ref(&row), row.t_ns)?;
+        }
+        Ok(())
+    }
+
+    fn flush_stickout(&mut self) -> Result<()> {
+        if let (Some(t), Some(last)) = (&self.truth, self.stickout_rows.last()) {
+            t.stickout.publish_blocking(&self.stickout_rows, last.t_ns)?;
+        }
+        self.stickout_rows.clear();
+        Ok(())
+    }
+
+    /// The host's requests over HSES.
+    fn host(&mut self, out: &mut Vec<CellEvent>) -> Result<()> {
         // The job store is listed again only when an upload changed it (not every step).
         let changes = self.ftp.changes();
         if self.seen_changes != Some(changes) {
-            self.hses.jobs = self.ftp.jobs().into_iter().collect();
+            let jobs: Vec<String> = self.ftp.jobs();
+            if self.seen_changes.is_some() {
+                self.report.uploads += 1;
+                self.note("dx200 ftp", "job_store", i64::from(changes), jobs.join(","))?;
+            }
+            self.hses.jobs = jobs.into_iter().collect();
             self.seen_changes = Some(changes);
         }
         for cmd in self.hses.poll()? {
             out.push(CellEvent::Host(cmd.clone()));
+            self.report.hses_commands += 1;
+            let (what, detail) = match &cmd {
+                HostCommand::Servo(true) => ("servo_on", String::new()),
+                HostCommand::Servo(false) => ("servo_off", String::new()),
+                HostCommand::Hold(true) => ("hold_on", String::new()),
+                HostCommand::Hold(false) => ("hold_off", String::new()),
+                HostCommand::Select(j) => ("select", j.clone()),
+                HostCommand::Start(j) => ("start", j.clone()),
+            };
+            self.note("dx200 hses", what, 0, detail)?;
             match cmd {
                 HostCommand::Start(job) => {
-                    let resume = self.job.as_ref().is_some_and(|(j, i)| *j == job && !i.finished());
-                    if resume {
-                        // Resuming a held weld re-strikes the arc where it stopped.
-                        if let Some(w) = self.arc_job {
-                            self.set_arc(true, w);
-                            out.push(CellEvent::Arc { on: true, job: w });
-                        }
-                    } else {
-                        self.arc_job = None;
+                    let resume =
+                        self.job.as_ref().is_some_and(|j| j.name == job && !j.interp.finished());
+                    if !resume {
+                        self.end_job()?;
+                        self.arc_request = None;
                         match self.start_job(&job) {
                             Ok(n) => out.push(CellEvent::JobStarted { job, instructions: n }),
                             Err(why) => {
@@ -243,55 +635,175 @@ impl VirtualCell {
                         }
                     }
                 }
-                HostCommand::Hold(true) | HostCommand::Servo(false) => {
-                    if self.block.control.has(ControlBits::WELD_START) {
-                        self.set_arc(false, 0);
-                        out.push(CellEvent::Arc { on: false, job: 0 });
-                    }
-                    if matches!(cmd, HostCommand::Servo(false)) {
-                        self.job = None;
-                        self.arc_job = None;
-                        self.hses.running = false;
-                    }
+                HostCommand::Servo(false) => {
+                    self.end_job()?;
+                    self.job = None;
+                    self.arc_request = None;
+                    self.hses.running = false;
                 }
-                HostCommand::Hold(false) | HostCommand::Servo(true) | HostCommand::Select(_) => {}
+                HostCommand::Hold(_) | HostCommand::Servo(true) | HostCommand::Select(_) => {}
             }
         }
+        Ok(())
+    }
+
+    /// One simulation step of `dt_s`: host requests, the job, the weld source, the world,
+    /// the feedback and the sensors.
+    pub fn step(&mut self, dt_s: f64) -> Result<Vec<CellEvent>> {
+        let mut out = Vec::new();
+        self.host(&mut out)?;
         let moving = self.hses.running && !self.hses.hold && self.hses.servo_on;
-        if moving && let Some((name, interp)) = self.job.as_mut() {
-            let events = interp.advance(dt_s)?;
-            self.axes = *interp.axes();
-            let name = name.clone();
+        if moving && let Some(job) = self.job.as_mut() {
+            let events = job.interp.advance(dt_s)?;
+            self.axes = *job.interp.axes();
             for e in events {
                 match e {
-                    ControllerEvent::ArcOn { job } | ControllerEvent::ArcSet { job } => {
-                        self.arc_job = Some(job);
-                        self.set_arc(true, job);
-                        out.push(CellEvent::Arc { on: true, job });
+                    ControllerEvent::ArcOn { job: w } | ControllerEvent::ArcSet { job: w } => {
+                        if job.layer.is_none() {
+                            job.layer = Some(self.next_layer);
+                            self.last_layer = self.next_layer;
+                            self.next_layer += 1;
+                        }
+                        self.arc_request = Some(w);
+                        out.push(CellEvent::Arc { on: true, job: w });
                     }
                     ControllerEvent::ArcOff => {
-                        self.arc_job = None;
-                        self.set_arc(false, 0);
+                        self.arc_request = None;
                         out.push(CellEvent::Arc { on: false, job: 0 });
                     }
                     ControllerEvent::Finished => {}
                 }
             }
-            if self.job.as_ref().is_some_and(|(_, i)| i.finished()) {
+            if job.interp.finished() {
                 self.hses.running = false;
-                out.push(CellEvent::JobFinished { job: name, sim_time_s: self.sim_s + dt_s });
+                self.arc_request = None;
+                out.push(CellEvent::JobFinished {
+                    job: job.name.clone(),
+                    sim_time_s: self.sim_s + dt_s,
+                });
+                self.end_job()?;
             }
         }
         self.sim_s += dt_s;
-        // The fieldbus: the command block every weld cycle keeps the source's watchdog fed.
-        while self.next_weld_s <= self.sim_s {
-            self.tpsi.source().write(&self.block);
-            self.next_weld_s += 1.0 / self.weld_cycle_hz;
+        let t_s = self.sim_s;
+        self.tpsi.set_down(self.faults.modbus_down(t_s));
+        // The physical axes: what the drives really did (a drifting joint under a fault).
+        let mut a = self.axes;
+        if let Some([from_s, rate]) = self.faults.welder_drift
+            && t_s > from_s
+        {
+            a.welder[0] += rate * (t_s - from_s);
         }
-        self.tpsi.source().step(dt_s);
+        // The weld source, and the bead it lays while the arc burns.
+        let (burning, feed_ipm, material, current_a, droplet_hz) = {
+            let mut s = self.tpsi.source();
+            s.step(dt_s);
+            let burning = s.arc_state() == ArcState::Burning;
+            let feed = s.feed_m_per_min() / crate::protocol::weldcom::M_PER_MIN_PER_IPM;
+            (burning, feed, s.job_material().map(str::to_owned), s.current_a(), s.droplet_hz())
+        };
+        if burning != self.burning {
+            self.burning = burning;
+            out.push(CellEvent::Burning(burning));
+        }
+        if burning && self.material != material {
+            self.set_material(material)?;
+        }
+        let world_from_plate = self.kin.positioner.world_from_plate(&a.positioner);
+        let world_from_tip = self.kin.welder.world_from_tcp(&a.welder);
+        let tip =
+            (world_from_plate.inverse() * Point3::from(world_from_tip.translation.vector)).coords;
+        self.world.cool(dt_s, burning);
+        let layer = self.last_layer;
+        let mut pool_below_tip_mm = 0.0;
+        if burning {
+            self.report.arc_time_s += dt_s;
+            if let Some(prev) = self.last_tip {
+                if let Some(d) = (tip - prev).try_normalize(1e-9) {
+                    self.travel = Some(d);
+                }
+                self.world.deposit(layer, prev, tip, dt_s, feed_ipm, t_s);
+            }
+            self.last_tip = Some(tip);
+            // The true stick-out: nominal, plus how far the tip sits above the bead top just
+            // laid under it (negative: the wire is in the bead).
+            if let Some(b) = self.world.layer_beads(layer).last() {
+                let up = world_from_plate.inverse().rotation * Vec3::z();
+                pool_below_tip_mm = (tip - b.end).dot(&up);
+                while self.c_truth.due(t_s * 1e9).is_some() {
+                    self.stickout_rows.push(TruthStickout {
+                        t_ns: self.now_ns(),
+                        layer,
+                        stickout_mm: self.stickout_mm + pool_below_tip_mm,
+                    });
+                }
+                if self.stickout_rows.len() >= 25 {
+                    self.flush_stickout()?;
+                }
+            }
+        } else {
+            self.last_tip = None;
+            while self.c_truth.due(t_s * 1e9).is_some() {}
+        }
+        self.send_feedback(&a)?;
+        let view = CellView {
+            sim_ns: t_s * 1e9,
+            t0_ns: self.clock.origin_ns(),
+            axes: &a,
+            world_from_part: world_from_plate,
+            world_from_tip,
+            tip_part: tip,
+            travel: self.last_tip.and(self.travel),
+            burning,
+            current_a,
+            droplet_hz,
+            world: &self.world,
+            layer,
+            stickout_mm: self.stickout_mm,
+            pool_below_tip_mm,
+        };
+        let now = self.now_ns();
+        let faults = &self.faults;
+        let s = &mut self.sensors;
+        let st = &mut self.streams;
+        pump(&mut s.clamp, &view, faults, &mut st.current, now)?;
+        pump(&mut s.mic, &view, faults, &mut st.audio, now)?;
+        pump(&mut s.mocap, &view, faults, &mut st.mocap, now)?;
+        if let Some(cam) = s.ir.as_mut() {
+            pump(cam, &view, faults, &mut st.ir, now)?;
+        }
+        pump(&mut s.laser, &view, faults, &mut st.laser, now)?;
+        if self.streams.scan.subscribers() > 0 {
+            let n = self.scan()?;
+            out.push(CellEvent::Scanned { points: n });
+        }
+        // What the weld source received.
+        let (rx, writes, reads) = self.tpsi.take_received();
+        self.report.modbus_writes = writes;
+        self.report.modbus_reads = reads;
+        self.note_all(rx)?;
+        self.note_closed_streams()?;
+        Ok(out)
+    }
+
+    fn set_material(&mut self, material: Option<String>) -> Result<()> {
+        // A fresh part takes the wire of its first weld; a part already started keeps its
+        // model (one wire per part).
+        if let Some(m) = material.as_deref().and_then(|m| self.materials.materials.get(m))
+            && self.world.beads.is_empty()
+        {
+            self.world =
+                Deposition::new(DepositionModel::default(), m, m.feed_ipm, self.seed ^ 0xbead, 0.0);
+        }
+        self.material = material;
+        Ok(())
+    }
+
+    fn send_feedback(&mut self, a: &Axes) -> Result<()> {
+        let silent = self.faults.feedback_silence_after_s.is_some_and(|s| self.sim_s >= s);
         while self.next_feedback_s <= self.sim_s {
             let (line, step) =
-                self.job.as_ref().map_or((0, 0), |(_, i)| (i.line(), i.step_count()));
+                self.job.as_ref().map_or((0, 0), |j| (j.interp.line(), j.interp.step_count()));
             let mut flags = 0;
             if self.hses.running {
                 flags |= StatusFlags::RUNNING;
@@ -299,44 +811,288 @@ impl VirtualCell {
             if self.hses.servo_on {
                 flags |= StatusFlags::SERVO_ON;
             }
-            let f = feedback_datagram(
+            if self.arc_request.is_some() && self.hses.running && !self.hses.hold {
+                flags |= StatusFlags::ARC_COMMAND;
+            }
+            let mut f = feedback_datagram(
                 self.next_feedback_s * 1e9,
-                &self.axes,
+                a,
                 line,
                 step,
                 (&self.ppd[0], &self.ppd[1], &self.ppd[2]),
                 StatusFlags(flags),
             );
-            self.feedback.send(&f)?;
-            self.feedback_sent += 1;
+            f.reserved[0] = self.arc_request.unwrap_or(0) as i32;
+            if !silent {
+                self.feedback.send(&f)?;
+            }
             self.next_feedback_s += 1.0 / self.feedback_rate_hz;
         }
-        Ok(out)
+        Ok(())
     }
 
-    /// Runs at `speed` times real time in 1 ms steps until `stop()` says so or `seconds` of
-    /// simulated time have passed, telling `on_event` what happens.
-    pub fn run(
-        &mut self,
-        speed: f64,
-        seconds: Option<f64>,
-        stop: &dyn Fn() -> bool,
-        on_event: &mut dyn FnMut(f64, &CellEvent),
-    ) -> Result<()> {
-        let wall0 = Instant::now();
-        let sim0 = self.sim_s;
-        let dt = 0.001;
-        while !stop() && seconds.is_none_or(|s| self.sim_s - sim0 < s) {
-            for e in self.step(dt)? {
-                on_event(self.sim_s, &e);
-            }
-            let due = Duration::from_secs_f64((self.sim_s - sim0) / speed.max(1e-6));
-            if let Some(wait) = due.checked_sub(wall0.elapsed()) {
-                std::thread::sleep(wait);
+    /// One scan of the part as it stands, to every client of the scanner's port.
+    fn scan(&mut self) -> Result<usize> {
+        // The scanner sees the as-built beads in its own frame: an unknown offset from the
+        // plate frame at rest, with noise.
+        let rng = &mut self.rng;
+        let offset = Iso::from_parts(
+            Translation3::new(
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-2.0..2.0),
+            ),
+            UnitQuaternion::from_euler_angles(
+                rng.random_range(-0.03..0.03),
+                rng.random_range(-0.03..0.03),
+                rng.random_range(-0.5..0.5),
+            ),
+        );
+        // Its pose as the cell knows it: the plate at rest.
+        let world_from_scanner = self.kin.positioner.world_from_plate(&[0.0, 0.0]);
+        let points = crate::sim::scanner::scan(&self.world.beads, &offset.inverse(), 0.05, rng);
+        let st = world_from_scanner.translation.vector;
+        let sq = world_from_scanner.rotation.quaternion();
+        let t0 = self.now_ns();
+        for (i, chunk) in points.chunks(3 * 20_000).enumerate() {
+            let frame = ScanFrame {
+                t_ns: t0 + i as i64 * 142_857_143,
+                seq: i as u32,
+                points_mm: chunk.to_vec(),
+                triangles: vec![],
+                world_from_scanner_translation_mm: vec![st.x, st.y, st.z],
+                world_from_scanner_rotation_wxyz: vec![sq.w, sq.i, sq.j, sq.k],
+            };
+            self.streams.scan.push(vec![frame], t0)?;
+        }
+        self.streams.scan.flush()?;
+        self.streams.scan.finish_all();
+        self.note(
+            "artec scanner",
+            "scan",
+            (points.len() / 3) as i64,
+            format!("{:?} offset from the plate at rest", offset.translation.vector.as_slice()),
+        )?;
+        Ok(points.len() / 3)
+    }
+
+    fn note_closed_streams(&mut self) -> Result<()> {
+        let s = &self.streams;
+        let closed = [
+            (CurrentSample::TOPIC.name, s.current.closed()),
+            (AudioChunk::TOPIC.name, s.audio.closed()),
+            (IrFrame::TOPIC.name, s.ir.closed()),
+            (MocapFrame::TOPIC.name, s.mocap.closed()),
+            (LaserProfile::TOPIC.name, s.laser.closed()),
+            (ScanFrame::TOPIC.name, s.scan.closed()),
+        ];
+        for (topic, list) in closed {
+            for c in list {
+                match self.report.stream_rows.iter_mut().find(|(t, _)| *t == topic) {
+                    Some((_, n)) => *n += c.rows,
+                    None => self.report.stream_rows.push((topic, c.rows)),
+                }
+                self.note(
+                    "streams",
+                    "stream_closed",
+                    c.rows as i64,
+                    format!("{topic} to {}", c.peer),
+                )?;
             }
         }
         Ok(())
     }
+
+    /// Runs on its clock until `stop()` says so or `seconds` of cell time have passed,
+    /// telling `on_event` what happens.
+    pub fn run(
+        &mut self,
+        seconds: Option<f64>,
+        stop: &dyn Fn() -> bool,
+        on_event: &mut dyn FnMut(f64, &CellEvent),
+    ) -> Result<()> {
+        let sim0 = self.sim_s;
+        while !stop() && seconds.is_none_or(|s| self.sim_s - sim0 < s) {
+            let target = self.clock.elapsed_s();
+            self.report.max_lag_s = self.report.max_lag_s.max(target - self.sim_s - STEP_S);
+            while self.sim_s + STEP_S <= target {
+                for e in self.step(STEP_S)? {
+                    on_event(self.sim_s, &e);
+                }
+                if stop() {
+                    break;
+                }
+            }
+            self.clock.sleep_until(self.sim_s + STEP_S, Duration::from_micros(500));
+        }
+        Ok(())
+    }
+
+    /// Stops: the beads and the counts into the truth log, closed.
+    pub fn finish(mut self) -> Result<CellReport> {
+        self.end_job()?;
+        self.feedback.flush()?;
+        for r in [
+            self.streams.current.flush(),
+            self.streams.audio.flush(),
+            self.streams.ir.flush(),
+            self.streams.mocap.flush(),
+            self.streams.laser.flush(),
+        ] {
+            r?;
+        }
+        self.note_closed_streams()?;
+        let (rx, writes, reads) = self.tpsi.take_received();
+        self.report.modbus_writes = writes;
+        self.report.modbus_reads = reads;
+        self.note_all(rx)?;
+        self.flush_stickout()?;
+        let mut report = std::mem::take(&mut self.report);
+        report.sim_time_s = self.sim_s;
+        report.feedback_sent = self.feedback.offered - self.feedback.dropped;
+        report.feedback_dropped = self.feedback.dropped;
+        let s = &self.streams;
+        report.stream_dropped = s.current.dropped_rows
+            + s.audio.dropped_rows
+            + s.ir.dropped_rows
+            + s.mocap.dropped_rows
+            + s.laser.dropped_rows;
+        if let Some(t) = self.truth.take() {
+            let t_end = self.clock.origin_ns() + (self.sim_s * 1e9) as i64;
+            let counts = [
+                ("modbus", "writes", report.modbus_writes),
+                ("modbus", "reads", report.modbus_reads),
+                ("dx200 hses", "commands", report.hses_commands),
+                ("dx200 ftp", "uploads", report.uploads),
+                ("dx200", "feedback_sent", report.feedback_sent),
+            ];
+            let rows: Vec<TruthDevice> = counts
+                .iter()
+                .map(|(d, c, n)| TruthDevice {
+                    t_ns: t_end,
+                    device: (*d).into(),
+                    command: format!("total_{c}"),
+                    value: *n as i64,
+                    detail: String::new(),
+                })
+                .collect();
+            t.device.publish_blocking(&rows, t_end)?;
+            let beads_pub = t.log.publisher::<TruthBead>()?;
+            let rows: Vec<TruthBead> = self
+                .world
+                .beads
+                .iter()
+                .map(|b| TruthBead {
+                    t_ns: t_end,
+                    layer: b.layer,
+                    start_mm: b.start.as_slice().to_vec(),
+                    end_mm: b.end.as_slice().to_vec(),
+                    height_mm: b.height_mm,
+                    width_mm: b.width_mm,
+                })
+                .collect();
+            for chunk in rows.chunks(1000) {
+                beads_pub.publish_blocking(chunk, t_end)?;
+            }
+            drop((beads_pub, t.stickout, t.layer, t.device));
+            let closed = t.log.close()?;
+            report.truth = Some(closed.path);
+        }
+        Ok(report)
+    }
+
+    /// Runs the cell on a thread of its own until the handle stops it.
+    pub fn spawn(mut self, cell: &CellConfig) -> Result<CellHandle> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (control_tx, control_rx) = std::sync::mpsc::channel::<PathBuf>();
+        let addresses = self.addresses;
+        let s = stop.clone();
+        let cell = cell.clone();
+        let thread = std::thread::Builder::new()
+            .name("virtual-cell".into())
+            .spawn(move || -> Result<CellReport> {
+                let mut err = None;
+                while !s.load(Ordering::SeqCst) {
+                    if let Ok(path) = control_rx.try_recv()
+                        && let Err(e) = self.set_truth(path, &cell)
+                    {
+                        err = Some(e);
+                        break;
+                    }
+                    // Control is looked at every 10 ms of cell time.
+                    let stop_now = || s.load(Ordering::SeqCst);
+                    if let Err(e) = self.run(Some(0.01), &stop_now, &mut |_, _| {}) {
+                        err = Some(e);
+                        break;
+                    }
+                }
+                let report = self.finish();
+                match err {
+                    Some(e) => Err(e),
+                    None => report,
+                }
+            })
+            .map_err(|e| Error::Invalid(format!("cannot start the virtual cell thread: {e}")))?;
+        Ok(CellHandle { stop, thread: Some(thread), control: control_tx, addresses })
+    }
+}
+
+/// A virtual cell running on its own thread.
+#[derive(Debug)]
+pub struct CellHandle {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Result<CellReport>>>,
+    control: std::sync::mpsc::Sender<PathBuf>,
+    addresses: CellAddresses,
+}
+
+impl CellHandle {
+    pub fn addresses(&self) -> CellAddresses {
+        self.addresses
+    }
+
+    /// The truth log goes to `path` from now on.
+    pub fn set_truth(&self, path: PathBuf) -> Result<()> {
+        self.control.send(path).map_err(|_| Error::Invalid("the virtual cell has stopped".into()))
+    }
+
+    /// Whether the cell still runs (it stops on an error of its own).
+    pub fn running(&self) -> bool {
+        self.thread.as_ref().is_some_and(|t| !t.is_finished())
+    }
+
+    /// Stops the cell and waits for its report.
+    pub fn stop(mut self) -> Result<CellReport> {
+        self.stop.store(true, Ordering::SeqCst);
+        match self.thread.take().map(|t| t.join()) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(Error::Invalid("the virtual cell thread panicked".into())),
+            None => Err(Error::Invalid("the virtual cell was stopped already".into())),
+        }
+    }
+}
+
+impl Drop for CellHandle {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// What `source` has due, to its stream (a stalled sensor delivers nothing).
+fn pump<S: SensorSource>(
+    source: &mut S,
+    view: &CellView<'_>,
+    faults: &FaultsConfig,
+    stream: &mut StreamServer<S::Row>,
+    now_ns: i64,
+) -> Result<()> {
+    let topic = source.topic();
+    let mut rows = Vec::new();
+    source.poll(view, &|t_ns| !faults.stalled(topic, t_ns * 1e-9), &mut rows);
+    stream.push(rows, now_ns)
 }
 
 /// The feedback datagram of the axes `a` at `t_ns` (ns from the controller's start).

@@ -20,6 +20,12 @@ pub struct StreamWatch {
     limit_s: f64,
     last_s: f64,
     silent: bool,
+    /// Extra silence allowed for the transport (rows that come in batches over a network).
+    pub slack_s: f64,
+    /// When rows last arrived (the recorder's clock), if the watch is told
+    /// ([`StreamWatch::arrived`]): silence is then judged by arrivals, not by the rows' own
+    /// stamps, so a device whose clock runs behind is not taken for a stopped one.
+    last_arrival_s: Option<f64>,
 }
 
 impl StreamWatch {
@@ -32,6 +38,8 @@ impl StreamWatch {
             limit_s: (3.0 * period_s).max(0.05),
             last_s: start_s,
             silent: false,
+            slack_s: 0.0,
+            last_arrival_s: None,
         }
     }
 
@@ -48,9 +56,15 @@ impl StreamWatch {
         event
     }
 
+    /// Rows arrived at `now_s` (the recorder's clock).
+    pub fn arrived(&mut self, now_s: f64) {
+        self.last_arrival_s = Some(now_s);
+    }
+
     /// The time is `now_s`: reports the stream silent, once per gap.
     pub fn check(&mut self, now_s: f64) -> Option<WatchEvent> {
-        if self.silent || now_s - self.last_s <= self.limit_s {
+        let last = self.last_arrival_s.unwrap_or(self.last_s);
+        if self.silent || now_s - last <= self.limit_s + self.slack_s {
             return None;
         }
         self.silent = true;

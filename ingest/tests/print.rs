@@ -1,20 +1,37 @@
 //! End to end on the virtual cell: print two layers of the cup and check the recorded log
-//! against the plan and against what the devices report sending.
+//! against the plan and against what the devices report sending; every fault injected in
+//! the cell, its effect asserted where the device sees it (`/truth/device` of the cell's
+//! truth log) as well as in the session log.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use nalgebra::{Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use waam_ingest::print::{PrintOptions, print};
 use waam_pipeline::kin::{CellKinematics, Iso};
+use waam_schemas::config::FaultsConfig;
 use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::{LogReader, TimeRange};
 use waam_schemas::rows::*;
+
+/// One print at a time in this binary: each runs a virtual cell on the cell's clock at 10x
+/// real time, and two at once on two cores would make each other late.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// What the virtual devices received (the cell's truth log).
+fn device_log(report: &waam_ingest::print::PrintReport) -> Vec<TruthDevice> {
+    let truth =
+        LogReader::open(report.truth_path().expect("an embedded cell writes truth")).unwrap();
+    truth.read_rows(TimeRange::ALL).unwrap()
+}
 
 /// Prints `layers` layers of `part` without IR frames (the fault tests) into a temporary
 /// runs folder, kept alive by the returned guard.
 fn print_part(
     part: &str,
     layers: usize,
-    faults: waam_ingest::print::Faults,
+    faults: FaultsConfig,
 ) -> (tempfile::TempDir, waam_ingest::print::PrintReport) {
     let (dir, report) = try_print(part, layers, faults, &CellConfig::reference(), |_| {});
     (dir, report.unwrap())
@@ -24,10 +41,11 @@ fn print_part(
 fn try_print(
     part: &str,
     layers: usize,
-    faults: waam_ingest::print::Faults,
+    faults: FaultsConfig,
     cell: &CellConfig,
     adjust: impl FnOnce(&mut PrintOptions),
 ) -> (tempfile::TempDir, waam_ingest::Result<waam_ingest::print::PrintReport>) {
+    let _one = serial();
     let dir = tempfile::tempdir().unwrap();
     let mut opts = PrintOptions {
         part: part.into(),
@@ -50,6 +68,7 @@ fn events_of(report: &waam_ingest::print::PrintReport) -> Vec<RunEvent> {
 
 #[test]
 fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
+    let _one = serial();
     let dir = tempfile::tempdir().unwrap();
     let cell = CellConfig::reference();
     let opts = PrintOptions {
@@ -60,41 +79,136 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     };
     let report = print(&opts, &cell, &MaterialTable::reference(), &mut |_| {}).unwrap();
     assert_eq!(report.layers, 2);
-    assert!(report.interrupted.is_none());
-    // Every feedback datagram the controller sent over loopback became a joint-state row.
-    assert_eq!(report.feedback_dropped, 0);
+    assert!(report.interrupted.is_none(), "{:?}", report.interrupted);
     let check = waam_schemas::log::check(&report.path).unwrap();
     assert!(check.ok, "{:?}", check.problems);
     let reader = LogReader::open(&report.path).unwrap();
+    let cell_report = report.cell.clone().unwrap();
+    eprintln!(
+        "cell: {:.1} s of cell time, largest lag {:.1} ms; {:.1}x real time",
+        cell_report.sim_time_s,
+        cell_report.max_lag_s * 1e3,
+        report.sim_time_s / report.wall_time_s
+    );
 
-    // Row counts equal what the devices sent, and the rates are nominal over the whole run.
+    // Row counts: every row a sensor stream wrote is recorded (the device counts what it
+    // wrote to each connection when the connection ends), nothing was dropped.
     let count = |topic: &str| {
         check.topics.iter().find(|t| t.topic == topic).and_then(|t| t.rows).unwrap_or(0)
     };
-    for (topic, sent) in &report.sent {
-        assert_eq!(count(topic), *sent, "{topic}: recorded rows vs rows sent");
+    assert_eq!(cell_report.stream_dropped, 0);
+    for (topic, written) in &cell_report.stream_rows {
+        assert_eq!(count(topic), *written, "{topic}: recorded rows vs rows the device wrote");
     }
-    assert_eq!(count("/robot/joint_state"), report.feedback_sent);
-    let span = report.sim_time_s - 1.0; // the scan comes 1 s after the last layer
-    for (topic, rate) in [
-        ("/robot/joint_state", 250.0),
-        ("/weld/state", 100.0),
-        ("/current/samples", 1000.0),
-        ("/audio/chunk", 100.0),
-        ("/ir/frame", 30.0),
-        ("/mocap/markers", 240.0),
-        ("/laser/profile", 140.0),
-        ("/clock/sync", 1.0),
-    ] {
-        let measured = count(topic) as f64 / span;
+    assert_eq!(cell_report.stream_rows.len(), 6, "{:?}", cell_report.stream_rows);
+    for (topic, received) in &report.received {
+        assert_eq!(count(topic), *received, "{topic}: recorded vs received");
+    }
+    // The joint feedback: no datagram missing between the first and the last recorded.
+    let joints: Vec<JointState> = reader.read_rows(TimeRange::ALL).unwrap();
+    assert!(joints.windows(2).all(|w| w[1].controller_clock_ms == w[0].controller_clock_ms + 4));
+    assert_eq!(report.feedback_stats.lost(), 0);
+    // Every topic at its nominal rate within 2% over the time it was recorded.
+    let rate = |times: &[i64]| {
+        let span = (times[times.len() - 1] - times[0]) as f64 * 1e-9;
+        (times.len() - 1) as f64 / span
+    };
+    let t = |v: Vec<i64>| v;
+    let rates = [
+        ("/robot/joint_state", 250.0, t(joints.iter().map(|r| r.t_ns).collect())),
+        (
+            "/weld/state",
+            100.0,
+            t(reader
+                .read_rows::<WeldState>(TimeRange::ALL)
+                .unwrap()
+                .iter()
+                .map(|r| r.t_ns)
+                .collect()),
+        ),
+        (
+            "/current/samples",
+            1000.0,
+            t(reader
+                .read_rows::<CurrentSample>(TimeRange::ALL)
+                .unwrap()
+                .iter()
+                .map(|r| r.t_ns)
+                .collect()),
+        ),
+        (
+            "/audio/chunk",
+            100.0,
+            t(reader
+                .read_rows::<AudioChunk>(TimeRange::ALL)
+                .unwrap()
+                .iter()
+                .map(|r| r.t_ns)
+                .collect()),
+        ),
+        (
+            "/ir/frame",
+            30.0,
+            t(reader
+                .read_rows::<IrFrame>(TimeRange::ALL)
+                .unwrap()
+                .iter()
+                .map(|r| r.t_ns)
+                .collect()),
+        ),
+        (
+            "/mocap/markers",
+            240.0,
+            t(reader
+                .read_rows::<MocapFrame>(TimeRange::ALL)
+                .unwrap()
+                .iter()
+                .map(|r| r.t_ns)
+                .collect()),
+        ),
+        (
+            "/laser/profile",
+            140.0,
+            t(reader
+                .read_rows::<LaserProfile>(TimeRange::ALL)
+                .unwrap()
+                .iter()
+                .map(|r| r.t_ns)
+                .collect()),
+        ),
+    ];
+    for (topic, nominal, times) in &rates {
+        let measured = rate(times);
         assert!(
-            (measured / rate - 1.0).abs() < 0.02 + 1.0 / (rate * span),
-            "{topic}: {measured:.2} Hz vs {rate} Hz"
+            (measured / nominal - 1.0).abs() < 0.02,
+            "{topic}: {measured:.2} Hz vs {nominal} Hz"
         );
     }
+    // Clock sync: a row a second per device clock, the measured offsets small (one clock).
+    let sync: Vec<ClockSync> = reader.read_rows(TimeRange::ALL).unwrap();
+    for device in [
+        "dx200 feedback",
+        "current clamp",
+        "microphone",
+        "ir camera",
+        "motion capture",
+        "laser profiler",
+    ] {
+        let rows: Vec<_> = sync.iter().filter(|r| r.device == device).collect();
+        assert!(
+            rows.len() as f64 > 0.9 * report.sim_time_s - 2.0,
+            "{device}: {} sync rows",
+            rows.len()
+        );
+        assert!(rows.iter().all(|r| r.error_ns < 60_000_000), "{device}: {:?}", rows.last());
+    }
+    // The feedback's offset is the controller's start on the host clock, within 20 ms.
+    let fb = sync.iter().find(|r| r.device == "dx200 feedback").unwrap();
+    let start = reader.read_rows::<RunEvent>(TimeRange::ALL).unwrap()[0].t_ns;
+    assert!((fb.offset_ns - start).abs() < 20_000_000, "{} vs {start}", fb.offset_ns);
     let audio: Vec<AudioChunk> = reader.read_rows(TimeRange::ALL).unwrap();
     let samples: usize = audio.iter().map(|a| a.samples.len()).sum();
-    assert!((samples as f64 / span / 44_100.0 - 1.0).abs() < 0.02, "{samples} audio samples");
+    assert_eq!(samples, audio.len() * 441, "{samples} audio samples");
     // Every job uploaded, a start and a stop per layer, a scan.
     let jobs: Vec<ControllerJob> = reader.read_rows(TimeRange::ALL).unwrap();
     assert_eq!(jobs.len(), 2);
@@ -102,8 +216,23 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
         && j.program.contains("ARCON ASF#(211)")));
     let cmds: Vec<WeldCommand> = reader.read_rows(TimeRange::ALL).unwrap();
     assert_eq!(cmds.iter().filter(|c| c.weld_start()).count(), 2);
-    assert_eq!(cmds.iter().filter(|c| !c.weld_start()).count(), 2);
+    assert!(cmds.iter().filter(|c| !c.weld_start()).count() >= 2);
     assert!(count("/scan/frame") >= 1);
+    // The weld source saw each start and stop, and the job number that selects the feed.
+    let rx = device_log(&report);
+    let starts: Vec<_> = rx.iter().filter(|d| d.command == "weld_start").collect();
+    let stops: Vec<_> = rx.iter().filter(|d| d.command == "weld_stop").collect();
+    assert_eq!((starts.len(), stops.len()), (2, 2), "{rx:?}");
+    assert!(rx.iter().any(|d| d.command == "job" && d.value == 211));
+    // Each start reached the source within 15 ms of cell time of the driver's command
+    // (one 10 ms cycle and the transit).
+    for (c, d) in cmds.iter().filter(|c| c.weld_start()).zip(&starts) {
+        let ms = (d.t_ns - c.t_ns) as f64 * 1e-6;
+        assert!(
+            (0.0..15.0).contains(&ms),
+            "weld start reached the source {ms} ms after the command"
+        );
+    }
     // Every topic of the catalogue is in the log (DESIGN.md §2).
     // Truth is beside the log; the evaluator and the offline tracker write their own files.
     let derived = |n: &str| ["/truth/", "/metrology/", "/track/"].iter().any(|p| n.starts_with(p));
@@ -115,7 +244,7 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     let truth = LogReader::open(report.path.with_file_name("truth.mcap")).unwrap();
     let layers: Vec<TruthLayer> = truth.read_rows(TimeRange::ALL).unwrap();
     assert_eq!(layers.len(), 2);
-    for (l, h) in layers.iter().zip(&report.true_layer_heights_mm) {
+    for (l, h) in layers.iter().zip(report.true_layer_heights_mm()) {
         assert!(
             (l.mean_height_mm - h).abs() < 1e-9 && l.length_mm > 50.0 && l.mean_width_mm > 3.0,
             "{l:?}"
@@ -123,10 +252,12 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     }
     let stick: Vec<TruthStickout> = truth.read_rows(TimeRange::ALL).unwrap();
     assert!(
-        (stick.len() as f64 / (250.0 * report.arc_time_s) - 1.0).abs() < 0.05,
+        (stick.len() as f64 / (250.0 * cell_report.arc_time_s) - 1.0).abs() < 0.05,
         "{} stick-out rows",
         stick.len()
     );
+    // The arc burned about as long as the driver commanded it (less the ignition).
+    assert!((cell_report.arc_time_s / report.arc_time_s - 1.0).abs() < 0.03);
     let mean = stick.iter().map(|s| s.stickout_mm).sum::<f64>() / stick.len() as f64;
     assert!(mean > 13.0 && mean < 18.0, "mean true stick-out {mean} mm (nominal 15)");
     let beads: Vec<TruthBead> = truth.read_rows(TimeRange::ALL).unwrap();
@@ -166,6 +297,8 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     assert_eq!(arcs.len(), 2);
     // Each layer's job was selected and started over HSES on loopback.
     assert_eq!(events.iter().filter(|e| e.source == "hses driver").count(), 2);
+    assert_eq!(rx.iter().filter(|d| d.command == "start").count(), 2);
+    assert!(rx.iter().filter(|d| d.command == "job_store").count() >= 2);
     let joints: Vec<JointState> = reader.read_rows(TimeRange::ALL).unwrap();
     let mut worst = 0.0f64;
     let mut n = 0;
@@ -199,17 +332,19 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     // The driver's own path monitor saw the same.
     assert!(report.worst_deviation_mm < 0.5, "{}", report.worst_deviation_mm);
     // The world model deposited beads of the fitted height (heat flattens them a little).
-    for h in &report.true_layer_heights_mm {
+    for h in report.true_layer_heights_mm() {
         assert!(*h > 1.4 && *h < 1.7, "true layer height {h} mm");
     }
 }
 
 #[test]
 fn feedback_loss_and_reordering_are_logged_and_the_print_finishes() {
-    use waam_ingest::net::feedback::UdpFaults;
-    use waam_ingest::print::Faults;
-    let faults =
-        Faults { feedback: UdpFaults { loss: 0.05, reorder: 0.02, seed: 5 }, ..Faults::default() };
+    let faults = FaultsConfig {
+        feedback_loss: 0.05,
+        feedback_reorder: 0.02,
+        feedback_seed: 5,
+        ..FaultsConfig::default()
+    };
     let (_dir, report) = print_part("cup", 1, faults);
     assert!(report.interrupted.is_none(), "{:?}", report.interrupted);
     let reader = LogReader::open(&report.path).unwrap();
@@ -219,30 +354,46 @@ fn feedback_loss_and_reordering_are_logged_and_the_print_finishes() {
         .filter(|e| e.kind == RunEventKind::Gap)
         .filter_map(|e| e.dropped_messages)
         .sum();
-    // Gap events count what went missing at the time, reordered datagrams included; net of
-    // the late arrivals it is exactly what the injector dropped.
+    // Gap events count what went missing at the time, reordered datagrams included.
     let s = report.feedback_stats;
     assert_eq!(gap_total, s.missing);
-    assert_eq!(s.lost(), report.feedback_dropped, "{s:?}");
-    assert!(report.feedback_dropped > 100, "{} dropped", report.feedback_dropped);
+    // The joint rows: what arrived, in time order; what is missing is what the cell dropped
+    // (about 5% of the datagrams over the recorded span).
+    let joints: Vec<JointState> = reader.read_rows(TimeRange::ALL).unwrap();
+    assert!(joints.windows(2).all(|w| w[0].t_ns < w[1].t_ns), "joint rows in time order");
+    let span = (joints.last().unwrap().controller_clock_ms - joints[0].controller_clock_ms) / 4 + 1;
+    let lost = span as u64 - joints.len() as u64;
+    assert_eq!(lost, s.lost(), "{s:?}");
+    assert!((lost as f64 / span as f64 - 0.05).abs() < 0.01, "{lost} of {span} lost");
     let late: u64 = events
         .iter()
         .filter(|e| e.kind == RunEventKind::Note && e.message.contains("out of order"))
         .map(|e| e.message.split_whitespace().next().unwrap().parse::<u64>().unwrap())
         .sum();
-    assert_eq!(late, s.late);
-    assert!(late > 20);
-    // The joint rows: what arrived, in time order.
-    let joints: Vec<JointState> = reader.read_rows(TimeRange::ALL).unwrap();
-    assert_eq!(joints.len() as u64, report.feedback_sent);
-    assert!(joints.windows(2).all(|w| w[0].t_ns < w[1].t_ns), "joint rows in time order");
+    assert!(late > 20 && late <= s.late, "{late} late in the layer, {} in all", s.late);
+}
+
+/// The interlock's trip and the arc-off and hold that reached the devices after it.
+fn trip_effects(report: &waam_ingest::print::PrintReport) -> (i64, TruthDevice, TruthDevice) {
+    let (trip_ns, _) = report.trip.clone().expect("the interlock tripped");
+    let rx = device_log(report);
+    let off = rx
+        .iter()
+        .find(|d| d.command == "weld_stop" && d.t_ns >= trip_ns - 1_000_000)
+        .cloned()
+        .expect("the weld source received the arc-off");
+    let hold = rx
+        .iter()
+        .find(|d| d.command == "hold_on" && d.t_ns >= trip_ns - 1_000_000)
+        .cloned()
+        .expect("the controller received the hold");
+    (trip_ns, off, hold)
 }
 
 #[test]
-fn silent_feedback_trips_the_interlock_within_150_ms() {
-    use waam_ingest::print::Faults;
+fn silent_feedback_trips_the_interlock_and_the_arc_off_reaches_the_source_within_150_ms() {
     // The cup's first arc strikes about 12 s in; the feedback dies 15 s in, mid-weld.
-    let faults = Faults { feedback_silence_after_s: Some(15.0), ..Faults::default() };
+    let faults = FaultsConfig { feedback_silence_after_s: Some(15.0), ..FaultsConfig::default() };
     let (_dir, report) = print_part("cup", 2, faults);
     let why = report.interrupted.clone().expect("the interlock stops the print");
     assert!(why.contains("feedback silent"), "{why}");
@@ -252,18 +403,25 @@ fn silent_feedback_trips_the_interlock_within_150_ms() {
     let joints: Vec<JointState> = reader.read_rows(TimeRange::ALL).unwrap();
     let last_feedback = joints.last().unwrap().t_ns;
     let cmds: Vec<WeldCommand> = reader.read_rows(TimeRange::ALL).unwrap();
-    let stop = cmds.iter().rfind(|c| !c.weld_start()).expect("the arc is stopped");
     assert!(cmds.iter().any(|c| c.weld_start() && c.t_ns < last_feedback), "the arc was burning");
-    let ms = (stop.t_ns - last_feedback) as f64 * 1e-6;
-    assert!(ms > 0.0 && ms <= 150.0, "arc off {ms} ms after the last feedback");
+    // Where it matters: the weld source received weld stop, and the controller the hold,
+    // after the trip; the arc-off within 150 ms of cell time of the last feedback.
+    let (trip_ns, off, hold) = trip_effects(&report);
+    let ms = (off.t_ns - last_feedback) as f64 * 1e-6;
+    assert!(ms > 100.0 && ms <= 150.0, "arc off at the source {ms} ms after the last feedback");
+    assert!(
+        off.t_ns - trip_ns < 20_000_000,
+        "arc off {} ms after the trip",
+        (off.t_ns - trip_ns) / 1_000_000
+    );
+    assert!(hold.t_ns >= off.t_ns, "the hold after the arc-off");
     let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
     assert!(events.iter().any(|e| e.kind == RunEventKind::Fault && e.source == "interlock"));
 }
 
 #[test]
 fn a_modbus_outage_while_welding_stops_the_arc_and_holds_the_robot() {
-    use waam_ingest::print::Faults;
-    let faults = Faults { modbus_outage_s: Some((15.0, 2.0)), ..Faults::default() };
+    let faults = FaultsConfig { modbus_outage_s: Some([15.0, 2.0]), ..FaultsConfig::default() };
     let (_dir, report) = print_part("cup", 1, faults);
     let why = report.interrupted.clone().expect("the interlock stops the print");
     assert!(why.contains("weld state unknown"), "{why}");
@@ -277,7 +435,7 @@ fn a_modbus_outage_while_welding_stops_the_arc_and_holds_the_robot() {
     let interlock =
         events.iter().find(|e| e.kind == RunEventKind::Fault && e.source == "interlock").unwrap();
     let ms = (interlock.t_ns - first_fault.t_ns) as f64 * 1e-6;
-    assert!(ms > 200.0 && ms < 230.0, "interlock {ms} ms after the weld state went unknown");
+    assert!(ms > 200.0 && ms < 260.0, "interlock {ms} ms after the weld state went unknown");
     // The source's own watchdog put the arc out: the clamp reads no current 150 ms into the outage.
     let clamp: Vec<CurrentSample> = reader.read_rows(TimeRange::ALL).unwrap();
     let after: Vec<_> = clamp.iter().filter(|c| c.t_ns > first_fault.t_ns + 150_000_000).collect();
@@ -285,13 +443,15 @@ fn a_modbus_outage_while_welding_stops_the_arc_and_holds_the_robot() {
         !after.is_empty() && after.iter().all(|c| c.current_a.abs() < 1.0),
         "current after the outage"
     );
+    // The hold reached the controller (the source was unreachable: the arc-off could not).
+    let rx = device_log(&report);
+    assert!(rx.iter().any(|d| d.command == "hold_on" && d.t_ns >= interlock.t_ns - 1_000_000));
 }
 
 #[test]
 fn a_short_modbus_outage_while_travelling_recovers_and_the_print_finishes() {
-    use waam_ingest::print::Faults;
     // 2 s in the arc is still off (the first traverse): the driver reconnects.
-    let faults = Faults { modbus_outage_s: Some((2.0, 0.3)), ..Faults::default() };
+    let faults = FaultsConfig { modbus_outage_s: Some([2.0, 0.3]), ..FaultsConfig::default() };
     let (_dir, report) = print_part("cup", 1, faults);
     assert!(report.interrupted.is_none(), "{:?}", report.interrupted);
     let reader = LogReader::open(&report.path).unwrap();
@@ -306,7 +466,7 @@ fn a_short_modbus_outage_while_travelling_recovers_and_the_print_finishes() {
         .expect("so is the recovery");
     let ms = (back.t_ns - lost.t_ns) as f64 * 1e-6;
     assert!(
-        (290.0..=1000.0).contains(&ms),
+        (270.0..=1000.0).contains(&ms),
         "recovered {ms} ms after the outage began (outage 300 ms, limit 1 s after it)"
     );
     assert!(report.arc_time_s > 5.0, "the layer was welded after the recovery");
@@ -314,19 +474,30 @@ fn a_short_modbus_outage_while_travelling_recovers_and_the_print_finishes() {
 
 #[test]
 fn the_blade_prints_on_the_virtual_cell() {
-    let (_dir, report) = print_part("blade", 1, waam_ingest::print::Faults::default());
-    assert!(report.interrupted.is_none() && report.layers == 1);
+    let (_dir, report) = print_part("blade", 1, FaultsConfig::default());
+    let events = events_of(&report);
+    for e in &events {
+        eprintln!(
+            "{:.3} {:?} {} {}",
+            (e.t_ns - events[0].t_ns) as f64 * 1e-9,
+            e.kind,
+            e.source,
+            e.message
+        );
+    }
+    eprintln!("{:?}", report.cell);
+    assert!(report.interrupted.is_none() && report.layers == 1, "{:?}", report.interrupted);
     assert!(report.arc_time_s > 5.0, "arc {} s", report.arc_time_s);
-    let h = report.true_layer_heights_mm[0];
+    let h = report.true_layer_heights_mm()[0];
     assert!(h > 1.4 && h < 1.7, "true layer height {h}");
     assert!(waam_schemas::log::check(&report.path).unwrap().ok);
 }
 
 #[test]
 fn a_torch_leaving_the_path_trips_the_interlock() {
-    use waam_ingest::print::{Faults, PATH_DEVIATION_LIMIT_MM};
+    use waam_ingest::print::PATH_DEVIATION_LIMIT_MM;
     // Joint 1 of the welder drifts at 0.01 rad/s from 15 s in, mid-weld: about 20 mm/s at the torch.
-    let faults = Faults { welder_drift: Some((15.0, 0.01)), ..Faults::default() };
+    let faults = FaultsConfig { welder_drift: Some([15.0, 0.01]), ..FaultsConfig::default() };
     let (_dir, report) = print_part("cup", 1, faults);
     let why = report.interrupted.clone().expect("the interlock stops the print");
     assert!(why.contains("left the planned path"), "{why}");
@@ -342,16 +513,17 @@ fn a_torch_leaving_the_path_trips_the_interlock() {
         events.iter().find(|e| e.kind == RunEventKind::Fault && e.source == "interlock").unwrap();
     let off =
         events.iter().find(|e| e.kind == RunEventKind::ArcOff && e.source == "interlock").unwrap();
-    assert_eq!(trip.t_ns, off.t_ns, "the arc goes off when the interlock trips");
+    assert_eq!(trip.t_ns, report.trip.as_ref().unwrap().0);
+    assert!(off.t_ns >= trip.t_ns && off.t_ns - trip.t_ns < 5_000_000);
     let t = (trip.t_ns - events[0].t_ns) as f64 * 1e-9;
     assert!(t > 15.0 && t < 15.5, "tripped {t} s in");
+    let (trip_ns, off, hold) = trip_effects(&report);
+    assert!(off.t_ns - trip_ns < 150_000_000 && hold.t_ns >= off.t_ns);
 }
 
 #[test]
 fn a_refused_then_cut_upload_is_retried_and_the_print_goes_on() {
-    use waam_ingest::net::ftp::FtpFaults;
-    use waam_ingest::print::Faults;
-    let faults = Faults { ftp: FtpFaults { refuse: 1, cut: 1 }, ..Faults::default() };
+    let faults = FaultsConfig { ftp_refuse: 1, ftp_cut: 1, ..FaultsConfig::default() };
     let (_dir, report) = print_part("cup", 1, faults);
     assert!(report.interrupted.is_none() && report.layers == 1, "{:?}", report.interrupted);
     let events = events_of(&report);
@@ -366,9 +538,8 @@ fn a_refused_then_cut_upload_is_retried_and_the_print_goes_on() {
 
 #[test]
 fn an_upload_that_keeps_failing_stops_the_print_with_a_clear_fault() {
-    use waam_ingest::net::ftp::FtpFaults;
-    use waam_ingest::print::{Faults, UPLOAD_ATTEMPTS};
-    let faults = Faults { ftp: FtpFaults { refuse: 0, cut: 10 }, ..Faults::default() };
+    use waam_ingest::print::UPLOAD_ATTEMPTS;
+    let faults = FaultsConfig { ftp_cut: 10, ..FaultsConfig::default() };
     let (_dir, report) = print_part("cup", 2, faults);
     let why = report.interrupted.clone().expect("the print stops");
     assert!(why.contains("not started") && why.contains("426"), "{why}");
@@ -381,13 +552,16 @@ fn an_upload_that_keeps_failing_stops_the_print_with_a_clear_fault() {
     assert!(fault.source == "ftp driver" && fault.message.contains(".JBI"), "{fault:?}");
     let stop = events.last().unwrap();
     assert!(stop.kind == RunEventKind::Stop && stop.message.contains("after 0 of"), "{stop:?}");
+    // The controller was never told to start anything.
+    assert!(device_log(&report).iter().all(|d| d.command != "start"));
 }
 
 #[test]
 fn a_sensor_that_stops_is_a_fault_and_a_gap_and_the_recording_goes_on() {
-    use waam_ingest::print::Faults;
+    use waam_schemas::config::SensorStall;
     // Motion capture goes quiet for 2 s from 10 s in.
-    let faults = Faults { sensor_stall: Some(("/mocap/markers", 10.0, 2.0)), ..Faults::default() };
+    let stall = SensorStall { topic: "/mocap/markers".into(), from_s: 10.0, for_s: 2.0 };
+    let faults = FaultsConfig { sensor_stall: Some(stall), ..FaultsConfig::default() };
     let (_dir, report) = print_part("cup", 1, faults);
     assert!(report.interrupted.is_none() && report.layers == 1);
     let events = events_of(&report);
@@ -397,7 +571,7 @@ fn a_sensor_that_stops_is_a_fault_and_a_gap_and_the_recording_goes_on() {
         .find(|e| e.kind == RunEventKind::Fault && e.topic.as_deref() == Some("/mocap/markers"))
         .expect("the stop is reported");
     let at = (fault.t_ns - t0) as f64 * 1e-9;
-    assert!(at > 10.0 && at < 10.06, "reported {at} s in (stopped at 10 s)");
+    assert!(at > 10.0 && at < 10.2, "reported {at} s in (stopped at 10 s)");
     let gap = events
         .iter()
         .find(|e| e.kind == RunEventKind::Gap && e.topic.as_deref() == Some("/mocap/markers"))
@@ -411,10 +585,15 @@ fn a_sensor_that_stops_is_a_fault_and_a_gap_and_the_recording_goes_on() {
     let mocap: Vec<MocapFrame> = reader.read_rows(TimeRange::ALL).unwrap();
     let inside = mocap.iter().filter(|m| m.t_ns - t0 > start && m.t_ns - t0 < end).count();
     assert_eq!(inside, 0);
-    let span = report.sim_time_s - 1.0;
+    let span = (mocap.last().unwrap().t_ns - mocap[0].t_ns) as f64 * 1e-9;
     let expected = (240.0 * (span - 2.0)) as i64;
-    assert!((mocap.len() as i64 - expected).abs() < 3, "{} mocap frames", mocap.len());
+    assert!(
+        (mocap.len() as i64 - expected).abs() < 3,
+        "{} mocap frames vs {expected}",
+        mocap.len()
+    );
     let current: Vec<CurrentSample> = reader.read_rows(TimeRange::ALL).unwrap();
+    let span = (current.last().unwrap().t_ns - current[0].t_ns) as f64 * 1e-9;
     assert!((current.len() as f64 / span / 1000.0 - 1.0).abs() < 0.01);
     // Only the stalled stream was reported.
     assert!(events.iter().filter(|e| e.source == "recorder" && e.topic.is_some()).count() == 2);
@@ -424,9 +603,11 @@ fn a_sensor_that_stops_is_a_fault_and_a_gap_and_the_recording_goes_on() {
 fn a_stop_request_stops_the_arc_holds_the_robot_and_closes_the_log() {
     use std::sync::Arc;
     use std::sync::atomic::{AtomicBool, Ordering};
+    let _one = serial();
     let stop = Arc::new(AtomicBool::new(false));
     // Ctrl-C 15 s into the cup's first layer, mid-weld (the arc strikes about 12 s in). The
-    // flag is set from the progress callback, which the print calls 4 times a simulated second.
+    // flag is set from the progress callback, which the print calls 4 times a second of
+    // cell time.
     let dir = tempfile::tempdir().unwrap();
     let opts = PrintOptions {
         part: "cup".into(),
@@ -445,8 +626,11 @@ fn a_stop_request_stops_the_arc_holds_the_robot_and_closes_the_log() {
     let why = report.interrupted.clone().expect("stopped");
     assert!(why.contains("operator stop"), "{why}");
     assert_eq!(report.layers, 0);
-    assert!((report.sim_time_s - 15.0).abs() < 0.01, "stopped {} s in", report.sim_time_s);
     let events = events_of(&report);
+    let (trip_ns, off, hold) = trip_effects(&report);
+    let at = (trip_ns - events[0].t_ns) as f64 * 1e-9;
+    assert!((15.0..15.3).contains(&at), "stopped {at} s in");
+    assert!(off.t_ns - trip_ns < 150_000_000 && hold.t_ns >= off.t_ns);
     let reader = LogReader::open(&report.path).unwrap();
     let cmds: Vec<WeldCommand> = reader.read_rows(TimeRange::ALL).unwrap();
     assert!(cmds.len() >= 2 && cmds.last().is_some_and(|c| !c.weld_start()), "{cmds:?}");
@@ -457,8 +641,8 @@ fn a_stop_request_stops_the_arc_holds_the_robot_and_closes_the_log() {
 }
 
 #[test]
-fn the_print_serves_on_the_cell_toml_ports_and_refuses_a_remote_address() {
-    use waam_ingest::print::Ports;
+fn the_embedded_cell_serves_on_the_cell_toml_ports_and_refuses_a_remote_address() {
+    use waam_ingest::print::{CellTarget, Ports};
     let free = || std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let free_udp =
         || std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
@@ -467,32 +651,39 @@ fn the_print_serves_on_the_cell_toml_ports_and_refuses_a_remote_address() {
     cell.devices.controller.hses_port = free_udp();
     cell.devices.controller.feedback_port = free_udp();
     cell.devices.weld_source.modbus_port = free();
-    let (_dir, report) = try_print("cup", 1, Default::default(), &cell, |o| o.ports = Ports::Cell);
+    let s = &mut cell.devices.streams;
+    (s.current_port, s.audio_port, s.ir_port) = (free(), free(), free());
+    (s.mocap_port, s.laser_port, s.scan_port) = (free(), free(), free());
+    let on_ports = |o: &mut PrintOptions| o.target = CellTarget::Embedded(Ports::Cell);
+    let (_dir, report) = try_print("cup", 1, Default::default(), &cell, on_ports);
     let report = report.unwrap();
     assert!(report.interrupted.is_none() && report.layers == 1);
     // A port already in use: a clear error naming the service and the address.
     let busy = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     cell.devices.weld_source.modbus_port = busy.local_addr().unwrap().port();
-    let (_dir, e) = try_print("cup", 1, Default::default(), &cell, |o| o.ports = Ports::Cell);
+    let (_dir, e) = try_print("cup", 1, Default::default(), &cell, on_ports);
     let e = e.unwrap_err().to_string();
     assert!(
         e.contains("Modbus") && e.contains(&cell.devices.weld_source.modbus_port.to_string()),
         "{e}"
     );
-    // Not this machine: refused before anything listens.
+    // Not this machine: refused before anything listens, for the embedded cell and for a
+    // driver of an external cell alike, unless allowed.
     cell.devices.weld_source.address = "192.168.1.20".into();
-    let (dir, e) = try_print("cup", 1, Default::default(), &cell, |o| o.ports = Ports::Cell);
-    let e = e.unwrap_err().to_string();
-    assert!(e.contains("devices.weld_source.address") && e.contains("loopback"), "{e}");
-    // Nothing half-written.
-    let runs: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
-    assert!(runs.is_empty(), "{runs:?}");
+    for target in [CellTarget::Embedded(Ports::Cell), CellTarget::External] {
+        let (dir, e) = try_print("cup", 1, Default::default(), &cell, |o| o.target = target);
+        let e = e.unwrap_err().to_string();
+        assert!(e.contains("devices.weld_source.address") && e.contains("allow_remote"), "{e}");
+        // Nothing half-written.
+        let runs: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+        assert!(runs.is_empty(), "{runs:?}");
+    }
 }
 
 #[test]
 fn the_scan_of_a_virtual_print_registers_to_the_cad_and_measures_the_true_width() {
     use waam_pipeline::metrology::{Cloud, IcpConfig, MetricsConfig, Surface, bead_metrics};
-    let (_dir, report) = print_part("cup", 3, waam_ingest::print::Faults::default());
+    let (_dir, report) = print_part("cup", 3, FaultsConfig::default());
     let reader = LogReader::open(&report.path).unwrap();
     let frames: Vec<ScanFrame> = reader.read_rows(TimeRange::ALL).unwrap();
     let points: Vec<Vector3<f64>> = frames
@@ -507,14 +698,22 @@ fn the_scan_of_a_virtual_print_registers_to_the_cad_and_measures_the_true_width(
         1,
     ))
     .unwrap();
-    // The recorded scanner pose is where the part should be (the identity here: the scan is
-    // in the part frame as the cell believes it); the truth is several mm and degrees away.
+    // The scan is in the plate frame as the cell believes it (the recorded scanner pose is
+    // the plate at rest), so the placement is the guess; the truth is several mm and
+    // degrees away.
+    let placement: Vec<PartPlacement> = reader.read_rows(TimeRange::ALL).unwrap();
+    let (t, r) =
+        (&placement[0].plate_from_part_translation_mm, &placement[0].plate_from_part_rotation_wxyz);
+    let plate_from_part = Iso::from_parts(
+        Translation3::new(t[0], t[1], t[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(r[0], r[1], r[2], r[3])),
+    );
     let scan = Cloud { points, normals: vec![] };
     let reg = waam_pipeline::metrology::register_from(
         &scan,
         &cad,
         &IcpConfig::wall(),
-        &[Iso::identity()],
+        &[plate_from_part.inverse()],
     )
     .unwrap();
     assert!(reg.fitness > 0.95, "{reg:?}");

@@ -6,14 +6,15 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use waam_ingest::clock::CellClock;
 use waam_ingest::net::feedback::FeedbackReceiver;
 use waam_ingest::net::ftp::upload;
 use waam_ingest::net::hses::HsesClient;
-use waam_ingest::print::Ports;
+use waam_ingest::net::modbus::WeldDriver;
 use waam_ingest::protocol::feedback::{Feedback, deg_e4_to_rad};
 use waam_ingest::protocol::hses::{JobName, ReplyBody, Request, Switch};
 use waam_ingest::protocol::weldcom::{BLOCK_LEN, READ_BASE, ReadBlock};
-use waam_ingest::virtual_cell::{CellEvent, VirtualCell};
+use waam_ingest::virtual_cell::{CellEvent, Ports, VirtualCell, VirtualCellOptions};
 use waam_pipeline::plan::stage::{PlanFile, plan_rows};
 use waam_pipeline::plan::{PlanConfig, plan};
 use waam_pipeline::program::stage::{Dialect, ProgramOptions, generate};
@@ -74,9 +75,15 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
     let cell = CellConfig::reference();
     let (jobs, waypoints) = cup_layer(&cell);
     let mut feedback = FeedbackReceiver::bind("127.0.0.1:0".parse().unwrap()).unwrap();
-    let mut vcell =
-        VirtualCell::start(&cell, Ports::Ephemeral, Some(feedback.local_addr().unwrap()), 7)
-            .unwrap();
+    let opts = VirtualCellOptions {
+        ports: Ports::Ephemeral,
+        feedback_to: Some(feedback.local_addr().unwrap()),
+        seed: 7,
+        ir: false,
+        ..VirtualCellOptions::default()
+    };
+    // The cell runs at 20x real time on its own thread; everything below goes over sockets.
+    let mut vcell = VirtualCell::start(&cell, opts, CellClock::start(20.0)).unwrap();
     // The driver's feedback reader: its own thread, reading all the time, as a UDP reader must.
     let shared: Arc<std::sync::Mutex<Vec<Feedback>>> = Arc::default();
     let reading = Arc::new(AtomicBool::new(true));
@@ -99,15 +106,15 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
     }
     let stop = Arc::new(AtomicBool::new(false));
     let stop_cell = stop.clone();
-    // The cell runs at 20x real time on its own thread; everything below goes over sockets.
     let cell_thread = std::thread::spawn(move || {
         let mut events = Vec::new();
         vcell
-            .run(20.0, Some(600.0), &|| stop_cell.load(Ordering::SeqCst), &mut |t, e| {
+            .run(Some(600.0), &|| stop_cell.load(Ordering::SeqCst), &mut |t, e| {
                 events.push((t, e.clone()))
             })
             .unwrap();
-        (events, vcell.feedback_sent, vcell.sim_time_s())
+        let report = vcell.finish().unwrap();
+        (events, report.feedback_sent, report.sim_time_s)
     });
 
     let ctl = &cell.devices.controller;
@@ -131,30 +138,54 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
     }
 
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    // The client is the weld source's fieldbus master: it writes the command block every
+    // cycle, weld start while the job's feedback asks for the arc.
+    let mut weld = WeldDriver::connect(addr.modbus).unwrap();
+    let cycle = |weld: &mut WeldDriver, f: Option<Feedback>| {
+        let want = f.is_some_and(|f| f.status.arc_command() && f.status.running());
+        if want != weld.weld_start() {
+            let job = f.map_or(0, |f| f.reserved[0] as u16);
+            weld.command(want, job, 0);
+        }
+        weld.cycle(0).unwrap()
+    };
     let mut saw_arc = false;
     let mut held = false;
     let mut hold_checked = false;
+    let mut saw_resumed_arc = false;
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         assert!(Instant::now() < deadline, "the job did not finish");
         let last = last_feedback();
-        if !saw_arc && last.is_some() && weld_state(&rt, addr.modbus).current_a > 50.0 {
+        let state = cycle(&mut weld, last);
+        if !saw_arc && last.is_some() && state.current_a > 50.0 {
             saw_arc = true;
-            // Hold mid-weld: the arc goes out and the robot stops.
+            // Hold mid-weld: the job drops its arc request, the robot stops.
             assert_eq!(request(&mut hses, Request::Hold(Switch::On)), ReplyBody::Done);
             held = true;
-            std::thread::sleep(Duration::from_millis(40)); // 0.8 s simulated
+            for _ in 0..40 {
+                // 0.8 s of cell time, the master cycling.
+                cycle(&mut weld, last_feedback());
+                std::thread::sleep(Duration::from_millis(1));
+            }
             let a = last_feedback().unwrap();
-            std::thread::sleep(Duration::from_millis(20));
+            assert!(!a.status.arc_command(), "no arc request while held");
+            for _ in 0..20 {
+                cycle(&mut weld, last_feedback());
+                std::thread::sleep(Duration::from_millis(1));
+            }
             let b = last_feedback().unwrap();
             assert_eq!(a.r1_pulses, b.r1_pulses, "the robot stands still on hold");
             assert!(b.clock_ms > a.clock_ms);
-            let w = weld_state(&rt, addr.modbus);
+            let w = cycle(&mut weld, last_feedback());
             assert!(w.current_a < 1.0, "arc out on hold: {} A", w.current_a);
             // Release and start again: the job resumes where it stopped.
             assert_eq!(request(&mut hses, Request::Hold(Switch::Off)), ReplyBody::Done);
             assert_eq!(request(&mut hses, Request::StartJob), ReplyBody::Done);
             hold_checked = true;
+        }
+        if hold_checked && !saw_resumed_arc {
+            saw_resumed_arc = state.current_a > 50.0;
         }
         if held && last.is_some_and(|f| !f.status.running() && f.job_step > 0) {
             break;
@@ -162,6 +193,11 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
         std::thread::sleep(Duration::from_millis(1));
     }
     assert!(hold_checked);
+    // A second client may monitor the source read-only (function 3).
+    drop(weld);
+    let w = weld_state(&rt, addr.modbus);
+    assert!(w.current_a < 1.0, "{w:?}");
+    assert!(saw_resumed_arc, "the arc strikes again after the resume");
     std::thread::sleep(Duration::from_millis(20));
     stop.store(true, Ordering::SeqCst);
     let (events, sent, sim_s) = cell_thread.join().unwrap();
@@ -186,9 +222,8 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
     let started = events.iter().filter(|(_, e)| matches!(e, CellEvent::JobStarted { .. })).count();
     assert_eq!(started, 1, "the second start resumes, it does not restart");
     assert!(events.iter().any(|(_, e)| matches!(e, CellEvent::JobFinished { .. })));
-    let arcs_on =
-        events.iter().filter(|(_, e)| matches!(e, CellEvent::Arc { on: true, .. })).count();
-    assert!(arcs_on >= 1);
+    let arcs_on = events.iter().filter(|(_, e)| matches!(e, CellEvent::Burning(true))).count();
+    assert!(arcs_on >= 2, "struck, held, struck again: {arcs_on}");
     // The job line and step only move forward.
     assert!(received.windows(2).all(|w| w[1].job_step >= w[0].job_step));
 }

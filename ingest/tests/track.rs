@@ -7,6 +7,12 @@ use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::{LogReader, TimeRange};
 use waam_schemas::rows::*;
 
+/// One print at a time in this binary.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 /// Tracks every frame of a recorded print: (frame rows, arc-on flags, truth stick-out at
 /// each frame, and the live tracker's per-layer height estimates with the true heights).
 #[allow(clippy::type_complexity)]
@@ -67,11 +73,10 @@ fn track_print(
 #[test]
 fn the_tracker_finds_the_torch_and_measures_the_stickout_against_the_truth() {
     let cases = [("cup", "ER4043"), ("cup", "ER316L"), ("blade", "ER70S-6"), ("blade", "ER4043")];
-    let prints: Vec<_> = std::thread::scope(|s| {
-        let handles: Vec<_> =
-            cases.iter().map(|(p, m)| s.spawn(move || track_print(p, m, 3))).collect();
-        handles.into_iter().map(|h| h.join().unwrap()).collect()
-    });
+    // One print at a time: each runs a virtual cell at 10x real time with every sensor, and
+    // prints side by side on two cores would make each other late.
+    let _one = serial();
+    let prints: Vec<_> = cases.iter().map(|(p, m)| track_print(p, m, 3)).collect();
     for ((part, material), (rows, arcs, truths, heights)) in cases.into_iter().zip(prints) {
         let herr: Vec<f64> = heights.iter().map(|(e, t)| (e - t).abs()).collect();
         let hmean = herr.iter().sum::<f64>() / herr.len() as f64;
@@ -168,9 +173,9 @@ fn correlation(a: &[f64], b: &[f64]) -> f64 {
 #[test]
 fn the_live_tracker_decides_every_layer_and_closed_loop_is_compared_with_open_loop() {
     let layers = 12;
-    let open = std::thread::spawn(move || live_print(false, layers));
+    let _one = serial();
+    let (open_rms, open, open_decisions, open_truth) = live_print(false, layers);
     let (closed_rms, closed, decisions, closed_truth) = live_print(true, layers);
-    let (open_rms, open, open_decisions, open_truth) = open.join().unwrap();
     for (i, (c, o)) in closed.iter().zip(&open).enumerate() {
         println!(
             "layer {i}: closed top {:.3} vs slice {:.3} ({:+.3}); open top {:.3} vs slice {:.3} ({:+.3}); stick-out measured {:.2} / true {:.2} (closed), {:.2} / {:.2} (open); next slice {} (+{})",

@@ -83,6 +83,70 @@ pub struct CellConfig {
     /// `[log]`: event-log writer settings; the whole table and each key are optional.
     #[serde(default)]
     pub log: LogConfig,
+    /// `[faults]`: faults the virtual cell injects (fault drills and tests); real devices
+    /// ignore it. Absent: none.
+    #[serde(default, skip_serializing_if = "FaultsConfig::is_none")]
+    pub faults: FaultsConfig,
+}
+
+/// `[faults]`: what the virtual cell injects. Times are seconds of cell time from the cell's
+/// start; every fault shows in the session log of a print that meets it.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FaultsConfig {
+    /// Probability that a joint-feedback datagram is dropped.
+    pub feedback_loss: f64,
+    /// Probability that a datagram is held back and sent after the next one.
+    pub feedback_reorder: f64,
+    /// Seed of the loss and reordering draws.
+    pub feedback_seed: u64,
+    /// The controller stops sending feedback this long after the cell starts.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feedback_silence_after_s: Option<f64>,
+    /// The weld source's Modbus server goes down at `[from_s, for_s]`: no replies,
+    /// connections refused.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub modbus_outage_s: Option<[f64; 2]>,
+    /// A servo fault: from `[from_s, rate_rad_per_s]` the welding robot's joint 1 drifts from
+    /// its commanded value, as a failing drive or a collision would make it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub welder_drift: Option<[f64; 2]>,
+    /// The first this many job uploads are refused (550).
+    pub ftp_refuse: u32,
+    /// The next this many uploads are cut off half-way (426).
+    pub ftp_cut: u32,
+    /// A sensor stops delivering for a while.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sensor_stall: Option<SensorStall>,
+}
+
+impl FaultsConfig {
+    /// No fault at all (the table is left out of a written cell.toml).
+    pub fn is_none(&self) -> bool {
+        *self == FaultsConfig::default()
+    }
+
+    /// Whether `topic`'s sensor is stalled at cell time `t_s`.
+    pub fn stalled(&self, topic: &str, t_s: f64) -> bool {
+        self.sensor_stall
+            .as_ref()
+            .is_some_and(|s| s.topic == topic && t_s >= s.from_s && t_s < s.from_s + s.for_s)
+    }
+
+    /// Whether the weld source's Modbus server is down at cell time `t_s`.
+    pub fn modbus_down(&self, t_s: f64) -> bool {
+        self.modbus_outage_s.is_some_and(|[a, d]| t_s >= a && t_s < a + d)
+    }
+}
+
+/// `[faults.sensor_stall]`: a sensor (by topic: `/current/samples`, `/audio/chunk`,
+/// `/ir/frame`, `/mocap/markers`, `/laser/profile`) delivers nothing from `from_s` for `for_s`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorStall {
+    pub topic: String,
+    pub from_s: f64,
+    pub for_s: f64,
 }
 
 /// `[cell]`: identification of the cell.
@@ -91,6 +155,30 @@ pub struct CellConfig {
 pub struct CellInfo {
     /// A short name, recorded in every run (`"rpi-waam-testbed"`).
     pub name: String,
+    /// The drivers may connect to addresses off this machine. Without it, any device
+    /// address that is not loopback is an error: a real cell is opted into on purpose.
+    #[serde(default)]
+    pub allow_remote: bool,
+    /// The cell's clock as a multiple of real time: 1 for real hardware (the default); the
+    /// virtual cell's `waam sim --speed`. The drivers' timeouts and rates run on this clock.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub clock_speed: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(v: &f64) -> bool {
+    *v == 1.0
+}
+
+fn loopback() -> String {
+    "127.0.0.1".into()
+}
+
+fn watchdog_default() -> f64 {
+    100.0
 }
 
 /// One robot arm or positioner in product-of-exponentials form.
@@ -222,6 +310,40 @@ pub struct DevicesConfig {
     pub laser: LaserConfig,
     /// The post-print 3-D scanner.
     pub scanner: ScannerConfig,
+    /// The sensor streams: each sensor's rows as an Arrow IPC stream over TCP.
+    #[serde(default)]
+    pub streams: StreamsConfig,
+}
+
+/// `[devices.streams]`: where each sensor's rows are served, one TCP port per sensor, each
+/// carrying one Arrow IPC stream (the schema, then record batches of the sensor's topic
+/// schema, as recorded). The virtual cell serves them; on a real cell a gateway beside each
+/// sensor does (ARCHITECTURE.md, "Sensor streams").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StreamsConfig {
+    pub address: String,
+    pub current_port: u16,
+    pub audio_port: u16,
+    pub ir_port: u16,
+    pub mocap_port: u16,
+    pub laser_port: u16,
+    /// The 3-D scanner: a connection asks for one scan of the part as it stands.
+    pub scan_port: u16,
+}
+
+impl Default for StreamsConfig {
+    fn default() -> Self {
+        StreamsConfig {
+            address: loopback(),
+            current_port: 7101,
+            audio_port: 7102,
+            ir_port: 7103,
+            mocap_port: 7104,
+            laser_port: 7105,
+            scan_port: 7106,
+        }
+    }
 }
 
 /// Robot controller families.
@@ -254,6 +376,9 @@ pub struct ControllerConfig {
     pub feedback_port: u16,
     /// Joint-feedback datagram rate (Hz).
     pub feedback_rate_hz: f64,
+    /// Where the controller streams the joint feedback: the recording PC (default loopback).
+    #[serde(default = "loopback")]
+    pub feedback_host: String,
 }
 
 /// Weld power-source families.
@@ -284,6 +409,10 @@ pub struct WeldSourceConfig {
     pub read_base_register: u16,
     /// Registers per block, written and read in one function-23 call.
     pub register_count: u16,
+    /// The source's fieldbus watchdog (ms): with no write from its master for this long it
+    /// puts the arc out by itself and reports a communication error.
+    #[serde(default = "watchdog_default")]
+    pub watchdog_ms: f64,
 }
 
 /// IR camera families.
@@ -463,6 +592,7 @@ impl CellConfig {
     pub fn validate(&self, source_name: &str) -> Result<()> {
         let c = Checker { source_name };
         c.non_empty("cell.name", &self.cell.name)?;
+        c.positive("cell.clock_speed", self.cell.clock_speed)?;
         if self.robots.is_empty() {
             return Err(c.error("robots", "expected at least one robot, found none"));
         }
@@ -579,7 +709,22 @@ fn validate_devices(
     c.nonzero("devices.controller.feedback_port", controller.feedback_port)?;
     c.positive("devices.controller.feedback_rate_hz", controller.feedback_rate_hz)?;
 
+    c.non_empty("devices.controller.feedback_host", &controller.feedback_host)?;
+    let streams = &devices.streams;
+    c.non_empty("devices.streams.address", &streams.address)?;
+    for (name, port) in [
+        ("current_port", streams.current_port),
+        ("audio_port", streams.audio_port),
+        ("ir_port", streams.ir_port),
+        ("mocap_port", streams.mocap_port),
+        ("laser_port", streams.laser_port),
+        ("scan_port", streams.scan_port),
+    ] {
+        c.nonzero(&format!("devices.streams.{name}"), port)?;
+    }
+
     let weld = &devices.weld_source;
+    c.positive("devices.weld_source.watchdog_ms", weld.watchdog_ms)?;
     c.non_empty("devices.weld_source.address", &weld.address)?;
     c.nonzero("devices.weld_source.modbus_port", weld.modbus_port)?;
     c.positive("devices.weld_source.cycle_hz", weld.cycle_hz)?;

@@ -135,6 +135,8 @@ topics! {
         "virtual cell ground truth (truth.mcap only): wire stick-out while the arc burns";
     TRUTH_BEAD = "/truth/bead", "waam.TruthBead"/1, 0.0 Hz, 1 rows, Zstd,
         "virtual cell ground truth (truth.mcap only): the as-built bead elements";
+    TRUTH_DEVICE = "/truth/device", "waam.TruthDevice"/1, 0.0 Hz, 1 rows, Zstd,
+        "virtual cell ground truth (truth.mcap only): what a virtual device received, on its own clock";
 }
 
 /// The catalogue entry of a topic name.

@@ -117,6 +117,7 @@ fn schemas_are_pinned() {
         describe::<TruthLayer>(),
         describe::<TruthStickout>(),
         describe::<TruthBead>(),
+        describe::<TruthDevice>(),
     ];
     assert_eq!(all.len(), topics::CATALOGUE.len(), "a row type for every topic");
     let expected = include_str!("schemas.txt");

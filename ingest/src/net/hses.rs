@@ -195,6 +195,41 @@ impl HsesClient {
         Ok((self.next_id, kind))
     }
 
+    /// The reply to request `id` if it has arrived (older replies are passed over).
+    pub fn try_reply(&mut self, id: u8, kind: RequestKind) -> Result<Option<ReplyBody>> {
+        let mut buf = [0u8; 1024];
+        loop {
+            match self.socket.recv_from(&mut buf) {
+                Ok((n, _)) => {
+                    let Ok(r) = decode_reply(&buf[..n], kind) else { continue };
+                    if r.request_id == id {
+                        return Ok(Some(r.body));
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Ok(None),
+                Err(e) => return Err(io("recv", e)),
+            }
+        }
+    }
+
+    /// Sends `request` and waits at most `timeout` for its reply; a refusal is an error with
+    /// the controller's added status code.
+    pub fn call(&mut self, request: Request, timeout: Duration) -> Result<ReplyBody> {
+        let what = request.kind();
+        let (id, kind) = self.send(request)?;
+        match self.reply(id, kind, timeout)? {
+            ReplyBody::Failure(f) => Err(Error::Device {
+                device: "dx200 hses".into(),
+                message: format!(
+                    "{what} refused: status 0x{:02X}, added status 0x{:04X}",
+                    f.status.get(),
+                    f.added_status
+                ),
+            }),
+            body => Ok(body),
+        }
+    }
+
     /// The reply to request `id`, waiting at most `timeout` (bounded: the cell's time).
     pub fn reply(&mut self, id: u8, kind: RequestKind, timeout: Duration) -> Result<ReplyBody> {
         let deadline = Instant::now() + timeout;
@@ -202,10 +237,8 @@ impl HsesClient {
         loop {
             match self.socket.recv_from(&mut buf) {
                 Ok((n, _)) => {
-                    let r = decode_reply(&buf[..n], kind).map_err(|e| Error::Device {
-                        device: "hses".into(),
-                        message: e.to_string(),
-                    })?;
+                    // A late reply to an earlier request (of another kind) is passed over.
+                    let Ok(r) = decode_reply(&buf[..n], kind) else { continue };
                     if r.request_id == id {
                         return Ok(r.body);
                     }

@@ -16,7 +16,9 @@ use std::time::Duration;
 
 use tokio_modbus::client::{Context, Reader};
 use tokio_modbus::prelude::{ExceptionCode, Request, Response};
-use waam_schemas::rows::{WeldCommand, WeldState};
+use waam_schemas::rows::{TruthDevice, WeldCommand, WeldState};
+
+use crate::clock::CellClock;
 
 use crate::protocol::weldcom::{
     BLOCK_LEN, ControlBits, JOB_MODE, READ_BASE, ReadBlock, WRITE_BASE, WriteBlock,
@@ -37,6 +39,56 @@ struct TpsiService {
     source: Arc<Mutex<WeldSource>>,
     /// Fault injection: while set the server answers nothing and refuses connections.
     down: Arc<AtomicBool>,
+    /// What the source received, on its own clock (the cell's).
+    received: Arc<Mutex<Received>>,
+    clock: CellClock,
+}
+
+/// What the virtual TPS/i received over Modbus: every write that changed the command block,
+/// stamped on the device's clock, and counts of the calls.
+#[derive(Debug, Default)]
+pub struct Received {
+    pub log: Vec<TruthDevice>,
+    /// Function-23 calls (each writes the command block) and read-only calls (3, 4).
+    pub writes: u64,
+    pub reads: u64,
+    last: Option<WriteBlock>,
+}
+
+impl Received {
+    fn write(&mut self, t_ns: i64, block: &WriteBlock) {
+        self.writes += 1;
+        let before = self.last.replace(*block);
+        let bit = |b: Option<WriteBlock>, m: u16| b.is_some_and(|b| b.control.has(m));
+        let mut note = |command: &str, value: i64, detail: String| {
+            self.log.push(TruthDevice {
+                t_ns,
+                device: "fronius-tpsi".into(),
+                command: command.into(),
+                value,
+                detail,
+            });
+        };
+        let now = Some(*block);
+        if bit(now, ControlBits::WELD_START) != bit(before, ControlBits::WELD_START) {
+            let on = bit(now, ControlBits::WELD_START);
+            note(
+                if on { "weld_start" } else { "weld_stop" },
+                i64::from(block.control.0),
+                format!("control bits 0x{:04X}, job {}", block.control.0, block.job),
+            );
+        }
+        if bit(now, ControlBits::ROBOT_READY) != bit(before, ControlBits::ROBOT_READY) {
+            note(
+                "robot_ready",
+                i64::from(bit(now, ControlBits::ROBOT_READY)),
+                format!("control bits 0x{:04X}", block.control.0),
+            );
+        }
+        if before.is_none_or(|b| b.job != block.job || b.working_mode != block.working_mode) {
+            note("job", i64::from(block.job), format!("working mode {}", block.working_mode));
+        }
+    }
 }
 
 impl tokio_modbus::server::Service for TpsiService {
@@ -61,6 +113,9 @@ impl tokio_modbus::server::Service for TpsiService {
                     match WriteBlock::from_registers(&words) {
                         Ok(block) => match self.source.lock() {
                             Ok(mut s) => {
+                                if let Ok(mut r) = self.received.lock() {
+                                    r.write(self.clock.now_ns(), &block);
+                                }
                                 s.write(&block);
                                 Ok(Some(Response::ReadWriteMultipleRegisters(
                                     s.read().to_registers().to_vec(),
@@ -82,6 +137,9 @@ impl tokio_modbus::server::Service for TpsiService {
                 } else {
                     match self.source.lock() {
                         Ok(s) => {
+                            if let Ok(mut r) = self.received.lock() {
+                                r.reads += 1;
+                            }
                             let words = s.read().to_registers()[start..end].to_vec();
                             Ok(Some(if input {
                                 Response::ReadInputRegisters(words)
@@ -103,6 +161,7 @@ impl tokio_modbus::server::Service for TpsiService {
 pub struct TpsiServer {
     source: Arc<Mutex<WeldSource>>,
     down: Arc<AtomicBool>,
+    received: Arc<Mutex<Received>>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<std::thread::JoinHandle<()>>,
     pub addr: SocketAddr,
@@ -115,18 +174,36 @@ impl std::fmt::Debug for TpsiServer {
 }
 
 impl TpsiServer {
-    /// Serves the simulated source on `bind` (port 0: an ephemeral one).
+    /// Serves the simulated source on `bind` (port 0: an ephemeral one) with the default
+    /// watchdog, on a real-time clock.
     pub fn start(bind: SocketAddr, seed: u64) -> Result<Self> {
+        Self::start_with(bind, seed, WATCHDOG_S, CellClock::start(1.0))
+    }
+
+    /// Serves the simulated source on `bind` with its fieldbus watchdog at `watchdog_s`,
+    /// stamping what it receives on `clock`.
+    pub fn start_with(
+        bind: SocketAddr,
+        seed: u64,
+        watchdog_s: f64,
+        clock: CellClock,
+    ) -> Result<Self> {
         let source = Arc::new(Mutex::new(
-            WeldSource::new(WeldSourceModel::default(), seed).with_watchdog(WATCHDOG_S),
+            WeldSource::new(WeldSourceModel::default(), seed).with_watchdog(watchdog_s),
         ));
+        let received = Arc::new(Mutex::new(Received::default()));
         let down = Arc::new(AtomicBool::new(false));
         let listener = std::net::TcpListener::bind(bind)
             .map_err(|e| dev(format!("cannot listen for Modbus TCP on {bind}: {e}")))?;
         listener.set_nonblocking(true).map_err(|e| dev(e.to_string()))?;
         let addr = listener.local_addr().map_err(|e| dev(e.to_string()))?;
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let service = TpsiService { source: source.clone(), down: down.clone() };
+        let service = TpsiService {
+            source: source.clone(),
+            down: down.clone(),
+            received: received.clone(),
+            clock,
+        };
         let thread = std::thread::Builder::new()
             .name("virtual-tpsi".into())
             .spawn(move || {
@@ -150,7 +227,7 @@ impl TpsiServer {
                 });
             })
             .map_err(|e| dev(format!("cannot start the server thread: {e}")))?;
-        Ok(TpsiServer { source, down, stop: Some(stop_tx), thread: Some(thread), addr })
+        Ok(TpsiServer { source, down, received, stop: Some(stop_tx), thread: Some(thread), addr })
     }
 
     /// The simulated source (its physics is stepped by the cell's clock).
@@ -165,6 +242,12 @@ impl TpsiServer {
     pub fn set_down(&self, down: bool) {
         self.down.store(down, Ordering::SeqCst);
     }
+
+    /// What arrived since the last call (the log is taken; the counts are totals).
+    pub fn take_received(&self) -> (Vec<TruthDevice>, u64, u64) {
+        let mut r = self.received.lock().unwrap_or_else(|p| p.into_inner());
+        (std::mem::take(&mut r.log), r.writes, r.reads)
+    }
 }
 
 impl Drop for TpsiServer {
@@ -178,64 +261,65 @@ impl Drop for TpsiServer {
     }
 }
 
-/// The weld source on its Modbus server and the driver's connection to it.
-pub struct ModbusWeldLink {
-    server: TpsiServer,
+/// The driver of the weld source: the Modbus TCP master, a pure client of the address it
+/// is given. It writes the whole command block every cycle (function 23), as the source's
+/// fieldbus expects, and reads the state block in the same call; or, read-only
+/// ([`WeldDriver::read_state`]), reads the state block alone with function 4 and never writes.
+pub struct WeldDriver {
     rt: tokio::runtime::Runtime,
-    /// The driver's connection; `None` after a failure until it reconnects.
+    /// The connection; `None` after a failure until it reconnects.
     ctx: Option<Context>,
     block: WriteBlock,
     pub addr: SocketAddr,
-    /// Cycles done (one function-23 call each) and reconnections made.
+    /// Cycles done (one call each) and reconnections made.
     pub cycles: u64,
     pub reconnects: u64,
+    /// How long a call or a connection may take (host time; [`CALL_TIMEOUT`] by default).
+    pub timeout: Duration,
 }
 
-impl std::fmt::Debug for ModbusWeldLink {
+impl std::fmt::Debug for WeldDriver {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ModbusWeldLink")
+        f.debug_struct("WeldDriver")
             .field("addr", &self.addr)
             .field("cycles", &self.cycles)
             .finish()
     }
 }
 
-impl ModbusWeldLink {
-    /// Starts the virtual TPS/i on 127.0.0.1 (an ephemeral port) and connects the driver.
-    pub fn start(seed: u64) -> Result<Self> {
-        Self::start_on(SocketAddr::from(([127, 0, 0, 1], 0)), seed)
-    }
-
-    /// Starts the virtual TPS/i on `bind` and connects the driver to it.
-    pub fn start_on(bind: SocketAddr, seed: u64) -> Result<Self> {
-        let server = TpsiServer::start(bind, seed)?;
-        let addr = server.addr;
+impl WeldDriver {
+    /// Connects to the source at `addr` (within [`CALL_TIMEOUT`] x 25).
+    pub fn connect(addr: SocketAddr) -> Result<Self> {
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()
             .map_err(|e| dev(e.to_string()))?;
         let ctx = rt
-            .block_on(tokio_modbus::client::tcp::connect(addr))
+            .block_on(async {
+                tokio::time::timeout(CALL_TIMEOUT * 25, tokio_modbus::client::tcp::connect(addr))
+                    .await
+            })
+            .map_err(|_| dev(format!("connect {addr}: no answer within {:?}", CALL_TIMEOUT * 25)))?
             .map_err(|e| dev(format!("connect {addr}: {e}")))?;
         let block = WriteBlock {
             control: ControlBits(0).with(ControlBits::ROBOT_READY, true),
             working_mode: JOB_MODE,
             ..WriteBlock::default()
         };
-        let mut link =
-            ModbusWeldLink { server, rt, ctx: Some(ctx), block, addr, cycles: 0, reconnects: 0 };
-        link.cycle(0)?;
-        Ok(link)
+        Ok(WeldDriver {
+            rt,
+            ctx: Some(ctx),
+            block,
+            addr,
+            cycles: 0,
+            reconnects: 0,
+            timeout: CALL_TIMEOUT,
+        })
     }
 
-    fn source(&self) -> MutexGuard<'_, WeldSource> {
-        self.server.source()
-    }
-
-    /// Fault injection: the source stops answering and refuses connections (`true`), or
-    /// comes back (`false`).
-    pub fn set_down(&self, down: bool) {
-        self.server.set_down(down);
+    /// Whether the block asks for the arc.
+    pub fn weld_start(&self) -> bool {
+        self.block.control.weld_start()
     }
 
     /// Sets weld start (with `job`) or stop for the next cycle; the `/weld/command` row.
@@ -260,15 +344,22 @@ impl ModbusWeldLink {
         }
     }
 
-    /// One cycle: write the command registers, read the state registers; the `/weld/state`
-    /// row. Without a connection it reconnects first; a call that fails or gets no reply
-    /// within [`CALL_TIMEOUT`] drops the connection (the next cycle reconnects) and is an error.
-    pub fn cycle(&mut self, t_ns: i64) -> Result<WeldState> {
-        let regs = self.block.to_registers();
+    /// The command block written at each cycle.
+    pub fn block(&self) -> WriteBlock {
+        self.block
+    }
+
+    /// Replaces the command block written at each cycle.
+    pub fn set_block(&mut self, block: WriteBlock) {
+        self.block = block;
+    }
+
+    fn connected(&mut self) -> Result<(&tokio::runtime::Runtime, &mut Context)> {
         let addr = self.addr;
+        let timeout = self.timeout;
         if self.ctx.is_none() {
             let connected = self.rt.block_on(async {
-                tokio::time::timeout(CALL_TIMEOUT, tokio_modbus::client::tcp::connect(addr)).await
+                tokio::time::timeout(timeout, tokio_modbus::client::tcp::connect(addr)).await
             });
             match connected {
                 Ok(Ok(ctx)) => {
@@ -277,70 +368,116 @@ impl ModbusWeldLink {
                 }
                 Ok(Err(e)) => return Err(dev(format!("reconnect {addr}: {e}"))),
                 Err(_) => {
-                    return Err(dev(format!(
-                        "reconnect {addr}: no answer within {CALL_TIMEOUT:?}"
-                    )));
+                    return Err(dev(format!("reconnect {addr}: no answer within {timeout:?}")));
                 }
             }
         }
-        let Some(ctx) = self.ctx.as_mut() else {
-            return Err(dev(format!("{addr}: not connected")));
-        };
-        let reply = self.rt.block_on(async {
-            tokio::time::timeout(
-                CALL_TIMEOUT,
-                ctx.read_write_multiple_registers(READ_BASE, BLOCK_LEN as u16, WRITE_BASE, &regs),
-            )
-            .await
-        });
-        let read = match reply {
-            Ok(Ok(Ok(words))) => words,
+        match self.ctx.as_mut() {
+            Some(ctx) => Ok((&self.rt, ctx)),
+            None => Err(dev(format!("{addr}: not connected"))),
+        }
+    }
+
+    /// One cycle: write the command registers, read the state registers; the `/weld/state`
+    /// row. Without a connection it reconnects first; a call that fails or gets no reply
+    /// within [`CALL_TIMEOUT`] drops the connection (the next cycle reconnects) and is an error.
+    pub fn cycle(&mut self, t_ns: i64) -> Result<WeldState> {
+        let regs = self.block.to_registers();
+        let addr = self.addr;
+        let timeout = self.timeout;
+        let (rt, ctx) = self.connected()?;
+        let call =
+            ctx.read_write_multiple_registers(READ_BASE, BLOCK_LEN as u16, WRITE_BASE, &regs);
+        let reply = rt.block_on(async { tokio::time::timeout(timeout, call).await });
+        let read = self.words(reply, "function 23", addr)?;
+        self.cycles += 1;
+        state_row(t_ns, &read)
+    }
+
+    /// Read-only: the state block by function 4 (input registers), never a write.
+    pub fn read_state(&mut self, t_ns: i64) -> Result<WeldState> {
+        let addr = self.addr;
+        let timeout = self.timeout;
+        let (rt, ctx) = self.connected()?;
+        let call = ctx.read_input_registers(READ_BASE, BLOCK_LEN as u16);
+        let reply = rt.block_on(async { tokio::time::timeout(timeout, call).await });
+        let read = self.words(reply, "function 4", addr)?;
+        self.cycles += 1;
+        state_row(t_ns, &read)
+    }
+
+    fn words(
+        &mut self,
+        reply: std::result::Result<tokio_modbus::Result<Vec<u16>>, tokio::time::error::Elapsed>,
+        what: &str,
+        addr: SocketAddr,
+    ) -> Result<Vec<u16>> {
+        match reply {
+            Ok(Ok(Ok(words))) => Ok(words),
             Ok(Ok(Err(exception))) => {
-                return Err(dev(format!("function 23 at {addr}: exception {exception:?}")));
+                Err(dev(format!("{what} at {addr}: exception {exception:?}")))
             }
             Ok(Err(e)) => {
                 self.ctx = None;
-                return Err(dev(format!("function 23 at {addr}: {e}")));
+                Err(dev(format!("{what} at {addr}: {e}")))
             }
             Err(_) => {
                 self.ctx = None;
-                return Err(dev(format!(
-                    "function 23 at {addr}: no reply within {CALL_TIMEOUT:?}"
-                )));
+                Err(dev(format!("{what} at {addr}: no reply within {:?}", self.timeout)))
             }
-        };
-        self.cycles += 1;
-        let r = ReadBlock::from_registers(&read).map_err(|e| dev(e.to_string()))?;
-        Ok(WeldState {
-            t_ns,
-            status_bits: r.status.0,
-            error_code: r.error_code,
-            warning_code: r.warning,
-            voltage_v: r.voltage_v as f32,
-            current_a: r.current_a as f32,
-            wire_speed_m_per_min: r.wire_speed_m_per_min as f32,
-            motor_current_a: r.motor_currents_a[0] as f32,
-            energy_kj: r.energy_kj as f32,
-            wire_position_mm: r.wire_position_mm as f32,
-        })
+        }
     }
+}
 
-    /// Advances the source's physics.
-    pub fn step(&mut self, dt_s: f64) {
-        self.source().step(dt_s);
+/// The `/weld/state` row of a read block.
+fn state_row(t_ns: i64, read: &[u16]) -> Result<WeldState> {
+    let r = ReadBlock::from_registers(read).map_err(|e| dev(e.to_string()))?;
+    Ok(WeldState {
+        t_ns,
+        status_bits: r.status.0,
+        error_code: r.error_code,
+        warning_code: r.warning,
+        voltage_v: r.voltage_v as f32,
+        current_a: r.current_a as f32,
+        wire_speed_m_per_min: r.wire_speed_m_per_min as f32,
+        motor_current_a: r.motor_currents_a[0] as f32,
+        energy_kj: r.energy_kj as f32,
+        wire_position_mm: r.wire_position_mm as f32,
+    })
+}
+
+/// A virtual source and a driver connected to it, stepped by hand (the unit tests).
+#[cfg(test)]
+struct ModbusWeldLink {
+    server: TpsiServer,
+    driver: WeldDriver,
+}
+
+#[cfg(test)]
+impl ModbusWeldLink {
+    fn start(seed: u64) -> Result<Self> {
+        let server = TpsiServer::start(SocketAddr::from(([127, 0, 0, 1], 0)), seed)?;
+        let mut driver = WeldDriver::connect(server.addr)?;
+        driver.cycle(0)?;
+        Ok(ModbusWeldLink { server, driver })
     }
-
-    /// The physical arc current (A), what the clamp measures.
-    pub fn current_a(&self) -> f64 {
-        self.source().current_a()
+    fn command(&mut self, start: bool, job: u16, t_ns: i64) -> WeldCommand {
+        self.driver.command(start, job, t_ns)
     }
-
-    pub fn arc_stable(&self) -> bool {
-        self.source().read().status.arc_stable()
+    fn cycle(&mut self, t_ns: i64) -> Result<WeldState> {
+        self.driver.cycle(t_ns)
     }
-
-    pub fn droplet_hz(&self) -> f64 {
-        self.source().droplet_hz()
+    fn step(&mut self, dt_s: f64) {
+        self.server.source().step(dt_s);
+    }
+    fn current_a(&self) -> f64 {
+        self.server.source().current_a()
+    }
+    fn arc_stable(&self) -> bool {
+        self.server.source().read().status.arc_stable()
+    }
+    fn set_down(&self, down: bool) {
+        self.server.set_down(down);
     }
 }
 
@@ -415,7 +552,7 @@ mod tests {
         assert!(link.cycle(0).is_err(), "refused while down");
         link.set_down(false);
         let s = link.cycle(0).unwrap();
-        assert!(link.reconnects >= 1);
+        assert!(link.driver.reconnects >= 1);
         assert_eq!(s.error_code, crate::sim::weld_source::COMMS_LOST_ERROR);
     }
 }

@@ -86,12 +86,20 @@ impl StatusFlags {
     pub const RUNNING: u32 = 0x08;
     pub const ALARM: u32 = 0x200;
     pub const SERVO_ON: u32 = 0x800;
+    /// The running job asks for the arc (`ARCON` until `ARCOF`; cleared while held): the
+    /// controller's arc-start output, with the `ASF#` weld job in word 1 (*assumed*: the
+    /// testbed's MotoPlus broadcaster leaves these words free; waam's virtual controller
+    /// fills them, so the host, the weld source's fieldbus master, knows when to weld).
+    pub const ARC_COMMAND: u32 = 0x1000;
 
     pub fn running(self) -> bool {
         self.0 & Self::RUNNING != 0
     }
     pub fn alarm(self) -> bool {
         self.0 & Self::ALARM != 0
+    }
+    pub fn arc_command(self) -> bool {
+        self.0 & Self::ARC_COMMAND != 0
     }
     pub fn servo_on(self) -> bool {
         self.0 & Self::SERVO_ON != 0

@@ -393,6 +393,16 @@ impl WeldSource {
         }
     }
 
+    /// The wire feed of the weld (m/min), from the job it decoded; 0 with the arc off.
+    pub fn feed_m_per_min(&self) -> f64 {
+        if self.arc == Arc::Off { 0.0 } else { self.feed_m_per_min }
+    }
+
+    /// The wire (material) of the job it decoded, if that job exists.
+    pub fn job_material(&self) -> Option<&str> {
+        self.model.job(self.job).map(|(f, _)| f.material.as_str())
+    }
+
     /// The wire sticks to the part: *wire stuck*, the wire-stuck error, the arc goes out.
     pub fn inject_wire_stick(&mut self) {
         self.wire_stuck = true;

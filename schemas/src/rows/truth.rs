@@ -42,3 +42,20 @@ pub struct TruthBead {
     pub width_mm: f64,
 }
 serde_row!(TruthBead, topics::TRUTH_BEAD);
+
+/// `/truth/device`: a command as a virtual device received it, stamped on the device's own
+/// clock (the cell's): a weld-source register write that changed the command block, an HSES
+/// request, a job upload. Tests assert effects here, where the device sees them.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct TruthDevice {
+    pub t_ns: i64,
+    /// `fronius-tpsi`, `dx200 hses`, `dx200 ftp`.
+    pub device: String,
+    /// What arrived: `weld_start`, `weld_stop`, `job`, `robot_ready`, `servo_on`, `servo_off`,
+    /// `hold_on`, `hold_off`, `select`, `start`, `write` (any other register write), `upload`.
+    pub command: String,
+    /// The value that came with it (control bits, job number; 0 otherwise).
+    pub value: i64,
+    pub detail: String,
+}
+serde_row!(TruthDevice, topics::TRUTH_DEVICE);

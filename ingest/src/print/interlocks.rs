@@ -1,0 +1,153 @@
+//! The safety interlocks as a pure function of what the drivers know (DESIGN.md §4): joint
+//! feedback silent, the weld state unknown while welding, a weld-source error while welding,
+//! the torch off the planned path, an operator stop. The session acts on a trip: arc off over
+//! Modbus, hold over HSES, then it records why.
+
+use super::options::{FEEDBACK_SILENCE_LIMIT_S, PATH_DEVIATION_LIMIT_MM, WELD_UNKNOWN_LIMIT_S};
+
+/// The driver state the interlocks look at, all in cell time (s).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DriverState {
+    pub now_s: f64,
+    /// When the last feedback datagram arrived (or the job started, before the first).
+    pub last_feedback_s: f64,
+    /// Weld start is commanded.
+    pub welding: bool,
+    /// Since when the weld source has not answered (`None`: it answers).
+    pub weld_unknown_since_s: Option<f64>,
+    /// The error code the weld source reports (0: none).
+    pub weld_error: u16,
+    /// The largest distance of the torch from the planned path while welding, this layer (mm).
+    pub deviation_mm: f64,
+    /// The operator asked to stop.
+    pub stop_requested: bool,
+}
+
+/// The limits (defaults: the numbers).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    pub feedback_silence_s: f64,
+    pub weld_unknown_s: f64,
+    pub path_deviation_mm: f64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            feedback_silence_s: FEEDBACK_SILENCE_LIMIT_S,
+            weld_unknown_s: WELD_UNKNOWN_LIMIT_S,
+            path_deviation_mm: PATH_DEVIATION_LIMIT_MM,
+        }
+    }
+}
+
+/// Why the interlock tripped.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trip {
+    /// A short cause (`joint feedback silent`, ...).
+    pub cause: &'static str,
+    /// The sentence recorded as the fault.
+    pub why: String,
+}
+
+/// The first interlock that trips, in order of severity, or none.
+pub fn check(s: &DriverState, limits: &Limits) -> Option<Trip> {
+    let silent_s = s.now_s - s.last_feedback_s;
+    if silent_s > limits.feedback_silence_s {
+        return Some(Trip {
+            cause: "joint feedback silent",
+            why: format!(
+                "joint feedback silent for {:.0} ms (limit {:.0} ms): arc off, robot held",
+                silent_s * 1e3,
+                limits.feedback_silence_s * 1e3
+            ),
+        });
+    }
+    if s.welding && s.weld_error != 0 {
+        return Some(Trip {
+            cause: "weld source error",
+            why: format!(
+                "the weld source reports error {} while welding: arc off, robot held",
+                s.weld_error
+            ),
+        });
+    }
+    if let Some(since) = s.weld_unknown_since_s
+        && s.welding
+        && s.now_s - since > limits.weld_unknown_s
+    {
+        return Some(Trip {
+            cause: "weld state unknown",
+            why: format!(
+                "weld state unknown for {:.0} ms (limit {:.0} ms) while welding: arc off, robot held",
+                (s.now_s - since) * 1e3,
+                limits.weld_unknown_s * 1e3
+            ),
+        });
+    }
+    if s.deviation_mm > limits.path_deviation_mm {
+        return Some(Trip {
+            cause: "torch off the planned path",
+            why: format!(
+                "the torch left the planned path by {:.2} mm (limit {:.1} mm) while welding: arc off, robot held",
+                s.deviation_mm, limits.path_deviation_mm
+            ),
+        });
+    }
+    if s.stop_requested {
+        return Some(Trip {
+            cause: "operator stop",
+            why: "operator stop (Ctrl-C): arc off, robot held, log closed".into(),
+        });
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ok() -> DriverState {
+        DriverState { now_s: 10.0, last_feedback_s: 9.996, ..DriverState::default() }
+    }
+
+    #[test]
+    fn a_healthy_cell_does_not_trip() {
+        let l = Limits::default();
+        assert_eq!(check(&ok(), &l), None);
+        // A weld source that is briefly silent, or in error while not welding, is no trip.
+        let s = DriverState { weld_unknown_since_s: Some(9.9), welding: true, ..ok() };
+        assert_eq!(check(&s, &l), None);
+        assert_eq!(check(&DriverState { weld_error: 14, ..ok() }, &l), None);
+        assert_eq!(check(&DriverState { weld_unknown_since_s: Some(0.0), ..ok() }, &l), None);
+    }
+
+    #[test]
+    fn each_limit_trips_just_past_it() {
+        let l = Limits::default();
+        let t = |s: DriverState| check(&s, &l).map(|t| t.cause);
+        assert_eq!(t(DriverState { last_feedback_s: 9.901, ..ok() }), None);
+        assert_eq!(
+            t(DriverState { last_feedback_s: 9.899, ..ok() }),
+            Some("joint feedback silent")
+        );
+        let w = DriverState { welding: true, ..ok() };
+        assert_eq!(t(DriverState { weld_unknown_since_s: Some(9.801), ..w }), None);
+        assert_eq!(
+            t(DriverState { weld_unknown_since_s: Some(9.799), ..w }),
+            Some("weld state unknown")
+        );
+        assert_eq!(t(DriverState { weld_error: 60, ..w }), Some("weld source error"));
+        assert_eq!(t(DriverState { deviation_mm: 1.99, ..w }), None);
+        assert_eq!(t(DriverState { deviation_mm: 2.01, ..w }), Some("torch off the planned path"));
+        assert_eq!(t(DriverState { stop_requested: true, ..ok() }), Some("operator stop"));
+        // The most severe first: silent feedback over an operator stop.
+        let both = DriverState { last_feedback_s: 0.0, stop_requested: true, ..ok() };
+        assert_eq!(t(both), Some("joint feedback silent"));
+        let why = check(&DriverState { last_feedback_s: 9.85, ..ok() }, &l).map(|t| t.why);
+        assert_eq!(
+            why.as_deref(),
+            Some("joint feedback silent for 150 ms (limit 100 ms): arc off, robot held")
+        );
+    }
+}

@@ -1,0 +1,292 @@
+//! The layers of a print: each planned (or re-planned on the tracker's slice), uploaded over
+//! FTP, started over HSES, and run to its end while the session records and watches.
+
+use waam_pipeline::vec3::Vec3;
+use waam_schemas::config::CellConfig;
+use waam_schemas::rows::{ControllerJob, LayerWaypoint, ProgramText, RunEventKind};
+
+use super::interlocks::Trip;
+use super::options::{PrintOptions, PrintProgress, UPLOAD_ATTEMPTS};
+use super::session::Session;
+use super::setup::Plan;
+use crate::Result;
+use crate::protocol::hses::{JobName, Request, Switch};
+
+/// How long a started job may take to show as running in the feedback (cell time).
+pub const START_TIMEOUT_S: f64 = 2.0;
+
+/// How the layers went.
+#[derive(Debug, Default)]
+pub(crate) struct Outcome {
+    pub layers_done: usize,
+    pub interrupted: Option<String>,
+    pub trip: Option<(i64, String)>,
+}
+
+/// Prints the layers of `plan`.
+pub(crate) fn run_layers(
+    s: &mut Session,
+    plan: &Plan,
+    opts: &PrintOptions,
+    cell: &CellConfig,
+    progress: &mut dyn FnMut(PrintProgress),
+) -> Result<Outcome> {
+    let closed_loop = opts.closed_loop && opts.ir;
+    let mut picks: Vec<usize> = plan.motion.layers.iter().map(|l| l.slice_layer as usize).collect();
+    let mut next_slice: Option<usize> = None;
+    let n_layers = plan.rows.len();
+    let mut out = Outcome::default();
+    for li in 0..n_layers {
+        let (layer_rows, layer_jobs) = match next_slice.filter(|_| closed_loop && li > 0) {
+            Some(slice) if slice >= plan.slices.layers.len() => {
+                let t = s.now_ns();
+                let n = plan.slices.layers.len();
+                s.event(
+                    t,
+                    RunEventKind::Note,
+                    "tracker",
+                    format!("the next slice {slice} lies beyond the part ({n} slices): done"),
+                )?;
+                break;
+            }
+            Some(slice) => {
+                picks.truncate(li);
+                picks.push(slice);
+                plan.replan(cell, &picks)?
+            }
+            None => {
+                let r = plan.rows[li].clone();
+                let layer = r.first().map_or(0, |w| w.layer);
+                (r, plan.jobs.iter().filter(|j| j.layer == layer).cloned().collect())
+            }
+        };
+        let Some(first) = layer_rows.first() else { break };
+        let layer = first.layer;
+        s.state.layer = layer;
+        if let Some(why) = prepare(s, &layer_rows, &layer_jobs)? {
+            out.interrupted = Some(why);
+            break;
+        }
+        let entry = layer_jobs.first().map(|j| j.name.clone()).unwrap_or_default();
+        if let Some(why) = start(s, &entry)? {
+            out.interrupted = Some(why);
+            break;
+        }
+        let t = s.now_ns();
+        s.event(
+            t,
+            RunEventKind::LayerStart,
+            "controller",
+            format!("job {entry}: layer {layer}, slice {}", first.slice_layer),
+        )?;
+        if let Some(trip) = run_job(s, &entry, li, n_layers, progress)? {
+            let t = s.act_on_trip(&trip)?;
+            out.trip = Some((t, trip.cause.to_string()));
+            out.interrupted = Some(trip.why);
+            break;
+        }
+        end_layer(s, li, &picks, closed_loop, &mut next_slice)?;
+        out.layers_done += 1;
+        progress(PrintProgress { layer: li + 1, layers: n_layers, sim_time_s: sim_s(s) });
+    }
+    Ok(out)
+}
+
+fn sim_s(s: &Session) -> f64 {
+    (s.now_ns() - s.t0) as f64 * 1e-9
+}
+
+/// Records the layer's plan and jobs and uploads the jobs; why not, if it could not.
+fn prepare(
+    s: &mut Session,
+    rows: &[LayerWaypoint],
+    jobs: &[ProgramText],
+) -> Result<Option<String>> {
+    let t = s.now_ns();
+    let layer = s.state.layer;
+    s.rec.motion.publish_blocking(rows, t)?;
+    for j in jobs {
+        s.rec.program.publish_blocking(std::slice::from_ref(j), t)?;
+        s.rec.controller_job.push(ControllerJob {
+            t_ns: t,
+            controller: s.controller.clone(),
+            dialect: "inform".into(),
+            job_name: j.name.clone(),
+            program: j.text.clone(),
+            sha256: j.sha256.clone(),
+        })?;
+    }
+    s.planned_path = rows
+        .iter()
+        .filter(|w| w.kind == "weld" || w.kind == "weld_start")
+        .filter(|w| w.tip_mm.len() == 3)
+        .map(|w| Vec3::new(w.tip_mm[0], w.tip_mm[1], w.tip_mm[2]))
+        .collect();
+    // Upload over FTP (credentials from cell.toml); the controller runs what arrived.
+    let ftp = s.drivers.addresses.ftp;
+    let (user, password) = s.ftp_login.clone();
+    for j in jobs {
+        let mut failures = Vec::new();
+        let uploaded = crate::net::ftp::upload_reporting(
+            ftp,
+            &user,
+            &password,
+            &j.name,
+            &j.text,
+            UPLOAD_ATTEMPTS,
+            &mut |attempt, why| failures.push(format!("attempt {attempt}: {why}")),
+        );
+        let t = s.now_ns();
+        for f in &failures {
+            s.event(
+                t,
+                RunEventKind::Note,
+                "ftp driver",
+                format!("upload of {}.JBI failed, {f}", j.name),
+            )?;
+        }
+        match uploaded {
+            Ok(attempts) if attempts > 1 => {
+                s.event(
+                    t,
+                    RunEventKind::Note,
+                    "ftp driver",
+                    format!("{} uploaded after {attempts} attempts", j.name),
+                )?;
+            }
+            Ok(_) => {}
+            Err(e) => {
+                let why = format!("layer {layer} not started: {e}");
+                s.event(t, RunEventKind::Fault, "ftp driver", why.clone())?;
+                return Ok(Some(why));
+            }
+        }
+    }
+    if s.stop.as_ref().is_some_and(|x| x.load(std::sync::atomic::Ordering::SeqCst)) {
+        let why = format!("operator stop before layer {layer}");
+        s.event(t, RunEventKind::Fault, "operator", why.clone())?;
+        return Ok(Some(why));
+    }
+    Ok(None)
+}
+
+/// Servo on, select the job, start it over HSES, every reply checked; why not, if refused.
+fn start(s: &mut Session, entry: &str) -> Result<Option<String>> {
+    let job = JobName::new(entry).map_err(|e| crate::Error::Device {
+        device: "dx200".into(),
+        message: format!("job {entry}: {e}"),
+    })?;
+    s.state.job_name = entry.to_string();
+    for request in
+        [Request::Servo(Switch::On), Request::SelectJob { job, line: 0 }, Request::StartJob]
+    {
+        let what = request.kind();
+        if let Err(e) = s.hses(request) {
+            let t = s.now_ns();
+            let why = format!("{what} for job {entry}: {e}");
+            s.event(t, RunEventKind::Fault, "hses driver", why.clone())?;
+            return Ok(Some(why));
+        }
+    }
+    let t = s.now_ns();
+    s.event(
+        t,
+        RunEventKind::Note,
+        "hses driver",
+        format!("servo on, job {entry} selected and started over HSES"),
+    )?;
+    s.state.job_seen_running = false;
+    s.state.job_done = false;
+    s.state.deviation_mm = 0.0;
+    Ok(None)
+}
+
+/// Polls until the job ends (its feedback stops saying running) or an interlock trips.
+fn run_job(
+    s: &mut Session,
+    entry: &str,
+    li: usize,
+    n_layers: usize,
+    progress: &mut dyn FnMut(PrintProgress),
+) -> Result<Option<Trip>> {
+    let started_s = s.clock.elapsed_s();
+    // The feedback silence counts from the start (a job that never streams trips too).
+    s.state.last_feedback_s = s.state.last_feedback_s.max(started_s);
+    let mut next_progress_s = started_s;
+    loop {
+        if let Some(trip) = s.poll()? {
+            return Ok(Some(trip));
+        }
+        if s.state.job_done {
+            return Ok(None);
+        }
+        let now_s = s.clock.elapsed_s();
+        if !s.state.job_seen_running && now_s - started_s > START_TIMEOUT_S {
+            return Ok(Some(Trip {
+                cause: "job not running",
+                why: format!(
+                    "the controller acknowledged the start of job {entry} but does not run it ({START_TIMEOUT_S:.0} s): robot held"
+                ),
+            }));
+        }
+        if now_s >= next_progress_s {
+            next_progress_s = now_s + 0.25;
+            progress(PrintProgress { layer: li, layers: n_layers, sim_time_s: sim_s(s) });
+        }
+        s.idle();
+    }
+}
+
+/// The end of a layer: late-feedback note, the layer's end, the tracker's decision.
+fn end_layer(
+    s: &mut Session,
+    li: usize,
+    picks: &[usize],
+    closed_loop: bool,
+    next_slice: &mut Option<usize>,
+) -> Result<()> {
+    // Weld stop goes out with the job's ARCOF; make sure it is written before the next job.
+    if s.drivers.weld.weld_start() {
+        s.arc_off("weld driver", "job ended: weld stop".into())?;
+    }
+    s.cycle_now()?;
+    // The layer ends just after the newest IR frame recorded: every frame before it has
+    // been seen by the tracker, every later one comes after (frames arrive in order), so a
+    // replay, which reads them in time order, decides on the same frames.
+    let now = s.now_ns();
+    let t = s.ir.as_ref().and_then(|w| w.last_t_ns).map_or(now, |l| (l + 1).min(now));
+    let layer = s.state.layer;
+    if s.state.late_in_layer > 0 {
+        let n = std::mem::take(&mut s.state.late_in_layer);
+        s.event(
+            t,
+            RunEventKind::Note,
+            "feedback driver",
+            format!("{n} feedback datagram(s) arrived out of order"),
+        )?;
+    }
+    s.event(t, RunEventKind::LayerEnd, "controller", format!("layer {layer} done"))?;
+    let slice = picks.get(li).copied().unwrap_or(0);
+    let previous = li.checked_sub(1).and_then(|p| picks.get(p)).copied();
+    let decision = s.stage.as_mut().and_then(|st| st.end_layer(t, layer, slice, previous));
+    if let Some(row) = decision {
+        s.event(
+            t,
+            RunEventKind::Note,
+            "tracker",
+            format!(
+                "layer {layer}: stick-out {:.2} mm over {} frames, height estimate {:.2} mm; next slice {} (+{} slices, nominal {}){}",
+                row.mean_stickout_mm,
+                row.frames,
+                row.height_estimate_mm,
+                row.next_slice,
+                row.increment_slices,
+                row.nominal_increment_slices,
+                if closed_loop { "" } else { " (open loop: not used)" }
+            ),
+        )?;
+        *next_slice = Some(row.next_slice as usize);
+        s.rec.track_layer.publish_blocking(std::slice::from_ref(&row), t)?;
+    }
+    Ok(())
+}

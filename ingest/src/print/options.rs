@@ -1,0 +1,148 @@
+//! What a print is asked to do, and what it reports.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use waam_pipeline::plan::PlanConfig;
+use waam_pipeline::slice::SliceConfig;
+use waam_schemas::config::FaultsConfig;
+use waam_schemas::log::CloseReport;
+use waam_schemas::run_id::RunId;
+
+use crate::virtual_cell::{CellReport, Ports};
+
+/// How far the torch may leave the planned path while welding before the interlock stops
+/// the arc and holds the robot (mm, *assumed*; DESIGN.md §4 "a configured tolerance").
+pub const PATH_DEVIATION_LIMIT_MM: f64 = 2.0;
+
+/// How long the weld state may stay unknown while welding before the interlock trips
+/// (issue 5: 200 ms).
+pub const WELD_UNKNOWN_LIMIT_S: f64 = 0.2;
+
+/// How long the joint feedback may stay silent before the interlock trips (DESIGN.md §4).
+pub const FEEDBACK_SILENCE_LIMIT_S: f64 = 0.1;
+
+/// Tries per job upload before the print stops with a fault.
+pub const UPLOAD_ATTEMPTS: u32 = 3;
+
+/// The cell's speed of an embedded virtual print unless told otherwise: fast, and slow
+/// enough that the host's scheduling (a few ms) stays well inside the 100 ms interlock and
+/// weld-source watchdog limits of cell time.
+pub const DEFAULT_SPEED: f64 = 10.0;
+
+/// Which cell the print drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CellTarget {
+    /// A virtual cell on threads of this process, reached through its sockets only (on
+    /// ephemeral ports, or on the cell.toml ports).
+    Embedded(Ports),
+    /// Whatever cell.toml points at (`waam sim` in another process, or hardware).
+    External,
+}
+
+/// What to print.
+#[derive(Debug, Clone)]
+pub struct PrintOptions {
+    /// A test part name or a mesh file.
+    pub part: String,
+    pub material: String,
+    pub runs_dir: PathBuf,
+    /// Print at most this many layers.
+    pub max_layers: Option<usize>,
+    pub slice: SliceConfig,
+    pub plan: PlanConfig,
+    /// Seed of every random process of an embedded virtual cell.
+    pub seed: u64,
+    /// Record IR frames (the costliest sensor) and track them.
+    pub ir: bool,
+    /// The cell's clock as a multiple of real time; `None`: the embedded cell's
+    /// [`DEFAULT_SPEED`], or cell.toml's `clock_speed` for an external cell.
+    pub speed: Option<f64>,
+    /// Faults an embedded virtual cell injects (an external one reads its own cell.toml).
+    pub faults: FaultsConfig,
+    pub target: CellTarget,
+    /// Set from outside (Ctrl-C): the print stops as an operator stop does: arc off, robot
+    /// held, the log closed with everything recorded so far.
+    pub stop: Option<Arc<AtomicBool>>,
+    /// Closed loop (the default): the IR tracker picks each next layer's dense slice (needs
+    /// `ir`). Open loop prints a fixed nominal increment while the tracker still runs and
+    /// records what it would choose, for comparison.
+    pub closed_loop: bool,
+    /// The tracker's settings.
+    pub track: waam_pipeline::track::TrackConfig,
+}
+
+impl Default for PrintOptions {
+    fn default() -> Self {
+        PrintOptions {
+            part: "blade".into(),
+            material: "ER4043".into(),
+            runs_dir: PathBuf::from("runs"),
+            max_layers: None,
+            slice: SliceConfig::default(),
+            plan: PlanConfig::default(),
+            seed: 1,
+            ir: true,
+            speed: None,
+            faults: FaultsConfig::default(),
+            target: CellTarget::Embedded(Ports::Ephemeral),
+            stop: None,
+            closed_loop: true,
+            track: waam_pipeline::track::TrackConfig::default(),
+        }
+    }
+}
+
+/// Progress of a print, for a progress bar.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PrintProgress {
+    pub layer: usize,
+    pub layers: usize,
+    pub sim_time_s: f64,
+}
+
+/// What was printed.
+#[derive(Debug, Clone)]
+pub struct PrintReport {
+    pub run_id: RunId,
+    pub path: PathBuf,
+    pub log: CloseReport,
+    pub layers: usize,
+    /// Cell time from the first layer's start to the end of the print (s).
+    pub sim_time_s: f64,
+    /// Cell time with weld start commanded (s).
+    pub arc_time_s: f64,
+    pub wall_time_s: f64,
+    /// The cell's speed factor.
+    pub speed: f64,
+    /// Rows the recorder received per topic (from the drivers).
+    pub received: Vec<(&'static str, u64)>,
+    /// What the embedded virtual cell reports (its own counts, the truth file); `None` for
+    /// an external cell.
+    pub cell: Option<CellReport>,
+    /// CPU time of the log writer thread and of the whole process (s), where the OS tells
+    /// (Linux `/proc`).
+    pub recorder_cpu_s: Option<f64>,
+    pub process_cpu_s: Option<f64>,
+    /// Why the print stopped early (the interlock), if it did.
+    pub interrupted: Option<String>,
+    /// What the feedback driver saw.
+    pub feedback_stats: crate::protocol::feedback::SequenceStats,
+    /// The largest distance of the fed-back torch from the planned path while welding (mm).
+    pub worst_deviation_mm: f64,
+    /// The interlock's trip, if any: (cell time ns, cause).
+    pub trip: Option<(i64, String)>,
+}
+
+impl PrintReport {
+    /// The true mean bead height per layer (mm), from the embedded cell's world model.
+    pub fn true_layer_heights_mm(&self) -> &[f64] {
+        self.cell.as_ref().map_or(&[], |c| &c.layer_heights_mm)
+    }
+
+    /// The ground-truth log of the embedded cell.
+    pub fn truth_path(&self) -> Option<&std::path::Path> {
+        self.cell.as_ref().and_then(|c| c.truth.as_deref())
+    }
+}

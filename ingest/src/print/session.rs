@@ -1,0 +1,756 @@
+//! A print session: the drivers and the recorder on the cell's clock. One [`Session::poll`]
+//! reads whatever has arrived (feedback, weld state, sensor rows, controller status), writes
+//! the weld command block when it is due, and looks at the interlocks.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use nalgebra::Point3;
+use waam_pipeline::kin::{CellKinematics, Iso};
+use waam_pipeline::track::TrackStage;
+use waam_pipeline::vec3::Vec3;
+use waam_schemas::config::CellConfig;
+use waam_schemas::log::{LogWriter, Publisher};
+use waam_schemas::rows::{
+    AudioChunk, ClockSync, ControllerJob, ControllerStatus, CurrentSample, IrFrame, JointState,
+    LaserProfile, LayerWaypoint, MocapFrame, ProgramText, Row, RunEvent, RunEventKind, ScanFrame,
+    TrackFrame, TrackLayer, WeldCommand, WeldState,
+};
+
+use super::drivers::{ClockOffset, Drivers};
+use super::interlocks::{self, DriverState, Limits, Trip};
+use super::recorder::{Batch, joint_row, polyline_distance, watch_event};
+use crate::Result;
+use crate::clock::CellClock;
+use crate::protocol::feedback::{SequenceEvent, StatusFlags};
+use crate::protocol::hses::{ReplyBody, Request, RequestKind, Switch};
+use crate::sensors::VirtualMicrophone;
+use crate::streams::StreamClient;
+use crate::watch::{StreamWatch, WatchEvent};
+
+/// How long an HSES command may take to be answered (host time).
+pub const HSES_TIMEOUT: Duration = Duration::from_secs(2);
+/// How often the controller's status is polled over HSES (cell time).
+pub const STATUS_PERIOD_S: f64 = 0.1;
+
+/// The recorder's publishers and batches.
+pub(crate) struct Recorder {
+    pub joints: Batch<JointState>,
+    pub weld_state: Batch<WeldState>,
+    pub weld_cmd: Batch<WeldCommand>,
+    pub current: Batch<CurrentSample>,
+    pub audio: Batch<AudioChunk>,
+    pub ir: Batch<IrFrame>,
+    pub mocap: Batch<MocapFrame>,
+    pub clock_sync: Batch<ClockSync>,
+    pub controller_job: Batch<ControllerJob>,
+    pub scan: Batch<ScanFrame>,
+    pub laser: Batch<LaserProfile>,
+    pub status: Batch<ControllerStatus>,
+    pub track_frames: Batch<TrackFrame>,
+    pub program: Publisher<ProgramText>,
+    pub motion: Publisher<LayerWaypoint>,
+    pub track_layer: Publisher<TrackLayer>,
+}
+
+impl Recorder {
+    pub fn new(log: &LogWriter) -> Result<Self> {
+        Ok(Recorder {
+            // A 10-datagram (40 ms) reorder window: late feedback still lands in time order.
+            joints: Batch::new(log, 25)?.with_reorder_window(10),
+            weld_state: Batch::new(log, 10)?,
+            weld_cmd: Batch::new(log, 1)?,
+            current: Batch::new(log, 100)?,
+            audio: Batch::new(log, 1)?,
+            ir: Batch::new(log, 1)?,
+            mocap: Batch::new(log, 24)?,
+            clock_sync: Batch::new(log, 1)?,
+            controller_job: Batch::new(log, 1)?,
+            scan: Batch::new(log, 1)?,
+            laser: Batch::new(log, 1)?,
+            status: Batch::new(log, 1)?,
+            track_frames: Batch::new(log, 30)?,
+            program: log.publisher()?,
+            motion: log.publisher()?,
+            track_layer: log.publisher()?,
+        })
+    }
+
+    pub fn flush(&mut self) -> Result<()> {
+        for f in [
+            self.joints.flush(),
+            self.weld_state.flush(),
+            self.weld_cmd.flush(),
+            self.current.flush(),
+            self.audio.flush(),
+            self.ir.flush(),
+            self.mocap.flush(),
+            self.clock_sync.flush(),
+            self.controller_job.flush(),
+            self.scan.flush(),
+            self.laser.flush(),
+            self.status.flush(),
+            self.track_frames.flush(),
+        ] {
+            f?;
+        }
+        Ok(())
+    }
+
+    /// Rows recorded per topic.
+    pub fn counts(&self) -> Vec<(&'static str, u64)> {
+        vec![
+            (JointState::TOPIC.name, self.joints.sent),
+            (WeldState::TOPIC.name, self.weld_state.sent),
+            (WeldCommand::TOPIC.name, self.weld_cmd.sent),
+            (CurrentSample::TOPIC.name, self.current.sent),
+            (AudioChunk::TOPIC.name, self.audio.sent),
+            (IrFrame::TOPIC.name, self.ir.sent),
+            (MocapFrame::TOPIC.name, self.mocap.sent),
+            (ClockSync::TOPIC.name, self.clock_sync.sent),
+            (ControllerJob::TOPIC.name, self.controller_job.sent),
+            (ScanFrame::TOPIC.name, self.scan.sent),
+            (LaserProfile::TOPIC.name, self.laser.sent),
+            (ControllerStatus::TOPIC.name, self.status.sent),
+        ]
+    }
+}
+
+/// One sensor stream's watch and clock.
+pub(crate) struct Watched {
+    pub watch: StreamWatch,
+    pub clock: ClockOffset,
+    /// The newest row's time (host clock).
+    pub last_t_ns: Option<i64>,
+}
+
+/// The drivers' state between polls.
+#[derive(Debug, Default)]
+pub(crate) struct State {
+    pub seq: u32,
+    pub last_feedback_s: f64,
+    pub weld_unknown_since_s: Option<f64>,
+    pub weld_error: u16,
+    pub next_status_s: f64,
+    pub next_sync_s: f64,
+    pub status_pending: Option<(u8, RequestKind, f64)>,
+    pub last_status: Option<(bool, bool, bool, bool)>,
+    /// This layer's job: seen running in the feedback, and ended.
+    pub job_seen_running: bool,
+    pub job_done: bool,
+    pub late_in_layer: u64,
+    pub layer: u32,
+    pub deviation_mm: f64,
+    pub worst_deviation_mm: f64,
+    pub arc_time_s: f64,
+    pub welding_since_s: Option<f64>,
+    pub job_name: String,
+}
+
+/// A print session on one cell.
+pub(crate) struct Session {
+    pub clock: CellClock,
+    pub log: LogWriter,
+    pub rec: Recorder,
+    pub drivers: Drivers,
+    pub stage: Option<TrackStage>,
+    pub kin: CellKinematics,
+    pub part_from_plate: Iso,
+    pub stickout_limits: Limits,
+    pub feedback_clock: ClockOffset,
+    pub current: Watched,
+    pub audio: Watched,
+    pub ir: Option<Watched>,
+    pub mocap: Watched,
+    pub laser: Watched,
+    pub state: State,
+    pub planned_path: Vec<Vec3>,
+    pub stop: Option<Arc<AtomicBool>>,
+    pub controller: String,
+    /// The controller's FTP user and password.
+    pub ftp_login: (String, String),
+    /// The run's start on the cell's clock.
+    pub t0: i64,
+    /// Passive recording: nothing is commanded; jobs and arcs are seen, not driven.
+    pub passive: bool,
+    /// The arc as the weld source reports it (passive).
+    pub arc_seen: bool,
+}
+
+fn watched(topic: &'static str, rate_hz: f64, device: &'static str, start_s: f64) -> Watched {
+    // Rows come over a network in batches of up to 20 ms (cell time): a stream is silent
+    // only past three periods, at least 50 ms, plus that.
+    let mut watch = StreamWatch::new(topic, rate_hz, start_s);
+    watch.slack_s = 0.05;
+    Watched {
+        watch,
+        clock: ClockOffset::new(device, "sensor stream (Arrow IPC over TCP)", 20),
+        last_t_ns: None,
+    }
+}
+
+impl Session {
+    /// A session on `clock` from `t0` (the run's start on it), recording into `log`.
+    pub fn new(
+        clock: CellClock,
+        log: LogWriter,
+        drivers: Drivers,
+        cell: &CellConfig,
+        stage: Option<TrackStage>,
+        plate_from_part: Iso,
+        stop: Option<Arc<AtomicBool>>,
+    ) -> Result<Self> {
+        let t0 = clock.origin_ns();
+        let d = &cell.devices;
+        let start_s = clock.elapsed_s();
+        let rec = Recorder::new(&log)?;
+        let ir = drivers
+            .sensors
+            .as_ref()
+            .is_some_and(|s| s.ir.is_some())
+            .then(|| watched(IrFrame::TOPIC.name, d.ir_camera.rate_hz, "ir camera", start_s));
+        Ok(Session {
+            clock,
+            log,
+            rec,
+            stage,
+            kin: CellKinematics::from_config(cell)?,
+            part_from_plate: plate_from_part.inverse(),
+            stickout_limits: Limits::default(),
+            feedback_clock: ClockOffset::new("dx200 feedback", "controller clock (ms)", 250),
+            current: watched(
+                CurrentSample::TOPIC.name,
+                d.current_clamp.rate_hz as f64,
+                "current clamp",
+                start_s,
+            ),
+            audio: watched(
+                AudioChunk::TOPIC.name,
+                VirtualMicrophone::CHUNK_HZ,
+                "microphone",
+                start_s,
+            ),
+            ir,
+            mocap: watched(MocapFrame::TOPIC.name, d.mocap.rate_hz, "motion capture", start_s),
+            laser: watched(LaserProfile::TOPIC.name, d.laser.rate_hz, "laser profiler", start_s),
+            state: State { last_feedback_s: start_s, next_sync_s: start_s, ..State::default() },
+            drivers,
+            planned_path: Vec::new(),
+            stop,
+            controller: format!("dx200 at {}", cell.devices.controller.address),
+            ftp_login: (
+                cell.devices.controller.ftp_user.clone(),
+                cell.devices.controller.ftp_password.clone(),
+            ),
+            t0,
+            passive: false,
+            arc_seen: false,
+        })
+    }
+
+    /// Cell time now (ns since the epoch).
+    pub fn now_ns(&self) -> i64 {
+        self.clock.now_ns()
+    }
+
+    /// Records a run event (the tracker sees it too).
+    pub fn event(
+        &mut self,
+        t: i64,
+        kind: RunEventKind,
+        source: &str,
+        message: String,
+    ) -> Result<()> {
+        let layer = Some(self.state.layer as i32);
+        if let Some(st) = self.stage.as_mut() {
+            st.event(kind, t, layer);
+        }
+        Ok(self.log.event_blocking(RunEvent {
+            t_ns: t,
+            kind,
+            source: source.into(),
+            layer,
+            message,
+            ..Default::default()
+        })?)
+    }
+
+    /// An HSES command, its reply checked: a refusal or no answer is an error naming the
+    /// controller's code.
+    pub fn hses(&mut self, request: Request) -> Result<ReplyBody> {
+        self.drivers.hses.call(request, HSES_TIMEOUT)
+    }
+
+    /// One poll of every driver; a trip if an interlock fired.
+    pub fn poll(&mut self) -> Result<Option<Trip>> {
+        self.drain_feedback()?;
+        self.weld_results()?;
+        self.poll_status()?;
+        self.drain_sensors()?;
+        self.sync_rows()?;
+        if self.passive {
+            return Ok(None);
+        }
+        let now_s = self.clock.elapsed_s();
+        let welding = self.drivers.weld.weld_start();
+        let last_rx_s = (self.drivers.feedback.last_rx_ns() - self.clock.origin_ns()) as f64 * 1e-9;
+        let s = DriverState {
+            now_s,
+            last_feedback_s: self.state.last_feedback_s.max(last_rx_s),
+            welding,
+            weld_unknown_since_s: self.state.weld_unknown_since_s,
+            weld_error: self.state.weld_error,
+            deviation_mm: self.state.deviation_mm,
+            stop_requested: self.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst)),
+        };
+        Ok(interlocks::check(&s, &self.stickout_limits))
+    }
+
+    /// The joint feedback that has arrived, in arrival order: joint rows, the job's progress,
+    /// and its arc command (the weld source's command block follows it).
+    fn drain_feedback(&mut self) -> Result<()> {
+        let datagrams = self.drivers.feedback.drain();
+        for (f, e, host_ns) in datagrams {
+            self.feedback_clock.sample(i64::from(f.clock_ms) * 1_000_000, host_ns);
+            self.state.seq += 1;
+            let offset = self.feedback_clock.offset_ns().unwrap_or(0);
+            let row = joint_row(offset, self.state.seq, &f);
+            let in_order =
+                !matches!(e, SequenceEvent::Late { .. } | SequenceEvent::Duplicate { .. });
+            if in_order {
+                self.follow_job(f.status, f.reserved[0], row.t_ns)?;
+            }
+            // The driver watches the torch against the plan while welding.
+            if self.drivers.weld.weld_start() && row.r1_rad.len() == 6 && row.s1_rad.len() == 2 {
+                let tip_plate = self.kin.tip_in_plate(&row.r1_rad, &[row.s1_rad[0], row.s1_rad[1]]);
+                let tip = (self.part_from_plate * Point3::from(tip_plate)).coords;
+                let d = polyline_distance(&self.planned_path, &tip);
+                if d.is_finite() {
+                    self.state.worst_deviation_mm = self.state.worst_deviation_mm.max(d);
+                    self.state.deviation_mm = self.state.deviation_mm.max(d);
+                }
+            }
+            match e {
+                SequenceEvent::Gap { missing, first_missing_ms, .. } => {
+                    let first = offset + i64::from(first_missing_ms) * 1_000_000;
+                    self.log.event_blocking(RunEvent {
+                        t_ns: first,
+                        kind: RunEventKind::Gap,
+                        source: "feedback driver".into(),
+                        layer: Some(self.state.layer as i32),
+                        topic: Some(JointState::TOPIC.name.into()),
+                        dropped_messages: Some(u64::from(missing)),
+                        gap_start_ns: Some(first),
+                        gap_end_ns: Some(first + i64::from(missing.saturating_sub(1)) * 4_000_000),
+                        message: format!("{missing} feedback datagram(s) missing from controller clock {first_missing_ms} ms"),
+                    })?;
+                    self.rec.joints.push(row)?;
+                }
+                SequenceEvent::Late { .. } => {
+                    self.state.late_in_layer += 1;
+                    self.rec.joints.push_late(row)?;
+                }
+                SequenceEvent::Duplicate { .. } => {}
+                _ => self.rec.joints.push(row)?,
+            }
+        }
+        Ok(())
+    }
+
+    /// The job's state from a datagram: running, ended, and whether it asks for the arc.
+    fn follow_job(&mut self, status: StatusFlags, weld_job: i32, t_ns: i64) -> Result<()> {
+        if self.passive {
+            // Run and layer boundaries from the job's start and end.
+            if status.running() && !self.state.job_seen_running {
+                self.state.job_seen_running = true;
+                self.event(
+                    t_ns,
+                    RunEventKind::LayerStart,
+                    "controller",
+                    format!("a job started (line {})", 0),
+                )?;
+            } else if !status.running() && self.state.job_seen_running {
+                self.state.job_seen_running = false;
+                self.event(t_ns, RunEventKind::LayerEnd, "controller", "the job ended".into())?;
+                self.state.layer += 1;
+            }
+            return Ok(());
+        }
+        if status.running() {
+            self.state.job_seen_running = true;
+        } else if self.state.job_seen_running {
+            self.state.job_done = true;
+        }
+        let want = status.arc_command() && status.running();
+        let welding = self.drivers.weld.weld_start();
+        if want && !welding {
+            let job = u16::try_from(weld_job).unwrap_or(0);
+            let cmd = self.drivers.weld.command(true, job, self.now_ns());
+            self.rec.weld_cmd.push(cmd)?;
+            self.state.welding_since_s = Some(self.clock.elapsed_s());
+            let now = self.now_ns();
+            self.event(
+                now,
+                RunEventKind::ArcOn,
+                "weld driver",
+                format!("ARCON ASF#({job}): weld start"),
+            )?;
+        } else if !want && welding {
+            self.arc_off("weld driver", "ARCOF: weld stop".into())?;
+        }
+        Ok(())
+    }
+
+    /// Clears weld start (written at the next cycle) and records it.
+    pub fn arc_off(&mut self, source: &str, message: String) -> Result<()> {
+        let now = self.now_ns();
+        let cmd = self.drivers.weld.command(false, 0, now);
+        self.rec.weld_cmd.push(cmd)?;
+        if let Some(since) = self.state.welding_since_s.take() {
+            self.state.arc_time_s += self.clock.elapsed_s() - since;
+        }
+        self.event(now, RunEventKind::ArcOff, source, message)
+    }
+
+    /// What the weld master's cycles brought: state rows, or the source not answering.
+    fn weld_results(&mut self) -> Result<()> {
+        for (t, res) in self.drivers.weld.drain() {
+            self.weld_result(t, res)?;
+        }
+        Ok(())
+    }
+
+    fn weld_result(&mut self, t: i64, res: Result<WeldState>) -> Result<()> {
+        let t_s = (t - self.clock.origin_ns()) as f64 * 1e-9;
+        match res {
+            Ok(row) => {
+                if let Some(since) = self.state.weld_unknown_since_s.take() {
+                    let ms = (t_s - since) * 1e3;
+                    let n = self.drivers.weld.reconnects();
+                    self.event(t, RunEventKind::Note, "weld driver", format!("weld source answering again after {ms:.0} ms ({n} reconnection(s) so far)"))?;
+                }
+                let burning =
+                    row.status_bits & crate::protocol::weldcom::StatusBits::ARC_STABLE != 0;
+                if self.passive && burning != self.arc_seen {
+                    self.arc_seen = burning;
+                    let (kind, what) = if burning {
+                        (RunEventKind::ArcOn, "the weld source reports the arc stable")
+                    } else {
+                        (RunEventKind::ArcOff, "the weld source reports the arc out")
+                    };
+                    self.event(t, kind, "weld monitor", what.into())?;
+                }
+                if row.error_code != self.state.weld_error {
+                    self.state.weld_error = row.error_code;
+                    if row.error_code != 0 {
+                        self.event(
+                            t,
+                            RunEventKind::Note,
+                            "weld driver",
+                            format!("the weld source reports error {}", row.error_code),
+                        )?;
+                    }
+                }
+                self.rec.weld_state.push(row)?;
+            }
+            Err(e) => {
+                if self.state.weld_unknown_since_s.is_none() {
+                    self.state.weld_unknown_since_s = Some(t_s);
+                    self.event(
+                        t,
+                        RunEventKind::Fault,
+                        "weld driver",
+                        format!("weld state unknown: {e}"),
+                    )?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The next weld cycle now, and its result (the arc-off of a trip, a layer's end).
+    pub fn cycle_now(&mut self) -> Result<()> {
+        self.weld_results()?;
+        self.drivers.weld.urgent();
+        if let Some((t, res)) = self.drivers.weld.next(Duration::from_millis(500)) {
+            self.weld_result(t, res)?;
+        }
+        Ok(())
+    }
+
+    /// The controller's status over HSES (every [`STATUS_PERIOD_S`]), without waiting.
+    fn poll_status(&mut self) -> Result<()> {
+        let now_s = self.clock.elapsed_s();
+        if let Some((id, kind, sent_s)) = self.state.status_pending {
+            match self.drivers.hses.try_reply(id, kind)? {
+                Some(ReplyBody::Status(st)) => {
+                    self.state.status_pending = None;
+                    let now = (st.running(), st.servo_on(), st.hold(), st.alarm());
+                    if self.state.last_status != Some(now) {
+                        self.state.last_status = Some(now);
+                        self.rec.status.push(ControllerStatus {
+                            t_ns: self.now_ns(),
+                            controller: self.controller.clone(),
+                            running: now.0,
+                            servo_on: now.1,
+                            hold: now.2,
+                            alarm: now.3,
+                            alarm_code: None,
+                            job_name: Some(self.state.job_name.clone()),
+                            job_line: 0,
+                            job_step: 0,
+                        })?;
+                    }
+                }
+                Some(_) => self.state.status_pending = None,
+                // No answer within a second of cell time: ask again.
+                None if now_s - sent_s > 1.0 => self.state.status_pending = None,
+                None => {}
+            }
+        }
+        if self.state.status_pending.is_none() && now_s >= self.state.next_status_s {
+            self.state.next_status_s = now_s + STATUS_PERIOD_S;
+            let (id, kind) = self.drivers.hses.send(Request::ReadStatus)?;
+            self.state.status_pending = Some((id, kind, now_s));
+        }
+        Ok(())
+    }
+
+    /// Rows from every sensor stream, onto the host clock, watched and recorded; IR frames
+    /// through the live tracker.
+    fn drain_sensors(&mut self) -> Result<()> {
+        let host = self.now_ns();
+        let t0 = self.t0;
+        let mut events = Vec::new();
+        let Some(s) = self.drivers.sensors.as_mut() else { return Ok(()) };
+        take(
+            &mut s.current,
+            &mut self.current,
+            &mut self.rec.current,
+            host,
+            t0,
+            &mut events,
+            &mut |_| {},
+        )?;
+        take(
+            &mut s.audio,
+            &mut self.audio,
+            &mut self.rec.audio,
+            host,
+            t0,
+            &mut events,
+            &mut |_| {},
+        )?;
+        take(
+            &mut s.mocap,
+            &mut self.mocap,
+            &mut self.rec.mocap,
+            host,
+            t0,
+            &mut events,
+            &mut |_| {},
+        )?;
+        take(
+            &mut s.laser,
+            &mut self.laser,
+            &mut self.rec.laser,
+            host,
+            t0,
+            &mut events,
+            &mut |_| {},
+        )?;
+        if let (Some(c), Some(w)) = (s.ir.as_mut(), self.ir.as_mut()) {
+            let mut tracked = Vec::new();
+            let mut notes = Vec::new();
+            let stage = &mut self.stage;
+            take(c, w, &mut self.rec.ir, host, t0, &mut events, &mut |f| {
+                if let Some(st) = stage.as_mut() {
+                    let (row, note) = st.frame(f);
+                    tracked.extend(row);
+                    notes.extend(note);
+                }
+            })?;
+            for r in tracked {
+                self.rec.track_frames.push(r)?;
+            }
+            for n in notes {
+                self.event(host, RunEventKind::Note, "tracker", n)?;
+            }
+        }
+        let now_s = (host - t0) as f64 * 1e-9;
+        for w in [&mut self.current, &mut self.audio, &mut self.mocap, &mut self.laser] {
+            events.extend(w.watch.check(now_s));
+        }
+        if let Some(w) = self.ir.as_mut() {
+            events.extend(w.watch.check(now_s));
+        }
+        for e in events {
+            self.log.event_blocking(watch_event(t0, self.state.layer, &e))?;
+        }
+        Ok(())
+    }
+
+    /// `/clock/sync` once a second of cell time: each device clock's measured offset.
+    fn sync_rows(&mut self) -> Result<()> {
+        let now_s = self.clock.elapsed_s();
+        if now_s < self.state.next_sync_s {
+            return Ok(());
+        }
+        self.state.next_sync_s += 1.0;
+        let t = self.now_ns();
+        let mut rows: Vec<ClockSync> = self.feedback_clock.row(t).into_iter().collect();
+        for w in [&mut self.current, &mut self.audio, &mut self.mocap, &mut self.laser] {
+            rows.extend(w.clock.row(t));
+        }
+        if let Some(w) = self.ir.as_mut() {
+            rows.extend(w.clock.row(t));
+        }
+        for r in rows {
+            self.rec.clock_sync.push(r)?;
+        }
+        Ok(())
+    }
+
+    /// Acts on a trip: weld start cleared and written at once over Modbus, hold over HSES,
+    /// then why, into the log.
+    pub fn act_on_trip(&mut self, trip: &Trip) -> Result<i64> {
+        let t = self.now_ns();
+        if self.drivers.weld.weld_start() {
+            self.arc_off("interlock", format!("arc off: {}", trip.cause))?;
+        }
+        // The arc-off goes out now, not at the next cycle.
+        self.cycle_now()?;
+        if let Err(e) = self.hses(Request::Hold(Switch::On)) {
+            let now = self.now_ns();
+            self.event(now, RunEventKind::Note, "hses driver", format!("hold not confirmed: {e}"))?;
+        }
+        self.event(t, RunEventKind::Fault, "interlock", trip.why.clone())?;
+        Ok(t)
+    }
+
+    /// Sleeps a little: 2 ms of cell time, at most 1 ms of host time.
+    pub fn idle(&self) {
+        self.clock.sleep_until(self.clock.elapsed_s() + 0.002, Duration::from_millis(1));
+    }
+
+    /// The scanner's one scan of the part (host-clock times from its first frame).
+    pub fn scan(&mut self, timeout: Duration) -> Result<usize> {
+        let mut client = StreamClient::<ScanFrame>::connect(
+            self.drivers.addresses.scan,
+            super::drivers::CONNECT_TIMEOUT,
+        )?;
+        let mut frames = Vec::new();
+        let deadline = std::time::Instant::now() + timeout;
+        while client.drain(&mut frames)? {
+            if std::time::Instant::now() > deadline {
+                return Err(crate::Error::Device {
+                    device: "scanner".into(),
+                    message: format!("no complete scan from {} within {timeout:?}", client.addr),
+                });
+            }
+            // The recorder goes on meanwhile.
+            let _ = self.poll()?;
+            self.idle();
+        }
+        let mut clock = ClockOffset::new("scanner", "sensor stream (Arrow IPC over TCP)", 1);
+        let host = self.now_ns();
+        let n = frames.len();
+        for mut f in frames {
+            if clock.offset_ns().is_none() {
+                clock.sample(f.t_ns, host);
+            }
+            f.t_ns = clock.to_host(f.t_ns);
+            self.rec.scan.push(f)?;
+        }
+        Ok(n)
+    }
+
+    /// Ends the sensor streams (each read to its end).
+    pub fn close_streams(&mut self) -> Result<()> {
+        let host = self.now_ns();
+        let t0 = self.t0;
+        let mut events = Vec::new();
+        let Some(s) = self.drivers.sensors.take() else { return Ok(()) };
+        let timeout = Duration::from_secs(5);
+        close(s.current, &mut self.current, &mut self.rec.current, host, t0, timeout, &mut events)?;
+        close(s.audio, &mut self.audio, &mut self.rec.audio, host, t0, timeout, &mut events)?;
+        close(s.mocap, &mut self.mocap, &mut self.rec.mocap, host, t0, timeout, &mut events)?;
+        close(s.laser, &mut self.laser, &mut self.rec.laser, host, t0, timeout, &mut events)?;
+        if let (Some(c), Some(w)) = (s.ir, self.ir.as_mut()) {
+            close(c, w, &mut self.rec.ir, host, t0, timeout, &mut events)?;
+        }
+        for e in events {
+            self.log.event_blocking(watch_event(t0, self.state.layer, &e))?;
+        }
+        Ok(())
+    }
+}
+
+/// The rows `client` has received: onto the host clock, seen by the watch, shown to
+/// `inspect`, recorded.
+fn take<R: Row + Stamped>(
+    client: &mut StreamClient<R>,
+    w: &mut Watched,
+    batch: &mut Batch<R>,
+    host_ns: i64,
+    t0: i64,
+    events: &mut Vec<WatchEvent>,
+    inspect: &mut dyn FnMut(&R),
+) -> Result<()> {
+    let mut rows = Vec::new();
+    client.drain(&mut rows)?;
+    record(rows, w, batch, host_ns, t0, events, inspect)
+}
+
+fn close<R: Row + Stamped>(
+    client: StreamClient<R>,
+    w: &mut Watched,
+    batch: &mut Batch<R>,
+    host_ns: i64,
+    t0: i64,
+    timeout: Duration,
+    events: &mut Vec<WatchEvent>,
+) -> Result<()> {
+    let mut rows = Vec::new();
+    client.close(timeout, &mut rows)?;
+    record(rows, w, batch, host_ns, t0, events, &mut |_| {})
+}
+
+fn record<R: Row + Stamped>(
+    rows: Vec<R>,
+    w: &mut Watched,
+    batch: &mut Batch<R>,
+    host_ns: i64,
+    t0: i64,
+    events: &mut Vec<WatchEvent>,
+    inspect: &mut dyn FnMut(&R),
+) -> Result<()> {
+    if let Some(last) = rows.last() {
+        w.clock.sample(last.t_ns(), host_ns);
+    }
+    // Rows that arrive while the watch says silent end the gap (sample, below) first.
+    let arrived = !rows.is_empty();
+    for mut row in rows {
+        let t = w.clock.to_host(row.t_ns());
+        row.set_t_ns(t);
+        w.last_t_ns = Some(t);
+        events.extend(w.watch.sample((t - t0) as f64 * 1e-9));
+        inspect(&row);
+        batch.push(row)?;
+    }
+    if arrived {
+        w.watch.arrived((host_ns - t0) as f64 * 1e-9);
+    }
+    Ok(())
+}
+
+/// Rows whose time can be moved onto the host clock.
+pub(crate) trait Stamped {
+    fn set_t_ns(&mut self, t: i64);
+}
+
+macro_rules! stamped {
+    ($($t:ty),*) => {$(impl Stamped for $t { fn set_t_ns(&mut self, t: i64) { self.t_ns = t; } })*};
+}
+stamped!(CurrentSample, AudioChunk, IrFrame, MocapFrame, LaserProfile, ScanFrame);

@@ -1,0 +1,213 @@
+//! Before anything moves: the stages (slice, plan, program) exactly as `waam slice | plan |
+//! program` run them, and the run's log with its configuration, plan and tracker inputs.
+
+use std::path::Path;
+
+use waam_pipeline::mesh::Mesh;
+use waam_pipeline::plan::stage::{PlanFile, plan_rows};
+use waam_pipeline::plan::{MotionPlan, PlanConfig, plan};
+use waam_pipeline::program::stage::{Dialect, ProgramOptions, generate};
+use waam_pipeline::slice::Slices;
+use waam_pipeline::slice::slice_source;
+use waam_pipeline::slice::stage::slices_to_rows_of;
+use waam_pipeline::track::TrackInputs;
+use waam_schemas::Timestamp;
+use waam_schemas::config::{CellConfig, Material, MaterialTable};
+use waam_schemas::log::LogWriter;
+use waam_schemas::rows::{
+    LayerWaypoint, PartPlacement, ProgramText, RunConfig, SlicePoint, StageVersion,
+};
+use waam_schemas::run_id::RunId;
+
+use super::options::PrintOptions;
+use crate::{Error, Result};
+
+/// The planned print.
+#[derive(Debug)]
+pub(crate) struct Plan {
+    pub slices: Slices,
+    pub mesh: Mesh,
+    pub material: Material,
+    pub plan_cfg: PlanConfig,
+    pub motion: MotionPlan,
+    /// The waypoints of each layer, and every layer's jobs.
+    pub rows: Vec<Vec<LayerWaypoint>>,
+    pub jobs: Vec<ProgramText>,
+    pub nominal_increment: u32,
+    pub program_options: ProgramOptions,
+    pub run: RunConfig,
+    pub placement: PartPlacement,
+    pub run_id: RunId,
+    pub t0: i64,
+}
+
+/// Slices, plans and programs the part; `t0` is the run's start on the cell's clock.
+pub(crate) fn plan_print(
+    opts: &PrintOptions,
+    cell: &CellConfig,
+    materials: &MaterialTable,
+    t0: i64,
+) -> Result<Plan> {
+    let material = materials.get(&opts.material)?.clone();
+    let (slices, mesh) =
+        slice_source(&opts.part, waam_pipeline::mesh::Units::Mm, &opts.slice, false, &mut |_| {})?;
+    let plan_cfg =
+        PlanConfig { max_layers: opts.max_layers.or(opts.plan.max_layers), ..opts.plan.clone() };
+    // Every layer a fixed nominal increment of dense slices (open loop; the closed loop
+    // starts from the same first layer and then follows the tracker).
+    let slice_step_mm = match (slices.layers.first(), slices.layers.get(1)) {
+        (Some(a), Some(b)) => (b.height_mm - a.height_mm).max(1e-6),
+        _ => 0.1,
+    };
+    let dh = waam_pipeline::plan::layer_height_mm(&material, &plan_cfg);
+    let nominal_increment = (dh / slice_step_mm).round().max(1.0) as u32;
+    // As many layers as the plan's own picks, starting from its first.
+    let plan_picks = waam_pipeline::plan::pick_layers(&slices.layers, dh, plan_cfg.max_layers);
+    let fixed: Vec<usize> = plan_picks
+        .first()
+        .map(|f| {
+            (0..plan_picks.len())
+                .map(|k| f + k * nominal_increment as usize)
+                .take_while(|s| *s < slices.layers.len())
+                .collect()
+        })
+        .unwrap_or_default();
+    let plan_cfg = PlanConfig { slices: Some(fixed), ..plan_cfg };
+    let motion = plan(&slices.layers, cell, &material, &plan_cfg)?;
+    let rows = plan_rows(&motion);
+    let run_id = RunId::new(
+        Timestamp(t0),
+        &slices.source,
+        &opts.material,
+        (t0 as u32) ^ std::process::id(),
+    )?;
+    let version = |name: &str, hash: String| StageVersion {
+        name: name.into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        config_hash: hash,
+    };
+    let run = RunConfig {
+        t_ns: t0,
+        run_id: run_id.to_string(),
+        cell_toml: cell.to_toml_string(),
+        materials_toml: materials.to_toml_string(),
+        part: slices.source.clone(),
+        material: opts.material.clone(),
+        waam_version: env!("CARGO_PKG_VERSION").into(),
+        stages: vec![
+            version("slice", slices.config.hash()),
+            version("plan", motion.config_hash.clone()),
+        ],
+    };
+    let t = motion.placement.plate_from_part.translation.vector;
+    let q = motion.placement.plate_from_part.rotation.quaternion();
+    let placement = PartPlacement {
+        t_ns: t0,
+        part: slices.source.clone(),
+        plate_from_part_translation_mm: vec![t.x, t.y, t.z],
+        plate_from_part_rotation_wxyz: vec![q.w, q.i, q.j, q.k],
+        footprint_centre_mm: motion.placement.footprint_centre_mm.as_slice().to_vec(),
+    };
+    let program_options = ProgramOptions {
+        dialect: Dialect::Inform,
+        date: waam_schemas::time::utc_date_time(Timestamp(t0)),
+        ..Default::default()
+    };
+    let plan_file =
+        PlanFile { run: run.clone(), placement: placement.clone(), layers: rows.clone() };
+    let jobs = generate(&plan_file, &program_options)?;
+    Ok(Plan {
+        slices,
+        mesh,
+        material,
+        plan_cfg,
+        motion,
+        rows,
+        jobs,
+        nominal_increment,
+        program_options,
+        run,
+        placement,
+        run_id,
+        t0,
+    })
+}
+
+impl Plan {
+    /// The layer's waypoints and jobs planned on dense slice `slice` after the slices
+    /// `picks` (the closed loop): the plan of every layer so far, so its state carries over.
+    pub(crate) fn replan(
+        &self,
+        cell: &CellConfig,
+        picks: &[usize],
+    ) -> Result<(Vec<LayerWaypoint>, Vec<ProgramText>)> {
+        let li = picks.len().saturating_sub(1);
+        let cfg = PlanConfig { slices: Some(picks.to_vec()), ..self.plan_cfg.clone() };
+        let m = plan(&self.slices.layers, cell, &self.material, &cfg)?;
+        let all = plan_rows(&m);
+        let layer_rows = all
+            .get(li)
+            .cloned()
+            .ok_or_else(|| Error::Invalid(format!("the closed-loop plan has no layer {li}")))?;
+        let pf = PlanFile { run: self.run.clone(), placement: self.placement.clone(), layers: all };
+        let layer_no = layer_rows.first().map_or(0, |w| w.layer);
+        let js = generate(&pf, &self.program_options)?
+            .into_iter()
+            .filter(|j| j.layer == layer_no)
+            .collect();
+        Ok((layer_rows, js))
+    }
+
+    /// The tracker's inputs besides the log (recorded as `track.json`).
+    pub(crate) fn track_inputs(&self, opts: &PrintOptions, cell: &CellConfig) -> TrackInputs {
+        TrackInputs {
+            config: opts.track.clone(),
+            camera: cell.devices.ir_camera.clone(),
+            nominal_increment_slices: self.nominal_increment,
+            slice_heights_mm: self.slices.layers.iter().map(|l| l.height_mm).collect(),
+        }
+    }
+
+    /// The run's log: configuration and part as attachments, the run config, placement and
+    /// dense slices, the tracker's inputs.
+    pub(crate) fn open_log(
+        &self,
+        dir: &Path,
+        cell: &CellConfig,
+        track: &TrackInputs,
+    ) -> Result<LogWriter> {
+        let t0 = self.t0;
+        let log = LogWriter::create(
+            dir.join("session.mcap"),
+            waam_schemas::log::WriterOptions::from(&cell.log),
+        )?;
+        log.attach("cell.toml", "application/toml", self.run.cell_toml.clone().into_bytes(), t0)?;
+        log.attach(
+            "materials.toml",
+            "application/toml",
+            self.run.materials_toml.clone().into_bytes(),
+            t0,
+        )?;
+        let stl = self
+            .mesh
+            .encode(waam_pipeline::mesh::Format::StlBinary)
+            .map_err(|e| Error::Io { path: dir.join("session.mcap"), source: e })?;
+        log.attach("part.stl", "model/stl", stl, t0)?;
+        log.publisher::<RunConfig>()?.publish_blocking(std::slice::from_ref(&self.run), t0)?;
+        log.publisher::<PartPlacement>()?
+            .publish_blocking(std::slice::from_ref(&self.placement), t0)?;
+        // The plan the print follows, so the run replays from its own log: dense slices (the
+        // tracker picks layers from them) and, as each layer is planned, its waypoints.
+        let slices_pub = log.publisher::<SlicePoint>()?;
+        for rows in slices_to_rows_of(&self.slices.layers) {
+            slices_pub.publish_blocking(&rows, t0)?;
+        }
+        log.attach(
+            "track.json",
+            "application/json",
+            serde_json::to_vec_pretty(track).unwrap_or_default(),
+            t0,
+        )?;
+        Ok(log)
+    }
+}
