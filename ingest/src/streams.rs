@@ -24,6 +24,7 @@ use std::time::{Duration, Instant};
 use arrow_array::RecordBatch;
 use waam_schemas::rows::Row;
 
+use crate::clock::CellClock;
 use crate::{Error, Result};
 
 /// Batches a connection may have queued before the device drops what comes next.
@@ -276,17 +277,20 @@ fn write_loop<R: Row>(stream: TcpStream, peer: SocketAddr, rx: Receiver<Msg>, sh
 /// The recorder's end of one sensor's stream: a reader thread decoding batches into rows.
 #[derive(Debug)]
 pub struct StreamClient<R: Row> {
-    rx: Receiver<Result<Vec<R>>>,
+    rx: Receiver<Result<(Vec<R>, i64)>>,
     stream: TcpStream,
     thread: Option<std::thread::JoinHandle<()>>,
     /// Rows received so far.
     pub rows: u64,
     pub addr: SocketAddr,
+    /// When the newest batch drained arrived (the reader's clock, ns).
+    pub last_arrival_ns: Option<i64>,
 }
 
 impl<R: Row> StreamClient<R> {
-    /// Connects to `addr`, trying again until `timeout` (host time) has passed.
-    pub fn connect(addr: SocketAddr, timeout: Duration) -> Result<Self> {
+    /// Connects to `addr`, trying again until `timeout` (host time) has passed; each batch
+    /// is stamped with its arrival on `clock`.
+    pub fn connect(addr: SocketAddr, timeout: Duration, clock: CellClock) -> Result<Self> {
         let topic = R::TOPIC.name;
         let deadline = Instant::now() + timeout;
         let stream = loop {
@@ -303,9 +307,9 @@ impl<R: Row> StreamClient<R> {
         let (tx, rx) = std::sync::mpsc::channel();
         let thread = std::thread::Builder::new()
             .name("stream-reader".into())
-            .spawn(move || read_loop::<R>(read, addr, tx))
+            .spawn(move || read_loop::<R>(read, addr, tx, clock))
             .map_err(|e| dev(topic, e.to_string()))?;
-        Ok(StreamClient { rx, stream, thread: Some(thread), rows: 0, addr })
+        Ok(StreamClient { rx, stream, thread: Some(thread), rows: 0, addr, last_arrival_ns: None })
     }
 
     /// Every row received so far (oldest first); an error if the stream broke or does not
@@ -313,8 +317,9 @@ impl<R: Row> StreamClient<R> {
     pub fn drain(&mut self, out: &mut Vec<R>) -> Result<bool> {
         loop {
             match self.rx.try_recv() {
-                Ok(Ok(rows)) => {
+                Ok(Ok((rows, at))) => {
                     self.rows += rows.len() as u64;
+                    self.last_arrival_ns = Some(at);
                     out.extend(rows);
                 }
                 Ok(Err(e)) => return Err(e),
@@ -331,8 +336,9 @@ impl<R: Row> StreamClient<R> {
         let deadline = Instant::now() + timeout;
         loop {
             match self.rx.recv_timeout(Duration::from_millis(5)) {
-                Ok(Ok(rows)) => {
+                Ok(Ok((rows, at))) => {
                     self.rows += rows.len() as u64;
+                    self.last_arrival_ns = Some(at);
                     out.extend(rows);
                 }
                 Ok(Err(e)) => return Err(e),
@@ -363,7 +369,8 @@ impl<R: Row> Drop for StreamClient<R> {
 fn read_loop<R: Row>(
     stream: TcpStream,
     addr: SocketAddr,
-    tx: std::sync::mpsc::Sender<Result<Vec<R>>>,
+    tx: std::sync::mpsc::Sender<Result<(Vec<R>, i64)>>,
+    clock: CellClock,
 ) {
     let topic = R::TOPIC.name;
     let reader = match arrow_ipc::reader::StreamReader::try_new(BufReader::new(stream), None) {
@@ -387,9 +394,11 @@ fn read_loop<R: Row>(
         return;
     }
     for batch in reader {
+        let at = clock.now_ns();
         let rows = batch
             .map_err(|e| dev(topic, format!("{addr}: broken stream: {e}")))
-            .and_then(|b| R::from_batch(&b).map_err(Error::from));
+            .and_then(|b| R::from_batch(&b).map_err(Error::from))
+            .map(|r| (r, at));
         let stop = rows.is_err();
         if tx.send(rows).is_err() || stop {
             return;
@@ -410,8 +419,12 @@ mod tests {
         // Rows before anyone listens are gone.
         server.push(vec![CurrentSample { t_ns: 0, current_a: 1.0 }; 50], 0).unwrap();
         server.flush().unwrap();
-        let mut client =
-            StreamClient::<CurrentSample>::connect(server.addr, Duration::from_secs(2)).unwrap();
+        let mut client = StreamClient::<CurrentSample>::connect(
+            server.addr,
+            Duration::from_secs(2),
+            CellClock::start(1.0),
+        )
+        .unwrap();
         let t0 = Instant::now();
         while server.subscribers() == 0 && t0.elapsed() < Duration::from_secs(2) {
             std::thread::sleep(Duration::from_millis(1));
@@ -448,6 +461,7 @@ mod tests {
         let mut client = StreamClient::<waam_schemas::rows::AudioChunk>::connect(
             server.addr,
             Duration::from_secs(2),
+            CellClock::start(1.0),
         )
         .unwrap();
         let t0 = Instant::now();

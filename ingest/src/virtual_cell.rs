@@ -528,9 +528,11 @@ impl VirtualCell {
         Ok(())
     }
 
+    /// What a device received, stamped on the cell's clock when it was received (the
+    /// world's physics is stamped on simulation time; the two agree while the cell keeps up).
     fn note(&mut self, device: &str, command: &str, value: i64, detail: String) -> Result<()> {
         let row = TruthDevice {
-            t_ns: self.now_ns(),
+            t_ns: self.clock.now_ns(),
             device: device.into(),
             command: command.into(),
             value,

@@ -12,8 +12,9 @@ use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::{LogReader, TimeRange};
 use waam_schemas::rows::*;
 
-/// One print at a time in this binary: each runs a virtual cell on the cell's clock at 10x
-/// real time, and two at once on two cores would make each other late.
+/// One print at a time in this binary: each runs a virtual cell on the cell's clock at 5x
+/// real time (the default), and two at once on two cores would make each other late: at 5x
+/// the 100 ms interlock limits are 20 ms of host time.
 fn serial() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     LOCK.lock().unwrap_or_else(|p| p.into_inner())
@@ -34,7 +35,21 @@ fn print_part(
     faults: FaultsConfig,
 ) -> (tempfile::TempDir, waam_ingest::print::PrintReport) {
     let (dir, report) = try_print(part, layers, faults, &CellConfig::reference(), |_| {});
-    (dir, report.unwrap())
+    let report = report.unwrap();
+    if std::env::var_os("WAAM_TEST_EVENTS").is_some() {
+        let events = events_of(&report);
+        for e in &events {
+            eprintln!(
+                "{:.3} {:?} {} {}",
+                (e.t_ns - events[0].t_ns) as f64 * 1e-9,
+                e.kind,
+                e.source,
+                e.message
+            );
+        }
+        eprintln!("{:?}", report.cell);
+    }
+    (dir, report)
 }
 
 /// [`print_part`] on `cell`, with `adjust` applied to the options, keeping the error.
@@ -577,7 +592,8 @@ fn a_sensor_that_stops_is_a_fault_and_a_gap_and_the_recording_goes_on() {
         .find(|e| e.kind == RunEventKind::Gap && e.topic.as_deref() == Some("/mocap/markers"))
         .expect("the gap is recorded when it ends");
     let (start, end) = (gap.gap_start_ns.unwrap() - t0, gap.gap_end_ns.unwrap() - t0);
-    assert!((start as f64 * 1e-9 - 10.0).abs() < 0.01 && (end as f64 * 1e-9 - 12.0).abs() < 0.01);
+    let (a, b) = (start as f64 * 1e-9, end as f64 * 1e-9);
+    assert!((a - 10.0).abs() < 0.01 && (b - 12.0).abs() < 0.01, "gap {a} .. {b} s");
     let missing = gap.dropped_messages.unwrap();
     assert!((479..=481).contains(&missing), "{missing} of 480 frames");
     // Nothing in the gap, everything around it; the other streams kept their rate.

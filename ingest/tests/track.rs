@@ -73,7 +73,7 @@ fn track_print(
 #[test]
 fn the_tracker_finds_the_torch_and_measures_the_stickout_against_the_truth() {
     let cases = [("cup", "ER4043"), ("cup", "ER316L"), ("blade", "ER70S-6"), ("blade", "ER4043")];
-    // One print at a time: each runs a virtual cell at 10x real time with every sensor, and
+    // One print at a time: each runs a virtual cell at 5x real time with every sensor, and
     // prints side by side on two cores would make each other late.
     let _one = serial();
     let prints: Vec<_> = cases.iter().map(|(p, m)| track_print(p, m, 3)).collect();

@@ -37,13 +37,14 @@ pub struct SensorClients {
 }
 
 impl SensorClients {
-    pub fn connect(a: &CellAddresses, ir: bool) -> Result<Self> {
+    pub fn connect(a: &CellAddresses, ir: bool, clock: CellClock) -> Result<Self> {
+        let t = CONNECT_TIMEOUT;
         Ok(SensorClients {
-            current: StreamClient::connect(a.current, CONNECT_TIMEOUT)?,
-            audio: StreamClient::connect(a.audio, CONNECT_TIMEOUT)?,
-            ir: if ir { Some(StreamClient::connect(a.ir, CONNECT_TIMEOUT)?) } else { None },
-            mocap: StreamClient::connect(a.mocap, CONNECT_TIMEOUT)?,
-            laser: StreamClient::connect(a.laser, CONNECT_TIMEOUT)?,
+            current: StreamClient::connect(a.current, t, clock)?,
+            audio: StreamClient::connect(a.audio, t, clock)?,
+            ir: if ir { Some(StreamClient::connect(a.ir, t, clock)?) } else { None },
+            mocap: StreamClient::connect(a.mocap, t, clock)?,
+            laser: StreamClient::connect(a.laser, t, clock)?,
         })
     }
 }
@@ -54,9 +55,10 @@ impl SensorClients {
 /// for a silent controller.
 #[derive(Debug)]
 pub struct FeedbackStream {
-    rx: Receiver<(Feedback, SequenceEvent, i64)>,
+    rx: Receiver<(Feedback, SequenceEvent, i64, SequenceStats)>,
     last_rx_ns: Arc<AtomicI64>,
-    stats: Arc<Mutex<SequenceStats>>,
+    /// The sequence statistics as of the last datagram drained.
+    stats: std::cell::Cell<SequenceStats>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
@@ -65,9 +67,8 @@ impl FeedbackStream {
     pub fn start(mut receiver: FeedbackReceiver, clock: CellClock) -> Result<Self> {
         let (tx, rx) = std::sync::mpsc::channel();
         let last_rx_ns = Arc::new(AtomicI64::new(clock.now_ns()));
-        let stats = Arc::new(Mutex::new(SequenceStats::default()));
         let stop = Arc::new(AtomicBool::new(false));
-        let (l, st, sp) = (last_rx_ns.clone(), stats.clone(), stop.clone());
+        let (l, sp) = (last_rx_ns.clone(), stop.clone());
         let thread = std::thread::Builder::new()
             .name("feedback-reader".into())
             .spawn(move || {
@@ -82,23 +83,33 @@ impl FeedbackStream {
                     }
                     let now = clock.now_ns();
                     l.store(now, Ordering::SeqCst);
-                    if let Ok(mut s) = st.lock() {
-                        *s = receiver.tracker.stats();
-                    }
+                    let stats = receiver.tracker.stats();
                     for (f, e) in got {
-                        if tx.send((f, e, now)).is_err() {
+                        if tx.send((f, e, now, stats)).is_err() {
                             return;
                         }
                     }
                 }
             })
             .map_err(|e| crate::Error::Invalid(format!("cannot start the feedback reader: {e}")))?;
-        Ok(FeedbackStream { rx, last_rx_ns, stats, stop, thread: Some(thread) })
+        Ok(FeedbackStream {
+            rx,
+            last_rx_ns,
+            stats: std::cell::Cell::new(SequenceStats::default()),
+            stop,
+            thread: Some(thread),
+        })
     }
 
     /// Every datagram that has arrived, in arrival order, with its arrival time.
     pub fn drain(&self) -> Vec<(Feedback, SequenceEvent, i64)> {
-        self.rx.try_iter().collect()
+        self.rx
+            .try_iter()
+            .map(|(f, e, t, s)| {
+                self.stats.set(s);
+                (f, e, t)
+            })
+            .collect()
     }
 
     /// When the last datagram arrived (cell clock, ns).
@@ -106,8 +117,9 @@ impl FeedbackStream {
         self.last_rx_ns.load(Ordering::SeqCst)
     }
 
+    /// The sequence statistics of the datagrams drained so far.
     pub fn stats(&self) -> SequenceStats {
-        self.stats.lock().map(|s| *s).unwrap_or_default()
+        self.stats.get()
     }
 }
 
@@ -269,7 +281,7 @@ impl Drivers {
             hses: HsesClient::connect(addresses.hses)?,
             weld,
             feedback: FeedbackStream::start(feedback, clock)?,
-            sensors: Some(SensorClients::connect(&addresses, ir)?),
+            sensors: Some(SensorClients::connect(&addresses, ir, clock)?),
         })
     }
 }

@@ -213,14 +213,22 @@ fn run_job(
     // The feedback silence counts from the start (a job that never streams trips too).
     s.state.last_feedback_s = s.state.last_feedback_s.max(started_s);
     let mut next_progress_s = started_s;
+    let mut done_at: Option<f64> = None;
     loop {
         if let Some(trip) = s.poll()? {
             return Ok(Some(trip));
         }
-        if s.state.job_done {
-            return Ok(None);
-        }
         let now_s = s.clock.elapsed_s();
+        // The feedback says the job ended; the controller's status confirms it (or a
+        // second of cell time passes).
+        if s.state.job_done {
+            let done = *done_at.get_or_insert(now_s);
+            let confirmed =
+                s.state.last_status.is_some_and(|st| !st.0) && s.state.status_pending.is_none();
+            if confirmed || now_s - done > 1.0 {
+                return Ok(None);
+            }
+        }
         if !s.state.job_seen_running && now_s - started_s > START_TIMEOUT_S {
             return Ok(Some(Trip {
                 cause: "job not running",
@@ -253,8 +261,8 @@ fn end_layer(
     // The layer ends just after the newest IR frame recorded: every frame before it has
     // been seen by the tracker, every later one comes after (frames arrive in order), so a
     // replay, which reads them in time order, decides on the same frames.
-    let now = s.now_ns();
-    let t = s.ir.as_ref().and_then(|w| w.last_t_ns).map_or(now, |l| (l + 1).min(now));
+    let now = s.device_now_ns();
+    let t = s.ir.as_ref().and_then(|w| w.last_t_ns).map_or(now, |l| l + 1);
     let layer = s.state.layer;
     if s.state.late_in_layer > 0 {
         let n = std::mem::take(&mut s.state.late_in_layer);

@@ -64,21 +64,29 @@ pub fn print(
         )));
     }
     let plan = setup::plan_print(opts, cell, materials, crate::clock::host_now_ns())?;
-    // The cell's clock starts when the cell does (after planning): cell time 0 is the run's
-    // first instant on it.
-    let clock = CellClock::start(speed);
-    let t0 = clock.origin_ns();
-    // The cell and the drivers, before anything is written: a busy port or a wrong address
-    // leaves no half-made run behind.
-    let (handle, drivers) = connect(opts, cell, materials, clock)?;
+    // The run's folder and log first, so that the cell's clock starts only when the print
+    // is ready to run (the cell's fault times and the first job's start are then seconds of
+    // cell time from the same instant, whatever the setup took).
     let dir = opts.runs_dir.join(plan.run_id.as_str());
     std::fs::create_dir_all(&dir).map_err(|e| Error::Io { path: dir.clone(), source: e })?;
+    let track_inputs = plan.track_inputs(opts, cell);
+    let log = plan.open_log(&dir, cell, &track_inputs)?;
+    let clock = CellClock::start(speed);
+    let t0 = clock.origin_ns();
+    // The cell and the drivers: a busy port or a wrong address leaves no half-made run
+    // behind (the folder is removed).
+    let (handle, drivers) = match connect(opts, cell, materials, clock) {
+        Ok(x) => x,
+        Err(e) => {
+            drop(log);
+            let _ = std::fs::remove_dir_all(&dir);
+            return Err(e);
+        }
+    };
     if let Some(h) = &handle {
         // Ground truth goes beside the session log, never into it, written by the cell.
         h.set_truth(dir.join("truth.mcap"))?;
     }
-    let track_inputs = plan.track_inputs(opts, cell);
-    let log = plan.open_log(&dir, cell, &track_inputs)?;
     let stage = opts.ir.then(|| waam_pipeline::track::TrackStage::new(track_inputs));
     let plate_from_part = plan.motion.placement.plate_from_part;
     let mut s = Session::new(clock, log, drivers, cell, stage, plate_from_part, opts.stop.clone())?;

@@ -27,9 +27,10 @@ pub const FEEDBACK_SILENCE_LIMIT_S: f64 = 0.1;
 pub const UPLOAD_ATTEMPTS: u32 = 3;
 
 /// The cell's speed of an embedded virtual print unless told otherwise: fast, and slow
-/// enough that the host's scheduling (a few ms) stays well inside the 100 ms interlock and
-/// weld-source watchdog limits of cell time.
-pub const DEFAULT_SPEED: f64 = 10.0;
+/// enough that the virtual cell keeps up with every sensor on (IR rendering is the costliest)
+/// on two shared cores, and the host's scheduling (a few ms) stays well inside the 100 ms
+/// interlock and weld-source watchdog limits of cell time.
+pub const DEFAULT_SPEED: f64 = 5.0;
 
 /// Which cell the print drives.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -146,6 +146,9 @@ pub(crate) struct State {
     pub arc_time_s: f64,
     pub welding_since_s: Option<f64>,
     pub job_name: String,
+    /// The newest feedback datagram's time on the host clock: the cell's "now" as its data
+    /// says (behind the host's when the cell lags).
+    pub device_now_ns: i64,
 }
 
 /// A print session on one cell.
@@ -185,7 +188,7 @@ fn watched(topic: &'static str, rate_hz: f64, device: &'static str, start_s: f64
     watch.slack_s = 0.05;
     Watched {
         watch,
-        clock: ClockOffset::new(device, "sensor stream (Arrow IPC over TCP)", 20),
+        clock: ClockOffset::new(device, "sensor stream (Arrow IPC over TCP)", 1),
         last_t_ns: None,
     }
 }
@@ -218,7 +221,7 @@ impl Session {
             kin: CellKinematics::from_config(cell)?,
             part_from_plate: plate_from_part.inverse(),
             stickout_limits: Limits::default(),
-            feedback_clock: ClockOffset::new("dx200 feedback", "controller clock (ms)", 250),
+            feedback_clock: ClockOffset::new("dx200 feedback", "controller clock (ms)", 1),
             current: watched(
                 CurrentSample::TOPIC.name,
                 d.current_clamp.rate_hz as f64,
@@ -252,6 +255,11 @@ impl Session {
     /// Cell time now (ns since the epoch).
     pub fn now_ns(&self) -> i64 {
         self.clock.now_ns()
+    }
+
+    /// The cell's time as its newest feedback says (the host's before any).
+    pub fn device_now_ns(&self) -> i64 {
+        if self.state.device_now_ns > 0 { self.state.device_now_ns } else { self.now_ns() }
     }
 
     /// Records a run event (the tracker sees it too).
@@ -311,8 +319,19 @@ impl Session {
     /// and its arc command (the weld source's command block follows it).
     fn drain_feedback(&mut self) -> Result<()> {
         let datagrams = self.drivers.feedback.drain();
+        // The offset from the freshest datagram of the first batch (older ones waited in
+        // the socket); held from then on, so the mapped times stay in order.
+        if self.feedback_clock.offset_ns().is_none()
+            && let Some((f, _, host_ns)) = datagrams.last()
+        {
+            self.feedback_clock.sample(i64::from(f.clock_ms) * 1_000_000, *host_ns);
+        }
         for (f, e, host_ns) in datagrams {
             self.feedback_clock.sample(i64::from(f.clock_ms) * 1_000_000, host_ns);
+            self.state.device_now_ns = self
+                .state
+                .device_now_ns
+                .max(self.feedback_clock.to_host(i64::from(f.clock_ms) * 1_000_000));
             self.state.seq += 1;
             let offset = self.feedback_clock.offset_ns().unwrap_or(0);
             let row = joint_row(offset, self.state.seq, &f);
@@ -405,6 +424,11 @@ impl Session {
     /// Clears weld start (written at the next cycle) and records it.
     pub fn arc_off(&mut self, source: &str, message: String) -> Result<()> {
         let now = self.now_ns();
+        self.arc_off_at(now, source, message)
+    }
+
+    /// [`Session::arc_off`] stamped `now`.
+    fn arc_off_at(&mut self, now: i64, source: &str, message: String) -> Result<()> {
         let cmd = self.drivers.weld.command(false, 0, now);
         self.rec.weld_cmd.push(cmd)?;
         if let Some(since) = self.state.welding_since_s.take() {
@@ -639,6 +663,7 @@ impl Session {
         let mut client = StreamClient::<ScanFrame>::connect(
             self.drivers.addresses.scan,
             super::drivers::CONNECT_TIMEOUT,
+            self.clock,
         )?;
         let mut frames = Vec::new();
         let deadline = std::time::Instant::now() + timeout;
@@ -700,7 +725,7 @@ fn take<R: Row + Stamped>(
 ) -> Result<()> {
     let mut rows = Vec::new();
     client.drain(&mut rows)?;
-    record(rows, w, batch, host_ns, t0, events, inspect)
+    record(rows, w, batch, client.last_arrival_ns.unwrap_or(host_ns), t0, events, inspect)
 }
 
 fn close<R: Row + Stamped>(
@@ -713,8 +738,13 @@ fn close<R: Row + Stamped>(
     events: &mut Vec<WatchEvent>,
 ) -> Result<()> {
     let mut rows = Vec::new();
-    client.close(timeout, &mut rows)?;
-    record(rows, w, batch, host_ns, t0, events, &mut |_| {})
+    let mut client = client;
+    client.drain(&mut rows)?;
+    let at = client.last_arrival_ns.unwrap_or(host_ns);
+    record(rows, w, batch, at, t0, events, &mut |_| {})?;
+    let mut rest = Vec::new();
+    client.close(timeout, &mut rest)?;
+    record(rest, w, batch, host_ns, t0, events, &mut |_| {})
 }
 
 fn record<R: Row + Stamped>(
