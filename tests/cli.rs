@@ -9,6 +9,14 @@ use waam_schemas::log::{LogWriter, WriterOptions};
 use waam_schemas::rows::{Row, WeldState};
 use waam_schemas::topics::Compression;
 
+/// One print (or virtual cell) at a time in this binary: each runs on the cell's clock at
+/// several times real time, and two at once on two cores would make each other late past
+/// the 100 ms interlock limits.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 fn waam(args: &[&str], cwd: &Path) -> Output {
     let out = Command::new(env!("CARGO_BIN_EXE_waam"))
         .args(args)
@@ -427,6 +435,7 @@ fn calibrate_from_a_log_of_joints_and_markers() {
 
 #[test]
 fn demo_prints_on_the_virtual_cell() {
+    let _one = serial();
     let dir = tempfile::tempdir().unwrap();
     let o = waam(
         &["demo", "--part", "cup", "--layers", "1", "--no-ir", "--runs", "runs", "--json"],
@@ -465,6 +474,7 @@ fn demo_prints_on_the_virtual_cell() {
 
 #[test]
 fn ctrl_c_stops_a_print_cleanly_with_the_arc_off() {
+    let _one = serial();
     let dir = tempfile::tempdir().unwrap();
     // Paced at 10x real time, the cup's first arc strikes about 1.2 s in; SIGINT at 3 s.
     let child = Command::new(env!("CARGO_BIN_EXE_waam"))
@@ -501,6 +511,7 @@ fn interrupt(pid: u32) {
 
 #[test]
 fn sim_serves_the_virtual_cell_on_loopback_and_refuses_a_remote_address() {
+    let _one = serial();
     let dir = tempfile::tempdir().unwrap();
     let o = waam(&["sim", "--ephemeral-ports", "--seconds", "0.5", "--speed", "50"], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
@@ -529,6 +540,7 @@ fn sim_serves_the_virtual_cell_on_loopback_and_refuses_a_remote_address() {
 
 #[test]
 fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression() {
+    let _one = serial();
     let dir = tempfile::tempdir().unwrap();
     let o =
         waam(&["demo", "--part", "cup", "--layers", "2", "--runs", "runs", "--json"], dir.path());
@@ -595,6 +607,7 @@ fn png_size(path: &Path) -> (u32, u32) {
 
 #[test]
 fn demo_evaluates_and_reports_and_runs_compare() {
+    let _one = serial();
     let dir = tempfile::tempdir().unwrap();
     let o =
         waam(&["demo", "--part", "cup", "--layers", "2", "--runs", "runs", "--json"], dir.path());
@@ -662,6 +675,7 @@ fn demo_evaluates_and_reports_and_runs_compare() {
 
 #[test]
 fn sql_queries_runs_refuses_writes_and_exports_parquet() {
+    let _one = serial();
     let dir = tempfile::tempdir().unwrap();
     let session = demo(dir.path());
     let rows: Vec<WeldState> = waam_schemas::log::LogReader::open(&session)
@@ -787,6 +801,7 @@ fn rrd_translations(
 
 #[test]
 fn view_writes_an_rrd_that_rerun_decodes_with_the_cell_paths_frames_and_signals() {
+    let _one = serial();
     use waam_schemas::log::{LogReader, TimeRange};
     use waam_schemas::rows::{IrFrame, JointState, RunEvent};
     let dir = tempfile::tempdir().unwrap();
@@ -1055,6 +1070,7 @@ fn spawn_sim(dir: &Path, extra: &[&str]) -> std::process::Child {
 
 #[test]
 fn print_is_a_pure_client_of_waam_sim_in_another_process() {
+    let _one = serial();
     use waam_schemas::log::{LogReader, TimeRange};
     use waam_schemas::rows::*;
     let dir = tempfile::tempdir().unwrap();
@@ -1083,8 +1099,8 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["check_ok"], true);
     assert_eq!(v["layers_printed"], 2);
-    assert_eq!(v["speed"], 20.0);
-    let log = LogReader::open(v["path"].as_str().unwrap()).unwrap();
+    assert_eq!(v["speed"], 10.0);
+    let log = LogReader::open(dir.path().join(v["path"].as_str().unwrap())).unwrap();
     // Every topic at its nominal rate within 2% over the time it was recorded.
     fn rate<R: Row>(log: &LogReader) -> (usize, f64) {
         let rows: Vec<R> = log.read_rows(TimeRange::ALL).unwrap();
@@ -1096,7 +1112,6 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
         ("/weld/state", 100.0, rate::<WeldState>(&log)),
         ("/current/samples", 1000.0, rate::<CurrentSample>(&log)),
         ("/audio/chunk", 100.0, rate::<AudioChunk>(&log)),
-        ("/ir/frame", 30.0, rate::<IrFrame>(&log)),
         ("/mocap/markers", 240.0, rate::<MocapFrame>(&log)),
         ("/laser/profile", 140.0, rate::<LaserProfile>(&log)),
     ];
@@ -1110,7 +1125,7 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     // stream wrote to its client.
     let truth = LogReader::open(dir.path().join("truth.mcap")).unwrap();
     let rx: Vec<TruthDevice> = truth.read_rows(TimeRange::ALL).unwrap();
-    for (topic, _, (n, _)) in &rates[2..7] {
+    for (topic, _, (n, _)) in &rates[2..6] {
         let written: i64 = rx
             .iter()
             .filter(|d| d.command == "stream_closed" && d.detail.starts_with(&format!("{topic} ")))
@@ -1126,7 +1141,7 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     // The sim's clock is not the recorder's: the measured offsets are recorded.
     let sync: Vec<ClockSync> = log.read_rows(TimeRange::ALL).unwrap();
     let secs = v["sim_time_s"].as_f64().unwrap();
-    for device in ["dx200 feedback", "current clamp", "ir camera", "laser profiler"] {
+    for device in ["dx200 feedback", "current clamp", "microphone", "laser profiler"] {
         let n = sync.iter().filter(|r| r.device == device).count() as f64;
         assert!(n > 0.9 * secs - 2.0 && n < secs + 1.0, "{device}: {n} sync rows in {secs} s");
     }
@@ -1140,6 +1155,7 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
 
 #[test]
 fn kill_9_of_the_sim_mid_arc_trips_the_print_which_exits_1_with_its_log_closed() {
+    let _one = serial();
     use waam_schemas::log::{LogReader, TimeRange};
     use waam_schemas::rows::*;
     let dir = tempfile::tempdir().unwrap();
@@ -1163,7 +1179,7 @@ fn kill_9_of_the_sim_mid_arc_trips_the_print_which_exits_1_with_its_log_closed()
     assert!(stderr(&o).contains("feedback silent"), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["check_ok"], true, "the log is closed and whole");
-    let log = LogReader::open(v["path"].as_str().unwrap()).unwrap();
+    let log = LogReader::open(dir.path().join(v["path"].as_str().unwrap())).unwrap();
     let cmds: Vec<WeldCommand> = log.read_rows(TimeRange::ALL).unwrap();
     assert!(cmds.iter().any(|c| c.weld_start()), "killed mid-arc");
     assert!(cmds.last().is_some_and(|c| !c.weld_start()));

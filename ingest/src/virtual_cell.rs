@@ -914,10 +914,11 @@ impl VirtualCell {
         on_event: &mut dyn FnMut(f64, &CellEvent),
     ) -> Result<()> {
         let sim0 = self.sim_s;
-        while !stop() && seconds.is_none_or(|s| self.sim_s - sim0 < s) {
+        let end = seconds.map_or(f64::INFINITY, |s| sim0 + s);
+        while !stop() && self.sim_s + STEP_S * 0.5 < end {
             let target = self.clock.elapsed_s();
             self.report.max_lag_s = self.report.max_lag_s.max(target - self.sim_s - STEP_S);
-            while self.sim_s + STEP_S <= target {
+            while self.sim_s + STEP_S <= target && self.sim_s + STEP_S * 0.5 < end {
                 for e in self.step(STEP_S)? {
                     on_event(self.sim_s, &e);
                 }

@@ -72,7 +72,8 @@ pub(crate) fn run_layers(
             out.interrupted = Some(why);
             break;
         }
-        let t = s.now_ns();
+        // On the cell's time as its data has it, so frames line up with their layer.
+        let t = s.device_now_ns();
         s.event(
             t,
             RunEventKind::LayerStart,
@@ -261,8 +262,9 @@ fn end_layer(
     // The layer ends just after the newest IR frame recorded: every frame before it has
     // been seen by the tracker, every later one comes after (frames arrive in order), so a
     // replay, which reads them in time order, decides on the same frames.
+    s.feed_tracker(false)?;
     let now = s.device_now_ns();
-    let t = s.ir.as_ref().and_then(|w| w.last_t_ns).map_or(now, |l| l + 1);
+    let t = s.last_fed_ir_ns.map_or(now, |l| l + 1);
     let layer = s.state.layer;
     if s.state.late_in_layer > 0 {
         let n = std::mem::take(&mut s.state.late_in_layer);

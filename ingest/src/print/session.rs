@@ -179,6 +179,10 @@ pub(crate) struct Session {
     pub passive: bool,
     /// The arc as the weld source reports it (passive).
     pub arc_seen: bool,
+    /// IR frames recorded, not yet shown to the tracker ([`Session::feed_tracker`]).
+    pub pending_ir: Vec<IrFrame>,
+    /// The newest frame the tracker has seen.
+    pub last_fed_ir_ns: Option<i64>,
 }
 
 fn watched(topic: &'static str, rate_hz: f64, device: &'static str, start_s: f64) -> Watched {
@@ -249,6 +253,8 @@ impl Session {
             t0,
             passive: false,
             arc_seen: false,
+            pending_ir: Vec::new(),
+            last_fed_ir_ns: None,
         })
     }
 
@@ -403,20 +409,17 @@ impl Session {
         }
         let want = status.arc_command() && status.running();
         let welding = self.drivers.weld.weld_start();
+        // Stamped with the datagram's time, so the arc events line up with the data of the
+        // same instant (the joint rows, the frames the tracker reads against them).
         if want && !welding {
             let job = u16::try_from(weld_job).unwrap_or(0);
-            let cmd = self.drivers.weld.command(true, job, self.now_ns());
+            let cmd = self.drivers.weld.command(true, job, t_ns);
             self.rec.weld_cmd.push(cmd)?;
             self.state.welding_since_s = Some(self.clock.elapsed_s());
-            let now = self.now_ns();
-            self.event(
-                now,
-                RunEventKind::ArcOn,
-                "weld driver",
-                format!("ARCON ASF#({job}): weld start"),
-            )?;
+            let what = format!("ARCON ASF#({job}): weld start");
+            self.event(t_ns, RunEventKind::ArcOn, "weld driver", what)?;
         } else if !want && welding {
-            self.arc_off("weld driver", "ARCOF: weld stop".into())?;
+            self.arc_off_at(t_ns, "weld driver", "ARCOF: weld stop".into())?;
         }
         Ok(())
     }
@@ -585,23 +588,10 @@ impl Session {
             &mut |_| {},
         )?;
         if let (Some(c), Some(w)) = (s.ir.as_mut(), self.ir.as_mut()) {
-            let mut tracked = Vec::new();
-            let mut notes = Vec::new();
-            let stage = &mut self.stage;
-            take(c, w, &mut self.rec.ir, host, t0, &mut events, &mut |f| {
-                if let Some(st) = stage.as_mut() {
-                    let (row, note) = st.frame(f);
-                    tracked.extend(row);
-                    notes.extend(note);
-                }
-            })?;
-            for r in tracked {
-                self.rec.track_frames.push(r)?;
-            }
-            for n in notes {
-                self.event(host, RunEventKind::Note, "tracker", n)?;
-            }
+            let pending = &mut self.pending_ir;
+            take(c, w, &mut self.rec.ir, host, t0, &mut events, &mut |f| pending.push(f.clone()))?;
         }
+        self.feed_tracker(false)?;
         let now_s = (host - t0) as f64 * 1e-9;
         for w in [&mut self.current, &mut self.audio, &mut self.mocap, &mut self.laser] {
             events.extend(w.watch.check(now_s));
@@ -611,6 +601,34 @@ impl Session {
         }
         for e in events {
             self.log.event_blocking(watch_event(t0, self.state.layer, &e))?;
+        }
+        Ok(())
+    }
+
+    /// IR frames to the live tracker once the feedback has passed their time, so the arc and
+    /// layer events before a frame (they come from the feedback) are always in before it,
+    /// as a replay, reading in time order, has them. `all`: every frame left (the end).
+    pub fn feed_tracker(&mut self, all: bool) -> Result<()> {
+        if self.pending_ir.is_empty() {
+            return Ok(());
+        }
+        let upto = if all { i64::MAX } else { self.state.device_now_ns };
+        let n = self.pending_ir.partition_point(|f| f.t_ns <= upto);
+        let frames: Vec<IrFrame> = self.pending_ir.drain(..n).collect();
+        let Some(st) = self.stage.as_mut() else { return Ok(()) };
+        let mut tracked = Vec::new();
+        let mut notes = Vec::new();
+        for f in &frames {
+            let (row, note) = st.frame(f);
+            tracked.extend(row);
+            notes.extend(note.map(|n| (f.t_ns, n)));
+            self.last_fed_ir_ns = Some(f.t_ns);
+        }
+        for r in tracked {
+            self.rec.track_frames.push(r)?;
+        }
+        for (t, n) in notes {
+            self.event(t, RunEventKind::Note, "tracker", n)?;
         }
         Ok(())
     }
@@ -698,13 +716,55 @@ impl Session {
         let mut events = Vec::new();
         let Some(s) = self.drivers.sensors.take() else { return Ok(()) };
         let timeout = Duration::from_secs(5);
-        close(s.current, &mut self.current, &mut self.rec.current, host, t0, timeout, &mut events)?;
-        close(s.audio, &mut self.audio, &mut self.rec.audio, host, t0, timeout, &mut events)?;
-        close(s.mocap, &mut self.mocap, &mut self.rec.mocap, host, t0, timeout, &mut events)?;
-        close(s.laser, &mut self.laser, &mut self.rec.laser, host, t0, timeout, &mut events)?;
+        close(
+            s.current,
+            &mut self.current,
+            &mut self.rec.current,
+            host,
+            t0,
+            timeout,
+            &mut events,
+            &mut |_| {},
+        )?;
+        close(
+            s.audio,
+            &mut self.audio,
+            &mut self.rec.audio,
+            host,
+            t0,
+            timeout,
+            &mut events,
+            &mut |_| {},
+        )?;
+        close(
+            s.mocap,
+            &mut self.mocap,
+            &mut self.rec.mocap,
+            host,
+            t0,
+            timeout,
+            &mut events,
+            &mut |_| {},
+        )?;
+        close(
+            s.laser,
+            &mut self.laser,
+            &mut self.rec.laser,
+            host,
+            t0,
+            timeout,
+            &mut events,
+            &mut |_| {},
+        )?;
         if let (Some(c), Some(w)) = (s.ir, self.ir.as_mut()) {
-            close(c, w, &mut self.rec.ir, host, t0, timeout, &mut events)?;
+            let mut frames = Vec::new();
+            close(c, w, &mut self.rec.ir, host, t0, timeout, &mut events, &mut |f| {
+                frames.push(f.clone())
+            })?;
+            self.pending_ir.extend(frames);
         }
+        // Every recorded frame is seen by the tracker, as on a replay.
+        self.feed_tracker(true)?;
         for e in events {
             self.log.event_blocking(watch_event(t0, self.state.layer, &e))?;
         }
@@ -728,6 +788,7 @@ fn take<R: Row + Stamped>(
     record(rows, w, batch, client.last_arrival_ns.unwrap_or(host_ns), t0, events, inspect)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn close<R: Row + Stamped>(
     client: StreamClient<R>,
     w: &mut Watched,
@@ -736,15 +797,16 @@ fn close<R: Row + Stamped>(
     t0: i64,
     timeout: Duration,
     events: &mut Vec<WatchEvent>,
+    inspect: &mut dyn FnMut(&R),
 ) -> Result<()> {
     let mut rows = Vec::new();
     let mut client = client;
     client.drain(&mut rows)?;
     let at = client.last_arrival_ns.unwrap_or(host_ns);
-    record(rows, w, batch, at, t0, events, &mut |_| {})?;
+    record(rows, w, batch, at, t0, events, inspect)?;
     let mut rest = Vec::new();
     client.close(timeout, &mut rest)?;
-    record(rest, w, batch, host_ns, t0, events, &mut |_| {})
+    record(rest, w, batch, host_ns, t0, events, inspect)
 }
 
 fn record<R: Row + Stamped>(
