@@ -364,7 +364,7 @@ impl VirtualCell {
         let tpsi = TpsiServer::start_with(
             bind(configured.modbus)?,
             opts.seed ^ 0x5eed,
-            cell.devices.weld_source.watchdog_ms * 1e-3,
+            watchdog_s(cell, clock.speed()),
             clock,
         )?;
         let feedback = FeedbackSender::new(
@@ -1082,6 +1082,14 @@ impl Drop for CellHandle {
             let _ = t.join();
         }
     }
+}
+
+/// The virtual source's fieldbus watchdog at `speed`: the configured one, and at least
+/// [`crate::print::interlocks::HOST_FLOOR_S`] of host time (a shared host cannot keep a
+/// master's cycle tighter than that).
+pub fn watchdog_s(cell: &CellConfig, speed: f64) -> f64 {
+    (cell.devices.weld_source.watchdog_ms * 1e-3)
+        .max(crate::print::interlocks::HOST_FLOOR_S * speed.max(1.0))
 }
 
 /// What `source` has due, to its stream (a stalled sensor delivers nothing).

@@ -421,9 +421,14 @@ fn silent_feedback_trips_the_interlock_and_the_arc_off_reaches_the_source_within
     assert!(cmds.iter().any(|c| c.weld_start() && c.t_ns < last_feedback), "the arc was burning");
     // Where it matters: the weld source received weld stop, and the controller the hold,
     // after the trip; the arc-off within 150 ms of cell time of the last feedback.
+    // The limit is 100 ms of cell time, and at least 50 ms of host time (250 ms at 5x).
     let (trip_ns, off, hold) = trip_effects(&report);
+    let limit = report.limits.feedback_silence_s * 1e3;
     let ms = (off.t_ns - last_feedback) as f64 * 1e-6;
-    assert!(ms > 100.0 && ms <= 150.0, "arc off at the source {ms} ms after the last feedback");
+    assert!(
+        ms > limit && ms <= limit + 50.0,
+        "arc off at the source {ms} ms after the last feedback (limit {limit} ms)"
+    );
     assert!(
         off.t_ns - trip_ns < 20_000_000,
         "arc off {} ms after the trip",
@@ -449,11 +454,18 @@ fn a_modbus_outage_while_welding_stops_the_arc_and_holds_the_robot() {
         .expect("the driver logs the lost link");
     let interlock =
         events.iter().find(|e| e.kind == RunEventKind::Fault && e.source == "interlock").unwrap();
+    let limit = report.limits.weld_unknown_s * 1e3;
     let ms = (interlock.t_ns - first_fault.t_ns) as f64 * 1e-6;
-    assert!(ms > 200.0 && ms < 260.0, "interlock {ms} ms after the weld state went unknown");
-    // The source's own watchdog put the arc out: the clamp reads no current 150 ms into the outage.
+    assert!(
+        ms > limit && ms < limit + 60.0,
+        "interlock {ms} ms after the weld state went unknown (limit {limit} ms)"
+    );
+    // The source's own watchdog put the arc out: the clamp reads no current once it has
+    // passed (100 ms of cell time, at least 50 ms of host time: 250 ms at 5x).
+    let watchdog = waam_ingest::virtual_cell::watchdog_s(&CellConfig::reference(), report.speed);
+    let after_ns = first_fault.t_ns + ((watchdog + 0.05) * 1e9) as i64;
     let clamp: Vec<CurrentSample> = reader.read_rows(TimeRange::ALL).unwrap();
-    let after: Vec<_> = clamp.iter().filter(|c| c.t_ns > first_fault.t_ns + 150_000_000).collect();
+    let after: Vec<_> = clamp.iter().filter(|c| c.t_ns > after_ns).collect();
     assert!(
         !after.is_empty() && after.iter().all(|c| c.current_a.abs() < 1.0),
         "current after the outage"

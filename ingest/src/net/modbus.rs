@@ -332,16 +332,7 @@ impl WeldDriver {
         if start {
             self.block.job = job;
         }
-        let b = &self.block;
-        WeldCommand {
-            t_ns,
-            control_bits: b.control.0,
-            mode: b.working_mode,
-            job: b.job,
-            program: b.program,
-            feed_cmd_m_per_min: b.wire_feed_command_m_per_min as f32,
-            speed_cmd_cm_per_min: b.welding_speed_cm_per_min as f32,
-        }
+        command_row(&self.block, t_ns)
     }
 
     /// The command block written at each cycle.
@@ -426,6 +417,19 @@ impl WeldDriver {
                 Err(dev(format!("{what} at {addr}: no reply within {:?}", self.timeout)))
             }
         }
+    }
+}
+
+/// The `/weld/command` row of a command block.
+pub fn command_row(b: &WriteBlock, t_ns: i64) -> WeldCommand {
+    WeldCommand {
+        t_ns,
+        control_bits: b.control.0,
+        mode: b.working_mode,
+        job: b.job,
+        program: b.program,
+        feed_cmd_m_per_min: b.wire_feed_command_m_per_min as f32,
+        speed_cmd_cm_per_min: b.welding_speed_cm_per_min as f32,
     }
 }
 

@@ -203,15 +203,7 @@ impl WeldLink {
         if start {
             b.job = job;
         }
-        WeldCommand {
-            t_ns,
-            control_bits: b.control.0,
-            mode: b.working_mode,
-            job: b.job,
-            program: b.program,
-            feed_cmd_m_per_min: b.wire_feed_command_m_per_min as f32,
-            speed_cmd_cm_per_min: b.welding_speed_cm_per_min as f32,
-        }
+        crate::net::modbus::command_row(&b, t_ns)
     }
 
     /// The next cycle goes out now.

@@ -31,6 +31,24 @@ pub struct Limits {
     pub path_deviation_mm: f64,
 }
 
+/// The shortest host time a limit may stand for (s): a shared host cannot promise to
+/// schedule a thread more tightly than this, so at speed s a limit of cell time is at least
+/// `s x HOST_FLOOR_S` (at speed 1, real hardware, the limits are the configured ones).
+pub const HOST_FLOOR_S: f64 = 0.05;
+
+impl Limits {
+    /// The limits on a cell whose clock runs at `speed` times real time.
+    pub fn for_speed(speed: f64) -> Self {
+        let d = Limits::default();
+        let floor = HOST_FLOOR_S * speed.max(1.0);
+        Limits {
+            feedback_silence_s: d.feedback_silence_s.max(floor),
+            weld_unknown_s: d.weld_unknown_s.max(2.0 * floor),
+            path_deviation_mm: d.path_deviation_mm,
+        }
+    }
+}
+
 impl Default for Limits {
     fn default() -> Self {
         Limits {
@@ -120,6 +138,15 @@ mod tests {
         assert_eq!(check(&s, &l), None);
         assert_eq!(check(&DriverState { weld_error: 14, ..ok() }, &l), None);
         assert_eq!(check(&DriverState { weld_unknown_since_s: Some(0.0), ..ok() }, &l), None);
+    }
+
+    #[test]
+    fn limits_have_a_floor_of_host_time_on_a_fast_cell() {
+        assert_eq!(Limits::for_speed(1.0), Limits::default());
+        let l = Limits::for_speed(5.0);
+        assert!(
+            (l.feedback_silence_s - 0.25).abs() < 1e-12 && (l.weld_unknown_s - 0.5).abs() < 1e-12
+        );
     }
 
     #[test]

@@ -175,36 +175,19 @@ fn finish(
     n_layers: usize,
     wall0: Instant,
 ) -> Result<PrintReport> {
-    let (speed, t0) = (s.clock.speed(), s.t0);
     if outcome.trip.is_none()
         && let Err(e) = s.hses(Request::Servo(Switch::Off))
     {
         let t = s.now_ns();
         s.event(t, RunEventKind::Note, "hses driver", format!("servo off not confirmed: {e}"))?;
     }
-    if let Err(e) = s.close_streams() {
-        let t = s.now_ns();
-        s.event(
-            t,
-            RunEventKind::Note,
-            "recorder",
-            format!("a sensor stream did not end cleanly: {e}"),
-        )?;
-    }
-    s.rec.flush()?;
-    let received = s.rec.counts();
-    let t_end = s.now_ns();
-    let end = match &outcome.interrupted {
+    let (speed, t0) = (s.clock.speed(), s.t0);
+    let (log, received, state, t_end, feedback_stats) = s.end(|_| match &outcome.interrupted {
         None => "print complete".to_string(),
         Some(why) => {
             format!("print stopped after {} of {n_layers} layer(s): {why}", outcome.layers_done)
         }
-    };
-    s.event(t_end, RunEventKind::Stop, "recorder", end)?;
-    let state = std::mem::take(&mut s.state);
-    let feedback_stats = s.drivers.feedback.stats();
-    let Session { log, rec, drivers, .. } = s;
-    drop((rec, drivers));
+    })?;
     let cpu_before =
         (recorder::process_cpu_seconds(), recorder::thread_cpu_seconds("waam-log-writer"));
     let report = log.close()?;
@@ -230,5 +213,6 @@ fn finish(
         feedback_stats,
         worst_deviation_mm: state.worst_deviation_mm,
         trip: outcome.trip,
+        limits: interlocks::Limits::for_speed(speed),
     })
 }

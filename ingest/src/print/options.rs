@@ -134,6 +134,8 @@ pub struct PrintReport {
     pub worst_deviation_mm: f64,
     /// The interlock's trip, if any: (cell time ns, cause).
     pub trip: Option<(i64, String)>,
+    /// The interlock's limits on this cell's clock.
+    pub limits: super::interlocks::Limits,
 }
 
 impl PrintReport {

@@ -97,22 +97,9 @@ pub fn record(
         s.poll()?;
         s.idle();
     }
-    if let Err(e) = s.close_streams() {
-        let t = s.now_ns();
-        s.event(
-            t,
-            RunEventKind::Note,
-            "recorder",
-            format!("a sensor stream did not end cleanly: {e}"),
-        )?;
-    }
-    s.rec.flush()?;
-    let received = s.rec.counts();
-    let t_end = s.now_ns();
-    let jobs = s.state.layer;
-    s.event(t_end, RunEventKind::Stop, "recorder", format!("recording ended: {jobs} job(s) seen"))?;
-    let Session { log, rec, drivers, .. } = s;
-    drop((rec, drivers));
+    let (log, received, state, t_end, _) =
+        s.end(|st| format!("recording ended: {} job(s) seen", st.layer))?;
+    let jobs = state.layer;
     let report = log.close()?;
     Ok(RecordReport {
         path: report.path.clone(),

@@ -160,7 +160,7 @@ pub(crate) struct Session {
     pub stage: Option<TrackStage>,
     pub kin: CellKinematics,
     pub part_from_plate: Iso,
-    pub stickout_limits: Limits,
+    pub limits: Limits,
     pub feedback_clock: ClockOffset,
     pub current: Watched,
     pub audio: Watched,
@@ -224,7 +224,7 @@ impl Session {
             stage,
             kin: CellKinematics::from_config(cell)?,
             part_from_plate: plate_from_part.inverse(),
-            stickout_limits: Limits::default(),
+            limits: Limits::for_speed(clock.speed()),
             feedback_clock: ClockOffset::new("dx200 feedback", "controller clock (ms)", 1),
             current: watched(
                 CurrentSample::TOPIC.name,
@@ -318,7 +318,7 @@ impl Session {
             deviation_mm: self.state.deviation_mm,
             stop_requested: self.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst)),
         };
-        Ok(interlocks::check(&s, &self.stickout_limits))
+        Ok(interlocks::check(&s, &self.limits))
     }
 
     /// The joint feedback that has arrived, in arrival order: joint rows, the job's progress,
@@ -707,6 +707,42 @@ impl Session {
             self.rec.scan.push(f)?;
         }
         Ok(n)
+    }
+
+    /// Ends the session: the sensor streams read to their end (a stream that does not end
+    /// cleanly is a note), every batch flushed, the stop event with `end(state)`'s message, the
+    /// drivers dropped; returns the log still open (the caller closes it), the rows received
+    /// per topic, the final driver state and the feedback's sequence statistics.
+    #[allow(clippy::type_complexity)]
+    pub fn end(
+        mut self,
+        end: impl FnOnce(&State) -> String,
+    ) -> Result<(
+        LogWriter,
+        Vec<(&'static str, u64)>,
+        State,
+        i64,
+        crate::protocol::feedback::SequenceStats,
+    )> {
+        if let Err(e) = self.close_streams() {
+            let t = self.now_ns();
+            self.event(
+                t,
+                RunEventKind::Note,
+                "recorder",
+                format!("a sensor stream did not end cleanly: {e}"),
+            )?;
+        }
+        self.rec.flush()?;
+        let received = self.rec.counts();
+        let t_end = self.now_ns();
+        let message = end(&self.state);
+        self.event(t_end, RunEventKind::Stop, "recorder", message)?;
+        let state = std::mem::take(&mut self.state);
+        let stats = self.drivers.feedback.stats();
+        let Session { log, rec, drivers, .. } = self;
+        drop((rec, drivers));
+        Ok((log, received, state, t_end, stats))
     }
 
     /// Ends the sensor streams (each read to its end).
