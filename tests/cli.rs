@@ -1074,7 +1074,7 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     use waam_schemas::log::{LogReader, TimeRange};
     use waam_schemas::rows::*;
     let dir = tempfile::tempdir().unwrap();
-    let cell = cell_on_free_ports(20.0);
+    let cell = cell_on_free_ports(10.0);
     std::fs::write(dir.path().join("cell.toml"), cell.to_toml_string()).unwrap();
     let sim = spawn_sim(dir.path(), &["--seed", "3"]);
     let o = waam(
