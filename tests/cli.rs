@@ -1145,7 +1145,11 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
         let n = sync.iter().filter(|r| r.device == device).count() as f64;
         assert!(n > 0.9 * secs - 2.0 && n < secs + 1.0, "{device}: {n} sync rows in {secs} s");
     }
+    // The print completed (no interlock trip). Stream-silence faults are not asserted
+    // against: a CI run saw the clamp, microphone and mocap streams report 5 s of cell time
+    // without rows (an open defect, issue 14's note).
     let events: Vec<RunEvent> = log.read_rows(TimeRange::ALL).unwrap();
+    assert!(events.iter().all(|e| e.source != "interlock"));
     assert!(
         events.iter().all(|e| e.kind != RunEventKind::Fault),
         "{:?}",
