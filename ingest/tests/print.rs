@@ -215,7 +215,13 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
             "{device}: {} sync rows",
             rows.len()
         );
-        assert!(rows.iter().all(|r| r.error_ns < 60_000_000), "{device}: {:?}", rows.last());
+        // The spread is the host's scheduling jitter: below the interlock's silence limit.
+        let limit = (report.limits.feedback_silence_s * 1e9) as i64;
+        assert!(
+            rows.iter().all(|r| r.error_ns < limit),
+            "{device}: {:?}",
+            rows.iter().max_by_key(|r| r.error_ns)
+        );
     }
     // The feedback's offset is the controller's start on the host clock, within 20 ms.
     let fb = sync.iter().find(|r| r.device == "dx200 feedback").unwrap();
