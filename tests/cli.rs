@@ -1074,7 +1074,7 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     use waam_schemas::log::{LogReader, TimeRange};
     use waam_schemas::rows::*;
     let dir = tempfile::tempdir().unwrap();
-    let cell = cell_on_free_ports(10.0);
+    let cell = cell_on_free_ports(20.0);
     std::fs::write(dir.path().join("cell.toml"), cell.to_toml_string()).unwrap();
     let sim = spawn_sim(dir.path(), &["--seed", "3"]);
     let o = waam(
@@ -1099,7 +1099,7 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["check_ok"], true);
     assert_eq!(v["layers_printed"], 2);
-    assert_eq!(v["speed"], 10.0);
+    assert_eq!(v["speed"], 20.0);
     let log = LogReader::open(dir.path().join(v["path"].as_str().unwrap())).unwrap();
     // Every topic at its nominal rate within 2% over the time it was recorded.
     fn rate<R: Row>(log: &LogReader) -> (usize, f64) {
@@ -1141,15 +1141,21 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     // The sim's clock is not the recorder's: the measured offsets are recorded.
     let sync: Vec<ClockSync> = log.read_rows(TimeRange::ALL).unwrap();
     let secs = v["sim_time_s"].as_f64().unwrap();
+    // Once a second of cell time while samples come: a second in which the host ran the
+    // between-layer planning instead (50 ms of host time at 20x) has no sample to measure.
     for device in ["dx200 feedback", "current clamp", "microphone", "laser profiler"] {
-        let n = sync.iter().filter(|r| r.device == device).count() as f64;
-        assert!(n > 0.9 * secs - 2.0 && n < secs + 1.0, "{device}: {n} sync rows in {secs} s");
+        let rows: Vec<_> = sync.iter().filter(|r| r.device == device).collect();
+        let n = rows.len() as f64;
+        assert!(n > 0.8 * secs - 2.0 && n < secs + 1.0, "{device}: {n} sync rows in {secs} s");
+        // Two clocks started apart: the offset is measured, not assumed zero.
+        assert!(rows.iter().all(|r| r.offset_ns != 0), "{device}");
     }
-    // The print completed (no interlock trip). Stream-silence faults are not asserted
-    // against: a CI run saw the clamp, microphone and mocap streams report 5 s of cell time
-    // without rows (an open defect, issue 14's note).
+    // The print completed: no interlock trip, and no stream reported stopped or late.
     let events: Vec<RunEvent> = log.read_rows(TimeRange::ALL).unwrap();
     assert!(events.iter().all(|e| e.source != "interlock"));
+    let stream = |e: &&RunEvent| e.source == "recorder" && e.topic.is_some();
+    let late: Vec<_> = events.iter().filter(stream).map(|e| &e.message).collect();
+    assert!(late.is_empty(), "{late:?}");
 }
 
 #[test]

@@ -62,6 +62,12 @@ use crate::{Error, Result};
 /// The simulation step (s of cell time).
 pub const STEP_S: f64 = 0.001;
 
+/// The host time the cell sleeps at least between its runs of steps: on a fast clock it
+/// steps in bursts (20 steps at 20x), as waking for every 50 µs step would spend a core on
+/// the scheduler. At most this late, everything a device sends is still far inside the
+/// drivers' host floor (`interlocks::HOST_FLOOR_S`, 50 ms).
+const HOST_TICK_S: f64 = 0.001;
+
 /// Where the virtual devices listen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Ports {
@@ -926,7 +932,8 @@ impl VirtualCell {
                     break;
                 }
             }
-            self.clock.sleep_until(self.sim_s + STEP_S, Duration::from_micros(500));
+            let tick = STEP_S.max(HOST_TICK_S * self.clock.speed());
+            self.clock.sleep_until(self.sim_s + tick, Duration::from_micros(500));
         }
         Ok(())
     }

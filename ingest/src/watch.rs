@@ -5,8 +5,9 @@
 /// What a [`StreamWatch`] noticed.
 #[derive(Debug, Clone, PartialEq)]
 pub enum WatchEvent {
-    /// No sample for `silent_s` since the last one at `last_s` (or since the watch began).
-    Silent { topic: &'static str, last_s: f64, silent_s: f64 },
+    /// Noticed at `at_s`: nothing arrived for `silent_s`; the last sample is stamped `last_s`
+    /// (or the watch began then).
+    Silent { topic: &'static str, last_s: f64, silent_s: f64, at_s: f64 },
     /// Samples again at `resumed_s`: the gap ran from `gap_start_s` (one period after the
     /// last sample) and about `missing` samples were never delivered.
     Resumed { topic: &'static str, gap_start_s: f64, resumed_s: f64, missing: u64 },
@@ -71,7 +72,8 @@ impl StreamWatch {
         Some(WatchEvent::Silent {
             topic: self.topic,
             last_s: self.last_s,
-            silent_s: now_s - self.last_s,
+            silent_s: now_s - last,
+            at_s: now_s,
         })
     }
 

@@ -603,8 +603,11 @@ fn a_sensor_that_stops_is_a_fault_and_a_gap_and_the_recording_goes_on() {
         .iter()
         .find(|e| e.kind == RunEventKind::Fault && e.topic.as_deref() == Some("/mocap/markers"))
         .expect("the stop is reported");
+    // Reported once three periods (12.5 ms, at least 50 ms) and the transport's slack have
+    // passed, and a 50 ms margin for the poll and the batching.
     let at = (fault.t_ns - t0) as f64 * 1e-9;
-    assert!(at > 10.0 && at < 10.2, "reported {at} s in (stopped at 10 s)");
+    let limit = 10.0 + 0.05 + report.limits.stream_slack_s + 0.05;
+    assert!(at > 10.0 && at < limit, "reported {at} s in (stopped at 10 s, limit {limit})");
     let gap = events
         .iter()
         .find(|e| e.kind == RunEventKind::Gap && e.topic.as_deref() == Some("/mocap/markers"))

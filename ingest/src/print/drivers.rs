@@ -132,6 +132,9 @@ impl Drop for FeedbackStream {
     }
 }
 
+/// How many cycles behind its schedule the weld master may fall and still make them up.
+const CATCH_UP: u32 = 10;
+
 /// The weld source's fieldbus master on a thread of its own: the command block out and the
 /// state block in, every cycle of cell time (100 Hz), whatever the recorder is doing; at
 /// once when [`WeldLink::urgent`] asks (the interlock's arc-off).
@@ -173,8 +176,15 @@ impl WeldLink {
                         clock.sleep_until(next, Duration::from_micros(200));
                         continue;
                     }
-                    // A cycle the host missed is not made up.
-                    next = (next + period).max(now);
+                    // A cycle the host started late is made up at once (a burst), as long as
+                    // the master is at most `CATCH_UP` cycles behind: on a fast cell clock the
+                    // host's scheduling jitter is many cycles of cell time, and the source
+                    // must still see its 100 Hz on average. Further behind, the schedule
+                    // restarts from now and those cycles are lost.
+                    next += period;
+                    if now - next > CATCH_UP as f64 * period {
+                        next = now;
+                    }
                     if let Ok(b) = b.lock() {
                         driver.set_block(*b);
                     }

@@ -5,6 +5,9 @@
 
 use super::options::{FEEDBACK_SILENCE_LIMIT_S, PATH_DEVIATION_LIMIT_MM, WELD_UNKNOWN_LIMIT_S};
 
+/// A sensor stream's batches are at most 20 ms of cell time apart: 50 ms late is a stop.
+pub const STREAM_SLACK_S: f64 = 0.05;
+
 /// The driver state the interlocks look at, all in cell time (s).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct DriverState {
@@ -29,6 +32,9 @@ pub struct Limits {
     pub feedback_silence_s: f64,
     pub weld_unknown_s: f64,
     pub path_deviation_mm: f64,
+    /// What a sensor stream may be late beyond its own silence limit (three periods, at least
+    /// 50 ms) before it counts as stopped: rows come over a network in batches (s).
+    pub stream_slack_s: f64,
 }
 
 /// The shortest host time a limit may stand for (s): a shared host cannot promise to
@@ -45,6 +51,7 @@ impl Limits {
             feedback_silence_s: d.feedback_silence_s.max(floor),
             weld_unknown_s: d.weld_unknown_s.max(2.0 * floor),
             path_deviation_mm: d.path_deviation_mm,
+            stream_slack_s: d.stream_slack_s.max(floor),
         }
     }
 }
@@ -55,6 +62,7 @@ impl Default for Limits {
             feedback_silence_s: FEEDBACK_SILENCE_LIMIT_S,
             weld_unknown_s: WELD_UNKNOWN_LIMIT_S,
             path_deviation_mm: PATH_DEVIATION_LIMIT_MM,
+            stream_slack_s: STREAM_SLACK_S,
         }
     }
 }

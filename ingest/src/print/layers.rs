@@ -12,7 +12,10 @@ use super::setup::Plan;
 use crate::Result;
 use crate::protocol::hses::{JobName, Request, Switch};
 
-/// How long a started job may take to show as running in the feedback (cell time).
+/// How long a started job may take to show as running in the feedback: time of the
+/// controller's own, as its feedback stamps it (a controller that lags the host clock, as a
+/// loaded virtual cell may, is not taken for one that refuses; one that goes silent trips
+/// the feedback interlock).
 pub const START_TIMEOUT_S: f64 = 2.0;
 
 /// How the layers went.
@@ -215,6 +218,7 @@ fn run_job(
     s.state.last_feedback_s = s.state.last_feedback_s.max(started_s);
     let mut next_progress_s = started_s;
     let mut done_at: Option<f64> = None;
+    let started_device_ns = s.device_now_ns();
     loop {
         if let Some(trip) = s.poll()? {
             return Ok(Some(trip));
@@ -230,7 +234,8 @@ fn run_job(
                 return Ok(None);
             }
         }
-        if !s.state.job_seen_running && now_s - started_s > START_TIMEOUT_S {
+        let device_waited_s = (s.device_now_ns() - started_device_ns) as f64 * 1e-9;
+        if !s.state.job_seen_running && device_waited_s > START_TIMEOUT_S {
             return Ok(Some(Trip {
                 cause: "job not running",
                 why: format!(

@@ -111,8 +111,8 @@ impl<R: Row> Batch<R> {
 pub(crate) fn watch_event(t0: i64, layer: u32, w: &WatchEvent) -> RunEvent {
     let ns = |s: f64| t0 + (s * 1e9) as i64;
     match *w {
-        WatchEvent::Silent { topic, last_s, silent_s } => RunEvent {
-            t_ns: ns(last_s + silent_s),
+        WatchEvent::Silent { topic, last_s, silent_s, at_s } => RunEvent {
+            t_ns: ns(at_s),
             kind: RunEventKind::Fault,
             source: "recorder".into(),
             layer: Some(layer as i32),
@@ -122,6 +122,16 @@ pub(crate) fn watch_event(t0: i64, layer: u32, w: &WatchEvent) -> RunEvent {
                 "{topic}: no samples for {:.0} ms, the sensor has stopped; the other streams go on",
                 silent_s * 1e3
             ),
+            ..Default::default()
+        },
+        // Rows again and none missing: the stream was late, not stopped.
+        WatchEvent::Resumed { topic, resumed_s, missing: 0, .. } => RunEvent {
+            t_ns: ns(resumed_s),
+            kind: RunEventKind::Note,
+            source: "recorder".into(),
+            layer: Some(layer as i32),
+            topic: Some(topic.into()),
+            message: format!("{topic}: rows arrive again, none missing (the stream was late)"),
             ..Default::default()
         },
         WatchEvent::Resumed { topic, gap_start_s, resumed_s, missing } => RunEvent {

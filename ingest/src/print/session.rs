@@ -185,11 +185,17 @@ pub(crate) struct Session {
     pub last_fed_ir_ns: Option<i64>,
 }
 
-fn watched(topic: &'static str, rate_hz: f64, device: &'static str, start_s: f64) -> Watched {
-    // Rows come over a network in batches of up to 20 ms (cell time): a stream is silent
-    // only past three periods, at least 50 ms, plus that.
+fn watched(
+    topic: &'static str,
+    rate_hz: f64,
+    device: &'static str,
+    start_s: f64,
+    limits: &Limits,
+) -> Watched {
+    // Rows come over a network in batches: a stream is silent only past three periods, at
+    // least 50 ms, plus the transport's slack.
     let mut watch = StreamWatch::new(topic, rate_hz, start_s);
-    watch.slack_s = 0.05;
+    watch.slack_s = limits.stream_slack_s;
     Watched {
         watch,
         clock: ClockOffset::new(device, "sensor stream (Arrow IPC over TCP)", 1),
@@ -212,11 +218,10 @@ impl Session {
         let d = &cell.devices;
         let start_s = clock.elapsed_s();
         let rec = Recorder::new(&log)?;
-        let ir = drivers
-            .sensors
-            .as_ref()
-            .is_some_and(|s| s.ir.is_some())
-            .then(|| watched(IrFrame::TOPIC.name, d.ir_camera.rate_hz, "ir camera", start_s));
+        let limits = Limits::for_speed(clock.speed());
+        let ir = drivers.sensors.as_ref().is_some_and(|s| s.ir.is_some()).then(|| {
+            watched(IrFrame::TOPIC.name, d.ir_camera.rate_hz, "ir camera", start_s, &limits)
+        });
         Ok(Session {
             clock,
             log,
@@ -224,23 +229,37 @@ impl Session {
             stage,
             kin: CellKinematics::from_config(cell)?,
             part_from_plate: plate_from_part.inverse(),
-            limits: Limits::for_speed(clock.speed()),
+            limits,
             feedback_clock: ClockOffset::new("dx200 feedback", "controller clock (ms)", 1),
             current: watched(
                 CurrentSample::TOPIC.name,
                 d.current_clamp.rate_hz as f64,
                 "current clamp",
                 start_s,
+                &limits,
             ),
             audio: watched(
                 AudioChunk::TOPIC.name,
                 VirtualMicrophone::CHUNK_HZ,
                 "microphone",
                 start_s,
+                &limits,
             ),
             ir,
-            mocap: watched(MocapFrame::TOPIC.name, d.mocap.rate_hz, "motion capture", start_s),
-            laser: watched(LaserProfile::TOPIC.name, d.laser.rate_hz, "laser profiler", start_s),
+            mocap: watched(
+                MocapFrame::TOPIC.name,
+                d.mocap.rate_hz,
+                "motion capture",
+                start_s,
+                &limits,
+            ),
+            laser: watched(
+                LaserProfile::TOPIC.name,
+                d.laser.rate_hz,
+                "laser profiler",
+                start_s,
+                &limits,
+            ),
             state: State { last_feedback_s: start_s, next_sync_s: start_s, ..State::default() },
             drivers,
             planned_path: Vec::new(),

@@ -65,7 +65,20 @@ pub struct IrCamera {
     rng: SmallRng,
     width: usize,
     height: usize,
+    /// The nearest surface's temperature, emissivity and depth per pixel (reused frame to
+    /// frame).
+    temp: Vec<f64>,
+    emis: Vec<f64>,
+    depth: Vec<f64>,
+    /// Counts noise drawn once from the seed ([`NOISE_TABLE`] values); each frame reads it
+    /// from a random offset, so a pixel's noise is new every frame.
+    noise: Vec<f32>,
+    /// The background's counts plus each noise value, rounded.
+    background: Vec<u16>,
 }
+
+/// Noise values drawn at the start (at least a frame's pixels, so none repeats in a frame).
+const NOISE_TABLE: usize = 1 << 17;
 
 impl IrCamera {
     pub fn new(cfg: &IrCameraConfig, seed: u64) -> Self {
@@ -74,6 +87,11 @@ impl IrCamera {
             rng: SmallRng::seed_from_u64(seed),
             width: cfg.width_px as usize,
             height: cfg.height_px as usize,
+            temp: Vec::new(),
+            emis: Vec::new(),
+            depth: Vec::new(),
+            noise: Vec::new(),
+            background: Vec::new(),
         }
     }
 
@@ -86,6 +104,12 @@ impl IrCamera {
         let c = &self.cfg;
         let refl = self.planck(c.reflected_temp_c + 273.15);
         let atm = self.planck(c.atmosphere_temp_c + 273.15);
+        self.counts_with(t_k, emissivity, refl, atm)
+    }
+
+    /// [`IrCamera::counts`] with the reflected and atmospheric signals given.
+    fn counts_with(&self, t_k: f64, emissivity: f64, refl: f64, atm: f64) -> f64 {
+        let c = &self.cfg;
         let s = c.transmission * (emissivity * self.planck(t_k) + (1.0 - emissivity) * refl)
             + (1.0 - c.transmission) * atm;
         c.j1 * s + c.j0
@@ -96,9 +120,19 @@ impl IrCamera {
         let (w, h) = (self.width, self.height);
         let ambient_k = self.cfg.atmosphere_temp_c + 273.15;
         let background = self.counts(ambient_k, 0.9);
-        let mut temp = vec![0.0f64; w * h];
-        let mut emis = vec![0.9f64; w * h];
-        let mut depth = vec![f64::INFINITY; w * h];
+        let (mut temp, mut emis, mut depth) = (
+            std::mem::take(&mut self.temp),
+            std::mem::take(&mut self.emis),
+            std::mem::take(&mut self.depth),
+        );
+        // A pixel's temperature and emissivity are read only where its depth is finite, and
+        // are written with it. The depth is infinite everywhere between frames (each frame
+        // puts back the rows it drew on).
+        temp.resize(w * h, 0.0);
+        emis.resize(w * h, 0.9);
+        depth.resize(w * h, f64::INFINITY);
+        // The rows drawn on.
+        let mut rows = (h, 0usize);
         let camera_from_world = scene.world_from_camera.inverse();
         let (fx, fy, cx, cy) = (self.cfg.fx_px, self.cfg.fy_px, self.cfg.cx_px, self.cfg.cy_px);
         // Splat a disc of `radius_mm` at world point `p`: keep the nearest surface per pixel.
@@ -108,7 +142,8 @@ impl IrCamera {
                      e: f64,
                      temp: &mut [f64],
                      emis: &mut [f64],
-                     depth: &mut [f64]| {
+                     depth: &mut [f64],
+                     rows: &mut (usize, usize)| {
             let q = camera_from_world * Point3::from(p);
             if q.z <= 1.0 {
                 return;
@@ -117,9 +152,10 @@ impl IrCamera {
             let r = (fx * radius_mm / q.z).max(0.5);
             let (u0, u1) = ((u - r).floor().max(0.0) as usize, (u + r).ceil().min(w as f64 - 1.0));
             let (v0, v1) = ((v - r).floor().max(0.0) as usize, (v + r).ceil().min(h as f64 - 1.0));
-            if u1 < 0.0 || v1 < 0.0 {
+            if u1 < 0.0 || v1 < 0.0 || u0 as f64 > u1 || v0 as f64 > v1 {
                 return;
             }
+            *rows = (rows.0.min(v0), rows.1.max(v1 as usize + 1));
             for y in v0..=(v1 as usize) {
                 for x in u0..=(u1 as usize) {
                     let (dx, dy) = (x as f64 + 0.5 - u, y as f64 + 0.5 - v);
@@ -164,6 +200,7 @@ impl IrCamera {
                     &mut temp,
                     &mut emis,
                     &mut depth,
+                    &mut rows,
                 );
             }
         }
@@ -172,31 +209,82 @@ impl IrCamera {
         let n = (scene.stickout_mm / 0.5).ceil().max(1.0) as usize;
         for k in 0..=n {
             let p = scene.tip + (contact - scene.tip) * (k as f64 / n as f64);
-            splat(p, WIRE_RADIUS_MM, WIRE_K, 0.3, &mut temp, &mut emis, &mut depth);
+            splat(p, WIRE_RADIUS_MM, WIRE_K, 0.3, &mut temp, &mut emis, &mut depth, &mut rows);
         }
         let n = (NOZZLE_LENGTH_MM / 2.0) as usize;
         for k in 0..=n {
             // The nozzle's rim is at the contact tip: its discs start a radius above it.
             let p = contact + scene.wire_axis * (NOZZLE_RADIUS_MM + k as f64 * 2.0);
-            splat(p, NOZZLE_RADIUS_MM, NOZZLE_K, 0.6, &mut temp, &mut emis, &mut depth);
+            splat(p, NOZZLE_RADIUS_MM, NOZZLE_K, 0.6, &mut temp, &mut emis, &mut depth, &mut rows);
         }
         if scene.arc_on {
             // The arc's glow stands on the pool, between it and the wire: its centre a
             // radius above the pool, so the bead it melts does not hide it.
             let r = FLAME_RADIUS_MM * (1.0 + FLAME_FLICKER * self.rng.random_range(-1.0..1.0));
             let flame = scene.tip + scene.wire_axis * r;
-            splat(flame, r, FLAME_K, 1.0, &mut temp, &mut emis, &mut depth);
+            splat(flame, r, FLAME_K, 1.0, &mut temp, &mut emis, &mut depth, &mut rows);
         }
-        let mut out = Vec::with_capacity(w * h);
-        for i in 0..w * h {
-            let c = if depth[i].is_finite() { self.counts(temp[i], emis[i]) } else { background };
-            let noise = (self.rng.random_range(-1.0..1.0) + self.rng.random_range(-1.0..1.0))
-                * NOISE_COUNTS
-                * 1.2247;
-            out.push((c + noise).round().clamp(0.0, 65535.0) as u16);
+        if self.noise.is_empty() {
+            self.draw_noise(background);
         }
+        let c = &self.cfg;
+        let refl = self.planck(c.reflected_temp_c + 273.15);
+        let atm = self.planck(c.atmosphere_temp_c + 273.15);
+        let table = self.noise.len();
+        let offset = self.rng.random_range(0..table);
+        // The background everywhere, then the surfaces over it.
+        let n = w * h;
+        let mut out = Vec::with_capacity(n);
+        let head = (table - offset).min(n);
+        out.extend_from_slice(&self.background[offset..offset + head]);
+        out.extend_from_slice(&self.background[..n - head]);
+        // Neighbouring pixels mostly see the same surface: its counts are computed once.
+        let mut last: Option<(f64, f64, f64)> = None;
+        let drawn = rows.0 * w..rows.1.max(rows.0) * w;
+        let pixels = depth[drawn.clone()]
+            .iter()
+            .zip(&temp[drawn.clone()])
+            .zip(&emis[drawn.clone()])
+            .zip(out[drawn.clone()].iter_mut())
+            .zip(drawn.clone());
+        for ((((d, &t), &e), o), i) in pixels {
+            if !d.is_finite() {
+                continue;
+            }
+            let c = match last {
+                Some((lt, le, c)) if lt == t && le == e => c,
+                _ => {
+                    let c = self.counts_with(t, e, refl, atm);
+                    last = Some((t, e, c));
+                    c
+                }
+            };
+            *o = to_counts(c + self.noise[(offset + i) % table] as f64);
+        }
+        depth[drawn].fill(f64::INFINITY);
+        (self.temp, self.emis, self.depth) = (temp, emis, depth);
         out
     }
+
+    /// Triangular noise of standard deviation [`NOISE_COUNTS`] (the sum of two uniforms on
+    /// (-1, 1)), and the background's counts with it.
+    fn draw_noise(&mut self, background: f64) {
+        let rng = &mut self.rng;
+        let len = NOISE_TABLE.max(self.width * self.height);
+        self.noise = (0..len)
+            .map(|_| {
+                let u = rng.random_range(-1.0..1.0) + rng.random_range(-1.0..1.0);
+                (u * NOISE_COUNTS * 1.2247) as f32
+            })
+            .collect();
+        self.background = self.noise.iter().map(|&n| to_counts(background + n as f64)).collect();
+    }
+}
+
+/// Counts rounded and clamped to 16 bits.
+fn to_counts(c: f64) -> u16 {
+    // Non-negative after the clamp: adding a half and truncating rounds.
+    (c.clamp(0.0, 65535.0) + 0.5).min(65535.0) as u16
 }
 
 #[cfg(test)]
