@@ -1058,8 +1058,12 @@ fn spawn_sim(dir: &Path, extra: &[&str]) -> std::process::Child {
     use std::io::BufRead;
     let out = child.stdout.take().unwrap();
     let (tx, rx) = std::sync::mpsc::channel();
+    // Every line also into sim.out beside cell.toml, for a failing test's message.
+    let mut file = std::fs::File::create(dir.join("sim.out")).unwrap();
     std::thread::spawn(move || {
+        use std::io::Write;
         for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            let _ = writeln!(file, "{line}");
             let _ = tx.send(line);
         }
     });
@@ -1094,7 +1098,8 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     );
     interrupt(sim.id());
     let s = sim.wait_with_output().unwrap();
-    assert!(o.status.success(), "{}", stderr(&o));
+    let sim_out = std::fs::read_to_string(dir.path().join("sim.out")).unwrap_or_default();
+    assert!(o.status.success(), "{}\nthe sim said:\n{sim_out}", stderr(&o));
     assert!(s.status.success(), "{}", stderr(&s));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["check_ok"], true);
@@ -1141,12 +1146,14 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     // The sim's clock is not the recorder's: the measured offsets are recorded.
     let sync: Vec<ClockSync> = log.read_rows(TimeRange::ALL).unwrap();
     let secs = v["sim_time_s"].as_f64().unwrap();
-    // Once a second of cell time while samples come: a second in which the host ran the
-    // between-layer planning instead (50 ms of host time at 20x) has no sample to measure.
+    // Once a second of cell time while samples come. Between layers the recorder plans,
+    // programs and uploads the next one without reading the streams (their rows wait in the
+    // drivers' buffers, none is lost): at 20x that is 5-15 s of cell time without a sample
+    // to measure an offset on, so at least half the seconds have a row.
     for device in ["dx200 feedback", "current clamp", "microphone", "laser profiler"] {
         let rows: Vec<_> = sync.iter().filter(|r| r.device == device).collect();
         let n = rows.len() as f64;
-        assert!(n > 0.8 * secs - 2.0 && n < secs + 1.0, "{device}: {n} sync rows in {secs} s");
+        assert!(n > 0.5 * secs - 2.0 && n < secs + 1.0, "{device}: {n} sync rows in {secs} s");
         // Two clocks started apart: the offset is measured, not assumed zero.
         assert!(rows.iter().all(|r| r.offset_ns != 0), "{device}");
     }
@@ -1188,4 +1195,101 @@ fn kill_9_of_the_sim_mid_arc_trips_the_print_which_exits_1_with_its_log_closed()
     let cmds: Vec<WeldCommand> = log.read_rows(TimeRange::ALL).unwrap();
     assert!(cmds.iter().any(|c| c.weld_start()), "killed mid-arc");
     assert!(cmds.last().is_some_and(|c| !c.weld_start()));
+}
+
+#[test]
+fn kill_9_of_the_print_mid_arc_the_source_drops_the_arc_and_recover_loses_under_200_ms() {
+    let _one = serial();
+    use waam_schemas::log::{LogReader, TimeRange};
+    use waam_schemas::rows::*;
+    let dir = tempfile::tempdir().unwrap();
+    // At 2x, so that the 200 ms are mostly the recorder's own buffering (its batches and
+    // the log's open chunk), not the host's scheduling, which a faster clock multiplies.
+    let speed = 2.0;
+    let cell = cell_on_free_ports(speed);
+    std::fs::write(dir.path().join("cell.toml"), cell.to_toml_string()).unwrap();
+    let sim = spawn_sim(dir.path(), &[]);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_waam"))
+        .args(["print", "--cell", "cell.toml", "--part", "cup", "--layers", "2"])
+        .args(["--runs", "runs"])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // The cup's first arc strikes about 12 s of cell time in (6 s here, after the planning)
+    // and burns for about 17 s. Kill at 10 s, mid-arc.
+    std::thread::sleep(std::time::Duration::from_millis(10_000));
+    let host_now = || {
+        let d = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap();
+        d.as_nanos() as i64
+    };
+    let killed_at = host_now();
+    child.kill().unwrap();
+    let _ = child.wait();
+    // The source's watchdog (100 ms of cell time at 2x: 50 ms) fires in the sim meanwhile.
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    interrupt(sim.id());
+    let s = sim.wait_with_output().unwrap();
+    assert!(s.status.success(), "{}", stderr(&s));
+
+    // The device's side: the arc was on, and the source put it out by itself when its
+    // master fell silent, within its watchdog (plus a step of the cell).
+    let truth = LogReader::open(dir.path().join("truth.mcap")).unwrap();
+    let rx: Vec<TruthDevice> = truth.read_rows(TimeRange::ALL).unwrap();
+    assert!(rx.iter().any(|d| d.command == "weld_start"), "killed mid-arc");
+    let dog = rx.iter().find(|d| d.command == "watchdog_arc_off").expect("the watchdog fired");
+    let watchdog_ms = waam_ingest::virtual_cell::watchdog_s(&cell, speed) * 1e3;
+    assert!(
+        dog.value as f64 <= watchdog_ms + 2.0 && dog.value as f64 >= watchdog_ms - 0.5,
+        "arc out after {} ms of silence (watchdog {watchdog_ms} ms)",
+        dog.value
+    );
+    let beads: Vec<TruthBead> = truth.read_rows(TimeRange::ALL).unwrap();
+    let last_bead = beads.iter().map(|b| b.t_ns).max().unwrap();
+    assert!(last_bead <= dog.t_ns, "no metal after the arc went out");
+
+    // The session log was cut: `waam log recover` makes a whole one of its chunks.
+    let run = std::fs::read_dir(dir.path().join("runs")).unwrap().next().unwrap().unwrap().path();
+    let part = run.join("session.mcap.part");
+    assert!(part.exists() && !run.join("session.mcap").exists());
+    let o = waam(&["log", "recover", part.to_str().unwrap()], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let log = LogReader::open(run.join("session.mcap")).unwrap();
+    // The sensor streams: what the sim wrote to the recorder's sockets, less what the
+    // recovered log holds, is at most 200 ms of each stream.
+    fn rows<R: Row>(log: &LogReader) -> Vec<i64> {
+        let r: Vec<R> = log.read_rows(TimeRange::ALL).unwrap();
+        r.iter().map(|r| r.t_ns()).collect()
+    }
+    let streams = [
+        (CurrentSample::TOPIC.name, 1000.0, rows::<CurrentSample>(&log).len()),
+        (AudioChunk::TOPIC.name, 100.0, rows::<AudioChunk>(&log).len()),
+        (IrFrame::TOPIC.name, 30.0, rows::<IrFrame>(&log).len()),
+        (MocapFrame::TOPIC.name, 240.0, rows::<MocapFrame>(&log).len()),
+        (LaserProfile::TOPIC.name, 140.0, rows::<LaserProfile>(&log).len()),
+    ];
+    for (topic, rate, recovered) in streams {
+        let written: i64 = rx
+            .iter()
+            .filter(|d| d.command == "stream_closed" && d.detail.starts_with(&format!("{topic} ")))
+            .map(|d| d.value)
+            .sum();
+        let lost_s = (written - recovered as i64) as f64 / rate;
+        eprintln!("{topic}: {written} written, {recovered} recovered: {:.0} ms lost", lost_s * 1e3);
+        assert!((0.0..=0.2).contains(&lost_s), "{topic}: {lost_s} s lost");
+    }
+    // The recorder's own topics, on its clock: the newest row recovered is at most 200 ms
+    // (and a period) before the kill, on the print's clock (its origin is the run's start).
+    let events: Vec<RunEvent> = log.read_rows(TimeRange::ALL).unwrap();
+    let t0 = events.iter().find(|e| e.kind == RunEventKind::Start).unwrap().t_ns;
+    let kill_cell = t0 + ((killed_at - t0) as f64 * speed) as i64;
+    for (topic, period_s, t) in [
+        (WeldState::TOPIC.name, 0.01, rows::<WeldState>(&log)),
+        (JointState::TOPIC.name, 0.004, rows::<JointState>(&log)),
+    ] {
+        let lost_s = (kill_cell - t.iter().max().unwrap()) as f64 * 1e-9;
+        eprintln!("{topic}: newest row {:.0} ms before the kill", lost_s * 1e3);
+        assert!(lost_s <= 0.2 + period_s, "{topic}: {lost_s} s lost");
+    }
 }

@@ -297,6 +297,8 @@ pub struct VirtualCell {
     ftp: FtpJobServer,
     hses: HsesServer,
     tpsi: TpsiServer,
+    /// The source's fieldbus watchdog (s of cell time).
+    watchdog_s: f64,
     feedback: FeedbackSender,
     streams: Streams,
     sensors: Sensors,
@@ -373,6 +375,7 @@ impl VirtualCell {
             watchdog_s(cell, clock.speed()),
             clock,
         )?;
+        let watchdog_s = watchdog_s(cell, clock.speed());
         let feedback = FeedbackSender::new(
             feedback_to,
             UdpFaults { loss: f.feedback_loss, reorder: f.feedback_reorder, seed: f.feedback_seed },
@@ -439,6 +442,7 @@ impl VirtualCell {
             ftp,
             hses,
             tpsi,
+            watchdog_s,
             feedback,
             streams,
             sensors,
@@ -703,13 +707,29 @@ impl VirtualCell {
             a.welder[0] += rate * (t_s - from_s);
         }
         // The weld source, and the bead it lays while the arc burns.
+        let mut watchdog_silence_s = None;
         let (burning, feed_ipm, material, current_a, droplet_hz) = {
             let mut s = self.tpsi.source();
+            let was_on = s.arc_state() != ArcState::Off;
             s.step(dt_s);
+            if was_on && s.arc_state() == ArcState::Off && s.since_write_s() > self.watchdog_s {
+                watchdog_silence_s = Some(s.since_write_s());
+            }
             let burning = s.arc_state() == ArcState::Burning;
             let feed = s.feed_m_per_min() / crate::protocol::weldcom::M_PER_MIN_PER_IPM;
             (burning, feed, s.job_material().map(str::to_owned), s.current_a(), s.droplet_hz())
         };
+        if let Some(silent_s) = watchdog_silence_s {
+            // Stamped on simulation time, as the arc it puts out.
+            let row = TruthDevice {
+                t_ns: self.now_ns(),
+                device: "fronius-tpsi".into(),
+                command: "watchdog_arc_off".into(),
+                value: (silent_s * 1e3).round() as i64,
+                detail: "no register write from the master: arc out".into(),
+            };
+            self.note_all(vec![row])?;
+        }
         if burning != self.burning {
             self.burning = burning;
             out.push(CellEvent::Burning(burning));
@@ -993,7 +1013,7 @@ impl VirtualCell {
                 .beads
                 .iter()
                 .map(|b| TruthBead {
-                    t_ns: t_end,
+                    t_ns: self.clock.origin_ns() + (b.t_s * 1e9) as i64,
                     layer: b.layer,
                     start_mm: b.start.as_slice().to_vec(),
                     end_mm: b.end.as_slice().to_vec(),

@@ -534,7 +534,8 @@ pub struct ScannerConfig {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LogConfig {
-    /// Close (flush) the open chunk at least this often (ms). Default 100.
+    /// Close (flush) the open chunk at least this often (ms). Default 50: with the
+    /// recorder's batches of at most 40 ms, a killed recorder loses under 200 ms of any topic.
     pub chunk_flush_ms: u64,
     /// Close the open chunk once it holds this many bytes. Default 4 MiB.
     pub chunk_max_bytes: u64,
@@ -551,7 +552,7 @@ pub struct LogConfig {
 impl Default for LogConfig {
     fn default() -> Self {
         Self {
-            chunk_flush_ms: 100,
+            chunk_flush_ms: 50,
             chunk_max_bytes: 4 * 1024 * 1024,
             channel_capacity: 4096,
             channel_max_bytes: 64 * 1024 * 1024,
@@ -1405,7 +1406,7 @@ mod tests {
         assert_eq!(
             cell.log,
             LogConfig {
-                chunk_flush_ms: 100,
+                chunk_flush_ms: 50,
                 chunk_max_bytes: 4_194_304,
                 channel_capacity: 4096,
                 channel_max_bytes: 67_108_864,

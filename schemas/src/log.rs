@@ -2,7 +2,7 @@
 //!
 //! - [`LogWriter`]: a writer thread behind a bounded channel; producers encode their rows
 //!   and never block (a full channel counts a drop and the writer records a gap event).
-//!   Chunks close every `chunk_flush_ms` (default 100 ms) or `chunk_max_bytes` (4 MiB);
+//!   Chunks close every `chunk_flush_ms` (default 50 ms) or `chunk_max_bytes` (4 MiB);
 //!   the file is `*.mcap.part` until a clean close renames it.
 //! - [`LogReader`]: summary, topics, and time-ordered streams of messages or batches that
 //!   read one chunk at a time, seeking through the chunk index.

@@ -132,8 +132,11 @@ impl Drop for FeedbackStream {
     }
 }
 
-/// How many cycles behind its schedule the weld master may fall and still make them up.
-const CATCH_UP: u32 = 10;
+/// How far behind its schedule the weld master may fall and still make the cycles up: ten
+/// cycles, or the host floor of the interlocks (50 ms of host time) on a fast clock.
+fn catch_up_s(period_s: f64, speed: f64) -> f64 {
+    (10.0 * period_s).max(super::interlocks::HOST_FLOOR_S * speed)
+}
 
 /// The weld source's fieldbus master on a thread of its own: the command block out and the
 /// state block in, every cycle of cell time (100 Hz), whatever the recorder is doing; at
@@ -166,6 +169,7 @@ impl WeldLink {
         let (tx, rx) = std::sync::mpsc::channel();
         let (b, u, r, sp) = (block.clone(), urgent.clone(), reconnects.clone(), stop.clone());
         let period = 1.0 / cycle_hz.max(1e-3);
+        let catch_up = catch_up_s(period, clock.speed());
         let thread = std::thread::Builder::new()
             .name("weld-master".into())
             .spawn(move || {
@@ -177,12 +181,12 @@ impl WeldLink {
                         continue;
                     }
                     // A cycle the host started late is made up at once (a burst), as long as
-                    // the master is at most `CATCH_UP` cycles behind: on a fast cell clock the
+                    // the master is at most `catch_up_s` behind: on a fast cell clock the
                     // host's scheduling jitter is many cycles of cell time, and the source
                     // must still see its 100 Hz on average. Further behind, the schedule
                     // restarts from now and those cycles are lost.
                     next += period;
-                    if now - next > CATCH_UP as f64 * period {
+                    if now - next > catch_up {
                         next = now;
                     }
                     if let Ok(b) = b.lock() {

@@ -218,6 +218,9 @@ fn run_job(
     s.state.last_feedback_s = s.state.last_feedback_s.max(started_s);
     let mut next_progress_s = started_s;
     let mut done_at: Option<f64> = None;
+    // The controller's time at the start: the feedback that waited while the job was
+    // uploaded and started is read first (its old datagrams would count as time waited).
+    s.drain_feedback()?;
     let started_device_ns = s.device_now_ns();
     loop {
         if let Some(trip) = s.poll()? {

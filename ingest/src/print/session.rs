@@ -57,20 +57,22 @@ pub(crate) struct Recorder {
 impl Recorder {
     pub fn new(log: &LogWriter) -> Result<Self> {
         Ok(Recorder {
-            // A 10-datagram (40 ms) reorder window: late feedback still lands in time order.
-            joints: Batch::new(log, 25)?.with_reorder_window(10),
-            weld_state: Batch::new(log, 10)?,
+            // Messages of at most 40 ms of rows, so a killed recorder loses little (the log's
+            // open chunk, 50 ms, and these). A 5-datagram (20 ms) reorder window: late
+            // feedback still lands in time order.
+            joints: Batch::new(log, 10)?.with_reorder_window(5),
+            weld_state: Batch::new(log, 4)?,
             weld_cmd: Batch::new(log, 1)?,
-            current: Batch::new(log, 100)?,
+            current: Batch::new(log, 40)?,
             audio: Batch::new(log, 1)?,
             ir: Batch::new(log, 1)?,
-            mocap: Batch::new(log, 24)?,
+            mocap: Batch::new(log, 10)?,
             clock_sync: Batch::new(log, 1)?,
             controller_job: Batch::new(log, 1)?,
             scan: Batch::new(log, 1)?,
             laser: Batch::new(log, 1)?,
             status: Batch::new(log, 1)?,
-            track_frames: Batch::new(log, 30)?,
+            track_frames: Batch::new(log, 1)?,
             program: log.publisher()?,
             motion: log.publisher()?,
             track_layer: log.publisher()?,
@@ -342,7 +344,7 @@ impl Session {
 
     /// The joint feedback that has arrived, in arrival order: joint rows, the job's progress,
     /// and its arc command (the weld source's command block follows it).
-    fn drain_feedback(&mut self) -> Result<()> {
+    pub(crate) fn drain_feedback(&mut self) -> Result<()> {
         let datagrams = self.drivers.feedback.drain();
         // The offset from the freshest datagram of the first batch (older ones waited in
         // the socket); held from then on, so the mapped times stay in order.

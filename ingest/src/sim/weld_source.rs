@@ -336,6 +336,11 @@ impl WeldSource {
         self.time_s
     }
 
+    /// Time since the master's last register write (s).
+    pub fn since_write_s(&self) -> f64 {
+        self.since_write_s
+    }
+
     /// Whether the arc burns.
     pub fn arc_state(&self) -> ArcState {
         match self.arc {

@@ -31,7 +31,8 @@ pub struct TruthStickout {
 }
 serde_row!(TruthStickout, topics::TRUTH_STICKOUT);
 
-/// `/truth/bead`: one as-built bead element (part frame, top surface), at the end of the run.
+/// `/truth/bead`: one as-built bead element (part frame, top surface), stamped when it was
+/// laid (simulation time); written at the end of the run.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct TruthBead {
     pub t_ns: i64,
