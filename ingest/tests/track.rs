@@ -31,6 +31,11 @@ fn track_print(
     };
     let cell = CellConfig::reference();
     let report = print(&opts, &cell, &MaterialTable::reference(), &mut |_| {}).unwrap();
+    assert_eq!(
+        report.layers, layers,
+        "{part} in {material}: stopped early: {:?} {:?}",
+        report.interrupted, report.trip
+    );
     let reader = LogReader::open(&report.path).unwrap();
     let frames: Vec<IrFrame> = reader.read_rows(TimeRange::ALL).unwrap();
     let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
