@@ -1146,14 +1146,13 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     // The sim's clock is not the recorder's: the measured offsets are recorded.
     let sync: Vec<ClockSync> = log.read_rows(TimeRange::ALL).unwrap();
     let secs = v["sim_time_s"].as_f64().unwrap();
-    // Once a second of cell time while samples come. Between layers the recorder plans,
-    // programs and uploads the next one without reading the streams (their rows wait in the
-    // drivers' buffers, none is lost): at 20x that is 5-15 s of cell time without a sample
-    // to measure an offset on, so at least half the seconds have a row.
+    // Once a second of cell time while samples come (the recorder goes on reading while it
+    // plans and uploads the next layer); a second in which the host was busy elsewhere for
+    // its whole 50 ms (at 20x) has no sample to measure an offset on.
     for device in ["dx200 feedback", "current clamp", "microphone", "laser profiler"] {
         let rows: Vec<_> = sync.iter().filter(|r| r.device == device).collect();
         let n = rows.len() as f64;
-        assert!(n > 0.5 * secs - 2.0 && n < secs + 1.0, "{device}: {n} sync rows in {secs} s");
+        assert!(n > 0.9 * secs - 2.0 && n < secs + 1.0, "{device}: {n} sync rows in {secs} s");
         // Two clocks started apart: the offset is measured, not assumed zero.
         assert!(rows.iter().all(|r| r.offset_ns != 0), "{device}");
     }

@@ -55,7 +55,12 @@ pub(crate) fn run_layers(
             Some(slice) => {
                 picks.truncate(li);
                 picks.push(slice);
-                plan.replan(cell, &picks)?
+                let (planned, trip) = while_recording(s, || plan.replan(cell, &picks))?;
+                if let Some(trip) = trip {
+                    tripped(s, &mut out, trip)?;
+                    break;
+                }
+                planned?
             }
             None => {
                 let r = plan.rows[li].clone();
@@ -66,9 +71,16 @@ pub(crate) fn run_layers(
         let Some(first) = layer_rows.first() else { break };
         let layer = first.layer;
         s.state.layer = layer;
-        if let Some(why) = prepare(s, &layer_rows, &layer_jobs)? {
-            out.interrupted = Some(why);
-            break;
+        match prepare(s, &layer_rows, &layer_jobs)? {
+            Some(Stop::Refused(why)) => {
+                out.interrupted = Some(why);
+                break;
+            }
+            Some(Stop::Trip(trip)) => {
+                tripped(s, &mut out, trip)?;
+                break;
+            }
+            None => {}
         }
         let entry = layer_jobs.first().map(|j| j.name.clone()).unwrap_or_default();
         if let Some(why) = start(s, &entry)? {
@@ -84,9 +96,7 @@ pub(crate) fn run_layers(
             format!("job {entry}: layer {layer}, slice {}", first.slice_layer),
         )?;
         if let Some(trip) = run_job(s, &entry, li, n_layers, progress)? {
-            let t = s.act_on_trip(&trip)?;
-            out.trip = Some((t, trip.cause.to_string()));
-            out.interrupted = Some(trip.why);
+            tripped(s, &mut out, trip)?;
             break;
         }
         end_layer(s, li, &picks, closed_loop, &mut next_slice)?;
@@ -96,16 +106,54 @@ pub(crate) fn run_layers(
     Ok(out)
 }
 
+/// The interlock tripped: it acts (arc off, hold), and the print ends with why.
+fn tripped(s: &mut Session, out: &mut Outcome, trip: Trip) -> Result<()> {
+    let t = s.act_on_trip(&trip)?;
+    out.trip = Some((t, trip.cause.to_string()));
+    out.interrupted = Some(trip.why);
+    Ok(())
+}
+
+/// Runs `work` (the next layer's planning, an upload) on a thread of its own while the
+/// session goes on recording and watching: feedback, weld state, sensors, clock offsets and
+/// the interlocks. The first trip meanwhile comes back with the work's result.
+fn while_recording<T: Send>(
+    s: &mut Session,
+    work: impl FnOnce() -> T + Send,
+) -> Result<(T, Option<Trip>)> {
+    std::thread::scope(|scope| {
+        let worker = std::thread::Builder::new()
+            .name("layer-setup".into())
+            .spawn_scoped(scope, work)
+            .map_err(|e| crate::Error::Invalid(format!("cannot start the layer setup: {e}")))?;
+        let mut trip = None;
+        while !worker.is_finished() {
+            let t = s.poll()?;
+            trip = trip.or(t);
+            s.idle();
+        }
+        let done = worker
+            .join()
+            .map_err(|_| crate::Error::Invalid("the layer setup thread panicked".into()))?;
+        Ok((done, trip))
+    })
+}
+
+/// Why a layer did not start.
+enum Stop {
+    /// A device refused (or the operator stopped): recorded, the print ends.
+    Refused(String),
+    /// The interlock tripped meanwhile.
+    Trip(Trip),
+}
+
 fn sim_s(s: &Session) -> f64 {
     (s.now_ns() - s.t0) as f64 * 1e-9
 }
 
-/// Records the layer's plan and jobs and uploads the jobs; why not, if it could not.
-fn prepare(
-    s: &mut Session,
-    rows: &[LayerWaypoint],
-    jobs: &[ProgramText],
-) -> Result<Option<String>> {
+/// Records the layer's plan and jobs and uploads the jobs (recording meanwhile); why not, if
+/// it could not.
+fn prepare(s: &mut Session, rows: &[LayerWaypoint], jobs: &[ProgramText]) -> Result<Option<Stop>> {
     let t = s.now_ns();
     let layer = s.state.layer;
     s.rec.motion.publish_blocking(rows, t)?;
@@ -130,16 +178,19 @@ fn prepare(
     let ftp = s.drivers.addresses.ftp;
     let (user, password) = s.ftp_login.clone();
     for j in jobs {
-        let mut failures = Vec::new();
-        let uploaded = crate::net::ftp::upload_reporting(
-            ftp,
-            &user,
-            &password,
-            &j.name,
-            &j.text,
-            UPLOAD_ATTEMPTS,
-            &mut |attempt, why| failures.push(format!("attempt {attempt}: {why}")),
-        );
+        let ((uploaded, failures), trip) = while_recording(s, || {
+            let mut failures = Vec::new();
+            let uploaded = crate::net::ftp::upload_reporting(
+                ftp,
+                &user,
+                &password,
+                &j.name,
+                &j.text,
+                UPLOAD_ATTEMPTS,
+                &mut |attempt, why| failures.push(format!("attempt {attempt}: {why}")),
+            );
+            (uploaded, failures)
+        })?;
         let t = s.now_ns();
         for f in &failures {
             s.event(
@@ -162,14 +213,17 @@ fn prepare(
             Err(e) => {
                 let why = format!("layer {layer} not started: {e}");
                 s.event(t, RunEventKind::Fault, "ftp driver", why.clone())?;
-                return Ok(Some(why));
+                return Ok(Some(Stop::Refused(why)));
             }
+        }
+        if let Some(trip) = trip {
+            return Ok(Some(Stop::Trip(trip)));
         }
     }
     if s.stop.as_ref().is_some_and(|x| x.load(std::sync::atomic::Ordering::SeqCst)) {
         let why = format!("operator stop before layer {layer}");
         s.event(t, RunEventKind::Fault, "operator", why.clone())?;
-        return Ok(Some(why));
+        return Ok(Some(Stop::Refused(why)));
     }
     Ok(None)
 }
