@@ -162,7 +162,7 @@ struct DemoArgs {
     material: String,
     #[arg(long, default_value_t = 3)]
     layers: u32,
-    /// The cell's clock as a multiple of real time (default: 10 on the embedded virtual cell).
+    /// The cell's clock as a multiple of real time (default: 5 on the embedded virtual cell).
     #[arg(long)]
     speed: Option<f64>,
     /// Record the synthetic reference-cell workload instead of printing on the virtual cell.
@@ -246,9 +246,12 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
-    /// Print cup layers on the virtual cell with every sensor: the multiple of real time and
-    /// the recorder's CPU share.
+    /// Print layers of a part on the virtual cell with every sensor: the multiple of real time,
+    /// the recorder's CPU share, resident memory through the print.
     Print {
+        /// A test part or a mesh file (a tall one for an hour of printing).
+        #[arg(long, default_value = "cup")]
+        part: String,
         #[arg(long, default_value_t = 3)]
         layers: usize,
         /// The cell's clock as a multiple of real time: the print keeps up or the cell
@@ -335,8 +338,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Calibrate(args) => stages::calibrate_cmd(args),
         Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),
         Command::Bench(BenchCommand::Track { reps, json }) => stages::bench_track_cmd(reps, json),
-        Command::Bench(BenchCommand::Print { layers, speed, json }) => {
-            stages::bench_print_cmd(layers, speed, json)
+        Command::Bench(BenchCommand::Print { part, layers, speed, json }) => {
+            stages::bench_print_cmd(&part, layers, speed, json)
         }
         Command::Part(PartCommand::Export { name, out, ascii }) => {
             let part = waam_pipeline::parts::Part::from_name(&name).with_context(|| {

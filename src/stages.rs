@@ -296,7 +296,7 @@ pub struct PrintArgs {
     /// Where runs/<run_id>/ is created.
     #[arg(long, default_value = "runs")]
     runs: PathBuf,
-    /// The cell's clock as a multiple of real time (default: 10 for the embedded virtual
+    /// The cell's clock as a multiple of real time (default: 5 for the embedded virtual
     /// cell; the `clock_speed` of --cell, 1 unless set).
     #[arg(long)]
     speed: Option<f64>,
@@ -643,10 +643,10 @@ fn evaluate_and_write_report(session: &Path, json: bool) -> Result<()> {
     Ok(())
 }
 
-pub fn bench_print_cmd(layers: usize, speed: f64, json: bool) -> Result<ExitCode> {
+pub fn bench_print_cmd(part: &str, layers: usize, speed: f64, json: bool) -> Result<ExitCode> {
     let dir = std::env::temp_dir().join(format!("waam-bench-print-{}", std::process::id()));
     let opts = waam_ingest::print::PrintOptions {
-        part: "cup".into(),
+        part: part.into(),
         runs_dir: dir.clone(),
         max_layers: Some(layers),
         speed: Some(speed),
@@ -673,7 +673,7 @@ pub fn bench_print_cmd(layers: usize, speed: f64, json: bool) -> Result<ExitCode
     let x = r.sim_time_s / r.wall_time_s;
     let share = r.recorder_cpu_s.zip(r.process_cpu_s).map(|(w, p)| w / p);
     let v = serde_json::json!({
-        "part": "cup",
+        "part": part,
         "layers": r.layers,
         "sim_time_s": r.sim_time_s,
         "wall_time_s": r.wall_time_s,
@@ -696,7 +696,7 @@ pub fn bench_print_cmd(layers: usize, speed: f64, json: bool) -> Result<ExitCode
         println!("{v}");
     } else {
         println!(
-            "virtual print of {} cup layers, every sensor on (IR 30 FPS, audio 44.1 kHz, joints 250 Hz, weld 100 Hz, clamp 1 kHz, mocap 240 Hz): {:.1} s simulated in {:.2} s = {:.1}x real time",
+            "virtual print of {} {part} layers, every sensor on (IR 30 FPS, audio 44.1 kHz, joints 250 Hz, weld 100 Hz, clamp 1 kHz, mocap 240 Hz): {:.1} s simulated in {:.2} s = {:.1}x real time",
             r.layers, r.sim_time_s, r.wall_time_s, x
         );
         println!(

@@ -1,6 +1,8 @@
 //! The layers of a print: each planned (or re-planned on the tracker's slice), uploaded over
 //! FTP, started over HSES, and run to its end while the session records and watches.
 
+use std::time::Duration;
+
 use waam_pipeline::vec3::Vec3;
 use waam_schemas::config::CellConfig;
 use waam_schemas::rows::{ControllerJob, LayerWaypoint, ProgramText, RunEventKind};
@@ -71,16 +73,9 @@ pub(crate) fn run_layers(
         let Some(first) = layer_rows.first() else { break };
         let layer = first.layer;
         s.state.layer = layer;
-        match prepare(s, &layer_rows, &layer_jobs)? {
-            Some(Stop::Refused(why)) => {
-                out.interrupted = Some(why);
-                break;
-            }
-            Some(Stop::Trip(trip)) => {
-                tripped(s, &mut out, trip)?;
-                break;
-            }
-            None => {}
+        if let Some(why) = prepare(s, &layer_rows, &layer_jobs)? {
+            out.interrupted = Some(why);
+            break;
         }
         let entry = layer_jobs.first().map(|j| j.name.clone()).unwrap_or_default();
         if let Some(why) = start(s, &entry)? {
@@ -126,11 +121,13 @@ fn while_recording<T: Send>(
             .name("layer-setup".into())
             .spawn_scoped(scope, work)
             .map_err(|e| crate::Error::Invalid(format!("cannot start the layer setup: {e}")))?;
+        // Polled every 20 ms of cell time (the interlock's limits are 100 ms and more): the
+        // reader threads, which stamp each arrival, keep the host's cores meanwhile.
         let mut trip = None;
         while !worker.is_finished() {
             let t = s.poll()?;
             trip = trip.or(t);
-            s.idle();
+            s.clock.sleep_until(s.clock.elapsed_s() + 0.02, Duration::from_millis(5));
         }
         let done = worker
             .join()
@@ -139,21 +136,16 @@ fn while_recording<T: Send>(
     })
 }
 
-/// Why a layer did not start.
-enum Stop {
-    /// A device refused (or the operator stopped): recorded, the print ends.
-    Refused(String),
-    /// The interlock tripped meanwhile.
-    Trip(Trip),
-}
-
 fn sim_s(s: &Session) -> f64 {
     (s.now_ns() - s.t0) as f64 * 1e-9
 }
 
-/// Records the layer's plan and jobs and uploads the jobs (recording meanwhile); why not, if
-/// it could not.
-fn prepare(s: &mut Session, rows: &[LayerWaypoint], jobs: &[ProgramText]) -> Result<Option<Stop>> {
+/// Records the layer's plan and jobs and uploads the jobs; why not, if it could not.
+fn prepare(
+    s: &mut Session,
+    rows: &[LayerWaypoint],
+    jobs: &[ProgramText],
+) -> Result<Option<String>> {
     let t = s.now_ns();
     let layer = s.state.layer;
     s.rec.motion.publish_blocking(rows, t)?;
@@ -178,19 +170,19 @@ fn prepare(s: &mut Session, rows: &[LayerWaypoint], jobs: &[ProgramText]) -> Res
     let ftp = s.drivers.addresses.ftp;
     let (user, password) = s.ftp_login.clone();
     for j in jobs {
-        let ((uploaded, failures), trip) = while_recording(s, || {
-            let mut failures = Vec::new();
-            let uploaded = crate::net::ftp::upload_reporting(
-                ftp,
-                &user,
-                &password,
-                &j.name,
-                &j.text,
-                UPLOAD_ATTEMPTS,
-                &mut |attempt, why| failures.push(format!("attempt {attempt}: {why}")),
-            );
-            (uploaded, failures)
-        })?;
+        // Not on a thread while recording: the first layer's upload would then overlap the
+        // first samples, from which the device clocks' offsets are measured (a print test
+        // saw them 20 ms late under the extra load); an upload takes milliseconds.
+        let mut failures = Vec::new();
+        let uploaded = crate::net::ftp::upload_reporting(
+            ftp,
+            &user,
+            &password,
+            &j.name,
+            &j.text,
+            UPLOAD_ATTEMPTS,
+            &mut |attempt, why| failures.push(format!("attempt {attempt}: {why}")),
+        );
         let t = s.now_ns();
         for f in &failures {
             s.event(
@@ -213,17 +205,14 @@ fn prepare(s: &mut Session, rows: &[LayerWaypoint], jobs: &[ProgramText]) -> Res
             Err(e) => {
                 let why = format!("layer {layer} not started: {e}");
                 s.event(t, RunEventKind::Fault, "ftp driver", why.clone())?;
-                return Ok(Some(Stop::Refused(why)));
+                return Ok(Some(why));
             }
-        }
-        if let Some(trip) = trip {
-            return Ok(Some(Stop::Trip(trip)));
         }
     }
     if s.stop.as_ref().is_some_and(|x| x.load(std::sync::atomic::Ordering::SeqCst)) {
         let why = format!("operator stop before layer {layer}");
         s.event(t, RunEventKind::Fault, "operator", why.clone())?;
-        return Ok(Some(Stop::Refused(why)));
+        return Ok(Some(why));
     }
     Ok(None)
 }
