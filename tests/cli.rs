@@ -1072,37 +1072,34 @@ fn spawn_sim(dir: &Path, extra: &[&str]) -> std::process::Child {
     child
 }
 
+/// `waam print --cell cell.toml --part cup --layers 2 --json` beside `waam sim` (with
+/// `sim_args`) in `dir`: both exit 0 and the session log checks clean; the print's report.
+fn print_beside_sim(
+    dir: &Path,
+    cell: &waam_schemas::config::CellConfig,
+    sim_args: &[&str],
+) -> serde_json::Value {
+    std::fs::write(dir.join("cell.toml"), cell.to_toml_string()).unwrap();
+    let sim = spawn_sim(dir, sim_args);
+    let args = ["print", "--cell", "cell.toml", "--part", "cup", "--layers", "2", "--json"];
+    let o = waam(&args, dir);
+    interrupt(sim.id());
+    let s = sim.wait_with_output().unwrap();
+    let sim_out = std::fs::read_to_string(dir.join("sim.out")).unwrap_or_default();
+    assert!(o.status.success(), "{}\nthe sim said:\n{sim_out}", stderr(&o));
+    assert!(s.status.success(), "{}", stderr(&s));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["check_ok"], true);
+    v
+}
+
 #[test]
 fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     let _one = serial();
     use waam_schemas::log::{LogReader, TimeRange};
     use waam_schemas::rows::*;
     let dir = tempfile::tempdir().unwrap();
-    let cell = cell_on_free_ports(20.0);
-    std::fs::write(dir.path().join("cell.toml"), cell.to_toml_string()).unwrap();
-    let sim = spawn_sim(dir.path(), &["--seed", "3"]);
-    let o = waam(
-        &[
-            "print",
-            "--cell",
-            "cell.toml",
-            "--part",
-            "cup",
-            "--layers",
-            "2",
-            "--runs",
-            "runs",
-            "--json",
-        ],
-        dir.path(),
-    );
-    interrupt(sim.id());
-    let s = sim.wait_with_output().unwrap();
-    let sim_out = std::fs::read_to_string(dir.path().join("sim.out")).unwrap_or_default();
-    assert!(o.status.success(), "{}\nthe sim said:\n{sim_out}", stderr(&o));
-    assert!(s.status.success(), "{}", stderr(&s));
-    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    assert_eq!(v["check_ok"], true);
+    let v = print_beside_sim(dir.path(), &cell_on_free_ports(20.0), &["--seed", "3"]);
     assert_eq!(v["layers_printed"], 2);
     assert_eq!(v["speed"], 20.0);
     let log = LogReader::open(dir.path().join(v["path"].as_str().unwrap())).unwrap();
@@ -1318,19 +1315,8 @@ fn faults_from_the_cell_toml_of_an_external_sim_are_logged_and_the_print_complet
         }),
         ..FaultsConfig::default()
     };
-    std::fs::write(dir.path().join("cell.toml"), cell.to_toml_string()).unwrap();
-    let sim = spawn_sim(dir.path(), &[]);
-    let o = waam(
-        &["print", "--cell", "cell.toml", "--part", "cup", "--layers", "2", "--json"],
-        dir.path(),
-    );
-    interrupt(sim.id());
-    let s = sim.wait_with_output().unwrap();
-    let sim_out = std::fs::read_to_string(dir.path().join("sim.out")).unwrap_or_default();
-    assert!(o.status.success(), "{}\nthe sim said:\n{sim_out}", stderr(&o));
-    assert!(s.status.success(), "{}", stderr(&s));
-    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    assert_eq!(v["check_ok"], true);
+    let v = print_beside_sim(dir.path(), &cell, &[]);
+    let sim_out = std::fs::read_to_string(dir.path().join("sim.out")).unwrap();
     let log = LogReader::open(dir.path().join(v["path"].as_str().unwrap())).unwrap();
     let events: Vec<RunEvent> = log.read_rows(TimeRange::ALL).unwrap();
     let said = |what: &str| events.iter().filter(|e| e.message.contains(what)).count();
@@ -1351,9 +1337,11 @@ fn faults_from_the_cell_toml_of_an_external_sim_are_logged_and_the_print_complet
     // The stalled sensor: one fault, then its gap of about 480 frames when it came back.
     let mocap: Vec<_> =
         events.iter().filter(|e| e.topic.as_deref() == Some(MocapFrame::TOPIC.name)).collect();
+    // (In either order by time: the stop is stamped when the recorder noticed it, on its
+    // clock; the gap when the rows came back, on the sensor's, which lags when the sim does.)
     assert_eq!(mocap.len(), 2, "{mocap:#?}");
-    assert_eq!(mocap[0].kind, RunEventKind::Fault);
-    assert_eq!(mocap[1].kind, RunEventKind::Gap);
-    let missing = mocap[1].dropped_messages.unwrap();
+    assert_eq!(mocap.iter().filter(|e| e.kind == RunEventKind::Fault).count(), 1);
+    let gap = mocap.iter().find(|e| e.kind == RunEventKind::Gap).expect("the gap");
+    let missing = gap.dropped_messages.unwrap();
     assert!((478..=482).contains(&missing), "{missing} of 480 frames");
 }
