@@ -1183,8 +1183,11 @@ fn kill_9_of_the_sim_mid_arc_trips_the_print_which_exits_1_with_its_log_closed()
     sim.kill().unwrap();
     let _ = sim.wait();
     let o = child.wait_with_output().unwrap();
+    // Stopped with the reason: the feedback's silence, or a sensor stream cut mid-message
+    // (whichever the recorder meets first: the kill closes every socket at once).
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-    assert!(stderr(&o).contains("feedback silent"), "{}", stderr(&o));
+    let why = stderr(&o);
+    assert!(why.contains("feedback silent") || why.contains("broken stream"), "{why}");
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["check_ok"], true, "the log is closed and whole");
     let log = LogReader::open(dir.path().join(v["path"].as_str().unwrap())).unwrap();

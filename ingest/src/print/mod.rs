@@ -105,11 +105,25 @@ pub fn print(
     let mut outcome = match layers::run_layers(&mut s, &plan, opts, cell, progress) {
         Ok(o) => o,
         // A driver error ends the print as a fault; the log still closes cleanly.
+        // Safe first, as on a trip: arc off over Modbus and hold over HSES (best effort: the
+        // device that failed may be one of them).
         Err(e) => {
             let why = format!("the print stopped: {e}");
-            let t = s.now_ns();
-            s.event(t, RunEventKind::Fault, "recorder", why.clone())?;
-            layers::Outcome { interrupted: Some(why), ..Default::default() }
+            let trip = interlocks::Trip { cause: "driver error", why: why.clone() };
+            let t = match s.act_on_trip(&trip) {
+                Ok(t) => t,
+                Err(e2) => {
+                    let t = s.now_ns();
+                    let what = format!("{why}; arc off and hold not confirmed: {e2}");
+                    s.event(t, RunEventKind::Fault, "recorder", what)?;
+                    t
+                }
+            };
+            layers::Outcome {
+                interrupted: Some(why),
+                trip: Some((t, trip.cause.to_string())),
+                ..Default::default()
+            }
         }
     };
     if outcome.interrupted.is_none() {
