@@ -297,8 +297,6 @@ pub struct VirtualCell {
     ftp: FtpJobServer,
     hses: HsesServer,
     tpsi: TpsiServer,
-    /// The source's fieldbus watchdog (s of cell time).
-    watchdog_s: f64,
     feedback: FeedbackSender,
     streams: Streams,
     sensors: Sensors,
@@ -375,7 +373,6 @@ impl VirtualCell {
             watchdog_s(cell, clock.speed()),
             clock,
         )?;
-        let watchdog_s = watchdog_s(cell, clock.speed());
         let feedback = FeedbackSender::new(
             feedback_to,
             UdpFaults { loss: f.feedback_loss, reorder: f.feedback_reorder, seed: f.feedback_seed },
@@ -442,7 +439,6 @@ impl VirtualCell {
             ftp,
             hses,
             tpsi,
-            watchdog_s,
             feedback,
             streams,
             sensors,
@@ -712,7 +708,8 @@ impl VirtualCell {
             let mut s = self.tpsi.source();
             let was_on = s.arc_state() != ArcState::Off;
             s.step(dt_s);
-            if was_on && s.arc_state() == ArcState::Off && s.since_write_s() > self.watchdog_s {
+            let dog = s.watchdog_s().is_some_and(|w| s.since_write_s() > w);
+            if was_on && s.arc_state() == ArcState::Off && dog {
                 watchdog_silence_s = Some(s.since_write_s());
             }
             let burning = s.arc_state() == ArcState::Burning;

@@ -27,6 +27,21 @@ fn device_log(report: &waam_ingest::print::PrintReport) -> Vec<TruthDevice> {
     truth.read_rows(TimeRange::ALL).unwrap()
 }
 
+/// The run's events, one a line with seconds from the first, and the cell's report (stderr).
+fn dump_events(report: &waam_ingest::print::PrintReport) {
+    let events = events_of(report);
+    for e in &events {
+        eprintln!(
+            "{:.3} {:?} {} {}",
+            (e.t_ns - events[0].t_ns) as f64 * 1e-9,
+            e.kind,
+            e.source,
+            e.message
+        );
+    }
+    eprintln!("{:?}", report.cell);
+}
+
 /// Prints `layers` layers of `part` without IR frames (the fault tests) into a temporary
 /// runs folder, kept alive by the returned guard.
 fn print_part(
@@ -37,17 +52,7 @@ fn print_part(
     let (dir, report) = try_print(part, layers, faults, &CellConfig::reference(), |_| {});
     let report = report.unwrap();
     if std::env::var_os("WAAM_TEST_EVENTS").is_some() {
-        let events = events_of(&report);
-        for e in &events {
-            eprintln!(
-                "{:.3} {:?} {} {}",
-                (e.t_ns - events[0].t_ns) as f64 * 1e-9,
-                e.kind,
-                e.source,
-                e.message
-            );
-        }
-        eprintln!("{:?}", report.cell);
+        dump_events(&report);
     }
     (dir, report)
 }
@@ -508,17 +513,7 @@ fn a_short_modbus_outage_while_travelling_recovers_and_the_print_finishes() {
 #[test]
 fn the_blade_prints_on_the_virtual_cell() {
     let (_dir, report) = print_part("blade", 1, FaultsConfig::default());
-    let events = events_of(&report);
-    for e in &events {
-        eprintln!(
-            "{:.3} {:?} {} {}",
-            (e.t_ns - events[0].t_ns) as f64 * 1e-9,
-            e.kind,
-            e.source,
-            e.message
-        );
-    }
-    eprintln!("{:?}", report.cell);
+    dump_events(&report);
     assert!(report.interrupted.is_none() && report.layers == 1, "{:?}", report.interrupted);
     assert!(report.arc_time_s > 5.0, "arc {} s", report.arc_time_s);
     let h = report.true_layer_heights_mm()[0];

@@ -572,42 +572,16 @@ impl Session {
         let t0 = self.t0;
         let mut events = Vec::new();
         let Some(s) = self.drivers.sensors.as_mut() else { return Ok(()) };
-        take(
-            &mut s.current,
-            &mut self.current,
-            &mut self.rec.current,
-            host,
-            t0,
-            &mut events,
-            &mut |_| {},
-        )?;
-        take(
-            &mut s.audio,
-            &mut self.audio,
-            &mut self.rec.audio,
-            host,
-            t0,
-            &mut events,
-            &mut |_| {},
-        )?;
-        take(
-            &mut s.mocap,
-            &mut self.mocap,
-            &mut self.rec.mocap,
-            host,
-            t0,
-            &mut events,
-            &mut |_| {},
-        )?;
-        take(
-            &mut s.laser,
-            &mut self.laser,
-            &mut self.rec.laser,
-            host,
-            t0,
-            &mut events,
-            &mut |_| {},
-        )?;
+        // The four streams that go straight to the log.
+        macro_rules! take {
+            ($f:ident) => {
+                take(&mut s.$f, &mut self.$f, &mut self.rec.$f, host, t0, &mut events, &mut |_| {})?
+            };
+        }
+        take!(current);
+        take!(audio);
+        take!(mocap);
+        take!(laser);
         if let (Some(c), Some(w)) = (s.ir.as_mut(), self.ir.as_mut()) {
             let pending = &mut self.pending_ir;
             take(c, w, &mut self.rec.ir, host, t0, &mut events, &mut |f| pending.push(f.clone()))?;
@@ -773,46 +747,24 @@ impl Session {
         let mut events = Vec::new();
         let Some(s) = self.drivers.sensors.take() else { return Ok(()) };
         let timeout = Duration::from_secs(5);
-        close(
-            s.current,
-            &mut self.current,
-            &mut self.rec.current,
-            host,
-            t0,
-            timeout,
-            &mut events,
-            &mut |_| {},
-        )?;
-        close(
-            s.audio,
-            &mut self.audio,
-            &mut self.rec.audio,
-            host,
-            t0,
-            timeout,
-            &mut events,
-            &mut |_| {},
-        )?;
-        close(
-            s.mocap,
-            &mut self.mocap,
-            &mut self.rec.mocap,
-            host,
-            t0,
-            timeout,
-            &mut events,
-            &mut |_| {},
-        )?;
-        close(
-            s.laser,
-            &mut self.laser,
-            &mut self.rec.laser,
-            host,
-            t0,
-            timeout,
-            &mut events,
-            &mut |_| {},
-        )?;
+        macro_rules! close {
+            ($f:ident) => {
+                close(
+                    s.$f,
+                    &mut self.$f,
+                    &mut self.rec.$f,
+                    host,
+                    t0,
+                    timeout,
+                    &mut events,
+                    &mut |_| {},
+                )?
+            };
+        }
+        close!(current);
+        close!(audio);
+        close!(mocap);
+        close!(laser);
         if let (Some(c), Some(w)) = (s.ir, self.ir.as_mut()) {
             let mut frames = Vec::new();
             close(c, w, &mut self.rec.ir, host, t0, timeout, &mut events, &mut |f| {

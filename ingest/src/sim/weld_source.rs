@@ -341,6 +341,11 @@ impl WeldSource {
         self.since_write_s
     }
 
+    /// The fieldbus watchdog's limit (s), if armed.
+    pub fn watchdog_s(&self) -> Option<f64> {
+        self.watchdog_s
+    }
+
     /// Whether the arc burns.
     pub fn arc_state(&self) -> ArcState {
         match self.arc {
