@@ -1347,3 +1347,60 @@ fn faults_from_the_cell_toml_of_an_external_sim_are_logged_and_the_print_complet
     let missing = gap.dropped_messages.unwrap();
     assert!((478..=482).contains(&missing), "{missing} of 480 frames");
 }
+
+#[test]
+fn a_modbus_outage_of_an_external_sim_mid_arc_trips_the_print_and_the_source_drops_the_arc() {
+    let _one = serial();
+    use waam_schemas::config::FaultsConfig;
+    use waam_schemas::log::{LogReader, TimeRange};
+    use waam_schemas::rows::*;
+    let dir = tempfile::tempdir().unwrap();
+    let speed = 10.0;
+    let mut cell = cell_on_free_ports(speed);
+    // The weld source's server down for 3 s from 20 s of the sim's time: the cup's first
+    // layer burns from about 12 s to 35 s of it (the sim starts first).
+    cell.faults = FaultsConfig { modbus_outage_s: Some([20.0, 3.0]), ..FaultsConfig::default() };
+    std::fs::write(dir.path().join("cell.toml"), cell.to_toml_string()).unwrap();
+    let sim = spawn_sim(dir.path(), &["--no-ir"]);
+    let args = ["print", "--cell", "cell.toml", "--part", "cup", "--layers", "2", "--no-ir"];
+    let o = waam(&[&args[..], &["--runs", "runs", "--json"]].concat(), dir.path());
+    interrupt(sim.id());
+    let s = sim.wait_with_output().unwrap();
+    assert!(s.status.success(), "{}", stderr(&s));
+    // The print stopped on the interlock with the reason, its log closed and whole.
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("weld state unknown"), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["check_ok"], true);
+    let log = LogReader::open(dir.path().join(v["path"].as_str().unwrap())).unwrap();
+    let events: Vec<RunEvent> = log.read_rows(TimeRange::ALL).unwrap();
+    let fault = |source: &str| {
+        events.iter().find(|e| e.kind == RunEventKind::Fault && e.source == source).cloned()
+    };
+    let lost = fault("weld driver").expect("the driver logs the lost link");
+    let trip = fault("interlock").expect("the interlock trips");
+    assert!(trip.t_ns > lost.t_ns, "{lost:?} then {trip:?}");
+    let cmds: Vec<WeldCommand> = log.read_rows(TimeRange::ALL).unwrap();
+    assert!(cmds.last().is_some_and(|c| !c.weld_start()), "the last command is a stop");
+
+    // The devices' side (the sim's clock): the arc was on; the source, its master silent,
+    // put it out within its watchdog; the controller got the hold after that; no start
+    // reached the source again and no metal was laid after the arc went out.
+    let truth = LogReader::open(dir.path().join("truth.mcap")).unwrap();
+    let rx: Vec<TruthDevice> = truth.read_rows(TimeRange::ALL).unwrap();
+    let start = rx.iter().find(|d| d.command == "weld_start").expect("the arc was struck");
+    let dog = rx.iter().find(|d| d.command == "watchdog_arc_off").expect("the watchdog fired");
+    let watchdog_ms = waam_ingest::virtual_cell::watchdog_s(&cell, speed) * 1e3;
+    assert!(
+        (dog.value as f64 - watchdog_ms).abs() <= 2.0,
+        "arc out after {} ms of silence (watchdog {watchdog_ms} ms)",
+        dog.value
+    );
+    let hold = rx.iter().find(|d| d.command == "hold_on").expect("the hold reached the controller");
+    let after_dog_s = (hold.t_ns - dog.t_ns) as f64 * 1e-9;
+    assert!((0.0..3.0).contains(&after_dog_s), "hold {after_dog_s} s after the arc went out");
+    assert!(start.t_ns < dog.t_ns);
+    assert!(!rx.iter().any(|d| d.command == "weld_start" && d.t_ns > dog.t_ns), "{rx:#?}");
+    let beads: Vec<TruthBead> = truth.read_rows(TimeRange::ALL).unwrap();
+    assert!(beads.iter().map(|b| b.t_ns).max().unwrap() <= dog.t_ns, "metal after the arc out");
+}

@@ -431,7 +431,10 @@ impl Session {
         let want = status.arc_command() && status.running();
         let welding = self.drivers.weld.weld_start();
         // Stamped with the datagram's time, so the arc events line up with the data of the
-        // same instant (the joint rows, the frames the tracker reads against them).
+        // same instant (the joint rows, the frames the tracker reads against them), but never
+        // later than now: the mapped time carries the offset's error, and a command stamped
+        // after it was issued would reach the source "before" it was sent.
+        let t_ns = t_ns.min(self.now_ns());
         if want && !welding {
             let job = u16::try_from(weld_job).unwrap_or(0);
             let cmd = self.drivers.weld.command(true, job, t_ns);
