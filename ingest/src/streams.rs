@@ -30,6 +30,11 @@ use crate::{Error, Result};
 /// Batches a connection may have queued before the device drops what comes next.
 pub const QUEUE_BATCHES: usize = 1024;
 
+/// Batches a client's reader thread holds decoded before it stops reading: a recorder that
+/// falls behind leaves the rest in the socket, then the device's queue drops them (counted
+/// there, a gap in the log), so its memory stays bounded however far behind it is.
+pub const CLIENT_QUEUE_BATCHES: usize = 256;
+
 fn dev(topic: &str, message: String) -> Error {
     Error::Device { device: format!("sensor stream {topic}"), message }
 }
@@ -37,6 +42,8 @@ fn dev(topic: &str, message: String) -> Error {
 enum Msg {
     Batch(RecordBatch, u64),
     Finish,
+    /// Half a message, then the connection closed (fault injection: a pulled cable).
+    Cut,
 }
 
 /// A connection's queue and what it has written.
@@ -71,6 +78,8 @@ pub struct StreamServer<R: Row> {
     /// Rows queued to at least one connection, and rows dropped for a full queue.
     pub sent_rows: u64,
     pub dropped_rows: u64,
+    /// Cut ([`StreamServer::cut_all`]): nothing more is sent.
+    cut: bool,
     _row: PhantomData<R>,
 }
 
@@ -108,6 +117,7 @@ impl<R: Row> StreamServer<R> {
             pending_since_ns: None,
             sent_rows: 0,
             dropped_rows: 0,
+            cut: false,
             _row: PhantomData,
         })
     }
@@ -156,7 +166,7 @@ impl<R: Row> StreamServer<R> {
 
     fn send(&mut self, rows: &[R]) -> Result<()> {
         let Ok(mut subs) = self.shared.subscribers.lock() else { return Ok(()) };
-        if subs.is_empty() {
+        if subs.is_empty() || self.cut {
             return Ok(());
         }
         let batch = R::to_batch(rows)?;
@@ -177,6 +187,23 @@ impl<R: Row> StreamServer<R> {
             self.sent_rows += n;
         }
         Ok(())
+    }
+
+    /// Cuts every open connection in the middle of a message, and sends nothing more to
+    /// anyone (fault injection: the sensor's cable pulled).
+    pub fn cut_all(&mut self) {
+        self.cut = true;
+        self.pending.clear();
+        if let Ok(mut subs) = self.shared.subscribers.lock() {
+            for s in subs.drain(..) {
+                let _ = s.tx.send(Msg::Cut);
+            }
+        }
+    }
+
+    /// Whether [`StreamServer::cut_all`] was called.
+    pub fn is_cut(&self) -> bool {
+        self.cut
     }
 
     /// Ends every open connection's stream (the scanner, after a scan).
@@ -259,6 +286,14 @@ fn write_loop<R: Row>(stream: TcpStream, peer: SocketAddr, rx: Receiver<Msg>, sh
                 }
             }
             Ok(Msg::Finish) => break,
+            Ok(Msg::Cut) => {
+                // An IPC message's continuation marker and a length, and not the message.
+                use std::io::Write;
+                let s = w.get_mut().get_mut();
+                let _ = s.write_all(&[0xff, 0xff, 0xff, 0xff, 0x00, 0x01, 0x00, 0x00, 0x10]);
+                let _ = s.shutdown(std::net::Shutdown::Both);
+                ok = false;
+            }
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
         }
@@ -285,6 +320,8 @@ pub struct StreamClient<R: Row> {
     pub addr: SocketAddr,
     /// When the newest batch drained arrived (the reader's clock, ns).
     pub last_arrival_ns: Option<i64>,
+    /// The stream broke (its error was returned once): it delivers nothing more.
+    broken: bool,
 }
 
 impl<R: Row> StreamClient<R> {
@@ -304,17 +341,29 @@ impl<R: Row> StreamClient<R> {
         };
         let _ = stream.set_nodelay(true);
         let read = stream.try_clone().map_err(|e| dev(topic, e.to_string()))?;
-        let (tx, rx) = std::sync::mpsc::channel();
+        let (tx, rx) = std::sync::mpsc::sync_channel(CLIENT_QUEUE_BATCHES);
         let thread = std::thread::Builder::new()
             .name("stream-reader".into())
             .spawn(move || read_loop::<R>(read, addr, tx, clock))
             .map_err(|e| dev(topic, e.to_string()))?;
-        Ok(StreamClient { rx, stream, thread: Some(thread), rows: 0, addr, last_arrival_ns: None })
+        Ok(StreamClient {
+            rx,
+            stream,
+            thread: Some(thread),
+            rows: 0,
+            addr,
+            last_arrival_ns: None,
+            broken: false,
+        })
     }
 
-    /// Every row received so far (oldest first); an error if the stream broke or does not
-    /// carry this topic's schema.
+    /// Every row received so far (oldest first, into `out` also when it fails); an error
+    /// once if the stream broke or does not carry this topic's schema, then `Ok(false)`, as
+    /// for a stream that ended.
     pub fn drain(&mut self, out: &mut Vec<R>) -> Result<bool> {
+        if self.broken {
+            return Ok(false);
+        }
         loop {
             match self.rx.try_recv() {
                 Ok(Ok((rows, at))) => {
@@ -322,7 +371,10 @@ impl<R: Row> StreamClient<R> {
                     self.last_arrival_ns = Some(at);
                     out.extend(rows);
                 }
-                Ok(Err(e)) => return Err(e),
+                Ok(Err(e)) => {
+                    self.broken = true;
+                    return Err(e);
+                }
                 Err(std::sync::mpsc::TryRecvError::Empty) => return Ok(true),
                 Err(std::sync::mpsc::TryRecvError::Disconnected) => return Ok(false),
             }
@@ -332,6 +384,9 @@ impl<R: Row> StreamClient<R> {
     /// Asks the device to end the stream and reads it to its end (at most `timeout`).
     pub fn close(mut self, timeout: Duration, out: &mut Vec<R>) -> Result<()> {
         use std::io::Write;
+        if self.broken {
+            return Ok(());
+        }
         let _ = self.stream.write_all(&[0]);
         let deadline = Instant::now() + timeout;
         loop {
@@ -369,7 +424,7 @@ impl<R: Row> Drop for StreamClient<R> {
 fn read_loop<R: Row>(
     stream: TcpStream,
     addr: SocketAddr,
-    tx: std::sync::mpsc::Sender<Result<(Vec<R>, i64)>>,
+    tx: SyncSender<Result<(Vec<R>, i64)>>,
     clock: CellClock,
 ) {
     let topic = R::TOPIC.name;
@@ -411,6 +466,40 @@ fn read_loop<R: Row>(
 mod tests {
     use super::*;
     use waam_schemas::rows::CurrentSample;
+
+    #[test]
+    fn a_stream_cut_mid_message_is_an_error_once_then_ended_with_every_row_before_it() {
+        let mut server =
+            StreamServer::<CurrentSample>::bind("127.0.0.1:0".parse().unwrap(), 0.0).unwrap();
+        let mut client = StreamClient::<CurrentSample>::connect(
+            server.addr,
+            Duration::from_secs(2),
+            CellClock::start(1.0),
+        )
+        .unwrap();
+        let t0 = Instant::now();
+        while server.subscribers() == 0 && t0.elapsed() < Duration::from_secs(2) {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        for k in 0..10 {
+            server.push(vec![CurrentSample { t_ns: k, current_a: 0.0 }], k).unwrap();
+        }
+        server.cut_all();
+        // Nothing after the cut is sent, to this client or any other.
+        server.push(vec![CurrentSample { t_ns: 99, current_a: 0.0 }], 99).unwrap();
+        let (mut got, mut err) = (Vec::new(), None);
+        let t0 = Instant::now();
+        while err.is_none() && t0.elapsed() < Duration::from_secs(2) {
+            err = client.drain(&mut got).err();
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let err = err.expect("the cut is an error").to_string();
+        assert!(err.contains("broken stream") && err.contains("/current/samples"), "{err}");
+        assert_eq!(got.iter().map(|r| r.t_ns).collect::<Vec<_>>(), (0..10).collect::<Vec<_>>());
+        assert!(!client.drain(&mut got).unwrap(), "then ended, as a closed stream");
+        client.close(Duration::from_secs(1), &mut got).unwrap();
+        assert_eq!(got.len(), 10);
+    }
 
     #[test]
     fn a_stream_carries_every_row_written_and_counts_them_at_the_close() {

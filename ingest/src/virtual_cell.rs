@@ -1127,6 +1127,9 @@ fn pump<S: SensorSource>(
     let topic = source.topic();
     let mut rows = Vec::new();
     source.poll(view, &|t_ns| !faults.stalled(topic, t_ns * 1e-9), &mut rows);
+    if faults.cut(topic, view.sim_ns * 1e-9) && !stream.is_cut() {
+        stream.cut_all();
+    }
     stream.push(rows, now_ns)
 }
 

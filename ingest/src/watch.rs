@@ -11,6 +11,9 @@ pub enum WatchEvent {
     /// Samples again at `resumed_s`: the gap ran from `gap_start_s` (one period after the
     /// last sample) and about `missing` samples were never delivered.
     Resumed { topic: &'static str, gap_start_s: f64, resumed_s: f64, missing: u64 },
+    /// The stream itself broke at `at_s` (cut mid-message, or not the sensor's schema):
+    /// nothing more comes from it in this run; the other streams go on.
+    Broken { topic: &'static str, at_s: f64, why: String },
 }
 
 /// Watches one stream of nominal rate `rate_hz`.
@@ -75,6 +78,12 @@ impl StreamWatch {
             silent_s: now_s - last,
             at_s: now_s,
         })
+    }
+
+    /// The stream broke at `now_s` (`why`): reported once, and never as silent after it.
+    pub fn broken(&mut self, now_s: f64, why: String) -> WatchEvent {
+        self.silent = true;
+        WatchEvent::Broken { topic: self.topic, at_s: now_s, why }
     }
 
     /// Whether the stream is in a reported gap.

@@ -585,11 +585,17 @@ fn an_upload_that_keeps_failing_stops_the_print_with_a_clear_fault() {
 }
 
 #[test]
-fn a_sensor_that_stops_is_a_fault_and_a_gap_and_the_recording_goes_on() {
-    use waam_schemas::config::SensorStall;
-    // Motion capture goes quiet for 2 s from 10 s in.
+fn a_sensor_that_stops_or_breaks_is_a_fault_and_the_recording_goes_on() {
+    use waam_schemas::config::{SensorCut, SensorStall};
+    // Motion capture goes quiet for 2 s from 10 s in; the microphone's stream is cut
+    // mid-message at 14 s.
     let stall = SensorStall { topic: "/mocap/markers".into(), from_s: 10.0, for_s: 2.0 };
-    let faults = FaultsConfig { sensor_stall: Some(stall), ..FaultsConfig::default() };
+    let cut = SensorCut { topic: "/audio/chunk".into(), at_s: 14.0 };
+    let faults = FaultsConfig {
+        sensor_stall: Some(stall),
+        sensor_cut: Some(cut),
+        ..FaultsConfig::default()
+    };
     let (_dir, report) = print_part("cup", 1, faults);
     assert!(report.interrupted.is_none() && report.layers == 1);
     let events = events_of(&report);
@@ -627,8 +633,20 @@ fn a_sensor_that_stops_is_a_fault_and_a_gap_and_the_recording_goes_on() {
     let current: Vec<CurrentSample> = reader.read_rows(TimeRange::ALL).unwrap();
     let span = (current.last().unwrap().t_ns - current[0].t_ns) as f64 * 1e-9;
     assert!((current.len() as f64 / span / 1000.0 - 1.0).abs() < 0.01);
-    // Only the stalled stream was reported.
-    assert!(events.iter().filter(|e| e.source == "recorder" && e.topic.is_some()).count() == 2);
+    assert!(span > 20.0, "the clamp recorded on after the cut: {span} s");
+    // The cut stream: one fault naming it, when it broke; its rows up to the cut, none after.
+    let audio_events: Vec<_> =
+        events.iter().filter(|e| e.topic.as_deref() == Some("/audio/chunk")).collect();
+    assert_eq!(audio_events.len(), 1, "{audio_events:#?}");
+    let broke = audio_events[0];
+    assert!(broke.kind == RunEventKind::Fault && broke.message.contains("broken stream"));
+    let at = (broke.t_ns - t0) as f64 * 1e-9;
+    assert!((14.0..14.2).contains(&at), "the break logged {at} s in (cut at 14 s)");
+    let audio: Vec<AudioChunk> = reader.read_rows(TimeRange::ALL).unwrap();
+    let last = (audio.last().unwrap().t_ns - t0) as f64 * 1e-9;
+    assert!((13.5..14.0).contains(&last), "the last audio chunk {last} s in");
+    // Only the stalled and the cut stream were reported.
+    assert!(events.iter().filter(|e| e.source == "recorder" && e.topic.is_some()).count() == 3);
 }
 
 #[test]

@@ -329,6 +329,31 @@ pub fn plan(
     material: &Material,
     cfg: &PlanConfig,
 ) -> Result<MotionPlan> {
+    Ok(plan_from(layers, cell, material, cfg, 0, None)?.0)
+}
+
+/// What the planner carries from one printed layer to the next: the robots' last joints
+/// and the camera's viewing azimuth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannerState {
+    welder_q: Joints6,
+    monitor_q: Joints6,
+    positioner_q: Joints2,
+    monitor_azimuth: f64,
+}
+
+/// Plans the printed layers from the `from`-th on, continuing from `state`, the planner's
+/// state after the layers before it (`None`: from home): the same layers as [`plan`] of all
+/// of them, without planning the earlier ones again (the closed loop adds one layer at a
+/// time). The plan holds the layers from `from`; the states are those after each of them.
+pub fn plan_from(
+    layers: &[Layer],
+    cell: &CellConfig,
+    material: &Material,
+    cfg: &PlanConfig,
+    from: usize,
+    state: Option<PlannerState>,
+) -> Result<(MotionPlan, Vec<PlannerState>)> {
     cfg.validate()?;
     let kin = CellKinematics::from_config(cell)?;
     let placement = place(layers, &cfg.placement);
@@ -357,8 +382,12 @@ pub fn plan(
             ),
         });
     }
+    if let Some(st) = state {
+        planner.set_state(st);
+    }
     let mut out = Vec::with_capacity(picks.len());
-    for (printed, &slice_index) in picks.iter().enumerate() {
+    let mut states = Vec::with_capacity(picks.len());
+    for (printed, &slice_index) in picks.iter().enumerate().skip(from) {
         let layer = &layers[slice_index];
         let reverse = cfg.alternate_direction && printed % 2 == 1;
         let mut waypoints = Vec::new();
@@ -372,8 +401,9 @@ pub fn plan(
             height_mm: layer.height_mm,
             waypoints,
         });
+        states.push(planner.state());
     }
-    Ok(MotionPlan {
+    let plan = MotionPlan {
         placement,
         travel_speed_mm_per_s: v_r,
         layer_height_mm: dh,
@@ -381,7 +411,8 @@ pub fn plan(
         weld_job: material.job_number(feed),
         layers: out,
         config_hash: cfg.hash(),
-    })
+    };
+    Ok((plan, states))
 }
 
 /// The dense slice of each printed layer: printed layer i lies at height (i + 1) dh, the top
@@ -466,6 +497,20 @@ impl<'a> Planner<'a> {
             positioner_q: [0.0, 0.0],
             scratch: Vec::with_capacity(24),
         }
+    }
+
+    fn state(&self) -> PlannerState {
+        PlannerState {
+            welder_q: self.welder_q,
+            monitor_q: self.monitor_q,
+            positioner_q: self.positioner_q,
+            monitor_azimuth: self.monitor_azimuth,
+        }
+    }
+
+    fn set_state(&mut self, s: PlannerState) {
+        (self.welder_q, self.monitor_q, self.positioner_q, self.monitor_azimuth) =
+            (s.welder_q, s.monitor_q, s.positioner_q, s.monitor_azimuth);
     }
 
     /// The segment resampled into waypoints every d_r (evenly), with lead-in/out for open paths.

@@ -196,3 +196,29 @@ fn failures_name_the_layer_segment_and_waypoint() {
     let e = plan(&layers, &CellConfig::reference(), material, &cfg).unwrap_err().to_string();
     assert!(e.contains("positioner would need") && e.contains("200.0 mm/s"), "{e}");
 }
+
+#[test]
+fn a_plan_continued_layer_by_layer_is_the_plan_of_all_its_layers() {
+    use waam_pipeline::plan::plan_from;
+    let cell = CellConfig::reference();
+    let materials = MaterialTable::reference();
+    let material = materials.get("ER4043").unwrap();
+    let layers = cup_slices();
+    // Uneven picks, as the closed loop makes them.
+    let picks = vec![15, 31, 48, 62, 79, 95];
+    let all_cfg = PlanConfig { slices: Some(picks.clone()), ..PlanConfig::default() };
+    let all = plan(&layers, &cell, material, &all_cfg).unwrap();
+    let mut state = None;
+    for k in 0..picks.len() {
+        let cfg = PlanConfig { slices: Some(picks[..=k].to_vec()), ..PlanConfig::default() };
+        let (m, states) = plan_from(&layers, &cell, material, &cfg, k, state).unwrap();
+        assert_eq!(m.layers.len(), 1);
+        assert_eq!(m.layers[0], all.layers[k], "layer {k}");
+        assert_eq!(m.placement, all.placement);
+        state = states.last().copied();
+    }
+    // The state matters: the last layer planned from home is another motion.
+    let cfg = PlanConfig { slices: Some(picks.clone()), ..PlanConfig::default() };
+    let (cold, _) = plan_from(&layers, &cell, material, &cfg, picks.len() - 1, None).unwrap();
+    assert_ne!(cold.layers[0], all.layers[picks.len() - 1]);
+}

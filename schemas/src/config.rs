@@ -118,6 +118,9 @@ pub struct FaultsConfig {
     /// A sensor stops delivering for a while.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sensor_stall: Option<SensorStall>,
+    /// A sensor's stream is cut mid-message (a pulled cable): nothing more from it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sensor_cut: Option<SensorCut>,
 }
 
 impl FaultsConfig {
@@ -133,10 +136,24 @@ impl FaultsConfig {
             .is_some_and(|s| s.topic == topic && t_s >= s.from_s && t_s < s.from_s + s.for_s)
     }
 
+    /// Whether `topic`'s stream has been cut by cell time `t_s`.
+    pub fn cut(&self, topic: &str, t_s: f64) -> bool {
+        self.sensor_cut.as_ref().is_some_and(|c| c.topic == topic && t_s >= c.at_s)
+    }
+
     /// Whether the weld source's Modbus server is down at cell time `t_s`.
     pub fn modbus_down(&self, t_s: f64) -> bool {
         self.modbus_outage_s.is_some_and(|[a, d]| t_s >= a && t_s < a + d)
     }
+}
+
+/// `[faults.sensor_cut]`: the stream of a sensor (by topic, as for a stall) is cut at `at_s`
+/// in the middle of a message, and delivers nothing more.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorCut {
+    pub topic: String,
+    pub at_s: f64,
 }
 
 /// `[faults.sensor_stall]`: a sensor (by topic: `/current/samples`, `/audio/chunk`,

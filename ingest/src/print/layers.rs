@@ -329,7 +329,14 @@ fn end_layer(
     s.event(t, RunEventKind::LayerEnd, "controller", format!("layer {layer} done"))?;
     let slice = picks.get(li).copied().unwrap_or(0);
     let previous = li.checked_sub(1).and_then(|p| picks.get(p)).copied();
-    let decision = s.stage.as_mut().and_then(|st| st.end_layer(t, layer, slice, previous));
+    let decision = match s.stage.as_ref() {
+        Some(st) => {
+            let (before, decision) = st.end_layer(t, layer, slice, previous)?;
+            s.record_tracked(before)?;
+            decision
+        }
+        None => None,
+    };
     if let Some(row) = decision {
         s.event(
             t,

@@ -23,6 +23,7 @@ pub mod record;
 pub(crate) mod recorder;
 pub(crate) mod session;
 mod setup;
+pub mod tracker;
 
 use std::time::{Duration, Instant};
 

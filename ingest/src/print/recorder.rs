@@ -111,6 +111,16 @@ impl<R: Row> Batch<R> {
 pub(crate) fn watch_event(t0: i64, layer: u32, w: &WatchEvent) -> RunEvent {
     let ns = |s: f64| t0 + (s * 1e9) as i64;
     match *w {
+        WatchEvent::Broken { topic, at_s, ref why } => RunEvent {
+            t_ns: ns(at_s),
+            kind: RunEventKind::Fault,
+            source: "recorder".into(),
+            layer: Some(layer as i32),
+            topic: Some(topic.into()),
+            gap_start_ns: Some(ns(at_s)),
+            message: format!("{topic}: {why}; nothing more from it, the other streams go on"),
+            ..Default::default()
+        },
         WatchEvent::Silent { topic, last_s, silent_s, at_s } => RunEvent {
             t_ns: ns(at_s),
             kind: RunEventKind::Fault,

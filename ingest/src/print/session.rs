@@ -21,6 +21,7 @@ use waam_schemas::rows::{
 use super::drivers::{ClockOffset, Drivers};
 use super::interlocks::{self, DriverState, Limits, Trip};
 use super::recorder::{Batch, joint_row, polyline_distance, watch_event};
+use super::tracker::{LiveTracker, Tracked};
 use crate::Result;
 use crate::clock::CellClock;
 use crate::protocol::feedback::{SequenceEvent, StatusFlags};
@@ -159,7 +160,7 @@ pub(crate) struct Session {
     pub log: LogWriter,
     pub rec: Recorder,
     pub drivers: Drivers,
-    pub stage: Option<TrackStage>,
+    pub stage: Option<LiveTracker>,
     pub kin: CellKinematics,
     pub part_from_plate: Iso,
     pub limits: Limits,
@@ -228,7 +229,7 @@ impl Session {
             clock,
             log,
             rec,
-            stage,
+            stage: stage.map(LiveTracker::start).transpose()?,
             kin: CellKinematics::from_config(cell)?,
             part_from_plate: plate_from_part.inverse(),
             limits,
@@ -298,8 +299,8 @@ impl Session {
         message: String,
     ) -> Result<()> {
         let layer = Some(self.state.layer as i32);
-        if let Some(st) = self.stage.as_mut() {
-            st.event(kind, t, layer);
+        if let Some(st) = self.stage.as_ref() {
+            st.event(kind, t, layer)?;
         }
         Ok(self.log.event_blocking(RunEvent {
             t_ns: t,
@@ -612,21 +613,29 @@ impl Session {
         }
         let upto = if all { i64::MAX } else { self.state.device_now_ns };
         let n = self.pending_ir.partition_point(|f| f.t_ns <= upto);
-        let frames: Vec<IrFrame> = self.pending_ir.drain(..n).collect();
-        let Some(st) = self.stage.as_mut() else { return Ok(()) };
-        let mut tracked = Vec::new();
-        let mut notes = Vec::new();
-        for f in &frames {
-            let (row, note) = st.frame(f);
-            tracked.extend(row);
-            notes.extend(note.map(|n| (f.t_ns, n)));
+        let Some(st) = self.stage.as_ref() else {
+            self.pending_ir.clear();
+            return Ok(());
+        };
+        for f in self.pending_ir.drain(..n) {
             self.last_fed_ir_ns = Some(f.t_ns);
+            st.frame(f)?;
         }
-        for r in tracked {
-            self.rec.track_frames.push(r)?;
-        }
-        for (t, n) in notes {
-            self.event(t, RunEventKind::Note, "tracker", n)?;
+        let done = if all { st.sync()? } else { st.tracked() };
+        self.record_tracked(done)
+    }
+
+    /// What the live tracker made of its frames, into the log.
+    pub fn record_tracked(&mut self, done: Vec<Tracked>) -> Result<()> {
+        for r in done {
+            if let Tracked::Frame(row, note) = r {
+                if let Some(row) = row {
+                    self.rec.track_frames.push(row)?;
+                }
+                if let Some((t, n)) = note {
+                    self.event(t, RunEventKind::Note, "tracker", n)?;
+                }
+            }
         }
         Ok(())
     }
@@ -796,8 +805,13 @@ fn take<R: Row + Stamped>(
     inspect: &mut dyn FnMut(&R),
 ) -> Result<()> {
     let mut rows = Vec::new();
-    client.drain(&mut rows)?;
-    record(rows, w, batch, client.last_arrival_ns.unwrap_or(host_ns), t0, events, inspect)
+    let drained = client.drain(&mut rows);
+    record(rows, w, batch, client.last_arrival_ns.unwrap_or(host_ns), t0, events, inspect)?;
+    // A broken stream is that sensor's fault, not the print's.
+    if let Err(e) = drained {
+        events.push(w.watch.broken((host_ns - t0) as f64 * 1e-9, e.to_string()));
+    }
+    Ok(())
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -811,11 +825,8 @@ fn close<R: Row + Stamped>(
     events: &mut Vec<WatchEvent>,
     inspect: &mut dyn FnMut(&R),
 ) -> Result<()> {
-    let mut rows = Vec::new();
     let mut client = client;
-    client.drain(&mut rows)?;
-    let at = client.last_arrival_ns.unwrap_or(host_ns);
-    record(rows, w, batch, at, t0, events, inspect)?;
+    take(&mut client, w, batch, host_ns, t0, events, inspect)?;
     let mut rest = Vec::new();
     client.close(timeout, &mut rest)?;
     record(rest, w, batch, host_ns, t0, events, inspect)

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use waam_pipeline::mesh::Mesh;
 use waam_pipeline::plan::stage::{PlanFile, plan_rows};
-use waam_pipeline::plan::{MotionPlan, PlanConfig, plan};
+use waam_pipeline::plan::{MotionPlan, PlanConfig, PlannerState, plan, plan_from};
 use waam_pipeline::program::stage::{Dialect, ProgramOptions, generate};
 use waam_pipeline::slice::Slices;
 use waam_pipeline::slice::slice_source;
@@ -39,6 +39,9 @@ pub(crate) struct Plan {
     pub placement: PartPlacement,
     pub run_id: RunId,
     pub t0: i64,
+    /// The closed loop's layers planned so far: each one's dense slice and the planner's
+    /// state after it, so the next layer is planned from there.
+    carry: std::sync::Mutex<Vec<(usize, PlannerState)>>,
 }
 
 /// Slices, plans and programs the part; `t0` is the run's start on the cell's clock.
@@ -130,12 +133,15 @@ pub(crate) fn plan_print(
         placement,
         run_id,
         t0,
+        carry: std::sync::Mutex::new(Vec::new()),
     })
 }
 
 impl Plan {
-    /// The layer's waypoints and jobs planned on dense slice `slice` after the slices
-    /// `picks` (the closed loop): the plan of every layer so far, so its state carries over.
+    /// The waypoints and jobs of the last layer of `picks` (the dense slice of each printed
+    /// layer so far: the closed loop), planned as the plan of all of them plans it, from
+    /// the planner's state after the layers before it (kept from the calls before, so each
+    /// layer is planned once).
     pub(crate) fn replan(
         &self,
         cell: &CellConfig,
@@ -143,13 +149,22 @@ impl Plan {
     ) -> Result<(Vec<LayerWaypoint>, Vec<ProgramText>)> {
         let li = picks.len().saturating_sub(1);
         let cfg = PlanConfig { slices: Some(picks.to_vec()), ..self.plan_cfg.clone() };
-        let m = plan(&self.slices.layers, cell, &self.material, &cfg)?;
-        let all = plan_rows(&m);
-        let layer_rows = all
-            .get(li)
-            .cloned()
+        let mut carry = self.carry.lock().unwrap_or_else(|p| p.into_inner());
+        // The layers before the last whose slices are those planned before.
+        let known = carry.iter().zip(&picks[..li]).take_while(|((s, _), p)| s == *p).count();
+        carry.truncate(known);
+        let state = known.checked_sub(1).map(|k| carry[k].1);
+        let (m, states) = plan_from(&self.slices.layers, cell, &self.material, &cfg, known, state)?;
+        carry.extend(picks[known..].iter().copied().zip(states));
+        drop(carry);
+        let layer_rows = plan_rows(&m)
+            .pop()
             .ok_or_else(|| Error::Invalid(format!("the closed-loop plan has no layer {li}")))?;
-        let pf = PlanFile { run: self.run.clone(), placement: self.placement.clone(), layers: all };
+        let pf = PlanFile {
+            run: self.run.clone(),
+            placement: self.placement.clone(),
+            layers: vec![layer_rows.clone()],
+        };
         let layer_no = layer_rows.first().map_or(0, |w| w.layer);
         let js = generate(&pf, &self.program_options)?
             .into_iter()

@@ -195,8 +195,8 @@ pub fn write_plan(
         0,
     )?;
     let slices = log.publisher::<SlicePoint>()?;
-    for (i, rows) in slices_to_rows_of(layers).iter().enumerate() {
-        slices.publish_blocking(rows, i as i64)?;
+    for (i, rows) in slices_to_rows_of(layers).enumerate() {
+        slices.publish_blocking(&rows, i as i64)?;
     }
     let motion = log.publisher::<LayerWaypoint>()?;
     for (i, rows) in plan_rows(plan).iter().enumerate() {

@@ -50,11 +50,12 @@ impl SliceSummary {
 
 /// The rows of every layer (one `Vec` per layer, in order).
 pub fn slices_to_rows(slices: &Slices) -> Vec<Vec<SlicePoint>> {
-    slices_to_rows_of(&slices.layers)
+    slices_to_rows_of(&slices.layers).collect()
 }
 
-/// The rows of every layer of `layers` (one `Vec` per layer, in order).
-pub fn slices_to_rows_of(layers: &[Layer]) -> Vec<Vec<SlicePoint>> {
+/// The rows of every layer of `layers` (one `Vec` per layer, in order), made as they are
+/// asked for: a tall part's dense slices are hundreds of thousands of rows.
+pub fn slices_to_rows_of(layers: &[Layer]) -> impl Iterator<Item = Vec<SlicePoint>> + '_ {
     layers
         .iter()
         .enumerate()
@@ -88,7 +89,6 @@ pub fn slices_to_rows_of(layers: &[Layer]) -> Vec<Vec<SlicePoint>> {
             }
             rows
         })
-        .collect()
 }
 
 /// Layers from rows (ordered by layer, segment, index as written).

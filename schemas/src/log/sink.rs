@@ -111,7 +111,10 @@ pub struct McapSink {
     zstd: zstd::bulk::Compressor<'static>,
     schemas: Vec<Schema>,
     channels: Vec<Channel>,
-    chunk_indexes: Vec<ChunkIndex>,
+    /// The summary's chunk index records, encoded as each chunk is written: about 90 bytes
+    /// a chunk instead of a struct with a map and a string (an hour at one chunk per lane
+    /// every 50 ms is some 300 000 chunks).
+    chunk_index_records: Vec<u8>,
     attachment_indexes: Vec<AttachmentIndex>,
     metadata_indexes: Vec<MetadataIndex>,
     stats: Statistics,
@@ -144,7 +147,7 @@ impl McapSink {
             zstd,
             schemas: Vec::new(),
             channels: Vec::new(),
-            chunk_indexes: Vec::new(),
+            chunk_index_records: Vec::new(),
             attachment_indexes: Vec::new(),
             metadata_indexes: Vec::new(),
             stats: Statistics { message_start_time: u64::MAX, ..Default::default() },
@@ -306,7 +309,7 @@ impl McapSink {
             *self.stats.channel_message_counts.entry(*channel).or_default() += entries.len() as u64;
         }
         self.emit_data(&index)?;
-        self.chunk_indexes.push(ChunkIndex {
+        ChunkIndex {
             message_start_time: chunk.start_time,
             message_end_time: chunk.end_time,
             chunk_start_offset: chunk_start,
@@ -316,7 +319,8 @@ impl McapSink {
             compression: compression.mcap_name().to_string(),
             compressed_size: body_len,
             uncompressed_size: chunk.len as u64,
-        });
+        }
+        .encode(&mut self.chunk_index_records);
         self.scratch = index;
         self.stats.message_count += chunk.messages;
         self.stats.chunk_count += 1;
@@ -359,7 +363,7 @@ impl McapSink {
         }
         group(&mut summary, op::STATISTICS, &mut |s| stats.encode(s));
         group(&mut summary, op::CHUNK_INDEX, &mut |s| {
-            self.chunk_indexes.iter().for_each(|r| r.encode(s))
+            s.extend_from_slice(&self.chunk_index_records)
         });
         group(&mut summary, op::ATTACHMENT_INDEX, &mut |s| {
             self.attachment_indexes.iter().for_each(|r| r.encode(s))
