@@ -705,8 +705,10 @@ impl VirtualCell {
         // The weld source, and the bead it lays while the arc burns.
         let mut watchdog_silence_s = None;
         let (burning, feed_ipm, material, current_a, droplet_hz) = {
+            let quiet = self.tpsi.last_write_ns().map(|t| (self.clock.now_ns() - t) as f64 * 1e-9);
             let mut s = self.tpsi.source();
             let was_on = s.arc_state() != ArcState::Off;
+            s.set_master_quiet_on_clock(quiet);
             s.step(dt_s);
             let dog = s.watchdog_s().is_some_and(|w| s.since_write_s() > w);
             if was_on && s.arc_state() == ArcState::Off && dog {

@@ -17,7 +17,7 @@
 
 use std::collections::BTreeMap;
 
-use nalgebra::{Matrix3, Point3, Translation3, UnitQuaternion};
+use nalgebra::{Matrix3, Point3, Translation3};
 use serde::Serialize;
 use waam_schemas::config::CellConfig;
 use waam_schemas::rows::{JointState, MocapFrame};
@@ -66,7 +66,7 @@ pub fn kabsch(src: &[Vec3], dst: &[Vec3], weights: &[f64]) -> Option<Iso> {
         d[(2, 2)] = -1.0;
     }
     let r = v_t.transpose() * d * u.transpose();
-    let rot = UnitQuaternion::from_matrix(&r);
+    let rot = crate::kin::chain::rotation_of(&r);
     let t = cd - rot * cs;
     Some(Iso::from_parts(Translation3::from(t), rot))
 }

@@ -209,3 +209,48 @@ fn positioner_alignment_matches_the_published_closed_form() {
     // On the turntable axis the turntable angle is free.
     assert!(c.positioner.align(&Vector3::z()).is_none());
 }
+
+#[test]
+fn every_configured_rotation_is_read_as_the_matrix_given() {
+    use waam_pipeline::kin::chain::{rotation_of, transform_iso};
+    // Each tool frame of the reference cell: the isometry's rotation reproduces the matrix
+    // of cell.toml within its three published decimals, and maps the tool's z axis onto the
+    // matrix's third column (for the torch: 22 degrees from the flange's z, a half turn
+    // about an axis 11 degrees from z, which an iteration from the identity never leaves).
+    let cfg = CellConfig::reference();
+    for (name, tool) in &cfg.tools {
+        let r = tool.flange_from_tcp.rotation;
+        let iso = transform_iso(&tool.flange_from_tcp);
+        let m = iso.rotation.to_rotation_matrix();
+        for (i, row) in r.iter().enumerate() {
+            for (j, v) in row.iter().enumerate() {
+                assert!(
+                    (m[(i, j)] - v).abs() < 1e-3,
+                    "tools.{name}: R[{i}][{j}] {} vs {v}",
+                    m[(i, j)]
+                );
+            }
+        }
+        let z = iso.rotation * Vector3::z();
+        let col = Vector3::new(r[0][2], r[1][2], r[2][2]);
+        assert!((z - col).norm() < 1e-3, "tools.{name}: z -> {z} vs {col}");
+        let t = iso.translation.vector;
+        assert_eq!([t.x, t.y, t.z], tool.flange_from_tcp.translation_mm, "tools.{name}");
+    }
+    let torch = transform_iso(&cfg.tools["torch"].flange_from_tcp);
+    let tilt = (torch.rotation * Vector3::z()).angle(&Vector3::z()).to_degrees();
+    assert!((tilt - 22.0).abs() < 0.1, "the torch's bend {tilt} deg");
+    // Exact rotations round-trip to 1e-12: half turns about tilted axes, and small ones.
+    let mut rng = SmallRng::seed_from_u64(11);
+    for k in 0..200 {
+        let axis = nalgebra::Unit::new_normalize(Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        ));
+        let angle = if k % 2 == 0 { std::f64::consts::PI } else { rng.random_range(-3.1..3.1) };
+        let q = nalgebra::UnitQuaternion::from_axis_angle(&axis, angle);
+        let back = rotation_of(q.to_rotation_matrix().matrix());
+        assert!(back.angle_to(&q) < 1e-12, "{axis:?} {angle}: off by {}", back.angle_to(&q));
+    }
+}

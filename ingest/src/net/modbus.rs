@@ -53,11 +53,14 @@ pub struct Received {
     pub writes: u64,
     pub reads: u64,
     last: Option<WriteBlock>,
+    /// When the newest write came (the device's clock).
+    last_write_ns: Option<i64>,
 }
 
 impl Received {
     fn write(&mut self, t_ns: i64, block: &WriteBlock) {
         self.writes += 1;
+        self.last_write_ns = Some(t_ns);
         let before = self.last.replace(*block);
         let bit = |b: Option<WriteBlock>, m: u16| b.is_some_and(|b| b.control.has(m));
         let mut note = |command: &str, value: i64, detail: String| {
@@ -244,6 +247,11 @@ impl TpsiServer {
     }
 
     /// What arrived since the last call (the log is taken; the counts are totals).
+    /// When the newest command block was written (the device's clock), if one was.
+    pub fn last_write_ns(&self) -> Option<i64> {
+        self.received.lock().unwrap_or_else(|p| p.into_inner()).last_write_ns
+    }
+
     pub fn take_received(&self) -> (Vec<TruthDevice>, u64, u64) {
         let mut r = self.received.lock().unwrap_or_else(|p| p.into_inner());
         (std::mem::take(&mut r.log), r.writes, r.reads)

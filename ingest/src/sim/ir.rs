@@ -186,6 +186,9 @@ impl IrCamera {
                 scene.world_from_part * Point3::from(b.start),
                 scene.world_from_part * Point3::from(b.end),
             );
+            if !may_show(&camera_from_world, a, e, b.width_mm / 2.0, (fx, fy, cx, cy), (w, h)) {
+                continue;
+            }
             // Discs of the bead's half-width every quarter width: a continuous band at least
             // 0.97 of the bead wide, at a cost that does not grow with a finer deposit step.
             let step = (b.width_mm / 4.0).max(0.5);
@@ -281,6 +284,35 @@ impl IrCamera {
     }
 }
 
+/// Whether any disc of radius `r_mm` centred on the segment `a`-`e` (world) may touch the
+/// image (false only when none can: a conservative bound, so skipping changes no pixel).
+/// The segment and its discs lie in the sphere around its middle of radius `R` = half its
+/// length + `r_mm`; a point of it, `d` from the middle at depth `z` >= `z_m - R`, projects
+/// within `f R (1 + |x_m / z_m|) / (z_m - R)` of the middle's projection.
+fn may_show(
+    camera_from_world: &Iso,
+    a: Point3<f64>,
+    e: Point3<f64>,
+    r_mm: f64,
+    (fx, fy, cx, cy): (f64, f64, f64, f64),
+    (w, h): (usize, usize),
+) -> bool {
+    let m = camera_from_world * Point3::from((a.coords + e.coords) * 0.5);
+    let big_r = (e - a).norm() * 0.5 + r_mm;
+    if m.z + big_r <= 1.0 {
+        return false;
+    }
+    let near = m.z - big_r;
+    if near <= 1.0 {
+        return true;
+    }
+    let (tx, ty) = (m.x / m.z, m.y / m.z);
+    let (u, v) = (fx * tx + cx, fy * ty + cy);
+    let ru = fx * big_r * (1.0 + tx.abs()) / near + 1.0;
+    let rv = fy * big_r * (1.0 + ty.abs()) / near + 1.0;
+    u + ru >= 0.0 && u - ru <= w as f64 && v + rv >= 0.0 && v - rv <= h as f64
+}
+
 /// Counts rounded and clamped to 16 bits.
 fn to_counts(c: f64) -> u16 {
     // Non-negative after the clamp: adding a half and truncating rounds.
@@ -302,6 +334,47 @@ mod tests {
             Translation3::new(-500.0, 0.0, 0.0),
             UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
         )
+    }
+
+    #[test]
+    fn a_bead_culled_from_the_frame_would_have_drawn_no_pixel() {
+        // Brute force: every disc of a bead, projected as the renderer does, against the
+        // cull. Beads all around the camera, many off the image or behind it.
+        let c = CellConfig::reference().devices.ir_camera;
+        let (w, h) = (c.width_px as usize, c.height_px as usize);
+        let k = (c.fx_px, c.fy_px, c.cx_px, c.cy_px);
+        let camera_from_world = scene_camera().inverse();
+        let mut rng = SmallRng::seed_from_u64(5);
+        let (mut culled, mut drawn) = (0, 0);
+        for _ in 0..20_000 {
+            let d = Vec3::new(
+                rng.random_range(-30.0..30.0),
+                rng.random_range(-30.0..30.0),
+                rng.random_range(-30.0..30.0),
+            );
+            let a = Point3::new(
+                rng.random_range(-900.0..900.0),
+                rng.random_range(-400.0..400.0),
+                rng.random_range(-300.0..300.0),
+            );
+            let e = a + d;
+            let r_mm = rng.random_range(0.5..4.0);
+            let touches = (0..=64).any(|i| {
+                let q = camera_from_world * (a + (e - a) * (i as f64 / 64.0));
+                if q.z <= 1.0 {
+                    return false;
+                }
+                let (u, v) = (k.0 * q.x / q.z + k.2, k.1 * q.y / q.z + k.3);
+                let r = (k.0 * r_mm / q.z).max(0.5);
+                u + r >= 0.0 && u - r <= w as f64 - 1.0 && v + r >= 0.0 && v - r <= h as f64 - 1.0
+            });
+            let shows = may_show(&camera_from_world, a, e, r_mm, k, (w, h));
+            assert!(shows || !touches, "{a} .. {e} ({r_mm} mm) culled but touches the image");
+            culled += usize::from(!shows);
+            drawn += usize::from(touches);
+        }
+        // The cull does work: most beads off the image are skipped.
+        assert!(culled > 10_000 && drawn > 100, "{culled} culled, {drawn} drawn");
     }
 
     #[test]

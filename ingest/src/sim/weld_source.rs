@@ -286,6 +286,9 @@ pub struct WeldSource {
     /// Time since the last register write (s), and the fieldbus watchdog's limit (none for
     /// a source driven without a fieldbus, as in unit tests).
     since_write_s: f64,
+    /// The master's silence on the cell's clock, when whoever steps the source tells it
+    /// ([`WeldSource::set_master_quiet_on_clock`]).
+    quiet_on_clock_s: Option<f64>,
     watchdog_s: Option<f64>,
 }
 
@@ -322,6 +325,7 @@ impl WeldSource {
             wire_speed_m_per_min: 0.0,
             inch_position_mm: 0.0,
             since_write_s: 0.0,
+            quiet_on_clock_s: None,
             watchdog_s: None,
         }
     }
@@ -337,6 +341,14 @@ impl WeldSource {
     }
 
     /// Time since the master's last register write (s).
+    /// How long the master has been silent on the cell's clock. The watchdog fires only
+    /// when this has passed its limit too: a simulation that lags its clock catches up in
+    /// bursts, in which more simulated time passes between two writes than the master let
+    /// pass (a real source's timer runs on real time).
+    pub fn set_master_quiet_on_clock(&mut self, quiet_s: Option<f64>) {
+        self.quiet_on_clock_s = quiet_s;
+    }
+
     pub fn since_write_s(&self) -> f64 {
         self.since_write_s
     }
@@ -428,7 +440,8 @@ impl WeldSource {
             return;
         }
         self.since_write_s += dt_s;
-        if self.watchdog_s.is_some_and(|w| self.since_write_s > w) && self.arc != Arc::Off {
+        let silent = |w: f64| self.since_write_s > w && self.quiet_on_clock_s.is_none_or(|q| q > w);
+        if self.watchdog_s.is_some_and(silent) && self.arc != Arc::Off {
             self.extinguish();
             self.error_code = COMMS_LOST_ERROR;
         }
@@ -730,6 +743,20 @@ mod tests {
             "{pulses} pulses in 1 s, expected {expected_hz:.1}"
         );
         assert!(samples.iter().all(|&i| (0.0..=300.0).contains(&i)));
+    }
+
+    #[test]
+    fn the_watchdog_needs_the_master_silent_on_the_clock_too() {
+        // A burst of 300 ms of simulated time with no write, while the clock says the master
+        // wrote 5 ms ago (a simulation catching up with its clock): the arc burns on.
+        let mut s = burning(4).with_watchdog(0.1);
+        s.set_master_quiet_on_clock(Some(0.005));
+        run(&mut s, 0.3);
+        assert_eq!(s.arc_state(), ArcState::Burning);
+        // Silent on the clock as well: out, with the fieldbus error.
+        s.set_master_quiet_on_clock(Some(0.15));
+        s.step(1e-3);
+        assert_eq!((s.arc_state(), s.read().error_code), (ArcState::Off, COMMS_LOST_ERROR));
     }
 
     #[test]

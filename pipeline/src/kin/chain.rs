@@ -187,12 +187,32 @@ pub fn iso_pose(iso: &Iso) -> Pose {
 }
 
 /// A config transform (rotation matrix by rows) as an isometry; the rotation is
-/// re-orthonormalised (published tool data carries three decimals).
+/// re-orthonormalised (published tool data carries three decimals): [`rotation_of`].
 pub fn transform_iso(t: &Transform) -> Iso {
     let r = Matrix3::from_fn(|i, j| t.rotation[i][j]);
-    let rot = UnitQuaternion::from_matrix(&r);
+    let rot = rotation_of(&r);
     Isometry3::from_parts(
         Translation3::new(t.translation_mm[0], t.translation_mm[1], t.translation_mm[2]),
         rot,
     )
+}
+
+/// The rotation nearest to `m` (exactly `m` when it is one), as a unit quaternion: the
+/// orthogonal factor of its polar decomposition (by SVD, with the determinant kept +1),
+/// converted in closed form. Not nalgebra's `UnitQuaternion::from_matrix`: that iterates from
+/// the identity and never moves for a half turn, which read the testbed torch's rotation
+/// (a half turn about an axis 11 degrees from z) as the identity.
+pub fn rotation_of(m: &Matrix3<f64>) -> UnitQuaternion<f64> {
+    let svd = m.svd(true, true);
+    let r = match (svd.u, svd.v_t) {
+        (Some(u), Some(v_t)) => {
+            let mut d = Matrix3::identity();
+            if (u * v_t).determinant() < 0.0 {
+                d[(2, 2)] = -1.0;
+            }
+            u * d * v_t
+        }
+        _ => *m,
+    };
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r))
 }

@@ -56,39 +56,36 @@ pub fn slices_to_rows(slices: &Slices) -> Vec<Vec<SlicePoint>> {
 /// The rows of every layer of `layers` (one `Vec` per layer, in order), made as they are
 /// asked for: a tall part's dense slices are hundreds of thousands of rows.
 pub fn slices_to_rows_of(layers: &[Layer]) -> impl Iterator<Item = Vec<SlicePoint>> + '_ {
-    layers
-        .iter()
-        .enumerate()
-        .map(|(li, layer)| {
-            let mut rows = Vec::with_capacity(layer.points());
-            for (si, seg) in layer.segments.iter().enumerate() {
-                for i in 0..seg.len() {
-                    let (p, n, t, a) =
-                        (seg.points[i], seg.normals[i], seg.tangents[i], seg.increments[i]);
-                    rows.push(SlicePoint {
-                        t_ns: 0,
-                        layer: li as u32,
-                        segment: si as u32,
-                        index: i as u32,
-                        closed: seg.closed,
-                        x_mm: p.x,
-                        y_mm: p.y,
-                        z_mm: p.z,
-                        nx: n.x,
-                        ny: n.y,
-                        nz: n.z,
-                        tx: t.x,
-                        ty: t.y,
-                        tz: t.z,
-                        ax: a.x,
-                        ay: a.y,
-                        az: a.z,
-                        height_mm: layer.height_mm,
-                    });
-                }
+    layers.iter().enumerate().map(|(li, layer)| {
+        let mut rows = Vec::with_capacity(layer.points());
+        for (si, seg) in layer.segments.iter().enumerate() {
+            for i in 0..seg.len() {
+                let (p, n, t, a) =
+                    (seg.points[i], seg.normals[i], seg.tangents[i], seg.increments[i]);
+                rows.push(SlicePoint {
+                    t_ns: 0,
+                    layer: li as u32,
+                    segment: si as u32,
+                    index: i as u32,
+                    closed: seg.closed,
+                    x_mm: p.x,
+                    y_mm: p.y,
+                    z_mm: p.z,
+                    nx: n.x,
+                    ny: n.y,
+                    nz: n.z,
+                    tx: t.x,
+                    ty: t.y,
+                    tz: t.z,
+                    ax: a.x,
+                    ay: a.y,
+                    az: a.z,
+                    height_mm: layer.height_mm,
+                });
             }
-            rows
-        })
+        }
+        rows
+    })
 }
 
 /// Layers from rows (ordered by layer, segment, index as written).
