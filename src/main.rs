@@ -258,6 +258,10 @@ enum BenchCommand {
         /// reports how far it fell behind.
         #[arg(long, default_value_t = 20.0)]
         speed: f64,
+        /// Run the virtual cell as `waam sim` in a child process (on free loopback ports), so
+        /// that the resident memory measured is the recorder's own process alone.
+        #[arg(long)]
+        sim_process: bool,
         #[arg(long)]
         json: bool,
     },
@@ -338,8 +342,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Calibrate(args) => stages::calibrate_cmd(args),
         Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),
         Command::Bench(BenchCommand::Track { reps, json }) => stages::bench_track_cmd(reps, json),
-        Command::Bench(BenchCommand::Print { part, layers, speed, json }) => {
-            stages::bench_print_cmd(&part, layers, speed, json)
+        Command::Bench(BenchCommand::Print { part, layers, speed, sim_process, json }) => {
+            stages::bench_print_cmd(&part, layers, speed, sim_process, json)
         }
         Command::Part(PartCommand::Export { name, out, ascii }) => {
             let part = waam_pipeline::parts::Part::from_name(&name).with_context(|| {

@@ -643,28 +643,45 @@ fn evaluate_and_write_report(session: &Path, json: bool) -> Result<()> {
     Ok(())
 }
 
-pub fn bench_print_cmd(part: &str, layers: usize, speed: f64, json: bool) -> Result<ExitCode> {
+pub fn bench_print_cmd(
+    part: &str,
+    layers: usize,
+    speed: f64,
+    sim_process: bool,
+    json: bool,
+) -> Result<ExitCode> {
     let dir = std::env::temp_dir().join(format!("waam-bench-print-{}", std::process::id()));
-    let opts = waam_ingest::print::PrintOptions {
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut cell = CellConfig::reference();
+    let mut opts = waam_ingest::print::PrintOptions {
         part: part.into(),
-        runs_dir: dir.clone(),
+        runs_dir: dir.join("runs"),
         max_layers: Some(layers),
         speed: Some(speed),
         ..Default::default()
     };
+    let mut sim = None;
+    if sim_process {
+        let (c, child) = spawn_bench_sim(&dir, speed)?;
+        (cell, sim) = (c, Some(child));
+        opts.target = waam_ingest::print::CellTarget::External;
+    }
     // Resident memory through the print: does the recorder grow with the run's length?
-    let mut rss: Vec<(f64, f64)> = Vec::new();
-    let result = waam_ingest::print::print(
-        &opts,
-        &CellConfig::reference(),
-        &MaterialTable::reference(),
-        &mut |p| {
-            if let Some(mb) = proc_status_mb("VmRSS:") {
-                rss.push((p.sim_time_s, mb));
-            }
-        },
-    );
+    let sim_pid = sim.as_ref().map(std::process::Child::id);
+    let (mut rss, mut sim_peak_mb): (Vec<(f64, f64)>, Option<f64>) = (Vec::new(), None);
+    let result = waam_ingest::print::print(&opts, &cell, &MaterialTable::reference(), &mut |p| {
+        if let Some(mb) = proc_status_mb("VmRSS:") {
+            rss.push((p.sim_time_s, mb));
+        }
+        if let Some(pid) = sim_pid {
+            sim_peak_mb = status_mb(&format!("/proc/{pid}/status"), "VmHWM:").or(sim_peak_mb);
+        }
+    });
     let peak_mb = proc_status_mb("VmHWM:");
+    if let Some(mut child) = sim {
+        let _ = child.kill();
+        let _ = child.wait();
+    }
     // After the first simulated minute (everything allocated) and at the end.
     let rss_1min = rss.iter().find(|(t, _)| *t >= 60.0).map(|r| r.1);
     let rss_end = rss.last().map(|r| r.1);
@@ -691,6 +708,8 @@ pub fn bench_print_cmd(part: &str, layers: usize, speed: f64, json: bool) -> Res
         "rss_mb_after_1_min": rss_1min,
         "rss_mb_end": rss_end,
         "peak_rss_mb": peak_mb,
+        "sim_process": sim_process,
+        "sim_peak_rss_mb": sim_peak_mb,
     });
     if json {
         println!("{v}");
@@ -708,11 +727,19 @@ pub fn bench_print_cmd(part: &str, layers: usize, speed: f64, json: bool) -> Res
         );
         let mb = |m: Option<f64>| m.map_or("?".to_string(), |m| format!("{m:.0} MB"));
         println!(
-            "resident memory {} after 1 simulated minute, {} at the end, peak {}",
+            "resident memory {} {} after 1 simulated minute, {} at the end, peak {}",
+            if sim_process {
+                "of the recorder's process"
+            } else {
+                "of the process (cell and recorder)"
+            },
             mb(rss_1min),
             mb(rss_end),
             mb(peak_mb)
         );
+        if sim_process {
+            println!("the cell's process (waam sim): peak {}", mb(sim_peak_mb));
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -774,8 +801,59 @@ pub fn load_cell(path: Option<&std::path::Path>) -> Result<CellConfig> {
 }
 
 /// A `kB` field of `/proc/self/status` in MB (Linux), e.g. `VmRSS:`.
+/// `waam sim` in a child process serving a reference cell on free loopback ports at `speed`,
+/// its cell.toml and truth log in `dir`; the cell it serves, once it says it does.
+fn spawn_bench_sim(dir: &std::path::Path, speed: f64) -> Result<(CellConfig, std::process::Child)> {
+    use std::io::BufRead;
+    let free = |udp: bool| -> Result<u16> {
+        let port = if udp {
+            std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port()
+        } else {
+            std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port()
+        };
+        Ok(port)
+    };
+    let mut cell = CellConfig::reference();
+    cell.cell.clock_speed = speed;
+    let c = &mut cell.devices.controller;
+    (c.ftp_port, c.hses_port, c.feedback_port) = (free(false)?, free(true)?, free(true)?);
+    cell.devices.weld_source.modbus_port = free(false)?;
+    let s = &mut cell.devices.streams;
+    (s.current_port, s.audio_port, s.ir_port) = (free(false)?, free(false)?, free(false)?);
+    (s.mocap_port, s.laser_port, s.scan_port) = (free(false)?, free(false)?, free(false)?);
+    let toml = dir.join("cell.toml");
+    std::fs::write(&toml, cell.to_toml_string())
+        .with_context(|| format!("cannot write {}", toml.display()))?;
+    let mut child = std::process::Command::new(std::env::current_exe()?)
+        .arg("sim")
+        .arg("--cell")
+        .arg(&toml)
+        .arg("--truth")
+        .arg(dir.join("truth.mcap"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .context("cannot start waam sim")?;
+    let out = child.stdout.take().context("waam sim's output")?;
+    let mut lines = std::io::BufReader::new(out).lines();
+    match lines.next() {
+        Some(Ok(l)) if l.contains("serving") => {}
+        other => {
+            let _ = child.kill();
+            bail!("waam sim did not start: {other:?}");
+        }
+    }
+    // Its events are read and dropped, so it never blocks on a full pipe.
+    std::thread::spawn(move || lines.for_each(drop));
+    Ok((cell, child))
+}
+
 fn proc_status_mb(field: &str) -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    status_mb("/proc/self/status", field)
+}
+
+fn status_mb(path: &str, field: &str) -> Option<f64> {
+    let status = std::fs::read_to_string(path).ok()?;
     let line = status.lines().find(|l| l.starts_with(field))?;
     let kb: f64 = line[field.len()..].trim().trim_end_matches("kB").trim().parse().ok()?;
     Some(kb / 1024.0)

@@ -1143,10 +1143,10 @@ fn print_is_a_pure_client_of_waam_sim_in_another_process() {
     // The sim's clock is not the recorder's: the measured offsets are recorded.
     let sync: Vec<ClockSync> = log.read_rows(TimeRange::ALL).unwrap();
     // Measured offsets, per device, all along. How many: once a second of the recorder's
-    // clock while samples come is shown at 5x (ingest/tests/print.rs); at 20x the
-    // recorder's loop, which also runs the tracker on 600 IR frames per second of host time,
-    // pauses for seconds of cell time, and a catch-up row with no new sample is left out
-    // (31 to 69 rows over 66 to 82 s were seen), so only a floor is asserted here.
+    // clock while samples come is shown at 5x (ingest/tests/print.rs); at 20x on a shared
+    // host the recorder's loop can pause for seconds of cell time, and a catch-up row with
+    // no new sample is left out (31 to 69 rows over 66 to 82 s were seen before the tracker
+    // had its own thread), so only a floor is asserted here.
     for device in ["dx200 feedback", "current clamp", "microphone", "laser profiler"] {
         let rows: Vec<_> = sync.iter().filter(|r| r.device == device).collect();
         assert!(rows.len() >= 10, "{device}: {} sync rows", rows.len());

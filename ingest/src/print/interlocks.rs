@@ -42,6 +42,11 @@ pub struct Limits {
 /// `s x HOST_FLOOR_S` (at speed 1, real hardware, the limits are the configured ones).
 pub const HOST_FLOOR_S: f64 = 0.05;
 
+/// The host time a sensor stream may be late on a fast clock (s): the stream watch is a
+/// diagnostic, not an interlock, and under load (parallel tests beside a 20x two-process
+/// print) a sensor's rows were seen 89 ms of host time late, none missing.
+pub const STREAM_HOST_FLOOR_S: f64 = 0.15;
+
 impl Limits {
     /// The limits on a cell whose clock runs at `speed` times real time.
     pub fn for_speed(speed: f64) -> Self {
@@ -51,7 +56,12 @@ impl Limits {
             feedback_silence_s: d.feedback_silence_s.max(floor),
             weld_unknown_s: d.weld_unknown_s.max(2.0 * floor),
             path_deviation_mm: d.path_deviation_mm,
-            stream_slack_s: d.stream_slack_s.max(floor),
+            // At speed 1 (real hardware) the sensors' own timing; faster, the host's.
+            stream_slack_s: if speed > 1.0 {
+                d.stream_slack_s.max(STREAM_HOST_FLOOR_S * speed)
+            } else {
+                d.stream_slack_s
+            },
         }
     }
 }
@@ -155,6 +165,8 @@ mod tests {
         assert!(
             (l.feedback_silence_s - 0.25).abs() < 1e-12 && (l.weld_unknown_s - 0.5).abs() < 1e-12
         );
+        // A late sensor stream is judged on 150 ms of host time, not 50 ms.
+        assert!((l.stream_slack_s - 0.75).abs() < 1e-12, "{}", l.stream_slack_s);
     }
 
     #[test]
