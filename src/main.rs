@@ -139,13 +139,22 @@ enum PartCommand {
 
 #[derive(Subcommand, Debug)]
 enum TrackCommand {
-    /// Cut the torch template from IR frame N of a run (its edge map and the contact tip).
+    /// Cut the torch template from IR frame N of a run (its edge map and the contact tip),
+    /// or make it from a research tool's template image (`--from torch_template.npy`).
     Template {
         /// A run folder or its session.mcap.
-        run: PathBuf,
+        #[arg(required_unless_present = "from")]
+        run: Option<PathBuf>,
         /// The frame's sequence number (`waam log cat <run> --topic /ir/frame`).
-        #[arg(long)]
-        frame: u32,
+        #[arg(long, required_unless_present = "from")]
+        frame: Option<u32>,
+        /// A template image as a NumPy array (rows x columns, any units): its bottom centre
+        /// is the contact tip.
+        #[arg(long, conflicts_with_all = ["run", "frame"])]
+        from: Option<PathBuf>,
+        /// The image's range of values in camera counts (with `--from`).
+        #[arg(long, default_value_t = 1500.0)]
+        span_counts: f64,
         #[arg(long, default_value = "torch-template.bin")]
         out: PathBuf,
     },
@@ -335,8 +344,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Record(args) => stages::record_cmd(args),
         Command::Evaluate(args) => stages::evaluate_cmd(args),
         Command::Replay(args) => stages::replay_cmd(args),
-        Command::Track(TrackCommand::Template { run, frame, out }) => {
-            stages::track_template_cmd(&run, frame, &out)
+        Command::Track(TrackCommand::Template { run, frame, from, span_counts, out }) => {
+            match (from, run, frame) {
+                (Some(npy), _, _) => stages::track_template_npy_cmd(&npy, span_counts, &out),
+                (None, Some(run), Some(frame)) => stages::track_template_cmd(&run, frame, &out),
+                _ => Err(anyhow::anyhow!("track template: give a run and --frame, or --from")),
+            }
         }
         Command::Program(args) => stages::program_cmd(args),
         Command::Calibrate(args) => stages::calibrate_cmd(args),

@@ -1283,6 +1283,48 @@ pub fn replay_cmd(args: ReplayArgs) -> Result<ExitCode> {
 }
 
 /// `waam track template`: the torch template from one IR frame of a run.
+/// The template into `out`, whole or not at all.
+fn write_template(t: &waam_pipeline::track::TorchTemplate, out: &std::path::Path) -> Result<()> {
+    let tmp = out.with_extension("part");
+    std::fs::write(&tmp, t.to_bytes()).with_context(|| tmp.display().to_string())?;
+    std::fs::rename(&tmp, out).with_context(|| out.display().to_string())?;
+    Ok(())
+}
+
+/// `waam track template --from file.npy`: a research tool's template image as ours.
+pub fn track_template_npy_cmd(
+    npy: &std::path::Path,
+    span_counts: f64,
+    out: &std::path::Path,
+) -> Result<ExitCode> {
+    if !(span_counts > 0.0 && span_counts <= 60000.0) {
+        bail!("--span-counts: expected a range of counts in (0, 60000], found {span_counts}");
+    }
+    let name = npy.display().to_string();
+    let bytes = std::fs::read(npy).with_context(|| format!("cannot read {name}"))?;
+    let a = waam_pipeline::npy::read_npy(&bytes, &name)?;
+    let [rows, cols] = a.shape[..] else {
+        bail!("{name}: a template image has two dimensions, found shape {:?}", a.shape);
+    };
+    let cam = CellConfig::reference().devices.ir_camera;
+    let t = waam_pipeline::track::TorchTemplate::from_image(
+        &a.data,
+        cols,
+        span_counts,
+        (cam.cx_px, cam.cy_px),
+        &waam_pipeline::track::TrackConfig::default(),
+        &name,
+    )?;
+    write_template(&t, out)?;
+    println!(
+        "torch template {cols}x{rows} px from {name}: contact tip at its bottom centre ({:.1}, {:.1}); wrote {}",
+        t.tip.0,
+        t.tip.1,
+        out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
 pub fn track_template_cmd(
     run: &std::path::Path,
     seq: u32,
@@ -1304,9 +1346,7 @@ pub fn track_template_cmd(
         frame,
         &waam_pipeline::track::TrackConfig::default(),
     )?;
-    let tmp = out.with_extension("part");
-    std::fs::write(&tmp, t.to_bytes()).with_context(|| tmp.display().to_string())?;
-    std::fs::rename(&tmp, out).with_context(|| out.display().to_string())?;
+    write_template(&t, out)?;
     println!(
         "torch template {}x{} px from frame {seq}: contact tip at ({:.1}, {:.1}) px; wrote {}",
         t.width,

@@ -1111,11 +1111,14 @@ impl Drop for CellHandle {
 }
 
 /// The virtual source's fieldbus watchdog at `speed`: the configured one, and at least
-/// [`crate::print::interlocks::HOST_FLOOR_S`] of host time (a shared host cannot keep a
-/// master's cycle tighter than that).
+/// twice [`crate::print::interlocks::HOST_FLOOR_S`] of host time on a fast clock, as the
+/// interlock's weld-state limit: the virtual source's server shares a loaded host with the
+/// cell's stepping, and a reply 50 ms of host time late was seen at layer 50 of an hour's
+/// print at 10x (a real source answers from hardware of its own).
 pub fn watchdog_s(cell: &CellConfig, speed: f64) -> f64 {
-    (cell.devices.weld_source.watchdog_ms * 1e-3)
-        .max(crate::print::interlocks::HOST_FLOOR_S * speed.max(1.0))
+    let floor =
+        if speed > 1.0 { 2.0 * crate::print::interlocks::HOST_FLOOR_S * speed } else { 0.0 };
+    (cell.devices.weld_source.watchdog_ms * 1e-3).max(floor)
 }
 
 /// What `source` has due, to its stream (a stalled sensor delivers nothing).

@@ -13,6 +13,7 @@ pub mod evaluate;
 pub mod kin;
 pub mod mesh;
 pub mod metrology;
+pub mod npy;
 pub mod parts;
 pub mod plan;
 pub mod program;

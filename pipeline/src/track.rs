@@ -207,6 +207,40 @@ impl TorchTemplate {
         ))
     }
 
+    /// A template from an image of the torch (a research tool's template, `.npy`): its
+    /// values, row-major, `width` wide, mapped linearly onto `span_counts` of camera counts
+    /// (the image's units are its own), and its edges taken as a frame's are. The contact
+    /// tip is the image's bottom centre, the convention of the research tracker; the first
+    /// search goes to `reference_tip` (px of the camera's frame).
+    pub fn from_image(
+        values: &[f64],
+        width: usize,
+        span_counts: f64,
+        reference_tip: (f64, f64),
+        cfg: &TrackConfig,
+        name: &str,
+    ) -> Result<Self> {
+        let height = values.len() / width.max(1);
+        if width < 3 || height < 3 || width * height != values.len() {
+            return Err(bad(format!(
+                "{name}: a torch image must be at least 3 x 3 px, found {} values {width} wide",
+                values.len()
+            )));
+        }
+        let counts = image_counts(values, span_counts);
+        let e = edges(&counts, width, (0, 0, width, height), cfg.edge_threshold);
+        let weights = normalise(&e).ok_or_else(|| {
+            bad(format!("{name}: the image has no edges (threshold {})", cfg.edge_threshold))
+        })?;
+        Ok(TorchTemplate::with_weights(
+            width,
+            height,
+            weights,
+            (width as f64 / 2.0, height as f64),
+            reference_tip,
+        ))
+    }
+
     fn with_weights(
         width: usize,
         height: usize,
@@ -274,6 +308,14 @@ impl TorchTemplate {
 }
 
 /// Zero mean, unit norm; `None` for a flat map.
+/// An image's values as camera counts: its range onto `span_counts` above 1,000 counts.
+pub fn image_counts(values: &[f64], span_counts: f64) -> Vec<u16> {
+    let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let k = if hi > lo { span_counts / (hi - lo) } else { 0.0 };
+    values.iter().map(|v| (1000.0 + (v - lo) * k).round().clamp(0.0, 65535.0) as u16).collect()
+}
+
 fn normalise(v: &[f32]) -> Option<Vec<f32>> {
     let mean = v.iter().sum::<f32>() / v.len() as f32;
     let out: Vec<f32> = v.iter().map(|x| x - mean).collect();
