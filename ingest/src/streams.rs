@@ -467,20 +467,23 @@ mod tests {
     use super::*;
     use waam_schemas::rows::CurrentSample;
 
-    #[test]
-    fn a_stream_cut_mid_message_is_an_error_once_then_ended_with_every_row_before_it() {
-        let mut server =
-            StreamServer::<CurrentSample>::bind("127.0.0.1:0".parse().unwrap(), 0.0).unwrap();
-        let mut client = StreamClient::<CurrentSample>::connect(
-            server.addr,
-            Duration::from_secs(2),
-            CellClock::start(1.0),
-        )
-        .unwrap();
+    /// A client of `server`, once the server has it (at most 2 s).
+    fn connected(server: &StreamServer<CurrentSample>) -> StreamClient<CurrentSample> {
+        let client =
+            StreamClient::connect(server.addr, Duration::from_secs(2), CellClock::start(1.0))
+                .unwrap();
         let t0 = Instant::now();
         while server.subscribers() == 0 && t0.elapsed() < Duration::from_secs(2) {
             std::thread::sleep(Duration::from_millis(1));
         }
+        client
+    }
+
+    #[test]
+    fn a_stream_cut_mid_message_is_an_error_once_then_ended_with_every_row_before_it() {
+        let mut server =
+            StreamServer::<CurrentSample>::bind("127.0.0.1:0".parse().unwrap(), 0.0).unwrap();
+        let mut client = connected(&server);
         for k in 0..10 {
             server.push(vec![CurrentSample { t_ns: k, current_a: 0.0 }], k).unwrap();
         }
@@ -508,16 +511,7 @@ mod tests {
         // Rows before anyone listens are gone.
         server.push(vec![CurrentSample { t_ns: 0, current_a: 1.0 }; 50], 0).unwrap();
         server.flush().unwrap();
-        let mut client = StreamClient::<CurrentSample>::connect(
-            server.addr,
-            Duration::from_secs(2),
-            CellClock::start(1.0),
-        )
-        .unwrap();
-        let t0 = Instant::now();
-        while server.subscribers() == 0 && t0.elapsed() < Duration::from_secs(2) {
-            std::thread::sleep(Duration::from_millis(1));
-        }
+        let mut client = connected(&server);
         let mut got = Vec::new();
         for k in 0..1234 {
             server

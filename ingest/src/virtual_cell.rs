@@ -303,6 +303,10 @@ pub struct VirtualCell {
     addresses: CellAddresses,
     kin: CellKinematics,
     groups: Vec<Group>,
+    /// The job store's jobs as last parsed, with the text they were parsed from: a start
+    /// parses only what changed (a print's store grows by a job a layer, and parsing all of
+    /// it at every start held the cell's step for ~100 ms of host time by layer 28).
+    parsed_jobs: std::collections::BTreeMap<String, (String, inform::ParsedJob)>,
     ppd: [Vec<f64>; 3],
     feedback_rate_hz: f64,
     stickout_mm: f64,
@@ -458,6 +462,7 @@ impl VirtualCell {
                 monitor: home.monitor_home_rad,
             },
             job: None,
+            parsed_jobs: std::collections::BTreeMap::new(),
             arc_request: None,
             next_layer: 0,
             last_layer: 0,
@@ -548,14 +553,28 @@ impl VirtualCell {
     }
 
     fn start_job(&mut self, name: &str) -> std::result::Result<usize, String> {
-        // The entry job and every other job in the store it may CALL.
+        // The entry job and every other job in the store it may CALL (parsed again only when
+        // its text changed).
+        let store = self.ftp.jobs();
+        self.parsed_jobs.retain(|j, _| store.contains(j));
         let mut parsed = Vec::new();
-        for j in self.ftp.jobs() {
+        for j in store {
             let Some(text) = self.ftp.job(&j) else { continue };
+            if let Some((t, p)) = self.parsed_jobs.get(&j)
+                && *t == text
+            {
+                parsed.push(p.clone());
+                continue;
+            }
             match inform::parse(&text) {
-                Ok(p) => parsed.push(p),
+                Ok(p) => {
+                    parsed.push(p.clone());
+                    self.parsed_jobs.insert(j, (text, p));
+                }
                 Err(e) if j == name => return Err(format!("{j}.JBI: {e}")),
-                Err(_) => {}
+                Err(_) => {
+                    self.parsed_jobs.remove(&j);
+                }
             }
         }
         let program = inform::link(&parsed, name, &self.groups).map_err(|e| e.to_string())?;
