@@ -455,13 +455,15 @@ pub fn sim_cmd(args: SimArgs) -> Result<ExitCode> {
     let report = vcell.finish()?;
     run?;
     println!(
-        "stopped after {:.1} s of cell time: {} feedback datagrams sent, {} Modbus writes and {} reads received, {} HSES commands; largest lag behind the clock {:.0} ms; truth in {}",
+        "stopped after {:.1} s of cell time: {} feedback datagrams sent, {} Modbus writes and {} reads received, {} HSES commands; largest lag behind the clock {:.0} ms; longest step {:.1} ms of host time (at {:.3} s); truth in {}",
         report.sim_time_s,
         report.feedback_sent,
         report.modbus_writes,
         report.modbus_reads,
         report.hses_commands,
         report.max_lag_s * 1e3,
+        report.longest_step.0 * 1e3,
+        report.longest_step.1,
         report.truth.as_deref().map_or_else(|| "-".into(), |p| p.display().to_string())
     );
     Ok(ExitCode::SUCCESS)

@@ -239,6 +239,9 @@ pub struct CellReport {
     pub uploads: u64,
     /// The largest lag of the cell behind its clock (s of cell time).
     pub max_lag_s: f64,
+    /// The longest single step in host time (s), and the cell time it ended at: a step
+    /// that long is that long without feedback.
+    pub longest_step: (f64, f64),
     /// Mean bead height per layer (mm), what the world model deposited.
     pub layer_heights_mm: Vec<f64>,
     pub arc_time_s: f64,
@@ -963,7 +966,13 @@ impl VirtualCell {
             let target = self.clock.elapsed_s();
             self.report.max_lag_s = self.report.max_lag_s.max(target - self.sim_s - STEP_S);
             while self.sim_s + STEP_S <= target && self.sim_s + STEP_S * 0.5 < end {
-                for e in self.step(STEP_S)? {
+                let began = std::time::Instant::now();
+                let events = self.step(STEP_S)?;
+                let took = began.elapsed().as_secs_f64();
+                if took > self.report.longest_step.0 {
+                    self.report.longest_step = (took, self.sim_s);
+                }
+                for e in events {
                     on_event(self.sim_s, &e);
                 }
                 if stop() {
