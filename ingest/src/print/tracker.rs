@@ -1,6 +1,7 @@
 //! The live IR tracker on a thread of its own, so that the recorder's loop (feedback,
-//! weld cycles, interlocks) never waits for a frame to be tracked: at 20x the camera's
-//! 30 frames/s are 600 frames a second of host time.
+//! weld cycles, interlocks) does not track frames itself: at 20x the camera's 30 frames/s
+//! are 600 frames a second of host time. The loop waits only when [`QUEUE_FRAMES`] frames
+//! are queued (the tracker is behind) and at a layer's end.
 //!
 //! The tracker sees exactly what a replay shows it, in the same order: the run events it
 //! uses and the frames, through one queue. Its rows come back in frame order. The end of a
