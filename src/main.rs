@@ -24,6 +24,7 @@ macro_rules! println {
 }
 
 mod query;
+mod research;
 mod stages;
 
 #[derive(Parser, Debug)]
@@ -44,8 +45,12 @@ enum Command {
     Log(LogCommand),
     /// Query past runs with SQL (read-only): a table per topic, plus `runs`.
     Sql(query::SqlArgs),
-    /// Export runs as Hive-partitioned Parquet, one folder per table.
+    /// Export runs as Hive-partitioned Parquet, one folder per table, or one run in the
+    /// research tools' own formats (`waam export research <run> <folder>`).
     Export(query::ExportArgs),
+    /// Import recordings made by other tools.
+    #[command(subcommand)]
+    Import(research::ImportCommand),
     /// Write a run's report (Markdown and PNG plots), or tabulate several runs (--compare).
     Report(query::ReportArgs),
     /// Show a run in Rerun (the cell from the recorded joints, planned and executed paths, IR
@@ -332,6 +337,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Log(cmd) => log(cmd),
         Command::Sql(args) => query::sql_cmd(args),
         Command::Export(args) => query::export_cmd(args),
+        Command::Import(cmd) => research::import_cmd(cmd),
         Command::Report(args) => query::report_cmd(args),
         Command::View(args) => query::view_cmd(args),
         Command::Bench(BenchCommand::Sql { runs, minutes, reps, json }) => {
@@ -620,6 +626,7 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
                     "chunks": reader.chunk_indexes.len(),
                     "attachments": reader.attachment_indexes.iter().map(|a| serde_json::json!({"name": a.name, "media_type": a.media_type, "bytes": a.data_size})).collect::<Vec<_>>(),
                     "topics": topics,
+                    "clocks": inspect::clocks(&reader)?,
                 });
                 println!("{}", serde_json::to_string(&v)?);
             } else {
@@ -650,6 +657,14 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
                 println!();
                 for l in inspect::topics_table(&topics) {
                     println!("{l}");
+                }
+                let clocks = inspect::clocks(&reader)?;
+                if !clocks.is_empty() {
+                    println!();
+                    println!("clocks (the last mapping of each onto the run's):");
+                    for l in inspect::clock_lines(&clocks) {
+                        println!("{l}");
+                    }
                 }
             }
             Ok(ExitCode::SUCCESS)

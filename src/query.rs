@@ -67,20 +67,38 @@ fn write_out(out: &mut dyn Write, text: &str) -> Result<()> {
 }
 
 #[derive(Args, Debug)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct ExportArgs {
+    #[command(subcommand)]
+    format: Option<ExportFormat>,
     /// Runs: a folder of run folders, one run folder or an .mcap file.
-    runs: PathBuf,
+    #[arg(required = true)]
+    runs: Option<PathBuf>,
     /// The export's folder (must not exist): `<table>/run_id=<id>/part-0.parquet`.
-    #[arg(long)]
-    parquet: PathBuf,
+    #[arg(long, required = true)]
+    parquet: Option<PathBuf>,
     #[arg(long)]
     json: bool,
 }
 
+#[derive(clap::Subcommand, Debug)]
+enum ExportFormat {
+    /// One run in the research tools' CSV and WAV layout, which their Python scripts read.
+    ///
+    /// Example: waam export research runs/<run_id> exported/
+    Research(crate::research::ExportResearchArgs),
+}
+
 pub fn export_cmd(args: ExportArgs) -> Result<ExitCode> {
-    let session = SqlSession::open(&args.runs)?;
+    if let Some(ExportFormat::Research(a)) = args.format {
+        return crate::research::export_cmd(a);
+    }
+    let (Some(runs), Some(parquet)) = (args.runs, args.parquet) else {
+        anyhow::bail!("waam export: give the runs and --parquet <folder>, or `research <run> <folder>`");
+    };
+    let session = SqlSession::open(&runs)?;
     let t = Instant::now();
-    let report = export(&session, &args.parquet)?;
+    let report = export(&session, &parquet)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

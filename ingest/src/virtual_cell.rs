@@ -65,7 +65,7 @@ pub const STEP_S: f64 = 0.001;
 /// The host time the cell sleeps at least between its runs of steps: on a fast clock it
 /// steps in bursts (20 steps at 20x), as waking for every 50 µs step would spend a core on
 /// the scheduler. At most this late, everything a device sends is still far inside the
-/// drivers' host floor (`interlocks::HOST_FLOOR_S`, 50 ms).
+/// drivers' host floor (`interlocks::HOST_FLOOR_S`, 100 ms).
 const HOST_TICK_S: f64 = 0.001;
 
 /// Where the virtual devices listen.

@@ -433,12 +433,15 @@ fn silent_feedback_trips_the_interlock_and_the_arc_off_reaches_the_source_within
     assert!(cmds.iter().any(|c| c.weld_start() && c.t_ns < last_feedback), "the arc was burning");
     // Where it matters: the weld source received weld stop, and the controller the hold,
     // after the trip; the arc-off within 150 ms of cell time of the last feedback.
-    // The limit is 100 ms of cell time, and at least 50 ms of host time (250 ms at 5x).
+    // The limit is 100 ms of cell time, and at least 100 ms of host time (500 ms at 5x).
     let (trip_ns, off, hold) = trip_effects(&report);
+    // The last joint row is stamped with its datagram's mapped time, which carries the clock
+    // offset estimate's error (under a millisecond, 0.7 ms seen in CI); the silence is timed
+    // from the datagram's arrival on the cell's clock, so the lower bound allows 2 ms of it.
     let limit = report.limits.feedback_silence_s * 1e3;
     let ms = (off.t_ns - last_feedback) as f64 * 1e-6;
     assert!(
-        ms > limit && ms <= limit + 50.0,
+        ms > limit - 2.0 && ms <= limit + 50.0,
         "arc off at the source {ms} ms after the last feedback (limit {limit} ms)"
     );
     assert!(

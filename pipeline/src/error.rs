@@ -12,6 +12,9 @@ pub enum Error {
     /// A mesh is unusable; `source_name` is the file (or generator) it came from.
     #[error("{source_name}: {problem}")]
     Mesh { source_name: String, problem: MeshProblem },
+    /// A data file (a recording, a calibration table) is unreadable at a line and field.
+    #[error("{}{}: {field}: {message}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
+    Data { path: PathBuf, line: Option<u64>, field: String, message: String },
     /// A configuration value is out of range.
     #[error("{field}: {message}")]
     Config { field: String, message: String },

@@ -18,6 +18,7 @@ pub mod parts;
 pub mod plan;
 pub mod program;
 pub mod replay;
+pub mod research;
 pub mod slice;
 pub mod track;
 pub mod vec3;

@@ -133,7 +133,7 @@ impl Drop for FeedbackStream {
 }
 
 /// How far behind its schedule the weld master may fall and still make the cycles up: ten
-/// cycles, or the host floor of the interlocks (50 ms of host time) on a fast clock.
+/// cycles, or the host floor of the interlocks (100 ms of host time) on a fast clock.
 fn catch_up_s(period_s: f64, speed: f64) -> f64 {
     (10.0 * period_s).max(super::interlocks::HOST_FLOOR_S * speed)
 }

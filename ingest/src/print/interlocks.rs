@@ -40,7 +40,10 @@ pub struct Limits {
 /// The shortest host time a limit may stand for (s): a shared host cannot promise to
 /// schedule a thread more tightly than this, so at speed s a limit of cell time is at least
 /// `s x HOST_FLOOR_S` (at speed 1, real hardware, the limits are the configured ones).
-pub const HOST_FLOOR_S: f64 = 0.05;
+/// 50 ms was too tight: two-process debug prints of an hour on 2 cores tripped on host
+/// stalls of about 110 ms (feedback silent at 8x, the source's watchdog at 4x) with the
+/// simulation's own longest step at 26 ms.
+pub const HOST_FLOOR_S: f64 = 0.1;
 
 /// The host time a sensor stream may be late on a fast clock (s): the stream watch is a
 /// diagnostic, not an interlock, and under load (parallel tests beside a 20x two-process
@@ -163,9 +166,9 @@ mod tests {
         assert_eq!(Limits::for_speed(1.0), Limits::default());
         let l = Limits::for_speed(5.0);
         assert!(
-            (l.feedback_silence_s - 0.25).abs() < 1e-12 && (l.weld_unknown_s - 0.5).abs() < 1e-12
+            (l.feedback_silence_s - 0.5).abs() < 1e-12 && (l.weld_unknown_s - 1.0).abs() < 1e-12
         );
-        // A late sensor stream is judged on 150 ms of host time, not 50 ms.
+        // A late sensor stream is judged on 150 ms of host time.
         assert!((l.stream_slack_s - 0.75).abs() < 1e-12, "{}", l.stream_slack_s);
     }
 

@@ -159,6 +159,40 @@ pub fn start_of(topics: &[TopicInfo]) -> Option<i64> {
     topics.iter().filter_map(|t| t.first_ns).min()
 }
 
+/// How each device's clock maps onto the run's: the last `/clock/sync` row of each device,
+/// in the order the devices first appear. A row with `error_ns < 0` is a stream that could
+/// not be aligned.
+pub fn clocks(reader: &LogReader) -> Result<Vec<crate::rows::ClockSync>> {
+    if !reader.channels.values().any(|c| c.topic == crate::topics::CLOCK_SYNC.name) {
+        return Ok(vec![]);
+    }
+    let rows: Vec<crate::rows::ClockSync> = reader.read_rows(TimeRange::ALL)?;
+    let mut out: Vec<crate::rows::ClockSync> = vec![];
+    for r in rows {
+        match out.iter_mut().find(|o| o.device == r.device) {
+            Some(o) => *o = r,
+            None => out.push(r),
+        }
+    }
+    Ok(out)
+}
+
+/// One line per clock for `log info`: the device, the error of its mapping (or NOT
+/// ALIGNED) and how it was mapped.
+pub fn clock_lines(clocks: &[crate::rows::ClockSync]) -> Vec<String> {
+    clocks
+        .iter()
+        .map(|c| {
+            let error = if c.error_ns < 0 {
+                "NOT ALIGNED".to_string()
+            } else {
+                format!("±{:.3} ms", c.error_ns as f64 * 1e-6)
+            };
+            format!("  {:<18} {error:<12} {}", c.device, c.domain)
+        })
+        .collect()
+}
+
 /// The `info` table of topics; times relative to the earliest.
 pub fn topics_table(topics: &[TopicInfo]) -> Vec<String> {
     let start = start_of(topics).unwrap_or(0);

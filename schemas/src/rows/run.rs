@@ -132,12 +132,15 @@ pub struct ClockSync {
     pub t_ns: i64,
     /// Device name, e.g. `controller`, `weld_source`.
     pub device: String,
-    /// `host`, `controller` or `sim` ([`crate::ClockDomain`]).
+    /// The clock and how it was mapped: `host`, `controller` or `sim`
+    /// ([`crate::ClockDomain`]), or a method (`controller clock (ms)`, `arc edges against
+    /// welding`, `not aligned: ...` for an imported stream whose time is unknown).
     pub domain: String,
     /// host_ns = offset_ns + device_ns * (1 + drift_ppm 1e-6).
     pub offset_ns: i64,
     pub drift_ppm: f64,
-    /// Estimated error of the mapping (half the round trip, for a ping-based estimate).
+    /// Estimated error of the mapping (half the round trip, for a ping-based estimate);
+    /// -1 when the stream could not be aligned at all.
     pub error_ns: i64,
 }
 serde_row!(ClockSync, topics::CLOCK_SYNC);

@@ -1,0 +1,169 @@
+//! `waam export research <run> <folder>`: a run in the lab's own layout, so its Python
+//! scripts read runs that waam recorded: `joint_recording.csv` (16 columns, seconds from the
+//! first row, the weld flag), `welding.csv` (Unix microseconds), `current.csv` (seconds from
+//! the first row), `mic_recording.wav` (16-bit mono at the recorded rate) and
+//! `processed_pcd.pcd` (binary PCD of the first scan frame), with [`CLOCK_SIDECAR`] holding
+//! the start of each stream that counts from its own zero. Numbers are written in the
+//! shortest form that reads back to the same `f64`.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use waam_schemas::log::{LogReader, TimeRange};
+use waam_schemas::rows::{
+    AudioChunk, CurrentSample, JointState, RunConfig, RunEvent, RunEventKind, ScanFrame, WeldState,
+};
+
+use super::import::{CLOCK_SIDECAR, Sidecar, Stream};
+use crate::error::{Error, Result};
+
+/// What an export wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ExportReport {
+    pub folder: PathBuf,
+    /// (file name, rows) per file written.
+    pub files: Vec<(String, usize)>,
+}
+
+fn io(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::Io { path: path.to_path_buf(), message: e.to_string() }
+}
+
+fn seconds(ns: i64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+/// Writes the run at `log_path` into `folder` (which must not exist yet): everything goes
+/// into `<folder>.part` first and is renamed when complete.
+pub fn export_run(log_path: &Path, folder: &Path) -> Result<ExportReport> {
+    if folder.exists() {
+        return Err(io(folder, "already exists: choose a new folder for the export"));
+    }
+    let part = PathBuf::from(format!("{}.part", folder.display()));
+    if part.exists() {
+        std::fs::remove_dir_all(&part).map_err(|e| io(&part, e))?;
+    }
+    std::fs::create_dir_all(&part).map_err(|e| io(&part, e))?;
+    match write_all(log_path, &part) {
+        Ok(files) => {
+            std::fs::rename(&part, folder).map_err(|e| io(folder, e))?;
+            Ok(ExportReport { folder: folder.to_path_buf(), files })
+        }
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&part);
+            Err(e)
+        }
+    }
+}
+
+fn write_all(log_path: &Path, dir: &Path) -> Result<Vec<(String, usize)>> {
+    let reader = LogReader::open(log_path)?;
+    let mut files = vec![];
+    let mut sidecar = Sidecar::default();
+    if let Some(run) = reader.read_rows::<RunConfig>(TimeRange::ALL)?.first() {
+        sidecar.run_id = run.run_id.clone();
+    }
+    let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL)?;
+    let joints: Vec<JointState> = reader
+        .read_rows::<JointState>(TimeRange::ALL)?
+        .into_iter()
+        .filter(|j| j.r1_rad.len() == 6 && j.r2_rad.len() == 6 && j.s1_rad.len() == 2)
+        .collect();
+    if let Some(first) = joints.first() {
+        // The flag: the recording script's own where the run was imported with one, else 1
+        // from the first arc on.
+        let mut flags: Vec<(i64, bool)> = events
+            .iter()
+            .filter(|e| e.source == "joint_recording" && e.message.contains("flag went"))
+            .map(|e| (e.t_ns, e.message.contains("flag went 0 to 1")))
+            .collect();
+        if flags.is_empty() {
+            flags.extend(events.iter().find(|e| e.kind == RunEventKind::ArcOn).map(|e| (e.t_ns, true)));
+        }
+        flags.sort_by_key(|f| f.0);
+        let flag_at = |t: i64| flags.iter().rev().find(|f| f.0 <= t).is_some_and(|f| f.1);
+        let mut text = String::with_capacity(joints.len() * 300);
+        for j in &joints {
+            let flag = if flag_at(j.t_ns) { 1.0 } else { 0.0 };
+            let _ = write!(text, "{:e},{flag:e}", seconds(j.t_ns - first.t_ns));
+            for q in j.r1_rad.iter().chain(&j.r2_rad).chain(&j.s1_rad) {
+                let _ = write!(text, ",{q:e}");
+            }
+            text.push('\n');
+        }
+        write_file(dir, Stream::JointRecording.file_name(), &text)?;
+        sidecar.starts_ns.insert(Stream::JointRecording, first.t_ns);
+        files.push((Stream::JointRecording.file_name().to_string(), joints.len()));
+    }
+    let weld: Vec<WeldState> = reader.read_rows(TimeRange::ALL)?;
+    if !weld.is_empty() {
+        let mut text = String::from("timestamp,voltage,current,feedrate,energy\n");
+        for w in &weld {
+            let _ = writeln!(
+                text,
+                "{:e},{:e},{:e},{:e},{:e}",
+                w.t_ns as f64 * 1e-3,
+                f64::from(w.voltage_v),
+                f64::from(w.current_a),
+                f64::from(w.wire_speed_m_per_min),
+                f64::from(w.energy_kj)
+            );
+        }
+        write_file(dir, Stream::Welding.file_name(), &text)?;
+        files.push((Stream::Welding.file_name().to_string(), weld.len()));
+    }
+    let current: Vec<CurrentSample> = reader.read_rows(TimeRange::ALL)?;
+    if let Some(first) = current.first() {
+        let mut text = String::from("timestamp,current\n");
+        for c in &current {
+            let _ = writeln!(text, "{:e},{:e}", seconds(c.t_ns - first.t_ns), f64::from(c.current_a));
+        }
+        write_file(dir, Stream::Current.file_name(), &text)?;
+        sidecar.starts_ns.insert(Stream::Current, first.t_ns);
+        files.push((Stream::Current.file_name().to_string(), current.len()));
+    }
+    let audio: Vec<AudioChunk> = reader.read_rows(TimeRange::ALL)?;
+    if let Some(first) = audio.first() {
+        let path = dir.join(Stream::Mic.file_name());
+        let spec = hound::WavSpec {
+            channels: 1,
+            sample_rate: first.sample_rate_hz.round() as u32,
+            bits_per_sample: 16,
+            sample_format: hound::SampleFormat::Int,
+        };
+        let mut w = hound::WavWriter::create(&path, spec).map_err(|e| io(&path, e))?;
+        let mut n = 0;
+        for c in &audio {
+            for s in &c.samples {
+                let v = (s * 32768.0).round().clamp(-32768.0, 32767.0) as i16;
+                w.write_sample(v).map_err(|e| io(&path, e))?;
+                n += 1;
+            }
+        }
+        w.finalize().map_err(|e| io(&path, e))?;
+        sidecar.starts_ns.insert(Stream::Mic, first.t_ns);
+        files.push((Stream::Mic.file_name().to_string(), n));
+    }
+    let scans: Vec<ScanFrame> = reader.read_rows(TimeRange::ALL)?;
+    if let Some(scan) = scans.first() {
+        let n = scan.points_mm.len() / 3;
+        let mut bytes = format!(
+            "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA binary\n"
+        )
+        .into_bytes();
+        for v in &scan.points_mm[..n * 3] {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        let path = dir.join("processed_pcd.pcd");
+        std::fs::write(&path, bytes).map_err(|e| io(&path, e))?;
+        files.push(("processed_pcd.pcd".into(), n));
+    }
+    let json = serde_json::to_string_pretty(&sidecar).unwrap_or_default();
+    write_file(dir, CLOCK_SIDECAR, &json)?;
+    Ok(files)
+}
+
+fn write_file(dir: &Path, name: &str, text: &str) -> Result<()> {
+    let path = dir.join(name);
+    std::fs::write(&path, text).map_err(|e| io(&path, e))
+}
