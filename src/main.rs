@@ -253,6 +253,17 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Import a folder of the research tools' recordings into a scratch folder of runs;
+    /// rows/s, against reading the same files' bytes and counting their lines.
+    ///
+    /// Example: waam bench import pipeline/tests/data/research/recordings --json
+    Import {
+        folder: PathBuf,
+        #[arg(long, default_value_t = 5)]
+        reps: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Slice the dense blade and the cup; layers/s and points/s, against one thread.
     Slice {
         #[arg(long, default_value_t = 3)]
@@ -417,6 +428,9 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 println!("dense blade: {:.3} s (target < 1 s)", r.blade_seconds);
             }
             Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(BenchCommand::Import { folder, reps, json }) => {
+            research::bench_import_cmd(&folder, reps, json)
         }
         Command::Bench(BenchCommand::Log { seconds, reps, keep, json }) => {
             if !(seconds > 0.0 && seconds.is_finite()) {

@@ -94,7 +94,9 @@ pub fn export_cmd(args: ExportArgs) -> Result<ExitCode> {
         return crate::research::export_cmd(a);
     }
     let (Some(runs), Some(parquet)) = (args.runs, args.parquet) else {
-        anyhow::bail!("waam export: give the runs and --parquet <folder>, or `research <run> <folder>`");
+        anyhow::bail!(
+            "waam export: give the runs and --parquet <folder>, or `research <run> <folder>`"
+        );
     };
     let session = SqlSession::open(&runs)?;
     let t = Instant::now();

@@ -58,7 +58,11 @@ pub fn import_cmd(cmd: ImportCommand) -> Result<ExitCode> {
     } else {
         for r in &reports {
             if r.already_imported {
-                println!("{}: already imported as {} (skipped)", r.folder.display(), r.path.display());
+                println!(
+                    "{}: already imported as {} (skipped)",
+                    r.folder.display(),
+                    r.path.display()
+                );
                 continue;
             }
             println!("{} -> {}", r.folder.display(), r.path.display());
@@ -121,6 +125,75 @@ pub fn export_cmd(args: ExportResearchArgs) -> Result<ExitCode> {
             println!("  {f:<22} {n:>8} rows");
         }
         println!("exported {} to {}", log.display(), report.folder.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `waam bench import`: the best of `reps` imports of `folder` (read, align, write a run
+/// into a scratch folder), against the best of `reps` plain reads of the same files that
+/// count their lines (the floor any reader pays).
+pub fn bench_import_cmd(folder: &std::path::Path, reps: usize, json: bool) -> Result<ExitCode> {
+    let cell = waam_schemas::config::CellConfig::reference();
+    let materials = MaterialTable::reference();
+    let folders = import::recording_folders(folder)?;
+    let files: Vec<PathBuf> = folders
+        .iter()
+        .flat_map(|f| std::fs::read_dir(f).into_iter().flatten().flatten().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .collect();
+    let reps = reps.max(1);
+    let mut baseline = f64::INFINITY;
+    let mut bytes = 0usize;
+    for _ in 0..reps {
+        let t = std::time::Instant::now();
+        let mut lines = 0usize;
+        bytes = 0;
+        for f in &files {
+            let b = std::fs::read(f)?;
+            lines += b.iter().filter(|&&c| c == b'\n').count();
+            bytes += b.len();
+        }
+        std::hint::black_box(lines);
+        baseline = baseline.min(t.elapsed().as_secs_f64());
+    }
+    let mut best = f64::INFINITY;
+    let mut rows = 0u64;
+    for _ in 0..reps {
+        let scratch =
+            std::env::temp_dir().join(format!("waam-bench-import-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&scratch);
+        let t = std::time::Instant::now();
+        rows = 0;
+        for f in &folders {
+            let rec = import::read_folder(f, &cell, false)?;
+            rows += import::import_folder(&rec, &scratch, &cell, &materials)?.rows;
+        }
+        best = best.min(t.elapsed().as_secs_f64());
+        let _ = std::fs::remove_dir_all(&scratch);
+    }
+    let v = serde_json::json!({
+        "folders": folders.len(),
+        "files": files.len(),
+        "bytes": bytes,
+        "rows": rows,
+        "import_s": best,
+        "rows_per_s": rows as f64 / best,
+        "baseline_read_s": baseline,
+        "x_baseline": best / baseline,
+        "profile": if cfg!(debug_assertions) { "debug" } else { "release" },
+    });
+    if json {
+        println!("{v}");
+    } else {
+        println!(
+            "{} folder(s), {} files, {:.1} MB, {rows} rows: imported in {best:.3} s ({:.0} rows/s), {:.1}x a plain read of the bytes ({baseline:.4} s); {} build",
+            folders.len(),
+            files.len(),
+            bytes as f64 / 1e6,
+            rows as f64 / best,
+            best / baseline,
+            v["profile"].as_str().unwrap_or_default()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -1404,3 +1404,51 @@ fn a_modbus_outage_of_an_external_sim_mid_arc_trips_the_print_and_the_source_dro
     let beads: Vec<TruthBead> = truth.read_rows(TimeRange::ALL).unwrap();
     assert!(beads.iter().map(|b| b.t_ns).max().unwrap() <= dog.t_ns, "metal after the arc out");
 }
+
+#[test]
+fn import_research_then_info_export_and_a_damaged_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipeline/tests/data/research");
+    let rec = data.join("recordings");
+    let o = waam(&["import", "research", rec.to_str().unwrap(), "--out", "runs", "--json"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let path = d.join(v[0]["path"].as_str().unwrap());
+    assert!(path.is_file() && path.ends_with("session.mcap"));
+    let o = waam(&["log", "info", path.to_str().unwrap()], d);
+    assert!(o.status.success());
+    let info = stdout(&o);
+    assert!(info.contains("/current/samples") && info.contains("19573"), "{info}");
+    assert!(info.contains("current            NOT ALIGNED"), "{info}");
+    let o = waam(&["log", "check", path.to_str().unwrap()], d);
+    assert!(o.status.success(), "{}", stdout(&o));
+    let o = waam(&["export", "research", path.parent().unwrap().to_str().unwrap(), "out"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in [
+        "joint_recording.csv",
+        "welding.csv",
+        "current.csv",
+        "mic_recording.wav",
+        "waam_clock.json",
+    ] {
+        assert!(d.join("out").join(f).is_file(), "{f}");
+    }
+    // The Parquet export still parses as before.
+    let o = waam(&["export", "runs"], d);
+    assert!(!o.status.success(), "no --parquet");
+    // A damaged file: a clear error with file, line and field, exit 1, no run written.
+    let bad = d.join("bad");
+    std::fs::create_dir(&bad).unwrap();
+    let text = std::fs::read_to_string(rec.join("current.csv")).unwrap();
+    std::fs::write(bad.join("current.csv"), text.replacen("\n1.", "\nx1.", 1)).unwrap();
+    std::fs::copy(rec.join("welding.csv"), bad.join("welding.csv")).unwrap();
+    let o = waam(&["import", "research", "bad", "--out", "runs2"], d);
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert!(e.contains("current.csv:") && e.contains(": timestamp: \"x1."), "{e}");
+    assert!(!d.join("runs2").exists(), "nothing written");
+    let o = waam(&["import", "research", "bad", "--out", "runs2", "--partial"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("NOT IMPORTED"), "{}", stdout(&o));
+}

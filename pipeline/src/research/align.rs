@@ -80,9 +80,43 @@ pub fn level_edges(samples: &[(i64, f64)], threshold: f64, hold_ns: i64) -> Edge
     Edges { edges, resolution_ns: period / 2, span }
 }
 
-/// The arc edges of a current: weld source rows or clamp samples.
+/// The window a fast current is averaged over before it is judged (ns): the short circuits
+/// of a CMT cycle (a few ms near zero, tens of times a second) must not read as arc ends.
+pub const CURRENT_WINDOW_NS: i64 = 10_000_000;
+
+/// The arc edges of a current: weld source rows or clamp samples. Samples faster than
+/// [`CURRENT_WINDOW_NS`] are averaged over it first.
 pub fn current_edges(samples: &[(i64, f64)]) -> Edges {
-    level_edges(samples, ARC_CURRENT_A, EDGE_HOLD_NS)
+    let span = (samples.first().map_or(0, |s| s.0), samples.last().map_or(0, |s| s.0));
+    let fast =
+        samples.len() > 1 && (span.1 - span.0) / (samples.len() as i64 - 1) < CURRENT_WINDOW_NS;
+    if !fast {
+        return level_edges(samples, ARC_CURRENT_A, EDGE_HOLD_NS);
+    }
+    let mut means: Vec<(i64, f64)> = vec![];
+    let mut acc = (0.0, 0usize);
+    let mut bin = 0;
+    for &(t, v) in samples {
+        let b = (t - span.0) / CURRENT_WINDOW_NS;
+        if b != bin && acc.1 > 0 {
+            means.push((
+                span.0 + bin * CURRENT_WINDOW_NS + CURRENT_WINDOW_NS / 2,
+                acc.0 / acc.1 as f64,
+            ));
+            acc = (0.0, 0);
+        }
+        bin = b;
+        acc.0 += v;
+        acc.1 += 1;
+    }
+    if acc.1 > 0 {
+        means
+            .push((span.0 + bin * CURRENT_WINDOW_NS + CURRENT_WINDOW_NS / 2, acc.0 / acc.1 as f64));
+    }
+    let mut e = level_edges(&means, ARC_CURRENT_A, EDGE_HOLD_NS);
+    e.resolution_ns = e.resolution_ns.max(CURRENT_WINDOW_NS / 2);
+    e.span = span;
+    e
 }
 
 /// The arc edges of a microphone: the RMS of 5 ms windows against a level between the
@@ -113,7 +147,8 @@ pub fn audio_edges(chunks: &[AudioChunk]) -> Edges {
     }
     let mut levels: Vec<f64> = env.iter().map(|e| e.1).collect();
     levels.sort_by(f64::total_cmp);
-    let pct = |p: f64| levels.get(((levels.len() as f64 - 1.0) * p) as usize).copied().unwrap_or(0.0);
+    let pct =
+        |p: f64| levels.get(((levels.len() as f64 - 1.0) * p) as usize).copied().unwrap_or(0.0);
     let (quiet, loud) = (pct(0.1), pct(0.9));
     let span = (env.first().map_or(0, |e| e.0), env.last().map_or(0, |e| e.0));
     if loud.partial_cmp(&(AUDIO_CONTRAST * quiet.max(1e-9))) != Some(std::cmp::Ordering::Greater) {
@@ -136,8 +171,9 @@ pub struct Offset {
 
 /// The offset that puts the edges of `b` on those of `a`: each pairing of an edge of `b`
 /// with an edge of `a` of the same kind proposes one; a proposal holds when every edge of
-/// `b` that falls inside `a`'s span lands on an edge of `a`. The proposal that matches most
-/// wins; a tie between different offsets is ambiguous, and so no alignment.
+/// `b` that falls inside `a`'s span lands on an edge of `a`, and at least two do (one, if
+/// a stream has only one). The proposal that matches most wins; a tie between different
+/// offsets is ambiguous, and so no alignment.
 pub fn match_edges(a: &Edges, b: &Edges) -> Result<Offset, String> {
     if a.edges.is_empty() || b.edges.is_empty() {
         return Err(format!(
@@ -159,7 +195,13 @@ pub fn match_edges(a: &Edges, b: &Edges) -> Result<Offset, String> {
                 if t < a.span.0 - tol || t > a.span.1 + tol {
                     continue;
                 }
-                match a.edges.iter().filter(|x| x.on == e.on).map(|x| x.t_ns - t).min_by_key(|r| r.abs()) {
+                match a
+                    .edges
+                    .iter()
+                    .filter(|x| x.on == e.on)
+                    .map(|x| x.t_ns - t)
+                    .min_by_key(|r| r.abs())
+                {
                     Some(r) if r.abs() <= tol => diffs.push(r + d),
                     _ => unmatched += 1,
                 }
@@ -179,6 +221,9 @@ pub fn match_edges(a: &Edges, b: &Edges) -> Result<Offset, String> {
             }
         }
     }
+    // One edge is a coincidence when either stream has more: at least two must agree.
+    let need = a.edges.len().min(b.edges.len()).min(2);
+    let best = best.filter(|(n, _, _)| *n >= need);
     let Some((n, _, diffs)) = best else {
         return Err(format!(
             "the arc edges do not agree ({} here, {} in the reference; {rejected} pairings tried)",
@@ -210,7 +255,12 @@ fn motion_start(rows: &[JointState], joints: &impl Fn(&JointState) -> Vec<f64>) 
 
 /// The RMS joint difference of `b` shifted by `d` against `a` (interpolated), over the
 /// samples of `b` inside `a`'s span, and how many there were.
-fn motion_rms(a: &[JointState], b: &[JointState], d: i64, joints: &impl Fn(&JointState) -> Vec<f64>) -> (f64, usize) {
+fn motion_rms(
+    a: &[JointState],
+    b: &[JointState],
+    d: i64,
+    joints: &impl Fn(&JointState) -> Vec<f64>,
+) -> (f64, usize) {
     let (mut sum, mut n) = (0.0, 0usize);
     let mut k = 0;
     for r in b {

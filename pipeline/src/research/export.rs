@@ -7,14 +7,16 @@
 //! shortest form that reads back to the same `f64`.
 
 use std::fmt::Write as _;
+
 use std::path::{Path, PathBuf};
 
 use waam_schemas::log::{LogReader, TimeRange};
 use waam_schemas::rows::{
-    AudioChunk, CurrentSample, JointState, RunConfig, RunEvent, RunEventKind, ScanFrame, WeldState,
+    AudioChunk, ClockSync, CurrentSample, JointState, RunConfig, RunEvent, RunEventKind, ScanFrame,
+    WeldState,
 };
 
-use super::import::{CLOCK_SIDECAR, Sidecar, Stream};
+use super::import::{CLOCK_SIDECAR, Sidecar, SidecarClock, Stream};
 use crate::error::{Error, Result};
 
 /// What an export wrote.
@@ -31,6 +33,12 @@ fn io(path: &Path, e: impl std::fmt::Display) -> Error {
 
 fn seconds(ns: i64) -> f64 {
     ns as f64 * 1e-9
+}
+
+/// Unix ns as microseconds, exactly: whole microseconds as an integer, else three decimals.
+fn micros(ns: i64) -> String {
+    let (us, rest) = (ns.div_euclid(1000), ns.rem_euclid(1000));
+    if rest == 0 { us.to_string() } else { format!("{us}.{rest:03}") }
 }
 
 /// Writes the run at `log_path` into `folder` (which must not exist yet): everything goes
@@ -56,16 +64,40 @@ pub fn export_run(log_path: &Path, folder: &Path) -> Result<ExportReport> {
     }
 }
 
+/// The rows of a topic, none if the log has no such channel.
+fn rows_of<R: waam_schemas::rows::Row>(reader: &LogReader) -> Result<Vec<R>> {
+    if reader.channels.values().any(|c| c.topic == R::TOPIC.name) {
+        Ok(reader.read_rows(TimeRange::ALL)?)
+    } else {
+        Ok(vec![])
+    }
+}
+
 fn write_all(log_path: &Path, dir: &Path) -> Result<Vec<(String, usize)>> {
     let reader = LogReader::open(log_path)?;
     let mut files = vec![];
     let mut sidecar = Sidecar::default();
-    if let Some(run) = reader.read_rows::<RunConfig>(TimeRange::ALL)?.first() {
+    if let Some(run) = rows_of::<RunConfig>(&reader)?.first() {
         sidecar.run_id = run.run_id.clone();
     }
-    let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL)?;
-    let joints: Vec<JointState> = reader
-        .read_rows::<JointState>(TimeRange::ALL)?
+    let events: Vec<RunEvent> = rows_of(&reader)?;
+    let sync: Vec<ClockSync> = rows_of(&reader)?;
+    // How the run knew each stream's time: an imported run has a row per stream; a run
+    // that waam recorded has every row on its own clock.
+    let clock_of =
+        |s: Stream, start_ns: i64| match sync.iter().rev().find(|c| c.device == s.as_str()) {
+            Some(c) => SidecarClock {
+                start_ns,
+                error_ns: (c.error_ns >= 0).then_some(c.error_ns),
+                method: c.domain.clone(),
+            },
+            None => SidecarClock {
+                start_ns,
+                error_ns: Some(0),
+                method: "recorded by waam on the run's clock".into(),
+            },
+        };
+    let joints: Vec<JointState> = rows_of::<JointState>(&reader)?
         .into_iter()
         .filter(|j| j.r1_rad.len() == 6 && j.r2_rad.len() == 6 && j.s1_rad.len() == 2)
         .collect();
@@ -78,7 +110,9 @@ fn write_all(log_path: &Path, dir: &Path) -> Result<Vec<(String, usize)>> {
             .map(|e| (e.t_ns, e.message.contains("flag went 0 to 1")))
             .collect();
         if flags.is_empty() {
-            flags.extend(events.iter().find(|e| e.kind == RunEventKind::ArcOn).map(|e| (e.t_ns, true)));
+            flags.extend(
+                events.iter().find(|e| e.kind == RunEventKind::ArcOn).map(|e| (e.t_ns, true)),
+            );
         }
         flags.sort_by_key(|f| f.0);
         let flag_at = |t: i64| flags.iter().rev().find(|f| f.0 <= t).is_some_and(|f| f.1);
@@ -92,17 +126,19 @@ fn write_all(log_path: &Path, dir: &Path) -> Result<Vec<(String, usize)>> {
             text.push('\n');
         }
         write_file(dir, Stream::JointRecording.file_name(), &text)?;
-        sidecar.starts_ns.insert(Stream::JointRecording, first.t_ns);
+        sidecar
+            .streams
+            .insert(Stream::JointRecording, clock_of(Stream::JointRecording, first.t_ns));
         files.push((Stream::JointRecording.file_name().to_string(), joints.len()));
     }
-    let weld: Vec<WeldState> = reader.read_rows(TimeRange::ALL)?;
+    let weld: Vec<WeldState> = rows_of(&reader)?;
     if !weld.is_empty() {
         let mut text = String::from("timestamp,voltage,current,feedrate,energy\n");
         for w in &weld {
             let _ = writeln!(
                 text,
-                "{:e},{:e},{:e},{:e},{:e}",
-                w.t_ns as f64 * 1e-3,
+                "{},{:e},{:e},{:e},{:e}",
+                micros(w.t_ns),
                 f64::from(w.voltage_v),
                 f64::from(w.current_a),
                 f64::from(w.wire_speed_m_per_min),
@@ -112,17 +148,18 @@ fn write_all(log_path: &Path, dir: &Path) -> Result<Vec<(String, usize)>> {
         write_file(dir, Stream::Welding.file_name(), &text)?;
         files.push((Stream::Welding.file_name().to_string(), weld.len()));
     }
-    let current: Vec<CurrentSample> = reader.read_rows(TimeRange::ALL)?;
+    let current: Vec<CurrentSample> = rows_of(&reader)?;
     if let Some(first) = current.first() {
         let mut text = String::from("timestamp,current\n");
         for c in &current {
-            let _ = writeln!(text, "{:e},{:e}", seconds(c.t_ns - first.t_ns), f64::from(c.current_a));
+            let _ =
+                writeln!(text, "{:e},{:e}", seconds(c.t_ns - first.t_ns), f64::from(c.current_a));
         }
         write_file(dir, Stream::Current.file_name(), &text)?;
-        sidecar.starts_ns.insert(Stream::Current, first.t_ns);
+        sidecar.streams.insert(Stream::Current, clock_of(Stream::Current, first.t_ns));
         files.push((Stream::Current.file_name().to_string(), current.len()));
     }
-    let audio: Vec<AudioChunk> = reader.read_rows(TimeRange::ALL)?;
+    let audio: Vec<AudioChunk> = rows_of(&reader)?;
     if let Some(first) = audio.first() {
         let path = dir.join(Stream::Mic.file_name());
         let spec = hound::WavSpec {
@@ -141,10 +178,10 @@ fn write_all(log_path: &Path, dir: &Path) -> Result<Vec<(String, usize)>> {
             }
         }
         w.finalize().map_err(|e| io(&path, e))?;
-        sidecar.starts_ns.insert(Stream::Mic, first.t_ns);
+        sidecar.streams.insert(Stream::Mic, clock_of(Stream::Mic, first.t_ns));
         files.push((Stream::Mic.file_name().to_string(), n));
     }
-    let scans: Vec<ScanFrame> = reader.read_rows(TimeRange::ALL)?;
+    let scans: Vec<ScanFrame> = rows_of(&reader)?;
     if let Some(scan) = scans.first() {
         let n = scan.points_mm.len() / 3;
         let mut bytes = format!(

@@ -4,14 +4,14 @@
 use std::path::{Path, PathBuf};
 
 use sha2::{Digest, Sha256};
+use waam_schemas::Timestamp;
 use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::{LogWriter, WriterOptions};
+use waam_schemas::rows::Row;
 use waam_schemas::rows::{
     AudioChunk, ClockSync, CurrentSample, JointState, RunConfig, RunEvent, RunEventKind, ScanFrame,
     WeldState,
 };
-use waam_schemas::Timestamp;
-use waam_schemas::rows::Row;
 use waam_schemas::run_id::RunId;
 
 use super::align::{self, Edges, Offset};
@@ -24,7 +24,9 @@ use crate::error::{Error, Result};
 pub const CLOCK_SIDECAR: &str = "waam_clock.json";
 
 /// One stream of a recording folder.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Stream {
     JointRecording,
@@ -99,8 +101,18 @@ pub struct Recording {
 #[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Sidecar {
     pub run_id: String,
-    /// Unix ns of each own-zero stream's zero.
-    pub starts_ns: std::collections::BTreeMap<Stream, i64>,
+    /// Each own-zero stream's first row on the run's clock, and how well that was known.
+    pub streams: std::collections::BTreeMap<Stream, SidecarClock>,
+}
+
+/// One stream's clock as the exported run had it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SidecarClock {
+    /// Unix ns of the stream's first row.
+    pub start_ns: i64,
+    /// The uncertainty of that in the run (ns); `None`: the run had not aligned it either.
+    pub error_ns: Option<i64>,
+    pub method: String,
 }
 
 /// The cell's pulses per degree, R1, R2, S1 (14 axes), for raw pulse recordings.
@@ -109,7 +121,10 @@ pub fn pulses_per_deg(cell: &CellConfig) -> Result<[f64; 14]> {
     let mut at = 0;
     for (name, n) in [("r1", 6), ("r2", 6), ("s1", 2)] {
         let r = cell.robots.get(name).ok_or_else(|| {
-            Error::config(format!("robots.{name}"), "the cell has no such robot, needed for pulse recordings")
+            Error::config(
+                format!("robots.{name}"),
+                "the cell has no such robot, needed for pulse recordings",
+            )
         })?;
         if r.pulses_per_deg.len() != n {
             return Err(Error::config(
@@ -192,7 +207,8 @@ pub fn read_folder(folder: &Path, cell: &CellConfig, partial: bool) -> Result<Re
     };
     for path in entries {
         let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
-        let ext = path.extension().and_then(|x| x.to_str()).unwrap_or_default().to_ascii_lowercase();
+        let ext =
+            path.extension().and_then(|x| x.to_str()).unwrap_or_default().to_ascii_lowercase();
         match (name.as_str(), ext.as_str()) {
             ("joint_recording.csv", _) => match read::joint_recording(&path) {
                 Ok((r, f)) => (rec.joints, rec.flags) = (Some(r), f),
@@ -226,7 +242,12 @@ pub fn read_folder(folder: &Path, cell: &CellConfig, partial: bool) -> Result<Re
                     Err(m) => fail(
                         &mut rec,
                         &path,
-                        Error::Data { path: path.clone(), line: None, field: "json".into(), message: m },
+                        Error::Data {
+                            path: path.clone(),
+                            line: None,
+                            field: "json".into(),
+                            message: m,
+                        },
                     )?,
                 }
             }
@@ -238,7 +259,9 @@ pub fn read_folder(folder: &Path, cell: &CellConfig, partial: bool) -> Result<Re
                 Ok(p) => rec.scan = Some((path.clone(), p)),
                 Err(e) => fail(&mut rec, &path, e)?,
             },
-            (_, "wav" | "pcd") => rec.ignored.push((path, "a second file of that kind: the first is imported")),
+            (_, "wav" | "pcd") => {
+                rec.ignored.push((path, "a second file of that kind: the first is imported"))
+            }
             _ => rec.ignored.push((path, "not a recording format waam reads")),
         }
     }
@@ -274,12 +297,14 @@ fn arc_edges(rec: &Recording, s: Stream) -> Option<Edges> {
     match s {
         Stream::Welding => {
             let w = rec.weld.as_ref()?;
-            let v: Vec<(i64, f64)> = w.rows.iter().map(|r| (r.t_ns, f64::from(r.current_a))).collect();
+            let v: Vec<(i64, f64)> =
+                w.rows.iter().map(|r| (r.t_ns, f64::from(r.current_a))).collect();
             Some(align::level_edges(&v, align::ARC_CURRENT_A, 0))
         }
         Stream::Current => {
             let c = rec.current.as_ref()?;
-            let v: Vec<(i64, f64)> = c.rows.iter().map(|r| (r.t_ns, f64::from(r.current_a))).collect();
+            let v: Vec<(i64, f64)> =
+                c.rows.iter().map(|r| (r.t_ns, f64::from(r.current_a))).collect();
             Some(align::current_edges(&v))
         }
         Stream::Mic => Some(align::audio_edges(&rec.audio.as_ref()?.rows)),
@@ -331,14 +356,28 @@ pub fn align_streams(rec: &Recording) -> Vec<StreamClock> {
     if let Some(r) = &rec.scan_joints {
         streams.push(of(Stream::ScanJoints, r));
     }
+    let sidecar = |s: &S| rec.sidecar.as_ref().and_then(|c| c.streams.get(&s.stream)).cloned();
     // (offset, error, method) per stream.
     let mut placed: Vec<Option<(i64, i64, String)>> = streams
         .iter()
-        .map(|s| match (s.epoch, rec.sidecar.as_ref().and_then(|c| c.starts_ns.get(&s.stream))) {
+        .map(|s| match (s.epoch, sidecar(s)) {
             (Epoch::Unix, _) => Some((0, 0, "unix time stamps in the file".to_string())),
-            (Epoch::OwnZero, Some(&start)) => {
-                Some((start, 0, format!("the stream's start that waam export wrote ({CLOCK_SIDECAR})")))
-            }
+            (Epoch::OwnZero, Some(SidecarClock { start_ns, error_ns: Some(e), method })) => Some((
+                start_ns - s.span.0,
+                e,
+                format!("as the exported run had it ({CLOCK_SIDECAR}): {method}"),
+            )),
+            _ => None,
+        })
+        .collect();
+    // Streams the exported run had not aligned either: back where it put them, still unaligned.
+    let kept: Vec<Option<(i64, String)>> = streams
+        .iter()
+        .map(|s| match (s.epoch, sidecar(s)) {
+            (Epoch::OwnZero, Some(SidecarClock { start_ns, error_ns: None, method })) => Some((
+                start_ns - s.span.0,
+                format!("as the exported run had it ({CLOCK_SIDECAR}): {method}"),
+            )),
             _ => None,
         })
         .collect();
@@ -348,7 +387,7 @@ pub fn align_streams(rec: &Recording) -> Vec<StreamClock> {
     loop {
         let mut progress = false;
         for i in 0..streams.len() {
-            if placed[i].is_some() {
+            if placed[i].is_some() || kept[i].is_some() {
                 continue;
             }
             let s = streams[i].stream;
@@ -375,16 +414,22 @@ pub fn align_streams(rec: &Recording) -> Vec<StreamClock> {
                 };
                 match result {
                     Ok((o, how)) => {
-                        let better = found.as_ref().is_none_or(|f| o.error_ns + err_j < f.0.error_ns + f.1);
+                        let better =
+                            found.as_ref().is_none_or(|f| o.error_ns + err_j < f.0.error_ns + f.1);
                         if better {
-                            found = Some((Offset { offset_ns: o.offset_ns + off_j, ..o }, err_j, how));
+                            found =
+                                Some((Offset { offset_ns: o.offset_ns + off_j, ..o }, err_j, how));
                         }
                     }
                     Err(e) => why[i].push(format!("against {}: {e}", r.as_str())),
                 }
             }
             if let Some((o, err_j, how)) = found {
-                placed[i] = Some((o.offset_ns, o.error_ns + err_j, format!("{how} ({} matched)", o.matched)));
+                placed[i] = Some((
+                    o.offset_ns,
+                    o.error_ns + err_j,
+                    format!("{how} ({} matched)", o.matched),
+                ));
                 progress = true;
             }
         }
@@ -393,27 +438,33 @@ pub fn align_streams(rec: &Recording) -> Vec<StreamClock> {
         }
     }
     // The run's start: the earliest placed row; with nothing placed, the files' modification time.
-    let start = streams
-        .iter()
-        .zip(&placed)
-        .filter_map(|(s, p)| p.as_ref().map(|p| s.span.0 + p.0))
-        .min();
+    let start =
+        streams.iter().zip(&placed).filter_map(|(s, p)| p.as_ref().map(|p| s.span.0 + p.0)).min();
     let (start, start_how) = match start {
         Some(t) => (t, "the run's first row with a known time".to_string()),
-        None => (folder_mtime_ns(rec), "the files' modification time (no stream carries a date)".to_string()),
+        None => (
+            folder_mtime_ns(rec),
+            "the files' modification time (no stream carries a date)".to_string(),
+        ),
     };
     streams
         .into_iter()
         .zip(placed)
         .zip(why)
-        .map(|((s, p), why)| {
-            let (offset_ns, error_ns, method) = match p {
-                Some((o, e, m)) => (o, Some(e), m),
-                None => {
+        .zip(kept)
+        .map(|(((s, p), why), kept)| {
+            let (offset_ns, error_ns, method) = match (p, kept) {
+                (Some((o, e, m)), _) => (o, Some(e), m),
+                (None, Some((o, m))) => (o, None, m),
+                (None, None) => {
                     let reason = if why.is_empty() {
                         match s.stream {
-                            Stream::Welding | Stream::Current | Stream::Mic => "no other arc stream with a known time".to_string(),
-                            Stream::JointRecording => "no pulse recording with a known time".to_string(),
+                            Stream::Welding | Stream::Current | Stream::Mic => {
+                                "no other arc stream with a known time".to_string()
+                            }
+                            Stream::JointRecording => {
+                                "no pulse recording with a known time".to_string()
+                            }
                             _ => "nothing to align it with".to_string(),
                         }
                     } else {
@@ -499,7 +550,12 @@ fn run_id_for(rec: &Recording, start_ns: i64) -> Result<RunId> {
         }
     }
     let d = h.finalize();
-    Ok(RunId::new(Timestamp(start_ns), "research", "unknown", u32::from_le_bytes([d[0], d[1], d[2], d[3]]))?)
+    Ok(RunId::new(
+        Timestamp(start_ns),
+        "research",
+        "unknown",
+        u32::from_le_bytes([d[0], d[1], d[2], d[3]]),
+    )?)
 }
 
 fn manifest_files(rec: &Recording) -> Vec<(PathBuf, &'static str)> {
@@ -568,7 +624,8 @@ pub fn import_folder(
     if dir.exists() {
         return Ok(report(dir.join("session.mcap"), 0, true));
     }
-    std::fs::create_dir_all(&dir).map_err(|e| Error::Io { path: dir.clone(), message: e.to_string() })?;
+    std::fs::create_dir_all(&dir)
+        .map_err(|e| Error::Io { path: dir.clone(), message: e.to_string() })?;
     let written = write_run(rec, &clocks, &warnings, &run_id, start, &dir, cell, materials);
     match written {
         Ok((path, rows)) => Ok(report(path, rows, false)),
@@ -642,7 +699,10 @@ fn write_run(
         let file = c.file.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
         let mut m = format!("{file}: {} rows, {}", c.rows, c.method);
         if c.backwards > 0 {
-            m.push_str(&format!("; time went backwards at {} steps, rows sorted stably", c.backwards));
+            m.push_str(&format!(
+                "; time went backwards at {} steps, rows sorted stably",
+                c.backwards
+            ));
         }
         events.push(note(start, "import", m));
     }
@@ -666,11 +726,18 @@ fn write_run(
         }
         for &(t, on) in rec.flags.iter().skip(1) {
             let what = if on { "0 to 1 (the weld started)" } else { "1 to 0" };
-            events.push(note(t + o, "joint_recording", format!("the recording script's flag went {what}")));
+            events.push(note(
+                t + o,
+                "joint_recording",
+                format!("the recording script's flag went {what}"),
+            ));
         }
         rows += publish_all(&log, &shifted(&j.rows, o, |r, t| r.t_ns = t))?;
     } else if let Some(p) = &rec.pulses {
-        rows += publish_all(&log, &shifted(&p.rows, offset(Stream::PulseRecording), |r, t| r.t_ns = t))?;
+        rows += publish_all(
+            &log,
+            &shifted(&p.rows, offset(Stream::PulseRecording), |r, t| r.t_ns = t),
+        )?;
     }
     if rec.joints.is_some()
         && let Some(p) = &rec.pulses
@@ -688,7 +755,8 @@ fn write_run(
         && rec.joints.is_none()
         && rec.pulses.is_none()
     {
-        rows += publish_all(&log, &shifted(&s.rows, offset(Stream::ScanJoints), |r, t| r.t_ns = t))?;
+        rows +=
+            publish_all(&log, &shifted(&s.rows, offset(Stream::ScanJoints), |r, t| r.t_ns = t))?;
     }
     if let Some(w) = &rec.weld {
         rows += publish_all(&log, &shifted(&w.rows, offset(Stream::Welding), |r, t| r.t_ns = t))?;
@@ -700,15 +768,29 @@ fn write_run(
         rows += publish_all(&log, &shifted(&a.rows, offset(Stream::Mic), |r, t| r.t_ns = t))?;
     }
     if let Some((path, points)) = &rec.scan {
-        let t = rec.scan_joints.as_ref().and_then(|s| s.rows.first()).map_or(start, |r| r.t_ns + offset(Stream::ScanJoints));
+        let t = rec
+            .scan_joints
+            .as_ref()
+            .and_then(|s| s.rows.first())
+            .map_or(start, |r| r.t_ns + offset(Stream::ScanJoints));
         let frame: ScanFrame = read::scan_frame(points, t);
         rows += publish_all(&log, std::slice::from_ref(&frame))?;
-        events.push(note(t, "import", format!("{}: {} points, the scanner's pose unknown (identity)", path.display(), points.len())));
+        events.push(note(
+            t,
+            "import",
+            format!(
+                "{}: {} points, the scanner's pose unknown (identity)",
+                path.display(),
+                points.len()
+            ),
+        ));
     }
     // Arc events from the finest aligned arc stream.
     let arc = clocks
         .iter()
-        .filter(|c| c.aligned() && matches!(c.stream, Stream::Current | Stream::Mic | Stream::Welding))
+        .filter(|c| {
+            c.aligned() && matches!(c.stream, Stream::Current | Stream::Mic | Stream::Welding)
+        })
         .min_by(|a, b| a.period_s.total_cmp(&b.period_s));
     if let Some(c) = arc
         && let Some(e) = arc_edges(rec, c.stream)
@@ -718,7 +800,11 @@ fn write_run(
                 t_ns: edge.t_ns + c.offset_ns,
                 kind: if edge.on { RunEventKind::ArcOn } else { RunEventKind::ArcOff },
                 source: c.stream.as_str().into(),
-                message: format!("arc {} in {}", if edge.on { "on" } else { "off" }, c.stream.as_str()),
+                message: format!(
+                    "arc {} in {}",
+                    if edge.on { "on" } else { "off" },
+                    c.stream.as_str()
+                ),
                 ..RunEvent::default()
             });
         }

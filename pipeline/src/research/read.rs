@@ -36,7 +36,12 @@ pub struct Read<R> {
 }
 
 fn data_error(path: &Path, line: Option<u64>, field: &str, message: impl Into<String>) -> Error {
-    Error::Data { path: path.to_path_buf(), line, field: field.to_string(), message: message.into() }
+    Error::Data {
+        path: path.to_path_buf(),
+        line,
+        field: field.to_string(),
+        message: message.into(),
+    }
 }
 
 fn io_error(path: &Path, e: impl std::fmt::Display) -> Error {
@@ -86,7 +91,12 @@ fn numeric_csv(path: &Path, columns: &[&str], header: bool) -> Result<Vec<(u64, 
                 path,
                 Some(line),
                 "record",
-                format!("{} columns, expected {} ({})", record.len(), columns.len(), columns.join(",")),
+                format!(
+                    "{} columns, expected {} ({})",
+                    record.len(),
+                    columns.len(),
+                    columns.join(",")
+                ),
             ));
         }
         let mut values = Vec::with_capacity(columns.len());
@@ -124,14 +134,23 @@ fn sort_by_time<R>(rows: &mut [R], t: impl Fn(&R) -> i64) -> (usize, f64) {
     (backwards, period)
 }
 
+/// Seconds to ns, exact to the nanosecond for Unix seconds too (the whole seconds apart: a
+/// product near 1.7e18 in f64 would round to 256 ns).
 fn seconds_to_ns(s: f64) -> i64 {
-    (s * 1e9).round() as i64
+    let whole = s.floor();
+    whole as i64 * 1_000_000_000 + ((s - whole) * 1e9).round() as i64
+}
+
+/// Microseconds to ns, exact for whole microseconds (as the weld source logs them).
+fn micros_to_ns(us: f64) -> i64 {
+    let whole = us.floor();
+    whole as i64 * 1000 + ((us - whole) * 1e3).round() as i64
 }
 
 /// The 16 columns of a joint recording.
 pub const JOINT_RECORDING_COLUMNS: [&str; 16] = [
-    "t_s", "flag", "r1_q1", "r1_q2", "r1_q3", "r1_q4", "r1_q5", "r1_q6", "r2_q1", "r2_q2",
-    "r2_q3", "r2_q4", "r2_q5", "r2_q6", "s1_q1", "s1_q2",
+    "t_s", "flag", "r1_q1", "r1_q2", "r1_q3", "r1_q4", "r1_q5", "r1_q6", "r2_q1", "r2_q2", "r2_q3",
+    "r2_q4", "r2_q5", "r2_q6", "s1_q1", "s1_q2",
 ];
 
 /// The recording script's weld flag at each change, `(t_ns, on)`.
@@ -187,7 +206,12 @@ pub fn pulse_recording(path: &Path, pulses_per_deg: &[f64; 14]) -> Result<Read<J
         let mut rad = [0.0; 14];
         for (k, p) in v[1..].iter().enumerate() {
             if p.fract() != 0.0 {
-                return Err(data_error(path, Some(*line), names[k + 1], format!("{p} is not a pulse count")));
+                return Err(data_error(
+                    path,
+                    Some(*line),
+                    names[k + 1],
+                    format!("{p} is not a pulse count"),
+                ));
             }
             rad[k] = (p / pulses_per_deg[k]).to_radians();
         }
@@ -222,7 +246,10 @@ fn unix_plausible(path: &Path, t_ns: Option<i64>, field: &str) -> Result<()> {
             path,
             None,
             field,
-            format!("{} s since the Unix epoch is not between 2000 and 2100: another unit?", t as f64 * 1e-9),
+            format!(
+                "{} s since the Unix epoch is not between 2000 and 2100: another unit?",
+                t as f64 * 1e-9
+            ),
         )),
         _ => Ok(()),
     }
@@ -231,11 +258,12 @@ fn unix_plausible(path: &Path, t_ns: Option<i64>, field: &str) -> Result<()> {
 /// The weld source's CSV log: Unix microseconds, voltage (V), current (A), wire feed (m/min)
 /// and energy (its unit is not documented: kept as the device gave it).
 pub fn welding(path: &Path) -> Result<Read<WeldState>> {
-    let records = numeric_csv(path, &["timestamp", "voltage", "current", "feedrate", "energy"], true)?;
+    let records =
+        numeric_csv(path, &["timestamp", "voltage", "current", "feedrate", "energy"], true)?;
     let mut rows: Vec<WeldState> = records
         .iter()
         .map(|(_, v)| WeldState {
-            t_ns: (v[0] * 1e3).round() as i64,
+            t_ns: micros_to_ns(v[0]),
             voltage_v: v[1] as f32,
             current_a: v[2] as f32,
             wire_speed_m_per_min: v[3] as f32,
@@ -323,7 +351,14 @@ pub fn wav(path: &Path) -> Result<Read<AudioChunk>> {
     if channels > 1 {
         notes.push(format!("{channels} channels: the first kept"));
     }
-    Ok(Read { path: path.into(), rows, epoch: Epoch::OwnZero, backwards: 0, period_s: 1.0 / rate, notes })
+    Ok(Read {
+        path: path.into(),
+        rows,
+        epoch: Epoch::OwnZero,
+        backwards: 0,
+        period_s: 1.0 / rate,
+        notes,
+    })
 }
 
 fn wav_error(path: &Path, e: hound::Error) -> Error {
@@ -360,7 +395,9 @@ pub fn pcd(path: &Path) -> Result<Vec<[f32; 3]>> {
         let ints = |what: &str| -> Result<Vec<usize>> {
             rest.iter()
                 .map(|w| {
-                    w.parse().map_err(|_| data_error(path, Some(line_no), what, format!("{w:?} is not a count")))
+                    w.parse().map_err(|_| {
+                        data_error(path, Some(line_no), what, format!("{w:?} is not a count"))
+                    })
                 })
                 .collect()
         };
@@ -384,7 +421,16 @@ pub fn pcd(path: &Path) -> Result<Vec<[f32; 3]>> {
         counts = vec![1; fields.len()];
     }
     if sizes.len() != fields.len() || types.len() != fields.len() || counts.len() != fields.len() {
-        return Err(bad("FIELDS", format!("{} fields but {} sizes, {} types, {} counts", fields.len(), sizes.len(), types.len(), counts.len())));
+        return Err(bad(
+            "FIELDS",
+            format!(
+                "{} fields but {} sizes, {} types, {} counts",
+                fields.len(),
+                sizes.len(),
+                types.len(),
+                counts.len()
+            ),
+        ));
     }
     // (field index, byte offset in a binary record, size, name) of x, y and z.
     let mut xyz = [(0usize, 0usize, 0usize, ""); 3];
@@ -395,7 +441,13 @@ pub fn pcd(path: &Path) -> Result<Vec<[f32; 3]>> {
             .ok_or_else(|| bad("FIELDS", format!("no {name} field in {fields:?}")))?;
         let float = types[i].eq_ignore_ascii_case("F") && (sizes[i] == 4 || sizes[i] == 8);
         if !float || counts[i] != 1 {
-            return Err(bad("TYPE", format!("field {name} is {}{} x{}; expected F4 or F8", types[i], sizes[i], counts[i])));
+            return Err(bad(
+                "TYPE",
+                format!(
+                    "field {name} is {}{} x{}; expected F4 or F8",
+                    types[i], sizes[i], counts[i]
+                ),
+            ));
         }
         let offset: usize = (0..i).map(|j| sizes[j] * counts[j]).sum();
         xyz[k] = (i, offset, sizes[i], name);
@@ -405,7 +457,10 @@ pub fn pcd(path: &Path) -> Result<Vec<[f32; 3]>> {
             let stride: usize = sizes.iter().zip(&counts).map(|(s, c)| s * c).sum();
             let body = &bytes[at.min(bytes.len())..];
             if body.len() < n * stride {
-                return Err(bad("DATA", format!("truncated: {} bytes for {n} points of {stride} bytes", body.len())));
+                return Err(bad(
+                    "DATA",
+                    format!("truncated: {} bytes for {n} points of {stride} bytes", body.len()),
+                ));
             }
             (0..n)
                 .map(|p| {
@@ -430,15 +485,19 @@ pub fn pcd(path: &Path) -> Result<Vec<[f32; 3]>> {
                 let mut p = [0f32; 3];
                 for (c, &(i, _, _, name)) in xyz.iter().enumerate() {
                     let word = counts[..i].iter().sum::<usize>();
-                    let w = words.get(word).ok_or_else(|| data_error(path, line, name, "missing"))?;
-                    p[c] = w
-                        .parse()
-                        .map_err(|_| data_error(path, line, name, format!("{w:?} is not a number")))?;
+                    let w =
+                        words.get(word).ok_or_else(|| data_error(path, line, name, "missing"))?;
+                    p[c] = w.parse().map_err(|_| {
+                        data_error(path, line, name, format!("{w:?} is not a number"))
+                    })?;
                 }
                 out.push(p);
             }
             if out.len() != n {
-                return Err(bad("POINTS", format!("the header says {n}, the data holds {}", out.len())));
+                return Err(bad(
+                    "POINTS",
+                    format!("the header says {n}, the data holds {}", out.len()),
+                ));
             }
             out
         }
