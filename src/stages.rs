@@ -170,15 +170,19 @@ pub fn program_cmd(args: ProgramArgs) -> Result<ExitCode> {
 }
 
 #[derive(Args, Debug)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct CalibrateArgs {
+    #[command(subcommand)]
+    action: Option<CalibrateAction>,
     /// A run folder (its session.mcap) or a log with /mocap/markers and /robot/joint_state.
-    input: PathBuf,
+    #[arg(required = true)]
+    input: Option<PathBuf>,
     /// The cell configuration to start from (default: the embedded reference cell).
     #[arg(long)]
     cell: Option<PathBuf>,
     /// Where to write the calibrated cell.toml.
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(long, required = true)]
+    out: Option<PathBuf>,
     /// The robot whose base is the world frame.
     #[arg(long, default_value = "r1")]
     reference: String,
@@ -189,10 +193,67 @@ pub struct CalibrateArgs {
     json: bool,
 }
 
+#[derive(clap::Subcommand, Debug)]
+enum CalibrateAction {
+    /// The cell from the research testbed's own configuration files: robot POE models
+    /// (`*_robot_default_config.yml`), pulses per degree, base poses (`D500B_pose.csv`,
+    /// `MA1440_pose.csv`) and tool frames (`torch.csv`, `positioner_tcp.csv`, `flir.csv`).
+    ///
+    /// Example: waam calibrate import-testbed ../shared/data/research/testbed-config --out lab.toml
+    ImportTestbed {
+        /// The testbed-config folder.
+        folder: PathBuf,
+        /// The cell to start from (devices, addresses; default: the reference cell).
+        #[arg(long)]
+        cell: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn import_testbed_cmd(
+    folder: &Path,
+    base: Option<&Path>,
+    out: &Path,
+    json: bool,
+) -> Result<ExitCode> {
+    let base = load_cell(base)?;
+    let (cell, report) = waam_pipeline::research::testbed::import_testbed(folder, &base)?;
+    let text = format!(
+        "# The research testbed's cell, from the configuration files in {} (waam calibrate import-testbed).\n{}",
+        folder.display(),
+        cell.to_toml_string()
+    );
+    let tmp = out.with_extension("toml.part");
+    std::fs::write(&tmp, &text).with_context(|| tmp.display().to_string())?;
+    std::fs::rename(&tmp, out).with_context(|| out.display().to_string())?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        for f in &report.used {
+            println!("  read {}", f.display());
+        }
+        for n in &report.notes {
+            println!("  note: {n}");
+        }
+        println!("wrote {}", out.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 pub fn calibrate_cmd(args: CalibrateArgs) -> Result<ExitCode> {
+    if let Some(CalibrateAction::ImportTestbed { folder, cell, out, json }) = &args.action {
+        return import_testbed_cmd(folder, cell.as_deref(), out, *json);
+    }
+    let (Some(input), Some(out)) = (args.input.clone(), args.out.clone()) else {
+        bail!(
+            "waam calibrate: give a log and --out <cell.toml>, or `import-testbed <folder> --out <cell.toml>`"
+        );
+    };
     let mut cell = load_cell(args.cell.as_deref())?;
-    let log =
-        if args.input.is_dir() { args.input.join("session.mcap") } else { args.input.clone() };
+    let log = if input.is_dir() { input.join("session.mcap") } else { input.clone() };
     let reader = LogReader::open(&log)?;
     let joints = reader.read_rows::<JointState>(TimeRange::ALL)?;
     let frames = reader.read_rows::<MocapFrame>(TimeRange::ALL)?;
@@ -209,11 +270,11 @@ pub fn calibrate_cmd(args: CalibrateArgs) -> Result<ExitCode> {
     let cal = calibrate(&cell, &obs, &args.reference)
         .map_err(|e| anyhow::anyhow!("{}: {e}", log.display()))?;
     cal.apply(&mut cell, args.tcp);
-    cell.validate(&args.out.display().to_string())?;
+    cell.validate(&out.display().to_string())?;
     let text = cell.to_toml_string();
-    let tmp = args.out.with_extension("toml.part");
+    let tmp = out.with_extension("toml.part");
     std::fs::write(&tmp, &text).with_context(|| tmp.display().to_string())?;
-    std::fs::rename(&tmp, &args.out).with_context(|| args.out.display().to_string())?;
+    std::fs::rename(&tmp, &out).with_context(|| out.display().to_string())?;
     if args.json {
         println!("{}", serde_json::to_string(&cal.summary())?);
     } else {
@@ -236,7 +297,7 @@ pub fn calibrate_cmd(args: CalibrateArgs) -> Result<ExitCode> {
                 s.outliers
             );
         }
-        println!("wrote {}", args.out.display());
+        println!("wrote {}", out.display());
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -99,6 +99,16 @@ impl Positioner {
         subproblems::sp1(&self.chain.h[0], &v, &goal).unwrap_or(0.0)
     }
 
+    /// The angle (rad) between `dir_in_plate` and the turntable axis (either sense): near
+    /// zero the turntable angle of an alignment is ill-defined, whatever the tilt it needs
+    /// (with the base tilted, as the testbed's is by 14.7 deg, a vertical direction needs a
+    /// tilt of that much, not 0).
+    pub fn axis_angle(&self, dir_in_plate: &Vec3) -> f64 {
+        let a_last = self.chain.flange_rotation
+            * (self.flange_from_plate.rotation * dir_in_plate.normalize());
+        a_last.dot(&self.chain.h[1].normalize()).abs().min(1.0).acos()
+    }
+
     /// The direction `dir_in_plate` in the world at joints `q`.
     pub fn world_direction(&self, q: &Joints2, dir_in_plate: &Vec3) -> Vec3 {
         self.world_from_plate(q).rotation * dir_in_plate

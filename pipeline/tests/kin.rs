@@ -38,10 +38,12 @@ fn zero_pose_matches_the_configured_links() {
     // D500B: P0 + P1 = (0, 0, 530); the plate 50 mm higher.
     let f = c.positioner.chain.fk(&[0.0, 0.0]);
     assert!((f.translation.vector - Vector3::new(0.0, 0.0, 530.0)).norm() < 1e-12);
+    // The plate at the zero pose: the base (REFERENCE.md §2's calibrated D500B pose) plus
+    // 580 mm along the base's z, the matrix's third column.
     let plate = c.positioner.world_from_plate(&[0.0, 0.0]);
-    assert!(
-        (plate.translation.vector - Vector3::new(1651.8, -908.3, -807.2 + 580.0)).norm() < 1e-9
-    );
+    let base_z = Vector3::new(0.001072, 0.253251, 0.967400);
+    let want: Vector3<f64> = Vector3::new(1651.831, -908.336, -807.234) + base_z * 580.0;
+    assert!((plate.translation.vector - want).norm() < 0.01, "{}", plate.translation.vector);
     // Joint 1 of the MA2010 turns about base z: +90° takes the flange from +x to +y.
     let f = c.welder.chain.fk(&[std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0, 0.0, 0.0]);
     assert!((f.translation.vector - Vector3::new(0.0, 1332.0, 960.0)).norm() < 1e-9);
@@ -180,8 +182,11 @@ fn pulses_round_trip_within_half_a_pulse() {
 #[test]
 fn positioner_alignment_matches_the_published_closed_form() {
     // REFERENCE.md §4, for the D500B with an identity base rotation: q1 = atan2(|a_xy|, a_z),
-    // q2 = atan2(a_y, a_x), and the second solution (-q1, q2 + π).
-    let c = cell();
+    // q2 = atan2(a_y, a_x), and the second solution (-q1, q2 + π). The reference cell's base
+    // is tilted (the testbed's calibration): level it for the published form.
+    let mut config = CellConfig::reference();
+    config.robots.get_mut("s1").unwrap().world_from_base.rotation_wxyz = [1.0, 0.0, 0.0, 0.0];
+    let c = CellKinematics::from_config(&config).unwrap();
     let mut rng = SmallRng::seed_from_u64(11);
     for _ in 0..500 {
         let a: Vector3<f64> = Vector3::new(
@@ -208,6 +213,33 @@ fn positioner_alignment_matches_the_published_closed_form() {
     }
     // On the turntable axis the turntable angle is free.
     assert!(c.positioner.align(&Vector3::z()).is_none());
+    // With the testbed's tilted base every solution still turns the direction onto world +z,
+    // and the plate normal needs the base's 14.67 deg of tilt back, at any turntable angle.
+    let tilted = cell();
+    let mut aligned = 0;
+    for _ in 0..300 {
+        let a: Vector3<f64> = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(0.05..1.0),
+        )
+        .normalize();
+        if let Some(sols) = tilted.positioner.align(&a) {
+            aligned += 1;
+            for s in &sols {
+                let up = tilted.positioner.world_direction(s, &a);
+                assert!((up - Vector3::z()).norm() < 1e-9, "{s:?}: {up}");
+            }
+        }
+    }
+    assert!(aligned > 290, "{aligned}");
+    let q1 = tilted.positioner.best_tilt(&Vector3::z(), 0.7);
+    assert!((q1.abs().to_degrees() - 14.67).abs() < 0.01, "{}", q1.to_degrees());
+    // Not exactly: the calibrated base also rolls 0.003 deg about the tilt axis's normal
+    // (R[2][1] = -0.000047), which the tilt cannot take back.
+    let up = tilted.positioner.world_direction(&[q1, 0.7], &Vector3::z());
+    assert!((up - Vector3::z()).norm() < 1e-4, "{up}");
+    assert!(tilted.positioner.axis_angle(&Vector3::z()) < 1e-12);
 }
 
 #[test]

@@ -614,3 +614,109 @@ fn an_export_imports_back_to_the_same_rows() {
     let e = export::export_run(&first.path, &folder).unwrap_err().to_string();
     assert!(e.contains("already exists"), "{e}");
 }
+
+/// A 4 x 4 CSV by hand.
+fn matrix4(path: &Path) -> Vec<Vec<f64>> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.split(',').map(|w| w.trim().parse().unwrap()).collect())
+        .collect()
+}
+
+fn rotation_matrix(q: [f64; 4]) -> [[f64; 3]; 3] {
+    let [w, x, y, z] = q;
+    [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+    ]
+}
+
+#[test]
+fn the_testbed_configuration_files_make_a_cell() {
+    use waam_pipeline::research::testbed;
+    let dir = data("testbed-config");
+    let (cell, report) = testbed::import_testbed(&dir, &CellConfig::reference()).unwrap();
+    // The welding robot's POE model as the YAML gives it.
+    let r1 = &cell.robots["r1"];
+    assert_eq!(
+        r1.h,
+        vec![
+            [0.0, 0.0, 1.0],
+            [0.0, 1.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0],
+            [-1.0, 0.0, 0.0]
+        ]
+    );
+    assert_eq!(r1.p_mm[3], [1082.0, 0.0, 200.0]);
+    assert_eq!(r1.p_mm[6], [100.0, 0.0, 0.0]);
+    assert_eq!(r1.upper_limits_rad[1], 2.70526034);
+    // The monitoring robot folds its 640 mm forearm into P3 (the same chain as REFERENCE's).
+    assert_eq!(cell.robots["r2"].p_mm[3], [640.0, 0.0, 200.0]);
+    // The positioner's YAML gives an all-zero flange quaternion: read as none, and said.
+    assert!(cell.robots["s1"].flange_rotation_wxyz.is_none());
+    assert!(
+        report
+            .notes
+            .iter()
+            .any(|n| n.contains("D500B_robot_default_config.yml") && n.contains("all zeros"))
+    );
+    assert_eq!(cell.robots["s1"].pulses_per_deg, vec![1994.296925, 1376.711214]);
+    // Base poses: the files' matrices (rounded digits, made orthonormal) and translations.
+    for (robot, file) in [("s1", "D500B_pose.csv"), ("r2", "MA1440_pose.csv")] {
+        let m = matrix4(&dir.join(file));
+        let pose = cell.robots[robot].world_from_base;
+        assert_eq!(pose.translation_mm, [m[0][3], m[1][3], m[2][3]], "{robot}");
+        let r = rotation_matrix(pose.rotation_wxyz);
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!(
+                    (r[i][j] - m[i][j]).abs() < 5e-4,
+                    "{robot} R[{i}][{j}] {} vs {}",
+                    r[i][j],
+                    m[i][j]
+                );
+            }
+        }
+    }
+    // The positioner base is tilted about 15 deg: its z axis against the world's.
+    let rz = rotation_matrix(cell.robots["s1"].world_from_base.rotation_wxyz)[2][2];
+    assert!((rz.acos().to_degrees() - 15.0).abs() < 0.1, "{}", rz.acos().to_degrees());
+    // Tool frames.
+    let torch = &cell.tools["torch"].flange_from_tcp;
+    assert_eq!(torch.translation_mm, [-44.3745, 0.0, 458.5792]);
+    assert!((torch.rotation[0][2] + 0.37460659).abs() < 1e-6);
+    assert_eq!(cell.tools["plate"].flange_from_tcp.translation_mm, [0.0, 0.0, 28.0]);
+    assert!(report.notes.iter().any(|n| n.contains("mti.csv")));
+    // It is a valid cell, and survives its own TOML.
+    let again = CellConfig::from_toml_str(&cell.to_toml_string(), "imported").unwrap();
+    assert_eq!(again.robots["s1"].world_from_base, cell.robots["s1"].world_from_base);
+}
+
+#[test]
+fn a_broken_testbed_file_is_named() {
+    use waam_pipeline::research::testbed;
+    let src = data("testbed-config");
+    let d = tempfile::tempdir().unwrap();
+    for e in std::fs::read_dir(&src).unwrap().flatten() {
+        std::fs::copy(e.path(), d.path().join(e.file_name())).unwrap();
+    }
+    // A mirror, not a rotation.
+    std::fs::write(d.path().join("torch.csv"), "1,0,0,0\n0,1,0,0\n0,0,-1,0\n0,0,0,1\n").unwrap();
+    let e = testbed::import_testbed(d.path(), &CellConfig::reference()).unwrap_err().to_string();
+    assert!(e.contains("torch.csv: matrix: a reflection"), "{e}");
+    std::fs::copy(src.join("torch.csv"), d.path().join("torch.csv")).unwrap();
+    // A robot model without its link vectors.
+    let yml = d.path().join("MA2010_A0_robot_default_config.yml");
+    let text = std::fs::read_to_string(&yml).unwrap().replacen("  P:", "  Q:", 1);
+    std::fs::write(&yml, text).unwrap();
+    let e = testbed::import_testbed(d.path(), &CellConfig::reference()).unwrap_err().to_string();
+    assert!(e.contains("MA2010_A0_robot_default_config.yml: chains[0].P: missing"), "{e}");
+    std::fs::write(&yml, "chains: [unclosed\n").unwrap();
+    let e = testbed::import_testbed(d.path(), &CellConfig::reference()).unwrap_err().to_string();
+    assert!(e.contains("MA2010_A0_robot_default_config.yml:") && e.contains("yaml"), "{e}");
+}

@@ -1372,7 +1372,7 @@ mod tests {
         assert_eq!(s1.pulses_per_deg, [1994.296925, 1376.711214]);
         assert_eq!(s1.velocity_limits_rad_per_s, [1.4, 2.8]);
         assert_eq!(s1.tool_number, None);
-        assert_eq!(s1.world_from_base.translation_mm, [1651.8, -908.3, -807.2]);
+        assert_eq!(s1.world_from_base.translation_mm, [1651.831, -908.336, -807.234]);
     }
 
     #[test]

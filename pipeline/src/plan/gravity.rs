@@ -9,7 +9,8 @@ use crate::vec3::Vec3;
 /// Singular-zone settings.
 #[derive(Debug, Clone, Copy)]
 pub struct SingularZone {
-    /// Tilt (rad) below which a waypoint is in the singular zone.
+    /// Angle (rad) between the increment direction and the turntable axis below which a
+    /// waypoint is in the singular zone (the tilt itself, on a level base).
     pub smooth_rad: f64,
     /// Fixed extra tilt added to q1 (rad), 0 for exact alignment.
     pub tilt_offset_rad: f64,
@@ -29,8 +30,8 @@ pub struct Aligned {
 /// waypoint), continuing from `previous_q2` (the turntable angle before this path) so the
 /// turntable never spins back.
 ///
-/// Near vertical the turntable angle of exact alignment is ill-defined and flips by up to π
-/// within millimetres. Inside a zone of tilt below `smooth_rad` the turntable angle runs
+/// Near the turntable axis the turntable angle of exact alignment is ill-defined and flips by
+/// up to π within millimetres. Inside a zone within `smooth_rad` of the axis the turntable angle runs
 /// linearly (in arc length) from its value before the zone to its value after it (held
 /// constant for a zone at either end of the path), and the tilt is the best one for that
 /// angle. A zone too short for the turntable to turn across it within `max_turn_rad_per_mm`
@@ -57,8 +58,9 @@ pub fn align_path(
         }
         q2[i] = last;
     }
-    let mut singular: Vec<bool> =
-        (0..n).map(|i| raw[i].is_none_or(|q| q[0].abs() < zone.smooth_rad)).collect();
+    let mut singular: Vec<bool> = (0..n)
+        .map(|i| raw[i].is_none() || positioner.axis_angle(&dirs[i]) < zone.smooth_rad)
+        .collect();
     // Each run of singular waypoints: interpolate across it, widening until feasible.
     let mut i = 0;
     while i < n {

@@ -4,9 +4,11 @@
 //! - [`read`]: a reader per format, errors naming the file, line and field;
 //! - [`align`]: clock alignment of streams that start at their own zero;
 //! - [`import`]: a recording folder into a normal run;
-//! - [`export`]: a run back into the lab's CSV and WAV layout.
+//! - [`export`]: a run back into the lab's CSV and WAV layout;
+//! - [`testbed`]: the cell from the testbed's own configuration files.
 
 pub mod align;
 pub mod export;
 pub mod import;
 pub mod read;
+pub mod testbed;
