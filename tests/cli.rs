@@ -1423,6 +1423,27 @@ fn import_research_then_info_export_and_a_damaged_file() {
     assert!(info.contains("current            NOT ALIGNED"), "{info}");
     let o = waam(&["log", "check", path.to_str().unwrap()], d);
     assert!(o.status.success(), "{}", stdout(&o));
+    // SQL over the imported run: the mean clamp current while the arc burns (> 10 A), against
+    // the same mean computed here from the CSV's text.
+    let q = "SELECT COUNT(*) AS n, AVG(current_a) AS mean_a FROM current_samples WHERE current_a > 10";
+    let o = waam(&["sql", "--runs", "runs", q, "--format", "json"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let rows: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let currents: Vec<f64> = std::fs::read_to_string(rec.join("current.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap().parse::<f64>().unwrap())
+        .map(|a| f64::from(a as f32))
+        .filter(|a| *a > 10.0)
+        .collect();
+    let mean = currents.iter().sum::<f64>() / currents.len() as f64;
+    assert_eq!(rows[0]["n"].as_u64(), Some(currents.len() as u64), "{rows}");
+    assert!((rows[0]["mean_a"].as_f64().unwrap() - mean).abs() < 1e-6, "{rows} vs {mean}");
+    // And its Rerun view.
+    let o = waam(&["view", path.parent().unwrap().to_str().unwrap()], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("robot poses"), "{}", stdout(&o));
     let o = waam(&["export", "research", path.parent().unwrap().to_str().unwrap(), "out"], d);
     assert!(o.status.success(), "{}", stderr(&o));
     for f in [
