@@ -147,6 +147,20 @@ fn micros_to_ns(us: f64) -> i64 {
     whole as i64 * 1000 + ((us - whole) * 1e3).round() as i64
 }
 
+/// A joint row of the 14 axes (R1 6, R2 6, S1 2, rad): these formats carry no controller
+/// clock (-1) and the row index is the sequence number.
+fn joint_row(t_ns: i64, index: usize, q: &[f64]) -> JointState {
+    JointState {
+        t_ns,
+        seq: index as u32,
+        controller_clock_ms: -1,
+        r1_rad: q[0..6].to_vec(),
+        r2_rad: q[6..12].to_vec(),
+        s1_rad: q[12..14].to_vec(),
+        ..JointState::default()
+    }
+}
+
 /// The 16 columns of a joint recording.
 pub const JOINT_RECORDING_COLUMNS: [&str; 16] = [
     "t_s", "flag", "r1_q1", "r1_q2", "r1_q3", "r1_q4", "r1_q5", "r1_q6", "r2_q1", "r2_q2", "r2_q3",
@@ -170,15 +184,7 @@ pub fn joint_recording(path: &Path) -> Result<(Read<JointState>, Flags)> {
         };
         let t_ns = seconds_to_ns(v[0]);
         flags.push((t_ns, flag));
-        rows.push(JointState {
-            t_ns,
-            seq: i as u32,
-            controller_clock_ms: -1,
-            r1_rad: v[2..8].to_vec(),
-            r2_rad: v[8..14].to_vec(),
-            s1_rad: v[14..16].to_vec(),
-            ..JointState::default()
-        });
+        rows.push(joint_row(t_ns, i, &v[2..16]));
     }
     let (backwards, period_s) = sort_by_time(&mut rows, |r| r.t_ns);
     flags.sort_by_key(|f| f.0);
@@ -215,15 +221,7 @@ pub fn pulse_recording(path: &Path, pulses_per_deg: &[f64; 14]) -> Result<Read<J
             }
             rad[k] = (p / pulses_per_deg[k]).to_radians();
         }
-        rows.push(JointState {
-            t_ns: seconds_to_ns(v[0]),
-            seq: i as u32,
-            controller_clock_ms: -1,
-            r1_rad: rad[0..6].to_vec(),
-            r2_rad: rad[6..12].to_vec(),
-            s1_rad: rad[12..14].to_vec(),
-            ..JointState::default()
-        });
+        rows.push(joint_row(seconds_to_ns(v[0]), i, &rad));
     }
     let (backwards, period_s) = sort_by_time(&mut rows, |r| r.t_ns);
     unix_plausible(path, rows.first().map(|r| r.t_ns), "t_unix_s")?;
