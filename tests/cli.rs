@@ -1425,7 +1425,8 @@ fn import_research_then_info_export_and_a_damaged_file() {
     assert!(o.status.success(), "{}", stdout(&o));
     // SQL over the imported run: the mean clamp current while the arc burns (> 10 A), against
     // the same mean computed here from the CSV's text.
-    let q = "SELECT COUNT(*) AS n, AVG(current_a) AS mean_a FROM current_samples WHERE current_a > 10";
+    let q =
+        "SELECT COUNT(*) AS n, AVG(current_a) AS mean_a FROM current_samples WHERE current_a > 10";
     let o = waam(&["sql", "--runs", "runs", q, "--format", "json"], d);
     assert!(o.status.success(), "{}", stderr(&o));
     let rows: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
