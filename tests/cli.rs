@@ -1046,6 +1046,14 @@ fn cell_on_free_ports(speed: f64) -> waam_schemas::config::CellConfig {
 
 /// `waam sim` in a process of its own, serving `cell.toml` in `dir`, with its truth log.
 fn spawn_sim(dir: &Path, extra: &[&str]) -> std::process::Child {
+    spawn_sim_lines(dir, extra).0
+}
+
+/// [`spawn_sim`], and the rest of its output lines as they come.
+fn spawn_sim_lines(
+    dir: &Path,
+    extra: &[&str],
+) -> (std::process::Child, std::sync::mpsc::Receiver<String>) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_waam"))
         .args(["sim", "--cell", "cell.toml", "--truth", "truth.mcap"])
         .args(extra)
@@ -1069,7 +1077,20 @@ fn spawn_sim(dir: &Path, extra: &[&str]) -> std::process::Child {
     });
     let first = rx.recv_timeout(std::time::Duration::from_secs(30)).unwrap();
     assert!(first.contains("serving"), "{first}");
-    child
+    (child, rx)
+}
+
+/// Waits (at most 90 s) until the sim's output says the arc burns.
+fn wait_for_arc(lines: &std::sync::mpsc::Receiver<String>) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(90);
+    loop {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        match lines.recv_timeout(left) {
+            Ok(l) if l.contains("arc burning") => return,
+            Ok(_) => {}
+            Err(e) => panic!("no arc within 90 s: {e}"),
+        }
+    }
 }
 
 /// `waam print --cell cell.toml --part cup --layers 2 --json` beside `waam sim` (with
@@ -1169,7 +1190,7 @@ fn kill_9_of_the_sim_mid_arc_trips_the_print_which_exits_1_with_its_log_closed()
     let dir = tempfile::tempdir().unwrap();
     let cell = cell_on_free_ports(10.0);
     std::fs::write(dir.path().join("cell.toml"), cell.to_toml_string()).unwrap();
-    let mut sim = spawn_sim(dir.path(), &["--no-ir"]);
+    let (mut sim, lines) = spawn_sim_lines(dir.path(), &["--no-ir"]);
     let child = Command::new(env!("CARGO_BIN_EXE_waam"))
         .args(["print", "--cell", "cell.toml", "--part", "cup", "--layers", "2", "--no-ir"])
         .args(["--runs", "runs", "--json"])
@@ -1178,8 +1199,11 @@ fn kill_9_of_the_sim_mid_arc_trips_the_print_which_exits_1_with_its_log_closed()
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    // The cup's first arc strikes about 12 s of cell time in (1.2 s here); kill at 2.5 s.
-    std::thread::sleep(std::time::Duration::from_millis(2500));
+    // Kill 3 s of cell time (0.3 s here) after the sim says the first arc burns (the arc
+    // lasts about 9 s of cell time): a fixed sleep from the start depended on how long the
+    // print took to plan and start (it once met the gap between layers).
+    wait_for_arc(&lines);
+    std::thread::sleep(std::time::Duration::from_millis(300));
     sim.kill().unwrap();
     let _ = sim.wait();
     let o = child.wait_with_output().unwrap();
@@ -1207,7 +1231,7 @@ fn kill_9_of_the_print_mid_arc_the_source_drops_the_arc_and_recover_loses_under_
     let speed = 2.0;
     let cell = cell_on_free_ports(speed);
     std::fs::write(dir.path().join("cell.toml"), cell.to_toml_string()).unwrap();
-    let sim = spawn_sim(dir.path(), &[]);
+    let (sim, lines) = spawn_sim_lines(dir.path(), &[]);
     let mut child = Command::new(env!("CARGO_BIN_EXE_waam"))
         .args(["print", "--cell", "cell.toml", "--part", "cup", "--layers", "2"])
         .args(["--runs", "runs"])
@@ -1216,9 +1240,10 @@ fn kill_9_of_the_print_mid_arc_the_source_drops_the_arc_and_recover_loses_under_
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    // The cup's first arc strikes about 12 s of cell time in (6 s here, after the planning)
-    // and burns for about 17 s. Kill at 10 s, mid-arc.
-    std::thread::sleep(std::time::Duration::from_millis(10_000));
+    // The cup's first arc burns for about 9 s of cell time: kill 4 s of cell time (2 s here)
+    // after the sim says it burns, mid-arc.
+    wait_for_arc(&lines);
+    std::thread::sleep(std::time::Duration::from_millis(2000));
     let host_now = || {
         let d = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap();
         d.as_nanos() as i64
