@@ -541,13 +541,11 @@ pub fn session_warnings(clocks: &[StreamClock]) -> Vec<String> {
 
 /// A run id for a folder: its time, and a tag from the folder's contents, so that the same
 /// recording imports to the same id (a second import is refused, not duplicated).
-fn run_id_for(rec: &Recording, start_ns: i64) -> Result<RunId> {
+fn run_id_for(files: &[SourceFile], start_ns: i64) -> Result<RunId> {
     let mut h = Sha256::new();
-    for (path, ..) in manifest_files(rec) {
-        h.update(path.file_name().map(|n| n.as_encoded_bytes()).unwrap_or_default());
-        if let Ok(bytes) = std::fs::read(&path) {
-            h.update(&bytes);
-        }
+    for f in files {
+        h.update(f.path.file_name().map(|n| n.as_encoded_bytes()).unwrap_or_default());
+        h.update(&f.bytes);
     }
     let d = h.finalize();
     Ok(RunId::new(
@@ -556,6 +554,23 @@ fn run_id_for(rec: &Recording, start_ns: i64) -> Result<RunId> {
         "unknown",
         u32::from_le_bytes([d[0], d[1], d[2], d[3]]),
     )?)
+}
+
+/// A source file of the import, read once for the run id and the manifest.
+struct SourceFile {
+    path: PathBuf,
+    stream: &'static str,
+    bytes: Vec<u8>,
+}
+
+fn source_files(rec: &Recording) -> Vec<SourceFile> {
+    manifest_files(rec)
+        .into_iter()
+        .map(|(path, stream)| {
+            let bytes = std::fs::read(&path).unwrap_or_default();
+            SourceFile { path, stream, bytes }
+        })
+        .collect()
 }
 
 fn manifest_files(rec: &Recording) -> Vec<(PathBuf, &'static str)> {
@@ -606,7 +621,8 @@ pub fn import_folder(
 ) -> Result<ImportReport> {
     let clocks = align_streams(rec);
     let start = clocks.iter().map(|c| c.first_ns).min().unwrap_or_else(|| folder_mtime_ns(rec));
-    let run_id = run_id_for(rec, start)?;
+    let files = source_files(rec);
+    let run_id = run_id_for(&files, start)?;
     let dir = runs_dir.join(run_id.as_str());
     let warnings = session_warnings(&clocks);
     let report = |path: PathBuf, rows: u64, already_imported: bool| ImportReport {
@@ -626,7 +642,7 @@ pub fn import_folder(
     }
     std::fs::create_dir_all(&dir)
         .map_err(|e| Error::Io { path: dir.clone(), message: e.to_string() })?;
-    let written = write_run(rec, &clocks, &warnings, &run_id, start, &dir, cell, materials);
+    let written = write_run(rec, &files, &clocks, &warnings, &run_id, start, &dir, cell, materials);
     match written {
         Ok((path, rows)) => Ok(report(path, rows, false)),
         Err(e) => {
@@ -639,6 +655,7 @@ pub fn import_folder(
 #[allow(clippy::too_many_arguments)]
 fn write_run(
     rec: &Recording,
+    files: &[SourceFile],
     clocks: &[StreamClock],
     warnings: &[String],
     run_id: &RunId,
@@ -660,15 +677,14 @@ fn write_run(
         stages: vec![],
     };
     log.publisher::<RunConfig>()?.publish_blocking(std::slice::from_ref(&run), start)?;
-    let manifest: Vec<serde_json::Value> = manifest_files(rec)
-        .into_iter()
-        .map(|(p, what)| {
-            let bytes = std::fs::read(&p).unwrap_or_default();
+    let manifest: Vec<serde_json::Value> = files
+        .iter()
+        .map(|f| {
             serde_json::json!({
-                "stream": what,
-                "file": p.file_name().map(|n| n.to_string_lossy().to_string()),
-                "bytes": bytes.len(),
-                "sha256": hex::encode(Sha256::digest(&bytes)),
+                "stream": f.stream,
+                "file": f.path.file_name().map(|n| n.to_string_lossy().to_string()),
+                "bytes": f.bytes.len(),
+                "sha256": hex::encode(Sha256::digest(&f.bytes)),
             })
         })
         .collect();

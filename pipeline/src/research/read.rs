@@ -136,6 +136,18 @@ fn sort_by_time<R>(rows: &mut [R], t: impl Fn(&R) -> i64) -> (usize, f64) {
 
 /// Seconds to ns, exact to the nanosecond for Unix seconds too (the whole seconds apart: a
 /// product near 1.7e18 in f64 would round to 256 ns).
+/// A file's rows as a [`Read`]: sorted stably by time, the backward steps and the period
+/// taken on the way.
+fn finish<R: waam_schemas::rows::Row>(
+    path: &Path,
+    mut rows: Vec<R>,
+    epoch: Epoch,
+    notes: Vec<String>,
+) -> Read<R> {
+    let (backwards, period_s) = sort_by_time(&mut rows, |r| r.t_ns());
+    Read { path: path.into(), rows, epoch, backwards, period_s, notes }
+}
+
 fn seconds_to_ns(s: f64) -> i64 {
     let whole = s.floor();
     whole as i64 * 1_000_000_000 + ((s - whole) * 1e9).round() as i64
@@ -186,7 +198,6 @@ pub fn joint_recording(path: &Path) -> Result<(Read<JointState>, Flags)> {
         flags.push((t_ns, flag));
         rows.push(joint_row(t_ns, i, &v[2..16]));
     }
-    let (backwards, period_s) = sort_by_time(&mut rows, |r| r.t_ns);
     flags.sort_by_key(|f| f.0);
     flags.dedup_by(|later, earlier| later.1 == earlier.1);
     let turns = rows.iter().map(|r| r.s1_rad[1].abs()).fold(0.0, f64::max);
@@ -194,8 +205,7 @@ pub fn joint_recording(path: &Path) -> Result<(Read<JointState>, Flags)> {
     if turns > std::f64::consts::TAU {
         notes.push(format!("the turntable angle is unwrapped (up to {turns:.1} rad), kept as is"));
     }
-    let read = Read { path: path.into(), rows, epoch: Epoch::OwnZero, backwards, period_s, notes };
-    Ok((read, flags))
+    Ok((finish(path, rows, Epoch::OwnZero, notes), flags))
 }
 
 /// Raw pulse recordings: Unix seconds, then 14 axes in encoder pulses (R1 6, R2 6, S1 2),
@@ -223,16 +233,10 @@ pub fn pulse_recording(path: &Path, pulses_per_deg: &[f64; 14]) -> Result<Read<J
         }
         rows.push(joint_row(seconds_to_ns(v[0]), i, &rad));
     }
-    let (backwards, period_s) = sort_by_time(&mut rows, |r| r.t_ns);
-    unix_plausible(path, rows.first().map(|r| r.t_ns), "t_unix_s")?;
-    Ok(Read {
-        path: path.into(),
-        rows,
-        epoch: Epoch::Unix,
-        backwards,
-        period_s,
-        notes: vec!["pulses converted with the cell's pulses per degree".into()],
-    })
+    let notes = vec!["pulses converted with the cell's pulses per degree".into()];
+    let read = finish(path, rows, Epoch::Unix, notes);
+    unix_plausible(path, read.rows.first().map(|r| r.t_ns), "t_unix_s")?;
+    Ok(read)
 }
 
 /// A Unix time stamp must fall between 2000 and 2100, or it is in another unit.
@@ -258,7 +262,7 @@ fn unix_plausible(path: &Path, t_ns: Option<i64>, field: &str) -> Result<()> {
 pub fn welding(path: &Path) -> Result<Read<WeldState>> {
     let records =
         numeric_csv(path, &["timestamp", "voltage", "current", "feedrate", "energy"], true)?;
-    let mut rows: Vec<WeldState> = records
+    let rows: Vec<WeldState> = records
         .iter()
         .map(|(_, v)| WeldState {
             t_ns: micros_to_ns(v[0]),
@@ -269,31 +273,24 @@ pub fn welding(path: &Path) -> Result<Read<WeldState>> {
             ..WeldState::default()
         })
         .collect();
-    let (backwards, period_s) = sort_by_time(&mut rows, |r| r.t_ns);
-    unix_plausible(path, rows.first().map(|r| r.t_ns), "timestamp")?;
-    Ok(Read {
-        path: path.into(),
-        rows,
-        epoch: Epoch::Unix,
-        backwards,
-        period_s,
-        notes: vec![
-            "no status word in this format: status_bits, error and warning codes are 0".into(),
-            "energy in the device's own unit (not documented), stored in energy_kj".into(),
-        ],
-    })
+    let notes = vec![
+        "no status word in this format: status_bits, error and warning codes are 0".into(),
+        "energy in the device's own unit (not documented), stored in energy_kj".into(),
+    ];
+    let read = finish(path, rows, Epoch::Unix, notes);
+    unix_plausible(path, read.rows.first().map(|r| r.t_ns), "timestamp")?;
+    Ok(read)
 }
 
 /// The clamp current CSV: seconds from the first row, current (A); packets arrive out of
 /// order, so the rows are sorted stably.
 pub fn current(path: &Path) -> Result<Read<CurrentSample>> {
     let records = numeric_csv(path, &["timestamp", "current"], true)?;
-    let mut rows: Vec<CurrentSample> = records
+    let rows: Vec<CurrentSample> = records
         .iter()
         .map(|(_, v)| CurrentSample { t_ns: seconds_to_ns(v[0]), current_a: v[1] as f32 })
         .collect();
-    let (backwards, period_s) = sort_by_time(&mut rows, |r| r.t_ns);
-    Ok(Read { path: path.into(), rows, epoch: Epoch::OwnZero, backwards, period_s, notes: vec![] })
+    Ok(finish(path, rows, Epoch::OwnZero, vec![]))
 }
 
 /// Audio chunks of 10 ms.
@@ -524,7 +521,7 @@ pub fn scan_joints(joints: &Path, stamps: &Path) -> Result<Read<JointState>> {
             format!("{} stamps for {} joint rows of {}", t.len(), q.len(), joints.display()),
         ));
     }
-    let mut rows: Vec<JointState> = q
+    let rows: Vec<JointState> = q
         .iter()
         .zip(&t)
         .enumerate()
@@ -538,15 +535,8 @@ pub fn scan_joints(joints: &Path, stamps: &Path) -> Result<Read<JointState>> {
             ..JointState::default()
         })
         .collect();
-    let (backwards, period_s) = sort_by_time(&mut rows, |r| r.t_ns);
-    Ok(Read {
-        path: joints.into(),
-        rows,
-        epoch: Epoch::OwnZero,
-        backwards,
-        period_s,
-        notes: vec!["the scanning robot (R2) and the positioner only: r1_rad is empty".into()],
-    })
+    let notes = vec!["the scanning robot (R2) and the positioner only: r1_rad is empty".into()];
+    Ok(finish(joints, rows, Epoch::OwnZero, notes))
 }
 
 /// A scan frame of a point cloud, its pose unknown (the identity).
