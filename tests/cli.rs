@@ -1264,8 +1264,10 @@ fn kill_9_of_the_print_mid_arc_the_source_drops_the_arc_and_recover_loses_under_
     assert!(rx.iter().any(|d| d.command == "weld_start"), "killed mid-arc");
     let dog = rx.iter().find(|d| d.command == "watchdog_arc_off").expect("the watchdog fired");
     let watchdog_ms = waam_ingest::virtual_cell::watchdog_s(&cell, speed) * 1e3;
+    // Within a burst of the cell's steps after it (2007 ms was seen at 10x under CI's load).
+    let late_ms = dog.value as f64 - watchdog_ms;
     assert!(
-        dog.value as f64 <= watchdog_ms + 2.0 && dog.value as f64 >= watchdog_ms - 0.5,
+        (-0.5..=2.0 + waam_ingest::virtual_cell::burst_ms(speed)).contains(&late_ms),
         "arc out after {} ms of silence (watchdog {watchdog_ms} ms)",
         dog.value
     );
@@ -1416,8 +1418,10 @@ fn a_modbus_outage_of_an_external_sim_mid_arc_trips_the_print_and_the_source_dro
     let start = rx.iter().find(|d| d.command == "weld_start").expect("the arc was struck");
     let dog = rx.iter().find(|d| d.command == "watchdog_arc_off").expect("the watchdog fired");
     let watchdog_ms = waam_ingest::virtual_cell::watchdog_s(&cell, speed) * 1e3;
+    // Within a burst of the cell's steps after it (2007 ms was seen at 10x under CI's load).
+    let late_ms = dog.value as f64 - watchdog_ms;
     assert!(
-        (dog.value as f64 - watchdog_ms).abs() <= 2.0,
+        (-0.5..=2.0 + waam_ingest::virtual_cell::burst_ms(speed)).contains(&late_ms),
         "arc out after {} ms of silence (watchdog {watchdog_ms} ms)",
         dog.value
     );

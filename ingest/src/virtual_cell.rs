@@ -68,6 +68,13 @@ pub const STEP_S: f64 = 0.001;
 /// drivers' host floor (`interlocks::HOST_FLOOR_S`, 100 ms).
 const HOST_TICK_S: f64 = 0.001;
 
+/// The cell time one burst of steps spans at `speed` (ms): what a device's own timer, such
+/// as the weld source's watchdog, may fire late by, since a burst runs ahead of the host
+/// clock that the timer also waits on.
+pub fn burst_ms(speed: f64) -> f64 {
+    HOST_TICK_S * 1e3 * speed.max(1.0)
+}
+
 /// Where the virtual devices listen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Ports {

@@ -484,7 +484,7 @@ fn a_modbus_outage_while_welding_stops_the_arc_and_holds_the_robot() {
     // bursts: `speed` ms of cell time; 1003 ms was seen at 5x under CI's load).
     let late_ms = dog.value as f64 - watchdog * 1e3;
     assert!(
-        (-0.5..=2.0 + report.speed).contains(&late_ms),
+        (-0.5..=2.0 + waam_ingest::virtual_cell::burst_ms(report.speed)).contains(&late_ms),
         "arc out after {} ms without a write (watchdog {} ms)",
         dog.value,
         watchdog * 1e3
