@@ -418,16 +418,27 @@ pub fn plan_from(
 /// The dense slice of each printed layer: printed layer i lies at height (i + 1) dh, the top
 /// of its bead; the slice with the nearest height is taken (dense slices are 0.1 mm apart).
 pub fn pick_layers(layers: &[Layer], dh: f64, max: Option<usize>) -> Vec<usize> {
-    let top = layers.last().map_or(0.0, |l| l.height_mm);
+    let heights: Vec<f64> = layers.iter().map(|l| l.height_mm).collect();
+    pick_heights(&heights, &|i| layers[i].segments.iter().any(|s| s.len() >= 2), dh, max)
+}
+
+/// [`pick_layers`] from the slices' heights and whether slice i has a segment to print (2
+/// points or more): the slices themselves need not be in memory.
+pub fn pick_heights(
+    heights: &[f64],
+    printable: &dyn Fn(usize) -> bool,
+    dh: f64,
+    max: Option<usize>,
+) -> Vec<usize> {
+    let top = heights.last().copied().unwrap_or(0.0);
     let mut out = Vec::new();
     let mut k = 1usize;
     while (k as f64) * dh <= top + 1e-9 && max.is_none_or(|m| out.len() < m) {
         let target = k as f64 * dh;
-        let best = (0..layers.len()).min_by(|&a, &b| {
-            (layers[a].height_mm - target).abs().total_cmp(&(layers[b].height_mm - target).abs())
-        });
+        let best = (0..heights.len())
+            .min_by(|&a, &b| (heights[a] - target).abs().total_cmp(&(heights[b] - target).abs()));
         if let Some(b) = best
-            && layers[b].segments.iter().any(|s| s.len() >= 2)
+            && printable(b)
         {
             out.push(b);
         }

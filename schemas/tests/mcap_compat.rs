@@ -229,3 +229,58 @@ fn mcap_crate_reads_it_and_payloads_are_plain_arrow_ipc() {
     assert_eq!(a.name, "cell.toml");
     assert_eq!(&*a.data, waam_schemas::config::REFERENCE_CELL_TOML.as_bytes());
 }
+
+#[test]
+fn a_chunk_index_larger_than_memory_holds_spills_and_the_summary_reads_whole() {
+    // One chunk per message: some 20 000 chunks, about 2 MB of chunk index, more than the
+    // sink keeps in memory (1 MiB), so most of it goes through the spill file.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("long.mcap");
+    let opts = WriterOptions { chunk_max_bytes: 1, ..WriterOptions::default() };
+    let log = LogWriter::create(&path, opts).unwrap();
+    let publishers = Publishers::register(&log).unwrap();
+    let mut w = Workload::new(1, 1_000_000_000);
+    let mut sent = 0u64;
+    while sent < 20_000 {
+        let (stream, index, t) = w.next_slot();
+        publishers.publish(&w.message(stream, index), log_time_of(stream, t)).unwrap();
+        sent += 1;
+    }
+    drop(publishers);
+    let report = log.close().unwrap();
+    // Nothing but the log is left in its folder.
+    let left: Vec<_> =
+        std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(left, vec![std::ffi::OsString::from("long.mcap")]);
+
+    let bytes = std::fs::read(&path).unwrap();
+    let mut reader = mcap::sans_io::linear_reader::LinearReader::new_with_options(
+        mcap::sans_io::linear_reader::LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true),
+    );
+    let mut cursor = Cursor::new(&bytes);
+    while let Some(event) = reader.next_event() {
+        if let mcap::sans_io::linear_reader::LinearReadEvent::ReadRequest(n) =
+            event.expect("mcap linear reader accepts the file")
+        {
+            let read = std::io::Read::read(&mut cursor, reader.insert(n)).unwrap();
+            reader.notify_read(read);
+        }
+    }
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("summary");
+    let stats = summary.stats.as_ref().expect("statistics");
+    assert!(stats.chunk_count >= 15_000, "{} chunks", stats.chunk_count);
+    assert_eq!(summary.chunk_indexes.len() as u32, stats.chunk_count);
+    // Every message is reached through the chunk index, in order of the index.
+    let mut through_index = 0u64;
+    for ci in &summary.chunk_indexes {
+        assert_eq!(bytes[ci.chunk_start_offset as usize], 0x06, "a chunk at {ci:?}");
+        through_index += summary.stream_chunk(&bytes, ci).unwrap().count() as u64;
+    }
+    assert_eq!(through_index, stats.message_count);
+    assert_eq!(report.messages, stats.message_count);
+    let dropped: u64 = report.dropped.values().sum();
+    assert!(stats.message_count + dropped >= sent, "{} + {dropped} of {sent}", stats.message_count);
+}

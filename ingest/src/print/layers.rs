@@ -37,15 +37,15 @@ pub(crate) fn run_layers(
     progress: &mut dyn FnMut(PrintProgress),
 ) -> Result<Outcome> {
     let closed_loop = opts.closed_loop && opts.ir;
-    let mut picks: Vec<usize> = plan.motion.layers.iter().map(|l| l.slice_layer as usize).collect();
+    let mut picks = plan.picks.clone();
     let mut next_slice: Option<usize> = None;
     let n_layers = plan.rows.len();
     let mut out = Outcome::default();
     for li in 0..n_layers {
         let (layer_rows, layer_jobs) = match next_slice.filter(|_| closed_loop && li > 0) {
-            Some(slice) if slice >= plan.slices.layers.len() => {
+            Some(slice) if slice >= plan.slices.len() => {
                 let t = s.now_ns();
-                let n = plan.slices.layers.len();
+                let n = plan.slices.len();
                 s.event(
                     t,
                     RunEventKind::Note,

@@ -89,14 +89,14 @@ pub fn print(
         h.set_truth(dir.join("truth.mcap"))?;
     }
     let stage = opts.ir.then(|| waam_pipeline::track::TrackStage::new(track_inputs));
-    let plate_from_part = plan.motion.placement.plate_from_part;
+    let plate_from_part = plan.placement_plan.plate_from_part;
     let mut s = Session::new(clock, log, drivers, cell, stage, plate_from_part, opts.stop.clone())?;
     let n_layers = plan.rows.len();
     let what = match opts.target {
         CellTarget::Embedded(_) => format!("the embedded virtual cell at {speed}x"),
         CellTarget::External => format!("the cell of cell.toml at {speed}x"),
     };
-    let source = plan.slices.source.clone();
+    let source = plan.source.clone();
     s.event(
         t0,
         RunEventKind::Start,

@@ -690,9 +690,25 @@ impl Session {
             super::drivers::CONNECT_TIMEOUT,
             self.clock,
         )?;
+        // Each frame goes to the log as it comes: a scan is hundreds of thousands of points.
         let mut frames = Vec::new();
+        let mut clock = ClockOffset::new("scanner", "sensor stream (Arrow IPC over TCP)", 1);
+        let mut n = 0;
         let deadline = std::time::Instant::now() + timeout;
-        while client.drain(&mut frames)? {
+        loop {
+            let more = client.drain(&mut frames)?;
+            let host = self.now_ns();
+            for mut f in frames.drain(..) {
+                if clock.offset_ns().is_none() {
+                    clock.sample(f.t_ns, host);
+                }
+                f.t_ns = clock.to_host(f.t_ns);
+                self.rec.scan.push(f)?;
+                n += 1;
+            }
+            if !more {
+                break;
+            }
             if std::time::Instant::now() > deadline {
                 return Err(crate::Error::Device {
                     device: "scanner".into(),
@@ -702,16 +718,6 @@ impl Session {
             // The recorder goes on meanwhile.
             let _ = self.poll()?;
             self.idle();
-        }
-        let mut clock = ClockOffset::new("scanner", "sensor stream (Arrow IPC over TCP)", 1);
-        let host = self.now_ns();
-        let n = frames.len();
-        for mut f in frames {
-            if clock.offset_ns().is_none() {
-                clock.sample(f.t_ns, host);
-            }
-            f.t_ns = clock.to_host(f.t_ns);
-            self.rec.scan.push(f)?;
         }
         Ok(n)
     }

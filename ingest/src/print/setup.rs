@@ -5,11 +5,10 @@ use std::path::Path;
 
 use waam_pipeline::mesh::Mesh;
 use waam_pipeline::plan::stage::{PlanFile, plan_rows};
-use waam_pipeline::plan::{MotionPlan, PlanConfig, PlannerState, plan, plan_from};
+use waam_pipeline::plan::{PlanConfig, PlannerState, plan, plan_from};
 use waam_pipeline::program::stage::{Dialect, ProgramOptions, generate};
-use waam_pipeline::slice::Slices;
-use waam_pipeline::slice::slice_source;
-use waam_pipeline::slice::stage::slices_to_rows_of;
+use waam_pipeline::slice::spill::{LayerFile, LayerFileWriter};
+use waam_pipeline::slice::{layer_rows, slice_source_each};
 use waam_pipeline::track::TrackInputs;
 use waam_schemas::Timestamp;
 use waam_schemas::config::{CellConfig, Material, MaterialTable};
@@ -25,11 +24,16 @@ use crate::{Error, Result};
 /// The planned print.
 #[derive(Debug)]
 pub(crate) struct Plan {
-    pub slices: Slices,
+    /// What was sliced (a part name or a mesh file).
+    pub source: String,
+    /// The dense slices, in a temporary file: a tall part's are too big to hold.
+    pub slices: LayerFile,
     pub mesh: Mesh,
     pub material: Material,
     pub plan_cfg: PlanConfig,
-    pub motion: MotionPlan,
+    /// The slice each layer of the open-loop plan prints.
+    pub picks: Vec<usize>,
+    pub placement_plan: waam_pipeline::plan::Placement,
     /// The waypoints of each layer, and every layer's jobs.
     pub rows: Vec<Vec<LayerWaypoint>>,
     pub jobs: Vec<ProgramText>,
@@ -52,38 +56,54 @@ pub(crate) fn plan_print(
     t0: i64,
 ) -> Result<Plan> {
     let material = materials.get(&opts.material)?.clone();
-    let (slices, mesh) =
-        slice_source(&opts.part, waam_pipeline::mesh::Units::Mm, &opts.slice, false, &mut |_| {})?;
+    // Spilled as they are made: only the layer being sliced is in memory.
+    let file =
+        tempfile::tempfile().map_err(|e| Error::Io { path: std::env::temp_dir(), source: e })?;
+    let mut spill = LayerFileWriter::new(file, "the print's dense slices (a temporary file)");
+    let (_, mesh) = slice_source_each(
+        &opts.part,
+        waam_pipeline::mesh::Units::Mm,
+        &opts.slice,
+        false,
+        &mut |layer| spill.push(&layer),
+    )?;
+    let slices = spill.finish()?;
+    let heights = slices.heights_mm();
+    let source = opts.part.clone();
     let plan_cfg =
         PlanConfig { max_layers: opts.max_layers.or(opts.plan.max_layers), ..opts.plan.clone() };
     // Every layer a fixed nominal increment of dense slices (open loop; the closed loop
     // starts from the same first layer and then follows the tracker).
-    let slice_step_mm = match (slices.layers.first(), slices.layers.get(1)) {
-        (Some(a), Some(b)) => (b.height_mm - a.height_mm).max(1e-6),
+    let slice_step_mm = match (heights.first(), heights.get(1)) {
+        (Some(a), Some(b)) => (b - a).max(1e-6),
         _ => 0.1,
     };
     let dh = waam_pipeline::plan::layer_height_mm(&material, &plan_cfg);
     let nominal_increment = (dh / slice_step_mm).round().max(1.0) as u32;
     // As many layers as the plan's own picks, starting from its first.
-    let plan_picks = waam_pipeline::plan::pick_layers(&slices.layers, dh, plan_cfg.max_layers);
+    let plan_picks = waam_pipeline::plan::pick_heights(
+        &heights,
+        &|i| slices.longest_segment(i) >= 2,
+        dh,
+        plan_cfg.max_layers,
+    );
     let fixed: Vec<usize> = plan_picks
         .first()
         .map(|f| {
             (0..plan_picks.len())
                 .map(|k| f + k * nominal_increment as usize)
-                .take_while(|s| *s < slices.layers.len())
+                .take_while(|s| *s < slices.len())
                 .collect()
         })
         .unwrap_or_default();
+    let layers = slices.sparse(&fixed)?;
     let plan_cfg = PlanConfig { slices: Some(fixed), ..plan_cfg };
-    let motion = plan(&slices.layers, cell, &material, &plan_cfg)?;
+    let motion = plan(&layers, cell, &material, &plan_cfg)?;
+    drop(layers);
     let rows = plan_rows(&motion);
-    let run_id = RunId::new(
-        Timestamp(t0),
-        &slices.source,
-        &opts.material,
-        (t0 as u32) ^ std::process::id(),
-    )?;
+    let picks: Vec<usize> = motion.layers.iter().map(|l| l.slice_layer as usize).collect();
+    let run_id =
+        RunId::new(Timestamp(t0), &source, &opts.material, (t0 as u32) ^ std::process::id())?;
     let version = |name: &str, hash: String| StageVersion {
         name: name.into(),
         version: env!("CARGO_PKG_VERSION").into(),
@@ -94,11 +114,11 @@ pub(crate) fn plan_print(
         run_id: run_id.to_string(),
         cell_toml: cell.to_toml_string(),
         materials_toml: materials.to_toml_string(),
-        part: slices.source.clone(),
+        part: source.clone(),
         material: opts.material.clone(),
         waam_version: env!("CARGO_PKG_VERSION").into(),
         stages: vec![
-            version("slice", slices.config.hash()),
+            version("slice", opts.slice.hash()),
             version("plan", motion.config_hash.clone()),
         ],
     };
@@ -106,7 +126,7 @@ pub(crate) fn plan_print(
     let q = motion.placement.plate_from_part.rotation.quaternion();
     let placement = PartPlacement {
         t_ns: t0,
-        part: slices.source.clone(),
+        part: source.clone(),
         plate_from_part_translation_mm: vec![t.x, t.y, t.z],
         plate_from_part_rotation_wxyz: vec![q.w, q.i, q.j, q.k],
         footprint_centre_mm: motion.placement.footprint_centre_mm.as_slice().to_vec(),
@@ -120,11 +140,13 @@ pub(crate) fn plan_print(
         PlanFile { run: run.clone(), placement: placement.clone(), layers: rows.clone() };
     let jobs = generate(&plan_file, &program_options)?;
     Ok(Plan {
+        source,
         slices,
         mesh,
         material,
         plan_cfg,
-        motion,
+        picks,
+        placement_plan: motion.placement,
         rows,
         jobs,
         nominal_increment,
@@ -154,7 +176,9 @@ impl Plan {
         let known = carry.iter().zip(&picks[..li]).take_while(|((s, _), p)| s == *p).count();
         carry.truncate(known);
         let state = known.checked_sub(1).map(|k| carry[k].1);
-        let (m, states) = plan_from(&self.slices.layers, cell, &self.material, &cfg, known, state)?;
+        let layers = self.slices.sparse(&picks[known..])?;
+        let (m, states) = plan_from(&layers, cell, &self.material, &cfg, known, state)?;
+        drop(layers);
         carry.extend(picks[known..].iter().copied().zip(states));
         drop(carry);
         let layer_rows = plan_rows(&m)
@@ -179,7 +203,7 @@ impl Plan {
             config: opts.track.clone(),
             camera: cell.devices.ir_camera.clone(),
             nominal_increment_slices: self.nominal_increment,
-            slice_heights_mm: self.slices.layers.iter().map(|l| l.height_mm).collect(),
+            slice_heights_mm: self.slices.heights_mm(),
         }
     }
 
@@ -214,8 +238,8 @@ impl Plan {
         // The plan the print follows, so the run replays from its own log: dense slices (the
         // tracker picks layers from them) and, as each layer is planned, its waypoints.
         let slices_pub = log.publisher::<SlicePoint>()?;
-        for rows in slices_to_rows_of(&self.slices.layers) {
-            slices_pub.publish_blocking(&rows, t0)?;
+        for (li, layer) in self.slices.iter().enumerate() {
+            slices_pub.publish_blocking(&layer_rows(li, &layer?), t0)?;
         }
         log.attach(
             "track.json",

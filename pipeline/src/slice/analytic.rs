@@ -17,8 +17,24 @@ pub fn slice_revolution(
     cfg: &SliceConfig,
     progress: &mut dyn FnMut(&Layer),
 ) -> Result<Slices> {
-    cfg.validate()?;
     let mut layers = Vec::new();
+    let stop = slice_revolution_each(rev, cfg, &mut |layer| {
+        progress(&layer);
+        layers.push(layer);
+        Ok(())
+    })?;
+    Ok(Slices { source: source.to_string(), config: cfg.clone(), layers, stop })
+}
+
+/// Slices a surface of revolution as [`slice_revolution`] does, handing each layer to `each`
+/// in order as it is made. An error from `each` stops the slicing.
+pub fn slice_revolution_each(
+    rev: Revolution,
+    cfg: &SliceConfig,
+    each: &mut dyn FnMut(Layer) -> Result<()>,
+) -> Result<StopReason> {
+    cfg.validate()?;
+    let mut made = 0usize;
     let z_start = cfg.base_layers as f64 * cfg.base_h_mm;
     for k in 0..cfg.base_layers {
         let z = k as f64 * cfg.base_h_mm;
@@ -33,9 +49,8 @@ pub fn slice_revolution(
             segments.push(planar_circle(r, z, cfg.spacing_mm));
             m += 1;
         }
-        let layer = Layer { segments, height_mm: z };
-        progress(&layer);
-        layers.push(layer);
+        each(Layer { segments, height_mm: z })?;
+        made += 1;
     }
     let mut z = z_start;
     let mut i = 0usize;
@@ -43,19 +58,18 @@ pub fn slice_revolution(
         if z > rev.height() + 1e-9 {
             break StopReason::ProfileEnd;
         }
-        if layers.len() >= cfg.max_layers {
+        if made >= cfg.max_layers {
             break StopReason::MaxLayers;
         }
-        let layer = Layer {
+        each(Layer {
             segments: vec![revolution_circle(rev, z, cfg.spacing_mm)],
             height_mm: z_start + i as f64 * cfg.h_mm,
-        };
-        progress(&layer);
-        layers.push(layer);
+        })?;
+        made += 1;
         z = advance(rev, z, cfg.h_mm);
         i += 1;
     };
-    Ok(Slices { source: source.to_string(), config: cfg.clone(), layers, stop })
+    Ok(stop)
 }
 
 /// The height reached after an arc length `ds` along the profile from z.

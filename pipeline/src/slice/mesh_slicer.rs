@@ -23,30 +23,47 @@ pub fn slice_mesh(
     cfg: &SliceConfig,
     progress: &mut dyn FnMut(&Layer),
 ) -> Result<Slices> {
+    let mut layers = Vec::new();
+    let stop = slice_mesh_each(mesh, source, cfg, &mut |layer| {
+        progress(&layer);
+        layers.push(layer);
+        Ok(())
+    })?;
+    Ok(Slices { source: source.to_string(), config: cfg.clone(), layers, stop })
+}
+
+/// Slices a mesh as [`slice_mesh`] does, handing each layer to `each` in order as it is made
+/// and holding only the one before it: the dense slices of a tall part need not fit in
+/// memory. An error from `each` stops the slicing.
+pub fn slice_mesh_each(
+    mesh: &Mesh,
+    source: &str,
+    cfg: &SliceConfig,
+    each: &mut dyn FnMut(Layer) -> Result<()>,
+) -> Result<StopReason> {
     cfg.validate()?;
     let proj = Projector::new(mesh, cfg.neighbours, cfg.near_mm, cfg.far_mm);
-    let first = plate_layer(&proj, cfg);
-    if first.segments.is_empty() {
+    let mut prev = plate_layer(&proj, cfg);
+    if prev.segments.is_empty() {
         return Err(Error::Stage {
             stage: "slice",
             message: format!("{source}: the mesh does not cross the plate (no layer 0)"),
         });
     }
-    progress(&first);
-    let mut layers = vec![first];
+    let mut made = 1;
     let stop = loop {
-        if layers.len() >= cfg.max_layers {
+        if made >= cfg.max_layers {
             break StopReason::MaxLayers;
         }
-        let prev = &layers[layers.len() - 1];
-        let next = step_layer(&proj, prev, cfg);
+        let next = step_layer(&proj, &prev, cfg);
         if next.segments.is_empty() {
             break StopReason::EmptyLayer;
         }
-        progress(&next);
-        layers.push(next);
+        each(std::mem::replace(&mut prev, next))?;
+        made += 1;
     };
-    Ok(Slices { source: source.to_string(), config: cfg.clone(), layers, stop })
+    each(prev)?;
+    Ok(stop)
 }
 
 /// Layer 0: the mesh cut by the plane z = z_min + offset, chained into polylines, resampled,

@@ -6,14 +6,16 @@
 mod analytic;
 mod mesh_slicer;
 pub mod project;
+pub mod spill;
 mod spiral;
 pub mod stage;
 
-pub use analytic::slice_revolution;
-pub use mesh_slicer::slice_mesh;
+pub use analytic::{slice_revolution, slice_revolution_each};
+pub use mesh_slicer::{slice_mesh, slice_mesh_each};
 pub use spiral::spiral_warp;
 pub use stage::{
-    SliceSummary, read_slices, slice_source, slices_from_rows, slices_to_rows, write_slices,
+    SliceSummary, layer_rows, read_slices, slice_source, slice_source_each, slices_from_rows,
+    slices_to_rows, write_slices,
 };
 
 use serde::{Deserialize, Serialize};

@@ -56,36 +56,38 @@ pub fn slices_to_rows(slices: &Slices) -> Vec<Vec<SlicePoint>> {
 /// The rows of every layer of `layers` (one `Vec` per layer, in order), made as they are
 /// asked for: a tall part's dense slices are hundreds of thousands of rows.
 pub fn slices_to_rows_of(layers: &[Layer]) -> impl Iterator<Item = Vec<SlicePoint>> + '_ {
-    layers.iter().enumerate().map(|(li, layer)| {
-        let mut rows = Vec::with_capacity(layer.points());
-        for (si, seg) in layer.segments.iter().enumerate() {
-            for i in 0..seg.len() {
-                let (p, n, t, a) =
-                    (seg.points[i], seg.normals[i], seg.tangents[i], seg.increments[i]);
-                rows.push(SlicePoint {
-                    t_ns: 0,
-                    layer: li as u32,
-                    segment: si as u32,
-                    index: i as u32,
-                    closed: seg.closed,
-                    x_mm: p.x,
-                    y_mm: p.y,
-                    z_mm: p.z,
-                    nx: n.x,
-                    ny: n.y,
-                    nz: n.z,
-                    tx: t.x,
-                    ty: t.y,
-                    tz: t.z,
-                    ax: a.x,
-                    ay: a.y,
-                    az: a.z,
-                    height_mm: layer.height_mm,
-                });
-            }
+    layers.iter().enumerate().map(|(li, layer)| layer_rows(li, layer))
+}
+
+/// The rows of layer `li`.
+pub fn layer_rows(li: usize, layer: &Layer) -> Vec<SlicePoint> {
+    let mut rows = Vec::with_capacity(layer.points());
+    for (si, seg) in layer.segments.iter().enumerate() {
+        for i in 0..seg.len() {
+            let (p, n, t, a) = (seg.points[i], seg.normals[i], seg.tangents[i], seg.increments[i]);
+            rows.push(SlicePoint {
+                t_ns: 0,
+                layer: li as u32,
+                segment: si as u32,
+                index: i as u32,
+                closed: seg.closed,
+                x_mm: p.x,
+                y_mm: p.y,
+                z_mm: p.z,
+                nx: n.x,
+                ny: n.y,
+                nz: n.z,
+                tx: t.x,
+                ty: t.y,
+                tz: t.z,
+                ax: a.x,
+                ay: a.y,
+                az: a.z,
+                height_mm: layer.height_mm,
+            });
         }
-        rows
-    })
+    }
+    rows
 }
 
 /// Layers from rows (ordered by layer, segment, index as written).
@@ -169,14 +171,32 @@ pub fn slice_source(
     force_mesh: bool,
     progress: &mut dyn FnMut(&Layer),
 ) -> Result<(Slices, Mesh)> {
+    let mut layers = Vec::new();
+    let (stop, mesh) = slice_source_each(source, units, cfg, force_mesh, &mut |layer| {
+        progress(&layer);
+        layers.push(layer);
+        Ok(())
+    })?;
+    Ok((Slices { source: source.to_string(), config: cfg.clone(), layers, stop }, mesh))
+}
+
+/// Slices as [`slice_source`] does, handing each layer to `each` in order as it is made
+/// instead of keeping them all. Returns why slicing stopped and the mesh.
+pub fn slice_source_each(
+    source: &str,
+    units: crate::mesh::Units,
+    cfg: &super::SliceConfig,
+    force_mesh: bool,
+    each: &mut dyn FnMut(Layer) -> Result<()>,
+) -> Result<(StopReason, Mesh)> {
     use crate::parts::Part;
     if let Some(part) = Part::from_name(source) {
         let mesh = part.mesh();
-        let slices = match part.revolution() {
-            Some(rev) if !force_mesh => super::slice_revolution(rev, source, cfg, progress)?,
-            _ => super::slice_mesh(&mesh, source, cfg, progress)?,
+        let stop = match part.revolution() {
+            Some(rev) if !force_mesh => super::analytic::slice_revolution_each(rev, cfg, each)?,
+            _ => super::mesh_slicer::slice_mesh_each(&mesh, source, cfg, each)?,
         };
-        return Ok((slices, mesh));
+        return Ok((stop, mesh));
     }
     let path = Path::new(source);
     if !path.exists() {
@@ -188,6 +208,6 @@ pub fn slice_source(
     }
     let mesh = Mesh::read(path, units)?;
     // The plate is the mesh's lowest z.
-    let slices = super::slice_mesh(&mesh, source, cfg, progress)?;
-    Ok((slices, mesh))
+    let stop = super::mesh_slicer::slice_mesh_each(&mesh, source, cfg, each)?;
+    Ok((stop, mesh))
 }

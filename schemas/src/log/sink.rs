@@ -4,7 +4,7 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::{BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use crate::log::ipc::Payload;
@@ -32,6 +32,12 @@ pub struct ChunkBuilder {
 }
 
 /// Bytes of a message record before its payload.
+/// Chunk index records kept in memory before they move to the spill file.
+const INDEX_SPILL_BYTES: usize = 1 << 20;
+
+/// A compression buffer grown past this by one outsized chunk is let go after it.
+const KEEP_BUFFER_BYTES: usize = 8 << 20;
+
 const MESSAGE_RECORD_HEAD: usize = records::RECORD_PREFIX + records::MESSAGE_HEADER_LEN;
 
 impl ChunkBuilder {
@@ -113,8 +119,14 @@ pub struct McapSink {
     channels: Vec<Channel>,
     /// The summary's chunk index records, encoded as each chunk is written: about 90 bytes
     /// a chunk instead of a struct with a map and a string (an hour at one chunk per lane
-    /// every 50 ms is some 300 000 chunks).
+    /// every 50 ms is some 300 000 chunks, 30 MB). Past [`INDEX_SPILL_BYTES`] they move to
+    /// `index_spill` (below), so a long recording's memory does not grow with it.
     chunk_index_records: Vec<u8>,
+    /// The chunk index records written out so far, in order: an unnamed temporary file
+    /// beside the log, which the system removes with the process however it ends.
+    index_spill: Option<File>,
+    /// No spill file could be made: the index stays in memory.
+    index_in_memory: bool,
     attachment_indexes: Vec<AttachmentIndex>,
     metadata_indexes: Vec<MetadataIndex>,
     stats: Statistics,
@@ -148,6 +160,8 @@ impl McapSink {
             schemas: Vec::new(),
             channels: Vec::new(),
             chunk_index_records: Vec::new(),
+            index_spill: None,
+            index_in_memory: false,
             attachment_indexes: Vec::new(),
             metadata_indexes: Vec::new(),
             stats: Statistics { message_start_time: u64::MAX, ..Default::default() },
@@ -178,6 +192,39 @@ impl McapSink {
     fn emit(&mut self, bytes: &[u8]) -> Result<()> {
         self.out.write_all(bytes).map_err(|e| Error::io(&self.path, e))?;
         self.pos += bytes.len() as u64;
+        Ok(())
+    }
+
+    /// Writes bytes of the summary section, which its CRC covers.
+    fn emit_summary(&mut self, crc: &mut crc32fast::Hasher, bytes: &[u8]) -> Result<()> {
+        crc.update(bytes);
+        self.emit(bytes)
+    }
+
+    /// Moves the chunk index records in memory to the end of the spill file (made on first
+    /// use; if no temporary file can be made beside the log they stay in memory).
+    fn spill_index(&mut self) -> Result<()> {
+        if self.index_in_memory {
+            return Ok(());
+        }
+        if self.index_spill.is_none() {
+            let dir = self.path.parent().filter(|d| !d.as_os_str().is_empty());
+            let made = match dir {
+                Some(d) => tempfile::tempfile_in(d),
+                None => tempfile::tempfile(),
+            };
+            match made {
+                Ok(f) => self.index_spill = Some(f),
+                Err(_) => {
+                    self.index_in_memory = true;
+                    return Ok(());
+                }
+            }
+        }
+        if let Some(f) = &mut self.index_spill {
+            f.write_all(&self.chunk_index_records).map_err(|e| Error::io(&self.path, e))?;
+            self.chunk_index_records.clear();
+        }
         Ok(())
     }
 
@@ -322,6 +369,15 @@ impl McapSink {
         }
         .encode(&mut self.chunk_index_records);
         self.scratch = index;
+        if self.chunk_index_records.len() >= INDEX_SPILL_BYTES {
+            self.spill_index()?;
+        }
+        // A frame or a scan far above the chunk limit grew the buffers: give that back.
+        for buf in [&mut self.scratch, &mut self.compressed] {
+            if buf.capacity() > KEEP_BUFFER_BYTES {
+                *buf = Vec::new();
+            }
+        }
         self.stats.message_count += chunk.messages;
         self.stats.chunk_count += 1;
         self.stats.message_start_time = self.stats.message_start_time.min(chunk.start_time);
@@ -339,50 +395,72 @@ impl McapSink {
         });
         self.emit(&buf)?;
 
+        // The summary, written as it is made (the chunk index of a long run is tens of MB):
+        // each group's place is where the file stood before and after it.
         let summary_start = self.pos;
-        let mut summary = Vec::new();
+        let mut crc = crc32fast::Hasher::new();
         let mut offsets: Vec<(u8, u64, u64)> = Vec::new();
-        let mut group = |summary: &mut Vec<u8>, opcode: u8, f: &mut dyn FnMut(&mut Vec<u8>)| {
-            let start = summary.len();
-            f(summary);
-            if summary.len() > start {
-                offsets.push((
-                    opcode,
-                    summary_start + start as u64,
-                    (summary.len() - start) as u64,
-                ));
-            }
-        };
-        group(&mut summary, op::SCHEMA, &mut |s| self.schemas.iter().for_each(|r| r.encode(s)));
-        group(&mut summary, op::CHANNEL, &mut |s| self.channels.iter().for_each(|r| r.encode(s)));
+        let mut buf = Vec::new();
         let mut stats = self.stats.clone();
         stats.schema_count = u16::try_from(self.schemas.len()).unwrap_or(u16::MAX);
         stats.channel_count = self.channels.len() as u32;
         if stats.message_count == 0 {
             stats.message_start_time = 0;
         }
-        group(&mut summary, op::STATISTICS, &mut |s| stats.encode(s));
-        group(&mut summary, op::CHUNK_INDEX, &mut |s| {
-            s.extend_from_slice(&self.chunk_index_records)
-        });
-        group(&mut summary, op::ATTACHMENT_INDEX, &mut |s| {
-            self.attachment_indexes.iter().for_each(|r| r.encode(s))
-        });
-        group(&mut summary, op::METADATA_INDEX, &mut |s| {
-            self.metadata_indexes.iter().for_each(|r| r.encode(s))
-        });
-        let summary_offset_start = summary_start + summary.len() as u64;
+        let group = |me: &mut Self,
+                     crc: &mut crc32fast::Hasher,
+                     offsets: &mut Vec<(u8, u64, u64)>,
+                     opcode: u8,
+                     bytes: &[u8]|
+         -> Result<()> {
+            if !bytes.is_empty() {
+                offsets.push((opcode, me.pos, bytes.len() as u64));
+                me.emit_summary(crc, bytes)?;
+            }
+            Ok(())
+        };
+        self.schemas.iter().for_each(|r| r.encode(&mut buf));
+        group(&mut self, &mut crc, &mut offsets, op::SCHEMA, &std::mem::take(&mut buf))?;
+        self.channels.iter().for_each(|r| r.encode(&mut buf));
+        group(&mut self, &mut crc, &mut offsets, op::CHANNEL, &std::mem::take(&mut buf))?;
+        stats.encode(&mut buf);
+        group(&mut self, &mut crc, &mut offsets, op::STATISTICS, &std::mem::take(&mut buf))?;
+        // The chunk index: what was spilled, then what is still in memory.
+        let index_start = self.pos;
+        if let Some(mut spill) = self.index_spill.take() {
+            spill.seek(SeekFrom::Start(0)).map_err(|e| Error::io(&self.path, e))?;
+            let mut block = vec![0u8; 1 << 16];
+            loop {
+                let n = spill.read(&mut block).map_err(|e| Error::io(&self.path, e))?;
+                if n == 0 {
+                    break;
+                }
+                self.emit_summary(&mut crc, &block[..n])?;
+            }
+        }
+        let rest = std::mem::take(&mut self.chunk_index_records);
+        self.emit_summary(&mut crc, &rest)?;
+        if self.pos > index_start {
+            offsets.push((op::CHUNK_INDEX, index_start, self.pos - index_start));
+        }
+        self.attachment_indexes.iter().for_each(|r| r.encode(&mut buf));
+        group(&mut self, &mut crc, &mut offsets, op::ATTACHMENT_INDEX, &std::mem::take(&mut buf))?;
+        self.metadata_indexes.iter().for_each(|r| r.encode(&mut buf));
+        group(&mut self, &mut crc, &mut offsets, op::METADATA_INDEX, &std::mem::take(&mut buf))?;
+        let summary_offset_start = self.pos;
+        let mut tail = Vec::new();
         for (opcode, start, length) in &offsets {
-            records::record(&mut summary, op::SUMMARY_OFFSET, |e| {
+            records::record(&mut tail, op::SUMMARY_OFFSET, |e| {
                 e.u8(*opcode).u64(*start).u64(*length);
             });
         }
-        summary.push(op::FOOTER);
-        Enc(&mut summary).u64(20).u64(summary_start).u64(summary_offset_start);
-        let summary_crc = crc32fast::hash(&summary);
-        Enc(&mut summary).u32(summary_crc);
-        summary.extend_from_slice(&MAGIC);
-        self.emit(&summary)?;
+        tail.push(op::FOOTER);
+        Enc(&mut tail).u64(20).u64(summary_start).u64(summary_offset_start);
+        crc.update(&tail);
+        let summary_crc = crc.finalize();
+        Enc(&mut tail).u32(summary_crc);
+        tail.extend_from_slice(&MAGIC);
+        self.emit(&tail)?;
         self.flush()?;
         self.out.get_ref().sync_all().map_err(|e| Error::io(&self.path, e))?;
         Ok(SinkSummary {
