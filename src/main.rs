@@ -23,6 +23,7 @@ macro_rules! println {
     }};
 }
 
+mod ph;
 mod query;
 mod research;
 mod stages;

@@ -175,13 +175,29 @@ pub struct CalibrateArgs {
     #[command(subcommand)]
     action: Option<CalibrateAction>,
     /// A run folder (its session.mcap) or a log with /mocap/markers and /robot/joint_state.
-    #[arg(required = true)]
+    #[arg(required_unless_present = "ph")]
     input: Option<PathBuf>,
+    /// Product-of-exponentials calibration of --robot's joint axes H and link vectors P from
+    /// pose pairs: a folder with robot_q_align.csv and mocap_T_align.csv (the testbed's
+    /// layout), or a run with /robot/joint_state and /mocap/markers (its `<robot>_tool` body).
+    /// Fitted on alternate blocks of 50 rows, scored on the others; with --out, the chain is
+    /// written into the cell.
+    ///
+    /// Example: waam calibrate --ph ../shared/data/research/kinematics/MA2010_0516 --robot r1 --out cell.toml
+    #[arg(long, value_name = "FOLDER|RUN")]
+    ph: Option<PathBuf>,
+    /// The robot --ph calibrates.
+    #[arg(long, default_value = "r1", requires = "ph")]
+    robot: String,
+    /// Another set of pose pairs (another date): base and body refitted on half of it, for the
+    /// nominal and the calibrated chain, both scored on the other half.
+    #[arg(long, value_name = "FOLDER|RUN", requires = "ph")]
+    validate: Vec<PathBuf>,
     /// The cell configuration to start from (default: the embedded reference cell).
     #[arg(long)]
     cell: Option<PathBuf>,
     /// Where to write the calibrated cell.toml.
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present = "ph")]
     out: Option<PathBuf>,
     /// The robot whose base is the world frame.
     #[arg(long, default_value = "r1")]
@@ -246,6 +262,17 @@ fn import_testbed_cmd(
 pub fn calibrate_cmd(args: CalibrateArgs) -> Result<ExitCode> {
     if let Some(CalibrateAction::ImportTestbed { folder, cell, out, json }) = &args.action {
         return import_testbed_cmd(folder, cell.as_deref(), out, *json);
+    }
+    if let Some(ph) = &args.ph {
+        let cell = load_cell(args.cell.as_deref())?;
+        return crate::ph::ph_cmd(
+            cell,
+            ph,
+            &args.robot,
+            &args.validate,
+            args.out.as_deref(),
+            args.json,
+        );
     }
     let (Some(input), Some(out)) = (args.input.clone(), args.out.clone()) else {
         bail!(

@@ -1503,3 +1503,49 @@ fn import_research_then_info_export_and_a_damaged_file() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("NOT IMPORTED"), "{}", stdout(&o));
 }
+
+#[test]
+fn calibrate_ph_on_the_testbeds_motion_capture_writes_a_chain_the_planner_still_solves() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let data = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("pipeline/tests/data/research/kinematics/MA2010_0516");
+    let data = data.to_str().unwrap();
+    let args = ["calibrate", "--ph", data, "--robot", "r1", "--validate", data];
+    let o = waam(&[&args[..], &["--out", "cal.toml", "--json"]].concat(), d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let sets: Vec<serde_json::Value> =
+        stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(sets.len(), 2, "the set and its --validate");
+    for s in &sets {
+        let (nominal, calibrated) = (&s["nominal"], &s["calibrated"]);
+        let mean = |v: &serde_json::Value| v["mean_mm"].as_f64().unwrap();
+        assert!((0.15..0.5).contains(&mean(nominal)), "{s}");
+        assert!(mean(calibrated) < 0.15, "{s}");
+        assert!(calibrated["max_mm"].as_f64().unwrap() < nominal["max_mm"].as_f64().unwrap());
+        assert!(calibrated["mean_deg"].as_f64().is_some());
+    }
+    // The chain went into the cell, near the nominal one, and the planner plans with it.
+    let cal = waam_schemas::config::CellConfig::load(&d.join("cal.toml")).unwrap();
+    let nominal = waam_schemas::config::CellConfig::reference();
+    let (a, b) = (&cal.robots["r1"], &nominal.robots["r1"]);
+    let moved: f64 = a
+        .p_mm
+        .iter()
+        .zip(&b.p_mm)
+        .map(|(x, y)| (0..3).map(|k| (x[k] - y[k]).abs()).fold(0.0, f64::max))
+        .fold(0.0, f64::max);
+    assert!(moved > 0.01 && moved < 20.0, "link vectors moved by up to {moved} mm");
+    assert_ne!(a.h, b.h);
+    let o = waam(&["slice", "cup", "--out", "cup.mcap"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o =
+        waam(&["plan", "cup.mcap", "--layers", "3", "--cell", "cal.toml", "--out", "p.mcap"], d);
+    assert!(o.status.success(), "{}", stderr(&o));
+    // A folder that holds neither pose pairs nor a run: an error naming it, nothing written.
+    std::fs::create_dir(d.join("empty")).unwrap();
+    let o = waam(&["calibrate", "--ph", "empty", "--out", "none.toml"], d);
+    assert!(!o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("empty"), "{}", stderr(&o));
+    assert!(!d.join("none.toml").exists());
+}

@@ -20,12 +20,14 @@ use std::collections::BTreeMap;
 use nalgebra::{Matrix3, Point3, Translation3};
 use serde::Serialize;
 use waam_schemas::config::CellConfig;
-use waam_schemas::rows::{JointState, MocapFrame};
+use waam_schemas::rows::{JointState, MocapBody, MocapFrame};
 
 use crate::error::{Error, Result};
 use crate::kin::chain::{iso_pose, pose_iso};
 use crate::kin::{Chain, Iso};
 use crate::vec3::Vec3;
+
+pub mod ph;
 
 /// One observation of a mechanism's tool body: its joints and the body origin (mocap frame).
 #[derive(Debug, Clone, PartialEq)]
@@ -222,23 +224,47 @@ pub fn observations(
     max_gap_ns: i64,
 ) -> BTreeMap<String, Vec<Observation>> {
     let mut out: BTreeMap<String, Vec<Observation>> = BTreeMap::new();
-    for f in frames {
-        let i = joints.partition_point(|j| j.t_ns <= f.t_ns);
+    each_tool_body(joints, frames, max_gap_ns, &mut |robot, q, body| {
+        if body.translation_mm.len() != 3 {
+            return;
+        }
+        let t = &body.translation_mm;
+        out.entry(robot.to_string())
+            .or_default()
+            .push(Observation { q, point_in_mocap: Vec3::new(t[0], t[1], t[2]) });
+    });
+    out
+}
+
+/// Calls `f(robot, q, body)` for every `<robot>_tool` body of every mocap frame with the
+/// robot's joints at the frame's instant (linear interpolation between the two joint states
+/// around it, at most `max_gap_ns` apart; frames without them are skipped).
+pub fn each_tool_body(
+    joints: &[JointState],
+    frames: &[MocapFrame],
+    max_gap_ns: i64,
+    f: &mut dyn FnMut(&str, Vec<f64>, &MocapBody),
+) {
+    for frame in frames {
+        let i = joints.partition_point(|j| j.t_ns <= frame.t_ns);
         let (Some(a), Some(b)) = (
             i.checked_sub(1).and_then(|k| joints.get(k)),
             joints.get(i).or_else(|| joints.get(i - 1)),
         ) else {
             continue;
         };
-        if b.t_ns - a.t_ns > max_gap_ns || f.t_ns - a.t_ns > max_gap_ns {
+        if b.t_ns - a.t_ns > max_gap_ns || frame.t_ns - a.t_ns > max_gap_ns {
             continue;
         }
-        let u =
-            if b.t_ns > a.t_ns { (f.t_ns - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64 } else { 0.0 };
+        let u = if b.t_ns > a.t_ns {
+            (frame.t_ns - a.t_ns) as f64 / (b.t_ns - a.t_ns) as f64
+        } else {
+            0.0
+        };
         let lerp = |x: &[f64], y: &[f64]| {
             x.iter().zip(y).map(|(p, q)| p + (q - p) * u).collect::<Vec<f64>>()
         };
-        for body in &f.bodies {
+        for body in &frame.bodies {
             let Some(robot) = body.name.strip_suffix("_tool") else { continue };
             let q = match robot {
                 "r1" => lerp(&a.r1_rad, &b.r1_rad),
@@ -246,16 +272,9 @@ pub fn observations(
                 "s1" => lerp(&a.s1_rad, &b.s1_rad),
                 _ => continue,
             };
-            if body.translation_mm.len() != 3 {
-                continue;
-            }
-            let t = &body.translation_mm;
-            out.entry(robot.to_string())
-                .or_default()
-                .push(Observation { q, point_in_mocap: Vec3::new(t[0], t[1], t[2]) });
+            f(robot, q, body);
         }
     }
-    out
 }
 
 /// Calibrates every mechanism observed in `obs` against the reference `reference` (its base

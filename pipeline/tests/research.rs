@@ -720,3 +720,48 @@ fn a_broken_testbed_file_is_named() {
     let e = testbed::import_testbed(d.path(), &CellConfig::reference()).unwrap_err().to_string();
     assert!(e.contains("MA2010_A0_robot_default_config.yml:") && e.contains("yaml"), "{e}");
 }
+
+#[test]
+fn motion_capture_poses_import_with_their_joints_and_calibrate_from_the_run_as_from_the_files() {
+    use waam_pipeline::calibrate::ph;
+    use waam_schemas::rows::MocapFrame;
+    let runs = tempfile::tempdir().unwrap();
+    let cell = CellConfig::reference();
+    let folder = data("kinematics/MA2010_0516");
+    let rec = import::read_folder(&folder, &cell, false).unwrap();
+    let report =
+        import::import_folder(&rec, runs.path(), &cell, &MaterialTable::reference()).unwrap();
+    assert!(check(&report.path).unwrap().ok);
+    let q_file = folder.join("robot_q_align.csv");
+    let t_file = folder.join("mocap_T_align.csv");
+    let n = first_column(&q_file, false).len();
+    assert_eq!(n, 1500);
+    let joints = topic_rows::<JointState>(&report.path);
+    let frames = topic_rows::<MocapFrame>(&report.path);
+    assert_eq!((joints.len(), frames.len()), (n, n));
+    // Values as the files have them (parsed by hand here), row by row at the same stamp.
+    for i in [0, 777, n - 1] {
+        assert_eq!(joints[i].r1_rad, fields_of_line(&q_file, i));
+        let t = fields_of_line(&t_file, i);
+        let body = &frames[i].bodies[0];
+        assert_eq!(body.name, "r1_tool");
+        assert_eq!(body.translation_mm, t[0..3].to_vec());
+        let dot: f64 = body.rotation_wxyz.iter().zip(&t[3..7]).map(|(a, b)| a * b).sum();
+        assert!((dot.abs() - 1.0).abs() < 1e-9, "row {i}: {:?} vs {:?}", body.rotation_wxyz, t);
+        assert_eq!(joints[i].t_ns, frames[i].t_ns);
+    }
+    // No clock in the files: the run says the stream is not aligned.
+    let sync = topic_rows::<ClockSync>(&report.path);
+    let mocap = sync.iter().find(|c| c.device == "mocap_pose").expect("mocap clock row");
+    assert_eq!(mocap.error_ns, -1, "{mocap:?}");
+    // The run calibrates as the files do.
+    let chain = waam_pipeline::kin::Chain::from_config("r1", &cell.robots["r1"]).unwrap();
+    let from_run = ph::pairs_from_log(&joints, &frames, "r1", 10_000_000);
+    let from_files = ph::read_pairs(&folder, 6).unwrap();
+    assert_eq!(from_run.len(), from_files.len());
+    let base0 = ph::initial_base(&chain, &from_files).unwrap();
+    let (_, a) = ph::calibrate_chain(&chain, "files", &from_files, base0).unwrap();
+    let (_, b) = ph::calibrate_chain(&chain, "run", &from_run, base0).unwrap();
+    assert!((a.calibrated.mean_mm - b.calibrated.mean_mm).abs() < 1e-6, "{a:?} vs {b:?}");
+    assert!((a.nominal.mean_mm - b.nominal.mean_mm).abs() < 1e-6);
+}

@@ -25,6 +25,17 @@ use crate::vec3::{Vec3, v3};
 const TOLERANCE: f64 = 1e-9;
 const PARALLEL: f64 = 1e-9;
 
+/// A calibrated chain departs from the structure by a fraction of a degree and a few tenths
+/// of a mm: up to these (sine of the angle between h2 and h3; wrist offsets in mm), the closed
+/// form solves the nearest structured chain and Newton's method on the true chain finishes.
+const NEAR_PARALLEL: f64 = 0.05;
+const NEAR_WRIST_MM: f64 = 10.0;
+
+/// Newton's method stops here (mm at the flange, rad of orientation).
+const NEWTON_MM: f64 = 1e-9;
+const NEWTON_RAD: f64 = 1e-12;
+const NEWTON_STEPS: usize = 30;
+
 /// A joint vector of a 6-dof arm (rad).
 pub type Joints6 = [f64; 6];
 
@@ -44,6 +55,9 @@ pub struct ArmIk {
     flange_rotation_t: Matrix3<f64>,
     lower: [f64; 6],
     upper: [f64; 6],
+    /// The true chain when it is only near the structure (a calibrated one): every closed-form
+    /// branch is refined on it.
+    exact: Option<Box<Chain>>,
 }
 
 impl ArmIk {
@@ -53,17 +67,27 @@ impl ArmIk {
         if chain.dof() != 6 {
             return Err(bad(format!("closed-form IK needs 6 joints, found {}", chain.dof())));
         }
-        let h: [Vec3; 6] = std::array::from_fn(|i| chain.h[i]);
-        let p = &chain.p;
-        if h[1].cross(&h[2]).norm() > PARALLEL {
-            return Err(bad("closed-form IK needs joints 2 and 3 parallel".into()));
-        }
-        if p[4].cross(&h[3]).norm() > PARALLEL * p[4].norm().max(1.0)
-            || p[5].cross(&h[5]).norm() > PARALLEL * p[5].norm().max(1.0)
-        {
-            return Err(bad(
-                "closed-form IK needs a spherical wrist (P4 along h4, P5 along h6)".into()
-            ));
+        let mut h: [Vec3; 6] = std::array::from_fn(|i| chain.h[i]);
+        let mut p = chain.p.clone();
+        let structured = h[1].cross(&h[2]).norm() <= PARALLEL
+            && p[4].cross(&h[3]).norm() <= PARALLEL * p[4].norm().max(1.0)
+            && p[5].cross(&h[5]).norm() <= PARALLEL * p[5].norm().max(1.0);
+        let mut exact = None;
+        if !structured {
+            if h[1].cross(&h[2]).norm() > NEAR_PARALLEL {
+                return Err(bad("closed-form IK needs joints 2 and 3 parallel".into()));
+            }
+            if p[4].cross(&h[3]).norm() > NEAR_WRIST_MM || p[5].cross(&h[5]).norm() > NEAR_WRIST_MM
+            {
+                return Err(bad(
+                    "closed-form IK needs a spherical wrist (P4 along h4, P5 along h6)".into(),
+                ));
+            }
+            // The nearest structured chain: h3 along h2, the wrist offsets along their axes.
+            h[2] = h[1] * h[1].dot(&h[2]).signum();
+            p[4] = h[3] * h[3].dot(&p[4]);
+            p[5] = h[5] * h[5].dot(&p[5]);
+            exact = Some(Box::new(chain.clone()));
         }
         let d3 = p[3] + p[4];
         Ok(ArmIk {
@@ -77,7 +101,38 @@ impl ArmIk {
             flange_rotation_t: chain.flange_rotation.transpose(),
             lower: std::array::from_fn(|i| chain.lower_rad[i]),
             upper: std::array::from_fn(|i| chain.upper_rad[i]),
+            exact,
         })
+    }
+
+    /// Whether solutions are refined on a chain near the structure (a calibrated one).
+    pub fn refines(&self) -> bool {
+        self.exact.is_some()
+    }
+
+    /// A closed-form branch `q`, refined on the true chain when it is not the structured one
+    /// (`None`: Newton's method did not converge there).
+    fn refined(&self, base_from_flange: &Iso, q: Joints6) -> Option<Joints6> {
+        let Some(chain) = &self.exact else { return Some(q) };
+        let mut q = q;
+        for _ in 0..NEWTON_STEPS {
+            let f = chain.fk(&q);
+            let dp = base_from_flange.translation.vector - f.translation.vector;
+            let dw = (base_from_flange.rotation * f.rotation.inverse()).scaled_axis();
+            if dp.norm() <= NEWTON_MM && dw.norm() <= NEWTON_RAD {
+                return Some(q);
+            }
+            let j = chain.jacobian(&q, &Vec3::zeros());
+            let e = nalgebra::DVector::from_column_slice(&[dw.x, dw.y, dw.z, dp.x, dp.y, dp.z]);
+            let step = j.lu().solve(&e)?;
+            for (qi, d) in q.iter_mut().zip(step.iter()) {
+                *qi += d;
+            }
+        }
+        let f = chain.fk(&q);
+        let close = (base_from_flange.translation.vector - f.translation.vector).norm() <= 1e-6
+            && (base_from_flange.rotation * f.rotation.inverse()).angle() <= 1e-9;
+        close.then_some(q)
     }
 
     /// Every joint vector within the limits that puts the flange at `base_from_flange`;
@@ -122,7 +177,9 @@ impl ArmIk {
                     let m = (rot(&h[3], q4) * r5).transpose() * r36;
                     let x = any_perpendicular(&h[5]);
                     let Some(q6) = sp1(&h[5], &x, &(m * x)) else { continue };
-                    self.push_in_limits([q1, q2, q3, q4, q5, q6], out);
+                    if let Some(q) = self.refined(base_from_flange, [q1, q2, q3, q4, q5, q6]) {
+                        self.push_in_limits(q, out);
+                    }
                 }
             }
         }

@@ -9,8 +9,8 @@ use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::{LogWriter, WriterOptions};
 use waam_schemas::rows::Row;
 use waam_schemas::rows::{
-    AudioChunk, ClockSync, CurrentSample, JointState, RunConfig, RunEvent, RunEventKind, ScanFrame,
-    WeldState,
+    AudioChunk, ClockSync, CurrentSample, JointState, MocapFrame, RunConfig, RunEvent,
+    RunEventKind, ScanFrame, WeldState,
 };
 use waam_schemas::run_id::RunId;
 
@@ -35,16 +35,18 @@ pub enum Stream {
     Current,
     Mic,
     ScanJoints,
+    MocapPose,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 6] = [
+    pub const ALL: [Stream; 7] = [
         Stream::JointRecording,
         Stream::PulseRecording,
         Stream::Welding,
         Stream::Current,
         Stream::Mic,
         Stream::ScanJoints,
+        Stream::MocapPose,
     ];
 
     /// The file name the research tools give it.
@@ -56,6 +58,7 @@ impl Stream {
             Stream::Current => "current.csv",
             Stream::Mic => "mic_recording.wav",
             Stream::ScanJoints => "scan_js_exe.csv",
+            Stream::MocapPose => "mocap_T_align.csv",
         }
     }
 
@@ -67,6 +70,7 @@ impl Stream {
             Stream::Current => "current",
             Stream::Mic => "mic",
             Stream::ScanJoints => "scan_joints",
+            Stream::MocapPose => "mocap_pose",
         }
     }
 }
@@ -86,6 +90,8 @@ pub struct Recording {
     pub current: Option<Read<CurrentSample>>,
     pub audio: Option<Read<AudioChunk>>,
     pub scan_joints: Option<Read<JointState>>,
+    /// Motion-capture poses of a robot's tool body and the robot's joints at each.
+    pub mocap: Option<(Read<JointState>, Read<MocapFrame>)>,
     /// A point cloud (`*.pcd`) and its points.
     pub scan: Option<(PathBuf, Vec<[f32; 3]>)>,
     /// Files that could not be read, with the error (`--partial` only; otherwise the import
@@ -180,7 +186,7 @@ pub fn recording_folders(folder: &Path) -> Result<Vec<PathBuf>> {
     if out.is_empty() {
         return Err(Error::Io {
             path: folder.into(),
-            message: "no recording here: none of joint_recording.csv, pulse_recording.csv, welding.csv, current.csv, a .wav or a .pcd, in it or its subfolders".into(),
+            message: "no recording here: none of joint_recording.csv, pulse_recording.csv, welding.csv, current.csv, mocap_T_align.csv, a .wav or a .pcd, in it or its subfolders".into(),
         });
     }
     Ok(out)
@@ -232,7 +238,11 @@ pub fn read_folder(folder: &Path, cell: &CellConfig, partial: bool) -> Result<Re
                 Ok(r) => rec.scan_joints = Some(r),
                 Err(e) => fail(&mut rec, &path, e)?,
             },
-            (SCAN_STAMPS, _) => {}
+            ("mocap_T_align.csv", _) => match read::mocap_poses(&path, read::mocap_robot(folder)) {
+                Ok(r) => rec.mocap = Some(r),
+                Err(e) => fail(&mut rec, &path, e)?,
+            },
+            (SCAN_STAMPS | "robot_q_align.csv", _) => {}
             (CLOCK_SIDECAR, _) => {
                 let sidecar = std::fs::read_to_string(&path)
                     .map_err(|e| e.to_string())
@@ -355,6 +365,9 @@ pub fn align_streams(rec: &Recording) -> Vec<StreamClock> {
     }
     if let Some(r) = &rec.scan_joints {
         streams.push(of(Stream::ScanJoints, r));
+    }
+    if let Some((_, r)) = &rec.mocap {
+        streams.push(of(Stream::MocapPose, r));
     }
     let sidecar = |s: &S| rec.sidecar.as_ref().and_then(|c| c.streams.get(&s.stream)).cloned();
     // (offset, error, method) per stream.
@@ -586,6 +599,8 @@ fn manifest_files(rec: &Recording) -> Vec<(PathBuf, &'static str)> {
     add(rec.current.as_ref().map(|r| &r.path), "current");
     add(rec.audio.as_ref().map(|r| &r.path), "mic");
     add(rec.scan_joints.as_ref().map(|r| &r.path), "scan_joints");
+    add(rec.mocap.as_ref().map(|r| &r.0.path), "mocap_joints");
+    add(rec.mocap.as_ref().map(|r| &r.1.path), "mocap_pose");
     add(rec.scan.as_ref().map(|r| &r.0), "scan");
     out
 }
@@ -773,6 +788,16 @@ fn write_run(
     {
         rows +=
             publish_all(&log, &shifted(&s.rows, offset(Stream::ScanJoints), |r, t| r.t_ns = t))?;
+    }
+    if let Some((j, m)) = &rec.mocap {
+        let o = offset(Stream::MocapPose);
+        for note_text in &m.notes {
+            events.push(note(start, "mocap_pose", note_text.clone()));
+        }
+        if rec.joints.is_none() && rec.pulses.is_none() {
+            rows += publish_all(&log, &shifted(&j.rows, o, |r, t| r.t_ns = t))?;
+        }
+        rows += publish_all(&log, &shifted(&m.rows, o, |r, t| r.t_ns = t))?;
     }
     if let Some(w) = &rec.weld {
         rows += publish_all(&log, &shifted(&w.rows, offset(Stream::Welding), |r, t| r.t_ns = t))?;

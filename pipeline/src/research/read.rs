@@ -5,7 +5,9 @@
 
 use std::path::{Path, PathBuf};
 
-use waam_schemas::rows::{AudioChunk, CurrentSample, JointState, ScanFrame, WeldState};
+use waam_schemas::rows::{
+    AudioChunk, CurrentSample, JointState, MocapBody, MocapFrame, ScanFrame, WeldState,
+};
 
 use crate::error::{Error, Result};
 
@@ -50,7 +52,11 @@ fn io_error(path: &Path, e: impl std::fmt::Display) -> Error {
 
 /// The numeric records of a CSV file: `(line, values)`, each record with exactly the named
 /// columns. With `header`, the first line must name them (as the research tools write them).
-fn numeric_csv(path: &Path, columns: &[&str], header: bool) -> Result<Vec<(u64, Vec<f64>)>> {
+pub(crate) fn numeric_csv(
+    path: &Path,
+    columns: &[&str],
+    header: bool,
+) -> Result<Vec<(u64, Vec<f64>)>> {
     let file = std::fs::File::open(path).map_err(|e| io_error(path, e))?;
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(false)
@@ -537,6 +543,67 @@ pub fn scan_joints(joints: &Path, stamps: &Path) -> Result<Read<JointState>> {
         .collect();
     let notes = vec!["the scanning robot (R2) and the positioner only: r1_rad is empty".into()];
     Ok(finish(joints, rows, Epoch::OwnZero, notes))
+}
+
+/// The motion-capture calibration files carry no time: their rows are stamped this far apart
+/// in row order, joints and pose of a row at the same stamp, so that they pair exactly.
+pub const MOCAP_ROW_PERIOD_NS: i64 = 10_000_000;
+
+/// A motion-capture pose recording: `mocap_T_align.csv` (the tool body's pose: x, y, z mm,
+/// qw, qx, qy, qz) with `robot_q_align.csv` beside it (the robot's q1..q6, rad), row i of both
+/// the same instant. `robot` is whose joints they are; the body is `<robot>_tool`.
+pub fn mocap_poses(poses: &Path, robot: &str) -> Result<(Read<JointState>, Read<MocapFrame>)> {
+    let folder = poses.parent().unwrap_or(Path::new("."));
+    let joints = folder.join("robot_q_align.csv");
+    if !joints.is_file() {
+        return Err(data_error(
+            &joints,
+            None,
+            "file",
+            format!("{} needs its joints beside it", poses.display()),
+        ));
+    }
+    let pairs = crate::calibrate::ph::read_pairs(folder, 6)?;
+    let mut js = Vec::with_capacity(pairs.len());
+    let mut frames = Vec::with_capacity(pairs.len());
+    for (i, p) in pairs.into_iter().enumerate() {
+        let t_ns = i as i64 * MOCAP_ROW_PERIOD_NS;
+        let (t, q) = (p.measured.translation.vector, p.measured.rotation.into_inner());
+        let mut j =
+            JointState { t_ns, seq: i as u32, controller_clock_ms: -1, ..JointState::default() };
+        match robot {
+            "r2" => j.r2_rad = p.q,
+            _ => j.r1_rad = p.q,
+        }
+        js.push(j);
+        frames.push(MocapFrame {
+            t_ns,
+            frame: i as u64,
+            bodies: vec![MocapBody {
+                name: format!("{robot}_tool"),
+                translation_mm: vec![t.x, t.y, t.z],
+                rotation_wxyz: vec![q.w, q.i, q.j, q.k],
+                markers_mm: vec![],
+                // Not recorded in these files.
+                residual_mm: f64::NAN,
+            }],
+        });
+    }
+    let note = format!(
+        "no time stamps in the files: rows stamped {} ms apart in row order; the joints are {robot}'s, the body {robot}_tool",
+        MOCAP_ROW_PERIOD_NS / 1_000_000
+    );
+    Ok((
+        finish(&joints, js, Epoch::OwnZero, vec![note.clone()]),
+        finish(poses, frames, Epoch::OwnZero, vec![note]),
+    ))
+}
+
+/// Whose motion-capture data a folder holds, from its name as the testbed names them
+/// (`MA2010_0516`: the welding robot; `MA1440_*`: the monitoring robot).
+pub fn mocap_robot(folder: &Path) -> &'static str {
+    let name = folder.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+    if name.to_ascii_uppercase().starts_with("MA1440") { "r2" } else { "r1" }
 }
 
 /// A scan frame of a point cloud, its pose unknown (the identity).
