@@ -172,6 +172,13 @@ impl LogReader {
             summary_start: footer.summary_start,
             chunks_read: Default::default(),
         };
+        // Chunk indexes are most of a long log's summary: count them first and reserve once.
+        let mut d = Dec::new(&summary);
+        let mut n_chunks = 0usize;
+        while let Ok((opcode, _)) = d.record() {
+            n_chunks += usize::from(opcode == op::CHUNK_INDEX);
+        }
+        reader.chunk_indexes.reserve_exact(n_chunks);
         let mut d = Dec::new(&summary);
         while !d.is_empty() {
             let at = footer.summary_start + d.pos() as u64;
@@ -221,7 +228,8 @@ impl LogReader {
                 ));
             }
         }
-        reader.chunk_indexes.sort_by_key(|c| (c.message_start_time, c.chunk_start_offset));
+        // Unstable (no buffer of half the indexes): the offsets make every key distinct.
+        reader.chunk_indexes.sort_unstable_by_key(|c| (c.message_start_time, c.chunk_start_offset));
         reader.read_header()?;
         Ok(reader)
     }

@@ -94,6 +94,14 @@ impl Enc<'_> {
         }
         self
     }
+    /// A `Map<u16, u64>` of (key, value) pairs in key order.
+    pub fn u16_u64_pairs(&mut self, m: &[(u16, u64)]) -> &mut Self {
+        self.u32(len32(m.len() * 10));
+        for (k, v) in m {
+            self.u16(*k).u64(*v);
+        }
+        self
+    }
     /// A `Map<u16, u64>`.
     pub fn u16_u64_map(&mut self, m: &BTreeMap<u16, u64>) -> &mut Self {
         self.u32(len32(m.len() * 10));
@@ -203,6 +211,15 @@ impl<'a> Dec<'a> {
             m.insert(k, v);
         }
         Ok(m)
+    }
+    pub fn u16_u64_pairs(&mut self, field: &str) -> DecResult<Vec<(u16, u64)>> {
+        let bytes = self.bytes32(field)?;
+        let mut d = Dec::new(bytes);
+        let mut v = Vec::with_capacity(bytes.len() / 10);
+        while !d.is_empty() {
+            v.push((d.u16(field)?, d.u64(field)?));
+        }
+        Ok(v)
     }
     pub fn u16_u64_map(&mut self, field: &str) -> DecResult<BTreeMap<u16, u64>> {
         let bytes = self.bytes32(field)?;
@@ -354,6 +371,60 @@ impl ChunkHeader {
     }
 }
 
+/// A chunk index's message index offsets by channel, sorted by channel. A flat slice, not a
+/// map: a long log has hundreds of thousands of chunks, most of them of one channel, and a
+/// reader keeps every chunk index (an hour's 321 000 took 59 MB as `BTreeMap`s).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct ChannelOffsets(Box<[(u16, u64)]>);
+
+type PairRef<'a> = fn(&'a (u16, u64)) -> (&'a u16, &'a u64);
+
+impl ChannelOffsets {
+    pub fn len(&self) -> usize {
+        self.0.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+    pub fn get(&self, channel: &u16) -> Option<&u64> {
+        self.0.binary_search_by_key(channel, |(c, _)| *c).ok().map(|i| &self.0[i].1)
+    }
+    pub fn contains_key(&self, channel: &u16) -> bool {
+        self.get(channel).is_some()
+    }
+    pub fn keys(&self) -> impl Iterator<Item = &u16> + '_ {
+        self.0.iter().map(|(c, _)| c)
+    }
+    pub fn iter(&self) -> std::iter::Map<std::slice::Iter<'_, (u16, u64)>, PairRef<'_>> {
+        self.0.iter().map(|(c, o)| (c, o))
+    }
+}
+
+impl<'a> IntoIterator for &'a ChannelOffsets {
+    type Item = (&'a u16, &'a u64);
+    type IntoIter = std::iter::Map<std::slice::Iter<'a, (u16, u64)>, PairRef<'a>>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.iter()
+    }
+}
+
+impl From<BTreeMap<u16, u64>> for ChannelOffsets {
+    fn from(m: BTreeMap<u16, u64>) -> Self {
+        ChannelOffsets(m.into_iter().collect())
+    }
+}
+
+impl FromIterator<(u16, u64)> for ChannelOffsets {
+    /// Sorted by channel; of repeated channels the last one counts (as a map's insert).
+    fn from_iter<I: IntoIterator<Item = (u16, u64)>>(it: I) -> Self {
+        let mut v: Vec<(u16, u64)> = it.into_iter().collect();
+        v.reverse();
+        v.sort_by_key(|(c, _)| *c);
+        v.dedup_by_key(|(c, _)| *c);
+        ChannelOffsets(v.into_boxed_slice())
+    }
+}
+
 /// ChunkIndex record.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChunkIndex {
@@ -361,9 +432,10 @@ pub struct ChunkIndex {
     pub message_end_time: u64,
     pub chunk_start_offset: u64,
     pub chunk_length: u64,
-    pub message_index_offsets: BTreeMap<u16, u64>,
+    pub message_index_offsets: ChannelOffsets,
     pub message_index_length: u64,
-    pub compression: String,
+    /// The compression's MCAP name: the known ones are not allocated per chunk.
+    pub compression: std::borrow::Cow<'static, str>,
     pub compressed_size: u64,
     pub uncompressed_size: u64,
 }
@@ -375,7 +447,7 @@ impl ChunkIndex {
                 .u64(self.message_end_time)
                 .u64(self.chunk_start_offset)
                 .u64(self.chunk_length)
-                .u16_u64_map(&self.message_index_offsets)
+                .u16_u64_pairs(&self.message_index_offsets.0)
                 .u64(self.message_index_length)
                 .str(&self.compression)
                 .u64(self.compressed_size)
@@ -389,9 +461,17 @@ impl ChunkIndex {
             message_end_time: d.u64("chunk index message_end_time")?,
             chunk_start_offset: d.u64("chunk index chunk_start_offset")?,
             chunk_length: d.u64("chunk index chunk_length")?,
-            message_index_offsets: d.u16_u64_map("chunk index message_index_offsets")?,
+            message_index_offsets: d
+                .u16_u64_pairs("chunk index message_index_offsets")?
+                .into_iter()
+                .collect(),
             message_index_length: d.u64("chunk index message_index_length")?,
-            compression: d.str("chunk index compression")?,
+            compression: match d.str("chunk index compression")?.as_str() {
+                "" => std::borrow::Cow::Borrowed(""),
+                "zstd" => std::borrow::Cow::Borrowed("zstd"),
+                "lz4" => std::borrow::Cow::Borrowed("lz4"),
+                other => std::borrow::Cow::Owned(other.to_string()),
+            },
             compressed_size: d.u64("chunk index compressed_size")?,
             uncompressed_size: d.u64("chunk index uncompressed_size")?,
         })

@@ -361,9 +361,9 @@ impl McapSink {
             message_end_time: chunk.end_time,
             chunk_start_offset: chunk_start,
             chunk_length,
-            message_index_offsets: offsets,
+            message_index_offsets: offsets.into(),
             message_index_length: index.len() as u64,
-            compression: compression.mcap_name().to_string(),
+            compression: compression.mcap_name().into(),
             compressed_size: body_len,
             uncompressed_size: chunk.len as u64,
         }
