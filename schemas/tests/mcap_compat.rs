@@ -50,6 +50,29 @@ fn sample_log(dir: &std::path::Path) -> std::path::PathBuf {
     path
 }
 
+/// Reads `bytes` with the `mcap` crate's linear reader, every CRC validated (chunks, data
+/// section, summary section); the records read.
+fn linear_read_validating(bytes: &[u8]) -> usize {
+    let mut reader = mcap::sans_io::linear_reader::LinearReader::new_with_options(
+        mcap::sans_io::linear_reader::LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true),
+    );
+    let mut cursor = Cursor::new(bytes);
+    let mut records = 0;
+    while let Some(event) = reader.next_event() {
+        match event.expect("mcap linear reader accepts the file") {
+            mcap::sans_io::linear_reader::LinearReadEvent::ReadRequest(n) => {
+                let read = std::io::Read::read(&mut cursor, reader.insert(n)).unwrap();
+                reader.notify_read(read);
+            }
+            mcap::sans_io::linear_reader::LinearReadEvent::Record { .. } => records += 1,
+        }
+    }
+    records
+}
+
 #[test]
 fn structure_follows_the_spec() {
     let dir = tempfile::tempdir().unwrap();
@@ -167,24 +190,7 @@ fn mcap_crate_reads_it_and_payloads_are_plain_arrow_ipc() {
     let dir = tempfile::tempdir().unwrap();
     let bytes = std::fs::read(sample_log(dir.path())).unwrap();
 
-    // Linear read with every CRC validated.
-    let mut reader = mcap::sans_io::linear_reader::LinearReader::new_with_options(
-        mcap::sans_io::linear_reader::LinearReaderOptions::default()
-            .with_validate_chunk_crcs(true)
-            .with_validate_data_section_crc(true)
-            .with_validate_summary_section_crc(true),
-    );
-    let mut cursor = Cursor::new(&bytes);
-    let mut records = 0;
-    while let Some(event) = reader.next_event() {
-        match event.expect("mcap linear reader accepts the file") {
-            mcap::sans_io::linear_reader::LinearReadEvent::ReadRequest(n) => {
-                let read = std::io::Read::read(&mut cursor, reader.insert(n)).unwrap();
-                reader.notify_read(read);
-            }
-            mcap::sans_io::linear_reader::LinearReadEvent::Record { .. } => records += 1,
-        }
-    }
+    let records = linear_read_validating(&bytes);
     assert!(records > 100);
 
     let summary = mcap::Summary::read(&bytes).unwrap().expect("summary");
@@ -254,21 +260,7 @@ fn a_chunk_index_larger_than_memory_holds_spills_and_the_summary_reads_whole() {
     assert_eq!(left, vec![std::ffi::OsString::from("long.mcap")]);
 
     let bytes = std::fs::read(&path).unwrap();
-    let mut reader = mcap::sans_io::linear_reader::LinearReader::new_with_options(
-        mcap::sans_io::linear_reader::LinearReaderOptions::default()
-            .with_validate_chunk_crcs(true)
-            .with_validate_data_section_crc(true)
-            .with_validate_summary_section_crc(true),
-    );
-    let mut cursor = Cursor::new(&bytes);
-    while let Some(event) = reader.next_event() {
-        if let mcap::sans_io::linear_reader::LinearReadEvent::ReadRequest(n) =
-            event.expect("mcap linear reader accepts the file")
-        {
-            let read = std::io::Read::read(&mut cursor, reader.insert(n)).unwrap();
-            reader.notify_read(read);
-        }
-    }
+    linear_read_validating(&bytes);
     let summary = mcap::Summary::read(&bytes).unwrap().expect("summary");
     let stats = summary.stats.as_ref().expect("statistics");
     assert!(stats.chunk_count >= 15_000, "{} chunks", stats.chunk_count);
