@@ -20,7 +20,7 @@
 
 use std::path::Path;
 
-use nalgebra::{DMatrix, DVector, Matrix3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{DMatrix, DVector, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
 use crate::error::{Error, Result};
@@ -169,29 +169,19 @@ pub fn split(pairs: &[PosePair]) -> (Vec<PosePair>, Vec<PosePair>) {
     (fit, test)
 }
 
-/// The flange pose of the POE chain (H, P) with the chain's flange rotation.
-fn fk(h: &[Vec3], p: &[Vec3], flange: &Matrix3<f64>, q: &[f64]) -> Iso {
-    let mut r = Matrix3::identity();
-    let mut t = p[0];
-    for ((hi, qi), link) in h.iter().zip(q).zip(&p[1..]) {
-        r *= nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(*hi), *qi)
-            .into_inner();
-        t += r * link;
-    }
-    let rot = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
-        r * flange,
-    ));
-    Iso::from_parts(Translation3::from(t), rot)
+/// `chain` with the axes `h` and the link vectors `p` (its forward kinematics is then
+/// [`Chain::fk`]).
+fn with_hp(chain: &Chain, h: &[Vec3], p: &[Vec3]) -> Chain {
+    Chain { h: h.to_vec(), p: p.to_vec(), ..chain.clone() }
 }
 
 /// Errors of `fit` over `pairs`.
 pub fn errors(chain: &Chain, fit: &PhFit, pairs: &[PosePair]) -> PoseErrors {
     let mut out =
         PoseErrors { poses: pairs.len(), mean_mm: 0.0, max_mm: 0.0, mean_deg: 0.0, max_deg: 0.0 };
+    let fitted = with_hp(chain, &fit.h, &fit.p);
     for pair in pairs {
-        let pred = fit.meas_from_base
-            * fk(&fit.h, &fit.p, &chain.flange_rotation, &pair.q)
-            * fit.flange_from_body;
+        let pred = fit.meas_from_base * fitted.fk(&pair.q) * fit.flange_from_body;
         let d = (pred.translation.vector - pair.measured.translation.vector).norm();
         let a = pred.rotation.angle_to(&pair.measured.rotation).to_degrees();
         out.mean_mm += d;
@@ -233,7 +223,7 @@ impl Model<'_> {
         )
     }
 
-    fn unpack(&self, x: &[f64]) -> (Vec<Vec3>, Vec<Vec3>, Iso, Iso) {
+    fn unpack(&self, x: &[f64]) -> (Chain, Iso, Iso) {
         let base = Self::exp(&x[0..6]) * self.base0;
         let tool = self.tool0 * Self::exp(&x[6..12]);
         let (mut h, mut p) = (self.h0.clone(), self.p0.clone());
@@ -248,13 +238,13 @@ impl Model<'_> {
                 *pk = p0k + Vec3::new(x[at], x[at + 1], x[at + 2]);
             }
         }
-        (h, p, base, tool)
+        (with_hp(self.chain, &h, &p), base, tool)
     }
 
     /// The 6 residuals of one pose: position (mm), orientation (rad x MM_PER_RAD).
-    fn residual(&self, parts: &(Vec<Vec3>, Vec<Vec3>, Iso, Iso), pair: &PosePair) -> [f64; 6] {
-        let (h, p, base, tool) = parts;
-        let pred = base * fk(h, p, &self.chain.flange_rotation, &pair.q) * tool;
+    fn residual(&self, parts: &(Chain, Iso, Iso), pair: &PosePair) -> [f64; 6] {
+        let (chain, base, tool) = parts;
+        let pred = base * chain.fk(&pair.q) * tool;
         let dp = pair.measured.translation.vector - pred.translation.vector;
         let dr = (pred.rotation.inverse() * pair.measured.rotation).scaled_axis() * MM_PER_RAD;
         [dp.x, dp.y, dp.z, dr.x, dr.y, dr.z]
@@ -317,7 +307,8 @@ pub fn fit_from(
     }
     // The body from the data: the mean of flange⁻¹ · base⁻¹ · measured (rotations averaged
     // through their quaternions, made to one hemisphere).
-    let flange = |q: &[f64]| fk(h, p, &chain.flange_rotation, q);
+    let start = with_hp(chain, h, p);
+    let flange = |q: &[f64]| start.fk(q);
     let mut t = Vec3::zeros();
     let mut qsum = nalgebra::Vector4::zeros();
     let mut first: Option<UnitQuaternion<f64>> = None;
@@ -373,8 +364,8 @@ pub fn fit_from(
             break;
         }
     }
-    let (h, p, meas_from_base, flange_from_body) = model.unpack(&x);
-    Ok(PhFit { h, p, meas_from_base, flange_from_body, outliers, iterations })
+    let (fitted, meas_from_base, flange_from_body) = model.unpack(&x);
+    Ok(PhFit { h: fitted.h, p: fitted.p, meas_from_base, flange_from_body, outliers, iterations })
 }
 
 /// Minimises the weighted residuals over `x` in place; returns the iterations taken.
