@@ -777,20 +777,28 @@ pub fn bench_print_cmd(
     let rss_end = rss.last().map(|r| r.1);
     let _ = std::fs::remove_dir_all(&dir);
     let r = result?;
-    let x = r.sim_time_s / r.wall_time_s;
+    // The print itself, from the cell's clock starting to the log closed: the setup before
+    // (slicing and planning the part) is reported on its own.
+    let print_wall_s = (r.wall_time_s - r.setup_wall_s).max(1e-9);
+    let x = r.sim_time_s / print_wall_s;
+    // The cell kept its clock when it never fell more than a second of cell time behind.
+    let kept_up = r.cell.as_ref().map(|c| c.max_lag_s < 1.0);
     let share = r.recorder_cpu_s.zip(r.process_cpu_s).map(|(w, p)| w / p);
     let v = serde_json::json!({
         "part": part,
         "layers": r.layers,
         "sim_time_s": r.sim_time_s,
         "wall_time_s": r.wall_time_s,
+        "setup_wall_s": r.setup_wall_s,
+        "print_wall_s": print_wall_s,
         "x_real_time": x,
         "speed": speed,
         "cell_max_lag_s": r.cell.as_ref().map(|c| c.max_lag_s),
+        "cell_kept_up": kept_up,
         "stream_rows_dropped": r.cell.as_ref().map(|c| c.stream_dropped),
         "interrupted": r.interrupted,
         "bytes": r.log.bytes,
-        "mb_per_s_wall": r.log.bytes as f64 / 1e6 / r.wall_time_s,
+        "mb_per_s_wall": r.log.bytes as f64 / 1e6 / print_wall_s,
         "mb_per_s_sim": r.log.bytes as f64 / 1e6 / r.sim_time_s,
         "recorder_cpu_s": r.recorder_cpu_s,
         "process_cpu_s": r.process_cpu_s,
@@ -805,13 +813,21 @@ pub fn bench_print_cmd(
         println!("{v}");
     } else {
         println!(
-            "virtual print of {} {part} layers, every sensor on (IR 30 FPS, audio 44.1 kHz, joints 250 Hz, weld 100 Hz, clamp 1 kHz, mocap 240 Hz): {:.1} s simulated in {:.2} s = {:.1}x real time",
-            r.layers, r.sim_time_s, r.wall_time_s, x
+            "virtual print of {} {part} layers, every sensor on (IR 30 FPS, audio 44.1 kHz, joints 250 Hz, weld 100 Hz, clamp 1 kHz, mocap 240 Hz): {:.1} s simulated in {:.2} s = {:.1}x real time (after {:.1} s of setup)",
+            r.layers, r.sim_time_s, print_wall_s, x, r.setup_wall_s
         );
+        match (kept_up, r.cell.as_ref()) {
+            (Some(true), _) => println!("the virtual cell kept its clock at {speed}x"),
+            (Some(false), Some(c)) => println!(
+                "the virtual cell fell up to {:.1} s of cell time behind its clock at {speed}x: the figure above is the print's, slowed to what the cell could do",
+                c.max_lag_s
+            ),
+            _ => {}
+        }
         println!(
             "log {:.1} MB ({:.1} MB/s of wall time, {:.1} MB/s of cell time); recorder thread {} of the process's CPU",
             r.log.bytes as f64 / 1e6,
-            r.log.bytes as f64 / 1e6 / r.wall_time_s,
+            r.log.bytes as f64 / 1e6 / print_wall_s,
             r.log.bytes as f64 / 1e6 / r.sim_time_s,
             share.map_or("(unknown on this OS)".to_string(), |s| format!("{:.1}%", 100.0 * s))
         );

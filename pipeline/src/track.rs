@@ -567,6 +567,10 @@ impl Tracker {
         };
         let n = (t.width * t.height) as f32;
         let (m, norm) = (t.edge_share, t.edge_norm);
+        // The template's edge pixels as offsets into the window's rows (the same sums, in
+        // the same order, without a division per pixel and position).
+        let offsets: Vec<usize> =
+            t.edge_offsets.iter().map(|&k| k / t.width * ww + k % t.width).collect();
         let mut best = (0.0, 0.0, f64::NEG_INFINITY);
         for oy in (0..=(v_hi - v_lo)).step_by(step.max(1)) {
             for ox in (0..=(u_hi - u_lo)).step_by(step.max(1)) {
@@ -576,8 +580,7 @@ impl Tracker {
                     continue;
                 }
                 let base = oy * ww + ox;
-                let on: f32 =
-                    t.edge_offsets.iter().map(|&k| e[base + k / t.width * ww + k % t.width]).sum();
+                let on: f32 = offsets.iter().map(|&k| e[base + k]).sum();
                 let ncc = f64::from((on - m * sum) / norm / var.sqrt());
                 if ncc > best.2 {
                     best = ((u_lo + ox) as f64 + t.tip.0, (v_lo + oy) as f64 + t.tip.1, ncc);

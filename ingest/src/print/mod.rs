@@ -73,6 +73,7 @@ pub fn print(
     let track_inputs = plan.track_inputs(opts, cell);
     let log = plan.open_log(&dir, cell, &track_inputs)?;
     let clock = CellClock::start(speed);
+    let setup_wall_s = wall0.elapsed().as_secs_f64();
     let t0 = clock.origin_ns();
     // The cell and the drivers: a busy port or a wrong address leaves no half-made run
     // behind (the folder is removed).
@@ -138,7 +139,7 @@ pub fn print(
             }
         }
     }
-    finish(s, handle, &plan, outcome, n_layers, wall0)
+    finish(s, handle, &plan, outcome, n_layers, (wall0, setup_wall_s))
 }
 
 /// The embedded cell (if any) and the drivers connected to the cell.
@@ -188,7 +189,7 @@ fn finish(
     plan: &setup::Plan,
     outcome: layers::Outcome,
     n_layers: usize,
-    wall0: Instant,
+    (wall0, setup_wall_s): (Instant, f64),
 ) -> Result<PrintReport> {
     if outcome.trip.is_none()
         && let Err(e) = s.hses(Request::Servo(Switch::Off))
@@ -219,6 +220,7 @@ fn finish(
         sim_time_s: (t_end - t0) as f64 * 1e-9,
         arc_time_s: state.arc_time_s,
         wall_time_s: wall0.elapsed().as_secs_f64(),
+        setup_wall_s,
         speed,
         received,
         cell: cell_report,

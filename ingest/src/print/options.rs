@@ -115,6 +115,8 @@ pub struct PrintReport {
     /// Cell time with weld start commanded (s).
     pub arc_time_s: f64,
     pub wall_time_s: f64,
+    /// Of it, the setup before the cell's clock started (slicing, planning, the log opened).
+    pub setup_wall_s: f64,
     /// The cell's speed factor.
     pub speed: f64,
     /// Rows the recorder received per topic (from the drivers).
