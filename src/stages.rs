@@ -759,10 +759,13 @@ pub fn bench_print_cmd(
     // Resident memory through the print: does the recorder grow with the run's length?
     let sim_pid = sim.as_ref().map(std::process::Child::id);
     let (mut rss, mut sim_peak_mb): (Vec<(f64, f64)>, Option<f64>) = (Vec::new(), None);
+    // CPU by thread as of the last layer (threads that ended before are not in it).
+    let mut threads = Vec::new();
     let result = waam_ingest::print::print(&opts, &cell, &MaterialTable::reference(), &mut |p| {
         if let Some(mb) = proc_status_mb("VmRSS:") {
             rss.push((p.sim_time_s, mb));
         }
+        threads = waam_ingest::print::cpu_seconds_by_thread();
         if let Some(pid) = sim_pid {
             sim_peak_mb = status_mb(&format!("/proc/{pid}/status"), "VmHWM:").or(sim_peak_mb);
         }
@@ -808,6 +811,7 @@ pub fn bench_print_cmd(
         "peak_rss_mb": peak_mb,
         "sim_process": sim_process,
         "sim_peak_rss_mb": sim_peak_mb,
+        "cpu_s_by_thread": threads.iter().map(|(n, s)| serde_json::json!({"thread": n, "cpu_s": s})).collect::<Vec<_>>(),
     });
     if json {
         println!("{v}");

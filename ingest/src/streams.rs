@@ -35,6 +35,11 @@ pub const QUEUE_BATCHES: usize = 1024;
 /// there, a gap in the log), so its memory stays bounded however far behind it is.
 pub const CLIENT_QUEUE_BATCHES: usize = 256;
 
+/// How often a device's listener looks for a new connection, and how often an idle
+/// connection's writer looks at its flags (host time).
+const ACCEPT_POLL: Duration = Duration::from_millis(20);
+const WRITER_POLL: Duration = Duration::from_millis(50);
+
 fn dev(topic: &str, message: String) -> Error {
     Error::Device { device: format!("sensor stream {topic}"), message }
 }
@@ -42,6 +47,8 @@ fn dev(topic: &str, message: String) -> Error {
 enum Msg {
     Batch(RecordBatch, u64),
     Finish,
+    /// The client asked for the end of its stream (sent by the connection's reader).
+    Closing,
     /// Half a message, then the connection closed (fault injection: a pulled cable).
     Cut,
 }
@@ -232,21 +239,21 @@ fn accept_loop<R: Row>(listener: TcpListener, shared: Arc<Shared>) {
         match listener.accept() {
             Ok((stream, peer)) => {
                 let (tx, rx) = std::sync::mpsc::sync_channel(QUEUE_BATCHES);
+                let wake = tx.clone();
                 if let Ok(mut subs) = shared.subscribers.lock() {
                     subs.push(Subscriber { tx, peer });
                 }
                 let s = shared.clone();
                 if let Ok(h) = std::thread::Builder::new()
                     .name("stream-writer".into())
-                    .spawn(move || write_loop::<R>(stream, peer, rx, s))
+                    .spawn(move || write_loop::<R>(stream, peer, (rx, wake), s))
                 {
                     writers.push(h);
                 }
             }
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                std::thread::sleep(Duration::from_millis(2));
-            }
-            Err(_) => std::thread::sleep(Duration::from_millis(2)),
+            // Connections are rare: a client waits at most this long to be served, and an
+            // idle device does not wake its threads a thousand times a second.
+            Err(_) => std::thread::sleep(ACCEPT_POLL),
         }
     }
     // Writers end when their queue is finished or dropped.
@@ -258,9 +265,15 @@ fn accept_loop<R: Row>(listener: TcpListener, shared: Arc<Shared>) {
     }
 }
 
-fn write_loop<R: Row>(stream: TcpStream, peer: SocketAddr, rx: Receiver<Msg>, shared: Arc<Shared>) {
+fn write_loop<R: Row>(
+    stream: TcpStream,
+    peer: SocketAddr,
+    (rx, wake): (Receiver<Msg>, SyncSender<Msg>),
+    shared: Arc<Shared>,
+) {
     let _ = stream.set_nodelay(true);
-    // The client asks for the end of the stream by sending anything (or closing).
+    // The client asks for the end of the stream by sending anything (or closing): the
+    // writer is woken by a message, or finds the flag when its queue is full.
     let closing = Arc::new(AtomicBool::new(false));
     if let Ok(mut r) = stream.try_clone() {
         let c = closing.clone();
@@ -268,6 +281,7 @@ fn write_loop<R: Row>(stream: TcpStream, peer: SocketAddr, rx: Receiver<Msg>, sh
             let mut b = [0u8; 1];
             let _ = r.read(&mut b);
             c.store(true, Ordering::SeqCst);
+            let _ = wake.try_send(Msg::Closing);
         });
     }
     let mut rows = 0u64;
@@ -278,14 +292,14 @@ fn write_loop<R: Row>(stream: TcpStream, peer: SocketAddr, rx: Receiver<Msg>, sh
     };
     let mut ok = w.flush().is_ok();
     while ok && !closing.load(Ordering::SeqCst) {
-        match rx.recv_timeout(Duration::from_millis(2)) {
+        match rx.recv_timeout(WRITER_POLL) {
             Ok(Msg::Batch(b, n)) => {
                 ok = w.write(&b).and_then(|_| w.flush()).is_ok();
                 if ok {
                     rows += n;
                 }
             }
-            Ok(Msg::Finish) => break,
+            Ok(Msg::Finish | Msg::Closing) => break,
             Ok(Msg::Cut) => {
                 // An IPC message's continuation marker and a length, and not the message.
                 use std::io::Write;

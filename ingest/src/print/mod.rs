@@ -35,6 +35,7 @@ pub use options::{
     CellTarget, DEFAULT_SPEED, FEEDBACK_SILENCE_LIMIT_S, PATH_DEVIATION_LIMIT_MM, PrintOptions,
     PrintProgress, PrintReport, UPLOAD_ATTEMPTS, WELD_UNKNOWN_LIMIT_S,
 };
+pub use recorder::cpu_seconds_by_thread;
 
 use crate::clock::CellClock;
 use crate::net::feedback::FeedbackReceiver;

@@ -31,6 +31,25 @@ pub(crate) fn thread_cpu_seconds(name: &str) -> Option<f64> {
     None
 }
 
+/// CPU time of this process's threads (s), summed by thread name, most first (empty where
+/// the OS does not tell). Threads that have ended are not counted.
+pub fn cpu_seconds_by_thread() -> Vec<(String, f64)> {
+    let mut by: Vec<(String, f64)> = Vec::new();
+    for t in std::fs::read_dir("/proc/self/task").into_iter().flatten().flatten() {
+        let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
+        let stat = std::fs::read_to_string(t.path().join("stat")).unwrap_or_default();
+        if let Some(s) = stat_cpu_seconds(&stat) {
+            let name = comm.trim_end().to_string();
+            match by.iter_mut().find(|(n, _)| *n == name) {
+                Some((_, total)) => *total += s,
+                None => by.push((name, s)),
+            }
+        }
+    }
+    by.sort_by(|a, b| b.1.total_cmp(&a.1));
+    by
+}
+
 pub(crate) fn process_cpu_seconds() -> Option<f64> {
     stat_cpu_seconds(&std::fs::read_to_string("/proc/self/stat").ok()?)
 }

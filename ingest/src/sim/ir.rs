@@ -40,9 +40,10 @@ const NOZZLE_LENGTH_MM: f64 = 120.0;
 /// Counts noise (standard deviation, counts).
 const NOISE_COUNTS: f64 = 6.0;
 /// Elements older than this render at the part's temperature: what is left of their melt
-/// heat is below exp(-20) of it (about 1e-6 K), far below a count. They no longer change, so
-/// they are kept merged in [`ColdPart`].
-const COLD_AGE_S: f64 = 20.0 * BEAD_COOLING_S;
+/// heat is below exp(-10) of it (under 0.03 K), under a tenth of a count at this camera's
+/// 1-3 counts per K (aluminium's emissivity of 0.13). They no longer change, so they are kept
+/// merged in [`ColdPart`].
+const COLD_AGE_S: f64 = 10.0 * BEAD_COOLING_S;
 /// Chained cold elements merge into one capsule while every joint lies within this of the
 /// capsule's axis (mm), their widths within [`MERGE_WIDTH_MM`] of each other, and the
 /// capsule no longer than [`MERGE_LENGTH_MM`]. At the camera's 300-500 mm a pixel spans
@@ -786,11 +787,27 @@ mod tests {
     }
 
     /// Two frames of the same scene compared: pixels that show the part in one and the
-    /// background in the other, pixels that show the part in the first, and over those the
-    /// mean absolute difference of counts and the mean contrast against the background.
+    /// background in the other, the first frame's edge pixels (part pixels beside the
+    /// background), and over the pixels both show as part, the mean absolute difference of
+    /// counts and the mean contrast against the background.
     fn differ(a: &[u16], b: &[u16], background: f64) -> (usize, usize, f64, f64) {
         let part = |c: u16| (c as f64 - background).abs() > 100.0;
         let silhouette = a.iter().zip(b).filter(|(x, y)| part(**x) != part(**y)).count();
+        let (w, h) = (320, a.len() / 320);
+        let edge = (0..a.len())
+            .filter(|&i| {
+                let (x, y) = (i % w, i / w);
+                part(a[i])
+                    && [
+                        (x > 0, i.wrapping_sub(1)),
+                        (x + 1 < w, i + 1),
+                        (y > 0, i.wrapping_sub(w)),
+                        (y + 1 < h, i + w),
+                    ]
+                    .iter()
+                    .any(|&(inside, j)| inside && !part(a[j]))
+            })
+            .count();
         let (mut n, mut diff, mut contrast) = (0, 0.0, 0.0);
         for (&x, &y) in a.iter().zip(b) {
             if part(x) && part(y) {
@@ -799,8 +816,7 @@ mod tests {
                 contrast += x as f64 - background;
             }
         }
-        let n_part = a.iter().filter(|&&c| part(c)).count();
-        (silhouette, n_part, diff / n.max(1) as f64, contrast / n.max(1) as f64)
+        (silhouette, edge, diff / n.max(1) as f64, contrast / n.max(1) as f64)
     }
 
     #[test]
@@ -818,22 +834,21 @@ mod tests {
         // Two frames: the second reuses what the first cached.
         for frame in 0..2 {
             let (a, b) = (exact.render(&scene), cached.render(&scene));
-            let (silhouette, part, diff, contrast) = differ(&a, &b, background);
+            // A merged capsule strays at most MERGE_SAGITTA_MM (0.3 px at 350 mm) from its
+            // elements: a share of the edge pixels may turn, nothing inside.
+            let (turned, edge, diff, contrast) = differ(&a, &b, background);
             eprintln!(
-                "frame {frame}: {silhouette} of {part} on the silhouette, mean |diff| {diff:.1} of contrast {contrast:.1}"
+                "frame {frame}: {turned} of {edge} edge pixels turned, mean |diff| {diff:.1} of contrast {contrast:.1}"
             );
-            assert!(part > 10_000, "the wall fills much of the frame: {part} pixels");
-            assert!(
-                silhouette * 100 < part,
-                "frame {frame}: {silhouette} of {part} part pixels differ"
-            );
+            assert!(edge > 1000, "the wall's outline: {edge} pixels");
+            assert!(turned * 10 < edge, "frame {frame}: {turned} of {edge} edge pixels turned");
             assert!(diff < 0.01 * contrast, "frame {frame}: mean |diff| {diff} of {contrast}");
         }
-        // The cold part is merged. On rings of 40 mm a chord of 4 mm strays 0.05 mm from the
-        // arc, so runs of about 3-4 elements of 1 mm.
+        // The cold part is merged. On rings of 40 mm a chord of 6.9 mm strays 0.15 mm from the
+        // arc, so runs of about 6 elements of 1 mm.
         let cold = &cached.cold;
         assert!(cold.beads > 20 * 251, "{} elements cold", cold.beads);
-        assert!(cold.capsules.len() * 5 < cold.beads * 2, "{} capsules", cold.capsules.len());
+        assert!(cold.capsules.len() * 5 < cold.beads, "{} capsules", cold.capsules.len());
         // Every joint of a merged run lies on its capsule's axis, within the tolerance.
         let mut k = 0;
         for c in &cold.capsules {
@@ -903,11 +918,11 @@ mod tests {
             exact.render(&wall_view(&other, 600.0, 10.0, 350.0)),
             once.render(&wall_view(&other, 600.0, 10.0, 350.0)),
         );
-        let (silhouette, part, diff, contrast) = differ(&a, &b, exact.counts(293.15, 0.9));
+        let (turned, edge, diff, contrast) = differ(&a, &b, exact.counts(293.15, 0.9));
         eprintln!(
-            "other: {silhouette} of {part} on the silhouette, mean |diff| {diff:.1} of contrast {contrast:.1}"
+            "other: {turned} of {edge} edge pixels turned, mean |diff| {diff:.1} of contrast {contrast:.1}"
         );
-        assert!(part > 1000 && silhouette * 100 < part, "{silhouette} of {part} differ");
+        assert!(edge > 500 && turned * 10 < edge, "{turned} of {edge} edge pixels turned");
         assert!(diff < 0.01 * contrast, "mean |diff| {diff} of {contrast}");
     }
 
