@@ -68,6 +68,10 @@ pub const STEP_S: f64 = 0.001;
 /// drivers' host floor (`interlocks::HOST_FLOOR_S`, 100 ms).
 const HOST_TICK_S: f64 = 0.001;
 
+/// How long a sensor stream holds a partial batch: cell time, and host time on a fast clock.
+const STREAM_AGE_S: f64 = 0.02;
+const STREAM_HOST_AGE_S: f64 = 0.005;
+
 /// The cell time one burst of steps spans at `speed` (ms): what a device's own timer, such
 /// as the weld source's watchdog, may fire late by, since a burst runs ahead of the host
 /// clock that the timer also waits on.
@@ -392,8 +396,10 @@ impl VirtualCell {
             UdpFaults { loss: f.feedback_loss, reorder: f.feedback_reorder, seed: f.feedback_seed },
         )?;
         // A partial batch goes out after 20 ms of cell time (so a client at speed 1 sees
-        // rows within 20 ms).
-        let age = 0.02;
+        // rows within 20 ms), or 5 ms of host time on a fast clock: at 10x, 20 ms of cell
+        // time would be 2 ms of host time, and a message every 2 ms on every stream costs
+        // both processes more than the rows do. 5 ms is far inside the drivers' host floor.
+        let age = STREAM_AGE_S.max(STREAM_HOST_AGE_S * clock.speed());
         let streams = Streams {
             current: StreamServer::bind(bind(configured.current)?, age)?,
             audio: StreamServer::bind(bind(configured.audio)?, age)?,
