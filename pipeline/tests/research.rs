@@ -765,3 +765,33 @@ fn motion_capture_poses_import_with_their_joints_and_calibrate_from_the_run_as_f
     assert!((a.calibrated.mean_mm - b.calibrated.mean_mm).abs() < 1e-6, "{a:?} vs {b:?}");
     assert!((a.nominal.mean_mm - b.nominal.mean_mm).abs() < 1e-6);
 }
+
+#[test]
+fn a_folder_with_a_joint_recording_and_mocap_poses_says_which_joints_it_kept() {
+    // The testbed's joint recording and its motion-capture pair in one folder: the run holds
+    // one joint stream (the recording's), and a note names the pose pair's joints left out.
+    let d = tempfile::tempdir().unwrap();
+    for (from, name) in [
+        ("recordings/joint_recording.csv", "joint_recording.csv"),
+        ("kinematics/MA2010_0516/robot_q_align.csv", "robot_q_align.csv"),
+        ("kinematics/MA2010_0516/mocap_T_align.csv", "mocap_T_align.csv"),
+    ] {
+        std::fs::copy(data(from), d.path().join(name)).unwrap();
+    }
+    let runs = tempfile::tempdir().unwrap();
+    let cell = CellConfig::reference();
+    let rec = import::read_folder(d.path(), &cell, false).unwrap();
+    let report =
+        import::import_folder(&rec, runs.path(), &cell, &MaterialTable::reference()).unwrap();
+    assert!(check(&report.path).unwrap().ok);
+    let recorded = first_column(&d.path().join("joint_recording.csv"), false).len();
+    let joints = topic_rows::<JointState>(&report.path);
+    assert_eq!(joints.len(), recorded, "only the joint recording's rows");
+    let frames = topic_rows::<waam_schemas::rows::MocapFrame>(&report.path);
+    assert_eq!(frames.len(), 1500, "every pose");
+    let events = topic_rows::<RunEvent>(&report.path);
+    let said = events
+        .iter()
+        .any(|e| e.message.contains("robot_q_align.csv not imported as joint rows"));
+    assert!(said, "{:?}", events.iter().map(|e| &e.message).collect::<Vec<_>>());
+}

@@ -430,8 +430,7 @@ impl Frame {
     /// The sphere of `radius_mm` swept from world point `a` to `b`: the union of the discs
     /// [`Frame::disc`] draws along it, in one pass over its pixels, row by row. The depth at
     /// a pixel is that of the nearest point of the projected axis; the radius in pixels is
-    /// the mean of the ends' (they differ by the ends' depth ratio, under a tenth of a pixel
-    /// for a bead's capsule).
+    /// the mean of the ends' (within 0.05 px of either: longer capsules are split).
     fn capsule(&mut self, a: Vec3, b: Vec3, radius_mm: f64, id: u32) {
         let (qa, qb) =
             (self.camera_from_world * Point3::from(a), self.camera_from_world * Point3::from(b));
@@ -451,6 +450,14 @@ impl Frame {
             return;
         }
         let (fx, fy, cx, cy) = self.k;
+        // The radius in pixels is drawn constant along a capsule: a long one seen in depth
+        // (the nozzle) is drawn in pieces, so that it is off by at most 0.05 px anywhere.
+        if 0.5 * fx * radius_mm * (1.0 / qa.z - 1.0 / qb.z).abs() > 0.1 {
+            let m = Point3::from((qa.coords + qb.coords) * 0.5);
+            self.capsule_in_camera(qa, m, radius_mm, id);
+            self.capsule_in_camera(m, qb, radius_mm, id);
+            return;
+        }
         let (ua, va) = (fx * qa.x / qa.z + cx, fy * qa.y / qa.z + cy);
         let (du, dv) = (fx * qb.x / qb.z + cx - ua, fy * qb.y / qb.z + cy - va);
         let r = (0.5 * fx * radius_mm * (1.0 / qa.z + 1.0 / qb.z)).max(0.5);

@@ -796,6 +796,16 @@ fn write_run(
         }
         if rec.joints.is_none() && rec.pulses.is_none() {
             rows += publish_all(&log, &shifted(&j.rows, o, |r, t| r.t_ns = t))?;
+        } else {
+            let kept = if rec.joints.is_some() { "joint recording" } else { "pulse recording" };
+            events.push(note(
+                start,
+                "import",
+                format!(
+                    "{} not imported as joint rows: the {kept} of this folder is (one joint stream per run); the poses are imported, on their own clock",
+                    j.path.display()
+                ),
+            ));
         }
         rows += publish_all(&log, &shifted(&m.rows, o, |r, t| r.t_ns = t))?;
     }
