@@ -790,8 +790,7 @@ fn a_folder_with_a_joint_recording_and_mocap_poses_says_which_joints_it_kept() {
     let frames = topic_rows::<waam_schemas::rows::MocapFrame>(&report.path);
     assert_eq!(frames.len(), 1500, "every pose");
     let events = topic_rows::<RunEvent>(&report.path);
-    let said = events
-        .iter()
-        .any(|e| e.message.contains("robot_q_align.csv not imported as joint rows"));
+    let said =
+        events.iter().any(|e| e.message.contains("robot_q_align.csv not imported as joint rows"));
     assert!(said, "{:?}", events.iter().map(|e| &e.message).collect::<Vec<_>>());
 }
