@@ -109,24 +109,29 @@ impl LiveTracker {
         slice: usize,
         previous: Option<usize>,
     ) -> Result<(Vec<Tracked>, Option<TrackLayer>)> {
-        self.send(In::EndLayer { t_ns, layer, slice, previous })?;
-        let mut before = Vec::new();
-        loop {
-            match self.rx.recv().map_err(|_| gone())? {
-                Tracked::Layer(decision) => return Ok((before, decision)),
-                f => before.push(f),
-            }
+        match self.ask(In::EndLayer { t_ns, layer, slice, previous })? {
+            (before, Tracked::Layer(decision)) => Ok((before, decision)),
+            _ => Err(gone()),
         }
     }
 
     /// Waits until every frame queued so far has been tracked: their results.
     pub fn sync(&self) -> Result<Vec<Tracked>> {
-        self.send(In::Sync)?;
+        match self.ask(In::Sync)? {
+            (before, Tracked::Synced) => Ok(before),
+            _ => Err(gone()),
+        }
+    }
+
+    /// Sends `m` and waits for its answer (a layer's decision or the sync): the frames'
+    /// results before it, and the answer.
+    fn ask(&self, m: In) -> Result<(Vec<Tracked>, Tracked)> {
+        self.send(m)?;
         let mut before = Vec::new();
         loop {
             match self.rx.recv().map_err(|_| gone())? {
-                Tracked::Synced => return Ok(before),
-                f => before.push(f),
+                f @ Tracked::Frame(..) => before.push(f),
+                answer => return Ok((before, answer)),
             }
         }
     }
