@@ -1264,10 +1264,10 @@ fn kill_9_of_the_print_mid_arc_the_source_drops_the_arc_and_recover_loses_under_
     assert!(rx.iter().any(|d| d.command == "weld_start"), "killed mid-arc");
     let dog = rx.iter().find(|d| d.command == "watchdog_arc_off").expect("the watchdog fired");
     let watchdog_ms = waam_ingest::virtual_cell::watchdog_s(&cell, speed) * 1e3;
-    // Within a burst of the cell's steps after it (2007 ms was seen at 10x under CI's load).
+    // Within the cell's timer slack after it (a burst of steps and the host's scheduling).
     let late_ms = dog.value as f64 - watchdog_ms;
     assert!(
-        (-0.5..=2.0 + waam_ingest::virtual_cell::burst_ms(speed)).contains(&late_ms),
+        (-0.5..=waam_ingest::virtual_cell::timer_slack_ms(speed)).contains(&late_ms),
         "arc out after {} ms of silence (watchdog {watchdog_ms} ms)",
         dog.value
     );
@@ -1418,10 +1418,10 @@ fn a_modbus_outage_of_an_external_sim_mid_arc_trips_the_print_and_the_source_dro
     let start = rx.iter().find(|d| d.command == "weld_start").expect("the arc was struck");
     let dog = rx.iter().find(|d| d.command == "watchdog_arc_off").expect("the watchdog fired");
     let watchdog_ms = waam_ingest::virtual_cell::watchdog_s(&cell, speed) * 1e3;
-    // Within a burst of the cell's steps after it (2007 ms was seen at 10x under CI's load).
+    // Within the cell's timer slack after it (a burst of steps and the host's scheduling).
     let late_ms = dog.value as f64 - watchdog_ms;
     assert!(
-        (-0.5..=2.0 + waam_ingest::virtual_cell::burst_ms(speed)).contains(&late_ms),
+        (-0.5..=waam_ingest::virtual_cell::timer_slack_ms(speed)).contains(&late_ms),
         "arc out after {} ms of silence (watchdog {watchdog_ms} ms)",
         dog.value
     );

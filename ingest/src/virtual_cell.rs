@@ -79,6 +79,13 @@ pub fn burst_ms(speed: f64) -> f64 {
     HOST_TICK_S * 1e3 * speed.max(1.0)
 }
 
+/// How late (ms of cell time) a device's timer that waits on the host clock may fire at
+/// `speed`: a burst of steps, plus 5 ms of host time for the thread to be scheduled on a
+/// loaded machine (2007 and 2014 ms were seen for a 2000 ms watchdog at 10x under CI's load).
+pub fn timer_slack_ms(speed: f64) -> f64 {
+    burst_ms(speed) + 5.0 * speed.max(1.0)
+}
+
 /// Where the virtual devices listen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Ports {

@@ -480,11 +480,12 @@ fn a_modbus_outage_while_welding_stops_the_arc_and_holds_the_robot() {
     let watchdog = waam_ingest::virtual_cell::watchdog_s(&CellConfig::reference(), report.speed);
     let rx = device_log(&report);
     let dog = rx.iter().find(|d| d.command == "watchdog_arc_off").expect("the watchdog fired");
-    // Within a burst of the cell's steps after it (the cell sleeps 1 ms of host time between
-    // bursts: `speed` ms of cell time; 1003 ms was seen at 5x under CI's load).
+    // Within the cell's timer slack after it (a burst of steps, the cell sleeping 1 ms of
+    // host time between bursts, and the host's scheduling; 1003 ms was seen at 5x under CI's
+    // load).
     let late_ms = dog.value as f64 - watchdog * 1e3;
     assert!(
-        (-0.5..=2.0 + waam_ingest::virtual_cell::burst_ms(report.speed)).contains(&late_ms),
+        (-0.5..=waam_ingest::virtual_cell::timer_slack_ms(report.speed)).contains(&late_ms),
         "arc out after {} ms without a write (watchdog {} ms)",
         dog.value,
         watchdog * 1e3
