@@ -608,7 +608,9 @@ impl Session {
     /// layer events before a frame (they come from the feedback) are always in before it,
     /// as a replay, reading in time order, has them. `all`: every frame left (the end).
     pub fn feed_tracker(&mut self, all: bool) -> Result<()> {
-        if self.pending_ir.is_empty() {
+        // At the end the tracker is synced even with nothing new: frames fed earlier may
+        // still be in its queue, and their rows belong in the log (a replay tracks them).
+        if self.pending_ir.is_empty() && !all {
             return Ok(());
         }
         let upto = if all { i64::MAX } else { self.state.device_now_ns };
