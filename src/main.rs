@@ -280,6 +280,10 @@ enum BenchCommand {
         part: String,
         #[arg(long, default_value_t = 3)]
         layers: usize,
+        /// Print a cup stretched in height to about this many hours of cell time (every
+        /// layer of it; replaces --part and --layers): 1 hour is 215 layers, 3,710 s.
+        #[arg(long, conflicts_with_all = ["part", "layers"])]
+        hours: Option<f64>,
         /// The cell's clock as a multiple of real time: the print keeps up or the cell
         /// reports how far it fell behind.
         #[arg(long, default_value_t = 20.0)]
@@ -373,8 +377,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Calibrate(args) => stages::calibrate_cmd(args),
         Command::Bench(BenchCommand::Plan { reps, json }) => stages::bench_plan_cmd(reps, json),
         Command::Bench(BenchCommand::Track { reps, json }) => stages::bench_track_cmd(reps, json),
-        Command::Bench(BenchCommand::Print { part, layers, speed, sim_process, json }) => {
-            stages::bench_print_cmd(&part, layers, speed, sim_process, json)
+        Command::Bench(BenchCommand::Print { part, layers, hours, speed, sim_process, json }) => {
+            stages::bench_print_cmd(&part, layers, hours, speed, sim_process, json)
         }
         Command::Part(PartCommand::Export { name, out, ascii }) => {
             let part = waam_pipeline::parts::Part::from_name(&name).with_context(|| {

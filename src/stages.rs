@@ -736,17 +736,23 @@ fn evaluate_and_write_report(session: &Path, json: bool) -> Result<()> {
 pub fn bench_print_cmd(
     part: &str,
     layers: usize,
+    hours: Option<f64>,
     speed: f64,
     sim_process: bool,
     json: bool,
 ) -> Result<ExitCode> {
     let dir = std::env::temp_dir().join(format!("waam-bench-print-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let (part, max_layers) = match hours {
+        Some(h) => (tall_cup(&dir, h)?, None),
+        None => (part.to_string(), Some(layers)),
+    };
+    let part = part.as_str();
     let mut cell = CellConfig::reference();
     let mut opts = waam_ingest::print::PrintOptions {
         part: part.into(),
         runs_dir: dir.join("runs"),
-        max_layers: Some(layers),
+        max_layers,
         speed: Some(speed),
         ..Default::default()
     };
@@ -789,6 +795,7 @@ pub fn bench_print_cmd(
     let share = r.recorder_cpu_s.zip(r.process_cpu_s).map(|(w, p)| w / p);
     let v = serde_json::json!({
         "part": part,
+        "hours": hours,
         "layers": r.layers,
         "sim_time_s": r.sim_time_s,
         "wall_time_s": r.wall_time_s,
@@ -913,6 +920,23 @@ pub fn load_cell(path: Option<&std::path::Path>) -> Result<CellConfig> {
 /// A `kB` field of `/proc/self/status` in MB (Linux), e.g. `VmRSS:`.
 /// `waam sim` in a child process serving a reference cell on free loopback ports at `speed`,
 /// its cell.toml and truth log in `dir`; the cell it serves, once it says it does.
+/// The cup stretched in height for about `hours` of printing, as an STL file in `dir`: the
+/// whole cup (32 layers) takes 576 s of cell time; stretched 7 times it took 3,710 s in 215
+/// layers.
+fn tall_cup(dir: &std::path::Path, hours: f64) -> Result<String> {
+    if !(hours > 0.0 && hours <= 24.0) {
+        bail!("--hours {hours}: give a duration above 0 and at most 24 hours");
+    }
+    let mut mesh = waam_pipeline::parts::Part::Cup.mesh();
+    let stretch = 7.0 * hours;
+    for v in &mut mesh.vertices {
+        v.z *= stretch;
+    }
+    let path = dir.join(format!("cup-x{stretch:.2}.stl"));
+    mesh.write(&path, waam_pipeline::mesh::Format::StlBinary)?;
+    Ok(path.display().to_string())
+}
+
 fn spawn_bench_sim(dir: &std::path::Path, speed: f64) -> Result<(CellConfig, std::process::Child)> {
     use std::io::BufRead;
     let free = |udp: bool| -> Result<u16> {

@@ -10,7 +10,7 @@ use waam_pipeline::kin::{CellKinematics, Iso};
 use waam_pipeline::vec3::Vec3;
 use waam_schemas::config::CellConfig;
 use waam_schemas::rows::{
-    AudioChunk, CurrentSample, IrFrame, LaserProfile, MocapBody, MocapFrame, Row,
+    AudioChunk, CurrentSample, IrFrame, LaserProfile, MocapBody, MocapFrame, Row, ScanFrame,
 };
 
 use crate::sim::controller::Axes;
@@ -59,6 +59,17 @@ pub trait SensorSource {
         out: &mut Vec<Self::Row>,
     );
 }
+
+/// Rows whose time can be moved: onto the host clock by the recorder, off it by a virtual
+/// sensor whose clock is set wrong.
+pub(crate) trait Stamped {
+    fn set_t_ns(&mut self, t: i64);
+}
+
+macro_rules! stamped {
+    ($($t:ty),*) => {$(impl Stamped for $t { fn set_t_ns(&mut self, t: i64) { self.t_ns = t; } })*};
+}
+stamped!(CurrentSample, AudioChunk, IrFrame, MocapFrame, LaserProfile, ScanFrame);
 
 /// A sample clock on the simulation time line (ns from the start).
 #[derive(Debug, Clone)]

@@ -50,8 +50,8 @@ use crate::net::hses::{HostCommand, HsesServer};
 use crate::net::modbus::TpsiServer;
 use crate::protocol::feedback::{Feedback, StatusFlags};
 use crate::sensors::{
-    CellView, Clock, SensorSource, VirtualClamp, VirtualIrCamera, VirtualLaser, VirtualMicrophone,
-    VirtualMocap,
+    CellView, Clock, SensorSource, Stamped, VirtualClamp, VirtualIrCamera, VirtualLaser,
+    VirtualMicrophone, VirtualMocap,
 };
 use crate::sim::controller::{Axes, ControllerEvent, Interpreter};
 use crate::sim::deposition::{Deposition, DepositionModel};
@@ -1176,10 +1176,18 @@ fn pump<S: SensorSource>(
     faults: &FaultsConfig,
     stream: &mut StreamServer<S::Row>,
     now_ns: i64,
-) -> Result<()> {
+) -> Result<()>
+where
+    S::Row: Stamped,
+{
     let topic = source.topic();
     let mut rows = Vec::new();
     source.poll(view, &|t_ns| !faults.stalled(topic, t_ns * 1e-9), &mut rows);
+    if let Some(clock) = faults.sensor_clock.as_ref().filter(|c| c.topic == topic) {
+        for r in &mut rows {
+            r.set_t_ns(clock.stamp(view.t0_ns, r.t_ns()));
+        }
+    }
     if faults.cut(topic, view.sim_ns * 1e-9) && !stream.is_cut() {
         stream.cut_all();
     }

@@ -597,14 +597,17 @@ fn an_upload_that_keeps_failing_stops_the_print_with_a_clear_fault() {
 
 #[test]
 fn a_sensor_that_stops_or_breaks_is_a_fault_and_the_recording_goes_on() {
-    use waam_schemas::config::{SensorCut, SensorStall};
+    use waam_schemas::config::{SensorClock, SensorCut, SensorStall};
     // Motion capture goes quiet for 2 s from 10 s in; the microphone's stream is cut
-    // mid-message at 14 s.
+    // mid-message at 14 s; the laser profiler's clock reads 7.3 s ahead and runs 800 ppm
+    // fast.
     let stall = SensorStall { topic: "/mocap/markers".into(), from_s: 10.0, for_s: 2.0 };
     let cut = SensorCut { topic: "/audio/chunk".into(), at_s: 14.0 };
+    let laser_clock = SensorClock { topic: "/laser/profile".into(), offset_s: 7.3, ppm: 800.0 };
     let faults = FaultsConfig {
         sensor_stall: Some(stall),
         sensor_cut: Some(cut),
+        sensor_clock: Some(laser_clock),
         ..FaultsConfig::default()
     };
     let (_dir, report) = print_part("cup", 1, faults);
@@ -656,6 +659,26 @@ fn a_sensor_that_stops_or_breaks_is_a_fault_and_the_recording_goes_on() {
     let audio: Vec<AudioChunk> = reader.read_rows(TimeRange::ALL).unwrap();
     let last = (audio.last().unwrap().t_ns - t0) as f64 * 1e-9;
     assert!((13.5..14.0).contains(&last), "the last audio chunk {last} s in");
+    // The laser's clock was followed: profile k was taken k periods after the first, so
+    // its recorded time less k periods stays put once the drift is measured (held at the
+    // first offset, it would move 800 ppm x 15 s = 12 ms over the last 15 s).
+    let laser: Vec<LaserProfile> = reader.read_rows(TimeRange::ALL).unwrap();
+    let period_ns = 1e9 / CellConfig::reference().devices.laser.rate_hz;
+    let residual =
+        |p: &LaserProfile| (p.t_ns - t0) as f64 - f64::from(p.seq - laser[0].seq) * period_ns;
+    let settled: Vec<f64> =
+        laser.iter().filter(|p| p.t_ns - t0 > 10_000_000_000).map(residual).collect();
+    let spread = settled.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        - settled.iter().copied().fold(f64::INFINITY, f64::min);
+    let span = (laser.last().unwrap().t_ns - t0) as f64 * 1e-9;
+    assert!(span > 20.0 && spread < 3e6, "laser stamps spread {:.2} ms from 10 to {span:.1} s", spread * 1e-6);
+    // Recorded on the cell's clock, not 7.3 s off, and the drift reported.
+    assert!(residual(&laser[0]).abs() < 1e9, "{} ns", residual(&laser[0]));
+    let sync: Vec<ClockSync> = reader.read_rows(TimeRange::ALL).unwrap();
+    let last = sync.iter().rfind(|r| r.device == "laser profiler").unwrap();
+    assert!((last.drift_ppm - 800.0).abs() < 100.0, "{last:?}");
+    let clamp = sync.iter().rfind(|r| r.device == "current clamp").unwrap();
+    assert!(clamp.drift_ppm.abs() < 100.0, "{clamp:?}");
     // Only the stalled and the cut stream were reported.
     assert!(events.iter().filter(|e| e.source == "recorder" && e.topic.is_some()).count() == 3);
 }

@@ -121,6 +121,10 @@ pub struct FaultsConfig {
     /// A sensor's stream is cut mid-message (a pulled cable): nothing more from it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sensor_cut: Option<SensorCut>,
+    /// A sensor stamps its rows on a clock of its own, set apart from the cell's and running
+    /// fast or slow, as a free-running device clock does.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sensor_clock: Option<SensorClock>,
 }
 
 impl FaultsConfig {
@@ -154,6 +158,26 @@ impl FaultsConfig {
 pub struct SensorCut {
     pub topic: String,
     pub at_s: f64,
+}
+
+/// `[faults.sensor_clock]`: the clock a sensor (by topic, as for a stall) stamps its rows
+/// with reads `offset_s` more than the cell's at the cell's start and runs `ppm` parts per
+/// million fast (negative: slow). Crystal clocks are off by tens of ppm; within ±1000 ppm
+/// the recorder follows it (`/clock/sync` reports the drift).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorClock {
+    pub topic: String,
+    pub offset_s: f64,
+    pub ppm: f64,
+}
+
+impl SensorClock {
+    /// The stamp of this clock at `t_ns` of the cell's clock, whose start is `t0_ns`.
+    pub fn stamp(&self, t0_ns: i64, t_ns: i64) -> i64 {
+        let since = (t_ns - t0_ns) as f64;
+        t_ns + (self.offset_s * 1e9 + since * self.ppm * 1e-6).round() as i64
+    }
 }
 
 /// `[faults.sensor_stall]`: a sensor (by topic: `/current/samples`, `/audio/chunk`,

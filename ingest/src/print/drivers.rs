@@ -292,22 +292,91 @@ impl Drivers {
     }
 }
 
-/// The offset of a device's clock from the host's (the cell's), measured from the stamps
-/// of what it sends: `host receive time - device stamp`, whose smallest value over the
-/// first `warmup` samples is the offset plus the shortest transit. The offset is then held
-/// (so mapped times stay in order); later samples still measure the spread and the drift.
+/// The map from a device's clock onto the host's (the cell's), measured from the stamps of
+/// what it sends: `host receive time - device stamp` is the offset plus the transit, so its
+/// smallest value over a window is the offset plus the shortest transit.
+///
+/// The first `warmup` samples set the offset. After that a device clock that runs fast or
+/// slow (every crystal does, by tens of ppm: 100 ppm is 0.36 s an hour) is followed: the
+/// smallest offset of each window (one per [`ClockOffset::row`], once a second) is fitted
+/// by a line over the device's time, and the map steers onto that line, its slope the
+/// fitted drift plus the gap to the line closed over [`STEER_S`]. The map is continuous and
+/// its slope bounded, so mapped times stay in order.
 #[derive(Debug, Clone)]
 pub struct ClockOffset {
     pub device: &'static str,
     pub domain: &'static str,
     warmup: u32,
     samples: u64,
-    offset_ns: Option<i64>,
-    window_min_ns: i64,
+    /// The map in use: `host = device + offset_ns + slope * (device - anchor_ns)`.
+    map: Option<Segment>,
+    /// This window's smallest offset and the device time it was seen at; its largest.
+    window_min: Option<(i64, i64)>,
     window_max_ns: i64,
-    first_host_ns: i64,
-    first_min_ns: Option<i64>,
+    fit: LineFit,
 }
+
+/// One piece of the piecewise-linear map, from `anchor_ns` of device time on.
+#[derive(Debug, Clone, Copy)]
+struct Segment {
+    anchor_ns: i64,
+    offset_ns: f64,
+    slope: f64,
+}
+
+impl Segment {
+    fn offset_at(&self, device_ns: i64) -> f64 {
+        self.offset_ns + self.slope * (device_ns - self.anchor_ns) as f64
+    }
+}
+
+/// Least squares of the windows' smallest offsets `y` (ns) over device time `x` (s from the
+/// first window).
+#[derive(Debug, Clone, Default)]
+struct LineFit {
+    x0_ns: Option<i64>,
+    y0_ns: i64,
+    n: f64,
+    sx: f64,
+    sy: f64,
+    sxx: f64,
+    sxy: f64,
+}
+
+impl LineFit {
+    fn add(&mut self, device_ns: i64, offset_ns: i64) {
+        let x0 = *self.x0_ns.get_or_insert(device_ns);
+        if self.n == 0.0 {
+            self.y0_ns = offset_ns;
+        }
+        let (x, y) = ((device_ns - x0) as f64 * 1e-9, (offset_ns - self.y0_ns) as f64);
+        self.n += 1.0;
+        (self.sx, self.sy) = (self.sx + x, self.sy + y);
+        (self.sxx, self.sxy) = (self.sxx + x * x, self.sxy + x * y);
+    }
+
+    /// The fitted offset at `device_ns` and the slope (ns per ns), once the windows span at
+    /// least [`FIT_MIN_S`].
+    fn at(&self, device_ns: i64) -> Option<(f64, f64)> {
+        let x0 = self.x0_ns?;
+        let var = self.sxx - self.sx * self.sx / self.n;
+        // The spread of x: n windows 1 s apart span about sqrt(12 var / n).
+        if self.n < 3.0 || 12.0 * var / self.n < FIT_MIN_S * FIT_MIN_S {
+            return None;
+        }
+        let slope_per_s = (self.sxy - self.sx * self.sy / self.n) / var;
+        let (mx, my) = (self.sx / self.n, self.sy / self.n);
+        let x = (device_ns - x0) as f64 * 1e-9;
+        Some((self.y0_ns as f64 + my + slope_per_s * (x - mx), slope_per_s * 1e-9))
+    }
+}
+
+/// The windows fitted must span this long before the drift is followed.
+pub const FIT_MIN_S: f64 = 5.0;
+/// The map closes its gap to the fitted line over this much device time.
+pub const STEER_S: f64 = 5.0;
+/// Larger drifts are not followed (a clock this far off is a fault, reported as it is).
+pub const MAX_DRIFT_PPM: f64 = 1000.0;
 
 impl ClockOffset {
     pub fn new(device: &'static str, domain: &'static str, warmup: u32) -> Self {
@@ -316,11 +385,10 @@ impl ClockOffset {
             domain,
             warmup,
             samples: 0,
-            offset_ns: None,
-            window_min_ns: i64::MAX,
+            map: None,
+            window_min: None,
             window_max_ns: i64::MIN,
-            first_host_ns: 0,
-            first_min_ns: None,
+            fit: LineFit::default(),
         }
     }
 
@@ -328,44 +396,59 @@ impl ClockOffset {
     pub fn sample(&mut self, device_ns: i64, host_ns: i64) {
         let d = host_ns - device_ns;
         self.samples += 1;
-        if self.samples <= u64::from(self.warmup) {
-            self.offset_ns = Some(self.offset_ns.map_or(d, |o| o.min(d)));
-            self.first_host_ns = host_ns;
+        if self.samples <= u64::from(self.warmup)
+            && self.map.is_none_or(|m| (d as f64) < m.offset_ns)
+        {
+            self.map = Some(Segment { anchor_ns: device_ns, offset_ns: d as f64, slope: 0.0 });
         }
-        self.window_min_ns = self.window_min_ns.min(d);
+        if self.window_min.is_none_or(|(m, _)| d < m) {
+            self.window_min = Some((d, device_ns));
+        }
         self.window_max_ns = self.window_max_ns.max(d);
     }
 
     /// Maps a device stamp onto the host clock.
     pub fn to_host(&self, device_ns: i64) -> i64 {
-        device_ns + self.offset_ns.unwrap_or(0)
+        device_ns + self.map.map_or(0, |m| m.offset_at(device_ns).round() as i64)
     }
 
+    /// The offset at the first samples (None before any).
     pub fn offset_ns(&self) -> Option<i64> {
-        self.offset_ns
+        self.map.map(|m| m.offset_ns.round() as i64)
     }
 
-    /// The `/clock/sync` row of the window since the last call (none before any sample).
+    /// The `/clock/sync` row of the window since the last call (none before any sample),
+    /// and the map steered for the next window.
     pub fn row(&mut self, t_ns: i64) -> Option<waam_schemas::rows::ClockSync> {
-        let offset = self.offset_ns?;
-        if self.window_min_ns == i64::MAX {
-            return None;
+        let mut map = self.map?;
+        let (min_ns, at_ns) = self.window_min.take()?;
+        self.fit.add(at_ns, min_ns);
+        let fitted = self.fit.at(at_ns);
+        let offset_now = map.offset_at(at_ns);
+        if let Some((line, drift)) = fitted
+            && self.samples > u64::from(self.warmup)
+        {
+            let max = MAX_DRIFT_PPM * 1e-6;
+            let steer = (line - offset_now) / (STEER_S * 1e9);
+            map = Segment {
+                anchor_ns: at_ns,
+                offset_ns: offset_now,
+                slope: (drift.clamp(-max, max) + steer).clamp(-2.0 * max, 2.0 * max),
+            };
+            self.map = Some(map);
         }
-        let first = *self.first_min_ns.get_or_insert(self.window_min_ns);
-        let span_s = (t_ns - self.first_host_ns) as f64 * 1e-9;
-        let drift_ppm =
-            if span_s > 1.0 { (self.window_min_ns - first) as f64 * 1e-3 / span_s } else { 0.0 };
         let row = waam_schemas::rows::ClockSync {
             t_ns,
             device: self.device.into(),
             domain: self.domain.into(),
-            offset_ns: offset,
-            drift_ppm,
-            // The spread of receive - stamp over the window: transit jitter plus batching.
-            error_ns: (self.window_max_ns - self.window_min_ns).max(0)
-                + (self.window_min_ns - offset).abs(),
+            offset_ns: offset_now.round() as i64,
+            // A fast device clock gains on the host: its offset falls.
+            drift_ppm: fitted.map_or(0.0, |f| -f.1 * 1e6),
+            // The spread of receive - stamp over the window (transit jitter plus batching),
+            // and how far the map lay above the window's shortest transit.
+            error_ns: (self.window_max_ns - min_ns).max(0)
+                + (min_ns as f64 - offset_now).abs() as i64,
         };
-        self.window_min_ns = i64::MAX;
         self.window_max_ns = i64::MIN;
         Some(row)
     }
@@ -400,5 +483,61 @@ mod tests {
         assert_eq!(r.offset_ns, 5_001_000_000);
         assert_eq!(r.error_ns, (3_000_000 - 500_000) + 500_000);
         assert!(c.row(5_050_000_000).is_none(), "no samples in the new window");
+    }
+
+    /// Samples of a device clock `ppm` fast and `offset_ns` ahead, every `period_ns` of
+    /// host time for `secs`, each arriving 0.2 to 3 ms after it was stamped; a row a second.
+    /// Returns the largest error of the mapped stamps against the host time they were taken
+    /// at (plus the shortest transit) after `settle_s`, and the last row.
+    fn follow(
+        ppm: f64,
+        offset_ns: i64,
+        secs: i64,
+        settle_s: i64,
+    ) -> (f64, waam_schemas::rows::ClockSync) {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(7);
+        let mut c = ClockOffset::new("dev", "sim", 1);
+        let period_ns = 4_000_000;
+        let mut last_row = waam_schemas::rows::ClockSync::default();
+        let (mut worst, mut last_t) = (0.0f64, i64::MIN);
+        for k in 0..secs * 1_000_000_000 / period_ns {
+            let host = k * period_ns;
+            let device = host + offset_ns + (host as f64 * ppm * 1e-6).round() as i64;
+            let transit = rng.random_range(200_000..3_000_000);
+            c.sample(device, host + transit);
+            let mapped = c.to_host(device);
+            assert!(mapped > last_t, "mapped times in order");
+            last_t = mapped;
+            if host >= settle_s * 1_000_000_000 {
+                worst = worst.max((mapped - host - 200_000).abs() as f64);
+            }
+            if host % 1_000_000_000 == 0 && k > 0 {
+                last_row = c.row(host).unwrap();
+            }
+        }
+        eprintln!(
+            "{ppm} ppm: {:.3} ms off at worst, {:.2} ppm measured",
+            worst * 1e-6,
+            last_row.drift_ppm
+        );
+        (worst, last_row)
+    }
+
+    #[test]
+    fn a_drifting_device_clock_is_followed() {
+        // 300 ppm fast, 12 s ahead: a held offset would be 1.08 s off after an hour, 0.18 s
+        // after 10 minutes. Followed, the stamps map within 0.5 ms of when they were taken
+        // plus the shortest transit (transits are 0.2 to 3 ms: the map rides their lower
+        // edge) once a minute has passed (0.04 ms was seen).
+        let (worst, row) = follow(300.0, 12_000_000_000, 600, 60);
+        assert!(worst < 0.5e6, "{worst} ns off");
+        assert!((row.drift_ppm - 300.0).abs() < 1.0, "{} ppm", row.drift_ppm);
+        let (worst, row) = follow(-80.0, -3_000_000_000, 600, 60);
+        assert!(worst < 0.5e6, "{worst} ns off");
+        assert!((row.drift_ppm + 80.0).abs() < 1.0, "{} ppm", row.drift_ppm);
+        // A clock that keeps time: within the first sample's transit from the start.
+        let (worst, row) = follow(0.0, 5_000_000, 120, 0);
+        assert!(worst < 3.0e6 && row.drift_ppm.abs() < 1.0, "{worst} ns, {} ppm", row.drift_ppm);
     }
 }

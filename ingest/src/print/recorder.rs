@@ -181,11 +181,11 @@ pub(crate) fn watch_event(t0: i64, layer: u32, w: &WatchEvent) -> RunEvent {
 }
 
 /// The `/robot/joint_state` row of a received datagram (joints from the 1e-4 degree copies).
-pub(crate) fn joint_row(t0: i64, seq: u32, f: &Feedback) -> JointState {
+pub(crate) fn joint_row(t_ns: i64, seq: u32, f: &Feedback) -> JointState {
     let rad =
         |v: &[i32]| -> Vec<f64> { v.iter().map(|d| (f64::from(*d) * 1e-4).to_radians()).collect() };
     JointState {
-        t_ns: t0 + i64::from(f.clock_ms) * 1_000_000,
+        t_ns,
         seq,
         controller_clock_ms: i64::from(f.clock_ms),
         r1_rad: rad(&f.r1_deg_e4),

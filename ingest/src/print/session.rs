@@ -26,7 +26,7 @@ use crate::Result;
 use crate::clock::CellClock;
 use crate::protocol::feedback::{SequenceEvent, StatusFlags};
 use crate::protocol::hses::{ReplyBody, Request, RequestKind, Switch};
-use crate::sensors::VirtualMicrophone;
+use crate::sensors::{Stamped, VirtualMicrophone};
 use crate::streams::StreamClient;
 use crate::watch::{StreamWatch, WatchEvent};
 
@@ -361,8 +361,8 @@ impl Session {
                 .device_now_ns
                 .max(self.feedback_clock.to_host(i64::from(f.clock_ms) * 1_000_000));
             self.state.seq += 1;
-            let offset = self.feedback_clock.offset_ns().unwrap_or(0);
-            let row = joint_row(offset, self.state.seq, &f);
+            let t_ns = self.feedback_clock.to_host(i64::from(f.clock_ms) * 1_000_000);
+            let row = joint_row(t_ns, self.state.seq, &f);
             let in_order =
                 !matches!(e, SequenceEvent::Late { .. } | SequenceEvent::Duplicate { .. });
             if in_order {
@@ -380,7 +380,8 @@ impl Session {
             }
             match e {
                 SequenceEvent::Gap { missing, first_missing_ms, .. } => {
-                    let first = offset + i64::from(first_missing_ms) * 1_000_000;
+                    let first =
+                        self.feedback_clock.to_host(i64::from(first_missing_ms) * 1_000_000);
                     self.log.event_blocking(RunEvent {
                         t_ns: first,
                         kind: RunEventKind::Gap,
@@ -867,13 +868,3 @@ fn record<R: Row + Stamped>(
     }
     Ok(())
 }
-
-/// Rows whose time can be moved onto the host clock.
-pub(crate) trait Stamped {
-    fn set_t_ns(&mut self, t: i64);
-}
-
-macro_rules! stamped {
-    ($($t:ty),*) => {$(impl Stamped for $t { fn set_t_ns(&mut self, t: i64) { self.t_ns = t; } })*};
-}
-stamped!(CurrentSample, AudioChunk, IrFrame, MocapFrame, LaserProfile, ScanFrame);

@@ -180,14 +180,13 @@ impl IrCamera {
         f.tiles.resize(w.div_ceil(TILE) * h.div_ceil(TILE), (0, 0.0));
         let part_k = ambient_k + scene.excess_temperature_k;
         let emissivity = self.cfg.emissivity;
+        let camera_from_part = f.camera_from_world * scene.world_from_part;
         // The cold part: capsules cached in the part frame, culled a group at a time.
         let first_hot = if self.all_discs {
             0
         } else {
             self.cold.extend(scene.beads, scene.t_s - COLD_AGE_S);
             let id = f.surface_of(part_k, emissivity);
-            let world_from_part = scene.world_from_part;
-            let camera_from_part = f.camera_from_world * world_from_part;
             // Chained capsules share their ends: each is moved into the camera frame once.
             let mut last: Option<(Vec3, Point3<f64>)> = None;
             let mut draw = |f: &mut Frame, c: &Capsule| {
@@ -197,15 +196,15 @@ impl IrCamera {
                 };
                 let qe = camera_from_part * Point3::from(c.e);
                 last = Some((c.e, qe));
-                f.capsule_in_camera(qa, qe, c.radius_mm, id);
+                f.capsule(qa, qe, c.radius_mm, id);
             };
             // Nearest groups first, so that what they hide is skipped.
             let mut order = std::mem::take(&mut self.order);
             order.clear();
             for (k, g) in self.cold.groups.iter().enumerate() {
-                let c = world_from_part * Point3::from(g.centre);
-                if f.sphere_may_show(c, g.radius_mm) {
-                    order.push(((f.camera_from_world * c).z - g.radius_mm, k));
+                let c = camera_from_part * Point3::from(g.centre);
+                if may_show(c, c, g.radius_mm, f.k, (w, h)) {
+                    order.push((c.z - g.radius_mm, k));
                 }
             }
             order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
@@ -219,25 +218,31 @@ impl IrCamera {
             }
             self.cold.beads
         };
-        let mut chain_end: Option<Vec3> = None;
+        // The hot elements, each end moved into the camera frame once: elements chain end to
+        // start.
+        let mut chain_end: Option<(Vec3, Point3<f64>)> = None;
         for b in &scene.beads[first_hot..] {
-            // Elements chain end to start: the start was drawn as the previous one's end.
-            let first = usize::from(chain_end != Some(b.start));
-            chain_end = Some(b.end);
+            let (first, qa) = match chain_end {
+                Some((p, q)) if p == b.start => (0, q),
+                _ => (1, camera_from_part * Point3::from(b.start)),
+            };
+            let qe = camera_from_part * Point3::from(b.end);
+            chain_end = Some((b.end, qe));
+            if !may_show(qa, qe, b.width_mm / 2.0, f.k, (w, h)) {
+                continue;
+            }
             let age = (scene.t_s - b.t_s).max(0.0);
             let t_k = part_k + (BEAD_HOT_K - part_k).max(0.0) * (-age / BEAD_COOLING_S).exp();
+            let id = f.surface_of(t_k, emissivity);
+            if !self.all_discs {
+                f.capsule(qa, qe, b.width_mm / 2.0, id);
+                continue;
+            }
+            // The reference draws in the world frame, as before the camera-frame path.
             let (a, e) = (
                 scene.world_from_part * Point3::from(b.start),
                 scene.world_from_part * Point3::from(b.end),
             );
-            if !may_show(&f.camera_from_world, a, e, b.width_mm / 2.0, f.k, (w, h)) {
-                continue;
-            }
-            let id = f.surface_of(t_k, emissivity);
-            if !self.all_discs {
-                f.capsule(a.coords, e.coords, b.width_mm / 2.0, id);
-                continue;
-            }
             // Discs of the bead's half-width every quarter width: a continuous band at least
             // 0.97 of the bead wide, at a cost that does not grow with a finer deposit step.
             let step = (b.width_mm / 4.0).max(0.5);
@@ -270,7 +275,9 @@ impl IrCamera {
                 f.disc(p, NOZZLE_RADIUS_MM, nozzle_id);
             }
         } else {
-            f.capsule(scene.tip, contact, WIRE_RADIUS_MM, wire);
+            let q = |p: Vec3| f.camera_from_world * Point3::from(p);
+            let (tip, contact, nozzle) = (q(scene.tip), q(contact), (q(nozzle.0), q(nozzle.1)));
+            f.capsule(tip, contact, WIRE_RADIUS_MM, wire);
             f.capsule(nozzle.0, nozzle.1, NOZZLE_RADIUS_MM, nozzle_id);
         }
         if scene.arc_on {
@@ -427,18 +434,11 @@ impl Frame {
         }
     }
 
-    /// The sphere of `radius_mm` swept from world point `a` to `b`: the union of the discs
-    /// [`Frame::disc`] draws along it, in one pass over its pixels, row by row. The depth at
-    /// a pixel is that of the nearest point of the projected axis; the radius in pixels is
-    /// the mean of the ends' (within 0.05 px of either: longer capsules are split).
-    fn capsule(&mut self, a: Vec3, b: Vec3, radius_mm: f64, id: u32) {
-        let (qa, qb) =
-            (self.camera_from_world * Point3::from(a), self.camera_from_world * Point3::from(b));
-        self.capsule_in_camera(qa, qb, radius_mm, id);
-    }
-
-    /// [`Frame::capsule`] from its ends in the camera frame.
-    fn capsule_in_camera(&mut self, qa: Point3<f64>, qb: Point3<f64>, radius_mm: f64, id: u32) {
+    /// The sphere of `radius_mm` swept from `qa` to `qb` (camera frame): the union of the
+    /// discs [`Frame::disc`] draws along it, in one pass over its pixels, row by row. The
+    /// depth at a pixel is that of the nearest point of the projected axis; the radius in
+    /// pixels is the mean of the ends' (within 0.05 px of either: longer capsules are split).
+    fn capsule(&mut self, qa: Point3<f64>, qb: Point3<f64>, radius_mm: f64, id: u32) {
         if qa.z <= 1.0 || qb.z <= 1.0 {
             // Reaching behind the camera: discs, each culled on its own.
             let world_from_camera = self.camera_from_world.inverse();
@@ -454,8 +454,8 @@ impl Frame {
         // (the nozzle) is drawn in pieces, so that it is off by at most 0.05 px anywhere.
         if 0.5 * fx * radius_mm * (1.0 / qa.z - 1.0 / qb.z).abs() > 0.1 {
             let m = Point3::from((qa.coords + qb.coords) * 0.5);
-            self.capsule_in_camera(qa, m, radius_mm, id);
-            self.capsule_in_camera(m, qb, radius_mm, id);
+            self.capsule(qa, m, radius_mm, id);
+            self.capsule(m, qb, radius_mm, id);
             return;
         }
         let (ua, va) = (fx * qa.x / qa.z + cx, fy * qa.y / qa.z + cy);
@@ -530,11 +530,6 @@ impl Frame {
             }
         }
         true
-    }
-
-    /// Whether a sphere of `radius_mm` at world point `c` may touch the image.
-    fn sphere_may_show(&self, c: Point3<f64>, radius_mm: f64) -> bool {
-        may_show(&self.camera_from_world, c, c, radius_mm, self.k, self.size)
     }
 }
 
@@ -741,20 +736,19 @@ pub fn wall_view(beads: &[Bead], t_s: f64, z_mm: f64, distance_mm: f64) -> IrSce
     }
 }
 
-/// Whether any disc of radius `r_mm` centred on the segment `a`-`e` (world) may touch the
+/// Whether any disc of radius `r_mm` centred on the segment `a`-`e` (camera frame) may touch the
 /// image (false only when none can: a conservative bound, so skipping changes no pixel).
 /// The segment and its discs lie in the sphere around its middle of radius `R` = half its
 /// length + `r_mm`; a point of it, `d` from the middle at depth `z` >= `z_m - R`, projects
 /// within `f R (1 + |x_m / z_m|) / (z_m - R)` of the middle's projection.
 fn may_show(
-    camera_from_world: &Iso,
     a: Point3<f64>,
     e: Point3<f64>,
     r_mm: f64,
     (fx, fy, cx, cy): (f64, f64, f64, f64),
     (w, h): (usize, usize),
 ) -> bool {
-    let m = camera_from_world * Point3::from((a.coords + e.coords) * 0.5);
+    let m = Point3::from((a.coords + e.coords) * 0.5);
     let big_r = (e - a).norm() * 0.5 + r_mm;
     if m.z + big_r <= 1.0 {
         return false;
@@ -965,7 +959,7 @@ mod tests {
                 let r = (k.0 * r_mm / q.z).max(0.5);
                 u + r >= 0.0 && u - r <= w as f64 - 1.0 && v + r >= 0.0 && v - r <= h as f64 - 1.0
             });
-            let shows = may_show(&camera_from_world, a, e, r_mm, k, (w, h));
+            let shows = may_show(camera_from_world * a, camera_from_world * e, r_mm, k, (w, h));
             assert!(shows || !touches, "{a} .. {e} ({r_mm} mm) culled but touches the image");
             culled += usize::from(!shows);
             drawn += usize::from(touches);

@@ -136,8 +136,11 @@ pub struct ClockSync {
     /// ([`crate::ClockDomain`]), or a method (`controller clock (ms)`, `arc edges against
     /// welding`, `not aligned: ...` for an imported stream whose time is unknown).
     pub domain: String,
-    /// host_ns = offset_ns + device_ns * (1 + drift_ppm 1e-6).
+    /// The map at `t_ns`: host_ns = device_ns + offset_ns for device times near it. A
+    /// recorder that follows a drifting clock writes a row a second as the offset moves.
     pub offset_ns: i64,
+    /// How fast the device clock runs against the host's, parts per million (positive:
+    /// fast, its offset falling); 0 where it is not measured.
     pub drift_ppm: f64,
     /// Estimated error of the mapping (half the round trip, for a ping-based estimate);
     /// -1 when the stream could not be aligned at all.
