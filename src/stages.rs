@@ -939,22 +939,9 @@ fn tall_cup(dir: &std::path::Path, hours: f64) -> Result<String> {
 
 fn spawn_bench_sim(dir: &std::path::Path, speed: f64) -> Result<(CellConfig, std::process::Child)> {
     use std::io::BufRead;
-    let free = |udp: bool| -> Result<u16> {
-        let port = if udp {
-            std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port()
-        } else {
-            std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port()
-        };
-        Ok(port)
-    };
     let mut cell = CellConfig::reference();
     cell.cell.clock_speed = speed;
-    let c = &mut cell.devices.controller;
-    (c.ftp_port, c.hses_port, c.feedback_port) = (free(false)?, free(true)?, free(true)?);
-    cell.devices.weld_source.modbus_port = free(false)?;
-    let s = &mut cell.devices.streams;
-    (s.current_port, s.audio_port, s.ir_port) = (free(false)?, free(false)?, free(false)?);
-    (s.mocap_port, s.laser_port, s.scan_port) = (free(false)?, free(false)?, free(false)?);
+    waam_ingest::virtual_cell::use_free_ports(&mut cell).context("no free loopback port")?;
     let toml = dir.join("cell.toml");
     std::fs::write(&toml, cell.to_toml_string())
         .with_context(|| format!("cannot write {}", toml.display()))?;

@@ -1020,27 +1020,11 @@ fn a_closed_stdout_is_not_a_crash() {
 }
 
 /// A free loopback port (TCP or UDP).
-fn free_port(udp: bool) -> u16 {
-    if udp {
-        std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-    } else {
-        std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-    }
-}
-
 /// The reference cell on free loopback ports, its clock at `speed`.
 fn cell_on_free_ports(speed: f64) -> waam_schemas::config::CellConfig {
     let mut cell = waam_schemas::config::CellConfig::reference();
     cell.cell.clock_speed = speed;
-    let c = &mut cell.devices.controller;
-    (c.ftp_port, c.hses_port, c.feedback_port) =
-        (free_port(false), free_port(true), free_port(true));
-    cell.devices.weld_source.modbus_port = free_port(false);
-    let s = &mut cell.devices.streams;
-    (s.current_port, s.audio_port, s.ir_port) =
-        (free_port(false), free_port(false), free_port(false));
-    (s.mocap_port, s.laser_port, s.scan_port) =
-        (free_port(false), free_port(false), free_port(false));
+    waam_ingest::virtual_cell::use_free_ports(&mut cell).unwrap();
     cell
 }
 

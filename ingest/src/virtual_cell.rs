@@ -186,6 +186,24 @@ pub fn cell_ip(cell: &CellConfig, field: &str, address: &str) -> Result<std::net
     Ok(ip)
 }
 
+/// Every device port of `cell` moved to one free on loopback now (UDP for HSES and the
+/// feedback, TCP for the rest): for a `waam sim` beside a print in tests and benches.
+pub fn use_free_ports(cell: &mut CellConfig) -> std::io::Result<()> {
+    let tcp = || -> std::io::Result<u16> {
+        Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+    };
+    let udp = || -> std::io::Result<u16> {
+        Ok(std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port())
+    };
+    let c = &mut cell.devices.controller;
+    (c.ftp_port, c.hses_port, c.feedback_port) = (tcp()?, udp()?, udp()?);
+    cell.devices.weld_source.modbus_port = tcp()?;
+    let s = &mut cell.devices.streams;
+    (s.current_port, s.audio_port, s.ir_port) = (tcp()?, tcp()?, tcp()?);
+    (s.mocap_port, s.laser_port, s.scan_port) = (tcp()?, tcp()?, tcp()?);
+    Ok(())
+}
+
 /// The addresses of cell.toml, checked ([`cell_ip`]).
 pub fn config_addresses(cell: &CellConfig) -> Result<CellAddresses> {
     let c = &cell.devices.controller;

@@ -671,7 +671,11 @@ fn a_sensor_that_stops_or_breaks_is_a_fault_and_the_recording_goes_on() {
     let spread = settled.iter().copied().fold(f64::NEG_INFINITY, f64::max)
         - settled.iter().copied().fold(f64::INFINITY, f64::min);
     let span = (laser.last().unwrap().t_ns - t0) as f64 * 1e-9;
-    assert!(span > 20.0 && spread < 3e6, "laser stamps spread {:.2} ms from 10 to {span:.1} s", spread * 1e-6);
+    assert!(
+        span > 20.0 && spread < 3e6,
+        "laser stamps spread {:.2} ms from 10 to {span:.1} s",
+        spread * 1e-6
+    );
     // Recorded on the cell's clock, not 7.3 s off, and the drift reported.
     assert!(residual(&laser[0]).abs() < 1e9, "{} ns", residual(&laser[0]));
     let sync: Vec<ClockSync> = reader.read_rows(TimeRange::ALL).unwrap();
@@ -727,17 +731,8 @@ fn a_stop_request_stops_the_arc_holds_the_robot_and_closes_the_log() {
 #[test]
 fn the_embedded_cell_serves_on_the_cell_toml_ports_and_refuses_a_remote_address() {
     use waam_ingest::print::{CellTarget, Ports};
-    let free = || std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let free_udp =
-        || std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let mut cell = CellConfig::reference();
-    cell.devices.controller.ftp_port = free();
-    cell.devices.controller.hses_port = free_udp();
-    cell.devices.controller.feedback_port = free_udp();
-    cell.devices.weld_source.modbus_port = free();
-    let s = &mut cell.devices.streams;
-    (s.current_port, s.audio_port, s.ir_port) = (free(), free(), free());
-    (s.mocap_port, s.laser_port, s.scan_port) = (free(), free(), free());
+    waam_ingest::virtual_cell::use_free_ports(&mut cell).unwrap();
     let on_ports = |o: &mut PrintOptions| o.target = CellTarget::Embedded(Ports::Cell);
     let (_dir, report) = try_print("cup", 1, Default::default(), &cell, on_ports);
     let report = report.unwrap();

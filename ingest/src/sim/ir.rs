@@ -502,11 +502,23 @@ impl Frame {
             if lo > hi {
                 continue;
             }
-            for x in self.span(ua + lo, ua + hi) {
-                let px = x as f64 + 0.5 - ua;
-                let t = ((px * ex + py * ey) * inv_len).clamp(0.0, 1.0);
+            // The place along the axis, linear in x: t = x ta + tb (clamped to the ends).
+            let (ta, tb) = (ex * inv_len, ((0.5 - ua) * ex + py * ey) * inv_len);
+            let span = self.span(ua + lo, ua + hi);
+            let row = y * w..(y + 1) * w;
+            let (depth, surface) = (&mut self.depth[row.clone()], &mut self.surface[row]);
+            let tiles = &mut self.tiles[tile_row..tile_row + w.div_ceil(TILE)];
+            for x in span {
+                let t = (x as f64 * ta + tb).clamp(0.0, 1.0);
                 let front = (z0 + t * dz) as f32;
-                self.write(y * w + x, tile_row + x / TILE, front, id);
+                let d = depth[x];
+                if front < d {
+                    let tile = &mut tiles[x / TILE];
+                    tile.0 += u16::from(d == f32::INFINITY);
+                    tile.1 = tile.1.max(front);
+                    depth[x] = front;
+                    surface[x] = id;
+                }
             }
         }
     }
