@@ -3,7 +3,8 @@
 //! (`all_discs`, the reference) against the cold part cached as capsules (`cached`, what the
 //! virtual camera runs). The two run in the same invocation: read their ratio.
 
-use waam_ingest::sim::ir::{IrCamera, ring_wall, wall_view};
+use waam_ingest::sim::ir::IrCamera;
+use waam_ingest::sim::ir::scenes::{ring_wall, wall_view};
 use waam_schemas::config::CellConfig;
 
 fn main() {

@@ -15,7 +15,8 @@ use waam_schemas::rows::{
 
 use crate::sim::controller::Axes;
 use crate::sim::deposition::{Bead, Deposition};
-use crate::sim::ir::{IrCamera, IrScene};
+use crate::sim::ir::IrCamera;
+use crate::sim::ir_thread::{IrRenderThread, ScenePose};
 use crate::sim::laser::{Laser, LaserModel};
 
 /// The cell at one instant of the simulation: what virtual sensors observe.
@@ -300,20 +301,59 @@ impl SensorSource for VirtualMocap {
 pub struct VirtualIrCamera {
     clock: Clock,
     rate_hz: f64,
-    camera: IrCamera,
+    renderer: Renderer,
     kin: CellKinematics,
     size: (u16, u16),
+}
+
+/// A frame's time (ns on the cell's clock), sequence number and camera pose, which travel
+/// with it through the renderer.
+type FrameTag = (i64, u32, Iso);
+
+/// The renderer on its own thread, or in the cell's where no thread could be started.
+#[derive(Debug)]
+enum Renderer {
+    Thread(IrRenderThread<FrameTag>),
+    Here(Box<IrCamera>),
 }
 
 impl VirtualIrCamera {
     pub fn new(cell: &CellConfig, kin: CellKinematics, seed: u64) -> Self {
         let c = &cell.devices.ir_camera;
+        let renderer = match IrRenderThread::start(IrCamera::new(c, seed)) {
+            Ok(t) => Renderer::Thread(t),
+            Err(_) => Renderer::Here(Box::new(IrCamera::new(c, seed))),
+        };
         VirtualIrCamera {
             clock: Clock::new(c.rate_hz),
             rate_hz: c.rate_hz,
-            camera: IrCamera::new(c, seed),
+            renderer,
             kin,
             size: (c.width_px as u16, c.height_px as u16),
+        }
+    }
+
+    /// The frames still being rendered (at the cell's end).
+    pub fn finish(&mut self, out: &mut Vec<IrFrame>) {
+        let mut done = Vec::new();
+        if let Renderer::Thread(t) = &mut self.renderer {
+            t.finish(&mut done);
+        }
+        out.extend(done.into_iter().map(|(tag, counts)| self.frame(tag, counts)));
+    }
+
+    fn frame(&self, (t_ns, seq, world_from_camera): FrameTag, counts: Vec<u16>) -> IrFrame {
+        let ct = world_from_camera.translation.vector;
+        let cq = world_from_camera.rotation.quaternion();
+        IrFrame {
+            t_ns,
+            seq,
+            width: self.size.0,
+            height: self.size.1,
+            format: "counts_u16".into(),
+            counts,
+            world_from_camera_translation_mm: vec![ct.x, ct.y, ct.z],
+            world_from_camera_rotation_wxyz: vec![cq.w, cq.i, cq.j, cq.k],
         }
     }
 }
@@ -326,7 +366,10 @@ impl SensorSource for VirtualIrCamera {
     fn rate_hz(&self) -> f64 {
         self.rate_hz
     }
+    /// Frames are due at the camera's rate and stamped then; rendered on the renderer's
+    /// thread, they come out a frame or two later, in order.
     fn poll(&mut self, view: &CellView<'_>, deliver: &dyn Fn(f64) -> bool, out: &mut Vec<IrFrame>) {
+        let mut done = Vec::new();
         while let Some(t) = self.clock.due(view.sim_ns) {
             if !deliver(t) {
                 continue;
@@ -338,31 +381,29 @@ impl SensorSource for VirtualIrCamera {
                 .map_or(Iso::identity(), |m| m.world_from_tcp(&view.axes.monitor));
             let wire_axis = -(view.world_from_tip.rotation * Vec3::z());
             let drop = if view.burning { view.pool_below_tip_mm } else { 0.0 };
-            let scene = IrScene {
+            let pose = ScenePose {
                 world_from_camera,
                 world_from_part: view.world_from_part,
                 tip: view.world_from_tip.translation.vector - wire_axis * drop,
                 wire_axis,
                 stickout_mm: view.stickout_mm + drop,
                 arc_on: view.burning,
-                beads: &view.world.beads,
                 t_s: view.sim_ns * 1e-9,
                 excess_temperature_k: view.world.excess_temperature_k,
             };
-            let counts = self.camera.render(&scene);
-            let ct = world_from_camera.translation.vector;
-            let cq = world_from_camera.rotation.quaternion();
-            out.push(IrFrame {
-                t_ns: view.t0_ns + t as i64,
-                seq: self.clock.count as u32,
-                width: self.size.0,
-                height: self.size.1,
-                format: "counts_u16".into(),
-                counts,
-                world_from_camera_translation_mm: vec![ct.x, ct.y, ct.z],
-                world_from_camera_rotation_wxyz: vec![cq.w, cq.i, cq.j, cq.k],
-            });
+            let tag = (view.t0_ns + t as i64, self.clock.count as u32, world_from_camera);
+            match &mut self.renderer {
+                Renderer::Thread(r) => r.submit(pose, &view.world.beads, tag, &mut done),
+                Renderer::Here(camera) => {
+                    let counts = camera.render(&pose.scene(&view.world.beads));
+                    done.push((tag, counts));
+                }
+            }
         }
+        if let Renderer::Thread(r) = &mut self.renderer {
+            r.take_done(&mut done);
+        }
+        out.extend(done.into_iter().map(|(tag, counts)| self.frame(tag, counts)));
     }
 }
 

@@ -11,6 +11,7 @@
 pub mod controller;
 pub mod deposition;
 pub mod ir;
+pub mod ir_thread;
 pub mod laser;
 pub mod scanner;
 pub mod weld_source;

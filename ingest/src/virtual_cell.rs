@@ -1027,6 +1027,14 @@ impl VirtualCell {
     pub fn finish(mut self) -> Result<CellReport> {
         self.end_job()?;
         self.feedback.flush()?;
+        if let Some(cam) = self.sensors.ir.as_mut() {
+            // The frames still being rendered.
+            let mut frames = Vec::new();
+            cam.finish(&mut frames);
+            let (t0, now) = (self.clock.origin_ns(), self.now_ns());
+            device_clock(&self.faults, IrFrame::TOPIC.name, t0, &mut frames);
+            self.streams.ir.push(frames, now)?;
+        }
         for r in [
             self.streams.current.flush(),
             self.streams.audio.flush(),
@@ -1187,6 +1195,16 @@ pub fn watchdog_s(cell: &CellConfig, speed: f64) -> f64 {
     (cell.devices.weld_source.watchdog_ms * 1e-3).max(floor)
 }
 
+/// `topic`'s rows restamped on the sensor's own clock when `[faults.sensor_clock]` sets it
+/// off the cell's (whose start is `t0_ns`).
+fn device_clock<R: Row + Stamped>(faults: &FaultsConfig, topic: &str, t0_ns: i64, rows: &mut [R]) {
+    if let Some(clock) = faults.sensor_clock.as_ref().filter(|c| c.topic == topic) {
+        for r in rows {
+            r.set_t_ns(clock.stamp(t0_ns, r.t_ns()));
+        }
+    }
+}
+
 /// What `source` has due, to its stream (a stalled sensor delivers nothing).
 fn pump<S: SensorSource>(
     source: &mut S,
@@ -1201,11 +1219,7 @@ where
     let topic = source.topic();
     let mut rows = Vec::new();
     source.poll(view, &|t_ns| !faults.stalled(topic, t_ns * 1e-9), &mut rows);
-    if let Some(clock) = faults.sensor_clock.as_ref().filter(|c| c.topic == topic) {
-        for r in &mut rows {
-            r.set_t_ns(clock.stamp(view.t0_ns, r.t_ns()));
-        }
-    }
+    device_clock(faults, topic, view.t0_ns, &mut rows);
     if faults.cut(topic, view.sim_ns * 1e-9) && !stream.is_cut() {
         stream.cut_all();
     }
