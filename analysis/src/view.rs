@@ -822,8 +822,7 @@ fn log_motion(
     let mut poses = 0u64;
     let mut executed: BTreeMap<i64, Vec<Vec<[f64; 3]>>> = BTreeMap::new();
     let mut deviation = Deviation::default();
-    let step_ns = (1e9 / joint_hz) as i64;
-    let mut next_pose = i64::MIN;
+    let mut pose_due = Every::new(joint_hz);
     let mut was_burning = false;
     let cell = &ctx.cell;
     ctx.logs.each::<JointState>(|rows| {
@@ -831,8 +830,7 @@ fn log_motion(
             let layer = ctx.layers.at(j.t_ns);
             let arc = burning(&ctx.arcs, j.t_ns);
             let s1 = joints2(&j.s1_rad);
-            if j.t_ns >= next_pose {
-                next_pose = j.t_ns.saturating_add(step_ns);
+            if pose_due.due(j.t_ns) {
                 rec.at(j.t_ns, layer);
                 log_cell_pose(rec, cell, &j.r1_rad, Some(&j.r2_rad), &s1)?;
                 poses += 1;
@@ -908,15 +906,13 @@ fn log_ir(
     let track_by_seq: BTreeMap<u32, &TrackFrame> =
         tracks.iter().map(|t| (t.frame_seq, t)).collect();
     let (mut frames_logged, mut overlays) = (0u64, 0u64);
-    let step = (1e9 / ir_hz) as i64;
-    let mut next = i64::MIN;
+    let mut due = Every::new(ir_hz);
     let mut pinhole_logged = false;
     ctx.logs.each::<IrFrame>(|frames| {
         for f in frames {
-            if f.t_ns < next {
+            if !due.due(f.t_ns) {
                 continue;
             }
-            next = f.t_ns.saturating_add(step);
             let (w, h) = (f64::from(f.width), f64::from(f.height));
             if !pinhole_logged {
                 let (fx, fy, cx, cy) = (cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px);
@@ -958,6 +954,32 @@ fn log_ir(
     Ok((frames_logged, overlays))
 }
 
+/// Rows thinned to `hz`: time is cut into cells `1 / hz` long from the first row's, and the
+/// first row of each cell is kept. A source at a whole multiple of `hz` keeps one row in
+/// that multiple even when its stamps jitter by a nanosecond (counting `1 / hz` from each
+/// kept row skips one row more whenever the next one comes a nanosecond early).
+#[derive(Debug)]
+struct Every {
+    step_ns: i64,
+    first_ns: Option<i64>,
+    last_cell: i64,
+}
+
+impl Every {
+    fn new(hz: f64) -> Self {
+        Every { step_ns: ((1e9 / hz) as i64).max(1), first_ns: None, last_cell: i64::MIN }
+    }
+
+    /// Whether the row at `t_ns` is kept.
+    fn due(&mut self, t_ns: i64) -> bool {
+        let first = *self.first_ns.get_or_insert(t_ns);
+        let cell = (t_ns - first).div_euclid(self.step_ns);
+        let keep = cell > self.last_cell;
+        self.last_cell = self.last_cell.max(cell);
+        keep
+    }
+}
+
 /// The laser-line profiles at `profile_hz` in the profiler's frame (x across the bead, z the
 /// distance down from the scanner, both mm, as a 2D view with y down): the measured cross
 /// section of the bead just laid, on real hardware as on the virtual cell. Points with no
@@ -966,14 +988,12 @@ fn log_profiles(rec: &mut Rec, ctx: &RunCtx<'_>, profile_hz: f64) -> Result<()> 
     if profile_hz <= 0.0 {
         return Ok(());
     }
-    let step = (1e9 / profile_hz) as i64;
-    let mut next = i64::MIN;
+    let mut due = Every::new(profile_hz);
     ctx.logs.each::<LaserProfile>(|profiles| {
         for p in profiles {
-            if p.t_ns < next {
+            if !due.due(p.t_ns) {
                 continue;
             }
-            next = p.t_ns.saturating_add(step);
             let mut strips: Vec<Vec<[f32; 2]>> = vec![Vec::new()];
             for ((x, z), i) in p.x_mm.iter().zip(&p.z_mm).zip(&p.intensity) {
                 match (*i > 0, strips.last_mut()) {
@@ -1360,6 +1380,24 @@ fn view_plan(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn thinning_keeps_one_row_per_period_whatever_the_jitter() {
+        // 140 Hz to 10 Hz: one in 14, with stamps jittering by up to 2 ns either way, and
+        // through a gap of 0.35 s.
+        let mut every = Every::new(10.0);
+        let mut kept = 0;
+        for k in 0..1400i64 {
+            if (700..749).contains(&k) {
+                continue;
+            }
+            let jitter = [0, -1, 2, -2, 1][(k % 5) as usize];
+            let t = 5_000_000_000 + (k as f64 * 1e9 / 140.0).round() as i64 + jitter;
+            kept += usize::from(every.due(t));
+        }
+        // 10 s of cells less the 3 whole cells inside the gap.
+        assert_eq!(kept, 100 - 3);
+    }
 
     #[test]
     fn a_view_that_fails_half_way_leaves_no_file() {

@@ -794,3 +794,64 @@ fn a_folder_with_a_joint_recording_and_mocap_poses_says_which_joints_it_kept() {
         events.iter().any(|e| e.message.contains("robot_q_align.csv not imported as joint rows"));
     assert!(said, "{:?}", events.iter().map(|e| &e.message).collect::<Vec<_>>());
 }
+
+#[test]
+fn motion_capture_pairs_export_as_the_lab_files_and_import_back_for_either_robot() {
+    use waam_schemas::rows::MocapFrame;
+    let cell = CellConfig::reference();
+    let materials = MaterialTable::reference();
+    // The welding robot's pairs as the testbed wrote them, and the same files in a folder
+    // named for the monitoring robot (the import takes whose they are from the name).
+    let r2 = tempfile::tempdir().unwrap();
+    let r2_folder = r2.path().join("MA1440_copy");
+    std::fs::create_dir(&r2_folder).unwrap();
+    for f in ["robot_q_align.csv", "mocap_T_align.csv"] {
+        std::fs::copy(data("kinematics/MA2010_0516").join(f), r2_folder.join(f)).unwrap();
+    }
+    for (folder, robot) in [(data("kinematics/MA2010_0516"), "r1"), (r2_folder, "r2")] {
+        let runs = tempfile::tempdir().unwrap();
+        let rec = import::read_folder(&folder, &cell, false).unwrap();
+        let first = import::import_folder(&rec, runs.path(), &cell, &materials).unwrap();
+        let out = tempfile::tempdir().unwrap();
+        let exported = out.path().join("exported");
+        let report = export::export_run(&first.path, &exported).unwrap();
+        assert!(report.files.iter().any(|(f, n)| f == "mocap_T_align.csv" && *n == 1500));
+        // The lab's files again, value for value (parsed by hand).
+        for name in ["robot_q_align.csv", "mocap_T_align.csv"] {
+            let (a, b) = (folder.join(name), exported.join(name));
+            assert_eq!(first_column(&a, false).len(), first_column(&b, false).len(), "{name}");
+            // The quaternions were normalised on import: equal within 1e-12.
+            for i in [0, 1, 640, 1499] {
+                let (x, y) = (fields_of_line(&a, i), fields_of_line(&b, i));
+                assert_eq!(x.len(), y.len());
+                let close =
+                    x.iter().zip(&y).all(|(u, v)| (u - v).abs() <= 1e-12 * u.abs().max(1.0));
+                assert!(close, "{name} row {i}: {x:?} vs {y:?}");
+            }
+        }
+        // Imported back (the folder's name says nothing now: the sidecar names the robot):
+        // the same rows.
+        let back = import::read_folder(&exported, &cell, false).unwrap();
+        let runs2 = tempfile::tempdir().unwrap();
+        let second = import::import_folder(&back, runs2.path(), &cell, &materials).unwrap();
+        let (ja, jb) =
+            (topic_rows::<JointState>(&first.path), topic_rows::<JointState>(&second.path));
+        assert_eq!(ja.len(), 1500);
+        for (x, y) in ja.iter().zip(&jb) {
+            assert_eq!((x.t_ns, &x.r1_rad, &x.r2_rad), (y.t_ns, &y.r1_rad, &y.r2_rad));
+        }
+        let joints = if robot == "r1" { &jb[9].r1_rad } else { &jb[9].r2_rad };
+        assert_eq!(joints.len(), 6, "{robot}'s joints");
+        let (fa, fb) =
+            (topic_rows::<MocapFrame>(&first.path), topic_rows::<MocapFrame>(&second.path));
+        assert_eq!(fa.len(), fb.len());
+        for (x, y) in fa.iter().zip(&fb) {
+            let (p, q) = (&x.bodies[0], &y.bodies[0]);
+            assert_eq!((x.t_ns, &p.name, &p.translation_mm), (y.t_ns, &q.name, &q.translation_mm));
+            let same =
+                p.rotation_wxyz.iter().zip(&q.rotation_wxyz).all(|(u, v)| (u - v).abs() < 1e-12);
+            assert!(same, "{:?} vs {:?}", p.rotation_wxyz, q.rotation_wxyz);
+        }
+        assert_eq!(fb[0].bodies[0].name, format!("{robot}_tool"));
+    }
+}

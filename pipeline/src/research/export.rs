@@ -2,7 +2,8 @@
 //! scripts read runs that waam recorded: `joint_recording.csv` (16 columns, seconds from the
 //! first row, the weld flag), `welding.csv` (Unix microseconds), `current.csv` (seconds from
 //! the first row), `mic_recording.wav` (16-bit mono at the recorded rate) and
-//! `processed_pcd.pcd` (binary PCD of the first scan frame), with [`CLOCK_SIDECAR`] holding
+//! `processed_pcd.pcd` (binary PCD of the first scan frame), `mocap_T_align.csv` with
+//! `robot_q_align.csv` (a robot's tool poses and joints), with [`CLOCK_SIDECAR`] holding
 //! the start of each stream that counts from its own zero. Numbers are written in the
 //! shortest form that reads back to the same `f64`.
 
@@ -12,8 +13,8 @@ use std::path::{Path, PathBuf};
 
 use waam_schemas::log::{LogReader, TimeRange};
 use waam_schemas::rows::{
-    AudioChunk, ClockSync, CurrentSample, JointState, RunConfig, RunEvent, RunEventKind, ScanFrame,
-    WeldState,
+    AudioChunk, ClockSync, CurrentSample, JointState, MocapBody, MocapFrame, RunConfig, RunEvent,
+    RunEventKind, ScanFrame, WeldState,
 };
 
 use super::import::{CLOCK_SIDECAR, Sidecar, SidecarClock, Stream};
@@ -195,9 +196,60 @@ fn write_all(log_path: &Path, dir: &Path) -> Result<Vec<(String, usize)>> {
         std::fs::write(&path, bytes).map_err(|e| io(&path, e))?;
         files.push(("processed_pcd.pcd".into(), n));
     }
+    if let Some((robot, n, start_ns)) = write_mocap(&reader, dir)? {
+        sidecar.streams.insert(Stream::MocapPose, clock_of(Stream::MocapPose, start_ns));
+        sidecar.mocap_robot = Some(robot.clone());
+        files.push(("mocap_T_align.csv".into(), n));
+        files.push((format!("robot_q_align.csv ({robot})"), n));
+    }
     let json = serde_json::to_string_pretty(&sidecar).unwrap_or_default();
     write_file(dir, CLOCK_SIDECAR, &json)?;
     Ok(files)
+}
+
+/// Joints at most this far from a motion-capture frame pair with it (the lab's files pair
+/// rows one to one; a run waam recorded has joints at 250 Hz beside frames at 240 Hz).
+const MOCAP_PAIR_GAP_NS: i64 = 20_000_000;
+
+/// The motion-capture poses of one robot's tool body with the robot's joints at each
+/// frame, as `mocap_T_align.csv` (x, y, z in mm, then w, x, y, z of the quaternion) beside
+/// `robot_q_align.csv` (six joints in rad), row for row, as the lab's calibration scripts
+/// read them. The robot with the most pairs (r1 or r2) is written: returns it, the pairs
+/// and the first one's time (the lab's files carry none: it goes into the sidecar).
+fn write_mocap(reader: &LogReader, dir: &Path) -> Result<Option<(String, usize, i64)>> {
+    let frames: Vec<MocapFrame> = rows_of(reader)?;
+    if frames.is_empty() {
+        return Ok(None);
+    }
+    let joints: Vec<JointState> = rows_of(reader)?;
+    let mut pairs: std::collections::BTreeMap<String, Vec<(i64, Vec<f64>, MocapBody)>> =
+        Default::default();
+    for frame in &frames {
+        let one = std::slice::from_ref(frame);
+        crate::calibrate::each_tool_body(&joints, one, MOCAP_PAIR_GAP_NS, &mut |robot, q, b| {
+            let whole = q.len() == 6 && b.translation_mm.len() == 3 && b.rotation_wxyz.len() == 4;
+            if whole && matches!(robot, "r1" | "r2") {
+                pairs.entry(robot.to_string()).or_default().push((frame.t_ns, q, b.clone()));
+            }
+        });
+    }
+    let Some((robot, rows)) = pairs.into_iter().max_by_key(|(r, p)| (p.len(), r == "r1")) else {
+        return Ok(None);
+    };
+    let (mut poses, mut qs) = (String::new(), String::new());
+    for (_, q, b) in &rows {
+        let (t, r) = (&b.translation_mm, &b.rotation_wxyz);
+        let _ = writeln!(
+            poses,
+            "{:e},{:e},{:e},{:e},{:e},{:e},{:e}",
+            t[0], t[1], t[2], r[0], r[1], r[2], r[3]
+        );
+        let q: Vec<String> = q.iter().map(|v| format!("{v:e}")).collect();
+        let _ = writeln!(qs, "{}", q.join(","));
+    }
+    write_file(dir, "robot_q_align.csv", &qs)?;
+    write_file(dir, "mocap_T_align.csv", &poses)?;
+    Ok(Some((robot, rows.len(), rows[0].0)))
 }
 
 fn write_file(dir: &Path, name: &str, text: &str) -> Result<()> {

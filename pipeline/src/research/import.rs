@@ -109,6 +109,10 @@ pub struct Sidecar {
     pub run_id: String,
     /// Each own-zero stream's first row on the run's clock, and how well that was known.
     pub streams: std::collections::BTreeMap<Stream, SidecarClock>,
+    /// Whose tool `mocap_T_align.csv` holds (`r1`, `r2`), where the folder's name does not
+    /// say it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mocap_robot: Option<String>,
 }
 
 /// One stream's clock as the exported run had it.
@@ -211,6 +215,7 @@ pub fn read_folder(folder: &Path, cell: &CellConfig, partial: bool) -> Result<Re
             Err(e)
         }
     };
+    let mut mocap = None;
     for path in entries {
         let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default().to_string();
         let ext =
@@ -238,10 +243,8 @@ pub fn read_folder(folder: &Path, cell: &CellConfig, partial: bool) -> Result<Re
                 Ok(r) => rec.scan_joints = Some(r),
                 Err(e) => fail(&mut rec, &path, e)?,
             },
-            ("mocap_T_align.csv", _) => match read::mocap_poses(&path, read::mocap_robot(folder)) {
-                Ok(r) => rec.mocap = Some(r),
-                Err(e) => fail(&mut rec, &path, e)?,
-            },
+            // Read once the sidecar, which may name the robot, has been.
+            ("mocap_T_align.csv", _) => mocap = Some(path.clone()),
             (SCAN_STAMPS | "robot_q_align.csv", _) => {}
             (CLOCK_SIDECAR, _) => {
                 let sidecar = std::fs::read_to_string(&path)
@@ -273,6 +276,18 @@ pub fn read_folder(folder: &Path, cell: &CellConfig, partial: bool) -> Result<Re
                 rec.ignored.push((path, "a second file of that kind: the first is imported"))
             }
             _ => rec.ignored.push((path, "not a recording format waam reads")),
+        }
+    }
+    if let Some(path) = mocap {
+        let named = rec.sidecar.as_ref().and_then(|s| s.mocap_robot.as_deref());
+        let robot = match named {
+            Some("r2") => "r2",
+            Some(_) => "r1",
+            None => read::mocap_robot(folder),
+        };
+        match read::mocap_poses(&path, robot) {
+            Ok(r) => rec.mocap = Some(r),
+            Err(e) => fail(&mut rec, &path, e)?,
         }
     }
     Ok(rec)
