@@ -15,8 +15,8 @@ use waam_schemas::rows::{
 
 use crate::sim::controller::Axes;
 use crate::sim::deposition::{Bead, Deposition};
-use crate::sim::ir::IrCamera;
-use crate::sim::ir_thread::{IrRenderThread, ScenePose};
+use crate::sim::ir::{IrCamera, IrScene, ScenePose};
+use crate::sim::ir_thread::IrRenderThread;
 use crate::sim::laser::{Laser, LaserModel};
 
 /// The cell at one instant of the simulation: what virtual sensors observe.
@@ -395,7 +395,7 @@ impl SensorSource for VirtualIrCamera {
             match &mut self.renderer {
                 Renderer::Thread(r) => r.submit(pose, &view.world.beads, tag, &mut done),
                 Renderer::Here(camera) => {
-                    let counts = camera.render(&pose.scene(&view.world.beads));
+                    let counts = camera.render(&IrScene { pose, beads: &view.world.beads });
                     done.push((tag, counts));
                 }
             }

@@ -57,9 +57,16 @@ const MERGE_LENGTH_MM: f64 = 20.0;
 /// their group's nearest point.
 const GROUP_CAPSULES: usize = 8;
 
-/// What the camera sees at one instant (world frame).
+/// What the camera sees at one instant: the poses (world frame) and the part's elements.
 #[derive(Debug, Clone)]
 pub struct IrScene<'a> {
+    pub pose: ScenePose,
+    pub beads: &'a [Bead],
+}
+
+/// The camera, the part and the torch at one instant (world frame), and the time.
+#[derive(Debug, Clone, Copy)]
+pub struct ScenePose {
     pub world_from_camera: Iso,
     pub world_from_part: Iso,
     /// The wire tip (the weld pool when the arc burns).
@@ -68,7 +75,6 @@ pub struct IrScene<'a> {
     pub wire_axis: Vec3,
     pub stickout_mm: f64,
     pub arc_on: bool,
-    pub beads: &'a [Bead],
     /// Simulation time (s), for the beads' cooling.
     pub t_s: f64,
     /// The part's temperature above ambient (K).
@@ -158,6 +164,7 @@ impl IrCamera {
 
     /// Renders one frame, row-major counts.
     pub fn render(&mut self, scene: &IrScene<'_>) -> Vec<u16> {
+        let pose = &scene.pose;
         let (w, h) = (self.width, self.height);
         let ambient_k = self.cfg.atmosphere_temp_c + 273.15;
         let background = self.counts(ambient_k, 0.9);
@@ -169,7 +176,7 @@ impl IrCamera {
             cull_hidden: self.cull_hidden,
             skipped: 0,
             rows: (h, 0),
-            camera_from_world: scene.world_from_camera.inverse(),
+            camera_from_world: pose.world_from_camera.inverse(),
             k: (self.cfg.fx_px, self.cfg.fy_px, self.cfg.cx_px, self.cfg.cy_px),
             size: (w, h),
         };
@@ -180,14 +187,14 @@ impl IrCamera {
         f.surfaces.clear();
         f.tiles.clear();
         f.tiles.resize(w.div_ceil(TILE) * h.div_ceil(TILE), (0, 0.0));
-        let part_k = ambient_k + scene.excess_temperature_k;
+        let part_k = ambient_k + pose.excess_temperature_k;
         let emissivity = self.cfg.emissivity;
-        let camera_from_part = f.camera_from_world * scene.world_from_part;
+        let camera_from_part = f.camera_from_world * pose.world_from_part;
         // The cold part: capsules cached in the part frame, culled a group at a time.
         let first_hot = if self.all_discs {
             0
         } else {
-            self.cold.extend(scene.beads, scene.t_s - COLD_AGE_S);
+            self.cold.extend(scene.beads, pose.t_s - COLD_AGE_S);
             let id = f.surface_of(part_k, emissivity);
             // Chained capsules share their ends: each is moved into the camera frame once.
             let mut last: Option<(Vec3, Point3<f64>)> = None;
@@ -233,7 +240,7 @@ impl IrCamera {
             if !may_show(qa, qe, b.width_mm / 2.0, f.k, (w, h)) {
                 continue;
             }
-            let age = (scene.t_s - b.t_s).max(0.0);
+            let age = (pose.t_s - b.t_s).max(0.0);
             let t_k = part_k + (BEAD_HOT_K - part_k).max(0.0) * (-age / BEAD_COOLING_S).exp();
             let id = f.surface_of(t_k, emissivity);
             if !self.all_discs {
@@ -242,8 +249,8 @@ impl IrCamera {
             }
             // The reference draws in the world frame, as before the camera-frame path.
             let (a, e) = (
-                scene.world_from_part * Point3::from(b.start),
-                scene.world_from_part * Point3::from(b.end),
+                pose.world_from_part * Point3::from(b.start),
+                pose.world_from_part * Point3::from(b.end),
             );
             // Discs of the bead's half-width every quarter width: a continuous band at least
             // 0.97 of the bead wide, at a cost that does not grow with a finer deposit step.
@@ -256,37 +263,37 @@ impl IrCamera {
         }
         // The torch: wire from the pool to the contact tip, then the nozzle (its rim at the
         // contact tip: its spheres start a radius above it).
-        let contact = scene.tip + scene.wire_axis * scene.stickout_mm;
+        let contact = pose.tip + pose.wire_axis * pose.stickout_mm;
         let nozzle = (
-            contact + scene.wire_axis * NOZZLE_RADIUS_MM,
-            contact + scene.wire_axis * (NOZZLE_RADIUS_MM + NOZZLE_LENGTH_MM),
+            contact + pose.wire_axis * NOZZLE_RADIUS_MM,
+            contact + pose.wire_axis * (NOZZLE_RADIUS_MM + NOZZLE_LENGTH_MM),
         );
         let (wire, nozzle_id) = (f.surface_of(WIRE_K, 0.3), f.surface_of(NOZZLE_K, 0.6));
         if self.all_discs {
-            let n = (scene.stickout_mm / 0.5).ceil().max(1.0) as usize;
+            let n = (pose.stickout_mm / 0.5).ceil().max(1.0) as usize;
             for k in 0..=n {
                 f.disc(
-                    scene.tip + (contact - scene.tip) * (k as f64 / n as f64),
+                    pose.tip + (contact - pose.tip) * (k as f64 / n as f64),
                     WIRE_RADIUS_MM,
                     wire,
                 );
             }
             let n = (NOZZLE_LENGTH_MM / 2.0) as usize;
             for k in 0..=n {
-                let p = nozzle.0 + scene.wire_axis * (k as f64 * 2.0);
+                let p = nozzle.0 + pose.wire_axis * (k as f64 * 2.0);
                 f.disc(p, NOZZLE_RADIUS_MM, nozzle_id);
             }
         } else {
             let q = |p: Vec3| f.camera_from_world * Point3::from(p);
-            let (tip, contact, nozzle) = (q(scene.tip), q(contact), (q(nozzle.0), q(nozzle.1)));
+            let (tip, contact, nozzle) = (q(pose.tip), q(contact), (q(nozzle.0), q(nozzle.1)));
             f.capsule(tip, contact, WIRE_RADIUS_MM, wire);
             f.capsule(nozzle.0, nozzle.1, NOZZLE_RADIUS_MM, nozzle_id);
         }
-        if scene.arc_on {
+        if pose.arc_on {
             // The arc's glow stands on the pool, between it and the wire: its centre a
             // radius above the pool, so the bead it melts does not hide it.
             let r = FLAME_RADIUS_MM * (1.0 + FLAME_FLICKER * self.rng.random_range(-1.0..1.0));
-            let flame = scene.tip + scene.wire_axis * r;
+            let flame = pose.tip + pose.wire_axis * r;
             let id = f.surface_of(FLAME_K, 1.0);
             f.disc(flame, r, id);
         }
@@ -835,9 +842,9 @@ mod tests {
                 nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, rng.random_range(-3.1..3.1));
             let tilt =
                 nalgebra::UnitQuaternion::from_euler_angles(0.0, rng.random_range(0.0..0.6), 0.0);
-            scene.world_from_camera = Iso::from_parts(
-                Translation3::from(turn * scene.world_from_camera.translation.vector),
-                turn * tilt * scene.world_from_camera.rotation,
+            scene.pose.world_from_camera = Iso::from_parts(
+                Translation3::from(turn * scene.pose.world_from_camera.translation.vector),
+                turn * tilt * scene.pose.world_from_camera.rotation,
             );
             let mut culled = IrCamera::new(&cfg, 2);
             let mut all = IrCamera::new(&cfg, 2);
@@ -938,17 +945,17 @@ mod tests {
             t_s: 10.0,
             up: Vec3::z(),
         }];
-        let scene = IrScene {
+        let pose = ScenePose {
             world_from_camera: scene_camera(),
             world_from_part: Iso::identity(),
             tip: Vec3::zeros(),
             wire_axis: Vec3::z(),
             stickout_mm: 15.0,
             arc_on: true,
-            beads: &beads,
             t_s: 10.0,
             excess_temperature_k: 0.0,
         };
+        let scene = IrScene { pose, beads: &beads };
         let img = cam.render(&scene);
         assert_eq!(img.len(), 320 * 240);
         let (imax, &vmax) = img.iter().enumerate().max_by_key(|(_, v)| **v).unwrap();
@@ -963,7 +970,7 @@ mod tests {
         let ambient = cam.counts(293.15, 0.9);
         assert!((img[0] as f64 - ambient).abs() < 40.0, "{} vs {ambient}", img[0]);
         // Without the arc the pool is no longer saturated; the fresh bead is still warm.
-        let img = cam.render(&IrScene { arc_on: false, ..scene.clone() });
+        let img = cam.render(&IrScene { pose: ScenePose { arc_on: false, ..pose }, ..scene });
         let hot = img.iter().copied().max().unwrap();
         assert!(hot < 65535 && (hot as f64) > ambient + 500.0, "{hot}");
     }

@@ -9,41 +9,10 @@
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
-use waam_pipeline::kin::Iso;
 use waam_pipeline::vec3::Vec3;
 
 use super::deposition::Bead;
-use super::ir::{IrCamera, IrScene};
-
-/// An [`IrScene`] without its elements.
-#[derive(Debug, Clone, Copy)]
-pub struct ScenePose {
-    pub world_from_camera: Iso,
-    pub world_from_part: Iso,
-    pub tip: Vec3,
-    pub wire_axis: Vec3,
-    pub stickout_mm: f64,
-    pub arc_on: bool,
-    pub t_s: f64,
-    pub excess_temperature_k: f64,
-}
-
-impl ScenePose {
-    /// The scene of this pose over `beads`.
-    pub fn scene(self, beads: &[Bead]) -> IrScene<'_> {
-        IrScene {
-            world_from_camera: self.world_from_camera,
-            world_from_part: self.world_from_part,
-            tip: self.tip,
-            wire_axis: self.wire_axis,
-            stickout_mm: self.stickout_mm,
-            arc_on: self.arc_on,
-            beads,
-            t_s: self.t_s,
-            excess_temperature_k: self.excess_temperature_k,
-        }
-    }
-}
+use super::ir::{IrCamera, IrScene, ScenePose};
 
 /// One frame to render, with what the renderer's copy of the elements needs: keep the first
 /// `keep`, then append `beads`.
@@ -80,7 +49,7 @@ impl<T: Send + 'static> IrRenderThread<T> {
             for job in rx {
                 beads.truncate(job.keep);
                 beads.extend(job.beads);
-                let counts = camera.render(&job.pose.scene(&beads));
+                let counts = camera.render(&IrScene { pose: job.pose, beads: &beads });
                 if tx.send((job.tag, counts)).is_err() {
                     return;
                 }
@@ -181,18 +150,8 @@ mod tests {
         let mut frame = 0usize;
         let mut render = |beads: &[Bead], t_s: f64, got: &mut Vec<(usize, Vec<u16>)>| {
             let scene = wall_view(beads, t_s, 4.8, 350.0);
-            let pose = ScenePose {
-                world_from_camera: scene.world_from_camera,
-                world_from_part: scene.world_from_part,
-                tip: scene.tip,
-                wire_axis: scene.wire_axis,
-                stickout_mm: scene.stickout_mm,
-                arc_on: scene.arc_on,
-                t_s: scene.t_s,
-                excess_temperature_k: scene.excess_temperature_k,
-            };
             expected.push(here.render(&scene));
-            thread.submit(pose, beads, frame, got);
+            thread.submit(scene.pose, beads, frame, got);
             frame += 1;
         };
         for n in (1..wall.len()).step_by(37) {

@@ -6,7 +6,7 @@ use rand::{Rng, SeedableRng};
 use waam_pipeline::kin::Iso;
 use waam_pipeline::vec3::Vec3;
 
-use super::IrScene;
+use super::{IrScene, ScenePose};
 use crate::sim::deposition::Bead;
 
 /// A cup-like wall: `layers` rings of radius 40 mm, 1.6 mm apart, laid as 1 mm elements
@@ -51,7 +51,7 @@ pub fn wall_view(beads: &[Bead], t_s: f64, z_mm: f64, distance_mm: f64) -> IrSce
     let rotation = nalgebra::UnitQuaternion::from_rotation_matrix(
         &nalgebra::Rotation3::from_matrix_unchecked(r),
     );
-    IrScene {
+    let pose = ScenePose {
         world_from_camera: Iso::from_parts(
             nalgebra::Translation3::new(-distance_mm, 0.0, z_mm),
             rotation,
@@ -61,8 +61,8 @@ pub fn wall_view(beads: &[Bead], t_s: f64, z_mm: f64, distance_mm: f64) -> IrSce
         wire_axis: Vec3::z(),
         stickout_mm: 15.0,
         arc_on: true,
-        beads,
         t_s,
         excess_temperature_k: 80.0,
-    }
+    };
+    IrScene { pose, beads }
 }
