@@ -312,14 +312,16 @@ fn write_loop<R: Row>(
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
         }
     }
-    if ok {
-        let _ = w.finish();
-    }
+    // Counted before the end of the stream goes out: a client that has read to the end
+    // finds its connection among the closed ones.
     if let Ok(mut subs) = shared.subscribers.lock() {
         subs.retain(|s| s.peer != peer);
     }
     if let Ok(mut c) = shared.closed.lock() {
         c.push(StreamClosed { peer, rows });
+    }
+    if ok {
+        let _ = w.finish();
     }
 }
 
