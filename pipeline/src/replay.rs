@@ -87,8 +87,17 @@ pub fn diff_rows<R: Serialize>(
         flatten("", &serde_json::to_value(b).unwrap_or_default(), &mut fb);
         let mut row_changed = false;
         for ((name, x), (_, y)) in fa.iter().zip(&fb) {
-            let (same, d) = match (x.as_f64(), y.as_f64()) {
-                (Some(p), Some(q)) => {
+            // Integers (time stamps, counts) are subtracted as integers: as f64, stamps near
+            // 1.8e18 ns would lose about 256 ns.
+            let int = |v: &serde_json::Value| {
+                v.as_i64().map(i128::from).or_else(|| v.as_u64().map(i128::from))
+            };
+            let (same, d) = match (int(x), int(y), x.as_f64(), y.as_f64()) {
+                (Some(p), Some(q), _, _) => {
+                    let d = (p - q).unsigned_abs() as f64;
+                    (p == q || d <= tolerance, d)
+                }
+                (_, _, Some(p), Some(q)) => {
                     let d = (p - q).abs();
                     (p.to_bits() == q.to_bits() || d <= tolerance, d)
                 }
@@ -195,4 +204,35 @@ pub fn replay_track(
         close(&mut stage, e, &mut out_layers);
     }
     Ok((out_frames, out_layers, inputs))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Serialize)]
+    struct Row {
+        t_ns: i64,
+        seq: u64,
+        value: f64,
+    }
+
+    #[test]
+    fn time_stamps_differ_by_a_nanosecond_and_floats_within_the_tolerance() {
+        let t = 1_800_000_000_000_000_000;
+        let a = [Row { t_ns: t, seq: u64::MAX, value: 1.0 }, Row { t_ns: t, seq: 7, value: 2.0 }];
+        // One nanosecond later (the same f64), and a float within the tolerance.
+        let b = [
+            Row { t_ns: t + 1, seq: u64::MAX, value: 1.0 },
+            Row { t_ns: t, seq: 7, value: 2.0 + 1e-12 },
+        ];
+        assert_eq!((t as f64), ((t + 1) as f64), "the case f64 cannot tell apart");
+        let d = diff_rows("/x", &a, &b, 1e-9);
+        assert_eq!((d.equal_rows, d.changed_rows), (1, 1));
+        assert_eq!(d.fields.len(), 1);
+        let f = &d.fields[0];
+        assert_eq!((f.field.as_str(), f.changed, f.max_abs_diff), ("t_ns", 1, 1.0));
+        // A tolerance of a microsecond takes it.
+        assert_eq!(diff_rows("/x", &a, &b, 1e3).changed_rows, 0);
+    }
 }
