@@ -917,9 +917,6 @@ pub fn load_cell(path: Option<&std::path::Path>) -> Result<CellConfig> {
     })
 }
 
-/// A `kB` field of `/proc/self/status` in MB (Linux), e.g. `VmRSS:`.
-/// `waam sim` in a child process serving a reference cell on free loopback ports at `speed`,
-/// its cell.toml and truth log in `dir`; the cell it serves, once it says it does.
 /// The cup stretched in height for about `hours` of printing, as an STL file in `dir`: the
 /// whole cup (32 layers) takes 576 s of cell time; stretched 7 times it took 3,710 s in 215
 /// layers.
@@ -937,6 +934,8 @@ fn tall_cup(dir: &std::path::Path, hours: f64) -> Result<String> {
     Ok(path.display().to_string())
 }
 
+/// `waam sim` in a child process serving a reference cell on free loopback ports at `speed`,
+/// its cell.toml and truth log in `dir`; the cell it serves, once it says it does.
 fn spawn_bench_sim(dir: &std::path::Path, speed: f64) -> Result<(CellConfig, std::process::Child)> {
     use std::io::BufRead;
     let mut cell = CellConfig::reference();
@@ -969,6 +968,7 @@ fn spawn_bench_sim(dir: &std::path::Path, speed: f64) -> Result<(CellConfig, std
     Ok((cell, child))
 }
 
+/// A `kB` field of `/proc/self/status` in MB (Linux), e.g. `VmRSS:`.
 fn proc_status_mb(field: &str) -> Option<f64> {
     status_mb("/proc/self/status", field)
 }

@@ -412,7 +412,7 @@ impl ClockOffset {
         device_ns + self.map.map_or(0, |m| m.offset_at(device_ns).round() as i64)
     }
 
-    /// The offset at the first samples (None before any).
+    /// The offset where the map in use starts (None before any sample).
     pub fn offset_ns(&self) -> Option<i64> {
         self.map.map(|m| m.offset_ns.round() as i64)
     }

@@ -78,15 +78,7 @@ impl<T: Send + 'static> IrRenderThread<T> {
         let keep = if first == self.first { self.sent_final.min(beads.len()) } else { 0 };
         let job = Job { pose, keep, beads: beads[keep..].to_vec(), tag };
         (self.sent_final, self.first) = (beads.len().saturating_sub(1), first);
-        while self.in_flight >= IN_FLIGHT {
-            match self.frames.recv() {
-                Ok(f) => {
-                    out.push(f);
-                    self.in_flight -= 1;
-                }
-                Err(_) => return,
-            }
-        }
+        while self.in_flight >= IN_FLIGHT && self.wait_one(out) {}
         if self.jobs.as_ref().is_some_and(|j| j.send(job).is_ok()) {
             self.in_flight += 1;
         }
@@ -103,29 +95,29 @@ impl<T: Send + 'static> IrRenderThread<T> {
 
     /// Every frame handed over, once rendered.
     pub fn finish(&mut self, out: &mut Vec<(T, Vec<u16>)>) {
-        while self.in_flight > 0 {
-            match self.frames.recv() {
-                Ok(f) => {
-                    out.push(f);
-                    self.in_flight -= 1;
-                }
-                Err(_) => break,
+        while self.in_flight > 0 && self.wait_one(out) {}
+    }
+
+    /// Waits for the next frame; false when the thread has ended.
+    fn wait_one(&mut self, out: &mut Vec<(T, Vec<u16>)>) -> bool {
+        match self.frames.recv() {
+            Ok(f) => {
+                out.push(f);
+                self.in_flight -= 1;
+                true
             }
+            Err(_) => false,
         }
     }
 }
 
 impl<T: Send + 'static> Drop for IrRenderThread<T> {
     fn drop(&mut self) {
-        // Closing the job channel ends the thread's loop once its frame is done.
+        // Closing the job channel ends the thread's loop; the frames it still sends are
+        // taken (it may be blocked on one) until its end drops the channel.
         self.jobs = None;
-        while self.frames.try_recv().is_ok() {}
+        while self.frames.recv().is_ok() {}
         if let Some(h) = self.handle.take() {
-            // The thread may be blocked sending a frame nobody takes: drain until it ends.
-            while !h.is_finished() {
-                while self.frames.try_recv().is_ok() {}
-                std::thread::yield_now();
-            }
             let _ = h.join();
         }
     }

@@ -98,8 +98,11 @@ fn write_all(log_path: &Path, dir: &Path) -> Result<Vec<(String, usize)>> {
                 method: "recorded by waam on the run's clock".into(),
             },
         };
-    let joints: Vec<JointState> = rows_of::<JointState>(&reader)?
-        .into_iter()
+    // Every joint row (motion capture pairs with any); the joint recording takes the rows
+    // with all 14 axes.
+    let all_joints: Vec<JointState> = rows_of(&reader)?;
+    let joints: Vec<&JointState> = all_joints
+        .iter()
         .filter(|j| j.r1_rad.len() == 6 && j.r2_rad.len() == 6 && j.s1_rad.len() == 2)
         .collect();
     if let Some(first) = joints.first() {
@@ -196,7 +199,7 @@ fn write_all(log_path: &Path, dir: &Path) -> Result<Vec<(String, usize)>> {
         std::fs::write(&path, bytes).map_err(|e| io(&path, e))?;
         files.push(("processed_pcd.pcd".into(), n));
     }
-    if let Some((robot, n, start_ns)) = write_mocap(&reader, dir)? {
+    if let Some((robot, n, start_ns)) = write_mocap(&reader, &all_joints, dir)? {
         sidecar.streams.insert(Stream::MocapPose, clock_of(Stream::MocapPose, start_ns));
         sidecar.mocap_robot = Some(robot.clone());
         files.push(("mocap_T_align.csv".into(), n));
@@ -216,17 +219,20 @@ const MOCAP_PAIR_GAP_NS: i64 = 20_000_000;
 /// `robot_q_align.csv` (six joints in rad), row for row, as the lab's calibration scripts
 /// read them. The robot with the most pairs (r1 or r2) is written: returns it, the pairs
 /// and the first one's time (the lab's files carry none: it goes into the sidecar).
-fn write_mocap(reader: &LogReader, dir: &Path) -> Result<Option<(String, usize, i64)>> {
+fn write_mocap(
+    reader: &LogReader,
+    joints: &[JointState],
+    dir: &Path,
+) -> Result<Option<(String, usize, i64)>> {
     let frames: Vec<MocapFrame> = rows_of(reader)?;
     if frames.is_empty() {
         return Ok(None);
     }
-    let joints: Vec<JointState> = rows_of(reader)?;
     let mut pairs: std::collections::BTreeMap<String, Vec<(i64, Vec<f64>, MocapBody)>> =
         Default::default();
     for frame in &frames {
         let one = std::slice::from_ref(frame);
-        crate::calibrate::each_tool_body(&joints, one, MOCAP_PAIR_GAP_NS, &mut |robot, q, b| {
+        crate::calibrate::each_tool_body(joints, one, MOCAP_PAIR_GAP_NS, &mut |robot, q, b| {
             let whole = q.len() == 6 && b.translation_mm.len() == 3 && b.rotation_wxyz.len() == 4;
             if whole && matches!(robot, "r1" | "r2") {
                 pairs.entry(robot.to_string()).or_default().push((frame.t_ns, q, b.clone()));
