@@ -296,6 +296,39 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Replays of the tracker on virtual prints of two lengths, each replay in a child
+    /// process: its peak resident memory (flat in the run's length when it streams), its
+    /// speed, and whether live and replay agree bit for bit.
+    ///
+    /// Example: waam bench replay --part cup --layers 4 --layers 16 --json
+    Replay {
+        #[arg(long, default_value = "cup")]
+        part: String,
+        /// The prints' lengths in layers (give it twice or more).
+        #[arg(long, default_values_t = [4, 16])]
+        layers: Vec<usize>,
+        #[arg(long, default_value_t = 40.0)]
+        speed: f64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// `waam evaluate` of a whole printed part (its virtual scan; IR off, the scan is all it
+    /// reads), against reading that scan from the log, in the same process.
+    ///
+    /// Example: waam bench evaluate --part cup --json
+    Evaluate {
+        #[arg(long, default_value = "cup")]
+        part: String,
+        /// Layers printed (default: all).
+        #[arg(long)]
+        layers: Option<usize>,
+        #[arg(long, default_value_t = 40.0)]
+        speed: f64,
+        #[arg(long, default_value_t = 1)]
+        reps: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Tracker frames per second on recorded 320x240 IR frames (one core), against a pass
     /// that only reads every pixel; ICP and scoring of a 100k-point scan against its CAD.
     Track {
@@ -343,7 +376,8 @@ fn main() -> ExitCode {
                 }
             }
             eprintln!("waam: error: {text}");
-            ExitCode::FAILURE
+            // 0 ok, 1 a finding (a log check problem, a replay difference), 2 an error.
+            ExitCode::from(2)
         }
     }
 }
@@ -380,6 +414,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Command::Bench(BenchCommand::Track { reps, json }) => stages::bench_track_cmd(reps, json),
         Command::Bench(BenchCommand::Print { part, layers, hours, speed, sim_process, json }) => {
             stages::bench_print_cmd(&part, layers, hours, speed, sim_process, json)
+        }
+        Command::Bench(BenchCommand::Replay { part, layers, speed, json }) => {
+            stages::bench_replay_cmd(&part, &layers, speed, json)
+        }
+        Command::Bench(BenchCommand::Evaluate { part, layers, speed, reps, json }) => {
+            stages::bench_evaluate_cmd(&part, layers, speed, reps, json)
         }
         Command::Part(PartCommand::Export { name, out, ascii }) => {
             let part = waam_pipeline::parts::Part::from_name(&name).with_context(|| {

@@ -755,16 +755,11 @@ pub fn print_and_report(
 /// The end of the main job: score the scan against the CAD (`evaluate.mcap`) and write the
 /// run's report. Lines go to stderr under `--json` (stdout holds one JSON object).
 fn evaluate_and_write_report(session: &Path, json: bool) -> Result<()> {
-    use waam_pipeline::evaluate::{evaluate, input_from_run, write_evaluation};
+    use waam_pipeline::evaluate::{EvaluateConfig, EvaluationRecord, evaluate_run};
     let say = |s: String| if json { eprintln!("{s}") } else { println!("{s}") };
-    let input = input_from_run(session, None)?;
-    let run = LogReader::open(session)?
-        .read_rows::<waam_schemas::rows::RunConfig>(waam_schemas::log::TimeRange::ALL)?
-        .into_iter()
-        .next();
-    let (summary, points) = evaluate(&input, run.as_ref().map_or(0, |r| r.t_ns));
     let out = session.with_file_name("evaluate.mcap");
-    write_evaluation(&out, run.as_ref(), &summary, &points)?;
+    let record = EvaluationRecord { part: None, config: EvaluateConfig::default() };
+    let (summary, _) = evaluate_run(session, &record, &out)?;
     match &summary.problem {
         Some(p) => say(format!("evaluate: {p}")),
         None => say(format!(
@@ -909,6 +904,190 @@ pub fn bench_print_cmd(
     Ok(ExitCode::SUCCESS)
 }
 
+/// A virtual print of `layers` layers of `part` into `dir` (every sensor, IR as `ir` says).
+fn bench_print_run(
+    dir: &Path,
+    part: &str,
+    layers: Option<usize>,
+    speed: f64,
+    ir: bool,
+) -> Result<waam_ingest::print::PrintReport> {
+    let opts = waam_ingest::print::PrintOptions {
+        part: part.into(),
+        runs_dir: dir.join("runs"),
+        max_layers: layers,
+        speed: Some(speed),
+        ir,
+        ..Default::default()
+    };
+    let r = waam_ingest::print::print(
+        &opts,
+        &CellConfig::reference(),
+        &MaterialTable::reference(),
+        &mut |_| {},
+    )?;
+    if let Some(why) = &r.interrupted {
+        bail!("the virtual print of {part} stopped: {why}");
+    }
+    Ok(r)
+}
+
+/// Runs this binary with `args` and polls its peak resident memory (`VmHWM`, Linux) until
+/// it ends: (its output, peak MB, wall seconds).
+fn child_peak(args: &[&std::ffi::OsStr]) -> Result<(std::process::Output, Option<f64>, f64)> {
+    let t0 = std::time::Instant::now();
+    let child = std::process::Command::new(std::env::current_exe()?)
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .context("cannot start a child waam")?;
+    let status = format!("/proc/{}/status", child.id());
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let poll = {
+        let done = done.clone();
+        std::thread::spawn(move || {
+            let mut peak = None;
+            while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                peak = status_mb(&status, "VmHWM:").or(peak);
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            peak
+        })
+    };
+    let out = child.wait_with_output().context("waiting for the child waam")?;
+    done.store(true, std::sync::atomic::Ordering::Relaxed);
+    let peak = poll.join().unwrap_or(None);
+    Ok((out, peak, t0.elapsed().as_secs_f64()))
+}
+
+/// `waam bench replay`: prints of each length, the tracker replayed on each in a child
+/// process; peak memory against the log's size and the run's length.
+pub fn bench_replay_cmd(part: &str, layers: &[usize], speed: f64, json: bool) -> Result<ExitCode> {
+    let dir = std::env::temp_dir().join(format!("waam-bench-replay-{}", std::process::id()));
+    let mut rows = Vec::new();
+    for &n in layers {
+        let run_dir = dir.join(format!("{n}"));
+        let r = bench_print_run(&run_dir, part, Some(n), speed, true)?;
+        let session = r.path.as_os_str();
+        let (out, peak_mb, wall_s) = child_peak(&[
+            "replay".as_ref(),
+            session,
+            "--stage".as_ref(),
+            "track".as_ref(),
+            "--json".as_ref(),
+        ])?;
+        let report: serde_json::Value =
+            serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
+        if report.is_null() {
+            bail!("the replay of {} failed: {}", r.path.display(), String::from_utf8_lossy(&out.stderr));
+        }
+        let frames = report["topics"][0]["recorded_rows"].as_u64().unwrap_or(0);
+        rows.push(serde_json::json!({
+            "layers": r.layers,
+            "sim_time_s": r.sim_time_s,
+            "log_mb": r.log.bytes as f64 / 1e6,
+            "track_frames": frames,
+            "replay_peak_rss_mb": peak_mb,
+            "replay_wall_s": wall_s,
+            "x_real_time": r.sim_time_s / wall_s.max(1e-9),
+            "verdict": report["verdict"],
+        }));
+        let _ = std::fs::remove_dir_all(&run_dir);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let ratio = |k: &str| {
+        let (a, b) = (rows.first()?[k].as_f64()?, rows.last()?[k].as_f64()?);
+        Some(b / a.max(1e-9))
+    };
+    let v = serde_json::json!({
+        "part": part,
+        "speed": speed,
+        "runs": rows,
+        "log_ratio_longest_to_shortest": ratio("log_mb"),
+        "peak_rss_ratio_longest_to_shortest": ratio("replay_peak_rss_mb"),
+    });
+    if json {
+        println!("{v}");
+    } else {
+        println!("replay of the tracker on virtual prints of {part} (each replay in its own process):");
+        println!("| layers | cell s | log MB | IR frames tracked | replay peak RSS MB | replay s | x real time | verdict |");
+        println!("|---|---|---|---|---|---|---|---|");
+        for r in &rows {
+            println!(
+                "| {} | {:.0} | {:.0} | {} | {:.0} | {:.1} | {:.1} | {} |",
+                r["layers"],
+                r["sim_time_s"].as_f64().unwrap_or(0.0),
+                r["log_mb"].as_f64().unwrap_or(0.0),
+                r["track_frames"],
+                r["replay_peak_rss_mb"].as_f64().unwrap_or(f64::NAN),
+                r["replay_wall_s"].as_f64().unwrap_or(0.0),
+                r["x_real_time"].as_f64().unwrap_or(0.0),
+                r["verdict"].as_str().unwrap_or("?"),
+            );
+        }
+        println!(
+            "longest/shortest: log {:.2}x, replay peak memory {:.2}x",
+            v["log_ratio_longest_to_shortest"].as_f64().unwrap_or(f64::NAN),
+            v["peak_rss_ratio_longest_to_shortest"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `waam bench evaluate`: the evaluation of a whole printed part against reading its scan.
+pub fn bench_evaluate_cmd(
+    part: &str,
+    layers: Option<usize>,
+    speed: f64,
+    reps: usize,
+    json: bool,
+) -> Result<ExitCode> {
+    use waam_pipeline::evaluate::{EvaluateConfig, EvaluationRecord, evaluate_run, input_from_run};
+    let dir = std::env::temp_dir().join(format!("waam-bench-evaluate-{}", std::process::id()));
+    let r = bench_print_run(&dir, part, layers, speed, false)?;
+    let record = EvaluationRecord { part: None, config: EvaluateConfig::default() };
+    let out = dir.join("evaluate.mcap");
+    let (mut read_s, mut eval_s) = (f64::INFINITY, f64::INFINITY);
+    let mut summary = None;
+    for _ in 0..reps.max(1) {
+        let t = std::time::Instant::now();
+        let input = input_from_run(&r.path, None)?;
+        read_s = read_s.min(t.elapsed().as_secs_f64());
+        std::hint::black_box(&input);
+        let t = std::time::Instant::now();
+        summary = Some(evaluate_run(&r.path, &record, &out)?.0);
+        eval_s = eval_s.min(t.elapsed().as_secs_f64());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let s = summary.context("no evaluation ran")?;
+    let v = serde_json::json!({
+        "part": part,
+        "layers": r.layers,
+        "scan_points": s.scan_points,
+        "read_scan_s": read_s,
+        "evaluate_s": eval_s,
+        "ratio_to_reading": eval_s / read_s.max(1e-9),
+        "fitness": s.fitness,
+        "iterations": s.iterations,
+        "problem": s.problem,
+    });
+    if json {
+        println!("{v}");
+    } else {
+        println!(
+            "evaluate of {part} ({} layers, {} scan points): {eval_s:.2} s (fastest of {}), reading its scan and CAD {read_s:.3} s: {:.1}x; fitness {:.3}, {} ICP iterations",
+            r.layers,
+            s.scan_points,
+            reps.max(1),
+            eval_s / read_s.max(1e-9),
+            s.fitness,
+            s.iterations
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 /// The human summary of a recorded run: file, check, topics, layers (with the true layer
 /// heights of a virtual print when given).
 pub fn print_log_report(
@@ -1041,6 +1220,11 @@ pub struct EvaluateArgs {
     /// Points sampled from a scan mesh.
     #[arg(long, default_value_t = 100_000)]
     scan_points: usize,
+    /// Settings (TOML: keys of the evaluator's config, at the top or under `[evaluate]`,
+    /// with `[icp]` and `[metrics]` tables); keys not given keep their defaults. Recorded in
+    /// the evaluation (`evaluate.json`).
+    #[arg(long)]
+    config: Option<PathBuf>,
     #[arg(long)]
     json: bool,
 }
@@ -1053,31 +1237,30 @@ pub fn session_of(source: &std::path::Path) -> PathBuf {
 /// `waam evaluate`: registers the scan to the CAD and scores it; exit 1 if it cannot.
 pub fn evaluate_cmd(args: EvaluateArgs) -> Result<ExitCode> {
     use waam_pipeline::evaluate::{
-        evaluate, input_from_run, input_from_scan_mesh, write_evaluation,
+        EvaluateConfig, EvaluationRecord, evaluate, evaluate_run, input_from_scan_mesh,
+        write_evaluation,
     };
+    let config = match &args.config {
+        Some(p) => config_overlay(&EvaluateConfig::default(), p, "evaluate")?,
+        None => EvaluateConfig::default(),
+    };
+    let record = EvaluationRecord { part: args.part.clone(), config };
     let session = session_of(&args.source);
     let is_log = session.extension().is_some_and(|e| e == "mcap");
-    let (input, run, default_out) = if is_log {
-        let input = input_from_run(&session, args.part.as_deref())?;
-        let run = LogReader::open(&session)?
-            .read_rows::<waam_schemas::rows::RunConfig>(waam_schemas::log::TimeRange::ALL)?
-            .into_iter()
-            .next();
-        (input, run, session.with_file_name("evaluate.mcap"))
+    let (summary, points, out) = if is_log {
+        let out = args.out.clone().unwrap_or_else(|| session.with_file_name("evaluate.mcap"));
+        let (summary, points) = evaluate_run(&session, &record, &out)?;
+        (summary, points, out)
     } else {
         let Some(part) = &args.part else {
             bail!("{}: a scan mesh needs --part <name|cad.stl>", args.source.display());
         };
-        (
-            input_from_scan_mesh(&session, part, args.scan_points)?,
-            None,
-            PathBuf::from("evaluate.mcap"),
-        )
+        let out = args.out.clone().unwrap_or_else(|| PathBuf::from("evaluate.mcap"));
+        let input = input_from_scan_mesh(&session, part, args.scan_points)?;
+        let (summary, points) = evaluate(&input, &record.config, 0);
+        write_evaluation(&out, None, &record, &summary, &points)?;
+        (summary, points, out)
     };
-    let out = args.out.clone().unwrap_or(default_out);
-    let t_ns = run.as_ref().map_or(0, |r| r.t_ns);
-    let (summary, points) = evaluate(&input, t_ns);
-    write_evaluation(&out, run.as_ref(), &summary, &points)?;
     if args.json {
         println!(
             "{}",
@@ -1262,18 +1445,33 @@ fn nalgebra_rotation(rad: f64) -> nalgebra::UnitQuaternion<f64> {
 }
 
 #[derive(Args, Debug)]
+#[command(after_help = "Examples:
+  waam replay runs/<run_id> --stage track                # bit for bit on the recorded settings
+  waam replay runs/<run_id> --stage track --config t.toml --tolerance height_estimate_mm=1e-6
+  waam replay runs/<run_id> --stage evaluate --part cup.stl
+  waam replay runs --all --stage track --json
+
+Verdicts: IDENTICAL (no difference), CHANGED (the outputs differ and the settings or part
+differ from the recorded ones), REGRESSION (the outputs differ on the recorded settings: the
+code changed). Exit codes: 0 identical, 1 changed or regression, 2 an error (unreadable log,
+bad --config).")]
 pub struct ReplayArgs {
     /// A run folder or its session.mcap; with --all, a folder of runs.
     run: PathBuf,
-    /// The stage to re-run: track or evaluate.
-    #[arg(long)]
-    stage: String,
-    /// Replace the stage's settings (TOML of its config: `[track]` keys of TrackConfig).
+    /// The stage to re-run.
+    #[arg(long, value_parser = |s: &str| s.parse::<waam_pipeline::replay::Stage>())]
+    stage: waam_pipeline::replay::Stage,
+    /// Settings put over the recorded ones (TOML: the stage's config keys at the top or
+    /// under `[track]`/`[evaluate]`); keys not given keep their recorded values.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Numbers within this (absolute) count as equal (default: bit for bit).
-    #[arg(long, default_value_t = 0.0)]
-    tolerance: f64,
+    /// The part to evaluate against (default: the recorded evaluation's).
+    #[arg(long)]
+    part: Option<String>,
+    /// Numbers within this (absolute) count as equal: `1e-9` for every float field, or
+    /// `FIELD=1e-9` for one (repeat it). Default: bit for bit. Integers are always exact.
+    #[arg(long)]
+    tolerance: Vec<String>,
     /// Replay every run under the folder, one line each.
     #[arg(long)]
     all: bool,
@@ -1281,91 +1479,112 @@ pub struct ReplayArgs {
     json: bool,
 }
 
-/// The diff of one replay: per topic, per field.
-fn replay_one(
-    session: &std::path::Path,
-    args: &ReplayArgs,
-) -> Result<Vec<waam_pipeline::replay::TopicDiff>> {
-    use waam_pipeline::replay::diff_rows;
-    use waam_schemas::log::{LogWriter, TimeRange, WriterOptions};
-    let reader = LogReader::open(session)?;
-    let run_dir = session.parent().unwrap_or(std::path::Path::new("."));
-    let replay_dir = run_dir.join("replay");
-    std::fs::create_dir_all(&replay_dir).with_context(|| replay_dir.display().to_string())?;
-    match args.stage.as_str() {
-        "track" => {
-            let config = match &args.config {
-                Some(p) => {
-                    let text =
-                        std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
-                    Some(
-                        toml::from_str::<waam_pipeline::track::TrackConfig>(&text)
-                            .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
-                    )
-                }
-                None => None,
-            };
-            let (frames, layers, inputs) = waam_pipeline::replay::replay_track(session, config)?;
-            let hash = waam_pipeline::replay::short_hash(&serde_json::to_vec(&inputs.config)?);
-            let out = replay_dir.join(format!("track-{hash}.mcap"));
-            let _ = std::fs::remove_file(&out);
-            let log = LogWriter::create(&out, WriterOptions::default())?;
-            let fp = log.publisher::<waam_schemas::rows::TrackFrame>()?;
-            for chunk in frames.chunks(30) {
-                fp.publish_blocking(chunk, chunk[0].t_ns)?;
-            }
-            let lp = log.publisher::<waam_schemas::rows::TrackLayer>()?;
-            for l in &layers {
-                lp.publish_blocking(std::slice::from_ref(l), l.t_ns)?;
-            }
-            drop((fp, lp));
-            log.close()?;
-            let rec_frames: Vec<waam_schemas::rows::TrackFrame> =
-                reader.read_rows(TimeRange::ALL)?;
-            let rec_layers: Vec<waam_schemas::rows::TrackLayer> =
-                reader.read_rows(TimeRange::ALL)?;
-            Ok(vec![
-                diff_rows("/track/frame", &rec_frames, &frames, args.tolerance),
-                diff_rows("/track/layer", &rec_layers, &layers, args.tolerance),
-            ])
-        }
-        "evaluate" => {
-            let recorded = run_dir.join("evaluate.mcap");
-            if !recorded.exists() {
-                bail!(
-                    "{}: no recorded evaluation to compare with (run `waam evaluate {}` first)",
-                    recorded.display(),
-                    run_dir.display()
-                );
-            }
-            let rec = LogReader::open(&recorded)?;
-            let rec_summary: Vec<waam_schemas::rows::MetrologySummary> =
-                rec.read_rows(TimeRange::ALL)?;
-            let rec_points: Vec<waam_schemas::rows::MetrologyPoint> =
-                rec.read_rows(TimeRange::ALL)?;
-            let input = waam_pipeline::evaluate::input_from_run(session, None)?;
-            let t_ns = rec_summary.first().map_or(0, |s| s.t_ns);
-            let (summary, points) = waam_pipeline::evaluate::evaluate(&input, t_ns);
-            let hash = waam_pipeline::replay::short_hash(b"evaluate-default");
-            let out = replay_dir.join(format!("evaluate-{hash}.mcap"));
-            let _ = std::fs::remove_file(&out);
-            waam_pipeline::evaluate::write_evaluation(&out, None, &summary, &points)?;
-            Ok(vec![
-                diff_rows(
-                    "/metrology/summary",
-                    &rec_summary,
-                    std::slice::from_ref(&summary),
-                    args.tolerance,
-                ),
-                diff_rows("/metrology/point", &rec_points, &points, args.tolerance),
-            ])
-        }
-        other => bail!("--stage {other:?}: expected track or evaluate"),
+/// The keys of a TOML settings file as JSON: its `[section]` table if it has one, else the
+/// whole file.
+fn settings_json(path: &Path, section: &str) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
+    let mut table: toml::Table =
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let table = match table.remove(section) {
+        Some(toml::Value::Table(t)) => t,
+        Some(_) => bail!("{}: [{section}] is not a table", path.display()),
+        None => table,
+    };
+    Ok(serde_json::to_value(table)?)
+}
+
+/// `base` with the settings of the TOML file `path` put over it; an unknown key or a value
+/// of the wrong type is an error naming the file.
+fn config_overlay<T: serde::Serialize + serde::de::DeserializeOwned>(
+    base: &T,
+    path: &Path,
+    section: &str,
+) -> Result<T> {
+    waam_pipeline::replay::overlay(base, &settings_json(path, section)?)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+fn print_replay(r: &waam_pipeline::replay::ReplayReport) {
+    use waam_pipeline::replay::Verdict;
+    println!("replay of {} on {}:", r.stage.name(), r.session.display());
+    for n in &r.notes {
+        println!("  note: {n}");
     }
+    if r.config_changes.is_empty() {
+        println!("  settings: as recorded");
+    } else {
+        println!("  settings: {} differ from the recorded ones", r.config_changes.len());
+        for c in &r.config_changes {
+            println!("    {}: {} -> {}", c.key, c.recorded, c.replayed);
+        }
+    }
+    for d in &r.topics {
+        println!(
+            "  {} (rows matched by {}): {} recorded, {} replayed: {} equal, {} changed, {} missing, {} extra",
+            d.topic,
+            d.key,
+            d.recorded_rows,
+            d.replayed_rows,
+            d.equal_rows,
+            d.changed_rows,
+            d.missing_rows,
+            d.extra_rows
+        );
+        if let Some(k) = &d.first_missing {
+            println!("    first missing: {k}");
+        }
+        if let Some(k) = &d.first_extra {
+            println!("    first extra: {k}");
+        }
+        for f in d.fields.iter().take(12) {
+            let first = f
+                .first_change
+                .as_ref()
+                .map(|c| format!("; first at {}: {} -> {}", c.key, c.recorded, c.replayed))
+                .unwrap_or_default();
+            println!(
+                "    {}: {} changed, {} equal, max |diff| {:.6} (tolerance {}){first}",
+                f.field, f.changed, f.equal, f.max_abs_diff, f.tolerance
+            );
+        }
+    }
+    println!(
+        "{}",
+        match r.verdict {
+            Verdict::Identical => "IDENTICAL: no differences",
+            Verdict::Changed => "CHANGED: the outputs differ, and so do the settings (above)",
+            Verdict::Regression =>
+                "REGRESSION: the replayed outputs differ on the recorded settings",
+        }
+    );
+    println!("  replay outputs: {}", r.out.display());
 }
 
 /// `waam replay`: re-runs a stage on recorded inputs and diffs its outputs; exit 1 on a change.
 pub fn replay_cmd(args: ReplayArgs) -> Result<ExitCode> {
+    use waam_pipeline::replay::{ReplayRequest, Stage, Tolerances, replay};
+    let section = args.stage.name();
+    let req = ReplayRequest {
+        overrides: args.config.as_deref().map(|p| settings_json(p, section)).transpose()?,
+        part: args.part.clone(),
+        tolerances: Tolerances::parse(&args.tolerance).map_err(anyhow::Error::msg)?,
+    };
+    // A settings file is checked against the stage's config before any run is replayed.
+    if let (Some(p), Some(o)) = (&args.config, &req.overrides) {
+        let check = match args.stage {
+            Stage::Track => waam_pipeline::replay::overlay(
+                &waam_pipeline::track::TrackConfig::default(),
+                o,
+            )
+            .map(drop),
+            Stage::Evaluate => waam_pipeline::replay::overlay(
+                &waam_pipeline::evaluate::EvaluateConfig::default(),
+                o,
+            )
+            .map(drop),
+        };
+        check.map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+    }
     let sessions: Vec<PathBuf> = if args.all {
         let mut v: Vec<PathBuf> = std::fs::read_dir(&args.run)
             .with_context(|| args.run.display().to_string())?
@@ -1381,62 +1600,40 @@ pub fn replay_cmd(args: ReplayArgs) -> Result<ExitCode> {
     let mut clean = true;
     for s in &sessions {
         let wall = std::time::Instant::now();
-        let diffs = match replay_one(s, &args) {
-            Ok(d) => d,
+        let r = match replay(s, args.stage, &req) {
+            Ok(r) => r,
             Err(e) if args.all => {
-                println!("{}: error: {e:#}", s.display());
+                if args.json {
+                    println!(
+                        "{}",
+                        serde_json::json!({"session": s, "stage": section, "error": format!("{e:#}")})
+                    );
+                } else {
+                    println!("{}: error: {e:#}", s.display());
+                }
                 clean = false;
                 continue;
             }
-            Err(e) => return Err(e),
+            Err(e) => return Err(e.into()),
         };
-        let ok = diffs.iter().all(|d| d.is_clean());
-        clean &= ok;
+        clean &= r.is_clean();
         if args.json {
-            println!(
-                "{}",
-                serde_json::to_string(
-                    &serde_json::json!({"session": s, "stage": args.stage, "clean": ok, "topics": diffs})
-                )?
-            );
+            println!("{}", serde_json::to_string(&r)?);
         } else if args.all {
             let changed: usize =
-                diffs.iter().map(|d| d.changed_rows + d.missing_rows + d.extra_rows).sum();
+                r.topics.iter().map(|d| d.changed_rows + d.missing_rows + d.extra_rows).sum();
             println!(
                 "{}: {} {}",
                 s.display(),
-                args.stage,
-                if ok { "unchanged".to_string() } else { format!("{changed} row(s) differ") }
+                section,
+                if r.is_clean() {
+                    "IDENTICAL".to_string()
+                } else {
+                    format!("{}: {changed} row(s) differ", r.verdict.label())
+                }
             );
         } else {
-            println!("replay of {} on {}:", args.stage, s.display());
-            for d in &diffs {
-                println!(
-                    "  {}: {} recorded, {} replayed: {} equal, {} changed, {} missing, {} extra",
-                    d.topic,
-                    d.recorded_rows,
-                    d.replayed_rows,
-                    d.equal_rows,
-                    d.changed_rows,
-                    d.missing_rows,
-                    d.extra_rows
-                );
-                for f in d.fields.iter().take(12) {
-                    let first = f
-                        .first_change
-                        .as_ref()
-                        .map(|(i, a, b)| format!("; first at row {i}: {a} -> {b}"))
-                        .unwrap_or_default();
-                    println!(
-                        "    {}: {} changed, {} equal, max |diff| {:.6}{first}",
-                        f.field, f.changed, f.equal, f.max_abs_diff
-                    );
-                }
-            }
-            println!(
-                "{}",
-                if ok { "no differences" } else { "REGRESSION: the replayed outputs differ" }
-            );
+            print_replay(&r);
             if let Some(st) = LogReader::open(s).ok().and_then(|r| r.statistics.clone()) {
                 let span =
                     (st.message_end_time.saturating_sub(st.message_start_time)) as f64 * 1e-9;

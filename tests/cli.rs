@@ -113,7 +113,7 @@ fn bad_input_gets_a_clear_error_and_a_nonzero_exit() {
     std::fs::write(&not, b"hello, world").unwrap();
     for cmd in ["info", "check"] {
         let o = waam(&["log", cmd, not.to_str().unwrap()], dir.path());
-        assert_eq!(o.status.code(), Some(1), "{cmd}");
+        assert_eq!(o.status.code(), Some(2), "{cmd}");
         assert!(
             stderr(&o).contains("notes.mcap") && stderr(&o).contains("not an MCAP file"),
             "{}",
@@ -122,14 +122,14 @@ fn bad_input_gets_a_clear_error_and_a_nonzero_exit() {
     }
     // Missing file.
     let o = waam(&["log", "info", "missing.mcap"], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("missing.mcap"));
 
     // Truncated: info and check fail and point at recover; recover repairs it.
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
     let o = waam(&["log", "info", cut.to_str().unwrap()], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("truncated") && stderr(&o).contains("recover"), "{}", stderr(&o));
     let o = waam(&["log", "check", cut.to_str().unwrap()], dir.path());
     assert_eq!(o.status.code(), Some(1));
@@ -170,24 +170,25 @@ fn bad_input_gets_a_clear_error_and_a_nonzero_exit() {
     log.close().unwrap();
     for cmd in ["info", "check"] {
         let o = waam(&["log", cmd, future.to_str().unwrap()], dir.path());
-        assert_eq!(o.status.code(), Some(1), "{cmd}");
+        // info cannot read it (an error); check reads it and finds the unknown schema.
+        assert_eq!(o.status.code(), Some(if cmd == "info" { 2 } else { 1 }), "{cmd}");
         let text = stderr(&o) + &stdout(&o);
         assert!(text.contains("waam.WeldState/9") && text.contains("future.mcap"), "{text}");
     }
 
     // Bad arguments.
     let o = waam(&["log", "cat", s, "--topic", "/nope"], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(
         stderr(&o).contains("no topic /nope") && stderr(&o).contains("/weld/state"),
         "{}",
         stderr(&o)
     );
     let o = waam(&["log", "cat", s, "--topic", "/weld/state", "--from", "soon"], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--from"), "{}", stderr(&o));
     let o = waam(&["log", "cat", s], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--topic"));
 }
 
@@ -235,7 +236,7 @@ fn bench_log_prints_one_json_object() {
         .clone();
     assert_eq!(ir["rows"], 15);
     let o = waam(&["bench", "log", "--seconds", "0"], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
 }
 
 #[test]
@@ -559,14 +560,32 @@ fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression(
     let replays: Vec<_> =
         std::fs::read_dir(dir.path().join(&run).join("replay")).unwrap().collect();
     assert_eq!(replays.len(), 1);
-    // A stricter torch match and a higher gain: a readable regression, exit 1.
+    // A stricter torch match and a higher gain: the outputs change with the settings, so
+    // the verdict is CHANGED (not a regression), exit 1, the settings that differ listed.
     std::fs::write(dir.path().join("t.toml"), "gain_slices_per_px = 6.0\nmin_ncc = 0.97\n")
         .unwrap();
     let o = waam(&["replay", &run, "--stage", "track", "--config", "t.toml"], dir.path());
     assert_eq!(o.status.code(), Some(1), "{}", stdout(&o));
     let out = stdout(&o);
-    assert!(out.contains("REGRESSION") && out.contains("changed"), "{out}");
+    assert!(out.contains("CHANGED") && !out.contains("REGRESSION"), "{out}");
+    assert!(out.contains("gain_slices_per_px: ") && out.contains("-> 6.0"), "{out}");
+    assert!(out.contains("min_ncc: ") && out.contains("-> 0.97"), "{out}");
     assert!(out.contains("torch_found") || out.contains("next_slice"), "{out}");
+    // The same under [track], as JSON: one object, its verdict and the two changed keys.
+    std::fs::write(dir.path().join("t2.toml"), "[track]\ngain_slices_per_px = 6.0\nmin_ncc = 0.97\n")
+        .unwrap();
+    let o = waam(&["replay", &run, "--stage", "track", "--config", "t2.toml", "--json"], dir.path());
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["verdict"], "changed");
+    let keys: Vec<&str> =
+        v["config_changes"].as_array().unwrap().iter().map(|c| c["key"].as_str().unwrap()).collect();
+    assert_eq!(keys, ["gain_slices_per_px", "min_ncc"]);
+    assert_eq!(v["topics"][0]["key"], "t_ns, frame_seq");
+    // A tolerance on a field the stage does not write is an error, not a silent exact match.
+    let o = waam(&["replay", &run, "--stage", "track", "--tolerance", "hieght=1"], dir.path());
+    assert_eq!(o.status.code(), Some(2), "{}", stdout(&o));
+    assert!(stderr(&o).contains("hieght"), "{}", stderr(&o));
     // The template command on a frame with the arc burning, and on one that does not exist.
     let o = waam(&["track", "template", &run, "--frame", "600", "--out", "t.bin"], dir.path());
     assert!(o.status.success() && stdout(&o).contains("contact tip"), "{}", stderr(&o));
@@ -576,21 +595,56 @@ fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression(
     // Bad input: an unknown setting, an unknown stage, nothing recorded to compare with.
     std::fs::write(dir.path().join("bad.toml"), "gain = 1\n").unwrap();
     let o = waam(&["replay", &run, "--stage", "track", "--config", "bad.toml"], dir.path());
-    assert!(
-        !o.status.success() && stderr(&o).contains("bad.toml") && stderr(&o).contains("gain"),
-        "{}",
-        stderr(&o)
-    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("bad.toml") && stderr(&o).contains("gain"), "{}", stderr(&o));
     let o = waam(&["replay", &run, "--stage", "paint"], dir.path());
-    assert!(!o.status.success() && stderr(&o).contains("track or evaluate"), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("track or evaluate"), "{}", stderr(&o));
     // The demo evaluated the run: the evaluator replays without a difference.
     let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
     assert!(
-        o.status.success() && stdout(&o).contains("no differences"),
+        o.status.success() && stdout(&o).contains("IDENTICAL"),
         "{}{}",
         stdout(&o),
         stderr(&o)
     );
+    // An evaluation with other settings records them; its replay re-runs with those (not
+    // this build's defaults) and is identical.
+    std::fs::write(dir.path().join("e.toml"), "crop_margin_mm = 2.0\n[metrics]\nskin_fraction = 0.3\n")
+        .unwrap();
+    let o = waam(&["evaluate", &run, "--config", "e.toml"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
+    assert!(o.status.success() && stdout(&o).contains("settings: as recorded"), "{}", stdout(&o));
+    // Back to the defaults on the command line: the settings differ, so CHANGED.
+    std::fs::write(dir.path().join("d.toml"), "crop_margin_mm = 1.0\n[metrics]\nskin_fraction = 0.0\n")
+        .unwrap();
+    let o = waam(&["replay", &run, "--stage", "evaluate", "--config", "d.toml"], dir.path());
+    let out = stdout(&o);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("CHANGED") && out.contains("metrics.skin_fraction: 0.3 -> 0.0"), "{out}");
+    // The recorded result altered behind the stage's back (same settings, another result):
+    // a REGRESSION, with the field and both values.
+    let eval = dir.path().join(&run).join("evaluate.mcap");
+    let reader = waam_schemas::log::LogReader::open(&eval).unwrap();
+    let all = waam_schemas::log::TimeRange::ALL;
+    let mut summary: Vec<waam_schemas::rows::MetrologySummary> = reader.read_rows(all).unwrap();
+    let points: Vec<waam_schemas::rows::MetrologyPoint> = reader.read_rows(all).unwrap();
+    let record = waam_pipeline::evaluate::EvaluationRecord::read(&eval).unwrap().unwrap();
+    drop(reader);
+    let true_e_avg = summary[0].e_avg_mm;
+    summary[0].e_avg_mm += 0.01;
+    // Written over the old one, which stays until the new one is whole.
+    waam_pipeline::evaluate::write_evaluation(&eval, None, &record, &summary[0], &points).unwrap();
+    assert!(!eval.with_file_name("evaluate.mcap.new").exists());
+    let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
+    let out = stdout(&o);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("REGRESSION") && out.contains("e_avg_mm: 1 changed"), "{out}");
+    assert!(out.contains(&format!("-> {true_e_avg}")), "{out}");
+    // Within a tolerance for that field it is not.
+    let o = waam(&["replay", &run, "--stage", "evaluate", "--tolerance", "e_avg_mm=0.02"], dir.path());
+    assert!(o.status.success(), "{}", stdout(&o));
     // A run never evaluated has nothing to compare with.
     std::fs::remove_file(dir.path().join(&run).join("evaluate.mcap")).unwrap();
     let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
@@ -669,7 +723,7 @@ fn demo_evaluates_and_reports_and_runs_compare() {
     )
     .unwrap();
     let o = waam(&["report", "runs"], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--compare"), "{}", stderr(&o));
 }
 
@@ -706,12 +760,12 @@ fn sql_queries_runs_refuses_writes_and_exports_parquet() {
         ("SELECT * FROM nope", "weld_state"),
     ] {
         let o = waam(&["sql", q], dir.path());
-        assert_eq!(o.status.code(), Some(1), "{q}");
+        assert_eq!(o.status.code(), Some(2), "{q}");
         assert!(stderr(&o).contains(why), "{q}: {}", stderr(&o));
     }
     assert!(!dir.path().join("x.parquet").exists());
     let o = waam(&["sql", "SELECT 1", "--runs", "missing"], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("missing"), "{}", stderr(&o));
 
     // Parquet: an answer to a file, and the whole export, queried back alike.
@@ -729,7 +783,7 @@ fn sql_queries_runs_refuses_writes_and_exports_parquet() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(stdout(&o), format!("n\n{}\n", rows.len()));
     let o = waam(&["export", "runs", "--parquet", "lake"], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("already exists"), "{}", stderr(&o));
 }
 
@@ -920,11 +974,11 @@ fn view_writes_an_rrd_that_rerun_decodes_with_the_cell_paths_frames_and_signals(
     // Bad input: not a log, no run, a bad rate. Exit 1, the file named, nothing written.
     std::fs::write(dir.path().join("junk.mcap"), b"not an mcap file").unwrap();
     let o = waam(&["view", "junk.mcap", "--rrd", "j.rrd"], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("junk.mcap"), "{}", stderr(&o));
     assert!(!dir.path().join("j.rrd").exists());
     let o = waam(&["view", run.to_str().unwrap(), "--rrd", "j.rrd", "--joint-hz", "0"], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--joint-hz"), "{}", stderr(&o));
     assert!(!dir.path().join("j.rrd").exists());
     // A viewer address where nothing listens (a loopback port just closed): a clear error at
@@ -932,7 +986,7 @@ fn view_writes_an_rrd_that_rerun_decodes_with_the_cell_paths_frames_and_signals(
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let addr = format!("rerun+http://127.0.0.1:{port}/proxy");
     let o = waam(&["view", run.to_str().unwrap(), "--connect", &addr], dir.path());
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("no Rerun viewer listens"), "{}", stderr(&o));
 }
 
@@ -1479,7 +1533,7 @@ fn import_research_then_info_export_and_a_damaged_file() {
     std::fs::write(bad.join("current.csv"), text.replacen("\n1.", "\nx1.", 1)).unwrap();
     std::fs::copy(rec.join("welding.csv"), bad.join("welding.csv")).unwrap();
     let o = waam(&["import", "research", "bad", "--out", "runs2"], d);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     let e = stderr(&o);
     assert!(e.contains("current.csv:") && e.contains(": timestamp: \"x1."), "{e}");
     assert!(!d.join("runs2").exists(), "nothing written");

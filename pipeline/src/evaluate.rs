@@ -24,6 +24,61 @@ use crate::{Error, Result};
 /// scan's points against all of them).
 pub const CAD_SAMPLES: usize = 200_000;
 
+/// The evaluator's settings: recorded with every evaluation (`evaluate.json` in
+/// `evaluate.mcap`) so `waam replay --stage evaluate` re-runs it exactly.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvaluateConfig {
+    /// Samples of the CAD surface.
+    pub cad_samples: usize,
+    /// CAD samples up to this far above the printed top are compared (mm).
+    pub crop_margin_mm: f64,
+    /// The recorded scanner pose is tried turned about the build axis by this many steps of
+    /// `yaw_fan_step_deg` on each side (the cell does not know the scanner's true yaw).
+    pub yaw_fan_steps: u32,
+    pub yaw_fan_step_deg: f64,
+    pub icp: IcpConfig,
+    pub metrics: MetricsConfig,
+}
+
+impl Default for EvaluateConfig {
+    fn default() -> Self {
+        EvaluateConfig {
+            cad_samples: CAD_SAMPLES,
+            crop_margin_mm: 1.0,
+            yaw_fan_steps: 4,
+            yaw_fan_step_deg: 10.0,
+            icp: IcpConfig::wall(),
+            metrics: MetricsConfig::default(),
+        }
+    }
+}
+
+/// The attachment of `evaluate.mcap` that records how it was made.
+pub const EVALUATION_RECORD: &str = "evaluate.json";
+
+/// How an evaluation was made: the part asked for (none: the run's own) and the settings.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluationRecord {
+    pub part: Option<String>,
+    pub config: EvaluateConfig,
+}
+
+impl EvaluationRecord {
+    /// The record of the evaluation in `path` (an `evaluate.mcap`); none for one written
+    /// before evaluations recorded their settings.
+    pub fn read(path: &Path) -> Result<Option<EvaluationRecord>> {
+        let reader = LogReader::open(path)?;
+        match reader.attachment(EVALUATION_RECORD)? {
+            Some(a) => serde_json::from_slice(&a.data).map(Some).map_err(|e| {
+                stage_err(format!("{}: {EVALUATION_RECORD}: {e}", path.display()))
+            }),
+            None => Ok(None),
+        }
+    }
+}
+
 /// What the evaluator reads.
 #[derive(Debug, Clone)]
 pub struct EvaluateInput {
@@ -32,7 +87,8 @@ pub struct EvaluateInput {
     pub cad: Mesh,
     pub scan: Cloud,
     /// Initial poses of the scan on the CAD to try besides the principal axes (from the
-    /// recorded scanner pose and the placement).
+    /// recorded scanner pose and the placement); each is also tried turned about the build
+    /// axis ([`EvaluateConfig::yaw_fan_steps`]).
     pub guesses: Vec<Iso>,
     /// The part as far as it was printed: the dense slices' points (part frame) with their
     /// heights, and the printed top. CAD samples above it are not compared (a print of a few
@@ -112,13 +168,6 @@ pub fn input_from_run(path: &Path, part: Option<&str>) -> Result<EvaluateInput> 
             guesses.push(world_from_part.inverse() * world_from_scanner);
         }
     }
-    // The scanner's true yaw about the build axis is not known to the cell: try a fan.
-    let guesses: Vec<Iso> = guesses
-        .iter()
-        .flat_map(|g| {
-            (-4..=4).map(move |k| Iso::rotation(Vec3::z() * (k as f64 * 10f64.to_radians())) * g)
-        })
-        .collect();
     let slices: Vec<waam_schemas::rows::SlicePoint> = reader.read_rows(TimeRange::ALL)?;
     let printed_top = reader
         .read_rows::<waam_schemas::rows::LayerWaypoint>(TimeRange::ALL)?
@@ -174,23 +223,39 @@ fn crop_to_printed(cad: &Cloud, pts: &[Vec3], heights: &[f64], top: f64) -> Resu
 }
 
 /// Registers and scores; a scan that cannot be evaluated gives a summary with `problem`.
-pub fn evaluate(input: &EvaluateInput, t_ns: i64) -> (MetrologySummary, Vec<MetrologyPoint>) {
+pub fn evaluate(
+    input: &EvaluateInput,
+    config: &EvaluateConfig,
+    t_ns: i64,
+) -> (MetrologySummary, Vec<MetrologyPoint>) {
     let mut summary = MetrologySummary {
         t_ns,
         part: input.part.clone(),
         scan_points: input.scan.points.len() as u64,
-        cad_points: CAD_SAMPLES as u64,
+        cad_points: config.cad_samples as u64,
         ..Default::default()
     };
     let run = || -> Result<(MetrologySummary, Vec<MetrologyPoint>)> {
-        let mut cad = sample_mesh(&input.cad, CAD_SAMPLES, 1);
+        let mut cad = sample_mesh(&input.cad, config.cad_samples, 1);
         if let Some((pts, heights, top)) = &input.printed {
-            cad = crop_to_printed(&cad, pts, heights, *top + 1.0)?;
+            cad = crop_to_printed(&cad, pts, heights, *top + config.crop_margin_mm)?;
         }
         let surface = Surface::new(cad)?;
-        let reg = register_from(&input.scan, &surface, &IcpConfig::wall(), &input.guesses)?;
+        // The scanner's true yaw about the build axis is not known to the cell: a fan.
+        let k = i64::from(config.yaw_fan_steps);
+        let guesses: Vec<Iso> = input
+            .guesses
+            .iter()
+            .flat_map(|g| {
+                (-k..=k).map(move |i| {
+                    Iso::rotation(Vec3::z() * (i as f64 * config.yaw_fan_step_deg).to_radians())
+                        * g
+                })
+            })
+            .collect();
+        let reg = register_from(&input.scan, &surface, &config.icp, &guesses)?;
         let placed = input.scan.transformed(&reg.cad_from_scan);
-        let m = bead_metrics(&placed.points, &surface, &MetricsConfig::default())?;
+        let m = bead_metrics(&placed.points, &surface, &config.metrics)?;
         let base_z = input.cad.bounds().0.z;
         let t = reg.cad_from_scan.translation.vector;
         let q = reg.cad_from_scan.rotation.quaternion();
@@ -233,15 +298,61 @@ pub fn evaluate(input: &EvaluateInput, t_ns: i64) -> (MetrologySummary, Vec<Metr
     }
 }
 
-/// Writes the evaluation (via `*.part` and a rename): the summary, the points, and a fault
-/// event when the scan could not be evaluated.
+/// Evaluates a recorded run (`session.mcap`) for `record`'s part and settings into `out`
+/// (`evaluate.mcap`, written whole or not at all): `waam evaluate`, the end of `waam demo`
+/// and `waam replay --stage evaluate` all go through here.
+pub fn evaluate_run(
+    session: &Path,
+    record: &EvaluationRecord,
+    out: &Path,
+) -> Result<(MetrologySummary, Vec<MetrologyPoint>)> {
+    let input = input_from_run(session, record.part.as_deref())?;
+    let run = LogReader::open(session)?.read_rows::<RunConfig>(TimeRange::ALL)?.into_iter().next();
+    let (summary, points) = evaluate(&input, &record.config, run.as_ref().map_or(0, |r| r.t_ns));
+    write_evaluation(out, run.as_ref(), record, &summary, &points)?;
+    Ok((summary, points))
+}
+
+/// Writes the evaluation (via `*.part` and a rename): how it was made, the summary, the
+/// points, and a fault event when the scan could not be evaluated.
 pub fn write_evaluation(
     path: &Path,
     run: Option<&RunConfig>,
+    record: &EvaluationRecord,
+    summary: &MetrologySummary,
+    points: &[MetrologyPoint],
+) -> Result<()> {
+    write_replacing(path, |p| write_evaluation_new(p, run, record, summary, points))
+}
+
+/// Writes a derived log (an evaluation, a replay's outputs) with `write`, which creates it at
+/// the path it is given; an existing `path` is replaced only once the new one is complete.
+pub(crate) fn write_replacing(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    if !path.exists() {
+        return write(path);
+    }
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".new");
+    let fresh = path.with_file_name(name);
+    let _ = std::fs::remove_file(&fresh);
+    write(&fresh)?;
+    std::fs::rename(&fresh, path).map_err(|e| Error::Io {
+        path: path.to_path_buf(),
+        message: format!("cannot replace it with {}: {e}", fresh.display()),
+    })
+}
+
+fn write_evaluation_new(
+    path: &Path,
+    run: Option<&RunConfig>,
+    record: &EvaluationRecord,
     summary: &MetrologySummary,
     points: &[MetrologyPoint],
 ) -> Result<()> {
     let log = LogWriter::create(path, WriterOptions::default())?;
+    let json = serde_json::to_vec_pretty(record)
+        .map_err(|e| stage_err(format!("{}: {EVALUATION_RECORD}: {e}", path.display())))?;
+    log.attach(EVALUATION_RECORD, "application/json", json, summary.t_ns)?;
     if let Some(run) = run {
         log.publisher::<RunConfig>()?.publish_blocking(std::slice::from_ref(run), summary.t_ns)?;
     }

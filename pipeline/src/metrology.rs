@@ -155,7 +155,8 @@ impl Surface {
 }
 
 /// ICP settings (Open3D's names and defaults where it has them).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct IcpConfig {
     /// Correspondences farther than this are not used (mm).
     pub max_correspondence_mm: f64,
@@ -467,7 +468,8 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 /// Settings of the bead metrics.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct MetricsConfig {
     /// Samples of the local CAD plane fit.
     pub plane_neighbours: usize,

@@ -482,6 +482,19 @@ impl LogReader {
 
     /// All rows of `R`'s topic in `range` (checks the schema version).
     pub fn read_rows<R: Row>(&self, range: TimeRange) -> Result<Vec<R>> {
+        let mut rows = Vec::new();
+        for b in self.row_batches::<R>(range)? {
+            rows.extend(b?);
+        }
+        Ok(rows)
+    }
+
+    /// The rows of `R`'s topic in `range` a message at a time, in log-time order (checks the
+    /// schema version): memory for one message, not the whole topic.
+    pub fn row_batches<R: Row>(
+        &self,
+        range: TimeRange,
+    ) -> Result<impl Iterator<Item = Result<Vec<R>>> + '_> {
         let c = self.channel(R::TOPIC.name)?;
         let found = self.schemas.get(&c.schema_id).map(|s| s.name.clone()).unwrap_or_default();
         if found != R::TOPIC.schema_name() {
@@ -492,11 +505,7 @@ impl LogReader {
                 known: R::TOPIC.schema_name(),
             });
         }
-        let mut rows = Vec::new();
-        for b in self.batches(R::TOPIC.name, range)? {
-            rows.extend(R::from_batch(&b?)?);
-        }
-        Ok(rows)
+        Ok(self.batches(R::TOPIC.name, range)?.map(|b| R::from_batch(&b?)))
     }
 
     /// Chunks read and decompressed through this reader so far.
