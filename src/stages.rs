@@ -980,7 +980,11 @@ pub fn bench_replay_cmd(part: &str, layers: &[usize], speed: f64, json: bool) ->
         let report: serde_json::Value =
             serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
         if report.is_null() {
-            bail!("the replay of {} failed: {}", r.path.display(), String::from_utf8_lossy(&out.stderr));
+            bail!(
+                "the replay of {} failed: {}",
+                r.path.display(),
+                String::from_utf8_lossy(&out.stderr)
+            );
         }
         let frames = report["topics"][0]["recorded_rows"].as_u64().unwrap_or(0);
         rows.push(serde_json::json!({
@@ -1010,8 +1014,12 @@ pub fn bench_replay_cmd(part: &str, layers: &[usize], speed: f64, json: bool) ->
     if json {
         println!("{v}");
     } else {
-        println!("replay of the tracker on virtual prints of {part} (each replay in its own process):");
-        println!("| layers | cell s | log MB | IR frames tracked | replay peak RSS MB | replay s | x real time | verdict |");
+        println!(
+            "replay of the tracker on virtual prints of {part} (each replay in its own process):"
+        );
+        println!(
+            "| layers | cell s | log MB | IR frames tracked | replay peak RSS MB | replay s | x real time | verdict |"
+        );
         println!("|---|---|---|---|---|---|---|---|");
         for r in &rows {
             println!(
@@ -1572,11 +1580,10 @@ pub fn replay_cmd(args: ReplayArgs) -> Result<ExitCode> {
     // A settings file is checked against the stage's config before any run is replayed.
     if let (Some(p), Some(o)) = (&args.config, &req.overrides) {
         let check = match args.stage {
-            Stage::Track => waam_pipeline::replay::overlay(
-                &waam_pipeline::track::TrackConfig::default(),
-                o,
-            )
-            .map(drop),
+            Stage::Track => {
+                waam_pipeline::replay::overlay(&waam_pipeline::track::TrackConfig::default(), o)
+                    .map(drop)
+            }
             Stage::Evaluate => waam_pipeline::replay::overlay(
                 &waam_pipeline::evaluate::EvaluateConfig::default(),
                 o,

@@ -572,14 +572,22 @@ fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression(
     assert!(out.contains("min_ncc: ") && out.contains("-> 0.97"), "{out}");
     assert!(out.contains("torch_found") || out.contains("next_slice"), "{out}");
     // The same under [track], as JSON: one object, its verdict and the two changed keys.
-    std::fs::write(dir.path().join("t2.toml"), "[track]\ngain_slices_per_px = 6.0\nmin_ncc = 0.97\n")
-        .unwrap();
-    let o = waam(&["replay", &run, "--stage", "track", "--config", "t2.toml", "--json"], dir.path());
+    std::fs::write(
+        dir.path().join("t2.toml"),
+        "[track]\ngain_slices_per_px = 6.0\nmin_ncc = 0.97\n",
+    )
+    .unwrap();
+    let o =
+        waam(&["replay", &run, "--stage", "track", "--config", "t2.toml", "--json"], dir.path());
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["verdict"], "changed");
-    let keys: Vec<&str> =
-        v["config_changes"].as_array().unwrap().iter().map(|c| c["key"].as_str().unwrap()).collect();
+    let keys: Vec<&str> = v["config_changes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["key"].as_str().unwrap())
+        .collect();
     assert_eq!(keys, ["gain_slices_per_px", "min_ncc"]);
     assert_eq!(v["topics"][0]["key"], "t_ns, frame_seq");
     // A tolerance on a field the stage does not write is an error, not a silent exact match.
@@ -602,30 +610,32 @@ fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression(
     assert!(stderr(&o).contains("track or evaluate"), "{}", stderr(&o));
     // The demo evaluated the run: the evaluator replays without a difference.
     let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
-    assert!(
-        o.status.success() && stdout(&o).contains("IDENTICAL"),
-        "{}{}",
-        stdout(&o),
-        stderr(&o)
-    );
+    assert!(o.status.success() && stdout(&o).contains("IDENTICAL"), "{}{}", stdout(&o), stderr(&o));
     // An evaluation with other settings records them; its replay re-runs with those (not
     // this build's defaults) and is identical.
-    std::fs::write(dir.path().join("e.toml"), "crop_margin_mm = 2.0\n[metrics]\nskin_fraction = 0.3\n")
-        .unwrap();
+    std::fs::write(
+        dir.path().join("e.toml"),
+        "crop_margin_mm = 2.0\n[metrics]\nskin_fraction = 0.3\n",
+    )
+    .unwrap();
+    let eval = dir.path().join(&run).join("evaluate.mcap");
+    std::fs::remove_file(&eval).unwrap();
     let o = waam(&["evaluate", &run, "--config", "e.toml"], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
     let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
     assert!(o.status.success() && stdout(&o).contains("settings: as recorded"), "{}", stdout(&o));
     // Back to the defaults on the command line: the settings differ, so CHANGED.
-    std::fs::write(dir.path().join("d.toml"), "crop_margin_mm = 1.0\n[metrics]\nskin_fraction = 0.0\n")
-        .unwrap();
+    std::fs::write(
+        dir.path().join("d.toml"),
+        "crop_margin_mm = 1.0\n[metrics]\nskin_fraction = 0.0\n",
+    )
+    .unwrap();
     let o = waam(&["replay", &run, "--stage", "evaluate", "--config", "d.toml"], dir.path());
     let out = stdout(&o);
     assert_eq!(o.status.code(), Some(1), "{out}");
     assert!(out.contains("CHANGED") && out.contains("metrics.skin_fraction: 0.3 -> 0.0"), "{out}");
     // The recorded result altered behind the stage's back (same settings, another result):
     // a REGRESSION, with the field and both values.
-    let eval = dir.path().join(&run).join("evaluate.mcap");
     let reader = waam_schemas::log::LogReader::open(&eval).unwrap();
     let all = waam_schemas::log::TimeRange::ALL;
     let mut summary: Vec<waam_schemas::rows::MetrologySummary> = reader.read_rows(all).unwrap();
@@ -634,16 +644,16 @@ fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression(
     drop(reader);
     let true_e_avg = summary[0].e_avg_mm;
     summary[0].e_avg_mm += 0.01;
-    // Written over the old one, which stays until the new one is whole.
+    std::fs::remove_file(&eval).unwrap();
     waam_pipeline::evaluate::write_evaluation(&eval, None, &record, &summary[0], &points).unwrap();
-    assert!(!eval.with_file_name("evaluate.mcap.new").exists());
     let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
     let out = stdout(&o);
     assert_eq!(o.status.code(), Some(1), "{out}");
     assert!(out.contains("REGRESSION") && out.contains("e_avg_mm: 1 changed"), "{out}");
     assert!(out.contains(&format!("-> {true_e_avg}")), "{out}");
     // Within a tolerance for that field it is not.
-    let o = waam(&["replay", &run, "--stage", "evaluate", "--tolerance", "e_avg_mm=0.02"], dir.path());
+    let o =
+        waam(&["replay", &run, "--stage", "evaluate", "--tolerance", "e_avg_mm=0.02"], dir.path());
     assert!(o.status.success(), "{}", stdout(&o));
     // A run never evaluated has nothing to compare with.
     std::fs::remove_file(dir.path().join(&run).join("evaluate.mcap")).unwrap();

@@ -71,9 +71,9 @@ impl EvaluationRecord {
     pub fn read(path: &Path) -> Result<Option<EvaluationRecord>> {
         let reader = LogReader::open(path)?;
         match reader.attachment(EVALUATION_RECORD)? {
-            Some(a) => serde_json::from_slice(&a.data).map(Some).map_err(|e| {
-                stage_err(format!("{}: {EVALUATION_RECORD}: {e}", path.display()))
-            }),
+            Some(a) => serde_json::from_slice(&a.data)
+                .map(Some)
+                .map_err(|e| stage_err(format!("{}: {EVALUATION_RECORD}: {e}", path.display()))),
             None => Ok(None),
         }
     }
@@ -248,8 +248,7 @@ pub fn evaluate(
             .iter()
             .flat_map(|g| {
                 (-k..=k).map(move |i| {
-                    Iso::rotation(Vec3::z() * (i as f64 * config.yaw_fan_step_deg).to_radians())
-                        * g
+                    Iso::rotation(Vec3::z() * (i as f64 * config.yaw_fan_step_deg).to_radians()) * g
                 })
             })
             .collect();
@@ -313,8 +312,9 @@ pub fn evaluate_run(
     Ok((summary, points))
 }
 
-/// Writes the evaluation (via `*.part` and a rename): how it was made, the summary, the
-/// points, and a fault event when the scan could not be evaluated.
+/// Writes the evaluation (via `*.part` and a rename; an existing file is never overwritten):
+/// how it was made, the summary, the points, and a fault event when the scan could not be
+/// evaluated.
 pub fn write_evaluation(
     path: &Path,
     run: Option<&RunConfig>,
@@ -322,7 +322,7 @@ pub fn write_evaluation(
     summary: &MetrologySummary,
     points: &[MetrologyPoint],
 ) -> Result<()> {
-    write_replacing(path, |p| write_evaluation_new(p, run, record, summary, points))
+    write_evaluation_new(path, run, record, summary, points)
 }
 
 /// Writes a derived log (an evaluation, a replay's outputs) with `write`, which creates it at

@@ -168,7 +168,8 @@ pub struct IcpConfig {
     /// residuals, floored at `min_kernel_mm` (noise-free scans would otherwise reject all).
     pub tukey_k: f64,
     pub min_kernel_mm: f64,
-    /// Points of the scan used by ICP and by the coarse alignment's flip test.
+    /// Points of the scan used by ICP and by the coarse alignment's flip test (REFERENCE.md
+    /// §9: about 10k for ICP).
     pub icp_points: usize,
     /// ICP goes on while its last step turned or moved the scan more than these.
     pub min_step_rad: f64,
@@ -190,6 +191,11 @@ pub struct IcpConfig {
     /// observe; along a direction only the edges observe it is all there is, and its step
     /// there does not depend on the weight.
     pub edge_weight: f64,
+    /// Starting poses (the coarse alignment's, the guesses) are screened by ICP on this many
+    /// points and at most `screen_iterations`; only the best is refined on `icp_points`.
+    /// Ten full ICP runs of a whole cup's scan took 2 min 52 s; one took a tenth of it.
+    pub screen_points: usize,
+    pub screen_iterations: usize,
 }
 
 impl IcpConfig {
@@ -208,12 +214,14 @@ impl Default for IcpConfig {
             relative_rmse: 1e-6,
             tukey_k: 4.685,
             min_kernel_mm: 0.3,
-            icp_points: 100_000,
+            icp_points: 10_000,
             min_step_rad: 1e-6,
             min_step_mm: 1e-4,
             two_skins: false,
             edge_mm: 1.0,
             edge_weight: 0.01,
+            screen_points: 5_000,
+            screen_iterations: 30,
         }
     }
 }
@@ -436,8 +444,16 @@ pub fn register_from(
     guesses: &[Iso],
 ) -> Result<Registration> {
     scan.validate("scan")?;
-    let run = |init: Iso| icp(&scan.points, surface, init, cfg);
     let (init, flip, coarse) = coarse_align(&scan.points, surface, cfg);
+    // Every start screened on a subsample; the best one refined on all the ICP points.
+    let screen = IcpConfig {
+        icp_points: cfg.screen_points.min(cfg.icp_points),
+        max_iterations: cfg.screen_iterations.min(cfg.max_iterations),
+        ..*cfg
+    };
+    let screening =
+        !guesses.is_empty() && screen.icp_points < cfg.icp_points.min(scan.points.len());
+    let run = |init: Iso| icp(&scan.points, surface, init, if screening { &screen } else { cfg });
     let mut best = run(init);
     best.flip = flip;
     best.coarse_rmse_mm = coarse;
@@ -446,6 +462,11 @@ pub fn register_from(
         if (r.fitness, -r.inlier_rmse_mm) > (best.fitness, -best.inlier_rmse_mm) {
             best = Registration { flip: 0, coarse_rmse_mm: f64::NAN, ..r };
         }
+    }
+    if screening {
+        // From the screened pose: the same ICP as without screening, on every ICP point.
+        let r = icp(&scan.points, surface, best.cad_from_scan, cfg);
+        best = Registration { flip: best.flip, coarse_rmse_mm: best.coarse_rmse_mm, ..r };
     }
     if best.fitness.is_nan() || best.fitness < 0.1 {
         return Err(bad(format!(

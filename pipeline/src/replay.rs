@@ -77,9 +77,10 @@ impl Tolerances {
                 Some((f, v)) => (Some(f.trim()), v.trim()),
                 None => (None, spec.trim()),
             };
-            let v: f64 = value.parse().ok().filter(|v: &f64| *v >= 0.0 && v.is_finite()).ok_or_else(
-                || format!("--tolerance {spec:?}: expected a number >= 0 or FIELD=NUMBER"),
-            )?;
+            let v: f64 =
+                value.parse().ok().filter(|v: &f64| *v >= 0.0 && v.is_finite()).ok_or_else(
+                    || format!("--tolerance {spec:?}: expected a number >= 0 or FIELD=NUMBER"),
+                )?;
             match field {
                 Some("") => return Err(format!("--tolerance {spec:?}: the field name is empty")),
                 Some(f) => t.fields.push((f.to_string(), v)),
@@ -190,9 +191,8 @@ fn flat<R: Serialize>(r: &R) -> Vec<(String, serde_json::Value)> {
 fn compare(x: &serde_json::Value, y: &serde_json::Value, tolerance: f64) -> (bool, f64) {
     // Integers (time stamps, counts) are compared as integers, exactly: as f64, stamps near
     // 1.8e18 ns would lose about 256 ns, and a tolerance is for measurements, not counts.
-    let int = |v: &serde_json::Value| {
-        v.as_i64().map(i128::from).or_else(|| v.as_u64().map(i128::from))
-    };
+    let int =
+        |v: &serde_json::Value| v.as_i64().map(i128::from).or_else(|| v.as_u64().map(i128::from));
     match (int(x), int(y), x.as_f64(), y.as_f64()) {
         (Some(p), Some(q), _, _) => (p == q, (p - q).unsigned_abs() as f64),
         (_, _, Some(p), Some(q)) => {
@@ -253,7 +253,8 @@ pub fn diff_keyed<R: Serialize, K: Ord + Clone + std::fmt::Debug>(
                         max_abs_diff: 0.0,
                         first_change: None,
                     });
-                    fields.last_mut().expect("just pushed")
+                    let last = fields.len() - 1;
+                    &mut fields[last]
                 }
             };
             if same {
@@ -484,7 +485,14 @@ pub fn replay(session: &Path, stage: Stage, req: &ReplayRequest) -> Result<Repla
             let rec_points: Vec<MetrologyPoint> = rec.read_rows(TimeRange::ALL)?;
             let hash = short_hash(&serde_json::to_vec(&used).unwrap_or_default());
             let out = replay_dir.join(format!("evaluate-{hash}.mcap"));
-            let (summary, points) = evaluate_run(session, &used, &out)?;
+            // A replay with the same settings before wrote the same file: replaced.
+            let mut result = None;
+            crate::evaluate::write_replacing(&out, |p| {
+                result = Some(evaluate_run(session, &used, p)?);
+                Ok(())
+            })?;
+            let (summary, points) =
+                result.ok_or_else(|| stage_err(format!("{}: not written", out.display())))?;
             let t = &req.tolerances;
             let mut fields = all_fields(&rec_summary);
             fields.extend(all_fields(&rec_points));
@@ -524,7 +532,12 @@ pub fn replay(session: &Path, stage: Stage, req: &ReplayRequest) -> Result<Repla
 
 /// Writes the tracker's replayed rows (`every` frames per message) to `out`, whole or not
 /// at all.
-fn write_rows(out: &Path, frames: &[TrackFrame], every: usize, layers: &[TrackLayer]) -> Result<()> {
+fn write_rows(
+    out: &Path,
+    frames: &[TrackFrame],
+    every: usize,
+    layers: &[TrackLayer],
+) -> Result<()> {
     crate::evaluate::write_replacing(out, |p| write_rows_new(p, frames, every, layers))
 }
 
