@@ -299,6 +299,23 @@ impl Session {
         message: String,
     ) -> Result<()> {
         let layer = Some(self.state.layer as i32);
+        // An event the tracker uses is never stamped at or before a frame it has already been
+        // given: stamped so, a replay (reading in time order) would apply it to that frame,
+        // which the live tracker tracked without it (under load an arc-off from the driver
+        // came in 1 of 3,481 frames late and the frame's pool differed). It is stamped just
+        // after that frame instead: the log says what the tracker saw, a frame period at most
+        // later than the cell did it.
+        use RunEventKind as K;
+        let t = match self.last_fed_ir_ns {
+            Some(l)
+                if self.stage.is_some()
+                    && t <= l
+                    && matches!(kind, K::ArcOn | K::ArcOff | K::LayerStart) =>
+            {
+                l + 1
+            }
+            _ => t,
+        };
         if let Some(st) = self.stage.as_ref() {
             st.event(kind, t, layer)?;
         }
