@@ -890,9 +890,10 @@ fn evaluate_against_truth(part: &str, layers: usize) -> (MetrologySummary, Iso, 
 
 /// The blade (rotation observable, unlike the cup's about its axis) through `waam
 /// evaluate`'s own path: the registration it reports against the scanner's true offset from
-/// the truth log. The issue's target is 0.1 mm / 0.1 deg; measured 1.18 mm / 1.47 deg (most
-/// of it along the build direction: the three-layer wall sits about 1 mm low on its CAD), so
-/// this holds the pose to 2 mm / 2.5 deg until the registration is fixed (issue 16 item 2).
+/// the truth log. The issue's target is 0.1 mm / 0.1 deg; measured 0.69 mm / 1.07 deg (was
+/// 1.18 mm / 1.47 deg with a 1 mm edge band; most of it along the build direction, where only
+/// the wall's base and top edges hold it), so this holds the pose to 1 mm / 1.5 deg until the
+/// registration is fixed (issue 16 item 2).
 #[test]
 fn evaluate_places_the_blade_scan_near_its_true_pose() {
     let (s, truth, _beads) = evaluate_against_truth("blade", 3);
@@ -912,5 +913,5 @@ fn evaluate_places_the_blade_scan_near_its_true_pose() {
     // The scanner's offset is up to 5 mm and 0.5 rad off the cell's belief: recovered to a
     // fraction of it.
     assert!(s.fitness > 0.95, "{s:?}");
-    assert!(mm < 2.0 && deg < 2.5, "{mm} mm, {deg} deg");
+    assert!(mm < 1.0 && deg < 1.5, "{mm} mm, {deg} deg");
 }

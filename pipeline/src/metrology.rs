@@ -184,7 +184,9 @@ pub struct IcpConfig {
     /// printed top): it is pulled back over the edge, point to point, besides the pull along
     /// the normal. Well above the spacing of the CAD's samples. Without it a wall of a few
     /// layers, whose CAD is nearly parallel to the build direction, slides along it unchecked
-    /// (the demo's blade slid 5.3 mm below its base and lost 40% of its points).
+    /// (the demo's blade slid 5.3 mm below its base and lost 40% of its points). 0.3 mm:
+    /// above the CAD samples' spacing (about 0.13 mm on the blade), and with 1 mm the blade's
+    /// scan sat 1.18 mm / 1.47 deg off its true pose (0.69 mm / 1.07 deg at 0.3 mm).
     pub edge_mm: f64,
     /// The weight of that pull against the pull along the normal. Small, so that the few
     /// outliers that happen to lie beyond an edge do not bias the directions the normals
@@ -218,7 +220,7 @@ impl Default for IcpConfig {
             min_step_rad: 1e-6,
             min_step_mm: 1e-4,
             two_skins: false,
-            edge_mm: 1.0,
+            edge_mm: 0.3,
             edge_weight: 0.01,
             screen_points: 5_000,
             screen_iterations: 30,
