@@ -1121,12 +1121,18 @@ impl VirtualCell {
             UnitQuaternion::from_euler_angles(
                 rng.random_range(-0.03..0.03),
                 rng.random_range(-0.03..0.03),
-                rng.random_range(-0.5..0.5),
+                // Any yaw: a hand-held scan's frame has no preferred turn about the part.
+                rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
             ),
         );
         // Its pose as the cell knows it: the plate at rest.
         let world_from_scanner = self.kin.positioner.world_from_plate(&[0.0, 0.0]);
-        let points = crate::sim::scanner::scan(&self.world.beads, &offset.inverse(), 0.05, rng);
+        let points = crate::sim::scanner::scan(
+            &self.world.beads,
+            &offset.inverse(),
+            crate::sim::scanner::NOISE_SIGMA_MM,
+            rng,
+        );
         let st = world_from_scanner.translation.vector;
         let sq = world_from_scanner.rotation.quaternion();
         let t0 = self.now_ns();
@@ -1286,6 +1292,7 @@ impl VirtualCell {
                     layer: b.layer,
                     start_mm: b.start.as_slice().to_vec(),
                     end_mm: b.end.as_slice().to_vec(),
+                    up: b.up.as_slice().to_vec(),
                     height_mm: b.height_mm,
                     width_mm: b.width_mm,
                 })

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use nalgebra::{Quaternion, Translation3, UnitQuaternion};
+use nalgebra::{Point3, Quaternion, Translation3, UnitQuaternion};
 use waam_schemas::config::CellConfig;
 use waam_schemas::log::{LogReader, LogWriter, TimeRange, WriterOptions};
 use waam_schemas::rows::{
@@ -14,7 +14,8 @@ use waam_schemas::rows::{
 use crate::kin::{CellKinematics, Iso};
 use crate::mesh::{Mesh, Units};
 use crate::metrology::{
-    Cloud, IcpConfig, MetricsConfig, Surface, bead_metrics, register_from, sample_mesh,
+    Cloud, Datum, IcpConfig, MetricsConfig, PlateConfig, Surface, bead_metrics, find_plate,
+    nearest_poses, register_from, sample_mesh,
 };
 use crate::parts::Part;
 use crate::vec3::Vec3;
@@ -33,12 +34,19 @@ pub struct EvaluateConfig {
     pub cad_samples: usize,
     /// CAD samples up to this far above the printed top are compared (mm).
     pub crop_margin_mm: f64,
-    /// The recorded scanner pose is tried turned about the build axis by this many steps of
-    /// `yaw_fan_step_deg` on each side (the cell does not know the scanner's true yaw).
+    /// The recorded scanner pose is tried turned about the build axis (through the CAD's
+    /// centre) by this many steps of `yaw_fan_step_deg` on each side: the cell does not
+    /// know the scanner's yaw (a hand-held scan has any). The default is the full circle.
     pub yaw_fan_steps: u32,
     pub yaw_fan_step_deg: f64,
+    /// Of those, the `yaw_keep` nearest the CAD (truncated RMSE of a subsample, no ICP) are
+    /// screened by ICP.
+    pub yaw_keep: usize,
     pub icp: IcpConfig,
     pub metrics: MetricsConfig,
+    /// The build plate in the scan: found, left out of the scoring, and the registration's
+    /// datum (the part stands on it).
+    pub plate: PlateConfig,
 }
 
 impl Default for EvaluateConfig {
@@ -46,10 +54,12 @@ impl Default for EvaluateConfig {
         EvaluateConfig {
             cad_samples: CAD_SAMPLES,
             crop_margin_mm: 1.0,
-            yaw_fan_steps: 4,
+            yaw_fan_steps: 18,
             yaw_fan_step_deg: 10.0,
+            yaw_keep: 3,
             icp: IcpConfig::wall(),
             metrics: MetricsConfig::default(),
+            plate: PlateConfig::default(),
         }
     }
 }
@@ -222,6 +232,45 @@ fn crop_to_printed(cad: &Cloud, pts: &[Vec3], heights: &[f64], top: f64) -> Resu
     Ok(out)
 }
 
+/// The starting poses from the recorded ones: levelled on the plate where the scan has one
+/// (its plane turned onto the CAD's base), then turned about the build axis by the fan of
+/// [`EvaluateConfig::yaw_fan_steps`], each moved across so the wall's centre is over the
+/// CAD's (the scanner's frame may be turned about any point, not the part's).
+fn yaw_fan(
+    input: &EvaluateInput,
+    config: &EvaluateConfig,
+    surface: &Surface,
+    wall: &Cloud,
+    plate: Option<&crate::metrology::Plate>,
+    base_z: f64,
+) -> Vec<Iso> {
+    let mean = |v: &[Vec3]| v.iter().sum::<Vec3>() / v.len().max(1) as f64;
+    let (cad_centre, wall_centre) = (mean(&surface.cloud.points), mean(&wall.points));
+    let k = i64::from(config.yaw_fan_steps);
+    let mut out = Vec::new();
+    for g in &input.guesses {
+        let mut g = *g;
+        if let Some(p) = plate {
+            let level = UnitQuaternion::rotation_between(&(g.rotation * p.normal), &Vec3::z())
+                .unwrap_or_else(UnitQuaternion::identity);
+            g = Iso::from_parts(Translation3::identity(), level) * g;
+            // The plate's plane, `normal · x = offset` in the scan, onto z = base_z.
+            let on_plate = g * Point3::from(p.normal * p.offset);
+            g = Iso::translation(0.0, 0.0, base_z - on_plate.z) * g;
+        }
+        for i in -k..=k {
+            let deg = i as f64 * config.yaw_fan_step_deg;
+            if deg <= -180.0 + 1e-9 {
+                continue; // -180 is +180
+            }
+            let turned = Iso::rotation(Vec3::z() * deg.to_radians()) * g;
+            let c = turned * Point3::from(wall_centre);
+            out.push(Iso::translation(cad_centre.x - c.x, cad_centre.y - c.y, 0.0) * turned);
+        }
+    }
+    out
+}
+
 /// Registers and scores; a scan that cannot be evaluated gives a summary with `problem`.
 pub fn evaluate(
     input: &EvaluateInput,
@@ -241,21 +290,36 @@ pub fn evaluate(
             cad = crop_to_printed(&cad, pts, heights, *top + config.crop_margin_mm)?;
         }
         let surface = Surface::new(cad)?;
-        // The scanner's true yaw about the build axis is not known to the cell: a fan.
-        let k = i64::from(config.yaw_fan_steps);
-        let guesses: Vec<Iso> = input
-            .guesses
-            .iter()
-            .flat_map(|g| {
-                (-k..=k).map(move |i| {
-                    Iso::rotation(Vec3::z() * (i as f64 * config.yaw_fan_step_deg).to_radians()) * g
-                })
-            })
-            .collect();
-        let reg = register_from(&input.scan, &surface, &config.icp, &guesses)?;
-        let placed = input.scan.transformed(&reg.cad_from_scan);
-        let m = bead_metrics(&placed.points, &surface, &config.metrics)?;
+        // The plate, if the scan has one: the datum the part stands on (z = the CAD's base),
+        // the rest is the wall. Which way is up in the scan is the recorded pose's (without
+        // one the plate cannot be told from a wall's own flat face, and none is looked for).
         let base_z = input.cad.bounds().0.z;
+        let plate = input.guesses.first().and_then(|g| {
+            find_plate(&input.scan.points, &(g.rotation.inverse() * Vec3::z()), &config.plate)
+        });
+        let (wall, datum) = match &plate {
+            Some(p) => {
+                let n = input.scan.points.len();
+                let pick = |on: bool, v: &[Vec3]| -> Vec<Vec3> {
+                    (0..n).filter(|i| p.on_plate[*i] == on).map(|i| v[i]).collect()
+                };
+                let normals = if input.scan.normals.len() == n {
+                    pick(false, &input.scan.normals)
+                } else {
+                    Vec::new()
+                };
+                let wall = Cloud { points: pick(false, &input.scan.points), normals };
+                let points = pick(true, &input.scan.points);
+                (wall, Some(Datum { points, normal: Vec3::z(), offset: base_z }))
+            }
+            None => (input.scan.clone(), None),
+        };
+        let guesses = yaw_fan(input, config, &surface, &wall, plate.as_ref(), base_z);
+        let guesses =
+            nearest_poses(&wall.points, &surface, &guesses, &config.icp, config.yaw_keep.max(1));
+        let reg = register_from(&wall, &surface, &config.icp, &guesses, datum.as_ref())?;
+        let placed = wall.transformed(&reg.cad_from_scan);
+        let m = bead_metrics(&placed.points, &surface, &config.metrics)?;
         let t = reg.cad_from_scan.translation.vector;
         let q = reg.cad_from_scan.rotation.quaternion();
         let s = MetrologySummary {
@@ -271,6 +335,7 @@ pub fn evaluate(
             width_cv: m.width_cv,
             pairs: m.points.len() as u64,
             rejected_points: m.rejected as u64,
+            plate_points: datum.as_ref().map_or(0, |d| d.points.len() as u64),
             ..summary.clone()
         };
         let points = m

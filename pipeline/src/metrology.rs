@@ -9,7 +9,9 @@
 //!   (Tukey) kernel, stopped by Open3D's criteria (relative fitness and inlier-RMSE change
 //!   below 1e-6, or the iteration limit) and reporting Open3D's fitness and inlier RMSE.
 //! - [`bead_metrics`]: the scan split into the wall's left and right skins by the sign of the
-//!   offset from the local CAD plane (10-NN fit), width at a left point = its distance to the
+//!   offset from the local CAD plane (10-NN fit), leaving out where the scan's own surface
+//!   (12-NN plane) faces more than 60° from the wall's normal (the top bead's crest, the
+//!   plate); width at a left point = its distance to the
 //!   CAD plus that of the right point whose foot on the CAD is nearest its own, the bead centre
 //!   halfway between the two; e_avg and e_max of the centre's distance from the CAD, mu(w),
 //!   sigma(w), sigma/mu.
@@ -136,22 +138,55 @@ impl Surface {
     pub fn local_plane(&self, p: &Vec3, k: usize) -> (Vec3, Vec3) {
         let idx = self.nearest_k(p, k);
         let pts: Vec<Vec3> = idx.iter().map(|&i| self.cloud.points[i]).collect();
-        let c = pts.iter().sum::<Vec3>() / pts.len() as f64;
-        let mut m = Matrix3::zeros();
-        for q in &pts {
-            let d = q - c;
-            m += d * d.transpose();
-        }
-        let eig = SymmetricEigen::new(m);
-        let imin =
-            (0..3).min_by(|a, b| eig.eigenvalues[*a].total_cmp(&eig.eigenvalues[*b])).unwrap_or(0);
-        let mut n: Vec3 = eig.eigenvectors.column(imin).into_owned();
+        let (c, n) = plane_fit(&pts);
         let orient: Vec3 = idx.iter().map(|&i| self.cloud.normals[i]).sum();
-        if n.dot(&orient) < 0.0 {
-            n = -n;
+        match n {
+            Some(n) if n.dot(&orient) < 0.0 => (c, -n),
+            Some(n) => (c, n),
+            None => (c, self.cloud.normals[idx[0]]),
         }
-        (c, n.try_normalize(0.0).unwrap_or_else(|| self.cloud.normals[idx[0]]))
     }
+}
+
+/// The least-squares plane of `pts`: centroid and unit normal (unoriented; none when the
+/// points do not span a plane's worth of directions).
+fn plane_fit(pts: &[Vec3]) -> (Vec3, Option<Vec3>) {
+    let c = pts.iter().sum::<Vec3>() / pts.len().max(1) as f64;
+    let mut m = Matrix3::zeros();
+    for q in pts {
+        let d = q - c;
+        m += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(m);
+    let imin =
+        (0..3).min_by(|a, b| eig.eigenvalues[*a].total_cmp(&eig.eigenvalues[*b])).unwrap_or(0);
+    let n: Vec3 = eig.eigenvectors.column(imin).into_owned();
+    (c, if pts.len() < 3 { None } else { n.try_normalize(0.0) })
+}
+
+/// The unit normal of the scan's surface at every point of `pts`, from the plane of its `k`
+/// nearest neighbours in the scan (unoriented; none where they span no plane).
+pub fn scan_normals(pts: &[Vec3], k: usize) -> Result<Vec<Option<Vec3>>> {
+    if pts.is_empty() {
+        return Ok(Vec::new());
+    }
+    let flat: Vec<[f64; 3]> = pts.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let tree: ImmutableKdTree<f64, 3> = ImmutableKdTree::new_from_slice(&flat)
+        .map_err(|e| bad(format!("scan: cannot index the points: {e}")))?;
+    let k = NonZero::new(k.max(3)).unwrap_or(NonZero::<usize>::MIN);
+    Ok(pts
+        .par_iter()
+        .map(|p| {
+            let near: Vec<Vec3> = tree
+                .query(&[p.x, p.y, p.z])
+                .nearest_n::<SquaredEuclidean<f64>>(k)
+                .execute()
+                .into_iter()
+                .map(|n| pts[n.item as usize])
+                .collect();
+            plane_fit(&near).1
+        })
+        .collect())
 }
 
 /// ICP settings (Open3D's names and defaults where it has them).
@@ -277,6 +312,26 @@ fn truncated_rmse(surface: &Surface, pts: &[Vec3], t: &Iso, cap: f64) -> f64 {
     (sum / pts.len().max(1) as f64).sqrt()
 }
 
+/// The `keep` of `poses` that put `scan` nearest the CAD (truncated RMSE of the subsample
+/// the coarse alignment uses, no ICP), best first; ties keep their order.
+pub fn nearest_poses(
+    scan: &[Vec3],
+    surface: &Surface,
+    poses: &[Iso],
+    cfg: &IcpConfig,
+    keep: usize,
+) -> Vec<Iso> {
+    let test = subsample(scan, cfg.icp_points.min(2_000));
+    let cap = 4.0 * cfg.max_correspondence_mm;
+    let mut scored: Vec<(f64, usize)> = poses
+        .iter()
+        .enumerate()
+        .map(|(i, t)| (truncated_rmse(surface, &test, t, cap), i))
+        .collect();
+    scored.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    scored.iter().take(keep).map(|(_, i)| poses[*i]).collect()
+}
+
 /// Coarse alignment: principal axes of both, the best of the four flips.
 pub fn coarse_align(scan: &[Vec3], surface: &Surface, cfg: &IcpConfig) -> (Iso, usize, f64) {
     let (cs, rs) = principal_frame(scan);
@@ -306,9 +361,27 @@ pub fn coarse_align(scan: &[Vec3], surface: &Surface, cfg: &IcpConfig) -> (Iso, 
 /// A point placed, its residual along its CAD sample's normal, and that normal.
 type Correspondence = (Vec3, f64, Vec3);
 
-/// Point-to-plane ICP of `scan` onto `surface` from `init`.
-pub fn icp(scan: &[Vec3], surface: &Surface, init: Iso, cfg: &IcpConfig) -> Registration {
+/// A plane the part stands on (the build plate), seen in the scan: its points (scan frame)
+/// and where it is on the CAD, `normal · x = offset` (CAD frame, the normal towards the part).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Datum {
+    pub points: Vec<Vec3>,
+    pub normal: Vec3,
+    pub offset: f64,
+}
+
+/// Point-to-plane ICP of `scan` onto `surface` from `init`; with a `datum`, its points are
+/// pulled onto its plane as well (they fix the tilt and the height a short wall leaves
+/// loose).
+pub fn icp(
+    scan: &[Vec3],
+    surface: &Surface,
+    init: Iso,
+    cfg: &IcpConfig,
+    datum: Option<&Datum>,
+) -> Registration {
     let pts = subsample(scan, cfg.icp_points);
+    let datum_pts = datum.map(|d| subsample(&d.points, cfg.icp_points / 4)).unwrap_or_default();
     let mut t = init;
     let (mut fitness, mut rmse) = (0.0f64, f64::INFINITY);
     let max_sq = cfg.max_correspondence_mm * cfg.max_correspondence_mm;
@@ -399,6 +472,32 @@ pub fn icp(scan: &[Vec3], surface: &Surface, init: Iso, cfg: &IcpConfig) -> Regi
                 g += j * (we * (len - cfg.edge_mm));
             }
         }
+        // The datum's points onto its plane, with a robust scale of their own.
+        if let Some(d) = datum {
+            let res: Vec<(Vec3, f64)> = datum_pts
+                .iter()
+                .map(|p| {
+                    let q = t.transform_point(&(*p).into()).coords;
+                    (q, d.normal.dot(&q) - d.offset)
+                })
+                .filter(|(_, r)| r.abs() <= cfg.max_correspondence_mm)
+                .collect();
+            let mut r: Vec<f64> = res.iter().map(|c| c.1).collect();
+            let med = median(&mut r);
+            let mut dev: Vec<f64> = r.iter().map(|x| (x - med).abs()).collect();
+            let c = (cfg.tukey_k * 1.4826 * median(&mut dev)).max(cfg.min_kernel_mm);
+            let n = d.normal;
+            for (q, r) in res {
+                let u = r / c;
+                if u.abs() < 1.0 {
+                    let w = (1.0 - u * u).powi(2);
+                    let j =
+                        Vector6::new(q.cross(&n).x, q.cross(&n).y, q.cross(&n).z, n.x, n.y, n.z);
+                    h += j * j.transpose() * w;
+                    g += j * (w * r);
+                }
+            }
+        }
         // Marquardt damping: a direction the scan cannot observe (rotation about the axis of
         // a surface of revolution, sliding along a cylinder) gets no step instead of a wild one.
         for k in 0..6 {
@@ -434,7 +533,7 @@ pub fn icp(scan: &[Vec3], surface: &Surface, init: Iso, cfg: &IcpConfig) -> Regi
 /// Coarse alignment then ICP. Fails with a clear message when the scan does not overlap the
 /// CAD (fewer than a tenth of its points within the correspondence distance).
 pub fn register(scan: &Cloud, surface: &Surface, cfg: &IcpConfig) -> Result<Registration> {
-    register_from(scan, surface, cfg, &[])
+    register_from(scan, surface, cfg, &[], None)
 }
 
 /// [`register`], also trying ICP from each of `guesses` (a recorded scanner pose, a plan's
@@ -444,6 +543,7 @@ pub fn register_from(
     surface: &Surface,
     cfg: &IcpConfig,
     guesses: &[Iso],
+    datum: Option<&Datum>,
 ) -> Result<Registration> {
     scan.validate("scan")?;
     let (init, flip, coarse) = coarse_align(&scan.points, surface, cfg);
@@ -455,7 +555,8 @@ pub fn register_from(
     };
     let screening =
         !guesses.is_empty() && screen.icp_points < cfg.icp_points.min(scan.points.len());
-    let run = |init: Iso| icp(&scan.points, surface, init, if screening { &screen } else { cfg });
+    let run =
+        |init: Iso| icp(&scan.points, surface, init, if screening { &screen } else { cfg }, datum);
     let mut best = run(init);
     best.flip = flip;
     best.coarse_rmse_mm = coarse;
@@ -467,7 +568,7 @@ pub fn register_from(
     }
     if screening {
         // From the screened pose: the same ICP as without screening, on every ICP point.
-        let r = icp(&scan.points, surface, best.cad_from_scan, cfg);
+        let r = icp(&scan.points, surface, best.cad_from_scan, cfg, datum);
         best = Registration { flip: best.flip, coarse_rmse_mm: best.coarse_rmse_mm, ..r };
     }
     if best.fitness.is_nan() || best.fitness < 0.1 {
@@ -479,6 +580,96 @@ pub fn register_from(
         )));
     }
     Ok(best)
+}
+
+/// How the build plate is found in a scan.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PlateConfig {
+    /// Look for it at all.
+    pub enabled: bool,
+    /// Points this near the plane are on the plate (mm).
+    pub tolerance_mm: f64,
+    /// The plate faces at most this far from the build direction as the cell recorded it
+    /// (degrees): a wall's own flat face, which may be as large, stands across it.
+    pub max_tilt_deg: f64,
+    /// The plate has at least this many points, and at most `max_below` (a share) of the rest
+    /// lies under it: the part stands on it.
+    pub min_points: usize,
+    pub max_below: f64,
+    /// RANSAC trials on a subsample of `sample_points` (seeded: deterministic).
+    pub trials: usize,
+    pub sample_points: usize,
+}
+
+impl Default for PlateConfig {
+    fn default() -> Self {
+        PlateConfig {
+            enabled: true,
+            tolerance_mm: 0.25,
+            max_tilt_deg: 20.0,
+            min_points: 1_000,
+            max_below: 0.02,
+            trials: 400,
+            sample_points: 4_000,
+        }
+    }
+}
+
+/// The build plate in a scan: its plane (scan frame, `normal · x = offset`, the normal
+/// towards the part) and which points lie on it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plate {
+    pub normal: Vec3,
+    pub offset: f64,
+    pub on_plate: Vec<bool>,
+}
+
+/// The plate of a scan whose build direction is about `up` (scan frame, unit): the largest
+/// plane facing along it (RANSAC, then least squares on its points), if the rest stands on
+/// it ([`PlateConfig`]).
+pub fn find_plate(pts: &[Vec3], up: &Vec3, cfg: &PlateConfig) -> Option<Plate> {
+    if !cfg.enabled || pts.len() < 3 {
+        return None;
+    }
+    let min_cos = cfg.max_tilt_deg.to_radians().cos();
+    let sample = subsample(pts, cfg.sample_points);
+    let mut rng = SmallRng::seed_from_u64(0x0070_6c61_7465);
+    let count = |n: &Vec3, d: f64| {
+        sample.iter().filter(|p| (n.dot(p) - d).abs() <= cfg.tolerance_mm).count()
+    };
+    let mut best: Option<(usize, Vec3, f64)> = None;
+    for _ in 0..cfg.trials {
+        let [a, b, c] = [0; 3].map(|_| sample[rng.random_range(0..sample.len())]);
+        let Some(n) = (b - a).cross(&(c - a)).try_normalize(1e-9) else { continue };
+        let n = if n.dot(up) < 0.0 { -n } else { n };
+        if n.dot(up) < min_cos {
+            continue;
+        }
+        let k = count(&n, n.dot(&a));
+        if best.is_none_or(|b| k > b.0) {
+            best = Some((k, n, n.dot(&a)));
+        }
+    }
+    let (_, mut n, mut d) = best?;
+    // Least squares on the points near it, twice (the second on the refined plane).
+    for _ in 0..2 {
+        let near: Vec<Vec3> =
+            pts.iter().filter(|p| (n.dot(p) - d).abs() <= cfg.tolerance_mm).copied().collect();
+        let (c, m) = plane_fit(&near);
+        let m = m?;
+        n = if m.dot(up) < 0.0 { -m } else { m };
+        d = n.dot(&c);
+    }
+    let on_plate: Vec<bool> =
+        pts.iter().map(|p| (n.dot(p) - d).abs() <= cfg.tolerance_mm).collect();
+    let on = on_plate.iter().filter(|x| **x).count();
+    let rest = pts.len() - on;
+    let below = pts.iter().zip(&on_plate).filter(|(p, on)| !**on && n.dot(p) < d).count();
+    (n.dot(up) >= min_cos
+        && on >= cfg.min_points
+        && (below as f64) <= cfg.max_below * rest.max(1) as f64)
+        .then_some(Plate { normal: n, offset: d, on_plate })
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -500,9 +691,15 @@ pub struct MetricsConfig {
     pub max_offset_mm: f64,
     /// A right point matches a left one when their feet on the CAD are this close (mm).
     pub max_foot_gap_mm: f64,
-    /// Points nearer the CAD than this share of the median distance are the wall's top (its
-    /// crest), not a skin. 0 keeps all: a skin bulging towards the CAD must not be dropped,
-    /// so only scans where the top is a large share (a few layers) should raise it.
+    /// Scan neighbours of the scan's own surface normal at a point.
+    pub scan_neighbours: usize,
+    /// A scan point is on a skin (a side face of the wall) when the scan's surface there
+    /// leans at most this far from the wall's normal (the CAD's); steeper is the wall's top
+    /// (the last bead's crest) or the plate, which would pair across the wall at their own
+    /// narrower width (degrees; 90 keeps all).
+    pub max_skin_tilt_deg: f64,
+    /// Points nearer the CAD than this share of the median distance are also taken as the
+    /// top. 0 (the default) keeps all: the tilt is the test.
     pub skin_fraction: f64,
 }
 
@@ -512,6 +709,8 @@ impl Default for MetricsConfig {
             plane_neighbours: 10,
             max_offset_mm: 5.0,
             max_foot_gap_mm: 1.0,
+            scan_neighbours: 12,
+            max_skin_tilt_deg: 60.0,
             skin_fraction: 0.0,
         }
     }
@@ -538,7 +737,8 @@ pub struct BeadMetrics {
     pub width_cv: f64,
     pub left_points: usize,
     pub right_points: usize,
-    /// Points on the wall's top (nearer the mid-surface than the skins).
+    /// Points on the wall's top or the plate (facing more than `max_skin_tilt_deg` away from
+    /// the wall's normal, or nearer the CAD than `skin_fraction` allows).
     pub top_points: usize,
     /// Scan points not used: too far from the CAD, or a left point without a right match.
     pub rejected: usize,
@@ -547,26 +747,30 @@ pub struct BeadMetrics {
 
 /// Scores `scan` (already in the CAD frame) against `surface`.
 pub fn bead_metrics(scan: &[Vec3], surface: &Surface, cfg: &MetricsConfig) -> Result<BeadMetrics> {
-    // Offset of every point from its local CAD plane, and its foot on that plane.
-    let offsets: Vec<Option<(f64, Vec3)>> = scan
+    // Offset of every point from its local CAD plane, and its foot on that plane. Where the
+    // scan's own surface faces up (the last bead's crest) or is the plate, it is not a skin:
+    // its points would pair across the wall at the crest's narrower width.
+    let normals = scan_normals(scan, cfg.scan_neighbours)?;
+    let min_cos = cfg.max_skin_tilt_deg.to_radians().cos();
+    let offsets: Vec<Option<(f64, Vec3, bool)>> = scan
         .par_iter()
-        .map(|p| {
+        .zip(&normals)
+        .map(|(p, scan_n)| {
             let (c, n) = surface.local_plane(p, cfg.plane_neighbours);
             let d = (p - c).dot(&n);
-            (d.abs() <= cfg.max_offset_mm && d.is_finite()).then(|| (d, p - n * d))
+            let faces_up = scan_n.is_some_and(|m| m.dot(&n).abs() < min_cos - 1e-12);
+            (d.abs() <= cfg.max_offset_mm && d.is_finite()).then(|| (d, p - n * d, faces_up))
         })
         .collect();
-    // Points much nearer the mid-surface than the skins are the wall's top (the last bead's
-    // crest), not a skin: they would pair with skin points at their own height.
     let mut abs: Vec<f64> = offsets.iter().flatten().map(|o| o.0.abs()).collect();
     let skin_min = cfg.skin_fraction * median(&mut abs);
     let (mut left, mut right) = (Vec::new(), Vec::new());
     let mut top = 0;
     for (p, o) in scan.iter().zip(&offsets) {
         match o {
-            Some((d, _)) if d.abs() < skin_min => top += 1,
-            Some((d, foot)) if *d >= 0.0 => left.push((*p, *d, *foot)),
-            Some((d, foot)) => right.push((*p, -*d, *foot)),
+            Some((d, _, up)) if *up || d.abs() < skin_min => top += 1,
+            Some((d, foot, _)) if *d >= 0.0 => left.push((*p, *d, *foot)),
+            Some((d, foot, _)) => right.push((*p, -*d, *foot)),
             None => {}
         }
     }

@@ -214,3 +214,117 @@ fn bad_scans_are_clear_errors() {
     let e = bead_metrics(&one, &cad, &MetricsConfig::default()).unwrap_err().to_string();
     assert!(e.contains("right") && e.contains("both"), "{e}");
 }
+
+/// A straight wall 5 mm wide with a flat side 6 mm high and an elliptical crest (semi-axes
+/// 2.5 mm across, 0.8 mm up) on a CAD plane x = 0, sampled every `step` mm over its surface.
+fn crested_wall(step: f64) -> (Surface, Vec<Vec3>) {
+    let (a, b, side) = (2.5, 0.8, 6.0);
+    let mut cad = Cloud::default();
+    for i in 0..=400 {
+        for j in 0..=40 {
+            cad.points.push(Vec3::new(0.0, i as f64 * 0.25, j as f64 * 0.25));
+            cad.normals.push(Vec3::x());
+        }
+    }
+    // One face's cross-section from the base to the crest, by arc length.
+    let mut section = Vec::new();
+    let mut s = 0.0;
+    while s < side {
+        section.push((a, s));
+        s += step;
+    }
+    let n = 20_000;
+    let mut arc = 0.0;
+    let mut next = s - side;
+    for k in 0..n {
+        let th = std::f64::consts::FRAC_PI_2 * (k as f64 + 0.5) / n as f64;
+        arc += std::f64::consts::FRAC_PI_2 / n as f64
+            * (a * a * th.sin().powi(2) + b * b * th.cos().powi(2)).sqrt();
+        if arc >= next {
+            section.push((a * th.cos(), side + b * th.sin()));
+            next += step;
+        }
+    }
+    let mut pts = Vec::new();
+    let mut y = 10.0;
+    while y < 90.0 {
+        for (x, z) in &section {
+            pts.push(Vec3::new(*x, y, *z));
+            pts.push(Vec3::new(-*x, y, *z));
+        }
+        y += step;
+    }
+    (Surface::new(cad).unwrap(), pts)
+}
+
+/// The crest faces up: its points, paired across the wall at the crest's own narrower width,
+/// pulled the mean width low (issue 16: walls read about 5% narrow). Split by the scan's own
+/// surface orientation, the width is that of the side faces up to 60° of tilt, by quadrature.
+#[test]
+fn the_crest_is_not_a_skin_and_the_width_is_the_side_faces() {
+    let (cad, pts) = crested_wall(0.25);
+    let (a, b, side) = (2.5f64, 0.8f64, 6.0);
+    // Truth: the face-area-weighted mean width where the face leans at most 60° from x.
+    let (mut area, mut sum) = (side, 2.0 * a * side);
+    let n = 100_000;
+    for k in 0..n {
+        let th = std::f64::consts::FRAC_PI_2 * (k as f64 + 0.5) / n as f64;
+        if (a / b * th.tan()).atan() > 60f64.to_radians() {
+            continue;
+        }
+        let ds = std::f64::consts::FRAC_PI_2 / n as f64
+            * (a * a * th.sin().powi(2) + b * b * th.cos().powi(2)).sqrt();
+        area += ds;
+        sum += 2.0 * a * th.cos() * ds;
+    }
+    let truth = sum / area;
+    let m = bead_metrics(&pts, &cad, &MetricsConfig::default()).unwrap();
+    let all = MetricsConfig { max_skin_tilt_deg: 90.0, ..MetricsConfig::default() };
+    let biased = bead_metrics(&pts, &cad, &all).unwrap();
+    println!(
+        "crested wall: mu(w) {:.4} mm (truth {truth:.4}), every point kept {:.4}; {} top points, e_avg {:.4}",
+        m.width_mean_mm, biased.width_mean_mm, m.top_points, m.e_avg_mm
+    );
+    assert!((m.width_mean_mm / truth - 1.0).abs() < 0.005, "{} vs {truth}", m.width_mean_mm);
+    assert!(biased.width_mean_mm < truth * 0.98, "{}", biased.width_mean_mm);
+    assert!(m.top_points > 0 && m.e_avg_mm < 0.01, "{m:?}");
+}
+
+/// The crested wall standing on a plate 30 mm around it, the scan tilted and turned: the
+/// plate is found (every plate point and no wall point), its normal is the wall's up, and a
+/// scan without a plate, or a plate looked for along the wrong up, gives none.
+#[test]
+fn the_plate_is_found_under_the_wall_and_nowhere_else() {
+    use waam_pipeline::metrology::{PlateConfig, find_plate};
+    let (_, wall) = crested_wall(0.5);
+    let mut pts = wall.clone();
+    let mut rng = SmallRng::seed_from_u64(4);
+    for i in 0..200 {
+        for j in 0..120 {
+            let (x, y) = (-30.0 + i as f64 * 0.5, -20.0 + j as f64 * 0.5 + 40.0);
+            if x.abs() > 2.0 || !(10.0..90.0).contains(&y) {
+                pts.push(Vec3::new(x, y, rng.random_range(-0.02..0.02)));
+            }
+        }
+    }
+    let plate_count = pts.len() - wall.len();
+    let t = Iso::from_parts(
+        Translation3::new(3.0, -2.0, 7.0),
+        UnitQuaternion::from_euler_angles(0.2, -0.1, 2.5),
+    );
+    let moved: Vec<Vec3> =
+        pts.iter().map(|p| t.transform_point(&Point3::from(*p)).coords).collect();
+    let up = t.rotation * Vec3::z();
+    let cfg = PlateConfig::default();
+    let p = find_plate(&moved, &up, &cfg).expect("a plate");
+    assert_eq!(&p.on_plate[wall.len()..], vec![true; plate_count].as_slice());
+    // Of the wall, only its base row (z = 0, on the plate's plane) counts as plate.
+    for (w, on) in wall.iter().zip(&p.on_plate) {
+        assert_eq!(*on, w.z < 0.1, "{w:?}");
+    }
+    assert!(p.normal.dot(&up) > (0.05f64).to_radians().cos(), "{:?} vs {up:?}", p.normal);
+    let moved_wall: Vec<Vec3> = moved[..wall.len()].to_vec();
+    assert!(find_plate(&moved_wall, &up, &cfg).is_none(), "a wall alone has no plate");
+    let sideways = t.rotation * Vec3::x();
+    assert!(find_plate(&moved, &sideways, &cfg).is_none(), "no plate faces sideways");
+}

@@ -90,6 +90,9 @@ pub struct MetrologySummary {
     pub width_cv: f64,
     pub pairs: u64,
     pub rejected_points: u64,
+    /// Scan points on the build plate (found as the plane the rest stands on; 0 for a scan
+    /// without one): the datum of the registration's tilt and height, not scored.
+    pub plate_points: u64,
     /// Why the scan could not be evaluated (then the numbers are 0), if so.
     pub problem: Option<String>,
 }

@@ -31,14 +31,16 @@ pub struct TruthStickout {
 }
 serde_row!(TruthStickout, topics::TRUTH_STICKOUT);
 
-/// `/truth/bead`: one as-built bead element (part frame, top surface), stamped when it was
-/// laid (simulation time); written at the end of the run.
+/// `/truth/bead`: one as-built bead element (plate frame, top surface: the crest line),
+/// stamped when it was laid (simulation time); written at the end of the run.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct TruthBead {
     pub t_ns: i64,
     pub layer: u32,
     pub start_mm: Vec<f64>,
     pub end_mm: Vec<f64>,
+    /// The build direction there (unit): from the layer below to the crest.
+    pub up: Vec<f64>,
     pub height_mm: f64,
     pub width_mm: f64,
 }
