@@ -125,7 +125,7 @@ topics! {
         "tracker, per IR frame: torch tip and pool in the image, stick-out in px and mm";
     TRACK_LAYER = "/track/layer", "waam.TrackLayer"/2, 0.0 Hz, 1 rows, Zstd,
         "tracker, per layer: height estimate, mean stick-out and pool temperature, the next slice chosen";
-    METROLOGY_SUMMARY = "/metrology/summary", "waam.MetrologySummary"/1, 0.0 Hz, 1 rows, Zstd,
+    METROLOGY_SUMMARY = "/metrology/summary", "waam.MetrologySummary"/2, 0.0 Hz, 1 rows, Zstd,
         "evaluator: registration of the scan to the CAD, e_avg, e_max, width mean, sigma and sigma/mu";
     METROLOGY_POINT = "/metrology/point", "waam.MetrologyPoint"/2, 0.0 Hz, 10000 rows, Zstd,
         "evaluator, per matched skin pair: bead centre (CAD frame), its error and the width";
@@ -133,7 +133,7 @@ topics! {
         "virtual cell ground truth (truth.mcap only): deposited height, width, length per layer";
     TRUTH_STICKOUT = "/truth/stickout", "waam.TruthStickout"/1, 250.0 Hz, 25 rows, Zstd,
         "virtual cell ground truth (truth.mcap only): wire stick-out while the arc burns";
-    TRUTH_BEAD = "/truth/bead", "waam.TruthBead"/1, 0.0 Hz, 1 rows, Zstd,
+    TRUTH_BEAD = "/truth/bead", "waam.TruthBead"/2, 0.0 Hz, 1 rows, Zstd,
         "virtual cell ground truth (truth.mcap only): the as-built bead elements";
     TRUTH_DEVICE = "/truth/device", "waam.TruthDevice"/1, 0.0 Hz, 1 rows, Zstd,
         "virtual cell ground truth (truth.mcap only): what a virtual device received, on its own clock";
