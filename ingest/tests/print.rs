@@ -1206,14 +1206,14 @@ fn evaluate_measures_the_funnel_as_built() {
     assert_against_truth(&s, &t, [0.1, 0.6, 0.03, 0.04]);
 }
 
-/// Measured: e_avg 0.107 (truth 0.066), e_max 1.372 (1.321), mu(w) 4.981 (5.115), sigma/mu
-/// 12.1% (8.6%: the evaluator's pairs at the sharp folds are narrow); the pose 0.047 mm /
-/// 0.008 deg off the scanner's true offset (the 0.1 mm / 0.1 deg met), up to its
-/// half-turn symmetry (one run of four registered it turned by 180 deg, as well).
+/// Measured: e_avg 0.080 (truth 0.065), e_max 1.330 (1.297), mu(w) 5.045 (5.115), sigma/mu
+/// 8.8% (8.5%); the pose 0.044 mm / 0.003 deg off the scanner's true offset, up to its
+/// half-turn symmetry (one run of four registered it turned by 180 deg, as well). The issue's
+/// targets, but e_max held to 0.15 mm (a maximum: one pair decides it; 0.002-0.06 mm measured).
 #[test]
 fn evaluate_measures_the_diamond_as_built_and_finds_its_pose() {
     let (s, t, mm, deg) = evaluate_against_truth("diamond", 3);
-    assert_against_truth(&s, &t, [0.08, 0.3, 0.04, 0.05]);
+    assert_against_truth(&s, &t, [0.05, 0.15, 0.02, 0.01]);
     assert!(mm < 0.1 && deg < 0.1, "{mm} mm, {deg} deg");
 }
 

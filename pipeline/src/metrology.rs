@@ -690,6 +690,9 @@ pub struct MetricsConfig {
     /// Scan points farther than this from the CAD are not part of the wall (mm).
     pub max_offset_mm: f64,
     /// A right point matches a left one when their feet on the CAD are this close (mm).
+    /// About half a scan's point spacing: at 1 mm a left point near the crest or a fold
+    /// paired with a right one up to 1 mm away along the wall, where the width is another
+    /// (the diamond read sigma/mu 11.7% against a true 8.6%; 8.8% at 0.3 mm).
     pub max_foot_gap_mm: f64,
     /// Scan neighbours of the scan's own surface normal at a point.
     pub scan_neighbours: usize,
@@ -708,7 +711,7 @@ impl Default for MetricsConfig {
         MetricsConfig {
             plane_neighbours: 10,
             max_offset_mm: 5.0,
-            max_foot_gap_mm: 1.0,
+            max_foot_gap_mm: 0.3,
             scan_neighbours: 12,
             max_skin_tilt_deg: 60.0,
             skin_fraction: 0.0,
