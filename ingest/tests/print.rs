@@ -1087,6 +1087,9 @@ fn true_wall(
 fn evaluate_against_truth(part: &str, layers: usize) -> (MetrologySummary, TrueWall, f64, f64) {
     use waam_pipeline::evaluate::{EvaluateConfig, EvaluationRecord, evaluate_run};
     let (dir, report) = print_part(part, layers, FaultsConfig::default());
+    // The evaluation and the truth keep both cores busy for seconds: never beside another
+    // test's print, whose cell keeps time on this host (a mocap count was 3 frames off).
+    let _one = serial();
     let record = EvaluationRecord { part: None, config: EvaluateConfig::default() };
     let (summary, pts) = evaluate_run(&report.path, &record, &dir.path().join("e.mcap")).unwrap();
     assert!(summary.problem.is_none(), "{:?}", summary.problem);
