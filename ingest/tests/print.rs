@@ -1002,6 +1002,8 @@ struct TrueWall {
 
 fn true_wall(
     part: &str,
+    cad: &waam_pipeline::mesh::Mesh,
+    grid: &TriangleGrid,
     beads: &[TruthBead],
     plate_from_part: &Iso,
     max_tilt_deg: f64,
@@ -1023,12 +1025,10 @@ fn true_wall(
             .collect(),
     );
     let min_cos = max_tilt_deg.to_radians().cos();
-    let cad = waam_pipeline::evaluate::cad_of(part).unwrap();
     let mut rng = rand::rngs::SmallRng::seed_from_u64(11);
     let (mut area, mut e_sum, mut e_max, mut w_sum, mut w2_sum) = (0.0, 0.0, 0.0f64, 0.0, 0.0);
     let mut centres = Vec::new();
     let mut dump = String::new();
-    let grid = TriangleGrid::new(&cad, 2.0);
     // Four feet per mm² of CAD, each triangle's share drawn at random inside it.
     for t in &cad.triangles {
         let [a, b, c] = t.map(|i| cad.vertices[i as usize]);
@@ -1115,7 +1115,16 @@ fn evaluate_against_truth(part: &str, layers: usize) -> (MetrologySummary, TrueW
     let plate_from_scan =
         iso_of(&s.plate_from_scan_translation_mm, &s.plate_from_scan_rotation_wxyz);
     let beads: Vec<TruthBead> = truth.read_rows(TimeRange::ALL).unwrap();
-    let wall = true_wall(part, &beads, &plate_from_part, record.config.metrics.max_skin_tilt_deg);
+    let cad = waam_pipeline::evaluate::cad_of(part).unwrap();
+    let grid = TriangleGrid::new(&cad, 2.0);
+    let wall = true_wall(
+        part,
+        &cad,
+        &grid,
+        &beads,
+        &plate_from_part,
+        record.config.metrics.max_skin_tilt_deg,
+    );
     // The registration against the true pose: the worst displacement of the true wall and
     // the rotation between the two.
     let true_cad_from_scan = plate_from_part.inverse() * plate_from_scan;

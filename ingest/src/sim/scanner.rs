@@ -210,8 +210,19 @@ mod tests {
         }
         // Density: the faces' area over the spacing squared, within the stratification's
         // rounding up (ceil of cells per bead).
-        let area: f64 =
-            beads.iter().map(|b| 2.0 * 10.0 * arc_table(5.0, 1.6, b.layer == 1)[ARC_STEPS].1).sum();
+        // Each face's cross-section length by quadrature of the profile (not the sampler's
+        // table): the sum of |d(u, v)| over 100k steps.
+        let arc = |top: bool| {
+            let n = 100_000;
+            (0..n)
+                .map(|i| {
+                    let (t0, t1) = (i as f64 / n as f64, (i + 1) as f64 / n as f64);
+                    let du = 2.5 * (profile(t1, top) - profile(t0, top));
+                    (du * du + (1.6 * (t1 - t0)).powi(2)).sqrt()
+                })
+                .sum::<f64>()
+        };
+        let area: f64 = beads.iter().map(|b| 2.0 * 10.0 * arc(b.layer == 1)).sum();
         let expect = area / (SPACING_MM * SPACING_MM);
         let got = clean.len() as f64;
         assert!(got >= expect && got < expect * 1.25, "{got} points for {expect}");
