@@ -51,12 +51,12 @@ use crate::net::hses::{
 };
 use crate::net::modbus::TpsiServer;
 use crate::protocol::feedback::{Feedback, StatusFlags};
-use crate::protocol::hses::{GroupKind as PositionKind, PositionGroup};
+use crate::protocol::hses::{self as hses_protocol, GroupKind as PositionKind, PositionGroup};
 use crate::sensors::{
     CellView, Clock, SensorSource, Stamped, VirtualClamp, VirtualIrCamera, VirtualLaser,
     VirtualMicrophone, VirtualMocap,
 };
-use crate::sim::controller::{Axes, ControllerEvent, Interpreter, Io};
+use crate::sim::controller::{ArcStartConfirmation, Axes, ControllerEvent, Interpreter, Io};
 use crate::sim::deposition::{Deposition, DepositionModel};
 use crate::sim::weld_source::ArcState;
 use crate::streams::StreamServer;
@@ -421,16 +421,13 @@ impl HsesController for ControllerPort<'_> {
         match byte {
             1..=512 => self.io.input_byte(8 * (byte - 1) + 1),
             1001..=1512 => self.io.output_byte(8 * (byte - 1001) + 1),
-            2701..=2956 => self.io.input_byte(8 * (byte - 2701) + 1),
-            _ => 0,
+            _ => hses_protocol::first_input_of_network_byte(byte)
+                .map_or(0, |first| self.io.input_byte(first)),
         }
     }
 
     fn write_io(&mut self, byte: u16, value: u8) {
-        // The virtual cell's wiring (*assumed*; a real cell's ladder decides): network input
-        // byte 2701 + k drives general-purpose inputs IN#(8k+1)..IN#(8k+8).
-        if let 2701..=2956 = byte {
-            let first = 8 * (byte - 2701) + 1;
+        if let Some(first) = hses_protocol::first_input_of_network_byte(byte) {
             for b in 0..8 {
                 self.io.set_input(first + b, value & (1 << b) != 0);
             }
@@ -497,6 +494,8 @@ pub struct VirtualCell {
     parsed_jobs: std::collections::BTreeMap<String, (String, inform::ParsedJob)>,
     ppd: [Vec<f64>; 3],
     feedback_rate_hz: f64,
+    /// Whether `ARCON` waits for the arc-established input (`devices.controller`).
+    arc_start: Option<ArcStartConfirmation>,
     stickout_mm: f64,
     /// The wire's extension beyond the nominal stick-out at the last step (mm).
     extension_mm: f64,
@@ -656,6 +655,9 @@ impl VirtualCell {
             groups,
             ppd,
             feedback_rate_hz: c.feedback_rate_hz,
+            arc_start: c
+                .arc_established_input
+                .map(|input| ArcStartConfirmation { input, timeout_s: c.arc_start_timeout_s }),
             stickout_mm: cell.tools.get("torch").and_then(|t| t.stickout_mm).unwrap_or(0.0),
             extension_mm: 0.0,
             faults: opts.faults.clone(),
@@ -767,8 +769,11 @@ impl VirtualCell {
 
     fn start_job(&mut self, name: &str) -> std::result::Result<usize, String> {
         let mut jobs = JobStore { ftp: &self.ftp, parsed: &mut self.parsed_jobs };
-        let interp =
+        let mut interp =
             jobs.prepare(name, &self.groups, &self.kin, self.axes).map_err(|p| p.message)?;
+        if let Some(arc) = self.arc_start {
+            interp = interp.with_arc_start_confirmation(arc);
+        }
         let n = interp.instructions();
         self.job = Some(Job { name: name.to_string(), interp, layer: None });
         Ok(n)
@@ -912,9 +917,14 @@ impl VirtualCell {
         let moving = self.hses.running && !self.hses.hold && self.hses.servo_on;
         let mut io_events = Vec::new();
         let mut fault = None;
+        // How long the arms moved this step (the rest they stood).
+        let mut moving_s = 0.0;
         if moving && let Some(job) = self.job.as_mut() {
             let events = match job.interp.advance(dt_s, &mut self.io) {
-                Ok(e) => e,
+                Ok(e) => {
+                    moving_s = job.interp.moving_s();
+                    e
+                }
                 Err(e) => {
                     // A job that cannot go on stops where it is with an alarm; the
                     // controller goes on serving (as a DX200 does).
@@ -1033,7 +1043,15 @@ impl VirtualCell {
                 if let Some(d) = (tip - prev).try_normalize(1e-9) {
                     self.travel = Some(d);
                 }
-                self.world.deposit(layer, prev, tip, dt_s, feed_ipm, t_s);
+                // The step's travel over the time the arms moved, the rest a dwell (a move
+                // that ended at an ARCOF waiting for the arc to go out, or began after an
+                // ARCON's): averaged over the whole step, its speed would be too low. A tip
+                // that moved with no move running (a drifting joint) moved all the step.
+                let move_s = if moving_s > 1e-12 { moving_s.min(dt_s) } else { dt_s };
+                self.world.deposit(layer, prev, tip, move_s, feed_ipm, t_s);
+                if dt_s - move_s > 1e-12 {
+                    self.world.deposit(layer, tip, tip, dt_s - move_s, feed_ipm, t_s);
+                }
             }
             self.last_tip = Some(tip);
             // The true stick-out: nominal, plus how far the tip sits above the bead top just

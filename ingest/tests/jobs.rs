@@ -16,7 +16,7 @@ use waam_ingest::net::hses::{ALARM_JOB_FAULT, ALARM_JOB_REFUSED, HsesClient, JOB
 use waam_ingest::protocol::hses::{
     ControllerStatus, JobName, PositionGroup, ReplyBody, Request, Switch,
 };
-use waam_ingest::sim::controller::{Axes, ControllerEvent, Interpreter, Io};
+use waam_ingest::sim::controller::{ArcStartConfirmation, Axes, ControllerEvent, Interpreter, Io};
 use waam_ingest::virtual_cell::{Ports, VirtualCell, VirtualCellOptions};
 use waam_pipeline::kin::CellKinematics;
 use waam_pipeline::program::from_plan::cell_groups;
@@ -706,4 +706,89 @@ fn a_linear_move_runs_the_tcp_of_the_tool_its_positions_were_taught_with() {
     let (on, ..) = run_linked(&[&tool_job(7)], "TOOLS", dt).unwrap();
     let t7 = on[1].0 - on[0].0;
     assert!((t7 - want).abs() <= 2.0 * dt, "tool 7: {t7:.3} s, the flange's {want:.3} s");
+}
+
+/// A weld's start without motion: `ARCON` on line 10, `OT#(3)` on right after it, a second's
+/// timer, `ARCOF`.
+const ARC_START: &str = "/JOB
+//NAME ARCSTART
+//POS
+///NPOS 0,0,0,0,0,0
+//INST
+///DATE 2026/12/24 08:00
+///ATTR SC,RW
+///GROUP1 RB1
+NOP
+ARCON ASF#(215)
+DOUT OT#(3) ON
+TIMER T=1.00
+ARCOF
+END
+";
+
+/// Runs ARC_START at step `dt` with arc confirmation on `IN#(2041)` (timeout 1.5 s), the
+/// input on from `arc_s` (never if None) to `out_s` (never if None): when `ARCON` asked for
+/// the arc, when `OT#(3)` came on, the end time; or the fault and when it came.
+fn run_arc_start(
+    dt: f64,
+    arc_s: Option<f64>,
+    out_s: Option<f64>,
+) -> Result<(f64, f64, f64), (String, f64)> {
+    let cell = CellConfig::reference();
+    let kin = CellKinematics::from_config(&cell).unwrap();
+    let groups = cell_groups(&cell, true).unwrap();
+    let parsed = [inform::parse(ARC_START).unwrap()];
+    let (program, lines) = inform::link_with_lines(&parsed, "ARCSTART", &groups).unwrap();
+    let mut it = Interpreter::new(kin, program, Axes::default())
+        .unwrap()
+        .with_source(lines)
+        .with_arc_start_confirmation(ArcStartConfirmation { input: 2041, timeout_s: 1.5 });
+    let mut io = Io::default();
+    let (mut t, mut arcon, mut ot3) = (0.0, None, None);
+    while !it.finished() {
+        assert!(t < 20.0, "the job did not end");
+        let after = |s: Option<f64>| s.is_some_and(|s| t + dt > s + 1e-9);
+        io.set_input(2041, after(arc_s) && !after(out_s));
+        let events = it.advance(dt, &mut io).map_err(|e| (e.to_string(), t + dt))?;
+        io.tick(dt);
+        t += dt;
+        for e in events {
+            match e {
+                ControllerEvent::ArcOn { job: 215 } => arcon = arcon.or(Some(t)),
+                ControllerEvent::Output { output: 3, on: true } => ot3 = Some(t),
+                _ => {}
+            }
+        }
+        if arcon.is_some() && ot3.is_none() {
+            assert!(it.waiting(), "ARCON holds the job at {t:.3} s");
+            assert_eq!(it.source_line().map(|l| l.line), Some(10), "the job stands at its ARCON");
+        }
+    }
+    Ok((arcon.unwrap(), ot3.unwrap(), t))
+}
+
+#[test]
+fn arcon_and_arcof_hold_the_job_until_the_arc_is_established_and_out_and_alarm_without() {
+    for dt in [0.004, 0.01] {
+        // The arc established 0.4 s after ARCON and out at 1.7 s: by hand, OT#(3) at 0.4 s,
+        // ARCOF at 1.4 s (the timer's second later), the job's end when the arc is out.
+        let (arcon, ot3, end) = run_arc_start(dt, Some(0.4), Some(1.7)).unwrap();
+        assert!(arcon <= dt + 1e-9, "ARCON at {arcon}");
+        assert!((ot3 - 0.4).abs() <= dt + 1e-9, "OT#(3) at {ot3} s, want 0.4");
+        assert!((end - 1.7).abs() <= 2.0 * dt + 1e-9, "ends at {end} s, want 1.7");
+        // An arc that is already out when ARCOF comes: the end at 1.4 s.
+        let (_, _, end) = run_arc_start(dt, Some(0.4), Some(1.0)).unwrap();
+        assert!((end - 1.4).abs() <= 2.0 * dt + 1e-9, "ends at {end} s, want 1.4");
+        // An arc that never comes: the job stops at its ARCON's line after the timeout.
+        let (why, at) = run_arc_start(dt, None, None).unwrap_err();
+        assert!(why.contains("line 10") && why.contains("arc start failure"), "{why}");
+        assert!(why.contains("IN#(2041)"), "{why}");
+        assert!((at - 1.5).abs() <= dt + 1e-9, "the alarm at {at} s, want 1.5");
+        // An arc 0.1 s too late is a failure too (the timeout holds from ARCON).
+        assert!(run_arc_start(dt, Some(1.6), None).is_err());
+        // An arc that does not go out: ARCOF's line (13) alarms 1.5 s after it, at 2.9 s.
+        let (why, at) = run_arc_start(dt, Some(0.4), None).unwrap_err();
+        assert!(why.contains("line 13") && why.contains("arc end failure"), "{why}");
+        assert!((at - 2.9).abs() <= 2.0 * dt + 1e-9, "the alarm at {at} s, want 2.9");
+    }
 }

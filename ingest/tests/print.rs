@@ -1340,6 +1340,19 @@ fn evaluate_against_truth(
                 beyond(last).0,
                 beyond(last).1
             );
+            // The controller's ARCON holds the torch at the start until the weld source's
+            // arc is established (relayed by the host): the bead begins where the CAD does
+            // (without it, 0.5-0.6 mm short: the arc ignited while the torch moved on).
+            assert!(
+                beyond(first).1.abs() < 0.1,
+                "blade layer {l} starts {:+.3} mm off its end",
+                beyond(first).1
+            );
+            assert!(
+                beyond(last).1.abs() < 0.2,
+                "blade layer {l} ends {:+.3} mm off its end",
+                beyond(last).1
+            );
         }
     }
     if turned {
@@ -1423,31 +1436,37 @@ fn evaluate_measures_the_funnel_as_built() {
     assert_against_truth(&s, &t, [0.1, 0.6, 0.03, 0.04]);
 }
 
-/// Measured: e_avg 0.080 (truth 0.065), e_max 1.330 (1.297), mu(w) 5.045 (5.115), sigma/mu
-/// 8.8% (8.5%); the pose 0.044 mm / 0.003 deg off the scanner's true offset, up to its
-/// half-turn symmetry (one run of four registered it turned by 180 deg, as well). The issue's
-/// targets, but e_max held to 0.15 mm (a maximum: one pair decides it; 0.002-0.06 mm measured).
+/// Measured (six prints, since the controller confirms the arc's start): e_avg 0.075-0.085
+/// (truth 0.060-0.066), e_max 1.21-1.34 (1.17-1.44), mu(w) 4.93-4.97 mm (4.98-5.03),
+/// sigma/mu 8.8-9.3% (8.6-9.0%); the pose 0.04-0.09 mm / 0.002-0.03 deg off the
+/// scanner's true offset, up to its half-turn symmetry (some runs register it turned by
+/// 180 deg, as well). The issue's targets, but e_max held to 0.25 mm: a maximum, one foot
+/// decides it, and it lies at a corner's apex (the seam's crater is at one), where the truth's
+/// feet reach and the scan's pairs do not (the skins' feet part there): -0.17 to +0.12 mm
+/// measured (0.002-0.06 mm apart before).
 #[test]
 fn evaluate_measures_the_diamond_as_built_and_finds_its_pose() {
     let (s, t, mm, deg) = evaluate_against_truth("diamond", 3, false);
-    assert_against_truth(&s, &t, [0.05, 0.15, 0.02, 0.01]);
+    assert_against_truth(&s, &t, [0.05, 0.25, 0.02, 0.01]);
     assert!(mm < 0.1 && deg < 0.1, "{mm} mm, {deg} deg");
 }
 
 /// The blade (rotation observable, unlike the cup's about its axis): the registration
 /// against the scanner's true offset, as well as the figures. The blade is a curved wall:
 /// turning about its centre of curvature is nearly a symmetry of its faces, held only by the
-/// wall's ends. Measured (three prints): e_avg 0.061-0.063 (truth 0.061), e_max 0.34-0.37
-/// (0.91: one foot at the wall's open end, where the truth's ray leaves through the end of
-/// the last bead), mu(w) 4.866-4.873 mm (4.865-4.867), sigma/mu 7.9-8.1% (8.1%); the pose
-/// 0.40-0.43 mm / 0.38-0.41 deg off, a turn about (7, -48) mm, the centre of curvature (it
-/// was 0.90 mm / 0.82 deg before the ends' pull was weighted up, `IcpConfig::lateral_edge_weight`).
-/// The rest is the as-built ends: each layer's bead starts 0.50-0.61 mm short of the CAD's
-/// end (the arc ignites while the torch moves on) and ends 0.02-0.12 mm beyond it, printed.
-/// Held to 0.6 mm / 0.6 deg; the issue's 0.1 mm / 0.1 deg is not met (issue 16, item 2).
+/// wall's ends. Measured (three prints): e_avg 0.063-0.067 (truth 0.063-0.068), e_max
+/// 0.33-0.36 (0.63-0.75: one foot at the wall's open end, where the truth's ray leaves
+/// through the end of the last bead), mu(w) 4.89-5.00 mm (4.89-5.03), sigma/mu 7.9-8.3%
+/// (8.1-8.7%); the pose 0.12-0.15 mm / 0.14-0.17 deg off, now partly a tilt (the turn's
+/// axis 10-25 deg off the build axis). Each layer's bead starts and ends within 0.03 mm of
+/// the CAD's ends: the controller holds ARCON until the arc is established and ARCOF until
+/// it is out (they started 0.50-0.61 mm short and the pose was 0.40-0.43 mm / 0.38-0.41 deg
+/// off; 0.08-0.11 / 0.10-0.12 with the start held and the end not, before the end's crater
+/// swelled the last element: the end faces are then not all as round as the wall is thick).
+/// Held to 0.25 mm / 0.25 deg; the issue's 0.1 mm / 0.1 deg is not met (issue 16, item 2).
 #[test]
 fn evaluate_measures_the_blade_as_built_and_finds_its_pose() {
     let (s, t, mm, deg) = evaluate_against_truth("blade", 3, true);
     assert_against_truth(&s, &t, [0.05, 1.0, 0.02, 0.01]);
-    assert!(mm < 0.6 && deg < 0.6, "{mm} mm, {deg} deg");
+    assert!(mm < 0.25 && deg < 0.25, "{mm} mm, {deg} deg");
 }

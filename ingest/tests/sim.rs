@@ -139,15 +139,28 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
 
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
     // The client is the weld source's fieldbus master: it writes the command block every
-    // cycle, weld start while the job's feedback asks for the arc.
+    // cycle, weld start while the job's feedback asks for the arc, and tells the controller
+    // the arc is established (the source's motion release) on its arc-start input, by a
+    // network input write (the byte of IN#(8k+1)..IN#(8k+8) is 2701 + k), or ARCON waits.
     let mut weld = WeldDriver::connect(addr.modbus).unwrap();
-    let cycle = |weld: &mut WeldDriver, f: Option<Feedback>| {
+    let arc_input = ctl.arc_established_input.expect("the reference cell confirms its arcs");
+    let arc_byte = 2701 + (arc_input - 1) / 8;
+    let arc_bit = 1u8 << ((arc_input - 1) % 8);
+    let mut relayed = false;
+    let mut cycle = |weld: &mut WeldDriver, hses: &mut HsesClient, f: Option<Feedback>| {
         let want = f.is_some_and(|f| f.status.arc_command() && f.status.running());
         if want != weld.weld_start() {
             let job = f.map_or(0, |f| f.reserved[0] as u16);
             weld.command(want, job, 0);
         }
-        weld.cycle(0).unwrap()
+        let state = weld.cycle(0).unwrap();
+        let release = state.status_bits & (1 << 4) != 0;
+        if release != relayed {
+            relayed = release;
+            let value = if release { arc_bit } else { 0 };
+            assert_eq!(request(hses, Request::WriteIo { byte: arc_byte, value }), ReplyBody::Done);
+        }
+        state
     };
     let mut saw_arc = false;
     let mut held = false;
@@ -157,7 +170,7 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
     loop {
         assert!(Instant::now() < deadline, "the job did not finish");
         let last = last_feedback();
-        let state = cycle(&mut weld, last);
+        let state = cycle(&mut weld, &mut hses, last);
         if !saw_arc && last.is_some() && state.current_a > 50.0 {
             saw_arc = true;
             // Hold mid-weld: the job drops its arc request, the robot stops.
@@ -165,19 +178,19 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
             held = true;
             for _ in 0..40 {
                 // 0.8 s of cell time, the master cycling.
-                cycle(&mut weld, last_feedback());
+                cycle(&mut weld, &mut hses, last_feedback());
                 std::thread::sleep(Duration::from_millis(1));
             }
             let a = last_feedback().unwrap();
             assert!(!a.status.arc_command(), "no arc request while held");
             for _ in 0..20 {
-                cycle(&mut weld, last_feedback());
+                cycle(&mut weld, &mut hses, last_feedback());
                 std::thread::sleep(Duration::from_millis(1));
             }
             let b = last_feedback().unwrap();
             assert_eq!(a.r1_pulses, b.r1_pulses, "the robot stands still on hold");
             assert!(b.clock_ms > a.clock_ms);
-            let w = cycle(&mut weld, last_feedback());
+            let w = cycle(&mut weld, &mut hses, last_feedback());
             assert!(w.current_a < 1.0, "arc out on hold: {} A", w.current_a);
             // Release and start again: the job resumes where it stopped.
             assert_eq!(request(&mut hses, Request::Hold(Switch::Off)), ReplyBody::Done);

@@ -228,24 +228,34 @@ pub struct IcpConfig {
     /// observe; along a direction only the edges observe it is all there is, and its step
     /// there does not depend on the weight.
     pub edge_weight: f64,
-    /// The weight of the pull over a *lateral* edge: one whose offset along the surface is
+    /// The weight of a point past a *lateral* edge: one whose offset along the surface is
     /// nearly square to the CAD's build axis (its z; at most `lateral_edge_max_up` of the
     /// offset along it), the end of an open wall. A curved open wall (the blade) slides
     /// along itself, turning about its centre of curvature, with almost no cost to its
     /// faces (their width varies along it by more than the curvature's change), so its ends
-    /// are what observe that direction, and they must be heard over the faces. Closed walls
-    /// have no lateral edges; the top and base edges keep `edge_weight` (the plate datum holds
-    /// the height, and a flaring wall's printed top is not the CAD's crop: every edge at 10
-    /// moved the funnel's e_avg from 0.21 to 0.31 mm against a true 0.21). The blade's scan
-    /// (3 layers) registered 0.90 mm / 0.82 deg off its true pose with its ends at 0.01, and
-    /// 0.40-0.43 mm / 0.38-0.41 deg at 10 (three prints). What is left is the ends' own bias:
-    /// each layer's bead starts about 0.5 mm short of the CAD's end (the arc ignites while
-    /// the torch already moves) and a short end is not pulled, only an overlong one.
+    /// are what observe that direction, and they must be heard over the faces.
+    ///
+    /// With `two_skins`, such a point is of the wall's end face: the CAD's edge offset by half
+    /// the thickness, as the faces are the mid-surface's offsets (a bead's end as round as its
+    /// side), and its residual is its distance from the edge less the half, from both sides:
+    /// an end short of its place pushes as an overlong one pulls, and the two ends centre the
+    /// scan between them. The blade's scan (3 layers, end faces in it) registered 0.12-0.15 mm
+    /// / 0.14-0.17 deg off its true pose (0.08-0.11 / 0.10-0.12 before the end's crater was
+    /// laid: an end face is then not all as round as the wall is thick); with a one-sided
+    /// pull of the points past the edge instead (free within `edge_mm` of it) 0.40-0.43 mm /
+    /// 0.38-0.41 deg without end faces and
+    /// 0.98 mm / 0.89 deg with them (their sides pass the edge by less than `edge_mm` and one
+    /// end's pull wins). Without `two_skins` (a sheet's scan), a point past any edge is
+    /// pulled back over it by its excess with this weight, robustly
+    /// (`lateral_edge_kernel_mm`).
     ///
     /// 10 in [`IcpConfig::wall`] (the evaluator's, whose CAD samples lie 0.1 mm apart); the
     /// default keeps `edge_weight`: with sparse samples (a whole blade in 100k, 0.2 mm apart
     /// and gaps past 0.3 mm) points inside the surface pass for beyond an edge, and at 10 a
-    /// noisy scan of it registered 0.15 mm off.
+    /// noisy scan of it registered 0.15 mm off. Closed walls have no lateral edges; the top
+    /// and base edges keep `edge_weight` (the plate datum holds the height, and a flaring
+    /// wall's printed top is not the CAD's crop: every edge at 10 moved the funnel's e_avg
+    /// from 0.21 to 0.31 mm against a true 0.21).
     pub lateral_edge_weight: f64,
     pub lateral_edge_max_up: f64,
     /// Tukey's kernel on a lateral edge's excess (mm past `edge_mm`): farther, no pull.
@@ -448,6 +458,8 @@ pub fn icp(
         } else {
             0.0
         };
+        // The residual along the sample's normal before the skins' offset (an end face's).
+        let raw: Vec<f64> = used.iter().map(|c| c.1).collect();
         let used: Vec<(Vec3, f64, Vec3)> =
             used.iter().map(|(q, r, n)| (*q, r - r.signum() * half, *n)).collect();
         let new_fitness = used.len() as f64 / pts.len() as f64;
@@ -462,10 +474,16 @@ pub fn icp(
         }
         (fitness, rmse) = (new_fitness, new_rmse);
         if std::env::var_os("WAAM_DEBUG_ICP").is_some() {
+            let lateral = beyond
+                .iter()
+                .flatten()
+                .filter(|a| (*a / a.norm()).z.abs() <= cfg.lateral_edge_max_up)
+                .count();
             eprintln!(
-                "icp it {it} two_skins {} used {} fitness {fitness:.3} rmse {rmse:.3} half {half:.3}",
+                "icp it {it} two_skins {} used {} fitness {fitness:.3} rmse {rmse:.3} half {half:.3} beyond {} lateral {lateral}",
                 cfg.two_skins,
-                used.len()
+                used.len(),
+                beyond.iter().flatten().count()
             );
         }
         // The robust scale of the residuals.
@@ -476,7 +494,29 @@ pub fn icp(
         let c = (cfg.tukey_k * sigma).max(cfg.min_kernel_mm);
         let mut h = Matrix6::<f64>::zeros();
         let mut g = Vector6::<f64>::zeros();
-        for ((q, r, n), beyond) in used.iter().zip(&beyond) {
+        for (((q, r, n), beyond), raw) in used.iter().zip(&beyond).zip(&raw) {
+            // Past a lateral edge of a two-skinned wall: a point of the wall's end face, the
+            // CAD's edge offset by half the thickness as the faces are (a bead's end as round
+            // as its side), so its residual is its distance from the edge less the half: held
+            // from both sides, the scan's ends centre on the CAD's.
+            if cfg.two_skins
+                && let Some(along) = beyond
+                && (along / along.norm()).z.abs() <= cfg.lateral_edge_max_up
+            {
+                let d = along + n * *raw;
+                let dist = d.norm();
+                let e = d / dist;
+                let res = dist - half;
+                let u = res / c;
+                if u.abs() < 1.0 {
+                    let we = (1.0 - u * u).powi(2) * cfg.lateral_edge_weight;
+                    let j =
+                        Vector6::new(q.cross(&e).x, q.cross(&e).y, q.cross(&e).z, e.x, e.y, e.z);
+                    h += j * j.transpose() * we;
+                    g += j * (we * res);
+                }
+                continue;
+            }
             let u = r / c;
             if u.abs() >= 1.0 {
                 continue;
@@ -754,6 +794,12 @@ pub struct MetricsConfig {
     /// Points nearer the CAD than this share of the median distance are also taken as the
     /// top. 0 (the default) keeps all: the tilt is the test.
     pub skin_fraction: f64,
+    /// A skin point whose foot on the CAD lies farther than this from every CAD sample is
+    /// past the CAD's edge: an open wall's end face (seen side-on it passes for a skin, and
+    /// pairs across the end at its narrowing width) or a wall above its CAD's crop. The CAD
+    /// says nothing there: not measured (mm; above the CAD samples' spacing, as
+    /// [`IcpConfig::edge_mm`]; 0 keeps all).
+    pub edge_mm: f64,
 }
 
 impl Default for MetricsConfig {
@@ -765,6 +811,7 @@ impl Default for MetricsConfig {
             scan_neighbours: 12,
             max_skin_tilt_deg: 60.0,
             skin_fraction: 0.0,
+            edge_mm: 0.3,
         }
     }
 }
@@ -793,7 +840,8 @@ pub struct BeadMetrics {
     /// Points on the wall's top or the plate (facing more than `max_skin_tilt_deg` away from
     /// the wall's normal, or nearer the CAD than `skin_fraction` allows).
     pub top_points: usize,
-    /// Scan points not used: too far from the CAD, or a left point without a right match.
+    /// Scan points not used: too far from the CAD or past its edge, or a left point without
+    /// a right match.
     pub rejected: usize,
     pub points: Vec<BeadPoint>,
 }
@@ -812,7 +860,10 @@ pub fn bead_metrics(scan: &[Vec3], surface: &Surface, cfg: &MetricsConfig) -> Re
             let (c, n) = surface.local_plane(p, cfg.plane_neighbours);
             let d = (p - c).dot(&n);
             let faces_up = scan_n.is_some_and(|m| m.dot(&n).abs() < min_cos - 1e-12);
-            (d.abs() <= cfg.max_offset_mm && d.is_finite()).then(|| (d, p - n * d, faces_up))
+            let foot = p - n * d;
+            let past_edge = cfg.edge_mm > 0.0 && surface.nearest(&foot).1 > cfg.edge_mm.powi(2);
+            (d.abs() <= cfg.max_offset_mm && d.is_finite() && !past_edge)
+                .then_some((d, foot, faces_up))
         })
         .collect();
     let mut abs: Vec<f64> = offsets.iter().flatten().map(|o| o.0.abs()).collect();

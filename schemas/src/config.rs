@@ -420,6 +420,22 @@ pub struct ControllerConfig {
     /// Where the controller streams the joint feedback: the recording PC (default loopback).
     #[serde(default = "loopback")]
     pub feedback_host: String,
+    /// The general-purpose input (IN#, 1..=2048) that tells the controller the arc is
+    /// established: `ARCON` holds the job at its line until it is on and `ARCOF` until it is
+    /// off (the controller's arc-start and arc-end confirmation), so the torch leaves neither a
+    /// bead's start before the arc burns nor its end while it still does. The host, as the
+    /// weld source's master, drives it from the source's motion-release bit over HSES
+    /// (IN#(8k+1)..IN#(8k+8) are network input byte 2701 + k). Absent: neither waits.
+    #[serde(default)]
+    pub arc_established_input: Option<u16>,
+    /// How long `ARCON` waits for the arc (and `ARCOF` for its end) before the job stops with an
+    /// arc-start (arc-end) alarm (s, *assumed*: no source gave the controller's detection time).
+    #[serde(default = "default_arc_start_timeout_s")]
+    pub arc_start_timeout_s: f64,
+}
+
+fn default_arc_start_timeout_s() -> f64 {
+    1.5
 }
 
 /// Weld power-source families.
@@ -763,6 +779,15 @@ fn validate_devices(
     c.positive("devices.controller.feedback_rate_hz", controller.feedback_rate_hz)?;
 
     c.non_empty("devices.controller.feedback_host", &controller.feedback_host)?;
+    if let Some(n) = controller.arc_established_input
+        && !(1..=2048).contains(&n)
+    {
+        return Err(c.error(
+            "devices.controller.arc_established_input",
+            format!("expected a general-purpose input in 1..=2048, found {n}"),
+        ));
+    }
+    c.positive("devices.controller.arc_start_timeout_s", controller.arc_start_timeout_s)?;
     let streams = &devices.streams;
     c.non_empty("devices.streams.address", &streams.address)?;
     for (name, port) in [

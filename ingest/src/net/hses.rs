@@ -24,8 +24,8 @@ use std::time::{Duration, Instant};
 use crate::protocol::hses::RequestPacket;
 use crate::protocol::hses::{
     AlarmData, ControllerStatus, Failure, IO_RANGES, PositionData, PositionGroup, ReplyBody,
-    ReplyPacket, Request, RequestKind, Switch, added_status, decode_reply, decode_request,
-    encode_reply, encode_request, reply_status,
+    ReplyPacket, Request, RequestKind, Switch, added_status, decode_header, decode_reply,
+    decode_request, encode_reply, encode_request, reply_status,
 };
 use crate::{Error, Result};
 
@@ -319,19 +319,46 @@ impl HsesServer {
     }
 }
 
+/// The request id a reply datagram answers (None for what is not a reply's header).
+fn reply_id(datagram: &[u8]) -> Option<u8> {
+    decode_header(datagram).ok().map(|(h, _)| h.request_id)
+}
+
 /// The driver's HSES client.
 #[derive(Debug)]
 pub struct HsesClient {
     socket: UdpSocket,
     server: SocketAddr,
     next_id: u8,
+    /// Replies that came while another was awaited (a status poll's during a write), by
+    /// request id, newest last; at most [`HsesClient::KEPT_REPLIES`].
+    kept: Vec<(u8, Vec<u8>)>,
 }
 
 impl HsesClient {
     pub fn connect(server: SocketAddr) -> Result<Self> {
         let socket = UdpSocket::bind("127.0.0.1:0").map_err(|e| io("bind 127.0.0.1:0", e))?;
         socket.set_nonblocking(true).map_err(|e| io("set_nonblocking", e))?;
-        Ok(HsesClient { socket, server, next_id: 0 })
+        Ok(HsesClient { socket, server, next_id: 0, kept: Vec::new() })
+    }
+
+    /// How many replies to other requests are kept while one is awaited.
+    pub const KEPT_REPLIES: usize = 16;
+
+    /// The kept reply to request `id`, if one came while another was awaited.
+    fn kept_reply(&mut self, id: u8, kind: RequestKind) -> Option<ReplyBody> {
+        let i = self.kept.iter().position(|(k, _)| *k == id)?;
+        let (_, bytes) = self.kept.remove(i);
+        decode_reply(&bytes, kind).ok().map(|r| r.body)
+    }
+
+    /// Keeps a reply to another request than the one awaited.
+    fn keep(&mut self, id: u8, bytes: &[u8]) {
+        self.kept.retain(|(k, _)| *k != id);
+        if self.kept.len() == Self::KEPT_REPLIES {
+            self.kept.remove(0);
+        }
+        self.kept.push((id, bytes.to_vec()));
     }
 
     /// Sends a request; returns its id for [`HsesClient::reply`].
@@ -345,12 +372,19 @@ impl HsesClient {
 
     /// The reply to request `id` if it has arrived (older replies are passed over).
     pub fn try_reply(&mut self, id: u8, kind: RequestKind) -> Result<Option<ReplyBody>> {
+        if let Some(body) = self.kept_reply(id, kind) {
+            return Ok(Some(body));
+        }
         let mut buf = [0u8; 1024];
         loop {
             match self.socket.recv_from(&mut buf) {
                 Ok((n, _)) => {
-                    let Ok(r) = decode_reply(&buf[..n], kind) else { continue };
-                    if r.request_id == id {
+                    let Some(rid) = reply_id(&buf[..n]) else { continue };
+                    if rid != id {
+                        self.keep(rid, &buf[..n]);
+                        continue;
+                    }
+                    if let Ok(r) = decode_reply(&buf[..n], kind) {
                         return Ok(Some(r.body));
                     }
                 }
@@ -380,14 +414,22 @@ impl HsesClient {
 
     /// The reply to request `id`, waiting at most `timeout` (bounded: the cell's time).
     pub fn reply(&mut self, id: u8, kind: RequestKind, timeout: Duration) -> Result<ReplyBody> {
+        if let Some(body) = self.kept_reply(id, kind) {
+            return Ok(body);
+        }
         let deadline = Instant::now() + timeout;
         let mut buf = [0u8; 1024];
         loop {
             match self.socket.recv_from(&mut buf) {
                 Ok((n, _)) => {
-                    // A late reply to an earlier request (of another kind) is passed over.
-                    let Ok(r) = decode_reply(&buf[..n], kind) else { continue };
-                    if r.request_id == id {
+                    // A reply to another request (a status poll still awaited) is kept for
+                    // its own reader.
+                    let Some(rid) = reply_id(&buf[..n]) else { continue };
+                    if rid != id {
+                        self.keep(rid, &buf[..n]);
+                        continue;
+                    }
+                    if let Ok(r) = decode_reply(&buf[..n], kind) {
                         return Ok(r.body);
                     }
                 }

@@ -25,13 +25,18 @@ use super::tracker::{LiveTracker, Tracked};
 use crate::Result;
 use crate::clock::CellClock;
 use crate::protocol::feedback::{SequenceEvent, StatusFlags};
-use crate::protocol::hses::{ReplyBody, Request, RequestKind, Switch};
+use crate::protocol::hses::{ReplyBody, Request, RequestKind, Switch, network_byte_of_input};
+use crate::protocol::weldcom::StatusBits;
 use crate::sensors::{Stamped, VirtualMicrophone};
 use crate::streams::StreamClient;
 use crate::watch::{StreamWatch, WatchEvent};
 
 /// How long an HSES command may take to be answered (host time).
 pub const HSES_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// How long the arc-established relay waits for the controller to confirm its write (host
+/// time; the poll loop waits with it).
+const ARC_RELAY_TIMEOUT: Duration = Duration::from_millis(200);
 /// How often the controller's status is polled over HSES (cell time).
 pub const STATUS_PERIOD_S: f64 = 0.1;
 
@@ -154,6 +159,8 @@ pub(crate) struct State {
     pub device_now_ns: i64,
     /// The newest in-order joints: time (host clock), R2's and S1's (rad).
     pub last_joints: Option<(i64, Vec<f64>, Vec<f64>)>,
+    /// The arc-established input as last written to the controller.
+    pub arc_established: bool,
 }
 
 /// A print session on one cell.
@@ -190,6 +197,9 @@ pub(crate) struct Session {
     pub pending_ir: Vec<IrFrame>,
     /// The newest frame the tracker has seen.
     pub last_fed_ir_ns: Option<i64>,
+    /// The controller's arc-established input (`devices.controller.arc_established_input`):
+    /// its number, and the network input byte and bit that drive it.
+    pub arc_established_input: Option<(u16, u16, u8)>,
 }
 
 fn watched(
@@ -282,6 +292,10 @@ impl Session {
             arc_seen: false,
             pending_ir: Vec::new(),
             last_fed_ir_ns: None,
+            arc_established_input: d
+                .controller
+                .arc_established_input
+                .and_then(|n| network_byte_of_input(n).map(|(byte, bit)| (n, byte, bit))),
         })
     }
 
@@ -489,6 +503,34 @@ impl Session {
         self.event(now, RunEventKind::ArcOff, source, message)
     }
 
+    /// Drives the controller's arc-established input (when the cell has one) to `on` if it
+    /// is not already: one network-input write over HSES. Turning it on is a run event (its
+    /// time against the `ARCON`'s is the arc's start delay); a write the controller does not
+    /// confirm is a fault (its `ARCON` or `ARCOF` then ends in an alarm).
+    fn relay_arc_established(&mut self, on: bool, t: i64) -> Result<()> {
+        let Some((input, byte, bit)) = self.arc_established_input else { return Ok(()) };
+        if self.passive || self.state.arc_established == on {
+            return Ok(());
+        }
+        self.state.arc_established = on;
+        let value = if on { bit } else { 0 };
+        match self.drivers.hses.call(Request::WriteIo { byte, value }, ARC_RELAY_TIMEOUT) {
+            Ok(_) if on => self.event(
+                t,
+                RunEventKind::Note,
+                "weld driver",
+                format!("arc established (the weld source's motion release): IN#({input}) on"),
+            ),
+            Ok(_) => Ok(()),
+            Err(e) => self.event(
+                t,
+                RunEventKind::Fault,
+                "hses driver",
+                format!("arc-established input IN#({input}) not written: {e}"),
+            ),
+        }
+    }
+
     /// What the weld master's cycles brought: state rows, or the source not answering.
     fn weld_results(&mut self) -> Result<()> {
         for (t, res) in self.drivers.weld.drain() {
@@ -516,6 +558,12 @@ impl Session {
                         (RunEventKind::ArcOff, "the weld source reports the arc out")
                     };
                     self.event(t, kind, "weld monitor", what.into())?;
+                }
+                // Arc confirmation: the source's motion release (its arc established),
+                // relayed to the controller's input: its ARCON waits for it on, its ARCOF off.
+                if !self.passive {
+                    let release = row.status_bits & StatusBits::MOTION_RELEASE != 0;
+                    self.relay_arc_established(release, t)?;
                 }
                 if row.error_code != self.state.weld_error {
                     self.state.weld_error = row.error_code;

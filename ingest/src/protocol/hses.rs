@@ -128,6 +128,19 @@ pub const IO_RANGES: [(&str, u16, u16, bool); 3] = [
     ("network input", 2701, 2956, true),
 ];
 
+/// The cell's wiring of the network inputs (*assumed*; a real cell's ladder decides): network
+/// input byte 2701 + k drives general-purpose inputs `IN#(8k+1)`..`IN#(8k+8)`, lowest in bit 0.
+/// The first input a network byte drives (None for a byte that is not a network input).
+pub fn first_input_of_network_byte(byte: u16) -> Option<u16> {
+    (2701..=2956).contains(&byte).then(|| 8 * (byte - 2701) + 1)
+}
+
+/// The network input byte that drives `IN#(n)` on the cell's wiring, and `n`'s bit in it
+/// (None past the 2048 inputs the 256 network bytes reach).
+pub fn network_byte_of_input(n: u16) -> Option<(u16, u8)> {
+    (1..=2048).contains(&n).then(|| (2701 + (n - 1) / 8, 1 << ((n - 1) % 8)))
+}
+
 /// Length of the alarm record of an alarm read reply (bytes).
 pub const ALARM_DATA_LEN: usize = 60;
 

@@ -155,6 +155,20 @@ enum Hold {
     Input { input: u16, on: bool, left_s: Option<f64> },
     /// `PWAIT SUBn`: until parallel task `task` has ended.
     Task { task: u8 },
+    /// `ARCON` with arc-start confirmation: until the arc-established input is on, at most
+    /// `left_s` more (then the job stops with an arc-start alarm).
+    ArcStart { input: u16, left_s: f64 },
+    /// `ARCOF` with it: until the input is off (the arc is out), at most `left_s` more (then
+    /// an arc-end alarm: a source that does not put its arc out, a wire stuck in the pool).
+    ArcEnd { input: u16, left_s: f64 },
+}
+
+/// Arc confirmation: the input that says the arc is established; `ARCON` waits for it to come
+/// on (the arc struck) and `ARCOF` for it to go off (the arc out), each at most `timeout_s`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArcStartConfirmation {
+    pub input: u16,
+    pub timeout_s: f64,
 }
 
 /// A job running on a parallel task (`PSTART`): its interpreter and the groups it moves.
@@ -234,6 +248,11 @@ pub struct Interpreter {
     source: Vec<SourceLine>,
     /// Where a parallel task's fault lies (its own job's line).
     task_fault: Option<SourceLine>,
+    /// Whether `ARCON` waits for the arc (none: it goes on at once).
+    arc_start: Option<ArcStartConfirmation>,
+    /// Of the last [`Self::advance`]: how long a move of this job (or a parallel one) ran.
+    moving_s: f64,
+    tasks_moving_s: f64,
 }
 
 impl Interpreter {
@@ -284,6 +303,9 @@ impl Interpreter {
             tasks: BTreeMap::new(),
             source: Vec::new(),
             task_fault: None,
+            arc_start: None,
+            moving_s: 0.0,
+            tasks_moving_s: 0.0,
         })
     }
 
@@ -291,6 +313,15 @@ impl Interpreter {
     /// [`waam_pipeline::program::inform::link_with_lines`] gives them) instead of its index.
     pub fn with_source(mut self, source: Vec<SourceLine>) -> Self {
         self.source = source;
+        self
+    }
+
+    /// The interpreter whose `ARCON` holds the job until `arc` confirms the arc (its input on)
+    /// and whose `ARCOF` holds it until the arc is out (the input off), so the torch neither
+    /// leaves a bead's start before the arc burns nor its end while it still does; either
+    /// stops the job with an alarm after `arc.timeout_s`. Parallel jobs it starts confirm alike.
+    pub fn with_arc_start_confirmation(mut self, arc: ArcStartConfirmation) -> Self {
+        self.arc_start = Some(arc);
         self
     }
 
@@ -642,6 +673,13 @@ impl Interpreter {
         Ok(())
     }
 
+    /// Of the last [`Self::advance`]: how long the job's moves ran (s; the longest of its own
+    /// and its parallel jobs'). The rest of the step the arms stood (at a `TIMER`, a `WAIT`, an
+    /// `ARCON` waiting for its arc, the job's end): what a weld laid then is a dwell's.
+    pub fn moving_s(&self) -> f64 {
+        self.moving_s.max(self.tasks_moving_s)
+    }
+
     /// Whether the job stands at a `TIMER` or `WAIT` line.
     pub fn waiting(&self) -> bool {
         self.hold.is_some()
@@ -652,6 +690,8 @@ impl Interpreter {
     /// happened besides motion.
     pub fn advance(&mut self, dt_s: f64, io: &mut Io) -> Result<Vec<ControllerEvent>> {
         let mut events = Vec::new();
+        self.moving_s = 0.0;
+        self.tasks_moving_s = 0.0;
         self.advance_tasks(dt_s, io, &mut events)?;
         let mut budget = dt_s;
         while !self.finished {
@@ -669,6 +709,30 @@ impl Interpreter {
                             return Ok(events);
                         }
                         budget -= left_s;
+                    }
+                    Hold::ArcStart { input, left_s } => {
+                        if !io.input(input) {
+                            if budget >= left_s {
+                                return Err(self.fault(format!(
+                                    "ARCON: arc start failure, no arc established (IN#({input}) off) within {:.2} s",
+                                    self.arc_start.map_or(0.0, |a| a.timeout_s)
+                                )));
+                            }
+                            self.hold = Some(Hold::ArcStart { input, left_s: left_s - budget });
+                            return Ok(events);
+                        }
+                    }
+                    Hold::ArcEnd { input, left_s } => {
+                        if io.input(input) {
+                            if budget >= left_s {
+                                return Err(self.fault(format!(
+                                    "ARCOF: arc end failure, the arc still established (IN#({input}) on) after {:.2} s",
+                                    self.arc_start.map_or(0.0, |a| a.timeout_s)
+                                )));
+                            }
+                            self.hold = Some(Hold::ArcEnd { input, left_s: left_s - budget });
+                            return Ok(events);
+                        }
                     }
                     Hold::Input { input, on, left_s } => {
                         if io.input(input) != on {
@@ -693,6 +757,7 @@ impl Interpreter {
             if let Some(mut mv) = self.active.take() {
                 let left = mv.duration_s - mv.elapsed_s;
                 if budget < left {
+                    self.moving_s += budget;
                     mv.elapsed_s += budget;
                     let u = mv.elapsed_s / mv.duration_s;
                     self.apply(&mv, u)?;
@@ -700,6 +765,7 @@ impl Interpreter {
                     return Ok(events);
                 }
                 budget -= left;
+                self.moving_s += left;
                 self.apply(&mv, 1.0)?;
                 self.pc += 1;
                 continue;
@@ -738,7 +804,15 @@ impl Interpreter {
                 }
                 Instruction::ArcOn(w) => {
                     events.push(ControllerEvent::ArcOn { job: job(w)? });
-                    self.pc += 1;
+                    match self.arc_start {
+                        Some(a) => {
+                            self.hold = Some(Hold::ArcStart {
+                                input: a.input,
+                                left_s: a.timeout_s.max(0.0),
+                            })
+                        }
+                        None => self.pc += 1,
+                    }
                 }
                 Instruction::ArcSet(w) => {
                     events.push(ControllerEvent::ArcSet { job: job(w)? });
@@ -746,7 +820,13 @@ impl Interpreter {
                 }
                 Instruction::ArcOff => {
                     events.push(ControllerEvent::ArcOff);
-                    self.pc += 1;
+                    match self.arc_start {
+                        Some(a) => {
+                            self.hold =
+                                Some(Hold::ArcEnd { input: a.input, left_s: a.timeout_s.max(0.0) })
+                        }
+                        None => self.pc += 1,
+                    }
                 }
                 Instruction::Comment(_) => self.pc += 1,
                 Instruction::Wait { seconds } => {
@@ -783,9 +863,10 @@ impl Interpreter {
                     }
                     // Its messages name its own job's lines.
                     let source = self.source_line().map(|s| s.task.clone()).unwrap_or_default();
-                    let it = Interpreter::new(self.kin.clone(), *program, self.axes)
+                    let mut it = Interpreter::new(self.kin.clone(), *program, self.axes)
                         .map_err(|e| self.fault(format!("PSTART: {e}")))?
                         .with_source(source);
+                    it.arc_start = self.arc_start;
                     self.tasks.insert(task, Task { it: Box::new(it), moves });
                     self.pc += 1;
                 }
@@ -821,7 +902,10 @@ impl Interpreter {
                 }
             }
             match task.it.advance(dt_s, io) {
-                Ok(e) => events.extend(e.into_iter().filter(|e| *e != ControllerEvent::Finished)),
+                Ok(e) => {
+                    self.tasks_moving_s = self.tasks_moving_s.max(task.it.moving_s());
+                    events.extend(e.into_iter().filter(|e| *e != ControllerEvent::Finished))
+                }
                 Err(e) => {
                     self.task_fault = task.it.fault_source().cloned();
                     result = Err(e);

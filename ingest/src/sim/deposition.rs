@@ -120,6 +120,13 @@ impl LayerStats {
 /// Length of the bead elements the as-built geometry is kept in (mm).
 pub const ELEMENT_MM: f64 = 1.0;
 
+/// Below this travel speed the torch dwells (mm/s, *assumed*: far below any travel speed of
+/// REFERENCE.md §7, 7-15 mm/s): the wire it melts there swells the bead under it (the end's
+/// crater while `ARCOF` waits for the arc to go out) or, before a layer has a bead, its first
+/// element (the start while `ARCON` waits for the arc), at the bead's own proportions. The
+/// height model's speed law would make a near-standing step a spike.
+pub const DWELL_SPEED_MM_S: f64 = 0.5;
+
 /// The part as built so far.
 #[derive(Debug, Clone)]
 pub struct Deposition {
@@ -154,6 +161,10 @@ pub struct Deposition {
     layer_start: Vec<(u32, usize)>,
     /// Element of the previous layer found last (the search starts there).
     hint: usize,
+    /// Wire melted while the torch dwelt at a bead's start, not yet laid into an element
+    /// (mm³), and the bead's first element once it is there.
+    dwell_mm3: f64,
+    dwell_first: Option<usize>,
 }
 
 impl Deposition {
@@ -197,6 +208,8 @@ impl Deposition {
             plate_z_mm,
             layer_start: Vec::new(),
             hint: 0,
+            dwell_mm3: 0.0,
+            dwell_first: None,
         }
     }
 
@@ -304,6 +317,11 @@ impl Deposition {
         t_s: f64,
     ) -> Option<Bead> {
         if self.layer_start.last().is_none_or(|(l, _)| *l != layer) {
+            // A start's dwell whose bead never grew a second element: into its only one.
+            if let Some(at) = self.dwell_first.take() {
+                let v = std::mem::take(&mut self.dwell_mm3);
+                self.swell(at, v);
+            }
             self.layer_start.push((layer, self.beads.len()));
             self.hint = 0;
             self.layer_stats.push(LayerStats {
@@ -312,13 +330,34 @@ impl Deposition {
                 ..LayerStats::default()
             });
         }
-        let d = (to - from).norm();
-        if d < 1e-6 || dt_s <= 0.0 {
+        if dt_s <= 0.0 {
             return None;
         }
+        let d = (to - from).norm();
         let v = d / dt_s;
         let share = self.feed_share();
         let feed_ipm = feed_ipm * share;
+        if v < DWELL_SPEED_MM_S {
+            let melted = self.wire_area_mm2 * feed_ipm * 25.4 / 60.0 * dt_s;
+            self.volume_mm3 += melted;
+            // At the end of the layer's last element: its crater. Anywhere else the torch
+            // stands at a bead's start: held for the bead's first element.
+            let in_layer = self.layer_start.last().is_some_and(|(_, s)| self.beads.len() > *s);
+            match self.beads.last() {
+                Some(b) if in_layer && (b.end - to).norm() < 0.5 * b.width_mm.max(1.0) => {
+                    let last = self.beads.len() - 1;
+                    let short = (b.end - b.start).norm() < 0.2;
+                    let at = if short && last > self.layer_start.last().map_or(0, |x| x.1) {
+                        last - 1
+                    } else {
+                        last
+                    };
+                    self.swell(at, melted);
+                }
+                _ => self.dwell_mm3 += melted,
+            }
+            return None;
+        }
         let (h0, _) = self.nominal_bead(v, feed_ipm);
         // Ornstein-Uhlenbeck step over the distance travelled.
         let theta = d / self.model.variation_length_mm;
@@ -361,9 +400,36 @@ impl Deposition {
                 last.end = top;
                 last.t_s = t_s;
             }
-            _ => self.beads.push(step),
+            _ => {
+                self.beads.push(step);
+                // A dwell at the start goes into the bead's first element once it is whole.
+                let first = self.beads.len() - 1;
+                if self.dwell_mm3 > 0.0 {
+                    match self.dwell_first {
+                        None => self.dwell_first = Some(first),
+                        Some(at) => {
+                            let v = std::mem::take(&mut self.dwell_mm3);
+                            self.swell(at, v);
+                            self.dwell_first = None;
+                        }
+                    }
+                }
+            }
         }
         Some(step)
+    }
+
+    /// Swells element `at` by `volume_mm3` at its proportions: its height and width grow by
+    /// the square root of its cross-section's growth.
+    fn swell(&mut self, at: usize, volume_mm3: f64) {
+        let b = &mut self.beads[at];
+        let area = b.width_mm * b.height_mm / 1.5;
+        let l = (b.end - b.start).norm();
+        if area > 0.0 && l > 0.0 {
+            let s = (1.0 + volume_mm3 / (area * l)).sqrt();
+            b.height_mm *= s;
+            b.width_mm *= s;
+        }
     }
 
     /// Mean bead height of a layer (mm), the truth the tracker estimates.
@@ -419,6 +485,49 @@ mod tests {
         // Volume: (π 1.2²/4) · (110 · 25.4/60 mm/s) / 9 mm/s = 2/3 w h.
         let area = std::f64::consts::PI * 1.44 / 4.0 * (110.0 * 25.4 / 60.0) / 9.0;
         assert!((2.0 / 3.0 * w * h - area).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_dwelling_torch_swells_the_bead_where_it_stands_by_the_wire_it_melts() {
+        let materials = MaterialTable::reference();
+        let m = materials.get("ER4043").unwrap();
+        let model = DepositionModel {
+            height_sigma: 0.0,
+            feed_slip: (0.0, 0.0),
+            ..DepositionModel::default()
+        };
+        let mut moving = Deposition::new(model.clone(), m, 110.0, 1, 0.0);
+        let mut dwelling = moving.clone();
+        let dt = 0.004;
+        let at = |k: usize| Vec3::new(9.0 * dt * k as f64, 0.0, 0.0);
+        // 50 ms standing at the start, 5 mm at 9 mm/s, 80 ms standing at the end.
+        for _ in 0..13 {
+            assert!(dwelling.deposit(0, at(0), at(0), dt, 110.0, 0.0).is_none());
+        }
+        let steps = (5.0 / (9.0 * dt)) as usize;
+        for k in 0..steps {
+            moving.deposit(0, at(k), at(k + 1), dt, 110.0, 0.0);
+            dwelling.deposit(0, at(k), at(k + 1), dt, 110.0, 0.0);
+        }
+        for _ in 0..20 {
+            dwelling.deposit(0, at(steps), at(steps), dt, 110.0, 0.0);
+        }
+        // The wire melted standing, by hand: pi 1.2²/4 mm² at 110 ipm (x 25.4/60 mm/s).
+        let melt = |s: f64| std::f64::consts::PI * 1.44 / 4.0 * 110.0 * 25.4 / 60.0 * s;
+        let extra = dwelling.volume_mm3 - moving.volume_mm3;
+        assert!((extra - melt(0.052) - melt(0.080)).abs() < 1e-9, "{extra}");
+        // Laid where the torch stood, at the bead's proportions: the first element holds
+        // the start's, the last the end's; the others are untouched.
+        let vol = |b: &Bead| b.width_mm * b.height_mm / 1.5 * (b.end - b.start).norm();
+        let (a, b) = (moving.layer_beads(0), dwelling.layer_beads(0));
+        assert_eq!(a.len(), b.len());
+        let n = a.len();
+        assert!((vol(&b[0]) - vol(&a[0]) - melt(0.052)).abs() < 1e-9);
+        assert!((vol(&b[n - 1]) - vol(&a[n - 1]) - melt(0.080)).abs() < 1e-9);
+        assert!((b[0].height_mm / b[0].width_mm - a[0].height_mm / a[0].width_mm).abs() < 1e-12);
+        for k in 1..n - 1 {
+            assert_eq!(a[k], b[k]);
+        }
     }
 
     #[test]

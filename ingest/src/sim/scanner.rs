@@ -6,6 +6,9 @@
 //! `t` (0 its base, 1 its crest); the top layer's upper half is a quarter ellipse from the
 //! widest point to the crest, `u(t) = w/2 sqrt(1 - (2t - 1)²)`, meeting the side without a kink.
 //!
+//! Where a bead begins or ends in the open (an open wall's ends) its end face is that
+//! cross-section turned half round about the build direction; a closed wall's seam shows none.
+//!
 //! Points are spread uniformly over that surface and the plate around it (stratified: one per
 //! cell of [`SPACING_MM`] along the bead and along the cross-section's arc), as a fused scan
 //! mesh sampled by area would be. A [`Scan`] takes frames from the scanner's true poses: each
@@ -125,6 +128,76 @@ fn face_samples(beads: &[Bead], rng: &mut SmallRng) -> Vec<Sample> {
         }
     }
     out
+}
+
+/// The end faces of the wall's beads with their normals, noise-free (plate frame): where a
+/// bead begins or ends in the open (an open wall's ends, a bead broken off), its cross-section
+/// turned half round about the build direction at its end (*assumed* shape: a bead's end as
+/// round as its side, no start hump or end crater). Where a bead's end runs into its own
+/// layer (a closed wall's seam) it has no face to show.
+fn cap_samples(beads: &[Bead], rng: &mut SmallRng) -> Vec<Sample> {
+    let top_layer = beads.iter().map(|b| b.layer).max();
+    let linked = |a: &Bead, b: &Bead| a.layer == b.layer && (b.start - a.end).norm() < 1e-9;
+    let mut out = Vec::new();
+    for (i, b) in beads.iter().enumerate() {
+        let begins = i == 0 || !linked(&beads[i - 1], b);
+        let ends = beads.get(i + 1).is_none_or(|n| !linked(b, n));
+        for (open, at, out_dir) in
+            [(begins, b.start, b.start - b.end), (ends, b.end, b.end - b.start)]
+        {
+            let Some(o) = out_dir.try_normalize(1e-9) else { continue };
+            if !open || runs_into_its_layer(beads, i, &at, b.width_mm) {
+                continue;
+            }
+            let top = Some(b.layer) == top_layer;
+            let side = o.cross(&b.up).try_normalize(1e-9).unwrap_or_else(Vec3::x);
+            let table = arc_table(b.width_mm, b.height_mm, top);
+            let arc = table[ARC_STEPS].1;
+            let m = (arc / SPACING_MM).ceil().max(1.0) as usize;
+            for j in 0..m {
+                let t = t_at(&table, (j as f64 + rng.random_range(0.0..1.0)) / m as f64 * arc);
+                let r = 0.5 * b.width_mm * profile(t, top);
+                // Half a turn at radius r: cells of the spacing along it.
+                let k_n = (std::f64::consts::PI * r / SPACING_MM).ceil().max(1.0) as usize;
+                for k in 0..k_n {
+                    let phi = std::f64::consts::PI
+                        * ((k as f64 + rng.random_range(0.0..1.0)) / k_n as f64 - 0.5);
+                    let radial = o * phi.cos() + side * phi.sin();
+                    let p = at - b.up * (b.height_mm * (1.0 - t)) + radial * r;
+                    let normal =
+                        radial * b.height_mm - b.up * (0.5 * b.width_mm * profile_slope(t, top));
+                    out.push(Sample { p, n: normal.try_normalize(1e-12).unwrap_or(b.up) });
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Whether the end `at` of element `i` lies within its bead's half-width of an element of its
+/// own layer other than the few behind it in its chain (a closed path's start under its end).
+fn runs_into_its_layer(beads: &[Bead], i: usize, at: &Vec3, width_mm: f64) -> bool {
+    let layer = beads[i].layer;
+    // The chain's own elements within two widths of this end do not count.
+    let near_chain = |k: usize| {
+        let (lo, hi) = (i.min(k), i.max(k));
+        let mut len = 0.0;
+        for e in &beads[lo..=hi] {
+            if e.layer != layer {
+                return false;
+            }
+            len += (e.end - e.start).norm();
+            if len > 2.0 * width_mm {
+                return false;
+            }
+        }
+        true
+    };
+    beads.iter().enumerate().any(|(k, e)| {
+        e.layer == layer
+            && crate::sim::deposition::segment_distance(&e.start, &e.end, at) < 0.5 * width_mm
+            && !near_chain(k)
+    })
 }
 
 /// How far around the part the scan keeps the plate (mm, *assumed*: a lab crops its scan to
@@ -272,6 +345,7 @@ impl Scan {
     /// The surface of `beads` (plate frame) and the plate around them.
     pub fn new(beads: &[Bead], rng: &mut SmallRng) -> Scan {
         let mut samples = face_samples(beads, rng);
+        samples.extend(cap_samples(beads, rng));
         samples.extend(plate(beads, rng).into_iter().map(|p| Sample { p, n: Vec3::z() }));
         Scan {
             seen: vec![false; samples.len()],
@@ -371,6 +445,55 @@ mod tests {
         let expect = area / (SPACING_MM * SPACING_MM);
         let got = clean.len() as f64;
         assert!(got >= expect && got < expect * 1.25, "{got} points for {expect}");
+    }
+
+    #[test]
+    fn an_open_walls_ends_show_their_faces_and_a_closed_walls_seam_none() {
+        let beads = [bead(0, 1.6), bead(1, 3.2)];
+        let mut rng = SmallRng::seed_from_u64(4);
+        let caps = cap_samples(&beads, &mut rng);
+        // Every point beyond an end, at the profile's radius from the end's axis, its normal
+        // pointing away from the axis and outward.
+        for c in &caps {
+            let (top, t) =
+                if c.p.z > 1.6 { (true, (c.p.z - 1.6) / 1.6) } else { (false, c.p.z / 1.6) };
+            let axis_x = if c.p.x < 5.0 { 0.0 } else { 10.0 };
+            let r = ((c.p.x - axis_x).powi(2) + c.p.y.powi(2)).sqrt();
+            assert!((r - 2.5 * profile(t, top)).abs() < 3e-3, "{c:?}");
+            assert!((c.p.x - axis_x) * (axis_x - 5.0) >= -1e-9, "beyond its end: {c:?}");
+            let radial = Vec3::new(c.p.x - axis_x, c.p.y, 0.0);
+            assert!(c.n.dot(&radial) >= -1e-9, "{c:?}");
+        }
+        // Density: four half turns of the cross-section (Pappus: pi times the integral of
+        // the radius along the arc), by quadrature here.
+        let half_turn = |top: bool| {
+            let n = 100_000;
+            (0..n)
+                .map(|i| {
+                    let (t0, t1) = (i as f64 / n as f64, (i + 1) as f64 / n as f64);
+                    let (r0, r1) = (2.5 * profile(t0, top), 2.5 * profile(t1, top));
+                    let ds = ((r1 - r0).powi(2) + (1.6 * (t1 - t0)).powi(2)).sqrt();
+                    std::f64::consts::PI * 0.5 * (r0 + r1) * ds
+                })
+                .sum::<f64>()
+        };
+        let expect = 2.0 * (half_turn(false) + half_turn(true)) / (SPACING_MM * SPACING_MM);
+        let got = caps.len() as f64;
+        assert!(got >= expect && got < expect * 1.3, "{got} cap points for {expect}");
+        // A closed square (10 mm sides, one layer): its start lies under its end, no faces.
+        let corners = [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0), (0.0, 0.0)];
+        let square: Vec<Bead> = corners
+            .windows(2)
+            .map(|w| Bead {
+                start: Vec3::new(w[0].0, w[0].1, 1.6),
+                end: Vec3::new(w[1].0, w[1].1, 1.6),
+                ..bead(0, 1.6)
+            })
+            .collect();
+        assert!(cap_samples(&square, &mut rng).is_empty());
+        // Broken open (its last side left out): two ends, two faces.
+        let open = cap_samples(&square[..3], &mut rng);
+        assert!(open.len() as f64 > 0.9 * half_turn(true) / (SPACING_MM * SPACING_MM) * 2.0);
     }
 
     #[test]
