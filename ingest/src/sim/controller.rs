@@ -155,12 +155,10 @@ enum Hold {
     Input { input: u16, on: bool, left_s: Option<f64> },
     /// `PWAIT SUBn`: until parallel task `task` has ended.
     Task { task: u8 },
-    /// `ARCON` with arc-start confirmation: until the arc-established input is on, at most
-    /// `left_s` more (then the job stops with an arc-start alarm).
-    ArcStart { input: u16, left_s: f64 },
-    /// `ARCOF` with it: until the input is off (the arc is out), at most `left_s` more (then
-    /// an arc-end alarm: a source that does not put its arc out, a wire stuck in the pool).
-    ArcEnd { input: u16, left_s: f64 },
+    /// `ARCON` (`on`) or `ARCOF` with arc confirmation: until the arc-established input is
+    /// `on`, at most `left_s` more, then the job stops with an arc-start alarm (no arc) or an
+    /// arc-end one (a source that does not put its arc out, a wire stuck in the pool).
+    Arc { input: u16, on: bool, left_s: f64 },
 }
 
 /// Arc confirmation: the input that says the arc is established; `ARCON` waits for it to come
@@ -680,6 +678,17 @@ impl Interpreter {
         self.moving_s.max(self.tasks_moving_s)
     }
 
+    /// After `ARCON` (`on`) or `ARCOF`: with arc confirmation, the job holds at the line until
+    /// the arc-established input is `on`; without, it goes on.
+    fn confirm_arc(&mut self, on: bool) {
+        match self.arc_start {
+            Some(a) => {
+                self.hold = Some(Hold::Arc { input: a.input, on, left_s: a.timeout_s.max(0.0) })
+            }
+            None => self.pc += 1,
+        }
+    }
+
     /// Whether the job stands at a `TIMER` or `WAIT` line.
     pub fn waiting(&self) -> bool {
         self.hold.is_some()
@@ -710,27 +719,17 @@ impl Interpreter {
                         }
                         budget -= left_s;
                     }
-                    Hold::ArcStart { input, left_s } => {
-                        if !io.input(input) {
+                    Hold::Arc { input, on, left_s } => {
+                        if io.input(input) != on {
                             if budget >= left_s {
-                                return Err(self.fault(format!(
-                                    "ARCON: arc start failure, no arc established (IN#({input}) off) within {:.2} s",
-                                    self.arc_start.map_or(0.0, |a| a.timeout_s)
-                                )));
+                                let timeout = self.arc_start.map_or(0.0, |a| a.timeout_s);
+                                return Err(self.fault(if on {
+                                    format!("ARCON: arc start failure, no arc established (IN#({input}) off) within {timeout:.2} s")
+                                } else {
+                                    format!("ARCOF: arc end failure, the arc still established (IN#({input}) on) after {timeout:.2} s")
+                                }));
                             }
-                            self.hold = Some(Hold::ArcStart { input, left_s: left_s - budget });
-                            return Ok(events);
-                        }
-                    }
-                    Hold::ArcEnd { input, left_s } => {
-                        if io.input(input) {
-                            if budget >= left_s {
-                                return Err(self.fault(format!(
-                                    "ARCOF: arc end failure, the arc still established (IN#({input}) on) after {:.2} s",
-                                    self.arc_start.map_or(0.0, |a| a.timeout_s)
-                                )));
-                            }
-                            self.hold = Some(Hold::ArcEnd { input, left_s: left_s - budget });
+                            self.hold = Some(Hold::Arc { input, on, left_s: left_s - budget });
                             return Ok(events);
                         }
                     }
@@ -804,15 +803,7 @@ impl Interpreter {
                 }
                 Instruction::ArcOn(w) => {
                     events.push(ControllerEvent::ArcOn { job: job(w)? });
-                    match self.arc_start {
-                        Some(a) => {
-                            self.hold = Some(Hold::ArcStart {
-                                input: a.input,
-                                left_s: a.timeout_s.max(0.0),
-                            })
-                        }
-                        None => self.pc += 1,
-                    }
+                    self.confirm_arc(true);
                 }
                 Instruction::ArcSet(w) => {
                     events.push(ControllerEvent::ArcSet { job: job(w)? });
@@ -820,13 +811,7 @@ impl Interpreter {
                 }
                 Instruction::ArcOff => {
                     events.push(ControllerEvent::ArcOff);
-                    match self.arc_start {
-                        Some(a) => {
-                            self.hold =
-                                Some(Hold::ArcEnd { input: a.input, left_s: a.timeout_s.max(0.0) })
-                        }
-                        None => self.pc += 1,
-                    }
+                    self.confirm_arc(false);
                 }
                 Instruction::Comment(_) => self.pc += 1,
                 Instruction::Wait { seconds } => {
