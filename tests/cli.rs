@@ -543,8 +543,11 @@ fn sim_serves_the_virtual_cell_on_loopback_and_refuses_a_remote_address() {
 fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression() {
     let _one = serial();
     let dir = tempfile::tempdir().unwrap();
+    // Three layers: the evaluator's replays below need an evaluation, and a two-layer cup
+    // registers in a wrong pose in about half the prints (issue 16; the evaluator's open
+    // defect).
     let o =
-        waam(&["demo", "--part", "cup", "--layers", "2", "--runs", "runs", "--json"], dir.path());
+        waam(&["demo", "--part", "cup", "--layers", "3", "--runs", "runs", "--json"], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     let run =
