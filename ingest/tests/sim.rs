@@ -13,7 +13,7 @@ use waam_ingest::net::hses::HsesClient;
 use waam_ingest::net::modbus::WeldDriver;
 use waam_ingest::protocol::feedback::{Feedback, deg_e4_to_rad};
 use waam_ingest::protocol::hses::{JobName, ReplyBody, Request, Switch};
-use waam_ingest::protocol::weldcom::{BLOCK_LEN, READ_BASE, ReadBlock};
+use waam_ingest::protocol::weldcom::{BLOCK_LEN, READ_BASE, ReadBlock, StatusBits};
 use waam_ingest::virtual_cell::{CellEvent, Ports, VirtualCell, VirtualCellOptions};
 use waam_pipeline::plan::stage::{PlanFile, plan_rows};
 use waam_pipeline::plan::{PlanConfig, plan};
@@ -154,7 +154,7 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
             weld.command(want, job, 0);
         }
         let state = weld.cycle(0).unwrap();
-        let release = state.status_bits & (1 << 4) != 0;
+        let release = state.status_bits & StatusBits::MOTION_RELEASE != 0;
         if release != relayed {
             relayed = release;
             let value = if release { arc_bit } else { 0 };

@@ -25,6 +25,7 @@ use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use waam_pipeline::vec3::Vec3;
 use waam_schemas::config::Material;
+use waam_schemas::units::ipm_to_mm_per_s;
 
 /// Settings of the deposition model (all *assumed* except the material's).
 #[derive(Debug, Clone, PartialEq)]
@@ -235,8 +236,7 @@ impl Deposition {
     /// (height, width), mm: the fit, and the width that conserves the wire's volume.
     pub fn nominal_bead(&self, v_mm_per_s: f64, feed_ipm: f64) -> (f64, f64) {
         let h = self.fitted_height_mm(v_mm_per_s, feed_ipm);
-        let feed_mm_per_s = feed_ipm * 25.4 / 60.0;
-        let area = self.wire_area_mm2 * feed_mm_per_s / v_mm_per_s;
+        let area = self.wire_area_mm2 * ipm_to_mm_per_s(feed_ipm) / v_mm_per_s;
         (h, 1.5 * area / h)
     }
 
@@ -318,10 +318,7 @@ impl Deposition {
     ) -> Option<Bead> {
         if self.layer_start.last().is_none_or(|(l, _)| *l != layer) {
             // A start's dwell whose bead never grew a second element: into its only one.
-            if let Some(at) = self.dwell_first.take() {
-                let v = std::mem::take(&mut self.dwell_mm3);
-                self.swell(at, v);
-            }
+            self.lay_start_dwell();
             self.layer_start.push((layer, self.beads.len()));
             self.hint = 0;
             self.layer_stats.push(LayerStats {
@@ -337,8 +334,9 @@ impl Deposition {
         let v = d / dt_s;
         let share = self.feed_share();
         let feed_ipm = feed_ipm * share;
+        let feed_mm_per_s = ipm_to_mm_per_s(feed_ipm);
         if v < DWELL_SPEED_MM_S {
-            let melted = self.wire_area_mm2 * feed_ipm * 25.4 / 60.0 * dt_s;
+            let melted = self.wire_area_mm2 * feed_mm_per_s * dt_s;
             self.volume_mm3 += melted;
             // At the end of the layer's last element: its crater. Anywhere else the torch
             // stands at a bead's start: held for the bead's first element.
@@ -368,7 +366,6 @@ impl Deposition {
             * (1.0 + self.model.height_per_kelvin * self.excess_temperature_k).max(0.2)
             * self.current_scale.max(0.1).powf(self.model.height_per_current);
         let h = h0 * factor;
-        let feed_mm_per_s = feed_ipm * 25.4 / 60.0;
         let area = self.wire_area_mm2 * feed_mm_per_s / v;
         let w = 1.5 * area / h;
         self.volume_mm3 += area * d;
@@ -403,20 +400,23 @@ impl Deposition {
             _ => {
                 self.beads.push(step);
                 // A dwell at the start goes into the bead's first element once it is whole.
-                let first = self.beads.len() - 1;
                 if self.dwell_mm3 > 0.0 {
                     match self.dwell_first {
-                        None => self.dwell_first = Some(first),
-                        Some(at) => {
-                            let v = std::mem::take(&mut self.dwell_mm3);
-                            self.swell(at, v);
-                            self.dwell_first = None;
-                        }
+                        None => self.dwell_first = Some(self.beads.len() - 1),
+                        Some(_) => self.lay_start_dwell(),
                     }
                 }
             }
         }
         Some(step)
+    }
+
+    /// Lays a start's dwell, held so far, into the bead's first element.
+    fn lay_start_dwell(&mut self) {
+        if let Some(at) = self.dwell_first.take() {
+            let v = std::mem::take(&mut self.dwell_mm3);
+            self.swell(at, v);
+        }
     }
 
     /// Swells element `at` by `volume_mm3` at its proportions: its height and width grow by

@@ -176,8 +176,11 @@ fn cap_samples(beads: &[Bead], rng: &mut SmallRng) -> Vec<Sample> {
 
 /// Whether the end `at` of element `i` lies within its bead's half-width of an element of its
 /// own layer other than the few behind it in its chain (a closed path's start under its end).
+/// Only the layer's own run of elements is searched (they are laid in layer order).
 fn runs_into_its_layer(beads: &[Bead], i: usize, at: &Vec3, width_mm: f64) -> bool {
     let layer = beads[i].layer;
+    let lo = beads[..i].iter().rposition(|e| e.layer != layer).map_or(0, |k| k + 1);
+    let hi = beads[i..].iter().position(|e| e.layer != layer).map_or(beads.len(), |k| i + k);
     // The chain's own elements within two widths of this end do not count.
     let near_chain = |k: usize| {
         let (lo, hi) = (i.min(k), i.max(k));
@@ -193,9 +196,9 @@ fn runs_into_its_layer(beads: &[Bead], i: usize, at: &Vec3, width_mm: f64) -> bo
         }
         true
     };
-    beads.iter().enumerate().any(|(k, e)| {
-        e.layer == layer
-            && crate::sim::deposition::segment_distance(&e.start, &e.end, at) < 0.5 * width_mm
+    (lo..hi).any(|k| {
+        let e = &beads[k];
+        crate::sim::deposition::segment_distance(&e.start, &e.end, at) < 0.5 * width_mm
             && !near_chain(k)
     })
 }
