@@ -1160,6 +1160,8 @@ pub fn bench_evaluate_cmd(
         read_s = read_s.min(t.elapsed().as_secs_f64());
         std::hint::black_box(&input);
         let t = std::time::Instant::now();
+        // Each repetition writes its evaluation anew (an evaluation never overwrites one).
+        let _ = std::fs::remove_file(&out);
         summary = Some(evaluate_run(&r.path, &record, &out)?.0);
         eval_s = eval_s.min(t.elapsed().as_secs_f64());
     }

@@ -1410,13 +1410,18 @@ fn assert_against_truth(s: &MetrologySummary, t: &TrueWall, b: [f64; 4]) {
     assert!((s.width_cv - t.width_cv).abs() < b[3], "sigma/mu {} vs {}", s.width_cv, t.width_cv);
 }
 
-/// Measured: e_avg 0.176 (truth 0.270), e_max 0.700 (0.940), mu(w) 4.975 (5.027), sigma/mu
-/// 6.2% (7.9%). The truth's worst centres are at the neck between layers 2 and 3, where the
-/// flaring wall steps out; rotation about the axis is not observable (no pose check).
+/// Two layers, the cup whose registration was the weakest (a short wall's tilt about its
+/// mid-height is barely observed by its sides, and in about half of the demo's two-layer cups
+/// the scan turned over on the plate's plane until the plate's datum pulled as a whole).
+/// Measured in three prints: e_avg 0.187-0.199 (truth 0.155-0.174), e_max 0.62-0.76
+/// (0.43-0.46), mu(w) 4.76-4.80 mm (4.80-4.88), sigma/mu 4.5-5.4% (5.2-5.7%). Three layers
+/// (before): e_avg 0.176 (0.270), e_max 0.700 (0.940), mu(w) 4.975 (5.027), sigma/mu 6.2%
+/// (7.9%), the truth's worst centres at the neck between layers 2 and 3, where the flaring wall
+/// steps out. Rotation about the axis is not observable (no pose check).
 #[test]
 fn evaluate_measures_the_cup_as_built() {
-    let (s, t, _, _) = evaluate_against_truth("cup", 3, false);
-    assert_against_truth(&s, &t, [0.15, 0.6, 0.03, 0.04]);
+    let (s, t, _, _) = evaluate_against_truth("cup", 2, false);
+    assert_against_truth(&s, &t, [0.08, 0.6, 0.03, 0.02]);
 }
 
 /// Measured in two runs (a print's timing varies): e_avg 0.252 / 0.260 (truth 0.293 / 0.303),

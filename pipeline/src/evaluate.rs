@@ -331,6 +331,18 @@ pub fn evaluate(
             nearest_poses(&wall.points, &surface, &guesses, &config.icp, config.yaw_keep.max(1));
         let reg = register_from(&wall, &surface, &config.icp, &guesses, datum.as_ref())?;
         let placed = wall.transformed(&reg.cad_from_scan);
+        if std::env::var_os("WAAM_DEBUG_ICP").is_some()
+            && let Some(g0) = guesses.first()
+        {
+            let d = reg.cad_from_scan * g0.inverse();
+            eprintln!(
+                "evaluate: plate {:?} points, wall {}; from the best start moved {:?} turned {:?}",
+                datum.as_ref().map(|d| d.points.len()),
+                wall.points.len(),
+                d.translation.vector,
+                d.rotation.scaled_axis().map(f64::to_degrees)
+            );
+        }
         let m = bead_metrics(&placed.points, &surface, &config.metrics)?;
         let t = reg.cad_from_scan.translation.vector;
         let q = reg.cad_from_scan.rotation.quaternion();
@@ -382,6 +394,14 @@ pub fn evaluate_run(
     record: &EvaluationRecord,
     out: &Path,
 ) -> Result<(MetrologySummary, Vec<MetrologyPoint>)> {
+    // Before the work, not after it: an evaluation of a whole part takes a while.
+    if out.exists() {
+        return Err(Error::Io {
+            path: out.to_path_buf(),
+            message: "already exists: choose a new file for the evaluation (nothing was evaluated)"
+                .into(),
+        });
+    }
     let input = input_from_run(session, record.part.as_deref())?;
     let run = LogReader::open(session)?.read_rows::<RunConfig>(TimeRange::ALL)?.into_iter().next();
     let (summary, points) = evaluate(&input, &record.config, run.as_ref().map_or(0, |r| r.t_ns));

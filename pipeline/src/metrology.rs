@@ -453,7 +453,19 @@ pub fn icp(
         last_good = t;
         // Two skins: each residual is measured from its own side's offset surface.
         let half = if cfg.two_skins {
-            let mut a: Vec<f64> = used.iter().map(|c| c.1.abs()).collect();
+            // Of the skins' points over the CAD only: a point past its edge is of the wall's
+            // top, its foot or an end face, whose distance along the edge's normal is not
+            // the skin's offset (a short wall's top, a large share of its scan, pulled the
+            // median down and the scan off the right pose).
+            let mut a: Vec<f64> = used
+                .iter()
+                .zip(&beyond)
+                .filter(|(_, b)| b.is_none())
+                .map(|(c, _)| c.1.abs())
+                .collect();
+            if a.len() < used.len() / 4 {
+                a = used.iter().map(|c| c.1.abs()).collect();
+            }
             median(&mut a)
         } else {
             0.0
@@ -557,11 +569,22 @@ pub fn icp(
                 .collect();
             let mut r: Vec<f64> = res.iter().map(|c| c.1).collect();
             let med = median(&mut r);
+            if std::env::var_os("WAAM_DEBUG_ICP").is_some() {
+                eprintln!(
+                    "icp it {it}: datum {} of {} points within reach, median {med:.3}",
+                    res.len(),
+                    datum_pts.len()
+                );
+            }
             let mut dev: Vec<f64> = r.iter().map(|x| (x - med).abs()).collect();
             let c = (cfg.tukey_k * 1.4826 * median(&mut dev)).max(cfg.min_kernel_mm);
             let n = d.normal;
             for (q, r) in res {
-                let u = r / c;
+                // The plate's own points are those near its consensus (the median), wherever
+                // that lies: a plate off its plane by more than the kernel as a whole is pulled
+                // onto it, not rejected point by point (which left a short wall's tilt and
+                // height to its edges, and a two-layer cup turned over on the plate's plane).
+                let u = (r - med) / c;
                 if u.abs() < 1.0 {
                     let w = (1.0 - u * u).powi(2);
                     let j =

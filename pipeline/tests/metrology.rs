@@ -328,3 +328,108 @@ fn the_plate_is_found_under_the_wall_and_nowhere_else() {
     let sideways = t.rotation * Vec3::x();
     assert!(find_plate(&moved, &sideways, &cfg).is_none(), "no plate faces sideways");
 }
+
+/// A two-layer ring wall on its plate, as a short cup's scan is: the wall's sides 1.2 mm tall
+/// under a round top as wide as the wall (most of its points), the plate inside and around
+/// it, all noise-free and evenly spaced, so that the ring itself pulls no way but round (its
+/// height is unobserved: the CAD's top edge lies above the scan's). From a start 1.8 mm above
+/// the plate's plane (where the screening of a two-layer cup's starts had left one), ICP with
+/// the plate as its datum puts the ring on the plate, upright and on its axis: the datum pulls
+/// a plate that is off its plane as a whole. It had rejected each of the plate's points as
+/// beyond the kernel (this test stayed 1.8 mm up), and in about half of the demo's two-layer
+/// cups the ring, whose tilt about its mid-height its sides barely observe, then turned over
+/// on the plate's plane. The turn about the ring's axis is free and not checked.
+#[test]
+fn a_short_ring_wall_is_held_upright_on_its_plate_from_a_start_off_it() {
+    use std::f64::consts::TAU;
+    use waam_pipeline::metrology::{Datum, icp};
+    let (r, half, side, top) = (30.0, 2.4, 1.2, 1.2 + 2.4);
+    // The CAD: the ring's mid-surface, up to 8 mm (a taller part's, printed to 3.6 mm): its
+    // top edge lies above the scan's, so the ring's height is the plate's to hold.
+    let mut cad = Cloud { points: vec![], normals: vec![] };
+    for i in 0..1900 {
+        let a = TAU * i as f64 / 1900.0;
+        let n = Vec3::new(a.cos(), a.sin(), 0.0);
+        for k in 0..=80 {
+            cad.points.push(n * r + Vec3::z() * (k as f64 * 0.1));
+            cad.normals.push(n);
+        }
+    }
+    let surface = Surface::new(cad).unwrap();
+    // The scan in the CAD's frame: both skins and the round top, and the plate.
+    let mut wall = Vec::new();
+    for i in 0..1200 {
+        let a = TAU * i as f64 / 1200.0;
+        let n = Vec3::new(a.cos(), a.sin(), 0.0);
+        for k in 0..4 {
+            let z = 0.15 + k as f64 * 0.35;
+            wall.push(n * (r + half) + Vec3::z() * z);
+            wall.push(n * (r - half) + Vec3::z() * z);
+        }
+        for k in 1..12 {
+            let phi = std::f64::consts::PI * k as f64 / 12.0;
+            let p = n * (r + half * phi.cos()) + Vec3::z() * (side + half * phi.sin());
+            wall.push(p);
+        }
+    }
+    let mut plate = Vec::new();
+    for i in -70..=70 {
+        for j in -70..=70 {
+            let p = Vec3::new(i as f64 * 0.8, j as f64 * 0.8, 0.0);
+            let rho = p.xy().norm();
+            if (rho - r).abs() > half + 0.3 && rho < r + 25.0 {
+                plate.push(p);
+            }
+        }
+    }
+    assert!(top + 1.8 < 8.0);
+    // The scanner's frame, and the start: off the plate's plane and tilted.
+    let truth = Iso::from_parts(
+        Translation3::new(-120.0, 35.0, 260.0),
+        UnitQuaternion::from_euler_angles(2.0, -0.4, 0.9),
+    );
+    let to_scan = |v: &[Vec3]| -> Vec<Vec3> {
+        v.iter().map(|p| truth.inverse_transform_point(&Point3::from(*p)).coords).collect()
+    };
+    let datum = Datum { points: to_scan(&plate), normal: Vec3::z(), offset: 0.0 };
+    let starts = [
+        Iso::translation(0.0, 0.0, 1.8),
+        Iso::from_parts(
+            Translation3::new(0.3, -0.2, 1.8),
+            UnitQuaternion::from_euler_angles(0.1f64.to_radians(), 0.0, 0.0),
+        ),
+    ];
+    for off in starts {
+        let reg = icp(&to_scan(&wall), &surface, off * truth, &IcpConfig::wall(), Some(&datum));
+        let error = reg.cad_from_scan * truth.inverse();
+        let tilt = (error.rotation * Vec3::z()).angle(&Vec3::z()).to_degrees();
+        let shift = error.translation.vector;
+        println!(
+            "short ring from {:?}: tilt {tilt:.4} deg, shift ({:.4}, {:.4}, {:.4}) mm, {} iterations, fitness {:.3}",
+            off.translation.vector.as_slice(),
+            shift.x,
+            shift.y,
+            shift.z,
+            reg.iterations,
+            reg.fitness
+        );
+        assert!(tilt < 0.05, "tilted by {tilt} deg");
+        assert!(shift.norm() < 0.05, "moved by {shift:?} mm");
+    }
+}
+
+/// An evaluation never overwrites a file, and says so before it reads the run (a whole part's
+/// evaluation takes a while): the error names the file, which is left as it was.
+#[test]
+fn an_evaluation_into_an_existing_file_is_refused_before_any_work() {
+    use waam_pipeline::evaluate::{EvaluationRecord, evaluate_run};
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("e.mcap");
+    std::fs::write(&out, b"someone's evaluation").unwrap();
+    let record = EvaluationRecord { part: None, config: Default::default() };
+    let e = evaluate_run(&dir.path().join("no-such-run.mcap"), &record, &out).unwrap_err();
+    let e = e.to_string();
+    assert!(e.contains("e.mcap") && e.contains("already exists"), "{e}");
+    assert!(!e.contains("no-such-run"), "{e}");
+    assert_eq!(std::fs::read(&out).unwrap(), b"someone's evaluation");
+}
