@@ -1159,9 +1159,9 @@ pub fn bench_evaluate_cmd(
         let input = input_from_run(&r.path, None)?;
         read_s = read_s.min(t.elapsed().as_secs_f64());
         std::hint::black_box(&input);
-        let t = std::time::Instant::now();
         // Each repetition writes its evaluation anew (an evaluation never overwrites one).
         let _ = std::fs::remove_file(&out);
+        let t = std::time::Instant::now();
         summary = Some(evaluate_run(&r.path, &record, &out)?.0);
         eval_s = eval_s.min(t.elapsed().as_secs_f64());
     }

@@ -543,11 +543,8 @@ fn sim_serves_the_virtual_cell_on_loopback_and_refuses_a_remote_address() {
 fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression() {
     let _one = serial();
     let dir = tempfile::tempdir().unwrap();
-    // Three layers: the evaluator's replays below need an evaluation, and a two-layer cup
-    // registers in a wrong pose in about half the prints (issue 16; the evaluator's open
-    // defect).
     let o =
-        waam(&["demo", "--part", "cup", "--layers", "3", "--runs", "runs", "--json"], dir.path());
+        waam(&["demo", "--part", "cup", "--layers", "2", "--runs", "runs", "--json"], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     let run =
@@ -676,10 +673,8 @@ fn png_size(path: &Path) -> (u32, u32) {
 fn demo_evaluates_and_reports_and_runs_compare() {
     let _one = serial();
     let dir = tempfile::tempdir().unwrap();
-    // Three layers: a two-layer cup registers in a wrong pose in about half the prints
-    // (issue 16; the evaluator's open defect), three in none of those measured.
     let o =
-        waam(&["demo", "--part", "cup", "--layers", "3", "--runs", "runs", "--json"], dir.path());
+        waam(&["demo", "--part", "cup", "--layers", "2", "--runs", "runs", "--json"], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     let session = PathBuf::from(v["path"].as_str().unwrap());
@@ -871,13 +866,11 @@ fn rrd_translations(
 #[test]
 fn view_writes_an_rrd_that_rerun_decodes_with_the_cell_paths_frames_and_signals() {
     let _one = serial();
-    // Three layers, as in `demo_evaluates_and_reports_and_runs_compare`: the view shows the
-    // evaluated scan.
     use waam_schemas::log::{LogReader, TimeRange};
     use waam_schemas::rows::{IrFrame, JointState, RunEvent};
     let dir = tempfile::tempdir().unwrap();
     let o =
-        waam(&["demo", "--part", "cup", "--layers", "3", "--runs", "runs", "--json"], dir.path());
+        waam(&["demo", "--part", "cup", "--layers", "2", "--runs", "runs", "--json"], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     let run = dir.path().join(PathBuf::from(v["path"].as_str().unwrap()).parent().unwrap());
