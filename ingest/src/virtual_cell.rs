@@ -509,6 +509,9 @@ pub struct VirtualCell {
     job: Option<Job>,
     /// The weld job the running program asks for (`ARCON`), whatever a hold did.
     arc_request: Option<u32>,
+    /// Whether the job moved at the last step (a job that moves again after a hold restarts
+    /// its arc first).
+    was_moving: bool,
     /// The next layer number (jobs that welded so far).
     next_layer: u32,
     last_layer: u32,
@@ -655,9 +658,11 @@ impl VirtualCell {
             groups,
             ppd,
             feedback_rate_hz: c.feedback_rate_hz,
-            arc_start: c
-                .arc_established_input
-                .map(|input| ArcStartConfirmation { input, timeout_s: c.arc_start_timeout_s }),
+            arc_start: c.arc_established_input.map(|input| ArcStartConfirmation {
+                input,
+                timeout_s: c.arc_start_timeout_s,
+                shortage_s: c.arc_shortage_s,
+            }),
             stickout_mm: cell.tools.get("torch").and_then(|t| t.stickout_mm).unwrap_or(0.0),
             extension_mm: 0.0,
             faults: opts.faults.clone(),
@@ -673,6 +678,7 @@ impl VirtualCell {
             job: None,
             parsed_jobs: std::collections::BTreeMap::new(),
             arc_request: None,
+            was_moving: false,
             next_layer: 0,
             last_layer: 0,
             last_tip: None,
@@ -915,6 +921,13 @@ impl VirtualCell {
         let mut out = Vec::new();
         self.host(&mut out)?;
         let moving = self.hses.running && !self.hses.hold && self.hses.servo_on;
+        if moving
+            && !self.was_moving
+            && let Some(job) = self.job.as_mut()
+        {
+            job.interp.resume();
+        }
+        self.was_moving = moving;
         let mut io_events = Vec::new();
         let mut fault = None;
         // How long the arms moved this step (the rest they stood).

@@ -726,7 +726,8 @@ ARCOF
 END
 ";
 
-/// Runs ARC_START at step `dt` with arc confirmation on `IN#(2041)` (timeout 1.5 s), the
+/// Runs ARC_START at step `dt` with arc confirmation on `IN#(2041)` (timeout 1.5 s, an arc
+/// shortage after 0.5 s), the
 /// input on from `arc_s` (never if None) to `out_s` (never if None): when `ARCON` asked for
 /// the arc, when `OT#(3)` came on, the end time; or the fault and when it came.
 fn run_arc_start(
@@ -742,7 +743,11 @@ fn run_arc_start(
     let mut it = Interpreter::new(kin, program, Axes::default())
         .unwrap()
         .with_source(lines)
-        .with_arc_start_confirmation(ArcStartConfirmation { input: 2041, timeout_s: 1.5 });
+        .with_arc_start_confirmation(ArcStartConfirmation {
+            input: 2041,
+            timeout_s: 1.5,
+            shortage_s: 0.5,
+        });
     let mut io = Io::default();
     let (mut t, mut arcon, mut ot3) = (0.0, None, None);
     while !it.finished() {
@@ -767,8 +772,130 @@ fn run_arc_start(
     Ok((arcon.unwrap(), ot3.unwrap(), t))
 }
 
+/// Over the sockets, as a third-party host: ARC_START waits at its ARCON until the client
+/// writes the arc-established input on (network input byte 2956, IN#(2041)), sets OT#(3) and
+/// runs its timer; the client then writes the input off (the arc lost) and the controller
+/// stops the job with an alarm naming the timer's line (12), read over HSES: the job stops
+/// there, OT#(3) as it left it.
 #[test]
-fn arcon_and_arcof_hold_the_job_until_the_arc_is_established_and_out_and_alarm_without() {
+fn an_arc_lost_mid_bead_stops_the_virtual_controllers_job_with_an_alarm() {
+    let cell = CellConfig::reference();
+    let feedback = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let opts = VirtualCellOptions {
+        ports: Ports::Ephemeral,
+        feedback_to: Some(feedback.local_addr().unwrap()),
+        seed: 5,
+        ir: false,
+        ..VirtualCellOptions::default()
+    };
+    let mut vcell = VirtualCell::start(&cell, opts, CellClock::start(2.0)).unwrap();
+    let addr = vcell.addresses();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_cell = stop.clone();
+    let cell_thread = std::thread::spawn(move || {
+        vcell.run(Some(120.0), &|| stop_cell.load(Ordering::SeqCst), &mut |_, _| {}).unwrap();
+        vcell.finish().unwrap()
+    });
+    let ctl = &cell.devices.controller;
+    assert_eq!(ctl.arc_established_input, Some(2041));
+    upload(addr.ftp, &ctl.ftp_user, &ctl.ftp_password, "ARCSTART", ARC_START, 3).unwrap();
+    let mut c = HsesClient::connect(addr.hses).unwrap();
+    assert_eq!(call(&mut c, Request::Servo(Switch::On)), ReplyBody::Done);
+    std::thread::sleep(Duration::from_millis(50));
+    let job = JobName::new("ARCSTART").unwrap();
+    assert_eq!(call(&mut c, Request::SelectJob { job, line: 0 }), ReplyBody::Done);
+    assert_eq!(call(&mut c, Request::StartJob), ReplyBody::Done);
+    // Waiting for the arc: no OT#(3) for 0.2 s of wall time (0.4 s of the cell's).
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(io_byte(&mut c, 1001) & 0b100, 0, "ARCON holds the job until the arc is there");
+    assert_eq!(call(&mut c, Request::WriteIo { byte: 2956, value: 0b1 }), ReplyBody::Done);
+    until(&mut c, "OT#(3) after the arc", |c| io_byte(c, 1001) & 0b100 != 0);
+    assert!(!status(&mut c).alarm());
+    // The arc lost 0.1 s (wall) into the second's timer.
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(call(&mut c, Request::WriteIo { byte: 2956, value: 0 }), ReplyBody::Done);
+    // Line 12 is the timer's: had the timer run out first, ARCOF (line 13) would have found
+    // the arc out and the job ended without an alarm.
+    until(&mut c, "the arc-shortage alarm", |c| status(c).alarm());
+    let alarm = match call(&mut c, Request::ReadAlarm(1)) {
+        ReplyBody::Alarm(a) => a,
+        other => panic!("alarm read answered {other:?}"),
+    };
+    assert_eq!(alarm.code, ALARM_JOB_FAULT, "{}", alarm.name_text());
+    assert_eq!(alarm.data, 12, "the alarm names the timer's line: {}", alarm.name_text());
+    std::thread::sleep(Duration::from_millis(600));
+    assert!(!status(&mut c).running(), "the job stopped");
+    assert_eq!(io_byte(&mut c, 1001) & 0b100, 0b100, "OT#(3) as the job left it");
+    stop.store(true, Ordering::SeqCst);
+    cell_thread.join().unwrap();
+}
+
+/// ARC_START held mid-bead (the controller stops stepping the job) from `hold_s` for a
+/// second, the arc out meanwhile (the input off from `hold_s`), started again, and the arc
+/// struck again at `again_s` (never if None), out 0.1 s after ARCOF: the end time, or the
+/// fault and when it came.
+fn run_held_arc(dt: f64, hold_s: f64, again_s: Option<f64>) -> Result<f64, (String, f64)> {
+    let cell = CellConfig::reference();
+    let kin = CellKinematics::from_config(&cell).unwrap();
+    let groups = cell_groups(&cell, true).unwrap();
+    let parsed = [inform::parse(ARC_START).unwrap()];
+    let (program, lines) = inform::link_with_lines(&parsed, "ARCSTART", &groups).unwrap();
+    let confirm = ArcStartConfirmation { input: 2041, timeout_s: 1.5, shortage_s: 0.5 };
+    let mut it = Interpreter::new(kin, program, Axes::default())
+        .unwrap()
+        .with_source(lines)
+        .with_arc_start_confirmation(confirm);
+    let mut io = Io::default();
+    let (mut t, mut arcof, mut held) = (0.0, None::<f64>, false);
+    while !it.finished() {
+        assert!(t < 20.0, "the job did not end");
+        let resumed = t + 1e-9 >= hold_s + 1.0;
+        let burning = if t + 1e-9 < hold_s {
+            t + 1e-9 >= 0.4
+        } else {
+            again_s.is_some_and(|a| t + 1e-9 >= a) && arcof.is_none_or(|o| t + 1e-9 < o + 0.1)
+        };
+        io.set_input(2041, burning);
+        if t + 1e-9 >= hold_s && !resumed {
+            // Held: the controller does not step the job; time passes.
+            held = true;
+        } else {
+            if held {
+                held = false;
+                it.resume();
+            }
+            let events = it.advance(dt, &mut io).map_err(|e| (e.to_string(), t + dt))?;
+            if events.iter().any(|e| matches!(e, ControllerEvent::ArcOff)) {
+                arcof = Some(t + dt);
+            }
+        }
+        io.tick(dt);
+        t += dt;
+    }
+    Ok(t)
+}
+
+/// Held mid-bead and started again, the job stands until its arc burns again (the arc
+/// restart) before it goes on with what was left of its bead; an arc that does not strike
+/// again is an alarm, and an arc lost without a hold an arc shortage (above). By hand: the
+/// arc at 0.4 s, the timer from there to 1.4 s, held at 0.6 s with 0.8 s of it left, started
+/// again at 1.6 s, the arc again at 1.9 s: ARCOF at 2.7 s, the arc out and the end at 2.8 s.
+/// Without the arc again: the restart's alarm at 1.6 + 1.5 = 3.1 s.
+#[test]
+fn a_job_held_mid_bead_waits_for_its_arc_to_strike_again_before_it_goes_on() {
+    for dt in [0.004, 0.01] {
+        let end = run_held_arc(dt, 0.6, Some(1.9)).unwrap();
+        assert!((end - 2.8).abs() <= 3.0 * dt + 1e-9, "ends at {end} s, want 2.8");
+        let (why, at) = run_held_arc(dt, 0.6, None).unwrap_err();
+        assert!(why.contains("arc restart failure") && why.contains("IN#(2041)"), "{why}");
+        assert!(why.contains("line 12"), "at the timer's line: {why}");
+        assert!((at - 3.1).abs() <= 2.0 * dt + 1e-9, "the alarm at {at} s, want 3.1");
+    }
+}
+
+#[test]
+fn arcon_and_arcof_hold_the_job_until_the_arc_is_established_and_out_and_alarm_without_and_an_arc_lost_between_stops_it()
+ {
     for dt in [0.004, 0.01] {
         // The arc established 0.4 s after ARCON and out at 1.7 s: by hand, OT#(3) at 0.4 s,
         // ARCOF at 1.4 s (the timer's second later), the job's end when the arc is out.
@@ -776,9 +903,16 @@ fn arcon_and_arcof_hold_the_job_until_the_arc_is_established_and_out_and_alarm_w
         assert!(arcon <= dt + 1e-9, "ARCON at {arcon}");
         assert!((ot3 - 0.4).abs() <= dt + 1e-9, "OT#(3) at {ot3} s, want 0.4");
         assert!((end - 1.7).abs() <= 2.0 * dt + 1e-9, "ends at {end} s, want 1.7");
-        // An arc that is already out when ARCOF comes: the end at 1.4 s.
+        // An arc that goes out 0.4 s before ARCOF comes (within the shortage's 0.5 s): the
+        // end at 1.4 s.
         let (_, _, end) = run_arc_start(dt, Some(0.4), Some(1.0)).unwrap();
         assert!((end - 1.4).abs() <= 2.0 * dt + 1e-9, "ends at {end} s, want 1.4");
+        // An arc lost mid-bead (at 0.7 s, the timer running till 1.4): an arc shortage at
+        // the timer's line (12) 0.5 s later, at 1.2 s.
+        let (why, at) = run_arc_start(dt, Some(0.4), Some(0.7)).unwrap_err();
+        assert!(why.contains("line 12") && why.contains("arc shortage"), "{why}");
+        assert!(why.contains("IN#(2041)"), "{why}");
+        assert!((at - 1.2).abs() <= dt + 1e-9, "the alarm at {at} s, want 1.2");
         // An arc that never comes: the job stops at its ARCON's line after the timeout.
         let (why, at) = run_arc_start(dt, None, None).unwrap_err();
         assert!(why.contains("line 10") && why.contains("arc start failure"), "{why}");

@@ -166,11 +166,20 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
     let mut held = false;
     let mut hold_checked = false;
     let mut saw_resumed_arc = false;
+    // After the resume, until the client relays the arc struck again: where the robot stood.
+    let mut restarting: Option<Feedback> = None;
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         assert!(Instant::now() < deadline, "the job did not finish");
         let last = last_feedback();
         let state = cycle(&mut weld, &mut hses, last);
+        if let (Some(at), Some(f)) = (restarting, last) {
+            // Read before this cycle's relay: the arc not yet confirmed to the controller.
+            assert_eq!(f.r1_pulses, at.r1_pulses, "the robot moved before its arc struck again");
+            if state.status_bits & StatusBits::MOTION_RELEASE != 0 {
+                restarting = None;
+            }
+        }
         if !saw_arc && last.is_some() && state.current_a > 50.0 {
             saw_arc = true;
             // Hold mid-weld: the job drops its arc request, the robot stops.
@@ -195,6 +204,7 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
             // Release and start again: the job resumes where it stopped.
             assert_eq!(request(&mut hses, Request::Hold(Switch::Off)), ReplyBody::Done);
             assert_eq!(request(&mut hses, Request::StartJob), ReplyBody::Done);
+            restarting = Some(b);
             hold_checked = true;
         }
         if hold_checked && !saw_resumed_arc {

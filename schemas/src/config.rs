@@ -432,10 +432,19 @@ pub struct ControllerConfig {
     /// arc-start (arc-end) alarm (s, *assumed*: no source gave the controller's detection time).
     #[serde(default = "default_arc_start_timeout_s")]
     pub arc_start_timeout_s: f64,
+    /// How long the arc-established input may be off between a confirmed `ARCON` and its
+    /// `ARCOF` before the job stops with an arc-shortage alarm (s, *assumed*): an arc lost
+    /// mid-bead stops the robot instead of letting it travel on and leave a gap.
+    #[serde(default = "default_arc_shortage_s")]
+    pub arc_shortage_s: f64,
 }
 
 fn default_arc_start_timeout_s() -> f64 {
     1.5
+}
+
+fn default_arc_shortage_s() -> f64 {
+    0.5
 }
 
 /// Weld power-source families.
@@ -788,6 +797,7 @@ fn validate_devices(
         ));
     }
     c.positive("devices.controller.arc_start_timeout_s", controller.arc_start_timeout_s)?;
+    c.positive("devices.controller.arc_shortage_s", controller.arc_shortage_s)?;
     let streams = &devices.streams;
     c.non_empty("devices.streams.address", &streams.address)?;
     for (name, port) in [

@@ -163,10 +163,12 @@ enum Hold {
 
 /// Arc confirmation: the input that says the arc is established; `ARCON` waits for it to come
 /// on (the arc struck) and `ARCOF` for it to go off (the arc out), each at most `timeout_s`.
+/// In between, the input off for `shortage_s` is an arc shortage: the arc lost mid-bead.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArcStartConfirmation {
     pub input: u16,
     pub timeout_s: f64,
+    pub shortage_s: f64,
 }
 
 /// A job running on a parallel task (`PSTART`): its interpreter and the groups it moves.
@@ -248,6 +250,12 @@ pub struct Interpreter {
     task_fault: Option<SourceLine>,
     /// Whether `ARCON` waits for the arc (none: it goes on at once).
     arc_start: Option<ArcStartConfirmation>,
+    /// Between a confirmed `ARCON` and its `ARCOF` (the arc must burn): how long the
+    /// arc-established input has been off.
+    arc_lost_s: Option<f64>,
+    /// Started again after a hold mid-bead: how much longer it waits for the arc to strike
+    /// again before it moves (the arc restart), at most the arc start's timeout.
+    restarting_s: Option<f64>,
     /// Of the last [`Self::advance`]: how long a move of this job (or a parallel one) ran.
     moving_s: f64,
     tasks_moving_s: f64,
@@ -302,6 +310,8 @@ impl Interpreter {
             source: Vec::new(),
             task_fault: None,
             arc_start: None,
+            arc_lost_s: None,
+            restarting_s: None,
             moving_s: 0.0,
             tasks_moving_s: 0.0,
         })
@@ -689,6 +699,21 @@ impl Interpreter {
         }
     }
 
+    /// The job moves again after a hold (or a stop) of the controller. Held mid-bead (its
+    /// arc put out), it stands until the arc-established input is on again, as at its
+    /// `ARCON` (the arc restart), so that the torch does not leave a gap where the arc is not
+    /// yet burning; no arc within the arc start's timeout is an alarm.
+    pub fn resume(&mut self) {
+        if self.arc_lost_s.is_some()
+            && let Some(a) = self.arc_start
+        {
+            self.restarting_s = Some(a.timeout_s.max(0.0));
+        }
+        for t in self.tasks.values_mut() {
+            t.it.resume();
+        }
+    }
+
     /// Whether the job stands at a `TIMER` or `WAIT` line.
     pub fn waiting(&self) -> bool {
         self.hold.is_some()
@@ -701,7 +726,33 @@ impl Interpreter {
         let mut events = Vec::new();
         self.moving_s = 0.0;
         self.tasks_moving_s = 0.0;
+        // The arc restart after a hold mid-bead: nothing moves till the arc burns again.
+        if let (Some(left), Some(a)) = (self.restarting_s, self.arc_start) {
+            if io.input(a.input) {
+                self.restarting_s = None;
+                self.arc_lost_s = Some(0.0);
+            } else if dt_s >= left - 1e-9 {
+                return Err(self.fault(format!(
+                    "arc restart failure: no arc established (IN#({}) off) within {:.2} s of the restart",
+                    a.input, a.timeout_s
+                )));
+            } else {
+                self.restarting_s = Some(left - dt_s);
+                return Ok(events);
+            }
+        }
         self.advance_tasks(dt_s, io, &mut events)?;
+        // Arc shortage: the arc lost while the job welds (its input as the step begins).
+        if let (Some(lost), Some(a)) = (self.arc_lost_s, self.arc_start) {
+            let lost = if io.input(a.input) { 0.0 } else { lost + dt_s };
+            if lost >= a.shortage_s - 1e-9 {
+                return Err(self.fault(format!(
+                    "arc shortage: the arc was lost while welding (IN#({}) off for {:.2} s)",
+                    a.input, a.shortage_s
+                )));
+            }
+            self.arc_lost_s = Some(lost);
+        }
         let mut budget = dt_s;
         while !self.finished {
             if let Some(h) = self.hold.take() {
@@ -720,6 +771,9 @@ impl Interpreter {
                         budget -= left_s;
                     }
                     Hold::Arc { input, on, left_s } => {
+                        if io.input(input) == on && on {
+                            self.arc_lost_s = Some(0.0);
+                        }
                         if io.input(input) != on {
                             if budget >= left_s {
                                 let timeout = self.arc_start.map_or(0.0, |a| a.timeout_s);
@@ -810,6 +864,7 @@ impl Interpreter {
                     self.pc += 1;
                 }
                 Instruction::ArcOff => {
+                    self.arc_lost_s = None;
                     events.push(ControllerEvent::ArcOff);
                     self.confirm_arc(false);
                 }
