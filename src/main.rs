@@ -488,7 +488,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench(BenchCommand::Slice { reps, json }) => {
-            let r = waam_pipeline::bench::bench_slice(reps)?;
+            let r = waam_pipeline::bench::bench_slice(reps, &stages::monotonic_s)?;
             if json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
@@ -527,12 +527,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if !(seconds > 0.0 && seconds.is_finite()) {
                 bail!("--seconds: expected a positive number of seconds, found {seconds}");
             }
-            let report = waam_schemas::bench::bench_log(&waam_schemas::bench::BenchOptions {
-                seconds,
-                reps,
-                keep,
-                dir: None,
-            })?;
+            let report = waam_schemas::bench::bench_log(
+                &waam_schemas::bench::BenchOptions { seconds, reps, keep, dir: None },
+                &stages::monotonic_s,
+            )?;
             if json {
                 println!("{}", serde_json::to_string(&report)?);
             } else {

@@ -367,8 +367,15 @@ pub fn calibrate_cmd(args: CalibrateArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The benchmarks' clock: seconds on the monotonic clock since its first reading. The
+/// library crates' benchmarks are handed it; they never read a clock themselves.
+pub fn monotonic_s() -> f64 {
+    static ORIGIN: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+    ORIGIN.get_or_init(std::time::Instant::now).elapsed().as_secs_f64()
+}
+
 pub fn bench_plan_cmd(reps: usize, json: bool) -> Result<ExitCode> {
-    let r = waam_pipeline::bench::bench_plan(reps)?;
+    let r = waam_pipeline::bench::bench_plan(reps, &monotonic_s)?;
     if json {
         println!("{}", serde_json::to_string(&r)?);
         return Ok(ExitCode::SUCCESS);

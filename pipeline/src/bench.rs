@@ -7,6 +7,7 @@ use serde::Serialize;
 use crate::Result;
 use crate::parts::{Part, Revolution};
 use crate::slice::{SliceConfig, Slices, slice_mesh, slice_revolution};
+use waam_schemas::bench::Stopwatch;
 
 /// One measured case.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -31,20 +32,24 @@ pub struct SliceBench {
     pub blade_seconds: f64,
 }
 
-fn time(reps: usize, f: &dyn Fn() -> Result<Slices>) -> Result<(f64, Slices)> {
+fn time(
+    clock: Stopwatch<'_>,
+    reps: usize,
+    f: &dyn Fn() -> Result<Slices>,
+) -> Result<(f64, Slices)> {
     let mut best = f64::INFINITY;
     let mut last = None;
     for _ in 0..reps.max(1) {
-        let t = std::time::Instant::now();
+        let t = clock();
         let s = f()?;
-        best = best.min(t.elapsed().as_secs_f64());
+        best = best.min(clock() - t);
         last = Some(s);
     }
     Ok((best, last.expect("at least one repetition")))
 }
 
 /// Runs the benchmark with `reps` repetitions per case.
-pub fn bench_slice(reps: usize) -> Result<SliceBench> {
+pub fn bench_slice(reps: usize, clock: Stopwatch<'_>) -> Result<SliceBench> {
     let cfg = SliceConfig::default();
     let blade = Part::Blade.mesh();
     let cup = Part::Cup.mesh();
@@ -61,8 +66,8 @@ pub fn bench_slice(reps: usize) -> Result<SliceBench> {
     ];
     let mut out = Vec::new();
     for (name, f) in &cases {
-        let (t1, _) = one.install(|| time(reps, f.as_ref()))?;
-        let (tn, s) = time(reps, f.as_ref())?;
+        let (t1, _) = one.install(|| time(clock, reps, f.as_ref()))?;
+        let (tn, s) = time(clock, reps, f.as_ref())?;
         let points = s.layers.iter().map(|l| l.points()).sum::<usize>();
         for (threads, secs) in [(1, t1), (threads, tn)] {
             out.push(SliceCase {
@@ -117,7 +122,7 @@ pub struct PlanCase {
 }
 
 /// Runs `waam bench plan` with `reps` repetitions.
-pub fn bench_plan(reps: usize) -> Result<PlanBench> {
+pub fn bench_plan(reps: usize, clock: Stopwatch<'_>) -> Result<PlanBench> {
     use crate::kin::{CellKinematics, Joints6};
     use crate::plan::{PlanConfig, plan};
     use crate::program::from_plan::{cell_groups, layer_program};
@@ -148,9 +153,9 @@ pub fn bench_plan(reps: usize) -> Result<PlanBench> {
         let mut t_best = f64::INFINITY;
         let mut out = 0.0;
         for _ in 0..reps.max(1) {
-            let t = std::time::Instant::now();
+            let t = clock();
             out = f();
-            t_best = t_best.min(t.elapsed().as_secs_f64());
+            t_best = t_best.min(clock() - t);
         }
         (t_best, out)
     };
@@ -186,9 +191,9 @@ pub fn bench_plan(reps: usize) -> Result<PlanBench> {
         let mut plan_s = f64::INFINITY;
         let mut last = None;
         for _ in 0..reps.max(1) {
-            let t = std::time::Instant::now();
+            let t = clock();
             let p = plan(layers, &cell, material, &PlanConfig::default())?;
-            plan_s = plan_s.min(t.elapsed().as_secs_f64());
+            plan_s = plan_s.min(clock() - t);
             last = Some(p);
         }
         let p = last.expect("at least one repetition");
@@ -201,7 +206,7 @@ pub fn bench_plan(reps: usize) -> Result<PlanBench> {
         let mut emit_s = f64::INFINITY;
         let mut jobs = 0;
         for _ in 0..reps.max(1) {
-            let t = std::time::Instant::now();
+            let t = clock();
             jobs = 0;
             for (i, layer) in rows.iter().enumerate() {
                 let program =
@@ -210,7 +215,7 @@ pub fn bench_plan(reps: usize) -> Result<PlanBench> {
                     .map_err(|e| crate::Error::Stage { stage: "bench", message: e.to_string() })?
                     .len();
             }
-            emit_s = emit_s.min(t.elapsed().as_secs_f64());
+            emit_s = emit_s.min(clock() - t);
         }
         cases.push(PlanCase {
             name: name.to_string(),

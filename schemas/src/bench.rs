@@ -5,12 +5,16 @@
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use crate::log::{LogWriter, WriterOptions};
 use crate::topics::Compression;
 use crate::workload::{self, Message, Publishers, Stream, Workload, log_time_of};
 use crate::{Error, Result};
+
+/// A monotonic clock, seconds from any origin, supplied by the caller (the binary, a bench
+/// harness): the pure crates never read a clock themselves, so all they compute is a
+/// function of their input (`.ci/invariants` checks it).
+pub type Stopwatch<'a> = &'a (dyn Fn() -> f64 + Sync);
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -110,13 +114,17 @@ pub fn prepare(seconds: f64) -> Result<Prepared> {
     Ok(Prepared { messages, rows, payload_bytes })
 }
 
-fn time_best(reps: usize, mut f: impl FnMut() -> Result<u64>) -> Result<(f64, u64)> {
+fn time_best(
+    clock: Stopwatch<'_>,
+    reps: usize,
+    mut f: impl FnMut() -> Result<u64>,
+) -> Result<(f64, u64)> {
     let mut best = f64::INFINITY;
     let mut bytes = 0;
     for _ in 0..reps.max(1) {
-        let start = Instant::now();
+        let start = clock();
         bytes = f()?;
-        best = best.min(start.elapsed().as_secs_f64());
+        best = best.min(clock() - start);
     }
     Ok((best, bytes))
 }
@@ -168,7 +176,10 @@ pub fn write_plain(p: &Prepared, path: &Path) -> Result<u64> {
     Ok(n)
 }
 
-fn topic_compression(p: &Prepared) -> Result<BTreeMap<String, TopicCompression>> {
+fn topic_compression(
+    p: &Prepared,
+    clock: Stopwatch<'_>,
+) -> Result<BTreeMap<String, TopicCompression>> {
     let mut by_topic: BTreeMap<&'static str, (Vec<u8>, Compression)> = BTreeMap::new();
     for (stream, _, m, payload) in &p.messages {
         let topic = topic_of(*stream, m);
@@ -180,17 +191,17 @@ fn topic_compression(p: &Prepared) -> Result<BTreeMap<String, TopicCompression>>
     }
     let mut out = BTreeMap::new();
     for (name, (bytes, chosen)) in by_topic {
-        let t = Instant::now();
+        let t = clock();
         let lz4 = lz4_flex::frame::FrameEncoder::new(Vec::new());
         let lz4 = {
             let mut enc = lz4;
             enc.write_all(&bytes).map_err(|e| Error::io("lz4", e))?;
             enc.finish().map_err(|e| Error::io("lz4", e.into()))?
         };
-        let lz4_s = t.elapsed().as_secs_f64();
-        let t = Instant::now();
+        let lz4_s = clock() - t;
+        let t = clock();
         let zstd = zstd::bulk::compress(&bytes, 1).map_err(|e| Error::io("zstd", e))?;
-        let zstd_s = t.elapsed().as_secs_f64();
+        let zstd_s = clock() - t;
         let mb = bytes.len() as f64 / 1e6;
         out.insert(
             name.to_string(),
@@ -221,7 +232,7 @@ fn topic_of(stream: Stream, _m: &Message) -> crate::topics::Topic {
 }
 
 /// Runs the benchmark.
-pub fn bench_log(opts: &BenchOptions) -> Result<BenchReport> {
+pub fn bench_log(opts: &BenchOptions, clock: Stopwatch<'_>) -> Result<BenchReport> {
     let dir = opts.dir.clone().unwrap_or_else(std::env::temp_dir);
     let p = prepare(opts.seconds)?;
     let reps = opts.reps;
@@ -230,14 +241,14 @@ pub fn bench_log(opts: &BenchOptions) -> Result<BenchReport> {
 
     let (plain_s, plain_bytes) = {
         let path = scratch(&dir, "plain");
-        let r = time_best(reps, || {
+        let r = time_best(clock, reps, || {
             let _ = std::fs::remove_file(&path);
             write_plain(&p, &path)
         });
         let _ = std::fs::remove_file(&path);
         r?
     };
-    let (encode_s, _) = time_best(reps, || {
+    let (encode_s, _) = time_best(clock, reps, || {
         let mut n = 0u64;
         for (_, _, m, _) in &p.messages {
             n += workload::encode(m)?.len() as u64;
@@ -267,7 +278,7 @@ pub fn bench_log(opts: &BenchOptions) -> Result<BenchReport> {
     let mut kept = None;
     for (name, compression, encode) in runs {
         let path = scratch(&dir, name);
-        let (secs, bytes) = time_best(reps, || {
+        let (secs, bytes) = time_best(clock, reps, || {
             let _ = std::fs::remove_file(&path);
             write_log(&p, &path, compression, encode)
         })?;
@@ -294,7 +305,7 @@ pub fn bench_log(opts: &BenchOptions) -> Result<BenchReport> {
         x_realtime_default: get("log_default").x_realtime,
         x_realtime_default_writer_one_core: get("log_default_preencoded").x_realtime,
         none_vs_plain_file: get("log_none").speed_vs_plain_file,
-        topics: topic_compression(&p)?,
+        topics: topic_compression(&p, clock)?,
         phases,
         kept,
     })
