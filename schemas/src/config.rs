@@ -32,6 +32,7 @@ use std::path::Path;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+use crate::weld_job::WeldJob;
 use crate::{Error, Result};
 
 /// The reference cell configuration, `config/cell.toml`, embedded at build time.
@@ -954,13 +955,24 @@ impl Material {
             .min_by(|x, y| (x.feed_ipm - feed_ipm).abs().total_cmp(&(y.feed_ipm - feed_ipm).abs()))
     }
 
-    /// The weld-source job for a feed rate: feed-rate jobs exist in 10 ipm steps, so
-    /// `round(feed_ipm / 10) + job_offset` (e.g. ER70S-6 at 100 ipm: 10 + 300 = 310).
-    /// Negative or NaN feeds count as 0 ipm.
+    /// The weld-source job for a feed rate ([`crate::weld_job`]: feed-rate jobs exist in
+    /// 10 ipm steps, so `round(feed_ipm / 10) + job_offset`, e.g. ER70S-6 at 100 ipm: 10 + 300
+    /// = 310); `None` for a feed that is not a finite number of at least 0 ipm.
+    pub fn job_for_feed(&self, feed_ipm: f64) -> Option<WeldJob> {
+        WeldJob::for_feed(self.job_offset, feed_ipm)
+    }
+
+    /// The wire feed (ipm) a weld-source job of this material sets; `None` for a job below
+    /// its offset.
+    pub fn feed_for_job(&self, job: WeldJob) -> Option<f64> {
+        job.feed_ipm(self.job_offset)
+    }
+
+    /// [`Self::job_for_feed`] as a number: negative or NaN feeds count as 0 ipm, a job past
+    /// `u32::MAX` as `u32::MAX`.
     pub fn job_number(&self, feed_ipm: f64) -> u32 {
-        // `as` saturates: negative and NaN become 0, huge values u32::MAX.
-        let steps = (feed_ipm / 10.0).round() as u32;
-        steps.saturating_add(self.job_offset)
+        let feed = if feed_ipm.is_nan() { 0.0 } else { feed_ipm.max(0.0) };
+        self.job_for_feed(feed).map_or(u32::MAX, |j| j.0)
     }
 }
 

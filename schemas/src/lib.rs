@@ -28,6 +28,7 @@ pub mod run_id;
 pub mod time;
 pub mod topics;
 pub mod units;
+pub mod weld_job;
 pub mod workload;
 
 pub use error::{Error, Result};

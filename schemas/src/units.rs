@@ -21,6 +21,11 @@ pub fn ipm_to_m_per_min(feed_ipm: f64) -> f64 {
     feed_ipm * M_PER_MIN_PER_IPM
 }
 
+/// Wire feed from m/min (the Fronius unit) to inches per minute.
+pub fn m_per_min_to_ipm(feed_m_per_min: f64) -> f64 {
+    feed_m_per_min / M_PER_MIN_PER_IPM
+}
+
 /// Degrees to radians.
 pub fn deg_to_rad(deg: f64) -> f64 {
     deg.to_radians()

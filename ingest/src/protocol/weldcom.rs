@@ -53,8 +53,8 @@ pub const CYCLE_MS: u32 = 10;
 pub const MAX_JOB: u16 = 1000;
 /// Working mode: job mode.
 pub const JOB_MODE: u16 = 2;
-/// m/min per inch per minute.
-pub const M_PER_MIN_PER_IPM: f64 = 0.0254;
+/// The feed units of the registers (m/min) against the plan's (ipm): one home, `units`.
+pub use waam_schemas::units::{M_PER_MIN_PER_IPM, ipm_to_m_per_min, m_per_min_to_ipm};
 
 /// Indices of the write block (register address - [`WRITE_BASE`]).
 pub mod write_index {
@@ -78,16 +78,6 @@ pub mod read_index {
     pub const WIRE_SPEED: usize = 0x10;
     pub const ENERGY: usize = 0x12;
     pub const WIRE_POSITION: usize = 0x13;
-}
-
-/// Inch per minute to m/min (1 ipm = 0.0254 m/min).
-pub fn ipm_to_m_per_min(ipm: f64) -> f64 {
-    ipm * M_PER_MIN_PER_IPM
-}
-
-/// m/min to inch per minute.
-pub fn m_per_min_to_ipm(m_per_min: f64) -> f64 {
-    m_per_min / M_PER_MIN_PER_IPM
 }
 
 /// mm/s to cm/min (1 mm/s = 6 cm/min).

@@ -63,6 +63,7 @@
 
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
+use waam_schemas::weld_job::WeldJob;
 
 use crate::protocol::weldcom::{ControlBits, JOB_MODE, ReadBlock, StatusBits, WriteBlock};
 
@@ -70,11 +71,12 @@ use crate::protocol::weldcom::{ControlBits, JOB_MODE, ReadBlock, StatusBits, Wri
 const M_PER_MIN_PER_IPM: f64 = crate::protocol::weldcom::M_PER_MIN_PER_IPM;
 
 /// A material's feed-rate jobs: job `job_offset + feed_ipm / 10` for every feed in
-/// `min_feed_ipm..=max_feed_ipm` that is a multiple of 10.
+/// `min_feed_ipm..=max_feed_ipm` that is a multiple of 10 (the rule of
+/// [`waam_schemas::weld_job`], the offset the material's in `materials.toml`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct JobFamily {
     pub material: String,
-    pub job_offset: u16,
+    pub job_offset: u32,
     pub min_feed_ipm: u16,
     pub max_feed_ipm: u16,
 }
@@ -138,7 +140,7 @@ impl WeldSourceModel {
     ///
     /// | constant | value |
     /// |---|---|
-    /// | jobs | ER4043 200, ER70S-6 300, ER316L 400; 50..=400 ipm each |
+    /// | jobs | each material of the embedded `materials.toml` from its `job_offset` (ER4043 200, ER70S-6 300, ER316L 400); 50..=400 ipm each |
     /// | ignition | 50 ms |
     /// | mean current | 30 A per m/min (ER4043 at 110 ipm: 83.8 A) |
     /// | boost / base / short-circuit current | 260 / 40 / 10 A |
@@ -153,14 +155,18 @@ impl WeldSourceModel {
     /// | mean current per mm of extra wire extension | -1 % (within ±40 %) |
     /// | error codes | robot not ready 56, no such job 14, unsupported mode 15, wire stuck 54 |
     pub fn reference_cell() -> Self {
-        let family = |material: &str, job_offset| JobFamily {
-            material: material.to_owned(),
-            job_offset,
-            min_feed_ipm: 50,
-            max_feed_ipm: 400,
-        };
+        let jobs = waam_schemas::config::MaterialTable::reference()
+            .materials
+            .iter()
+            .map(|(name, m)| JobFamily {
+                material: name.clone(),
+                job_offset: m.job_offset,
+                min_feed_ipm: 50,
+                max_feed_ipm: 400,
+            })
+            .collect();
         WeldSourceModel {
-            jobs: vec![family("ER4043", 200), family("ER70S-6", 300), family("ER316L", 400)],
+            jobs,
             ignition_s: 0.050,
             mean_current_a_per_m_per_min: 30.0,
             boost_current_a: 260.0,
@@ -195,11 +201,10 @@ impl WeldSourceModel {
     /// The job's family and wire feed (ipm), `None` if the job does not exist.
     pub fn job(&self, job: u16) -> Option<(&JobFamily, f64)> {
         self.jobs.iter().find_map(|family| {
-            let steps = job.checked_sub(family.job_offset)?;
-            let feed_ipm = u32::from(steps) * 10;
-            (u32::from(family.min_feed_ipm)..=u32::from(family.max_feed_ipm))
+            let feed_ipm = WeldJob(u32::from(job)).feed_ipm(family.job_offset)?;
+            (f64::from(family.min_feed_ipm)..=f64::from(family.max_feed_ipm))
                 .contains(&feed_ipm)
-                .then_some((family, f64::from(feed_ipm)))
+                .then_some((family, feed_ipm))
         })
     }
 

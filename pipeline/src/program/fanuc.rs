@@ -92,6 +92,8 @@
 
 use std::fmt::Write as _;
 
+use waam_schemas::weld_job::WeldJob;
+
 use super::model::{
     Group, GroupKind, GroupMove, Instruction, MoveKind, Program, Speed, Target, WeldSetting,
 };
@@ -545,14 +547,11 @@ fn resolve_job(n: usize, setting: WeldSetting, offset: Option<u32>) -> Result<u3
         WeldSetting::Job(job) => Ok(job),
         WeldSetting::FeedIpm(ipm) => {
             let offset = offset.ok_or(FanucError::NoJobOffset { instruction: n, ipm })?;
-            let job = (ipm / 10.0).round() + f64::from(offset);
-            if ipm.is_finite() && ipm >= 0.0 && job <= f64::from(u32::MAX) {
-                // In range and integral by construction.
-                #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-                Ok(job as u32)
-            } else {
-                Err(FanucError::Feed { instruction: n, ipm, offset })
-            }
+            WeldJob::for_feed(offset, ipm).map(|j| j.0).ok_or(FanucError::Feed {
+                instruction: n,
+                ipm,
+                offset,
+            })
         }
     }
 }

@@ -105,6 +105,8 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::ops::Range;
 
+use waam_schemas::weld_job::WeldJob;
+
 use super::model::{
     Group, GroupKind, GroupMove, Instruction, MAX_IO, MoveKind, Program, Speed, Target, WeldSetting,
 };
@@ -2615,14 +2617,12 @@ impl Emitter<'_> {
             WeldSetting::FeedIpm(ipm) => {
                 let offset =
                     self.options.job_offset.ok_or(InformError::MissingJobOffset { index, ipm })?;
-                let job = (ipm / 10.0).round();
-                if !job.is_finite() || job < 0.0 || job > f64::from(u32::MAX - offset) {
-                    return Err(InformError::Instruction {
+                WeldJob::for_feed(offset, ipm).map(|j| j.0).ok_or_else(|| {
+                    InformError::Instruction {
                         index,
                         message: format!("wire feed {ipm} ipm gives no weld job number"),
-                    });
-                }
-                Ok(job as u32 + offset)
+                    }
+                })
             }
         }
     }
