@@ -60,7 +60,9 @@ fn track_print(
     // The reference frame: one second into the first arc.
     let first_arc = events.iter().find(|e| e.kind == RunEventKind::ArcOn).unwrap().t_ns;
     let reference = frames.iter().find(|f| f.t_ns > first_arc + 1_000_000_000).unwrap();
-    let cfg = TrackConfig::default();
+    // The stick-out target as a print sets it: the cell's torch's.
+    let stickout = cell.tools["torch"].stickout_mm;
+    let cfg = TrackConfig { target_stickout_mm: stickout, ..TrackConfig::default() };
     let template = TorchTemplate::from_frame(reference, &cfg).unwrap();
     let mut tracker = Tracker::new(cfg, cell.devices.ir_camera.clone(), template);
     let mut rows = Vec::new();
@@ -137,6 +139,14 @@ fn live_print(
     let mode = if closed_loop { LoopMode::Closed } else { LoopMode::Open };
     let (score, report, decisions) = run_case(&case, mode, dir.path(), DEFAULT_SPEED).unwrap();
     assert!(report.interrupted.is_none(), "{:?}", report.interrupted);
+    // The tracker's stick-out target, recorded with the run, is the cell's torch's (the
+    // tracker's own default sets none).
+    let session = LogReader::open(&report.path).unwrap();
+    let inputs = waam_pipeline::replay::track_inputs(&session, &report.path, None).unwrap();
+    assert_eq!(TrackConfig::default().target_stickout_mm, None);
+    let torch = CellConfig::reference().tools["torch"].stickout_mm;
+    assert!(torch.is_some());
+    assert_eq!(inputs.config.target_stickout_mm, torch);
     let truth = LogReader::open(report.path.with_file_name("truth.mcap")).unwrap();
     let sticks: Vec<TruthStickout> = truth.read_rows(TimeRange::ALL).unwrap();
     let true_stick: Vec<f64> = (0..layers as u32)

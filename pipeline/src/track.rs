@@ -55,10 +55,12 @@ pub struct TrackConfig {
     /// Smoothing: the new sample's weight, and the history length it starts after.
     pub smoothing_new: f64,
     pub smoothing_history: usize,
-    /// Adaptive layers: slices per pixel of stick-out error, the target (mm, the torch's
-    /// nominal stick-out), the clamp as multiples of the nominal increment.
+    /// Adaptive layers: slices per pixel of stick-out error, the target (mm; unset, the
+    /// cell's torch stick-out, `tools.torch.stickout_mm` of `cell.toml`, which a print
+    /// records here; with neither, and until the calibration below sets one, no stick-out
+    /// error is corrected), the clamp as multiples of the nominal increment.
     pub gain_slices_per_px: f64,
-    pub target_stickout_mm: f64,
+    pub target_stickout_mm: Option<f64>,
     /// When above 0, the target is the mean stick-out (px) over the first layer with at least
     /// this many measured frames instead (what an operator sets from a good reference layer:
     /// it cancels the image model's bias, a pixel or so here).
@@ -99,7 +101,7 @@ impl Default for TrackConfig {
             smoothing_new: 0.2,
             smoothing_history: 30,
             gain_slices_per_px: 2.0,
-            target_stickout_mm: 15.0,
+            target_stickout_mm: None,
             calibrate_target_frames: 30,
             min_increment_share: 0.5,
             max_increment_share: 2.0,
@@ -812,12 +814,11 @@ impl Tracker {
             let mm = self.calibration.iter().map(|c| c.1).sum::<f64>() / k;
             self.target = Some((px, mm));
         }
-        let (target_px, target_mm) = self
-            .target
-            .unwrap_or((self.cfg.target_stickout_mm * px_per_mm, self.cfg.target_stickout_mm));
-        let height = match (stick_mm, self.last_layer_stick_mm) {
-            (Some(s), Some(prev)) => planned_mm - (s - prev),
-            (Some(s), None) => planned_mm - (s - target_mm),
+        let target =
+            self.target.or_else(|| self.cfg.target_stickout_mm.map(|mm| (mm * px_per_mm, mm)));
+        let height = match (stick_mm, self.last_layer_stick_mm, target) {
+            (Some(s), Some(prev), _) => planned_mm - (s - prev),
+            (Some(s), None, Some((_, target_mm))) => planned_mm - (s - target_mm),
             _ => planned_mm,
         };
         // The nominal (slices) at a speed: the plan's, unrounded when it gives it, through
@@ -853,7 +854,9 @@ impl Tracker {
         // averaging 16.27, as the planner's own schedule does, not 16s drifting 0.027 mm a
         // layer, and a correction under half a slice is not lost).
         let raw = nominal_f
-            + stick_px.map_or(0.0, |px| self.cfg.gain_slices_per_px * (target_px - px))
+            + stick_px
+                .zip(target)
+                .map_or(0.0, |(px, (target_px, _))| self.cfg.gain_slices_per_px * (target_px - px))
             + self.carry_slices;
         let want = raw
             .clamp(

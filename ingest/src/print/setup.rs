@@ -200,8 +200,13 @@ impl Plan {
 
     /// The tracker's inputs besides the log (recorded as `track.json`).
     pub(crate) fn track_inputs(&self, opts: &PrintOptions, cell: &CellConfig) -> TrackInputs {
+        // The stick-out target: the configured one, else the cell's torch's.
+        let mut config = opts.track.clone();
+        config.target_stickout_mm = config
+            .target_stickout_mm
+            .or_else(|| cell.tools.get("torch").and_then(|t| t.stickout_mm));
         TrackInputs {
-            config: opts.track.clone(),
+            config,
             camera: cell.devices.ir_camera.clone(),
             nominal_increment_slices: self.nominal_increment,
             slice_heights_mm: self.slices.heights_mm(),
