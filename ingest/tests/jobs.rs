@@ -17,7 +17,9 @@ use waam_ingest::protocol::hses::{
     ControllerStatus, JobName, PositionGroup, ReplyBody, Request, Switch,
 };
 use waam_ingest::sim::controller::{ArcStartConfirmation, Axes, ControllerEvent, Interpreter, Io};
-use waam_ingest::virtual_cell::{Ports, VirtualCell, VirtualCellOptions};
+use waam_ingest::virtual_cell::{
+    CellAddresses, CellReport, Ports, VirtualCell, VirtualCellOptions,
+};
 use waam_pipeline::kin::CellKinematics;
 use waam_pipeline::program::from_plan::cell_groups;
 use waam_pipeline::program::inform;
@@ -163,20 +165,22 @@ fn until(c: &mut HsesClient, what: &str, mut f: impl FnMut(&mut HsesClient) -> b
     }
 }
 
-#[test]
-fn the_virtual_controller_refuses_a_job_it_cannot_run_with_an_alarm_and_serves_on() {
-    let cell = CellConfig::reference();
-    // The feedback stream goes to a socket nobody reads: the host here uses HSES only.
+/// The virtual cell at 2x real time on its own thread, for a host that uses HSES (and FTP)
+/// only: its addresses, the flag that stops it, its thread (which returns its report), and
+/// the socket nobody reads that its feedback stream goes to.
+fn hses_only_cell(
+    cell: &CellConfig,
+    seed: u64,
+) -> (CellAddresses, Arc<AtomicBool>, std::thread::JoinHandle<CellReport>, std::net::UdpSocket) {
     let feedback = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let opts = VirtualCellOptions {
         ports: Ports::Ephemeral,
         feedback_to: Some(feedback.local_addr().unwrap()),
-        seed: 3,
+        seed,
         ir: false,
         ..VirtualCellOptions::default()
     };
-    // At 2x real time: the job's 1.5 s timer is 0.75 s of wall time.
-    let mut vcell = VirtualCell::start(&cell, opts, CellClock::start(2.0)).unwrap();
+    let mut vcell = VirtualCell::start(cell, opts, CellClock::start(2.0)).unwrap();
     let addr = vcell.addresses();
     let stop = Arc::new(AtomicBool::new(false));
     let stop_cell = stop.clone();
@@ -184,6 +188,14 @@ fn the_virtual_controller_refuses_a_job_it_cannot_run_with_an_alarm_and_serves_o
         vcell.run(Some(120.0), &|| stop_cell.load(Ordering::SeqCst), &mut |_, _| {}).unwrap();
         vcell.finish().unwrap()
     });
+    (addr, stop, cell_thread, feedback)
+}
+
+#[test]
+fn the_virtual_controller_refuses_a_job_it_cannot_run_with_an_alarm_and_serves_on() {
+    let cell = CellConfig::reference();
+    // At 2x real time: the job's 1.5 s timer is 0.75 s of wall time.
+    let (addr, stop, cell_thread, _feedback) = hses_only_cell(&cell, 3);
     let ctl = &cell.devices.controller;
     for (name, text) in [("BROKEN", BROKEN), ("SIGNALS", SIGNALS)] {
         upload(addr.ftp, &ctl.ftp_user, &ctl.ftp_password, name, text, 3).unwrap();
@@ -780,22 +792,7 @@ fn run_arc_start(
 #[test]
 fn an_arc_lost_mid_bead_stops_the_virtual_controllers_job_with_an_alarm() {
     let cell = CellConfig::reference();
-    let feedback = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    let opts = VirtualCellOptions {
-        ports: Ports::Ephemeral,
-        feedback_to: Some(feedback.local_addr().unwrap()),
-        seed: 5,
-        ir: false,
-        ..VirtualCellOptions::default()
-    };
-    let mut vcell = VirtualCell::start(&cell, opts, CellClock::start(2.0)).unwrap();
-    let addr = vcell.addresses();
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop_cell = stop.clone();
-    let cell_thread = std::thread::spawn(move || {
-        vcell.run(Some(120.0), &|| stop_cell.load(Ordering::SeqCst), &mut |_, _| {}).unwrap();
-        vcell.finish().unwrap()
-    });
+    let (addr, stop, cell_thread, _feedback) = hses_only_cell(&cell, 5);
     let ctl = &cell.devices.controller;
     assert_eq!(ctl.arc_established_input, Some(2041));
     upload(addr.ftp, &ctl.ftp_user, &ctl.ftp_password, "ARCSTART", ARC_START, 3).unwrap();
