@@ -52,7 +52,7 @@ use waam_schemas::log::{LogReader, TimeRange};
 use waam_schemas::rows::{
     AudioChunk, CurrentSample, IrFrame, JointState, LaserProfile, LayerWaypoint, MetrologyPoint,
     MetrologySummary, PartPlacement, Row, RunConfig, RunEvent, RunEventKind, ScanFrame, SlicePoint,
-    TrackFrame, TrackLayer, TruthBead, TruthLayer, TruthStickout, WeldState,
+    TrackFrame, TrackLayer, TruthBead, TruthLayer, TruthStickout, WaypointKind, WeldState,
 };
 
 use crate::catalog::Catalog;
@@ -499,7 +499,7 @@ fn planned_weld_strips(rows: &[&LayerWaypoint]) -> Vec<Vec<[f64; 3]>> {
     let mut prev: Option<[f64; 3]> = None;
     for w in rows {
         let Ok(p) = <[f64; 3]>::try_from(w.tip_mm.as_slice()) else { continue };
-        if w.kind == "weld" {
+        if w.kind == WaypointKind::Weld {
             if current.is_empty()
                 && let Some(pp) = prev
             {
@@ -1475,13 +1475,13 @@ mod tests {
 
     #[test]
     fn weld_strips_start_at_the_waypoint_before_the_arc() {
-        let w = |kind: &str, x: f64| LayerWaypoint {
-            kind: kind.into(),
+        let w = |kind: WaypointKind, x: f64| LayerWaypoint {
+            kind,
             tip_mm: vec![x, 0.0, 0.0],
             ..Default::default()
         };
-        let rows =
-            [w("travel", 0.0), w("weld", 1.0), w("weld", 2.0), w("travel", 3.0), w("weld", 4.0)];
+        use WaypointKind::{Traverse, Weld};
+        let rows = [w(Traverse, 0.0), w(Weld, 1.0), w(Weld, 2.0), w(Traverse, 3.0), w(Weld, 4.0)];
         let refs: Vec<&LayerWaypoint> = rows.iter().collect();
         let s = planned_weld_strips(&refs);
         assert_eq!(

@@ -8,7 +8,7 @@ use waam_ingest::sim::controller::{Axes, ControllerEvent, Interpreter, Io};
 use waam_pipeline::kin::{CellKinematics, Iso};
 use waam_pipeline::parts::{Part, Revolution};
 use waam_pipeline::plan::stage::{PlanContext, read_plan, write_plan};
-use waam_pipeline::plan::{PlanConfig, plan};
+use waam_pipeline::plan::{PlanConfig, WaypointKind, plan};
 use waam_pipeline::program::from_plan::cell_groups;
 use waam_pipeline::program::inform;
 use waam_pipeline::program::stage::{Dialect, ProgramOptions, generate};
@@ -74,11 +74,11 @@ fn run(name: &str, layers: &[Layer], max_layers: usize) {
         // The planned weld path of the layer (part frame), from its first weld point.
         let poly: Vec<Vector3<f64>> = rows
             .iter()
-            .filter(|w| w.kind == "weld_start" || w.kind == "weld")
+            .filter(|w| w.kind.is_weld())
             .map(|w| Vector3::new(w.tip_mm[0], w.tip_mm[1], w.tip_mm[2]))
             .collect();
         let planned_arc_s: f64 =
-            rows.iter().filter(|w| w.kind == "weld").map(|w| w.duration_s).sum();
+            rows.iter().filter(|w| w.kind == WaypointKind::Weld).map(|w| w.duration_s).sum();
         let (mut arc, mut arc_ticks, mut arc_length, mut last) =
             (false, 0usize, 0.0, None::<Vector3<f64>>);
         let mut ticks = 0;

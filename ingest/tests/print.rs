@@ -336,7 +336,7 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     for ((start, layer), end) in &arcs {
         let poly: Vec<Vector3<f64>> = plan
             .iter()
-            .filter(|w| w.layer as i32 == *layer && (w.kind == "weld" || w.kind == "weld_start"))
+            .filter(|w| w.layer as i32 == *layer && w.kind.is_weld())
             .map(|w| Vector3::new(w.tip_mm[0], w.tip_mm[1], w.tip_mm[2]))
             .collect();
         for j in joints.iter().filter(|j| j.t_ns > *start && j.t_ns < *end) {

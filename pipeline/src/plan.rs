@@ -178,58 +178,7 @@ impl PlanConfig {
     }
 }
 
-/// What a waypoint is for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum WaypointKind {
-    /// Joint move across to above the next segment (arc off).
-    Traverse,
-    /// Linear move down from the hop height (arc off).
-    Descend,
-    /// Along the lead-in (arc off, at the travel speed).
-    LeadIn,
-    /// The first point of a weld, reached with the arc off: the arc is struck on arrival.
-    WeldStart,
-    /// Along the weld (arc on).
-    Weld,
-    /// Along the lead-out (arc off).
-    LeadOut,
-    /// Linear move up to the hop height (arc off).
-    Retract,
-}
-
-impl WaypointKind {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            WaypointKind::Traverse => "traverse",
-            WaypointKind::Descend => "descend",
-            WaypointKind::LeadIn => "lead_in",
-            WaypointKind::WeldStart => "weld_start",
-            WaypointKind::Weld => "weld",
-            WaypointKind::LeadOut => "lead_out",
-            WaypointKind::Retract => "retract",
-        }
-    }
-
-    pub fn parse(s: &str) -> Option<Self> {
-        [
-            WaypointKind::Traverse,
-            WaypointKind::Descend,
-            WaypointKind::LeadIn,
-            WaypointKind::WeldStart,
-            WaypointKind::Weld,
-            WaypointKind::LeadOut,
-            WaypointKind::Retract,
-        ]
-        .into_iter()
-        .find(|k| k.as_str() == s)
-    }
-
-    /// Is the arc burning while moving to this waypoint?
-    pub fn arc_on(self) -> bool {
-        matches!(self, WaypointKind::Weld)
-    }
-}
+pub use waam_schemas::rows::WaypointKind;
 
 /// One planned waypoint: where every mechanism is and how it gets there from the previous one.
 #[derive(Debug, Clone, PartialEq)]

@@ -16,7 +16,7 @@ mod truth;
 mod weld;
 
 pub use controller::{ControllerJob, ControllerStatus, JointState};
-pub use plan::{LayerWaypoint, PartPlacement, ProgramText, SlicePoint};
+pub use plan::{LayerWaypoint, PartPlacement, ProgramText, SlicePoint, WaypointKind};
 pub use run::{ClockSync, RunConfig, RunEvent, RunEventKind, StageVersion};
 pub use sensors::{
     AudioChunk, CurrentSample, IrFrame, LaserProfile, MocapBody, MocapFrame, ScanFrame,

@@ -168,7 +168,7 @@ fn prepare(
     }
     s.planned_path = rows
         .iter()
-        .filter(|w| w.kind == "weld" || w.kind == "weld_start")
+        .filter(|w| w.kind.is_weld())
         .filter(|w| w.tip_mm.len() == 3)
         .map(|w| Vec3::new(w.tip_mm[0], w.tip_mm[1], w.tip_mm[2]))
         .collect();

@@ -107,7 +107,7 @@ pub fn plan_rows(plan: &MotionPlan) -> Vec<Vec<LayerWaypoint>> {
                         height_mm: l.height_mm,
                         segment: w.segment,
                         index: w.index,
-                        kind: w.kind.as_str().to_string(),
+                        kind: w.kind,
                         singular: w.singular,
                         tip_mm: v(&w.tip_in_part),
                         increment: v(&w.increment_in_part),

@@ -116,8 +116,7 @@ pub fn layer_program(name: &str, groups: &[Group], rows: &[LayerWaypoint]) -> Re
     }
     let mut arc = false;
     for (i, w) in rows.iter().enumerate() {
-        let kind = WaypointKind::parse(&w.kind)
-            .ok_or_else(|| bad(i, format!("unknown waypoint kind {:?}", w.kind)))?;
+        let kind = w.kind;
         if w.welder_q_rad.len() != groups[0].dof || w.positioner_q_rad.len() != groups[1].dof {
             return Err(bad(i, "joint vectors do not match the cell's groups".into()));
         }

@@ -54,6 +54,87 @@ pub struct PartPlacement {
 }
 serde_row!(PartPlacement, topics::PLAN_PLACEMENT);
 
+/// What a planned waypoint is for (`LayerWaypoint::kind`, stored by its name).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(into = "String", try_from = "String")]
+pub enum WaypointKind {
+    /// Joint move across to above the next segment (arc off).
+    #[default]
+    Traverse,
+    /// Linear move down from the hop height (arc off).
+    Descend,
+    /// Along the lead-in (arc off, at the travel speed).
+    LeadIn,
+    /// The first point of a weld, reached with the arc off: the arc is struck on arrival.
+    WeldStart,
+    /// Along the weld (arc on).
+    Weld,
+    /// Along the lead-out (arc off).
+    LeadOut,
+    /// Linear move up to the hop height (arc off).
+    Retract,
+}
+
+impl WaypointKind {
+    /// Every kind.
+    pub const ALL: [WaypointKind; 7] = [
+        WaypointKind::Traverse,
+        WaypointKind::Descend,
+        WaypointKind::LeadIn,
+        WaypointKind::WeldStart,
+        WaypointKind::Weld,
+        WaypointKind::LeadOut,
+        WaypointKind::Retract,
+    ];
+
+    /// The name stored in the log.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            WaypointKind::Traverse => "traverse",
+            WaypointKind::Descend => "descend",
+            WaypointKind::LeadIn => "lead_in",
+            WaypointKind::WeldStart => "weld_start",
+            WaypointKind::Weld => "weld",
+            WaypointKind::LeadOut => "lead_out",
+            WaypointKind::Retract => "retract",
+        }
+    }
+
+    /// The kind of a stored name.
+    pub fn parse(s: &str) -> Option<Self> {
+        WaypointKind::ALL.into_iter().find(|k| k.as_str() == s)
+    }
+
+    /// Is the arc burning while moving to this waypoint?
+    pub fn arc_on(self) -> bool {
+        matches!(self, WaypointKind::Weld)
+    }
+
+    /// A weld's points: its start (reached with the arc off, struck there) and the rest.
+    pub fn is_weld(self) -> bool {
+        matches!(self, WaypointKind::Weld | WaypointKind::WeldStart)
+    }
+}
+
+impl std::fmt::Display for WaypointKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl From<WaypointKind> for String {
+    fn from(k: WaypointKind) -> String {
+        k.as_str().to_string()
+    }
+}
+
+impl TryFrom<String> for WaypointKind {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        WaypointKind::parse(&s).ok_or_else(|| format!("unknown waypoint kind {s:?}"))
+    }
+}
+
 /// `/plan/layer_motion`: one waypoint of a printed layer (a message per layer). Joint
 /// vectors in rad; the welding robot, the positioner and (when planned) the monitoring robot.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -67,8 +148,7 @@ pub struct LayerWaypoint {
     pub height_mm: f64,
     pub segment: u32,
     pub index: u32,
-    /// `traverse`, `descend`, `lead_in`, `weld_start`, `weld`, `lead_out`, `retract`.
-    pub kind: String,
+    pub kind: WaypointKind,
     /// Inside the positioner's singular zone (increment not exactly vertical).
     pub singular: bool,
     /// Wire-tip target and increment direction in the part frame.
@@ -93,7 +173,21 @@ pub struct LayerWaypoint {
     pub feed_ipm: f64,
     pub weld_job: u32,
 }
-serde_row!(LayerWaypoint, topics::PLAN_LAYER_MOTION);
+// From a sample: `kind` is stored by its name, which the type tracer cannot make up.
+serde_row!(
+    LayerWaypoint,
+    topics::PLAN_LAYER_MOTION,
+    samples = [LayerWaypoint {
+        tip_mm: vec![0.0],
+        increment: vec![0.0],
+        welder_q_rad: vec![0.0],
+        positioner_q_rad: vec![0.0],
+        monitor_q_rad: vec![0.0],
+        world_from_tip_translation_mm: vec![0.0],
+        world_from_tip_rotation_wxyz: vec![0.0],
+        ..LayerWaypoint::default()
+    }]
+);
 
 /// `/plan/program`: one generated robot program (a job file).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -113,3 +207,34 @@ pub struct ProgramText {
     pub lines: u32,
 }
 serde_row!(ProgramText, topics::PLAN_PROGRAM);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rows::Row;
+
+    /// Every kind is stored by its name and read back; a log holding a name no kind has is
+    /// an error naming it, not a default.
+    #[test]
+    fn waypoint_kinds_are_stored_by_name_and_an_unknown_name_is_an_error() {
+        let rows: Vec<LayerWaypoint> = WaypointKind::ALL
+            .into_iter()
+            .map(|kind| LayerWaypoint { kind, tip_mm: vec![1.0], ..LayerWaypoint::default() })
+            .collect();
+        let batch = LayerWaypoint::to_batch(&rows).unwrap();
+        let names = batch
+            .column_by_name("kind")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<arrow_array::StringArray>()
+            .unwrap();
+        let stored: Vec<&str> = names.iter().map(|n| n.unwrap()).collect();
+        assert_eq!(
+            stored,
+            ["traverse", "descend", "lead_in", "weld_start", "weld", "lead_out", "retract"]
+        );
+        assert_eq!(LayerWaypoint::from_batch(&batch).unwrap(), rows);
+        let e = WaypointKind::try_from("travel".to_string()).unwrap_err();
+        assert!(e.contains("\"travel\""), "{e}");
+    }
+}
