@@ -642,7 +642,8 @@ fn a_sensor_that_stops_or_breaks_is_a_fault_and_the_recording_goes_on() {
     let inside = mocap.iter().filter(|m| m.t_ns - t0 > start && m.t_ns - t0 < end).count();
     assert_eq!(inside, 0);
     let span = (mocap.last().unwrap().t_ns - mocap[0].t_ns) as f64 * 1e-9;
-    let expected = (240.0 * (span - 2.0)) as i64;
+    // Less the gap as recorded (2 s within 10 ms at either end: up to 5 frames).
+    let expected = (240.0 * (span - (b - a))) as i64;
     // A frame either way at each end of the gap and at the end of the run.
     assert!(
         (mocap.len() as i64 - expected).abs() <= 3,
