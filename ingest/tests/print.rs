@@ -1018,6 +1018,79 @@ struct TrueWall {
     width_cv: f64,
     /// The true centres in the part frame (where a registration error shows).
     centres: Vec<Vector3<f64>>,
+    /// The same figures over the feet whose two faces the scan saw, and the share of the
+    /// wall's area they stand for.
+    seen: SeenWall,
+}
+
+/// [`TrueWall`]'s figures over the wall the scan saw: the feet where the scan has points
+/// near both faces' true surface ([`SEEN_MM`], [`SEEN_MIN`]; the scan's points placed by the
+/// scanner's true pose, not by the evaluator's registration). What no scan sees (the inside
+/// of a narrow ring at its base, the crease under an overhanging layer) no evaluator can
+/// measure: the evaluator's error is its difference from this, the scan's coverage is
+/// `coverage`.
+#[derive(Debug, Default)]
+struct SeenWall {
+    e_avg_mm: f64,
+    e_max_mm: f64,
+    width_mean_mm: f64,
+    width_cv: f64,
+    /// The share of the wall's (area-weighted) feet.
+    coverage: f64,
+}
+
+/// A face is seen at a foot when [`SEEN_MIN`] scan points lie this near its true surface
+/// point (mm): the scanner's point spacing. A face the scanner saw holds about 3.1 points in
+/// such a disc (one per cell of the spacing's side, Scanner's stratified sampling); one
+/// point alone is as often the rim of a neighbouring face seen past a crease (a funnel's seen
+/// share was 83% at one point, 72% at two, 60% at three).
+const SEEN_MM: f64 = waam_ingest::sim::scanner::SPACING_MM;
+const SEEN_MIN: usize = 2;
+
+/// Points on a grid of cells of [`SEEN_MM`], to count those near a point.
+struct PointGrid(std::collections::HashMap<[i64; 3], Vec<Vector3<f64>>>);
+
+impl PointGrid {
+    fn new(points: &[Vector3<f64>]) -> Self {
+        let mut map = std::collections::HashMap::<[i64; 3], Vec<Vector3<f64>>>::new();
+        for p in points {
+            map.entry(Self::cell(p)).or_default().push(*p);
+        }
+        PointGrid(map)
+    }
+
+    fn cell(p: &Vector3<f64>) -> [i64; 3] {
+        [p.x, p.y, p.z].map(|c| (c / SEEN_MM).floor() as i64)
+    }
+
+    /// The points within [`SEEN_MM`] of `p`.
+    fn near(&self, p: &Vector3<f64>) -> usize {
+        let c = Self::cell(p);
+        let mut n = 0;
+        for i in -1..=1 {
+            for j in -1..=1 {
+                for k in -1..=1 {
+                    if let Some(v) = self.0.get(&[c[0] + i, c[1] + j, c[2] + k]) {
+                        n += v
+                            .iter()
+                            .filter(|q| (*q - p).norm_squared() <= SEEN_MM * SEEN_MM)
+                            .count();
+                    }
+                }
+            }
+        }
+        n
+    }
+}
+
+/// Area-weighted figures of feet `(weight, e, width)`.
+fn wall_figures(feet: &[(f64, f64, f64)]) -> (f64, f64, f64, f64) {
+    let area: f64 = feet.iter().map(|f| f.0).sum();
+    let e_avg = feet.iter().map(|f| f.0 * f.1).sum::<f64>() / area;
+    let e_max = feet.iter().map(|f| f.1).fold(0.0, f64::max);
+    let mu = feet.iter().map(|f| f.0 * f.2).sum::<f64>() / area;
+    let var = feet.iter().map(|f| f.0 * (f.2 - mu).powi(2)).sum::<f64>() / area;
+    (e_avg, e_max, mu, var.sqrt() / mu)
 }
 
 fn true_wall(
@@ -1027,6 +1100,7 @@ fn true_wall(
     beads: &[TruthBead],
     plate_from_part: &Iso,
     max_tilt_deg: f64,
+    scan_in_plate: &[Vector3<f64>],
 ) -> TrueWall {
     use rand::{Rng, SeedableRng};
     use waam_ingest::sim::deposition::Bead;
@@ -1046,7 +1120,8 @@ fn true_wall(
     );
     let min_cos = max_tilt_deg.to_radians().cos();
     let mut rng = rand::rngs::SmallRng::seed_from_u64(11);
-    let (mut area, mut e_sum, mut e_max, mut w_sum, mut w2_sum) = (0.0, 0.0, 0.0f64, 0.0, 0.0);
+    let scan = PointGrid::new(scan_in_plate);
+    let (mut feet, mut seen) = (Vec::new(), Vec::new());
     let mut centres = Vec::new();
     let mut dump = String::new();
     // Four feet per mm² of CAD, each triangle's share drawn at random inside it.
@@ -1077,27 +1152,37 @@ fn true_wall(
             let centre = foot_part + m_part * (0.5 * (sl - sr));
             let width = sl + sr;
             let e = grid.distance(centre, 6.0).expect("a bead centre within 6 mm of the CAD");
-            area += weight;
-            e_sum += weight * e;
-            e_max = e_max.max(e);
-            w_sum += weight * width;
-            w2_sum += weight * width * width;
+            feet.push((weight, e, width));
+            let saw = scan.near(&(foot + m * sl)).min(scan.near(&(foot - m * sr)));
+            if saw >= SEEN_MIN {
+                seen.push((weight, e, width));
+            }
             centres.push(centre);
-            dump += &format!("{},{},{},{width},{e},{weight}\n", centre.x, centre.y, centre.z);
+            let (a, b) = (foot_part + m_part * sl, foot_part - m_part * sr);
+            dump += &format!(
+                "{},{},{},{width},{e},{weight},{},{},{},{},{},{},{}\n",
+                centre.x, centre.y, centre.z, saw, a.x, a.y, a.z, b.x, b.y, b.z
+            );
         }
     }
     if std::env::var_os("WAAM_TEST_DUMP").is_some() {
         std::fs::write(std::env::temp_dir().join(format!("{part}_truth.csv")), dump).unwrap();
     }
-    let mu = w_sum / area;
-    let var = (w2_sum / area - mu * mu).max(0.0);
-    TrueWall {
-        e_avg_mm: e_sum / area,
-        e_max_mm: e_max,
-        width_mean_mm: mu,
-        width_cv: var.sqrt() / mu,
-        centres,
-    }
+    let (e_avg_mm, e_max_mm, width_mean_mm, width_cv) = wall_figures(&feet);
+    let seen = if seen.is_empty() {
+        SeenWall::default()
+    } else {
+        let (e_avg_mm, e_max_mm, width_mean_mm, width_cv) = wall_figures(&seen);
+        let area = |v: &[(f64, f64, f64)]| v.iter().map(|f| f.0).sum::<f64>();
+        SeenWall {
+            e_avg_mm,
+            e_max_mm,
+            width_mean_mm,
+            width_cv,
+            coverage: area(&seen) / area(&feet),
+        }
+    };
+    TrueWall { e_avg_mm, e_max_mm, width_mean_mm, width_cv, centres, seen }
 }
 
 /// REFERENCE.md §2 written out here (no code of the planner's kinematics): product of
@@ -1254,6 +1339,16 @@ fn evaluate_against_truth(
     let plate_from_scan =
         iso_of(&s.plate_from_scan_translation_mm, &s.plate_from_scan_rotation_wxyz);
     let beads: Vec<TruthBead> = truth.read_rows(TimeRange::ALL).unwrap();
+    // The scan as recorded, placed on the plate by the scanner's true pose.
+    let frames: Vec<ScanFrame> = session.read_rows(TimeRange::ALL).unwrap();
+    let scan_in_plate: Vec<Vector3<f64>> = frames
+        .iter()
+        .flat_map(|f| f.points_mm.chunks_exact(3))
+        .map(|p| {
+            (plate_from_scan * Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+                .coords
+        })
+        .collect();
     let cad = waam_pipeline::evaluate::cad_of(part).unwrap();
     let grid = TriangleGrid::new(&cad, 2.0);
     let wall = true_wall(
@@ -1263,6 +1358,7 @@ fn evaluate_against_truth(
         &beads,
         &plate_from_part,
         record.config.metrics.max_skin_tilt_deg,
+        &scan_in_plate,
     );
     // The registration against the true pose: the worst displacement of the true wall and
     // the rotation between the two.
@@ -1389,6 +1485,14 @@ fn evaluate_against_truth(
         summary.fitness,
         summary.pairs,
     );
+    println!(
+        "{part}: the wall the scan saw ({:.1}% of its area): e_avg {:.4} mm, e_max {:.4}, mu(w) {:.4} mm, sigma/mu {:.4}",
+        100.0 * wall.seen.coverage,
+        wall.seen.e_avg_mm,
+        wall.seen.e_max_mm,
+        wall.seen.width_mean_mm,
+        wall.seen.width_cv,
+    );
     (summary, wall, moved, deg)
 }
 
@@ -1411,6 +1515,11 @@ fn assert_against_truth(s: &MetrologySummary, t: &TrueWall, b: [f64; 4]) {
     assert!((s.width_cv - t.width_cv).abs() < b[3], "sigma/mu {} vs {}", s.width_cv, t.width_cv);
 }
 
+/// The scan saw at least `min` of the wall's area ([`SeenWall::coverage`]).
+fn assert_coverage(t: &TrueWall, min: f64) {
+    assert!(t.seen.coverage > min, "the scan saw {:.3} of the wall", t.seen.coverage);
+}
+
 /// Two layers, the cup whose registration was the weakest (a short wall's tilt about its
 /// mid-height is barely observed by its sides, and in about half of the demo's two-layer cups
 /// the scan turned over on the plate's plane until the plate's datum pulled as a whole).
@@ -1423,23 +1532,39 @@ fn assert_against_truth(s: &MetrologySummary, t: &TrueWall, b: [f64; 4]) {
 fn evaluate_measures_the_cup_as_built() {
     let (s, t, _, _) = evaluate_against_truth("cup", 2, false);
     assert_against_truth(&s, &t, [0.08, 0.6, 0.03, 0.02]);
+    assert_coverage(&t, 0.7);
 }
 
 /// Measured in two runs (a print's timing varies): e_avg 0.252 / 0.260 (truth 0.293 / 0.303),
 /// e_max 0.885 / 1.000 (0.951 / 1.242), mu(w) 5.005 / 5.018 (5.148 / 5.119), sigma/mu 7.7% /
-/// 7.6% (9.6% / 9.9%).
+/// 7.6% (9.6% / 9.9%). The bell's first layers are a ring of 5.4 mm radius with a 5 mm wall:
+/// the inside at its base, undercut and facing down into a 6 mm hole, is seen from none of
+/// the scan's views, and it is the wall's narrowest (4.1-4.3 mm against a mean of 5.0). Over
+/// the wall the scan saw (about 70% of it), sigma/mu is the evaluator's within a point.
 #[test]
 fn evaluate_measures_the_bell_as_built() {
     let (s, t, _, _) = evaluate_against_truth("bell", 3, false);
     assert_against_truth(&s, &t, [0.1, 0.6, 0.04, 0.04]);
+    assert_coverage(&t, 0.55);
+    assert!(
+        (s.width_cv - t.seen.width_cv).abs() < 0.01,
+        "sigma/mu {} vs {} over the wall the scan saw",
+        s.width_cv,
+        t.seen.width_cv
+    );
 }
 
 /// Measured: e_avg 0.139 (truth 0.177), e_max 0.636 (0.798; in another run 1.223 against
-/// 0.749: one pair), mu(w) 5.110 (5.116), sigma/mu 5.3% (6.8%).
+/// 0.749: one pair), mu(w) 5.110 (5.116), sigma/mu 5.3% (6.8%). The scan sees about 72% of
+/// the wall (the crease under the second layer, which leans out over the upright first, is
+/// hidden); over what it saw sigma/mu is 6.3-6.8%, still 1.4 points above the evaluator's:
+/// the pairs miss the neck between those layers (centres 2.75-3.0 mm high: 2% of the pairs,
+/// 15% of the seen wall), where the first layer's upper face leans past the skin tilt.
 #[test]
 fn evaluate_measures_the_funnel_as_built() {
     let (s, t, _, _) = evaluate_against_truth("funnel", 3, false);
     assert_against_truth(&s, &t, [0.1, 0.6, 0.03, 0.04]);
+    assert_coverage(&t, 0.55);
 }
 
 /// Measured (ten prints, since the controller confirms the arc's start): e_avg 0.075-0.085
@@ -1456,6 +1581,7 @@ fn evaluate_measures_the_funnel_as_built() {
 fn evaluate_measures_the_diamond_as_built_and_finds_its_pose() {
     let (s, t, mm, deg) = evaluate_against_truth("diamond", 3, false);
     assert_against_truth(&s, &t, [0.05, 0.5, 0.02, 0.01]);
+    assert_coverage(&t, 0.95);
     assert!(mm < 0.1 && deg < 0.1, "{mm} mm, {deg} deg");
 }
 
@@ -1476,5 +1602,6 @@ fn evaluate_measures_the_diamond_as_built_and_finds_its_pose() {
 fn evaluate_measures_the_blade_as_built_and_finds_its_pose() {
     let (s, t, mm, deg) = evaluate_against_truth("blade", 3, true);
     assert_against_truth(&s, &t, [0.05, 1.0, 0.02, 0.01]);
+    assert_coverage(&t, 0.95);
     assert!(mm < 0.25 && deg < 0.25, "{mm} mm, {deg} deg");
 }
