@@ -304,13 +304,7 @@ pub fn plan_from(
     from: usize,
     state: Option<PlannerState>,
 ) -> Result<(MotionPlan, Vec<PlannerState>)> {
-    cfg.validate()?;
-    let kin = CellKinematics::from_config(cell)?;
-    let placement = place(layers, &cfg.placement);
-    let v_r = cfg.travel_speed_mm_per_s.unwrap_or(material.travel_speed_mm_per_s);
-    let feed = cfg.feed_ipm.unwrap_or(material.feed_ipm);
-    let dh = layer_height_mm(material, cfg);
-    let mut planner = Planner::new(&kin, cell, &placement, cfg, v_r);
+    let mut planner = LayerPlanner::new(cell, material, cfg, place(layers, &cfg.placement))?;
     let picks = match &cfg.slices {
         Some(s) => {
             if let Some(bad) = s.iter().find(|i| **i >= layers.len()) {
@@ -321,48 +315,130 @@ pub fn plan_from(
             }
             s.clone()
         }
-        None => pick_layers(layers, dh, cfg.max_layers),
+        None => pick_layers(layers, planner.layer_height_mm, cfg.max_layers),
     };
     if picks.is_empty() {
         return Err(Error::Stage {
             stage: "plan",
             message: format!(
-                "the slices reach no printed layer: layer height {dh} mm, slices up to {:.3} mm",
+                "the slices reach no printed layer: layer height {} mm, slices up to {:.3} mm",
+                planner.layer_height_mm,
                 layers.last().map_or(0.0, |l| l.height_mm)
             ),
         });
     }
-    if let Some(st) = state {
-        planner.set_state(st);
-    }
+    planner.resume(from, state);
     let mut out = Vec::with_capacity(picks.len());
     let mut states = Vec::with_capacity(picks.len());
-    for (printed, &slice_index) in picks.iter().enumerate().skip(from) {
-        let layer = &layers[slice_index];
-        let reverse = cfg.alternate_direction && printed % 2 == 1;
+    for &slice_index in picks.iter().skip(from) {
+        out.push(planner.plan_layer(slice_index, &layers[slice_index], None)?);
+        states.extend(planner.state());
+    }
+    let plan = MotionPlan {
+        placement: planner.placement,
+        travel_speed_mm_per_s: planner.travel_speed_mm_per_s,
+        layer_height_mm: planner.layer_height_mm,
+        feed_ipm: planner.feed_ipm,
+        weld_job: planner.weld_job,
+        layers: out,
+        config_hash: cfg.hash(),
+    };
+    Ok((plan, states))
+}
+
+/// The planner resumed layer by layer, as the closed loop prints: the cell's kinematics,
+/// the part's placement and the configuration made once, and the planner's state carried
+/// from each printed layer to the next. Each layer costs the same however many came before
+/// it (`cargo bench -p waam-pipeline --bench plan`), and the layers are those [`plan`] gives
+/// for the same slices all at once.
+#[derive(Debug)]
+pub struct LayerPlanner {
+    kin: CellKinematics,
+    /// The IR camera's aim (all the planner needs of the cell besides its kinematics).
+    cell: CellConfig,
+    cfg: PlanConfig,
+    pub placement: Placement,
+    /// The plan's travel speed, layer height, feed and weld job.
+    pub travel_speed_mm_per_s: f64,
+    pub layer_height_mm: f64,
+    pub feed_ipm: f64,
+    pub weld_job: u32,
+    /// The printed layers so far and the state after the last (`None`: at home).
+    printed: usize,
+    state: Option<PlannerState>,
+}
+
+impl LayerPlanner {
+    /// The planner at home, before the first layer, of a part placed by `placement`.
+    pub fn new(
+        cell: &CellConfig,
+        material: &Material,
+        cfg: &PlanConfig,
+        placement: Placement,
+    ) -> Result<Self> {
+        cfg.validate()?;
+        let feed_ipm = cfg.feed_ipm.unwrap_or(material.feed_ipm);
+        Ok(LayerPlanner {
+            kin: CellKinematics::from_config(cell)?,
+            cell: cell.clone(),
+            cfg: PlanConfig { slices: None, ..cfg.clone() },
+            placement,
+            travel_speed_mm_per_s: cfg
+                .travel_speed_mm_per_s
+                .unwrap_or(material.travel_speed_mm_per_s),
+            layer_height_mm: layer_height_mm(material, cfg),
+            feed_ipm,
+            weld_job: material.job_number(feed_ipm),
+            printed: 0,
+            state: None,
+        })
+    }
+
+    /// The printed layers planned so far.
+    pub fn printed(&self) -> usize {
+        self.printed
+    }
+
+    /// The planner's state after the last layer planned (`None` before the first).
+    pub fn state(&self) -> Option<PlannerState> {
+        self.state
+    }
+
+    /// Goes on from `printed` layers, the last of them leaving the planner in `state` (as
+    /// [`LayerPlanner::state`] gave it then; `None`: at home).
+    pub fn resume(&mut self, printed: usize, state: Option<PlannerState>) {
+        (self.printed, self.state) = (printed, state);
+    }
+
+    /// Plans the next printed layer on dense slice `slice_index` (`layer`), at `speed` if
+    /// given (the tracker's travel speed; else the plan's).
+    pub fn plan_layer(
+        &mut self,
+        slice_index: usize,
+        layer: &Layer,
+        speed: Option<f64>,
+    ) -> Result<LayerMotion> {
+        let printed = self.printed;
+        let v_r = speed.unwrap_or(self.travel_speed_mm_per_s);
+        let mut planner = Planner::new(&self.kin, &self.cell, &self.placement, &self.cfg, v_r);
+        if let Some(st) = self.state {
+            planner.set_state(st);
+        }
+        let reverse = self.cfg.alternate_direction && printed % 2 == 1;
         let mut waypoints = Vec::new();
         for (si, seg) in layer.segments.iter().enumerate() {
             let path = planner.path(seg, reverse);
             planner.plan_segment(printed as u32, si as u32, &path, &mut waypoints)?;
         }
-        out.push(LayerMotion {
+        self.state = Some(planner.state());
+        self.printed += 1;
+        Ok(LayerMotion {
             layer: printed as u32,
             slice_layer: slice_index as u32,
             height_mm: layer.height_mm,
             waypoints,
-        });
-        states.push(planner.state());
+        })
     }
-    let plan = MotionPlan {
-        placement,
-        travel_speed_mm_per_s: v_r,
-        layer_height_mm: dh,
-        feed_ipm: feed,
-        weld_job: material.job_number(feed),
-        layers: out,
-        config_hash: cfg.hash(),
-    };
-    Ok((plan, states))
 }
 
 /// The dense slice of each printed layer: printed layer i lies at height (i + 1) dh, the top

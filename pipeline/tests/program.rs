@@ -263,3 +263,59 @@ fn names_are_sanitised_and_rapid_and_tp_programs_are_well_formed() {
         generate(&pf, &ProgramOptions { dialect: Dialect::Rapid, ..Default::default() }).unwrap();
     assert_eq!(rapid.iter().filter(|t| t.layer == 0).count(), 2);
 }
+
+/// The closed loop's way: the layers planned one at a time by a [`LayerPlanner`] (each slice
+/// alone, as a spilled slice file gives it) and programmed one at a time by a [`Programmer`]
+/// (the cell parsed once) are, waypoint for waypoint and byte for byte, the plan file of all
+/// the layers and the programs `generate` makes of it, in every dialect; and a planner
+/// resumed from a state it gave goes on as if it had never stopped.
+#[test]
+fn layers_planned_and_programmed_one_at_a_time_are_the_whole_plans_and_programs() {
+    use waam_pipeline::plan::stage::waypoint_rows;
+    use waam_pipeline::plan::{LayerPlanner, pick_layers, place};
+    use waam_pipeline::program::stage::Programmer;
+    let layers = blade();
+    let whole = plan_file("blade", &layers, Some(6));
+    let cell = CellConfig::reference();
+    let materials = MaterialTable::reference();
+    let material = materials.get("ER4043").unwrap();
+    let cfg = PlanConfig { max_layers: Some(6), ..PlanConfig::default() };
+    let mut planner =
+        LayerPlanner::new(&cell, material, &cfg, place(&layers, &cfg.placement)).unwrap();
+    let picks = pick_layers(&layers, planner.layer_height_mm, cfg.max_layers);
+    assert_eq!(picks.len(), 6);
+    let mut rows = Vec::new();
+    let mut states = Vec::new();
+    for &slice in &picks {
+        let motion = planner.plan_layer(slice, &layers[slice], None).unwrap();
+        rows.push(waypoint_rows(
+            &motion,
+            planner.travel_speed_mm_per_s,
+            planner.feed_ipm,
+            planner.weld_job,
+        ));
+        states.push(planner.state());
+    }
+    assert_eq!(planner.printed(), 6);
+    assert_eq!(rows, whole.layers);
+    // Resumed after layer 2 from the state it had then: layers 3 on again, the same.
+    planner.resume(3, states[2]);
+    for (k, &slice) in picks.iter().enumerate().skip(3) {
+        let motion = planner.plan_layer(slice, &layers[slice], None).unwrap();
+        let again = waypoint_rows(
+            &motion,
+            planner.travel_speed_mm_per_s,
+            planner.feed_ipm,
+            planner.weld_job,
+        );
+        assert_eq!(again, rows[k], "layer {k} resumed");
+    }
+    for dialect in [Dialect::Inform, Dialect::Rapid, Dialect::Fanuc, Dialect::Script] {
+        let options = ProgramOptions { dialect, ..ProgramOptions::default() };
+        let all = generate(&whole, &options).unwrap();
+        let programmer = Programmer::new(&cell, "blade", &options).unwrap();
+        let one_by_one: Vec<_> = rows.iter().flat_map(|r| programmer.layer(r).unwrap()).collect();
+        assert!(all.len() >= 6, "{dialect:?}: {} programs", all.len());
+        assert_eq!(one_by_one, all, "{dialect:?}");
+    }
+}

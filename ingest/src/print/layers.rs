@@ -35,7 +35,6 @@ pub(crate) fn run_layers(
     s: &mut Session,
     plan: &Plan,
     opts: &PrintOptions,
-    cell: &CellConfig,
     progress: &mut dyn FnMut(PrintProgress),
 ) -> Result<Outcome> {
     let closed_loop = opts.closed_loop && opts.ir;
@@ -61,7 +60,7 @@ pub(crate) fn run_layers(
             Some(slice) => {
                 picks.truncate(li);
                 picks.push(slice);
-                let (planned, trip) = while_recording(s, || plan.replan(cell, &picks, next_speed))?;
+                let (planned, trip) = while_recording(s, || plan.replan(&picks, next_speed))?;
                 if let Some(trip) = trip {
                     tripped(s, &mut out, trip)?;
                     break;

@@ -106,7 +106,7 @@ pub fn print(
         "recorder",
         format!("print: {source} in {}, {n_layers} layers, on {what}", opts.material),
     )?;
-    let mut outcome = match layers::run_layers(&mut s, &plan, opts, cell, progress) {
+    let mut outcome = match layers::run_layers(&mut s, &plan, opts, progress) {
         Ok(o) => o,
         // A driver error ends the print as a fault; the log still closes cleanly.
         // Safe first, as on a trip: arc off over Modbus and hold over HSES (best effort: the

@@ -4,9 +4,9 @@
 use std::path::Path;
 
 use waam_pipeline::mesh::Mesh;
-use waam_pipeline::plan::stage::{PlanFile, plan_rows};
-use waam_pipeline::plan::{PlanConfig, PlannerState, plan, plan_from};
-use waam_pipeline::program::stage::{Dialect, ProgramOptions, generate};
+use waam_pipeline::plan::stage::{plan_rows, waypoint_rows};
+use waam_pipeline::plan::{LayerPlanner, PlanConfig, PlannerState, plan};
+use waam_pipeline::program::stage::{Dialect, ProgramOptions, Programmer};
 use waam_pipeline::slice::spill::{LayerFile, LayerFileWriter};
 use waam_pipeline::slice::{layer_rows, slice_source_each};
 use waam_pipeline::track::TrackInputs;
@@ -45,9 +45,17 @@ pub(crate) struct Plan {
     pub placement: PartPlacement,
     pub run_id: RunId,
     pub t0: i64,
-    /// The closed loop's layers planned so far: each one's dense slice and the planner's
-    /// state after it, so the next layer is planned from there.
-    carry: std::sync::Mutex<Vec<(usize, PlannerState)>>,
+    /// The closed loop's planner, resumed layer by layer, and its programmer.
+    closed: std::sync::Mutex<ClosedLoop>,
+    programmer: Programmer,
+}
+
+/// The closed loop's planner and the layers it planned so far: each one's dense slice and
+/// the planner's state after it, so the next layer is planned from there.
+#[derive(Debug)]
+struct ClosedLoop {
+    planner: LayerPlanner,
+    carry: Vec<(usize, PlannerState)>,
 }
 
 /// Slices, plans and programs the part; `t0` is the run's start on the cell's clock.
@@ -130,9 +138,12 @@ pub(crate) fn plan_print(
         date: waam_schemas::time::utc_date_time(Timestamp(t0)),
         ..Default::default()
     };
-    let plan_file =
-        PlanFile { run: run.clone(), placement: placement.clone(), layers: rows.clone() };
-    let jobs = generate(&plan_file, &program_options)?;
+    let programmer = Programmer::new(cell, &source, &program_options)?;
+    let mut jobs = Vec::new();
+    for layer in &rows {
+        jobs.extend(programmer.layer(layer)?);
+    }
+    let planner = LayerPlanner::new(cell, &material, &plan_cfg, motion.placement.clone())?;
     Ok(Plan {
         source,
         slices,
@@ -150,7 +161,8 @@ pub(crate) fn plan_print(
         placement,
         run_id,
         t0,
-        carry: std::sync::Mutex::new(Vec::new()),
+        closed: std::sync::Mutex::new(ClosedLoop { planner, carry: Vec::new() }),
+        programmer,
     })
 }
 
@@ -158,44 +170,38 @@ impl Plan {
     /// The waypoints and jobs of the last layer of `picks` (the dense slice of each printed
     /// layer so far: the closed loop), planned as the plan of all of them plans it, from
     /// the planner's state after the layers before it (kept from the calls before, so each
-    /// layer is planned once). `speed`: the travel speed the tracker asks of this layer, if
-    /// it adapts it (else the plan's).
+    /// layer is planned once, at the same cost however many came before). `speed`: the
+    /// travel speed the tracker asks of this layer, if it adapts it (else the plan's).
     pub(crate) fn replan(
         &self,
-        cell: &CellConfig,
         picks: &[usize],
         speed: Option<f64>,
     ) -> Result<(Vec<LayerWaypoint>, Vec<ProgramText>)> {
         let li = picks.len().saturating_sub(1);
-        let cfg = PlanConfig {
-            slices: Some(picks.to_vec()),
-            travel_speed_mm_per_s: speed.or(self.plan_cfg.travel_speed_mm_per_s),
-            ..self.plan_cfg.clone()
-        };
-        let mut carry = self.carry.lock().unwrap_or_else(|p| p.into_inner());
+        let mut closed = self.closed.lock().unwrap_or_else(|p| p.into_inner());
+        let ClosedLoop { planner, carry } = &mut *closed;
         // The layers before the last whose slices are those planned before.
         let known = carry.iter().zip(&picks[..li]).take_while(|((s, _), p)| s == *p).count();
         carry.truncate(known);
-        let state = known.checked_sub(1).map(|k| carry[k].1);
-        let layers = self.slices.sparse(&picks[known..])?;
-        let (m, states) = plan_from(&layers, cell, &self.material, &cfg, known, state)?;
-        drop(layers);
-        carry.extend(picks[known..].iter().copied().zip(states));
-        drop(carry);
-        let layer_rows = plan_rows(&m)
-            .pop()
-            .ok_or_else(|| Error::Invalid(format!("the closed-loop plan has no layer {li}")))?;
-        let pf = PlanFile {
-            run: self.run.clone(),
-            placement: self.placement.clone(),
-            layers: vec![layer_rows.clone()],
-        };
-        let layer_no = layer_rows.first().map_or(0, |w| w.layer);
-        let js = generate(&pf, &self.program_options)?
-            .into_iter()
-            .filter(|j| j.layer == layer_no)
-            .collect();
-        Ok((layer_rows, js))
+        planner.resume(known, known.checked_sub(1).map(|k| carry[k].1));
+        let mut last = None;
+        for &slice in &picks[known..] {
+            let layer = self.slices.get(slice)?;
+            let motion = planner.plan_layer(slice, &layer, speed)?;
+            carry.extend(planner.state().map(|st| (slice, st)));
+            last = Some(motion);
+        }
+        let motion =
+            last.ok_or_else(|| Error::Invalid(format!("the closed-loop plan has no layer {li}")))?;
+        let layer_rows = waypoint_rows(
+            &motion,
+            speed.unwrap_or(planner.travel_speed_mm_per_s),
+            planner.feed_ipm,
+            planner.weld_job,
+        );
+        drop(closed);
+        let jobs = self.programmer.layer(&layer_rows)?;
+        Ok((layer_rows, jobs))
     }
 
     /// The tracker's inputs besides the log (recorded as `track.json`).

@@ -11,7 +11,7 @@ use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::{LogReader, LogWriter, TimeRange, WriterOptions};
 use waam_schemas::rows::{LayerWaypoint, PartPlacement, RunConfig, SlicePoint, StageVersion};
 
-use super::{MotionPlan, PlanConfig, WaypointKind};
+use super::{LayerMotion, MotionPlan, PlanConfig, WaypointKind};
 use crate::error::{Error, Result};
 use crate::slice::Layer;
 use crate::slice::stage::{slices_from_rows, slices_to_rows_of};
@@ -91,42 +91,51 @@ pub fn read_slice_file(path: &Path) -> Result<SliceFile> {
 
 /// The rows of every printed layer.
 pub fn plan_rows(plan: &MotionPlan) -> Vec<Vec<LayerWaypoint>> {
-    let v = |x: &crate::vec3::Vec3| vec![x.x, x.y, x.z];
     plan.layers
         .iter()
-        .map(|l| {
-            l.waypoints
-                .iter()
-                .map(|w| {
-                    let t = w.world_from_tip.translation.vector;
-                    let q = w.world_from_tip.rotation.quaternion();
-                    LayerWaypoint {
-                        t_ns: 0,
-                        layer: l.layer,
-                        slice_layer: l.slice_layer,
-                        height_mm: l.height_mm,
-                        segment: w.segment,
-                        index: w.index,
-                        kind: w.kind,
-                        singular: w.singular,
-                        tip_mm: v(&w.tip_in_part),
-                        increment: v(&w.increment_in_part),
-                        welder_q_rad: w.welder_q.to_vec(),
-                        positioner_q_rad: w.positioner_q.to_vec(),
-                        monitor_q_rad: w.monitor_q.map(|m| m.to_vec()).unwrap_or_default(),
-                        world_from_tip_translation_mm: vec![t.x, t.y, t.z],
-                        world_from_tip_rotation_wxyz: vec![q.w, q.i, q.j, q.k],
-                        duration_s: w.duration_s,
-                        welder_speed_mm_per_s: w.welder_speed_mm_per_s,
-                        welder_percent: w.welder_percent,
-                        positioner_percent: w.positioner_percent,
-                        monitor_percent: w.monitor_percent,
-                        travel_speed_mm_per_s: plan.travel_speed_mm_per_s,
-                        feed_ipm: plan.feed_ipm,
-                        weld_job: plan.weld_job,
-                    }
-                })
-                .collect()
+        .map(|l| waypoint_rows(l, plan.travel_speed_mm_per_s, plan.feed_ipm, plan.weld_job))
+        .collect()
+}
+
+/// The `/plan/layer` rows of one printed layer, planned at `travel_speed_mm_per_s` with the
+/// feed and weld job given.
+pub fn waypoint_rows(
+    l: &LayerMotion,
+    travel_speed_mm_per_s: f64,
+    feed_ipm: f64,
+    weld_job: u32,
+) -> Vec<LayerWaypoint> {
+    let v = |x: &crate::vec3::Vec3| vec![x.x, x.y, x.z];
+    l.waypoints
+        .iter()
+        .map(|w| {
+            let t = w.world_from_tip.translation.vector;
+            let q = w.world_from_tip.rotation.quaternion();
+            LayerWaypoint {
+                t_ns: 0,
+                layer: l.layer,
+                slice_layer: l.slice_layer,
+                height_mm: l.height_mm,
+                segment: w.segment,
+                index: w.index,
+                kind: w.kind,
+                singular: w.singular,
+                tip_mm: v(&w.tip_in_part),
+                increment: v(&w.increment_in_part),
+                welder_q_rad: w.welder_q.to_vec(),
+                positioner_q_rad: w.positioner_q.to_vec(),
+                monitor_q_rad: w.monitor_q.map(|m| m.to_vec()).unwrap_or_default(),
+                world_from_tip_translation_mm: vec![t.x, t.y, t.z],
+                world_from_tip_rotation_wxyz: vec![q.w, q.i, q.j, q.k],
+                duration_s: w.duration_s,
+                welder_speed_mm_per_s: w.welder_speed_mm_per_s,
+                welder_percent: w.welder_percent,
+                positioner_percent: w.positioner_percent,
+                monitor_percent: w.monitor_percent,
+                travel_speed_mm_per_s,
+                feed_ipm,
+                weld_job,
+            }
         })
         .collect()
 }

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use waam_schemas::config::CellConfig;
 use waam_schemas::log::{LogWriter, WriterOptions};
-use waam_schemas::rows::{ControllerJob, ProgramText, RunConfig, StageVersion};
+use waam_schemas::rows::{ControllerJob, LayerWaypoint, ProgramText, RunConfig, StageVersion};
 
 use super::from_plan::{cell_groups, layer_program};
 use super::model::{Forward, Program};
@@ -86,6 +86,7 @@ impl Default for ProgramOptions {
 }
 
 /// Forward kinematics of the program's robots for dialects with Cartesian linear targets.
+#[derive(Debug)]
 struct CellForward {
     kin: CellKinematics,
     monitor: bool,
@@ -125,8 +126,7 @@ pub fn layer_programs(
     cell: &CellConfig,
     monitor: bool,
 ) -> Result<Vec<(u32, Program)>> {
-    let monitor =
-        monitor && plan.layers.iter().all(|l| l.iter().all(|w| !w.monitor_q_rad.is_empty()));
+    let monitor = monitor && plan.layers.iter().all(|l| has_monitor(l));
     let groups = cell_groups(cell, monitor)?;
     let base = program_base_name(&plan.run.part);
     plan.layers
@@ -138,63 +138,102 @@ pub fn layer_programs(
         .collect()
 }
 
+/// Whether every waypoint of a layer has the monitoring robot's joints.
+fn has_monitor(rows: &[LayerWaypoint]) -> bool {
+    rows.iter().all(|w| !w.monitor_q_rad.is_empty())
+}
+
 /// Generates the programs of every layer in `options.dialect`.
 pub fn generate(plan: &PlanFile, options: &ProgramOptions) -> Result<Vec<ProgramText>> {
     let cell = CellConfig::from_toml_str(&plan.run.cell_toml, "plan file /run/config cell_toml")?;
-    let programs = layer_programs(plan, &cell, options.monitor)?;
-    let err = |layer: u32, e: String| Error::Stage {
-        stage: "program",
-        message: format!("layer {layer}: {e}"),
-    };
+    let monitor = options.monitor && plan.layers.iter().all(|l| has_monitor(l));
+    let programmer =
+        Programmer::new(&cell, &plan.run.part, &ProgramOptions { monitor, ..options.clone() })?;
     let mut out = Vec::new();
-    let mut push = |layer: u32, name: String, file_name: String, text: String| {
-        out.push(ProgramText {
+    for rows in &plan.layers {
+        out.extend(programmer.layer(rows)?);
+    }
+    Ok(out)
+}
+
+/// The program stage layer by layer, as the closed loop programs each layer it plans: the
+/// cell's groups, its kinematics and the emitter's options made once (the cell's
+/// configuration is not parsed again per layer), each layer's waypoints to its jobs.
+#[derive(Debug)]
+pub struct Programmer {
+    options: ProgramOptions,
+    base: String,
+    /// The groups with the monitoring robot and without it.
+    groups: [Vec<super::model::Group>; 2],
+    fk: Option<CellForward>,
+}
+
+impl Programmer {
+    /// For the programs of part `part` (a part name or a mesh file: the programs' base name).
+    pub fn new(cell: &CellConfig, part: &str, options: &ProgramOptions) -> Result<Self> {
+        let fk = match options.dialect {
+            Dialect::Rapid => Some(CellForward {
+                kin: CellKinematics::from_config(cell)?,
+                monitor: options.monitor,
+            }),
+            _ => None,
+        };
+        Ok(Programmer {
+            options: options.clone(),
+            base: program_base_name(part),
+            groups: [cell_groups(cell, false)?, cell_groups(cell, options.monitor)?],
+            fk,
+        })
+    }
+
+    /// The jobs of one printed layer (its `/plan/layer` rows, in order): with the monitoring
+    /// robot when the options ask for it and every waypoint has its joints.
+    pub fn layer(&self, rows: &[LayerWaypoint]) -> Result<Vec<ProgramText>> {
+        let Some(first) = rows.first() else { return Ok(Vec::new()) };
+        let layer = first.layer;
+        let monitor = self.options.monitor && has_monitor(rows);
+        let groups = &self.groups[usize::from(monitor)];
+        let p = layer_program(&format!("{}_L{layer:04}", self.base), groups, rows)?;
+        let err =
+            |e: String| Error::Stage { stage: "program", message: format!("layer {layer}: {e}") };
+        let text = |name: String, file_name: String, text: String| ProgramText {
             t_ns: 0,
             layer,
-            dialect: options.dialect.as_str().into(),
+            dialect: self.options.dialect.as_str().into(),
             name,
             file_name,
             lines: text.lines().count() as u32,
             sha256: ControllerJob::program_sha256(&text),
             text,
-        });
-    };
-    match options.dialect {
-        Dialect::Inform => {
-            let opts = options.inform();
-            for (layer, p) in &programs {
-                for job in inform::emit(p, &opts).map_err(|e| err(*layer, e.to_string()))? {
-                    push(*layer, job.name.clone(), format!("{}.JBI", job.name), job.text);
-                }
+        };
+        Ok(match self.options.dialect {
+            Dialect::Inform => inform::emit(&p, &self.options.inform())
+                .map_err(|e| err(e.to_string()))?
+                .into_iter()
+                .map(|job| text(job.name.clone(), format!("{}.JBI", job.name), job.text))
+                .collect(),
+            Dialect::Rapid => {
+                let fk = self.fk.as_ref().ok_or_else(|| err("no kinematics for RAPID".into()))?;
+                rapid::emit(&p, fk, &rapid::RapidOptions::default())
+                    .map_err(|e| err(e.to_string()))?
+                    .into_iter()
+                    .map(|m| text(m.name.clone(), format!("{}_{}.mod", m.name, m.task), m.text))
+                    .collect()
             }
-        }
-        Dialect::Rapid => {
-            let fk =
-                CellForward { kin: CellKinematics::from_config(&cell)?, monitor: options.monitor };
-            for (layer, p) in &programs {
-                for m in rapid::emit(p, &fk, &rapid::RapidOptions::default())
-                    .map_err(|e| err(*layer, e.to_string()))?
-                {
-                    push(*layer, m.name.clone(), format!("{}_{}.mod", m.name, m.task), m.text);
-                }
+            Dialect::Script => {
+                vec![text(p.name.clone(), format!("{}.wms", p.name), super::script::write(&p))]
             }
-        }
-        Dialect::Script => {
-            for (layer, p) in &programs {
-                push(*layer, p.name.clone(), format!("{}.wms", p.name), super::script::write(p));
-            }
-        }
-        Dialect::Fanuc => {
-            let opts =
-                fanuc::FanucOptions { timestamp: Some(options.date.clone()), ..Default::default() };
-            for (layer, p) in &programs {
-                let text = fanuc::emit(p, &opts).map_err(|e| err(*layer, e.to_string()))?;
+            Dialect::Fanuc => {
+                let opts = fanuc::FanucOptions {
+                    timestamp: Some(self.options.date.clone()),
+                    ..Default::default()
+                };
+                let t = fanuc::emit(&p, &opts).map_err(|e| err(e.to_string()))?;
                 let name = fanuc::program_name(&p.name);
-                push(*layer, name.clone(), format!("{name}.LS"), text);
+                vec![text(name.clone(), format!("{name}.LS"), t)]
             }
-        }
+        })
     }
-    Ok(out)
 }
 
 /// What `waam program` reports.
