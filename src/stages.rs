@@ -450,6 +450,11 @@ pub struct PrintArgs {
     /// Do not scan the part after the last layer (`waam evaluate` then has nothing to read).
     #[arg(long)]
     no_scan: bool,
+    /// The stages' settings: a TOML file of `[slice]`, `[plan]` and `[track]` sections
+    /// (the keys of `waam slice`, `waam plan` and the tracker; default: REFERENCE.md's). The
+    /// flags above override it; the run records what it used (`run.toml` in session.mcap).
+    #[arg(long)]
+    config: Option<PathBuf>,
     #[arg(long)]
     json: bool,
 }
@@ -482,6 +487,10 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
     {
         bail!("--speed: expected a positive multiple of real time, found {s}");
     }
+    let settings = match &args.config {
+        Some(p) => waam_pipeline::run_settings::RunSettings::load(p)?,
+        None => Default::default(),
+    };
     let opts = waam_ingest::print::PrintOptions {
         part: args.part.clone(),
         material: args.material.clone(),
@@ -495,11 +504,12 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
         stop: Some(stop_on_ctrl_c()?),
         closed_loop: !args.open_loop,
         scan: !args.no_scan,
+        slice: settings.slice,
+        plan: settings.plan,
         track: waam_pipeline::track::TrackConfig {
-            flame_speed: args.flame_speed,
-            ..Default::default()
+            flame_speed: args.flame_speed || settings.track.flame_speed,
+            ..settings.track
         },
-        ..Default::default()
     };
     print_and_report(&opts, &cell, &MaterialTable::reference(), args.json, false)
 }

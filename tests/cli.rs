@@ -1703,3 +1703,47 @@ fn program_check_names_the_file_and_line_of_a_problem_in_a_job_the_entry_starts(
     assert!(p["job_file"].as_str().unwrap().ends_with("MASTER.JBI"), "{v}");
     assert_eq!(p["line"], 14, "{v}");
 }
+
+/// `waam print --config run.toml`: the `[plan]` and `[track]` settings reach the print (the
+/// planned layer's travel speed is the file's, the flag --flame-speed adds to it), and the
+/// run records the settings it used as `run.toml`, which reads back to them; an unknown key
+/// is an error naming the file and the key, before any run is made.
+#[test]
+fn print_takes_its_stage_settings_from_a_run_file_and_records_them() {
+    use waam_pipeline::run_settings::RunSettings;
+    use waam_schemas::log::{LogReader, TimeRange};
+    use waam_schemas::rows::LayerWaypoint;
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("run.toml"),
+        "[plan]\ntravel_speed_mm_per_s = 9.0\nlead_in_mm = 2.0\n[track]\nsmoothing_history = 7\n",
+    )
+    .unwrap();
+    let args = ["print", "--part", "cup", "--layers", "1", "--no-ir", "--no-scan"];
+    let o = waam(
+        &[&args[..], &["--config", "run.toml", "--flame-speed", "--json"]].concat(),
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let session = LogReader::open(dir.path().join(v["path"].as_str().unwrap())).unwrap();
+    let rows: Vec<LayerWaypoint> = session.read_rows(TimeRange::ALL).unwrap();
+    assert!(!rows.is_empty());
+    assert!(rows.iter().all(|w| w.travel_speed_mm_per_s == 9.0), "{:?}", rows[0]);
+    let a = session.attachment("run.toml").unwrap().expect("run.toml recorded");
+    let used =
+        RunSettings::from_toml_str(std::str::from_utf8(&a.data).unwrap(), "run.toml").unwrap();
+    assert_eq!(used.plan.travel_speed_mm_per_s, Some(9.0));
+    assert_eq!(used.plan.lead_in_mm, 2.0);
+    assert_eq!(used.plan.max_layers, Some(1), "--layers as the print used it");
+    assert_eq!(used.track.smoothing_history, 7);
+    assert!(used.track.flame_speed, "--flame-speed");
+    assert_eq!(used.slice, RunSettings::default().slice);
+    // An unknown key: named with its file, and no run made.
+    std::fs::write(dir.path().join("bad.toml"), "[plan]\nleadin_mm = 2.0\n").unwrap();
+    let before = std::fs::read_dir(dir.path().join("runs")).unwrap().count();
+    let o = waam(&[&args[..], &["--config", "bad.toml"]].concat(), dir.path());
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.contains("bad.toml") && e.contains("leadin_mm"), "{e}");
+    assert_eq!(std::fs::read_dir(dir.path().join("runs")).unwrap().count(), before);
+}

@@ -19,6 +19,7 @@ pub mod plan;
 pub mod program;
 pub mod replay;
 pub mod research;
+pub mod run_settings;
 pub mod scan_path;
 pub mod slice;
 pub mod track;

@@ -7,6 +7,7 @@ use waam_pipeline::mesh::Mesh;
 use waam_pipeline::plan::stage::{plan_rows, waypoint_rows};
 use waam_pipeline::plan::{LayerPlanner, PlanConfig, PlannerState, plan};
 use waam_pipeline::program::stage::{Dialect, ProgramOptions, Programmer};
+use waam_pipeline::run_settings::RunSettings;
 use waam_pipeline::slice::spill::{LayerFile, LayerFileWriter};
 use waam_pipeline::slice::{layer_rows, slice_source_each};
 use waam_pipeline::track::TrackInputs;
@@ -45,6 +46,9 @@ pub(crate) struct Plan {
     pub placement: PartPlacement,
     pub run_id: RunId,
     pub t0: i64,
+    /// The slicer's and planner's settings as the print uses them (the tracker's are the
+    /// tracker inputs'): with the run as `run.toml`.
+    settings: RunSettings,
     /// The closed loop's planner, resumed layer by layer, and its programmer.
     closed: std::sync::Mutex<ClosedLoop>,
     programmer: Programmer,
@@ -82,6 +86,11 @@ pub(crate) fn plan_print(
     let source = opts.part.clone();
     let plan_cfg =
         PlanConfig { max_layers: opts.max_layers.or(opts.plan.max_layers), ..opts.plan.clone() };
+    let settings = RunSettings {
+        slice: opts.slice.clone(),
+        plan: plan_cfg.clone(),
+        track: opts.track.clone(),
+    };
     // The nominal increment of dense slices the tracker corrects from; the slices, as the
     // planner's own schedule picks them (the open loop prints these; the closed loop starts
     // from the same first layer and then follows the tracker).
@@ -161,6 +170,7 @@ pub(crate) fn plan_print(
         placement,
         run_id,
         t0,
+        settings,
         closed: std::sync::Mutex::new(ClosedLoop { planner, carry: Vec::new() }),
         programmer,
     })
@@ -252,6 +262,8 @@ impl Plan {
             .encode(waam_pipeline::mesh::Format::StlBinary)
             .map_err(|e| Error::Io { path: dir.join("session.mcap"), source: e })?;
         log.attach("part.stl", "model/stl", stl, t0)?;
+        let settings = RunSettings { track: track.config.clone(), ..self.settings.clone() };
+        log.attach("run.toml", "application/toml", settings.to_toml_string().into_bytes(), t0)?;
         log.publisher::<RunConfig>()?.publish_blocking(std::slice::from_ref(&self.run), t0)?;
         log.publisher::<PartPlacement>()?
             .publish_blocking(std::slice::from_ref(&self.placement), t0)?;
