@@ -999,6 +999,23 @@ impl VirtualCell {
         self.sim_s += dt_s;
         let t_s = self.sim_s;
         self.tpsi.set_down(self.faults.modbus_down(t_s));
+        if let Some(at) = self.faults.arc_loss_at_s
+            && t_s >= at
+            && t_s - dt_s < at
+        {
+            let burning = {
+                let mut src = self.tpsi.source();
+                let burning = src.arc_state() != crate::sim::weld_source::ArcState::Off;
+                src.lose_arc();
+                burning
+            };
+            self.note(
+                "fronius-tpsi",
+                "arc_lost",
+                i64::from(burning),
+                "fault: arc_loss_at_s".into(),
+            )?;
+        }
         // The physical axes: what the drives really did (a drifting joint under a fault).
         let mut a = self.axes;
         if let Some([from_s, rate]) = self.faults.welder_drift

@@ -564,6 +564,41 @@ fn a_torch_leaving_the_path_trips_the_interlock() {
     assert!(off.t_ns - trip_ns < 150_000_000 && hold.t_ns >= off.t_ns);
 }
 
+/// The arc goes out mid-bead with no error of the weld source's (a wire stub): the host
+/// relays the arc-established input, the controller's arc-shortage check raises an alarm
+/// and stops the job, and the host trips on the alarm as on its own faults: the weld source
+/// receives the arc-off and the controller the hold, and the print ends naming the alarm
+/// (before, the host took the stopped job for a finished layer).
+#[test]
+fn an_arc_lost_mid_bead_is_the_controllers_alarm_and_the_host_stops_on_it() {
+    // The cup's first arc strikes about 12 s in; it goes out 15 s in.
+    let faults = FaultsConfig { arc_loss_at_s: Some(15.0), ..FaultsConfig::default() };
+    let (_dir, report) = print_part("cup", 2, faults);
+    let why = report.interrupted.clone().expect("the alarm stops the print");
+    assert!(why.contains("controller reports an alarm"), "{why}");
+    assert_eq!(report.layers, 0, "no layer counts as printed");
+    let rx = device_log(&report);
+    let lost = rx.iter().find(|d| d.command == "arc_lost").expect("the fault acted");
+    assert_eq!(lost.value, 1, "the arc was burning when it went out");
+    // The controller waits out the shortage time (0.5 s), raises its alarm and stops the job
+    // (its arc command drops: the host's weld driver writes the arc-off); the host's status
+    // poll (every 0.1 s) sees the alarm and trips: the hold.
+    let at = |c: &str| rx.iter().find(|d| d.command == c && d.t_ns >= lost.t_ns).cloned();
+    let alarm = at("alarm").expect("the controller's alarm");
+    assert!(alarm.detail.contains("arc shortage"), "{alarm:?}");
+    let s = |t: i64| (t - lost.t_ns) as f64 * 1e-9;
+    assert!((s(alarm.t_ns) - 0.5).abs() < 0.05, "alarm {} s after the arc went out", s(alarm.t_ns));
+    let off = at("weld_stop").expect("the weld source received the arc-off");
+    let hold = at("hold_on").expect("the controller received the hold");
+    let (trip_ns, cause) = report.trip.clone().expect("the interlock tripped");
+    assert_eq!(cause, "controller alarm");
+    assert!(s(off.t_ns) - s(alarm.t_ns) < 0.15, "arc-off {} s after the alarm", s(off.t_ns));
+    assert!(trip_ns >= alarm.t_ns && s(trip_ns) - s(alarm.t_ns) < 0.3, "tripped {} s", s(trip_ns));
+    assert!(hold.t_ns >= trip_ns - 1_000_000 && s(hold.t_ns) - s(trip_ns) < 0.15);
+    // No second layer was started.
+    assert_eq!(rx.iter().filter(|d| d.command == "start").count(), 1, "{rx:?}");
+}
+
 #[test]
 fn a_refused_then_cut_upload_is_retried_and_the_print_goes_on() {
     let faults = FaultsConfig { ftp_refuse: 1, ftp_cut: 1, ..FaultsConfig::default() };

@@ -108,6 +108,11 @@ pub struct FaultsConfig {
     /// connections refused.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub modbus_outage_s: Option<[f64; 2]>,
+    /// The arc goes out at this cell time (s), as a wire stub or a gas fault puts it out, and
+    /// strikes again only on a new weld start; the weld source reports no error (the robot
+    /// controller's arc-shortage check is what sees it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub arc_loss_at_s: Option<f64>,
     /// A servo fault: from `[from_s, rate_rad_per_s]` the welding robot's joint 1 drifts from
     /// its commanded value, as a failing drive or a collision would make it.
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -24,6 +24,9 @@ pub struct DriverState {
     pub deviation_mm: f64,
     /// The operator asked to stop.
     pub stop_requested: bool,
+    /// The controller reports an alarm (its HSES status): it has stopped the job, and the
+    /// host acts as on its own faults.
+    pub controller_alarm: bool,
 }
 
 /// The limits (defaults: the numbers).
@@ -133,6 +136,13 @@ pub fn check(s: &DriverState, limits: &Limits) -> Option<Trip> {
             ),
         });
     }
+    if s.controller_alarm {
+        return Some(Trip {
+            cause: "controller alarm",
+            why: "the robot controller reports an alarm (it stopped the job): arc off, robot held"
+                .into(),
+        });
+    }
     if s.stop_requested {
         return Some(Trip {
             cause: "operator stop",
@@ -191,6 +201,7 @@ mod tests {
         assert_eq!(t(DriverState { deviation_mm: 1.99, ..w }), None);
         assert_eq!(t(DriverState { deviation_mm: 2.01, ..w }), Some("torch off the planned path"));
         assert_eq!(t(DriverState { stop_requested: true, ..ok() }), Some("operator stop"));
+        assert_eq!(t(DriverState { controller_alarm: true, ..ok() }), Some("controller alarm"));
         // The most severe first: silent feedback over an operator stop.
         let both = DriverState { last_feedback_s: 0.0, stop_requested: true, ..ok() };
         assert_eq!(t(both), Some("joint feedback silent"));

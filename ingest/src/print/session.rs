@@ -375,6 +375,7 @@ impl Session {
             weld_error: self.state.weld_error,
             deviation_mm: self.state.deviation_mm,
             stop_requested: self.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst)),
+            controller_alarm: self.state.last_status.is_some_and(|st| st.3),
         };
         Ok(interlocks::check(&s, &self.limits))
     }

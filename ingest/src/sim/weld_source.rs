@@ -458,6 +458,12 @@ impl WeldSource {
         self.model.job(self.job).map(|(f, _)| f.material.as_str())
     }
 
+    /// The arc goes out (a wire stub, a gas fault) with no error of the source's: it strikes
+    /// again only on a new weld start.
+    pub fn lose_arc(&mut self) {
+        self.extinguish();
+    }
+
     /// The wire sticks to the part: *wire stuck*, the wire-stuck error, the arc goes out.
     pub fn inject_wire_stick(&mut self) {
         self.wire_stuck = true;
