@@ -793,7 +793,10 @@ impl VirtualCell {
             .as_ref()
             .map_or(0, |j| j.interp.source_line().map_or(j.interp.line(), |s| s.line) as u32);
         let time = alarm_time(self.clock.now_ns());
-        let name = format!("LINE {line}: {why}");
+        // The alarm's own words first (the text is cut to 32 characters): the device's
+        // "dx200: job X line N: " prefix is said by the line number.
+        let bare = why.split_once(&format!("line {line}: ")).map_or(why, |(_, b)| b);
+        let name = format!("L{line} {bare}");
         self.hses.raise(code, line, &time, &name);
         self.note("dx200 hses", "alarm", i64::from(code), why.to_string())
     }

@@ -820,6 +820,8 @@ fn an_arc_lost_mid_bead_stops_the_virtual_controllers_job_with_an_alarm() {
     };
     assert_eq!(alarm.code, ALARM_JOB_FAULT, "{}", alarm.name_text());
     assert_eq!(alarm.data, 12, "the alarm names the timer's line: {}", alarm.name_text());
+    // Its own words first (the text is 32 characters).
+    assert!(alarm.name_text().starts_with("L12 arc shortage"), "{}", alarm.name_text());
     std::thread::sleep(Duration::from_millis(600));
     assert!(!status(&mut c).running(), "the job stopped");
     assert_eq!(io_byte(&mut c, 1001) & 0b100, 0b100, "OT#(3) as the job left it");

@@ -575,7 +575,17 @@ fn an_arc_lost_mid_bead_is_the_controllers_alarm_and_the_host_stops_on_it() {
     let faults = FaultsConfig { arc_loss_at_s: Some(15.0), ..FaultsConfig::default() };
     let (_dir, report) = print_part("cup", 2, faults);
     let why = report.interrupted.clone().expect("the alarm stops the print");
-    assert!(why.contains("controller reports an alarm"), "{why}");
+    // The alarm's code as the controller gives it over HSES (its own record has it too).
+    assert!(why.contains("controller reports alarm 4901"), "{why}");
+    let events = events_of(&report);
+    let fault = events
+        .iter()
+        .find(|e| e.kind == RunEventKind::Fault && e.source == "controller")
+        .expect("the alarm read back");
+    assert!(
+        fault.message.starts_with("alarm 4901: L") && fault.message.contains("arc shortage"),
+        "{fault:?}"
+    );
     assert_eq!(report.layers, 0, "no layer counts as printed");
     let rx = device_log(&report);
     let lost = rx.iter().find(|d| d.command == "arc_lost").expect("the fault acted");

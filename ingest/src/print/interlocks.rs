@@ -27,6 +27,8 @@ pub struct DriverState {
     /// The controller reports an alarm (its HSES status): it has stopped the job, and the
     /// host acts as on its own faults.
     pub controller_alarm: bool,
+    /// Its code, when read.
+    pub controller_alarm_code: Option<u32>,
 }
 
 /// The limits (defaults: the numbers).
@@ -137,10 +139,14 @@ pub fn check(s: &DriverState, limits: &Limits) -> Option<Trip> {
         });
     }
     if s.controller_alarm {
+        let which = s
+            .controller_alarm_code
+            .map_or_else(|| "an alarm (its code unread)".to_string(), |c| format!("alarm {c}"));
         return Some(Trip {
             cause: "controller alarm",
-            why: "the robot controller reports an alarm (it stopped the job): arc off, robot held"
-                .into(),
+            why: format!(
+                "the robot controller reports {which} (it stopped the job): arc off, robot held"
+            ),
         });
     }
     if s.stop_requested {
@@ -202,6 +208,12 @@ mod tests {
         assert_eq!(t(DriverState { deviation_mm: 2.01, ..w }), Some("torch off the planned path"));
         assert_eq!(t(DriverState { stop_requested: true, ..ok() }), Some("operator stop"));
         assert_eq!(t(DriverState { controller_alarm: true, ..ok() }), Some("controller alarm"));
+        let why = |code| {
+            let s = DriverState { controller_alarm: true, controller_alarm_code: code, ..ok() };
+            check(&s, &l).map(|t| t.why).unwrap_or_default()
+        };
+        assert!(why(Some(4901)).contains("reports alarm 4901"), "{}", why(Some(4901)));
+        assert!(why(None).contains("its code unread"), "{}", why(None));
         // The most severe first: silent feedback over an operator stop.
         let both = DriverState { last_feedback_s: 0.0, stop_requested: true, ..ok() };
         assert_eq!(t(both), Some("joint feedback silent"));

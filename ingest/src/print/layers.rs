@@ -288,7 +288,9 @@ fn run_job(
             let done = *done_at.get_or_insert(now_s);
             let confirmed =
                 s.state.last_status.is_some_and(|st| !st.0) && s.state.status_pending.is_none();
-            if confirmed || now_s - done > 1.0 {
+            // A job the controller stopped on an alarm did not end: the interlock trips on it
+            // (once its code is read).
+            if (confirmed || now_s - done > 1.0) && s.state.alarm_seen_s.is_none() {
                 return Ok(None);
             }
         }

@@ -40,6 +40,10 @@ const ARC_RELAY_TIMEOUT: Duration = Duration::from_millis(200);
 /// How often the controller's status is polled over HSES (cell time).
 pub const STATUS_PERIOD_S: f64 = 0.1;
 
+/// How long the host waits for the controller's alarm code before it trips without it (s,
+/// cell time).
+pub const ALARM_READ_S: f64 = 0.2;
+
 /// The recorder's publishers and batches.
 pub(crate) struct Recorder {
     pub joints: Batch<JointState>,
@@ -144,6 +148,11 @@ pub(crate) struct State {
     pub next_sync_s: f64,
     pub status_pending: Option<(u8, RequestKind, f64)>,
     pub last_status: Option<(bool, bool, bool, bool)>,
+    /// The controller's alarm: when its status first showed it, the alarm read asked for
+    /// it (HSES 0x70), and its code once read.
+    pub alarm_seen_s: Option<f64>,
+    pub alarm_pending: Option<(u8, RequestKind, f64)>,
+    pub alarm_code: Option<u32>,
     /// This layer's job: seen running in the feedback, and ended.
     pub job_seen_running: bool,
     pub job_done: bool,
@@ -375,7 +384,12 @@ impl Session {
             weld_error: self.state.weld_error,
             deviation_mm: self.state.deviation_mm,
             stop_requested: self.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst)),
-            controller_alarm: self.state.last_status.is_some_and(|st| st.3),
+            // Tripped once the alarm's code is read, or a moment after (the read may fail).
+            controller_alarm: self
+                .state
+                .alarm_seen_s
+                .is_some_and(|t| self.state.alarm_code.is_some() || now_s - t > ALARM_READ_S),
+            controller_alarm_code: self.state.alarm_code,
         };
         Ok(interlocks::check(&s, &self.limits))
     }
@@ -631,6 +645,44 @@ impl Session {
                 Some(_) => self.state.status_pending = None,
                 // No answer within a second of cell time: ask again.
                 None if now_s - sent_s > 1.0 => self.state.status_pending = None,
+                None => {}
+            }
+        }
+        if let Some(st) = self.state.last_status
+            && st.3
+            && self.state.alarm_seen_s.is_none()
+        {
+            self.state.alarm_seen_s = Some(now_s);
+            let (id, kind) = self.drivers.hses.send(Request::ReadAlarm(1))?;
+            self.state.alarm_pending = Some((id, kind, now_s));
+        }
+        if let Some((id, kind, _)) = self.state.alarm_pending {
+            match self.drivers.hses.try_reply(id, kind)? {
+                Some(ReplyBody::Alarm(a)) => {
+                    self.state.alarm_pending = None;
+                    self.state.alarm_code = Some(a.code);
+                    let t = self.now_ns();
+                    self.event(
+                        t,
+                        RunEventKind::Fault,
+                        "controller",
+                        format!("alarm {}: {}", a.code, a.name_text()),
+                    )?;
+                    let st = self.state.last_status.unwrap_or_default();
+                    self.rec.status.push(ControllerStatus {
+                        t_ns: t,
+                        controller: self.controller.clone(),
+                        running: st.0,
+                        servo_on: st.1,
+                        hold: st.2,
+                        alarm: st.3,
+                        alarm_code: i32::try_from(a.code).ok(),
+                        job_name: Some(self.state.job_name.clone()),
+                        job_line: 0,
+                        job_step: 0,
+                    })?;
+                }
+                Some(_) => self.state.alarm_pending = None,
                 None => {}
             }
         }
