@@ -53,6 +53,16 @@ impl RunSettings {
 mod tests {
     use super::*;
 
+    /// The example in `config/run.toml` (the README points at it) reads.
+    #[test]
+    fn the_example_run_file_reads() {
+        let s =
+            RunSettings::from_toml_str(include_str!("../../config/run.toml"), "run.toml").unwrap();
+        assert_eq!(s.plan.travel_speed_mm_per_s, Some(8.0));
+        assert_eq!(s.plan.lead_in_mm, 5.0);
+        assert!(!s.track.flame_speed);
+    }
+
     #[test]
     fn settings_round_trip_and_unknown_keys_are_named() {
         let mut s = RunSettings::default();
