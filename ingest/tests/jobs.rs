@@ -646,6 +646,29 @@ fn a_cartesian_target_is_reached_in_the_manipulator_type_its_rconf_gives() {
                 let d = ((f[0] - t.x).powi(2) + (f[1] - t.y).powi(2) + (f[2] - t.z).powi(2)).sqrt();
                 assert!(d < 0.01, "{rconf}: {d} mm off the target");
                 assert_eq!(ma2010_type(&q), rconf, "{q:?}");
+                // Read into the model and written again, the job asks for the same type: the
+                // emitter writes each Cartesian position's ///RCONF.
+                let cell = CellConfig::reference();
+                let mut groups = cell_groups(&cell, true).unwrap();
+                // Taught on the flange (///TOOL 0): a target carries its pose, not its tool.
+                groups[0].tool_number = Some(0);
+                let parsed = inform::parse(&job(rconf)).unwrap();
+                let program = inform::link(&[parsed], "CART", &groups).unwrap();
+                let again = inform::emit(&program, &inform::InformOptions::default()).unwrap();
+                assert_eq!(again.len(), 1);
+                assert!(
+                    again[0].text.contains(&format!("///RCONF {rconf},0,0,")),
+                    "{}",
+                    again[0].text
+                );
+                let (_, _, axes) = run_linked(&[&again[0].text], "CART", 0.01).unwrap();
+                let step =
+                    axes.welder.iter().zip(&q).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+                assert!(
+                    step < 1e-4,
+                    "{rconf}: written again it ends {step} rad away\n{}",
+                    again[0].text
+                );
                 reached.insert(rconf, q);
             }
             Err(e) => {

@@ -401,16 +401,10 @@ impl Interpreter {
     }
 
     /// The joints that put an arm's TCP on a Cartesian target (in its base frame): of the IK
-    /// solutions of the manipulator type the line's `///RCONF` gives for group `group` (every
-    /// solution when it gives none), the one nearest to where the arm is.
-    fn solve(
-        &mut self,
-        mech: Mech,
-        group: usize,
-        target: &Target,
-        tool_from_tcp: &Iso,
-    ) -> Result<Vec<f64>> {
-        let Target::Pose { translation_mm: t, rotation_wxyz: r } = target else {
+    /// solutions of the manipulator type the target gives (its `///RCONF`; every solution
+    /// when it gives none), the one nearest to where the arm is.
+    fn solve(&mut self, mech: Mech, target: &Target, tool_from_tcp: &Iso) -> Result<Vec<f64>> {
+        let Target::Pose { translation_mm: t, rotation_wxyz: r, config } = target else {
             return Err(self.fault("expected a Cartesian target".into()));
         };
         if mech == Mech::Positioner {
@@ -420,11 +414,7 @@ impl Interpreter {
             Translation3::new(t[0], t[1], t[2]),
             UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(r[0], r[1], r[2], r[3])),
         );
-        let want: Option<[i32; 6]> = self
-            .source_line()
-            .and_then(|l| l.rconf.iter().find(|(g, _)| *g == group))
-            .and_then(|(_, r)| r.get(..6))
-            .map(|r| std::array::from_fn(|i| r[i]));
+        let want: Option<[i32; 6]> = config.map(|c| c.rconf());
         let base_from_tcp = base_from_tcp * tool_from_tcp;
         let current: Joints6 = match mech {
             Mech::Monitor => self.axes.monitor,
@@ -528,7 +518,7 @@ impl Interpreter {
                         group.dof
                     )));
                 }
-                Target::Pose { .. } => self.solve(mech, m.group, &m.target, &tool_from_tcp)?,
+                Target::Pose { .. } => self.solve(mech, &m.target, &tool_from_tcp)?,
             };
             match (&m.kind, mech) {
                 (MoveKind::J, _) | (_, Mech::Positioner) => {
@@ -590,7 +580,7 @@ impl Interpreter {
                 (MoveKind::C { via }, _) => {
                     let vq = match via {
                         Target::Joints(q) => q.clone(),
-                        Target::Pose { .. } => self.solve(mech, m.group, via, &tool_from_tcp)?,
+                        Target::Pose { .. } => self.solve(mech, via, &tool_from_tcp)?,
                     };
                     let vq = &vq;
                     let v = match m.speed {

@@ -484,7 +484,7 @@ fn check_target(n: usize, group: &Group, target: &Target) -> Result<(), FanucErr
                 return Err(FanucError::NonFinite { instruction: n, group: group.name.clone() });
             }
         }
-        Target::Pose { translation_mm, rotation_wxyz } => {
+        Target::Pose { translation_mm, rotation_wxyz, .. } => {
             if group.kind == GroupKind::Station {
                 return Err(FanucError::StationPose { instruction: n, group: group.name.clone() });
             }
@@ -628,7 +628,7 @@ fn position(out: &mut String, k: usize, tools: &[u8], targets: &[Target]) {
                 let rows: Vec<String> = items.chunks(3).map(|row| row.join(",\t")).collect();
                 let _ = writeln!(out, "\t{}", rows.join(",\n\t"));
             }
-            Target::Pose { translation_mm: t, rotation_wxyz: r } => {
+            Target::Pose { translation_mm: t, rotation_wxyz: r, .. } => {
                 let [w, p, rr] = wpr_deg(r);
                 let _ = writeln!(out, "\t\tCONFIG : 'N U T, 0, 0, 0',");
                 let _ = writeln!(
@@ -941,6 +941,7 @@ mod tests {
                             Target::Pose {
                                 translation_mm: [1200.0, -35.5, 410.25],
                                 rotation_wxyz: [0.0, 1.0, 0.0, 0.0],
+                                config: None,
                             },
                             lin(8.4),
                         ),
@@ -1141,7 +1142,11 @@ mod tests {
             moves: vec![mv(
                 1,
                 MoveKind::J,
-                Target::Pose { translation_mm: [0.0; 3], rotation_wxyz: [1.0, 0.0, 0.0, 0.0] },
+                Target::Pose {
+                    translation_mm: [0.0; 3],
+                    rotation_wxyz: [1.0, 0.0, 0.0, 0.0],
+                    config: None,
+                },
                 pct(10.0),
             )],
             blend: 0,

@@ -14,9 +14,12 @@
 //! * **Positions.** Joint targets become pulse variables, pulses = round(deg × pulses per
 //!   degree) per joint ([`Group::pulses_per_deg`]): `C%05d` for robots, `EC%05d` for the
 //!   station, under `///POSTYPE PULSE` / `///PULSE`. Cartesian [`Target::Pose`] targets become
-//!   `P%05d` under `///POSTYPE ROBOT` / `///RECTAN` / `///RCONF 1,0,…`: x, y, z in mm with three
-//!   decimals, then Rx, Ry, Rz in degrees with four decimals in Yaskawa's convention
-//!   R = Rz(Rz)·Ry(Ry)·Rx(Rx) (fixed axes X, then Y, then Z; see [`pose_to_yaskawa`]).
+//!   `P%05d` under `///POSTYPE ROBOT` / `///RECTAN`: x, y, z in mm with three decimals, then
+//!   Rx, Ry, Rz in degrees with four decimals in Yaskawa's convention R = Rz(Rz)·Ry(Ry)·Rx(Rx)
+//!   (fixed axes X, then Y, then Z; see [`pose_to_yaskawa`]). Each carries its target's
+//!   manipulator type ([`ArmConfig`]): a `///RCONF l,m,n,o,p,q,0,…` line before the first
+//!   position and wherever the type changes; a target without one is written as
+//!   [`DEFAULT_CONFIG`]. A parsed Cartesian position's `///RCONF` becomes its target's type.
 //!   `///NPOS nC,nBC,nEC,nP,nBP,nEX` counts them. Every job numbers its variables from 0.
 //! * **Tools.** Each position carries the tool in effect (`///TOOL n`): the robot's
 //!   [`Group::tool_number`] (0 when unset); station positions carry `RB1`'s tool. A `///TOOL`
@@ -108,7 +111,8 @@ use std::ops::Range;
 use waam_schemas::weld_job::WeldJob;
 
 use super::model::{
-    Group, GroupKind, GroupMove, Instruction, MAX_IO, MoveKind, Program, Speed, Target, WeldSetting,
+    ArmConfig, Group, GroupKind, GroupMove, Instruction, MAX_IO, MoveKind, Program, Speed, Target,
+    WeldSetting,
 };
 
 /// The length of a `PULSE` without `T=` (s; *assumed*: the DX200 INFORM manual's default).
@@ -119,8 +123,21 @@ pub const DEFAULT_MAX_LINES: usize = 2000;
 pub const MAX_JOB_NAME_LEN: usize = 32;
 /// The longest comment the pendant shows; longer comments are split.
 pub const MAX_COMMENT_LEN: usize = 32;
-/// The `///RCONF` line the emitter writes for Cartesian positions.
-pub const RCONF: &str = "1,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0";
+/// The manipulator type the emitter writes (`///RCONF 1,0,0,…`) for a Cartesian target that
+/// names none: what the testbed's own job generator writes for every position
+/// (`R1-R2-S1.JBI`, `../shared/data/inform-samples`).
+pub const DEFAULT_CONFIG: ArmConfig =
+    ArmConfig { no_flip: true, lower_arm: false, rear: false, beyond_180: [false; 3] };
+/// How many flags a DX200 `///RCONF` line holds (the six of [`ArmConfig`], then the flags of
+/// redundant and external axes, written 0).
+const RCONF_FLAGS: usize = 24;
+
+/// The `///RCONF` line of `config`.
+fn rconf_line(config: &ArmConfig) -> String {
+    let mut flags: Vec<String> = config.rconf().iter().map(i32::to_string).collect();
+    flags.resize(RCONF_FLAGS, "0".to_string());
+    format!("///RCONF {}", flags.join(","))
+}
 /// Page names are `NAME_001` …: the suffix takes four characters.
 const PAGE_SUFFIX_LEN: usize = 4;
 /// Page numbers have three digits.
@@ -1760,9 +1777,9 @@ pub fn link(jobs: &[ParsedJob], entry: &str, groups: &[Group]) -> Result<Program
 }
 
 /// Where a program instruction comes from: the job and its 1-based source line, for a move
-/// the `///TOOL` its robots' positions were taught with (group index, tool file) and the
-/// `///RCONF` of its Cartesian ones, and for a `PSTART` where the started job's instructions
-/// come from.
+/// the `///TOOL` its robots' positions were taught with (group index, tool file), and for a
+/// `PSTART` where the started job's instructions come from. (The `///RCONF` of a Cartesian
+/// position is its target's [`ArmConfig`].)
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SourceLine {
     pub job: String,
@@ -1771,9 +1788,6 @@ pub struct SourceLine {
     /// For a `PSTART`: the started job's own sources, instruction by instruction of the
     /// program it starts.
     pub task: Vec<SourceLine>,
-    /// For a move: the `///RCONF` flags its robots' Cartesian positions were given with
-    /// (group index, flags; empty flags when the job gave none).
-    pub rconf: Vec<(usize, Vec<i32>)>,
 }
 
 /// [`link`], also giving the source of every instruction of the program (a circle's, its
@@ -1834,8 +1848,6 @@ struct Converter<'a> {
     tools: BTreeMap<usize, Vec<(usize, u8)>>,
     /// The sources of the jobs the `PSTART`s of `out` not yet marked start, by index.
     tasks: BTreeMap<usize, Vec<SourceLine>>,
-    /// The `///RCONF` of the Cartesian positions of the moves of `out` not yet marked.
-    rconfs: BTreeMap<usize, Vec<(usize, Vec<i32>)>>,
     stack: Vec<String>,
 }
 
@@ -1849,7 +1861,6 @@ impl<'a> Converter<'a> {
             lines: Vec::new(),
             tools: BTreeMap::new(),
             tasks: BTreeMap::new(),
-            rconfs: BTreeMap::new(),
             stack: Vec::new(),
         }
     }
@@ -1860,8 +1871,7 @@ impl<'a> Converter<'a> {
             let i = self.lines.len();
             let tools = self.tools.remove(&i).unwrap_or_default();
             let task = self.tasks.remove(&i).unwrap_or_default();
-            let rconf = self.rconfs.remove(&i).unwrap_or_default();
-            self.lines.push(SourceLine { job: job.to_string(), line, tools, task, rconf });
+            self.lines.push(SourceLine { job: job.to_string(), line, tools, task });
         }
     }
 
@@ -2017,16 +2027,6 @@ impl<'a> Converter<'a> {
             .collect();
         if !tools.is_empty() {
             self.tools.insert(self.out.len(), tools);
-        }
-        let rconf: Vec<(usize, Vec<i32>)> = resolved
-            .iter()
-            .filter_map(|r| match r.value {
-                PositionValue::Cartesian { rconf, .. } => Some((r.group, rconf.clone())),
-                PositionValue::Pulse(_) => None,
-            })
-            .collect();
-        if !rconf.is_empty() {
-            self.rconfs.insert(self.out.len(), rconf);
         }
         self.out.push(Instruction::Move { moves, blend });
     }
@@ -2187,7 +2187,7 @@ impl<'a> Converter<'a> {
                     .collect();
                 Ok(Target::Joints(joints))
             }
-            PositionValue::Cartesian { frame, values, .. } => {
+            PositionValue::Cartesian { frame, values, rconf } => {
                 if g.kind != GroupKind::Robot {
                     return Err(invalid(
                         var.line,
@@ -2202,8 +2202,33 @@ impl<'a> Converter<'a> {
                         format!("{} is in user frame {n}; expected ROBOT or BASE", var.var),
                     ));
                 }
+                let config = match rconf.as_slice() {
+                    [] => None,
+                    flags => Some(ArmConfig::from_rconf(flags).map_err(|i| {
+                        invalid(
+                            var.line,
+                            var.column,
+                            match flags.get(i) {
+                                Some(f) => format!(
+                                    "{} is under ///RCONF whose flag {} is {f}; expected {}",
+                                    var.var,
+                                    i + 1,
+                                    if i < 6 {
+                                        "0 or 1"
+                                    } else {
+                                        "0 (redundant and external axes)"
+                                    }
+                                ),
+                                None => format!(
+                                    "{} is under ///RCONF with {i} flags; expected at least 6",
+                                    var.var
+                                ),
+                            },
+                        )
+                    })?),
+                };
                 let (translation_mm, rotation_wxyz) = yaskawa_to_pose(*values);
-                Ok(Target::Pose { translation_mm, rotation_wxyz })
+                Ok(Target::Pose { translation_mm, rotation_wxyz, config })
             }
         }
     }
@@ -2289,6 +2314,8 @@ impl Layout {
 struct VarPlan {
     kind: VarKind,
     tool: u8,
+    /// The manipulator type of a Cartesian (`P`) position.
+    config: Option<ArmConfig>,
     /// The text after `=`.
     values: String,
 }
@@ -2355,6 +2382,10 @@ struct Meter {
     c: ToolRun,
     ec: ToolRun,
     p: ToolRun,
+    /// The manipulator type the `P` positions so far end under, and how many `///RCONF`
+    /// lines they take.
+    config: Option<ArmConfig>,
+    rconf_lines: usize,
     body: usize,
 }
 
@@ -2364,7 +2395,13 @@ impl Meter {
             match v.kind {
                 VarKind::C => self.c.push(v.tool),
                 VarKind::Ec => self.ec.push(v.tool),
-                _ => self.p.push(v.tool),
+                _ => {
+                    self.p.push(v.tool);
+                    if v.config.is_some() && v.config != self.config {
+                        self.config = v.config;
+                        self.rconf_lines += 1;
+                    }
+                }
             }
         }
         self.body += unit.lines.len();
@@ -2392,7 +2429,7 @@ impl Meter {
                 n += 2; // ///POSTYPE PULSE, ///PULSE
             }
             if self.p.count > 0 {
-                n += 3; // ///POSTYPE ROBOT, ///RECTAN, ///RCONF
+                n += 2 + self.rconf_lines; // ///POSTYPE ROBOT, ///RECTAN, each ///RCONF
             }
         }
         // //INST, ///DATE, ///ATTR, groups, NOP, body, END.
@@ -2786,9 +2823,9 @@ impl Emitter<'_> {
                     GroupKind::Station => (VarKind::Ec, self.ec_tool),
                 };
                 let values: Vec<String> = pulses.iter().map(ToString::to_string).collect();
-                Ok(VarPlan { kind, tool, values: values.join(",") })
+                Ok(VarPlan { kind, tool, config: None, values: values.join(",") })
             }
-            Target::Pose { translation_mm, rotation_wxyz } => {
+            Target::Pose { translation_mm, rotation_wxyz, config } => {
                 if g.kind != GroupKind::Robot {
                     return Err(err("a station takes joint targets only".to_string()));
                 }
@@ -2803,6 +2840,7 @@ impl Emitter<'_> {
                 Ok(VarPlan {
                     kind: VarKind::P,
                     tool: g.tool_number.unwrap_or(0),
+                    config: Some(config.unwrap_or(DEFAULT_CONFIG)),
                     values: values.join(","),
                 })
             }
@@ -2811,9 +2849,11 @@ impl Emitter<'_> {
 
     /// One job of `units`, variables numbered from 0.
     fn render(&self, name: &str, units: &[Unit]) -> String {
-        let mut c: Vec<(u8, String)> = Vec::new();
-        let mut ec: Vec<(u8, String)> = Vec::new();
-        let mut p: Vec<(u8, String)> = Vec::new();
+        // (tool, line, manipulator type) of each position.
+        type Pos = (u8, String, Option<ArmConfig>);
+        let mut c: Vec<Pos> = Vec::new();
+        let mut ec: Vec<Pos> = Vec::new();
+        let mut p: Vec<Pos> = Vec::new();
         let mut body: Vec<String> = Vec::new();
         for line in units.iter().flat_map(|u| &u.lines) {
             match line {
@@ -2837,7 +2877,7 @@ impl Emitter<'_> {
                             };
                             s.push(' ');
                             s.push_str(&r.to_string());
-                            list.push((v.tool, format!("{r}={}", v.values)));
+                            list.push((v.tool, format!("{r}={}", v.values), v.config));
                         }
                         for t in &part.tail {
                             s.push(' ');
@@ -2857,8 +2897,16 @@ impl Emitter<'_> {
         if let Some(t0) = c.first().or(ec.first()).or(p.first()).map(|v| v.0) {
             out.push(format!("///TOOL {t0}"));
             let mut current = t0;
-            let mut push = |out: &mut Vec<String>, list: &[(u8, String)]| {
-                for (tool, line) in list {
+            let mut config: Option<ArmConfig> = None;
+            let mut push = |out: &mut Vec<String>, list: &[Pos]| {
+                for (tool, line, c) in list {
+                    // ///RCONF first: the testbed's jobs write it right after ///RECTAN.
+                    if let Some(k) = c
+                        && config != Some(*k)
+                    {
+                        out.push(rconf_line(k));
+                        config = Some(*k);
+                    }
                     if *tool != current {
                         out.push(format!("///TOOL {tool}"));
                         current = *tool;
@@ -2875,7 +2923,6 @@ impl Emitter<'_> {
             if !p.is_empty() {
                 out.push("///POSTYPE ROBOT".to_string());
                 out.push("///RECTAN".to_string());
-                out.push(format!("///RCONF {RCONF}"));
                 push(&mut out, &p);
             }
         }
@@ -2993,8 +3040,8 @@ fn midpoint(a: &Target, b: &Target) -> Option<Target> {
             Some(Target::Joints(a.iter().zip(b).map(|(x, y)| (x + y) / 2.0).collect()))
         }
         (
-            Target::Pose { translation_mm: ta, rotation_wxyz: qa },
-            Target::Pose { translation_mm: tb, rotation_wxyz: qb },
+            Target::Pose { translation_mm: ta, rotation_wxyz: qa, config: ca },
+            Target::Pose { translation_mm: tb, rotation_wxyz: qb, config: cb },
         ) => {
             let dot: f64 = qa.iter().zip(qb).map(|(x, y)| x * y).sum();
             let sign = if dot < 0.0 { -1.0 } else { 1.0 };
@@ -3006,6 +3053,8 @@ fn midpoint(a: &Target, b: &Target) -> Option<Target> {
             Some(Target::Pose {
                 translation_mm: std::array::from_fn(|i| (ta[i] + tb[i]) / 2.0),
                 rotation_wxyz: sum.map(|v| v / n),
+                // Halfway between two targets of one manipulator type is of that type.
+                config: if ca == cb { *ca } else { None },
             })
         }
         _ => None,
@@ -3077,6 +3126,7 @@ mod tests {
         Target::Pose {
             translation_mm: t,
             rotation_wxyz: [h.cos(), axis[0] * s, axis[1] * s, axis[2] * s],
+            config: None,
         }
     }
 
@@ -3116,9 +3166,11 @@ mod tests {
                 );
             }
             (
-                Target::Pose { translation_mm: te, rotation_wxyz: qe },
-                Target::Pose { translation_mm: ta, rotation_wxyz: qa },
+                Target::Pose { translation_mm: te, rotation_wxyz: qe, config: ce },
+                Target::Pose { translation_mm: ta, rotation_wxyz: qa, config: ca },
             ) => {
+                // A target without a configuration is written as the default one.
+                assert_eq!(*ca, Some(ce.unwrap_or(DEFAULT_CONFIG)), "{what}: manipulator type");
                 for i in 0..3 {
                     assert!((te[i] - ta[i]).abs() < 1e-3, "{what}: translation {te:?} vs {ta:?}");
                 }
@@ -3336,8 +3388,11 @@ mod tests {
         let Instruction::Move { moves, .. } = &program.instructions[5] else { panic!() };
         assert_eq!(moves.len(), 3);
         assert_eq!((moves[1].group, &moves[1].kind, moves[1].speed), (1, &MoveKind::J, lin(23.0)));
-        let Target::Pose { translation_mm, rotation_wxyz } = &moves[2].target else { panic!() };
+        let Target::Pose { translation_mm, rotation_wxyz, config } = &moves[2].target else {
+            panic!()
+        };
         assert_eq!(*translation_mm, [1643.8, -1180.0, -230.0]);
+        assert_eq!(*config, Some(DEFAULT_CONFIG), "///RCONF 1,0,0,...: no flip");
         let back = pose_to_yaskawa(*translation_mm, *rotation_wxyz).unwrap();
         for (a, b) in back[3..].iter().zip([179.003, -13.063, -24.758]) {
             assert!((a - b).abs() < 1e-9, "{back:?}");
@@ -3623,13 +3678,19 @@ mod tests {
         for (i, axis) in axes.iter().enumerate() {
             for angle in [-179.9, -120.0, -45.5, 0.0, 33.3, 90.0, 179.99] {
                 let t = [1643.8 - i as f64 * 0.1234, -1180.0 + angle, -230.0004];
+                // Every manipulator type, none, and runs of one (each switch a ///RCONF line).
+                let mut target = pose_target(t, *axis, angle);
+                if let Target::Pose { config, .. } = &mut target {
+                    let k = instructions.len() / 2;
+                    *config = (k % 9 != 8).then(|| {
+                        ArmConfig::from_rconf(
+                            &[0, 1, 2, 3, 4, 5].map(|b| i32::from(k & (1 << b) != 0)),
+                        )
+                        .unwrap()
+                    });
+                }
                 instructions.push(mv(
-                    vec![GroupMove {
-                        group: 0,
-                        kind: MoveKind::L,
-                        target: pose_target(t, *axis, angle),
-                        speed: lin(20.0),
-                    }],
+                    vec![GroupMove { group: 0, kind: MoveKind::L, target, speed: lin(20.0) }],
                     1,
                 ));
             }
@@ -3638,6 +3699,11 @@ mod tests {
         let (text, back) = roundtrip(&program, &options());
         assert!(!text.contains("-0.000"), "{text}");
         assert_equivalent(&program, &back);
+        // One ///RCONF where the type changes: 35 poses in 18 runs of one type (two of them
+        // without one, written as the default 1,0,0,...).
+        let rconfs = text.lines().filter(|l| l.starts_with("///RCONF ")).count();
+        assert_eq!(rconfs, 18, "{text}");
+        assert!(text.contains("///RCONF 0,1,1,0,0,0,0,"), "{text}");
     }
 
     #[test]

@@ -35,8 +35,54 @@ pub struct Group {
 pub enum Target {
     /// Joint values (rad), one per joint of the group.
     Joints(Vec<f64>),
-    /// A TCP pose in the robot's base frame: translation (mm) and unit quaternion (w, x, y, z).
-    Pose { translation_mm: [f64; 3], rotation_wxyz: [f64; 4] },
+    /// A TCP pose in the robot's base frame: translation (mm) and unit quaternion (w, x, y, z),
+    /// and which of the arm's inverse-kinematics solutions is meant (`None`: the one nearest to
+    /// where the arm is).
+    Pose { translation_mm: [f64; 3], rotation_wxyz: [f64; 4], config: Option<ArmConfig> },
+}
+
+/// Which of a 6-axis arm's inverse-kinematics solutions a Cartesian target means: its
+/// manipulator type, as Yaskawa's `///RCONF l,m,n,o,p,q` writes it (the DX100 and NX100
+/// manuals, "Manipulator Types"; the virtual controller's `manipulator_type` gives the
+/// geometry of each flag). The default is the type of the arm's zero pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ArmConfig {
+    /// `l` = 0: the wrist flipped (the R axis, joint 4, within (-90, 90] degrees).
+    /// `l` = 1: not flipped.
+    pub no_flip: bool,
+    /// `m` = 1: the elbow (U axis) on the other side of the line from the L axis to the wrist
+    /// centre than at the zero pose.
+    pub lower_arm: bool,
+    /// `n` = 1: the TCP behind the S axis.
+    pub rear: bool,
+    /// `o`, `p`, `q` = 1: the R (joint 4), T (joint 6) and S (joint 1) axes at 180 degrees or
+    /// more either way.
+    pub beyond_180: [bool; 3],
+}
+
+impl ArmConfig {
+    /// The configuration of `///RCONF` flags `l,m,n,o,p,q` (each 0 or 1); what follows them
+    /// (the flags of redundant and external axes) must be 0. The error is the index (from 0) of
+    /// the first bad flag, or the count of flags when there are fewer than six.
+    pub fn from_rconf(flags: &[i32]) -> Result<ArmConfig, usize> {
+        if flags.len() < 6 {
+            return Err(flags.len());
+        }
+        if let Some(i) = flags.iter().position(|f| !(0..=1).contains(f)) {
+            return Err(i);
+        }
+        if let Some(i) = flags[6..].iter().position(|f| *f != 0) {
+            return Err(6 + i);
+        }
+        let b = |i: usize| flags[i] == 1;
+        Ok(ArmConfig { no_flip: b(0), lower_arm: b(1), rear: b(2), beyond_180: [b(3), b(4), b(5)] })
+    }
+
+    /// The six flags `l,m,n,o,p,q` of `///RCONF`.
+    pub fn rconf(&self) -> [i32; 6] {
+        let [r, t, s] = self.beyond_180;
+        [self.no_flip, self.lower_arm, self.rear, r, t, s].map(i32::from)
+    }
 }
 
 /// How fast a group moves.

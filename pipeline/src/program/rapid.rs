@@ -391,7 +391,7 @@ fn check_target(n: usize, group: &Group, target: &Target) -> Result<(), RapidErr
                 return Err(RapidError::NonFinite { instruction: n, group: group.name.clone() });
             }
         }
-        Target::Pose { translation_mm, rotation_wxyz } => {
+        Target::Pose { translation_mm, rotation_wxyz, .. } => {
             if group.kind == GroupKind::Station {
                 return Err(RapidError::StationPose { instruction: n, group: group.name.clone() });
             }
@@ -862,7 +862,7 @@ impl<'a> Emitter<'a> {
                 let quadrant = |v: f64| (v / std::f64::consts::FRAC_PI_2).floor();
                 (t, r, [quadrant(q[0]), quadrant(q[3]), quadrant(q[5]), 0.0])
             }
-            Target::Pose { translation_mm, rotation_wxyz } => {
+            Target::Pose { translation_mm, rotation_wxyz, .. } => {
                 (*translation_mm, *rotation_wxyz, [0.0; 4])
             }
         };
@@ -1374,6 +1374,7 @@ mod tests {
                             Target::Pose {
                                 translation_mm: [40.0, 20.0, 35.0],
                                 rotation_wxyz: [0.0, 1.0, 0.0, 0.0],
+                                config: None,
                             },
                             lin(8.4),
                         ),
@@ -1595,7 +1596,11 @@ mod tests {
             moves: vec![mv(
                 1,
                 MoveKind::J,
-                Target::Pose { translation_mm: [0.0; 3], rotation_wxyz: [1.0, 0.0, 0.0, 0.0] },
+                Target::Pose {
+                    translation_mm: [0.0; 3],
+                    rotation_wxyz: [1.0, 0.0, 0.0, 0.0],
+                    config: None,
+                },
                 pct(10.0),
             )],
             blend: 0,

@@ -63,6 +63,7 @@
 //!             | NAME "via" target "to" target SPEED               for moveC
 //! target      = "joints" "(" [ NUM { "," NUM } ] ")"
 //!             | "pose" "(" NUM "," NUM "," NUM ";" NUM "," NUM "," NUM "," NUM ")"
+//!               [ "rconf" "(" FLAG "," FLAG "," FLAG "," FLAG "," FLAG "," FLAG ")" ]
 //! SPEED       = NUM "mm/s" | NUM "%"                               no space before the unit
 //! weld        = "job" INT | "feed" NUM "ipm"                       no space before the unit
 //! SECONDS     = NUM "s"                                            no space before the unit
@@ -71,6 +72,7 @@
 //! word        = one or more characters other than whitespace and ( ) , ; " #
 //! string      = '"' { any character but \ and " | '\"' | '\\' } '"'
 //! INT         = [0-9]+          NUM = a finite decimal number (see above)
+//! FLAG        = "0" | "1"       the manipulator type's flags l, m, n, o, p, q (ArmConfig)
 //! ```
 //!
 //! # Meaning and rules
@@ -110,7 +112,8 @@
 //! shortest form that reads back to the same `f64` (exponent form below 1e-5 and from 1e16 on).
 
 use super::model::{
-    Group, GroupKind, GroupMove, Instruction, MAX_IO, MoveKind, Program, Speed, Target, WeldSetting,
+    ArmConfig, Group, GroupKind, GroupMove, Instruction, MAX_IO, MoveKind, Program, Speed, Target,
+    WeldSetting,
 };
 
 /// The first line of every script: the format name and [`VERSION`].
@@ -307,11 +310,19 @@ fn push_target(out: &mut String, target: &Target) {
             out.push_str("joints(");
             out.push_str(&list(values));
         }
-        Target::Pose { translation_mm, rotation_wxyz } => {
+        Target::Pose { translation_mm, rotation_wxyz, config } => {
             out.push_str("pose(");
             out.push_str(&list(translation_mm));
             out.push_str("; ");
             out.push_str(&list(rotation_wxyz));
+            out.push(')');
+            if let Some(c) = config {
+                let flags: Vec<String> = c.rconf().iter().map(i32::to_string).collect();
+                out.push_str(" rconf(");
+                out.push_str(&flags.join(", "));
+                out.push(')');
+            }
+            return;
         }
     }
     out.push(')');
@@ -975,7 +986,25 @@ fn parse_target(line: &mut Line<'_>, group: &Group) -> Result<(Target, usize), S
                 );
                 return Err(line.error_at(column, message));
             }
-            Ok((Target::Pose { translation_mm, rotation_wxyz }, column))
+            let at = line.column();
+            let config = if line.eat_word("rconf") {
+                line.expect_punct('(', "\"(\" after rconf")?;
+                let mut flags = [0i32; 6];
+                for (i, slot) in flags.iter_mut().enumerate() {
+                    if i > 0 {
+                        line.expect_punct(',', "\",\" (rconf takes six flags l, m, n, o, p, q)")?;
+                    }
+                    *slot = line.integer("a flag 0 or 1", 0)?;
+                }
+                line.expect_punct(')', "\")\" after the six rconf flags")?;
+                let config = ArmConfig::from_rconf(&flags).map_err(|i| {
+                    line.error_at(at, format!("expected rconf flags 0 or 1, found {}", flags[i]))
+                })?;
+                Some(config)
+            } else {
+                None
+            };
+            Ok((Target::Pose { translation_mm, rotation_wxyz, config }, column))
         }
         _ => Err(line.error("a target like \"joints(...)\" or \"pose(x, y, z; w, qx, qy, qz)\"")),
     }
@@ -1090,7 +1119,7 @@ moveL r1 joints(0.1,-0.2,0.3,0,0.5,0.25) 8.5mm/s +moveJ s1 joints(0, 1.25) 12.25
 arcOn job 215
 	moveL r1 pose(1000, 0, 500; 0, 0.7071067811865476, 0, 0.7071067811865476) 8mm/s blend 3
 arcSet feed 110ipm
-moveC r1 via pose(1000, 10, 500; 1, 0, 0, 0) to pose(1010, 10, 500; 1, 0, 0, 0) 8mm/s + moveL s1 joints(1e-3, -2.5E+0) 50%
+moveC r1 via pose(1000, 10, 500; 1, 0, 0, 0) to pose(1010, 10, 500; 1, 0, 0, 0) rconf(0,1,0,0,0,1) 8mm/s + moveL s1 joints(1e-3, -2.5E+0) 50%
 moveC r1 via joints(0, 0, 0, 0, 0, 0) to joints(0, 0, 0, 0, 0, 1) 5mm/s blend 0
 arcOff
 comment "layer \"0\" done \\ # not a comment"
@@ -1106,7 +1135,7 @@ moveL r1 joints(0.1, -0.2, 0.3, 0, 0.5, 0.25) 8.5mm/s + moveJ s1 joints(0, 1.25)
 arcOn job 215
 moveL r1 pose(1000, 0, 500; 0, 0.7071067811865476, 0, 0.7071067811865476) 8mm/s blend 3
 arcSet feed 110ipm
-moveC r1 via pose(1000, 10, 500; 1, 0, 0, 0) to pose(1010, 10, 500; 1, 0, 0, 0) 8mm/s + moveL s1 joints(0.001, -2.5) 50%
+moveC r1 via pose(1000, 10, 500; 1, 0, 0, 0) to pose(1010, 10, 500; 1, 0, 0, 0) rconf(0, 1, 0, 0, 0, 1) 8mm/s + moveL s1 joints(0.001, -2.5) 50%
 moveC r1 via joints(0, 0, 0, 0, 0, 0) to joints(0, 0, 0, 0, 0, 1) 5mm/s
 arcOff
 comment "layer \"0\" done \\ # not a comment"
@@ -1117,7 +1146,11 @@ comment "layer \"0\" done \\ # not a comment"
         let part = |group, kind, target, speed| GroupMove { group, kind, target, speed };
         let pct = |percent| Speed::Joint { percent };
         let mm = |mm_per_s| Speed::Linear { mm_per_s };
-        let pose = |t: [f64; 3], q: [f64; 4]| Target::Pose { translation_mm: t, rotation_wxyz: q };
+        let pose = |t: [f64; 3], q: [f64; 4]| Target::Pose {
+            translation_mm: t,
+            rotation_wxyz: q,
+            config: None,
+        };
         let h = std::f64::consts::FRAC_1_SQRT_2; // written 0.7071067811865476
         let unit = [1.0, 0.0, 0.0, 0.0];
         Program {
@@ -1171,7 +1204,15 @@ comment "layer \"0\" done \\ # not a comment"
                         part(
                             0,
                             MoveKind::C { via: pose([1000.0, 10.0, 500.0], unit) },
-                            pose([1010.0, 10.0, 500.0], unit),
+                            Target::Pose {
+                                translation_mm: [1010.0, 10.0, 500.0],
+                                rotation_wxyz: unit,
+                                config: Some(ArmConfig {
+                                    lower_arm: true,
+                                    beyond_180: [false, false, true],
+                                    ..ArmConfig::default()
+                                }),
+                            },
                             mm(8.0),
                         ),
                         part(1, MoveKind::L, joints(&[0.001, -2.5]), pct(50.0)),
@@ -1367,6 +1408,11 @@ comment "layer \"0\" done \\ # not a comment"
         );
         move_error("moveC r1 joints(0, 0) 5mm/s", 10);
         assert_eq!(
+            move_error("moveL r1 pose(0, 0, 0; 1, 0, 0, 0) rconf(1, 2, 0, 0, 0, 0) 5mm/s", 36),
+            "expected rconf flags 0 or 1, found 2"
+        );
+        move_error("moveL r1 pose(0, 0, 0; 1, 0, 0, 0) rconf(1, 0) 5mm/s", 46);
+        assert_eq!(
             move_error("moveJ r1 joints(0, 0) fast", 23),
             "expected a speed like \"8.5mm/s\" or \"10%\", found \"fast\""
         );
@@ -1466,10 +1512,14 @@ comment "layer \"0\" done \\ # not a comment"
 
     fn target_strategy(dof: usize, pose: bool) -> BoxedStrategy<Target> {
         if pose {
-            (prop::array::uniform3(finite()), quaternion())
-                .prop_map(|(translation_mm, rotation_wxyz)| Target::Pose {
+            (prop::array::uniform3(finite()), quaternion(), prop::option::of(0u8..64))
+                .prop_map(|(translation_mm, rotation_wxyz, config)| Target::Pose {
                     translation_mm,
                     rotation_wxyz,
+                    config: config.map(|bits: u8| {
+                        let flags = [0, 1, 2, 3, 4, 5].map(|b| i32::from(bits & (1 << b) != 0));
+                        ArmConfig::from_rconf(&flags).unwrap()
+                    }),
                 })
                 .boxed()
         } else {
