@@ -806,6 +806,16 @@ fn evaluate_and_write_report(session: &Path, json: bool) -> Result<()> {
     Ok(())
 }
 
+/// Prints a bench's report as JSON (its fields) or text.
+fn print_report<R: serde::Serialize + std::fmt::Display>(r: &R, json: bool) -> Result<ExitCode> {
+    if json {
+        println!("{}", serde_json::to_string(r)?);
+    } else {
+        println!("{r}");
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 pub fn bench_print_cmd(
     part: &str,
     layers: usize,
@@ -814,151 +824,15 @@ pub fn bench_print_cmd(
     sim_process: bool,
     json: bool,
 ) -> Result<ExitCode> {
-    let dir = std::env::temp_dir().join(format!("waam-bench-print-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let (part, max_layers) = match hours {
-        Some(h) => (tall_cup(&dir, h)?, None),
-        None => (part.to_string(), Some(layers)),
+    let o = waam_ingest::bench::PrintBenchOptions {
+        part: part.to_string(),
+        layers,
+        hours,
+        speed,
+        sim_process,
+        exe: std::env::current_exe()?,
     };
-    let part = part.as_str();
-    let mut cell = CellConfig::reference();
-    let mut opts = waam_ingest::print::PrintOptions {
-        part: part.into(),
-        runs_dir: dir.join("runs"),
-        max_layers,
-        speed: Some(speed),
-        ..Default::default()
-    };
-    let mut sim = None;
-    if sim_process {
-        let (c, child) = spawn_bench_sim(&dir, speed)?;
-        (cell, sim) = (c, Some(child));
-        opts.target = waam_ingest::print::CellTarget::External;
-    }
-    // Resident memory through the print: does the recorder grow with the run's length?
-    let sim_pid = sim.as_ref().map(std::process::Child::id);
-    let (mut rss, mut sim_peak_mb): (Vec<(f64, f64)>, Option<f64>) = (Vec::new(), None);
-    // CPU by thread as of the last layer (threads that ended before are not in it).
-    let mut threads = Vec::new();
-    let result = waam_ingest::print::print(&opts, &cell, &MaterialTable::reference(), &mut |p| {
-        if let Some(mb) = proc_status_mb("VmRSS:") {
-            rss.push((p.sim_time_s, mb));
-        }
-        threads = waam_ingest::print::cpu_seconds_by_thread();
-        if let Some(pid) = sim_pid {
-            sim_peak_mb = status_mb(&format!("/proc/{pid}/status"), "VmHWM:").or(sim_peak_mb);
-        }
-    });
-    let peak_mb = proc_status_mb("VmHWM:");
-    if let Some(mut child) = sim {
-        let _ = child.kill();
-        let _ = child.wait();
-    }
-    // After the first simulated minute (everything allocated) and at the end.
-    let rss_1min = rss.iter().find(|(t, _)| *t >= 60.0).map(|r| r.1);
-    let rss_end = rss.last().map(|r| r.1);
-    let _ = std::fs::remove_dir_all(&dir);
-    let r = result?;
-    // The print itself, from the cell's clock starting to the log closed: the setup before
-    // (slicing and planning the part) is reported on its own.
-    let print_wall_s = (r.wall_time_s - r.setup_wall_s).max(1e-9);
-    let x = r.sim_time_s / print_wall_s;
-    let kept_up = r.cell.as_ref().map(waam_ingest::virtual_cell::CellReport::kept_up);
-    let share = r.recorder_cpu_s.zip(r.process_cpu_s).map(|(w, p)| w / p);
-    let v = serde_json::json!({
-        "part": part,
-        "hours": hours,
-        "layers": r.layers,
-        "sim_time_s": r.sim_time_s,
-        "wall_time_s": r.wall_time_s,
-        "setup_wall_s": r.setup_wall_s,
-        "print_wall_s": print_wall_s,
-        "x_real_time": x,
-        "speed": speed,
-        "cell_max_lag_s": r.cell.as_ref().map(|c| c.max_lag_s),
-        "cell_kept_up": kept_up,
-        "stream_rows_dropped": r.cell.as_ref().map(|c| c.stream_dropped),
-        "interrupted": r.interrupted,
-        "bytes": r.log.bytes,
-        "mb_per_s_wall": r.log.bytes as f64 / 1e6 / print_wall_s,
-        "mb_per_s_sim": r.log.bytes as f64 / 1e6 / r.sim_time_s,
-        "recorder_cpu_s": r.recorder_cpu_s,
-        "process_cpu_s": r.process_cpu_s,
-        "recorder_cpu_share": share,
-        "rss_mb_after_1_min": rss_1min,
-        "rss_mb_end": rss_end,
-        "peak_rss_mb": peak_mb,
-        "sim_process": sim_process,
-        "sim_peak_rss_mb": sim_peak_mb,
-        "cpu_s_by_thread": threads.iter().map(|(n, s)| serde_json::json!({"thread": n, "cpu_s": s})).collect::<Vec<_>>(),
-    });
-    if json {
-        println!("{v}");
-    } else {
-        println!(
-            "virtual print of {} {part} layers, every sensor on (IR 30 FPS, audio 44.1 kHz, joints 250 Hz, weld 100 Hz, clamp 1 kHz, mocap 240 Hz): {:.1} s simulated in {:.2} s = {:.1}x real time (after {:.1} s of setup)",
-            r.layers, r.sim_time_s, print_wall_s, x, r.setup_wall_s
-        );
-        match (kept_up, r.cell.as_ref()) {
-            (Some(true), _) => println!("the virtual cell kept its clock at {speed}x"),
-            (Some(false), Some(c)) => println!(
-                "the virtual cell fell up to {:.1} s of cell time behind its clock at {speed}x: the figure above is the print's, slowed to what the cell could do",
-                c.max_lag_s
-            ),
-            _ => {}
-        }
-        println!(
-            "log {:.1} MB ({:.1} MB/s of wall time, {:.1} MB/s of cell time); recorder thread {} of the process's CPU",
-            r.log.bytes as f64 / 1e6,
-            r.log.bytes as f64 / 1e6 / print_wall_s,
-            r.log.bytes as f64 / 1e6 / r.sim_time_s,
-            share.map_or("(unknown on this OS)".to_string(), |s| format!("{:.1}%", 100.0 * s))
-        );
-        let mb = |m: Option<f64>| m.map_or("?".to_string(), |m| format!("{m:.0} MB"));
-        println!(
-            "resident memory {} {} after 1 simulated minute, {} at the end, peak {}",
-            if sim_process {
-                "of the recorder's process"
-            } else {
-                "of the process (cell and recorder)"
-            },
-            mb(rss_1min),
-            mb(rss_end),
-            mb(peak_mb)
-        );
-        if sim_process {
-            println!("the cell's process (waam sim): peak {}", mb(sim_peak_mb));
-        }
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-/// A virtual print of `layers` layers of `part` into `dir` (every sensor, IR as `ir` says).
-fn bench_print_run(
-    dir: &Path,
-    part: &str,
-    layers: Option<usize>,
-    speed: f64,
-    ir: bool,
-) -> Result<waam_ingest::print::PrintReport> {
-    let opts = waam_ingest::print::PrintOptions {
-        part: part.into(),
-        runs_dir: dir.join("runs"),
-        max_layers: layers,
-        speed: Some(speed),
-        ir,
-        ..Default::default()
-    };
-    let r = waam_ingest::print::print(
-        &opts,
-        &CellConfig::reference(),
-        &MaterialTable::reference(),
-        &mut |_| {},
-    )?;
-    if let Some(why) = &r.interrupted {
-        bail!("the virtual print of {part} stopped: {why}");
-    }
-    Ok(r)
+    print_report(&waam_ingest::bench::print_bench(&o)?, json)
 }
 
 /// `waam bench closed-loop`: the matrix of [`waam_ingest::print::loop_matrix`], a line per
@@ -1045,115 +919,11 @@ pub fn bench_closed_loop_cmd(
     Ok(ExitCode::SUCCESS)
 }
 
-/// Runs this binary with `args` and polls its peak resident memory (`VmHWM`, Linux) until
-/// it ends: (its output, peak MB, wall seconds).
-fn child_peak(args: &[&std::ffi::OsStr]) -> Result<(std::process::Output, Option<f64>, f64)> {
-    let t0 = std::time::Instant::now();
-    let child = std::process::Command::new(std::env::current_exe()?)
-        .args(args)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .context("cannot start a child waam")?;
-    let status = format!("/proc/{}/status", child.id());
-    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let poll = {
-        let done = done.clone();
-        std::thread::spawn(move || {
-            let mut peak = None;
-            while !done.load(std::sync::atomic::Ordering::Relaxed) {
-                peak = status_mb(&status, "VmHWM:").or(peak);
-                std::thread::sleep(std::time::Duration::from_millis(20));
-            }
-            peak
-        })
-    };
-    let out = child.wait_with_output().context("waiting for the child waam")?;
-    done.store(true, std::sync::atomic::Ordering::Relaxed);
-    let peak = poll.join().unwrap_or(None);
-    Ok((out, peak, t0.elapsed().as_secs_f64()))
-}
-
 /// `waam bench replay`: prints of each length, the tracker replayed on each in a child
 /// process; peak memory against the log's size and the run's length.
 pub fn bench_replay_cmd(part: &str, layers: &[usize], speed: f64, json: bool) -> Result<ExitCode> {
-    let dir = std::env::temp_dir().join(format!("waam-bench-replay-{}", std::process::id()));
-    let mut rows = Vec::new();
-    for &n in layers {
-        let run_dir = dir.join(format!("{n}"));
-        let r = bench_print_run(&run_dir, part, Some(n), speed, true)?;
-        let session = r.path.as_os_str();
-        let (out, peak_mb, wall_s) = child_peak(&[
-            "replay".as_ref(),
-            session,
-            "--stage".as_ref(),
-            "track".as_ref(),
-            "--json".as_ref(),
-        ])?;
-        let report: serde_json::Value =
-            serde_json::from_slice(&out.stdout).unwrap_or(serde_json::Value::Null);
-        if report.is_null() {
-            bail!(
-                "the replay of {} failed: {}",
-                r.path.display(),
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        let frames = report["topics"][0]["recorded_rows"].as_u64().unwrap_or(0);
-        rows.push(serde_json::json!({
-            "layers": r.layers,
-            "sim_time_s": r.sim_time_s,
-            "log_mb": r.log.bytes as f64 / 1e6,
-            "track_frames": frames,
-            "replay_peak_rss_mb": peak_mb,
-            "replay_wall_s": wall_s,
-            "x_real_time": r.sim_time_s / wall_s.max(1e-9),
-            "verdict": report["verdict"],
-        }));
-        let _ = std::fs::remove_dir_all(&run_dir);
-    }
-    let _ = std::fs::remove_dir_all(&dir);
-    let ratio = |k: &str| {
-        let (a, b) = (rows.first()?[k].as_f64()?, rows.last()?[k].as_f64()?);
-        Some(b / a.max(1e-9))
-    };
-    let v = serde_json::json!({
-        "part": part,
-        "speed": speed,
-        "runs": rows,
-        "log_ratio_longest_to_shortest": ratio("log_mb"),
-        "peak_rss_ratio_longest_to_shortest": ratio("replay_peak_rss_mb"),
-    });
-    if json {
-        println!("{v}");
-    } else {
-        println!(
-            "replay of the tracker on virtual prints of {part} (each replay in its own process):"
-        );
-        println!(
-            "| layers | cell s | log MB | IR frames tracked | replay peak RSS MB | replay s | x real time | verdict |"
-        );
-        println!("|---|---|---|---|---|---|---|---|");
-        for r in &rows {
-            println!(
-                "| {} | {:.0} | {:.0} | {} | {:.0} | {:.1} | {:.1} | {} |",
-                r["layers"],
-                r["sim_time_s"].as_f64().unwrap_or(0.0),
-                r["log_mb"].as_f64().unwrap_or(0.0),
-                r["track_frames"],
-                r["replay_peak_rss_mb"].as_f64().unwrap_or(f64::NAN),
-                r["replay_wall_s"].as_f64().unwrap_or(0.0),
-                r["x_real_time"].as_f64().unwrap_or(0.0),
-                r["verdict"].as_str().unwrap_or("?"),
-            );
-        }
-        println!(
-            "longest/shortest: log {:.2}x, replay peak memory {:.2}x",
-            v["log_ratio_longest_to_shortest"].as_f64().unwrap_or(f64::NAN),
-            v["peak_rss_ratio_longest_to_shortest"].as_f64().unwrap_or(f64::NAN)
-        );
-    }
-    Ok(ExitCode::SUCCESS)
+    let exe = std::env::current_exe()?;
+    print_report(&waam_ingest::bench::replay_bench(&exe, part, layers, speed)?, json)
 }
 
 /// `waam bench evaluate`: the evaluation of a whole printed part against reading its scan.
@@ -1164,51 +934,7 @@ pub fn bench_evaluate_cmd(
     reps: usize,
     json: bool,
 ) -> Result<ExitCode> {
-    use waam_pipeline::evaluate::{EvaluateConfig, EvaluationRecord, evaluate_run, input_from_run};
-    let dir = std::env::temp_dir().join(format!("waam-bench-evaluate-{}", std::process::id()));
-    let r = bench_print_run(&dir, part, layers, speed, false)?;
-    let record = EvaluationRecord { part: None, config: EvaluateConfig::default() };
-    let out = dir.join("evaluate.mcap");
-    let (mut read_s, mut eval_s) = (f64::INFINITY, f64::INFINITY);
-    let mut summary = None;
-    for _ in 0..reps.max(1) {
-        let t = std::time::Instant::now();
-        let input = input_from_run(&r.path, None)?;
-        read_s = read_s.min(t.elapsed().as_secs_f64());
-        std::hint::black_box(&input);
-        // Each repetition writes its evaluation anew (an evaluation never overwrites one).
-        let _ = std::fs::remove_file(&out);
-        let t = std::time::Instant::now();
-        summary = Some(evaluate_run(&r.path, &record, &out)?.0);
-        eval_s = eval_s.min(t.elapsed().as_secs_f64());
-    }
-    let _ = std::fs::remove_dir_all(&dir);
-    let s = summary.context("no evaluation ran")?;
-    let v = serde_json::json!({
-        "part": part,
-        "layers": r.layers,
-        "scan_points": s.scan_points,
-        "read_scan_s": read_s,
-        "evaluate_s": eval_s,
-        "ratio_to_reading": eval_s / read_s.max(1e-9),
-        "fitness": s.fitness,
-        "iterations": s.iterations,
-        "problem": s.problem,
-    });
-    if json {
-        println!("{v}");
-    } else {
-        println!(
-            "evaluate of {part} ({} layers, {} scan points): {eval_s:.2} s (fastest of {}), reading its scan and CAD {read_s:.3} s: {:.1}x; fitness {:.3}, {} ICP iterations",
-            r.layers,
-            s.scan_points,
-            reps.max(1),
-            eval_s / read_s.max(1e-9),
-            s.fitness,
-            s.iterations
-        );
-    }
-    Ok(ExitCode::SUCCESS)
+    print_report(&waam_ingest::bench::evaluate_bench(part, layers, speed, reps)?, json)
 }
 
 /// The human summary of a recorded run: file, check, topics, layers (with the true layer
@@ -1265,69 +991,6 @@ pub fn load_cell(path: Option<&std::path::Path>) -> Result<CellConfig> {
         Some(p) => CellConfig::load(p)?,
         None => CellConfig::reference(),
     })
-}
-
-/// The cup stretched in height for about `hours` of printing, as an STL file in `dir`: the
-/// whole cup (32 layers) takes 576 s of cell time; stretched 7 times it took 3,710 s in 215
-/// layers.
-fn tall_cup(dir: &std::path::Path, hours: f64) -> Result<String> {
-    if !(hours > 0.0 && hours <= 24.0) {
-        bail!("--hours {hours}: give a duration above 0 and at most 24 hours");
-    }
-    let mut mesh = waam_pipeline::parts::Part::Cup.mesh();
-    let stretch = 7.0 * hours;
-    for v in &mut mesh.vertices {
-        v.z *= stretch;
-    }
-    let path = dir.join(format!("cup-x{stretch:.2}.stl"));
-    mesh.write(&path, waam_pipeline::mesh::Format::StlBinary)?;
-    Ok(path.display().to_string())
-}
-
-/// `waam sim` in a child process serving a reference cell on free loopback ports at `speed`,
-/// its cell.toml and truth log in `dir`; the cell it serves, once it says it does.
-fn spawn_bench_sim(dir: &std::path::Path, speed: f64) -> Result<(CellConfig, std::process::Child)> {
-    use std::io::BufRead;
-    let mut cell = CellConfig::reference();
-    cell.cell.clock_speed = speed;
-    waam_ingest::virtual_cell::use_free_ports(&mut cell).context("no free loopback port")?;
-    let toml = dir.join("cell.toml");
-    std::fs::write(&toml, cell.to_toml_string())
-        .with_context(|| format!("cannot write {}", toml.display()))?;
-    let mut child = std::process::Command::new(std::env::current_exe()?)
-        .arg("sim")
-        .arg("--cell")
-        .arg(&toml)
-        .arg("--truth")
-        .arg(dir.join("truth.mcap"))
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .context("cannot start waam sim")?;
-    let out = child.stdout.take().context("waam sim's output")?;
-    let mut lines = std::io::BufReader::new(out).lines();
-    match lines.next() {
-        Some(Ok(l)) if l.contains("serving") => {}
-        other => {
-            let _ = child.kill();
-            bail!("waam sim did not start: {other:?}");
-        }
-    }
-    // Its events are read and dropped, so it never blocks on a full pipe.
-    std::thread::spawn(move || lines.for_each(drop));
-    Ok((cell, child))
-}
-
-/// A `kB` field of `/proc/self/status` in MB (Linux), e.g. `VmRSS:`.
-fn proc_status_mb(field: &str) -> Option<f64> {
-    status_mb("/proc/self/status", field)
-}
-
-fn status_mb(path: &str, field: &str) -> Option<f64> {
-    let status = std::fs::read_to_string(path).ok()?;
-    let line = status.lines().find(|l| l.starts_with(field))?;
-    let kb: f64 = line[field.len()..].trim().trim_end_matches("kB").trim().parse().ok()?;
-    Some(kb / 1024.0)
 }
 
 #[derive(Args, Debug)]
@@ -1435,137 +1098,7 @@ pub fn evaluate_cmd(args: EvaluateArgs) -> Result<ExitCode> {
 /// `waam bench track`: the tracker on the IR frames of a one-layer virtual print, and the
 /// evaluator on a 100k-point blade scan; each against a baseline in the same process.
 pub fn bench_track_cmd(reps: usize, json: bool) -> Result<ExitCode> {
-    use std::time::Instant;
-    use waam_pipeline::track::{TorchTemplate, TrackConfig, Tracker};
-    let dir = std::env::temp_dir().join(format!("waam-bench-track-{}", std::process::id()));
-    let cell = CellConfig::reference();
-    let opts = waam_ingest::print::PrintOptions {
-        part: "cup".into(),
-        runs_dir: dir.clone(),
-        max_layers: Some(1),
-        scan: false,
-        ..Default::default()
-    };
-    let result = waam_ingest::print::print(&opts, &cell, &MaterialTable::reference(), &mut |_| {});
-    let (frames, events): (Vec<waam_schemas::rows::IrFrame>, Vec<waam_schemas::rows::RunEvent>) =
-        match &result {
-            Ok(r) => {
-                let reader = LogReader::open(&r.path)?;
-                (
-                    reader.read_rows(waam_schemas::log::TimeRange::ALL)?,
-                    reader.read_rows(waam_schemas::log::TimeRange::ALL)?,
-                )
-            }
-            Err(_) => (Vec::new(), Vec::new()),
-        };
-    // The arc's state at each frame, from the recorded arc events (as the live tracker has it).
-    use waam_schemas::rows::RunEventKind;
-    let arcs: Vec<bool> = frames
-        .iter()
-        .map(|f| {
-            events
-                .iter()
-                .rfind(|e| {
-                    e.t_ns <= f.t_ns && matches!(e.kind, RunEventKind::ArcOn | RunEventKind::ArcOff)
-                })
-                .is_some_and(|e| e.kind == RunEventKind::ArcOn)
-        })
-        .collect();
-    let _ = std::fs::remove_dir_all(&dir);
-    result?;
-    let cfg = TrackConfig::default();
-    // The template from the frame with the hottest pixel (the arc burning).
-    let reference = frames
-        .iter()
-        .max_by_key(|f| f.counts.iter().max().copied().unwrap_or(0))
-        .ok_or_else(|| anyhow::anyhow!("the bench print recorded no IR frames"))?;
-    let template = TorchTemplate::from_frame(reference, &cfg)?;
-    let reps = reps.max(1);
-    let mut best_track = f64::INFINITY;
-    let mut best_read = f64::INFINITY;
-    let mut checksum = 0u64;
-    let mut found_last = 0usize;
-    for _ in 0..reps {
-        let t = Instant::now();
-        for f in &frames {
-            checksum = checksum.wrapping_add(f.counts.iter().map(|c| u64::from(*c)).sum::<u64>());
-        }
-        best_read = best_read.min(t.elapsed().as_secs_f64());
-        let mut tracker =
-            Tracker::new(cfg.clone(), cell.devices.ir_camera.clone(), template.clone());
-        let t = Instant::now();
-        let mut found = 0usize;
-        for (f, arc) in frames.iter().zip(&arcs) {
-            found += usize::from(tracker.frame(f, 0, *arc).torch_found);
-        }
-        best_track = best_track.min(t.elapsed().as_secs_f64());
-        checksum = checksum.wrapping_add(found as u64);
-        found_last = found;
-    }
-    let n = frames.len() as f64;
-    let fps = n / best_track;
-    // The evaluator: a 100k-point blade scan moved by 3 mm / 5°, against its CAD.
-    let mesh = waam_pipeline::parts::Part::Blade.mesh();
-    let cad = waam_pipeline::metrology::sample_mesh(&mesh, 100_000, 1);
-    let moved = waam_pipeline::metrology::sample_mesh(&mesh, 100_000, 2).transformed(
-        &waam_pipeline::kin::Iso::from_parts(
-            nalgebra_translation(3.0),
-            nalgebra_rotation(5f64.to_radians()),
-        ),
-    );
-    let t = Instant::now();
-    let surface = waam_pipeline::metrology::Surface::new(cad)?;
-    let index_s = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let reg = waam_pipeline::metrology::register(
-        &moved,
-        &surface,
-        &waam_pipeline::metrology::IcpConfig::default(),
-    )?;
-    let icp_s = t.elapsed().as_secs_f64();
-    let v = serde_json::json!({
-        "frames": frames.len(),
-        "tracker_frames_per_s": fps,
-        "tracker_x_camera_rate": fps / cell.devices.ir_camera.rate_hz,
-        "read_only_frames_per_s": n / best_read,
-        "tracker_over_read_only": best_track / best_read,
-        "icp_scan_points": 100_000,
-        "icp_seconds": icp_s,
-        "icp_iterations": reg.iterations,
-        "icp_over_cad_index_build": icp_s / index_s,
-        "cad_index_seconds": index_s,
-        "checksum": checksum,
-        "torch_found_frames": found_last,
-        "arc_on_frames": arcs.iter().filter(|a| **a).count(),
-    });
-    if json {
-        println!("{v}");
-    } else {
-        println!(
-            "tracker: {} frames of 320x240 ({} with the arc on; torch found in {found_last}), {fps:.0} frames/s on one core ({:.0}x the camera's {} Hz; target >= 3000/s); a read-only pass over the same pixels runs {:.0} frames/s, the tracker costs {:.1} of it",
-            frames.len(),
-            arcs.iter().filter(|a| **a).count(),
-            fps / cell.devices.ir_camera.rate_hz,
-            cell.devices.ir_camera.rate_hz,
-            n / best_read,
-            best_track / best_read
-        );
-        println!(
-            "evaluator: ICP of a 100k-point blade scan (3 mm / 5° off) against 100k CAD samples: {icp_s:.2} s, {} iterations, fitness {:.3}; {:.1}x the k-d tree build ({index_s:.3} s)",
-            reg.iterations,
-            reg.fitness,
-            icp_s / index_s
-        );
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-fn nalgebra_translation(mm: f64) -> nalgebra::Translation3<f64> {
-    nalgebra::Translation3::new(mm / 3f64.sqrt(), mm / 3f64.sqrt(), mm / 3f64.sqrt())
-}
-
-fn nalgebra_rotation(rad: f64) -> nalgebra::UnitQuaternion<f64> {
-    nalgebra::UnitQuaternion::from_axis_angle(&nalgebra::Vector3::x_axis(), rad)
+    print_report(&waam_ingest::bench::track_bench(reps)?, json)
 }
 
 #[derive(Args, Debug)]

@@ -5,6 +5,7 @@
 //! reference cell ([`synthetic`]): every sensor stream at its real rate and size, layers with
 //! arc on/off, clock sync rows, the configuration recorded in the log.
 
+pub mod bench;
 pub mod clock;
 pub mod error;
 pub mod net;
