@@ -16,6 +16,16 @@
 //! - seeded variation: a smooth random factor on the height (correlation length
 //!   `variation_length_mm`, standard deviation `height_sigma`).
 //!
+//! The random processes are functions of the print's progress, not of the simulation's
+//! steps: the height variation advances on a fixed grid of arc-on path length
+//! ([`VARIATION_GRID_MM`]), the feed's fluctuation on a fixed grid of arc time
+//! ([`FEED_GRID_S`]), each from a random stream of its own. So one seed gives one realisation
+//! however the steps fell: an arc that strikes a few milliseconds later (the host's timing
+//! reaches the cell through its sockets) shifts the feed's fluctuation by those milliseconds
+//! instead of drawing a different one, and two prints of a seed (the open and the closed loop
+//! of `waam bench closed-loop`) meet the same disturbances along their paths (common random
+//! numbers: their difference is the controller's, not the luck of the draw).
+//!
 //! The coefficients of all but the fit and the volume are *assumed* (no source gave them) and
 //! live in [`DepositionModel`]. The as-built geometry is a list of bead elements in the part
 //! frame; sensors query it (`height_near`) and the truth log records it with each layer's
@@ -26,6 +36,13 @@ use rand::{Rng, SeedableRng};
 use waam_pipeline::vec3::Vec3;
 use waam_schemas::config::Material;
 use waam_schemas::units::ipm_to_mm_per_s;
+
+/// Arc-on path length (mm) per step of the height variation's Ornstein-Uhlenbeck process
+/// (a 150th of its 15 mm correlation length: a tenth of a bead element).
+pub const VARIATION_GRID_MM: f64 = 0.1;
+/// Arc time (s) per step of the delivered feed's fluctuation (a two-hundredth of its 2 s
+/// correlation time; ten of the cell's 1 ms steps).
+pub const FEED_GRID_S: f64 = 0.01;
 
 /// Settings of the deposition model (all *assumed* except the material's).
 #[derive(Debug, Clone, PartialEq)]
@@ -118,6 +135,13 @@ impl LayerStats {
     }
 }
 
+/// One exact step of an Ornstein-Uhlenbeck process of standard deviation `sigma` over `theta`
+/// correlation lengths (uniform noise of unit variance).
+fn ou_step(x: f64, theta: f64, sigma: f64, rng: &mut SmallRng) -> f64 {
+    let noise: f64 = rng.random_range(-1.0..1.0) * 3f64.sqrt();
+    x * (-theta).exp() + sigma * (1.0 - (-2.0 * theta).exp()).sqrt() * noise
+}
+
 /// Length of the bead elements the as-built geometry is kept in (mm).
 pub const ELEMENT_MM: f64 = 1.0;
 
@@ -136,7 +160,12 @@ pub struct Deposition {
     wire_area_mm2: f64,
     /// Height-model fits (feed ipm, a, b), by feed.
     fits: Vec<(f64, f64, f64)>,
-    rng: SmallRng,
+    /// The streams of the height variation and of the feed's fluctuation.
+    height_rng: SmallRng,
+    feed_rng: SmallRng,
+    /// Arc-on path (mm) and arc time (s) since each process's last grid step.
+    path_since_mm: f64,
+    arc_since_s: f64,
     /// The smooth random factor (an Ornstein-Uhlenbeck process along the path).
     variation: f64,
     /// This print's drive-roll slip and the delivered feed's fluctuation (Ornstein-Uhlenbeck
@@ -192,11 +221,17 @@ impl Deposition {
         let mut rng = SmallRng::seed_from_u64(seed);
         let (lo, hi) = model.feed_slip;
         let feed_slip = if hi > lo { rng.random_range(lo..hi) } else { lo };
+        // The processes' own streams, from the seed (the constants only tell them apart).
+        let height_rng = SmallRng::seed_from_u64(seed ^ 0x6865_6967_6874);
+        let feed_rng = SmallRng::seed_from_u64(seed ^ 0x6665_6564);
         Deposition {
             model,
             wire_area_mm2: std::f64::consts::PI * material.diameter_mm * material.diameter_mm / 4.0,
             fits,
-            rng,
+            height_rng,
+            feed_rng,
+            path_since_mm: 0.0,
+            arc_since_s: 0.0,
             variation: 0.0,
             feed_slip,
             feed_fluctuation: 0.0,
@@ -252,10 +287,17 @@ impl Deposition {
             * (1.0 + self.wall_height_mm / self.model.cooling_height_mm.max(1e-9));
         self.excess_temperature_k = self.excess_temperature_k * (-dt_s / tau).exp() + heat;
         if arc_on && self.model.feed_correlation_s > 0.0 {
-            let theta = dt_s / self.model.feed_correlation_s;
-            let noise: f64 = self.rng.random_range(-1.0..1.0) * 3f64.sqrt();
-            self.feed_fluctuation = self.feed_fluctuation * (-theta).exp()
-                + self.model.feed_sigma * (1.0 - (-2.0 * theta).exp()).sqrt() * noise;
+            self.arc_since_s += dt_s;
+            let theta = FEED_GRID_S / self.model.feed_correlation_s;
+            while self.arc_since_s >= FEED_GRID_S {
+                self.arc_since_s -= FEED_GRID_S;
+                self.feed_fluctuation = ou_step(
+                    self.feed_fluctuation,
+                    theta,
+                    self.model.feed_sigma,
+                    &mut self.feed_rng,
+                );
+            }
         }
     }
 
@@ -357,11 +399,14 @@ impl Deposition {
             return None;
         }
         let (h0, _) = self.nominal_bead(v, feed_ipm);
-        // Ornstein-Uhlenbeck step over the distance travelled.
-        let theta = d / self.model.variation_length_mm;
-        let noise: f64 = self.rng.random_range(-1.0..1.0) * 3f64.sqrt();
-        self.variation = self.variation * (-theta).exp()
-            + self.model.height_sigma * (1.0 - (-2.0 * theta).exp()).sqrt() * noise;
+        // The variation's steps over the grid points the path has passed.
+        self.path_since_mm += d;
+        let theta = VARIATION_GRID_MM / self.model.variation_length_mm;
+        while self.path_since_mm >= VARIATION_GRID_MM {
+            self.path_since_mm -= VARIATION_GRID_MM;
+            self.variation =
+                ou_step(self.variation, theta, self.model.height_sigma, &mut self.height_rng);
+        }
         let factor = (1.0 + self.variation)
             * (1.0 + self.model.height_per_kelvin * self.excess_temperature_k).max(0.2)
             * self.current_scale.max(0.1).powf(self.model.height_per_current);
@@ -649,6 +694,63 @@ mod tests {
             .collect();
         let sd = (shares.iter().map(|x| x * x).sum::<f64>() / shares.len() as f64).sqrt();
         assert!((sd / 0.015 - 1.0).abs() < 0.3, "feed fluctuation {sd}");
+    }
+
+    /// The cell's loop: each step cools (arc on) and deposits the tip's travel.
+    fn run_bead(dep: &mut Deposition, steps: &[f64], dwell_s: f64) {
+        // The arc burns `dwell_s` before the tip moves (a strike that came later or sooner).
+        let mut t = 0.0;
+        while t < dwell_s {
+            dep.cool(0.001, true);
+            dep.deposit(0, Vec3::zeros(), Vec3::zeros(), 0.001, 110.0, t);
+            t += 0.001;
+        }
+        let mut x = 0.0;
+        for dt in steps.iter().cycle() {
+            if x >= 120.0 {
+                break;
+            }
+            let (from, to) = (Vec3::new(x, 0.0, 0.0), Vec3::new(x + 9.0 * dt, 0.0, 0.0));
+            dep.cool(*dt, true);
+            dep.deposit(0, from, to, *dt, 110.0, t);
+            x += 9.0 * dt;
+            t += dt;
+        }
+    }
+
+    #[test]
+    fn a_seed_gives_one_realisation_however_the_steps_fall() {
+        // The same 120 mm bead at 9 mm/s: in 1 ms steps, and in uneven steps after an arc that
+        // struck 37 ms earlier. The height variation follows the path, the feed's fluctuation
+        // the arc time, so the two beads are the same bead; another seed is another one.
+        let materials = MaterialTable::reference();
+        let m = materials.get("ER4043").unwrap();
+        let layer = |seed: u64, steps: &[f64], dwell_s: f64| {
+            let mut dep = Deposition::new(DepositionModel::default(), m, 110.0, seed, 0.0);
+            run_bead(&mut dep, steps, dwell_s);
+            (dep.layer_height_mm(0).unwrap(), dep.layer_stats[0].feed_share(), dep.beads.clone())
+        };
+        let uneven = [0.0006, 0.0014, 0.0011, 0.0009];
+        let (h1, f1, b1) = layer(11, &[0.001], 0.0);
+        let (h2, f2, _) = layer(11, &uneven, 0.0);
+        // The later strike melts 37 ms more wire into the bead's start: the layer's mean
+        // height differs by that, so it is compared element by element past the start.
+        let (_, f4, b4) = layer(11, &uneven, 0.037);
+        let (h3, f3, _) = layer(12, &[0.001], 0.0);
+        println!("heights {h1} {h2} {h3} mm, feed shares {f1} {f2} {f4} {f3}");
+        assert!((h1 - h2).abs() < 1e-4 * h1, "one seed: {h1} vs {h2} mm");
+        assert!((f1 - f2).abs() < 1e-4 && (f1 - f4).abs() < 5e-4, "one seed: {f1} {f2} {f4}");
+        assert!((h1 - h3).abs() > 10.0 * (h1 - h2).abs(), "seeds 11, 12: {h1} vs {h3} mm");
+        assert!((f1 - f3).abs() > 5.0 * (f1 - f4).abs(), "seeds 11, 12: {f1} vs {f3}");
+        let worst = b1
+            .iter()
+            .skip(3)
+            .filter_map(|e| {
+                let o = b4.iter().find(|o| (o.end.x - e.end.x).abs() < 0.3)?;
+                Some((o.height_mm / e.height_mm - 1.0).abs())
+            })
+            .fold(0.0, f64::max);
+        assert!(worst < 0.01, "elements differ by up to {:.2} %", 100.0 * worst);
     }
 
     #[test]
