@@ -660,7 +660,7 @@ impl VirtualCell {
             feedback_rate_hz: c.feedback_rate_hz,
             arc_start: c.arc_established_input.map(|input| ArcStartConfirmation {
                 input,
-                timeout_s: c.arc_start_timeout_s,
+                timeout_s: arc_start_timeout_s(cell, clock.speed()),
                 shortage_s: c.arc_shortage_s,
             }),
             stickout_mm: cell.tools.get("torch").and_then(|t| t.stickout_mm).unwrap_or(0.0),
@@ -1494,6 +1494,21 @@ pub fn watchdog_s(cell: &CellConfig, speed: f64) -> f64 {
     (cell.devices.weld_source.watchdog_ms * 1e-3).max(floor)
 }
 
+/// The virtual controller's arc-start timeout at `speed`: the configured one, and at least
+/// twice [`crate::print::interlocks::HOST_FLOOR_S`] of host time on a fast clock (as the
+/// source's watchdog). The arc-established input the `ARCON` waits for comes through the
+/// host: it reads the source's motion release over Modbus and writes the controller's network
+/// input over HSES, two host cycles after the controller's arc command reached the source the
+/// same way; the configured 1.5 s is 75 ms of host time at 20x, less than the host stalls a
+/// loaded 2-core machine was seen to take (110 ms, [`crate::print::interlocks::HOST_FLOOR_S`]).
+/// On real hardware (speed 1) the configured timeout holds. The arc-shortage time is not
+/// floored: a late host delays the input's going off, it never turns it off.
+pub fn arc_start_timeout_s(cell: &CellConfig, speed: f64) -> f64 {
+    let floor =
+        if speed > 1.0 { 2.0 * crate::print::interlocks::HOST_FLOOR_S * speed } else { 0.0 };
+    cell.devices.controller.arc_start_timeout_s.max(floor)
+}
+
 /// `topic`'s rows restamped on the sensor's own clock when `[faults.sensor_clock]` sets it
 /// off the cell's (whose start is `t0_ns`).
 fn device_clock<R: Row + Stamped>(faults: &FaultsConfig, topic: &str, t0_ns: i64, rows: &mut [R]) {
@@ -1556,5 +1571,22 @@ pub(crate) fn feedback_datagram(
         r1_deg_e4: arr6(e4(&a.welder)),
         r2_deg_e4: arr6(e4(&a.monitor)),
         s1_deg_e4: arr2(e4(&a.positioner)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_arc_start_timeout_is_the_configured_one_on_hardware_and_floored_on_a_fast_clock() {
+        let cell = CellConfig::reference();
+        let configured = cell.devices.controller.arc_start_timeout_s;
+        assert!((configured - 1.5).abs() < 1e-12, "config/cell.toml's {configured} s");
+        assert_eq!(arc_start_timeout_s(&cell, 1.0), configured);
+        // 5x: 0.2 s of host time is 1 s of cell time, under the configured 1.5 s.
+        assert_eq!(arc_start_timeout_s(&cell, 5.0), configured);
+        // 20x: 0.2 s of host time, 4 s of cell time (the configured 1.5 s would be 75 ms).
+        assert!((arc_start_timeout_s(&cell, 20.0) - 4.0).abs() < 1e-12);
     }
 }
