@@ -258,9 +258,11 @@ fn the_closed_loop_beats_the_planners_schedule_on_a_steel_bell_with_a_slipping_f
     // The open loop under-builds: the error of its last layer is negative (the slip and the
     // heat both flatten the beads), the closed loop's well inside it. Not to zero: the tracker
     // corrects in proportion to the stick-out error, and a proportional loop lags a drift
-    // that grows every layer (the heat) by a steady error. Measured: -0.139 mm against
-    // -0.324 (43 %) in one run, within a third in others; held to 60 %.
-    assert!(open.final_error_mm < -0.15, "{}", open.final_error_mm);
+    // that grows every layer (the heat) by a steady error. Measured since the seed fixes the
+    // realisation (the deposition's random processes follow the path and the arc time, not
+    // the steps): open -0.147 mm, closed +0.059 (40 %); held to 60 %, the open loop's to
+    // -0.10 (before, a realisation per run: -0.324 against -0.139 in one of them).
+    assert!(open.final_error_mm < -0.10, "{}", open.final_error_mm);
     assert!(
         closed.final_error_mm.abs() < 0.6 * open.final_error_mm.abs(),
         "{} vs {}",

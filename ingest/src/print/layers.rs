@@ -108,7 +108,12 @@ pub(crate) fn run_layers(
 fn tripped(s: &mut Session, out: &mut Outcome, trip: Trip) -> Result<()> {
     let t = s.act_on_trip(&trip)?;
     out.trip = Some((t, trip.cause.to_string()));
-    out.interrupted = Some(trip.why);
+    // A controller alarm tripped on before its code came back: what it was, read now.
+    let late = if trip.cause == "controller alarm" { s.alarm_after_trip()? } else { None };
+    out.interrupted = Some(match late {
+        Some(text) => format!("{} ({text}, read after the trip)", trip.why),
+        None => trip.why,
+    });
     Ok(())
 }
 

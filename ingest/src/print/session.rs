@@ -805,6 +805,34 @@ impl Session {
         Ok(t)
     }
 
+    /// After a trip on a controller alarm whose code had not come back in time: the alarm read
+    /// now (over HSES, waiting for it), recorded as the controller's fault, and its text;
+    /// `None` when the code was already read or cannot be (a failed read is a note).
+    pub fn alarm_after_trip(&mut self) -> Result<Option<String>> {
+        if self.state.alarm_code.is_some() || self.state.alarm_seen_s.is_none() {
+            return Ok(None);
+        }
+        let t = self.now_ns();
+        match self.hses(Request::ReadAlarm(1)) {
+            Ok(ReplyBody::Alarm(a)) => {
+                self.state.alarm_code = Some(a.code);
+                let text = format!("alarm {}: {}", a.code, a.name_text());
+                self.event(
+                    t,
+                    RunEventKind::Fault,
+                    "controller",
+                    format!("{text} (read after the trip)"),
+                )?;
+                Ok(Some(text))
+            }
+            Ok(_) => Ok(None),
+            Err(e) => {
+                self.event(t, RunEventKind::Note, "hses driver", format!("alarm not read: {e}"))?;
+                Ok(None)
+            }
+        }
+    }
+
     /// Sleeps a little: 2 ms of cell time, at most 1 ms of host time.
     pub fn idle(&self) {
         self.clock.sleep_until(self.clock.elapsed_s() + 0.002, Duration::from_millis(1));
