@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod clock;
 pub mod error;
+pub mod jobcheck;
 pub mod net;
 pub mod print;
 pub mod protocol;

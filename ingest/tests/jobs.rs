@@ -948,3 +948,44 @@ fn arcon_and_arcof_hold_the_job_until_the_arc_is_established_and_out_and_alarm_w
         assert!((at - 2.9).abs() <= 2.0 * dt + 1e-9, "the alarm at {at} s, want 2.9");
     }
 }
+
+/// `waam program check`'s checks as a library call: four of the testbed's five jobs run,
+/// each moving for some time on the interpreter, and `R1-R2-S1` is refused at its line 46
+/// (a Cartesian target RB1 reaches only as a flip, under `///RCONF 1,0,...`: see the CLI's
+/// test); a job whose `CALL` names a job the folder lacks is a problem naming its file and
+/// line.
+#[test]
+fn the_job_check_runs_the_testbeds_jobs_and_names_a_missing_call() {
+    use waam_ingest::jobcheck::check_job;
+    let cell = CellConfig::reference();
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../pipeline/tests/data/inform-samples");
+    let mut jobs: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "JBI"))
+        .collect();
+    jobs.sort();
+    assert_eq!(jobs.len(), 5, "{jobs:?}");
+    for job in &jobs {
+        match check_job(&cell, job, Some(&dir)) {
+            Ok(r) => assert!(r.moves > 0 && r.duration_s > 0.0, "{r}"),
+            Err(p) => {
+                assert!(p.job_file.ends_with("R1-R2-S1.JBI") && p.line == Some(46), "{p}");
+                assert!(p.message.contains("not as ///RCONF 1,0,0,0,0,0 asks"), "{p}");
+            }
+        }
+    }
+    let refused = jobs.iter().filter(|j| check_job(&cell, j, Some(&dir)).is_err()).count();
+    assert_eq!(refused, 1);
+    let tmp = tempfile::tempdir().unwrap();
+    let caller = tmp.path().join("CALLER.JBI");
+    std::fs::write(
+        &caller,
+        "/JOB\n//NAME CALLER\n//POS\n///NPOS 0,0,0,0,0,0\n//INST\n///DATE 2026/12/24 08:00\n///ATTR SC,RW\n///GROUP1 RB1\nNOP\nCALL JOB:NOWHERE\nEND\n",
+    )
+    .unwrap();
+    let p = check_job(&cell, &caller, None).expect_err("NOWHERE.JBI is not there");
+    assert_eq!((p.job_file.as_str(), p.line), (caller.to_str().unwrap(), Some(10)), "{p}");
+    assert!(p.message.contains("JOB:NOWHERE"), "{p}");
+}
