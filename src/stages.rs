@@ -848,7 +848,9 @@ pub fn bench_closed_loop_cmd(
     keep: Option<&Path>,
     json: bool,
 ) -> Result<ExitCode> {
-    use waam_ingest::print::loop_matrix::{LoopCase, LoopMode, run_matrix, summary, to_json};
+    use waam_ingest::print::loop_matrix::{
+        LoopCase, LoopMode, run_matrix, summary, to_json, torch_summary,
+    };
     let mut modes = vec![LoopMode::Open, LoopMode::Closed];
     if flame_speed {
         modes.push(LoopMode::ClosedFlameSpeed);
@@ -876,7 +878,7 @@ pub fn bench_closed_loop_cmd(
             "seed",
             modes
                 .iter()
-                .map(|m| format!("{:>26}", format!("{} RMS mm", m.name())))
+                .map(|m| format!("{:>34}", format!("{} RMS mm (heights | torch)", m.name())))
                 .collect::<String>()
         );
     }
@@ -888,12 +890,18 @@ pub fn bench_closed_loop_cmd(
             .scores
             .iter()
             .map(|(m, s)| {
-                let change = r.change(*m).filter(|_| *m != LoopMode::Open);
-                let text = match change {
-                    Some(c) => format!("{:.3} ({:+.0}%)", s.rms_mm, 100.0 * c),
-                    None => format!("{:.3}", s.rms_mm),
+                let open = *m == LoopMode::Open;
+                let text = match (r.change(*m).filter(|_| !open), r.torch_change(*m)) {
+                    (Some(c), Some(t)) => format!(
+                        "{:.3} ({:+.0}%) | {:.3} ({:+.0}%)",
+                        s.rms_mm,
+                        100.0 * c,
+                        s.torch_rms_mm,
+                        100.0 * t
+                    ),
+                    _ => format!("{:.3} | {:.3}", s.rms_mm, s.torch_rms_mm),
                 };
-                format!("{text:>26}")
+                format!("{text:>34}")
             })
             .collect();
         println!("{:<8} {:<8} {:>4} {cols}", r.case.part, r.case.material, r.case.seed);
@@ -906,14 +914,18 @@ pub fn bench_closed_loop_cmd(
         println!("{}", to_json(&results, &modes));
     } else {
         for m in modes.iter().filter(|m| **m != LoopMode::Open) {
-            let (median, worst, worse) = summary(&results, *m);
-            println!(
-                "{}: median RMS change against the open loop {:+.1}%, worst case {:+.1}%, {worse} of {} cases worse",
-                m.name(),
-                100.0 * median,
-                100.0 * worst,
-                results.len()
-            );
+            for (what, (median, worst, worse)) in [
+                ("sum of bead heights", summary(&results, *m)),
+                ("along the torch", torch_summary(&results, *m)),
+            ] {
+                println!(
+                    "{} ({what}): median RMS change against the open loop {:+.1}%, worst case {:+.1}%, {worse} of {} cases worse",
+                    m.name(),
+                    100.0 * median,
+                    100.0 * worst,
+                    results.len()
+                );
+            }
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -242,10 +242,21 @@ fn the_closed_loop_beats_the_planners_schedule_on_a_steel_bell_with_a_slipping_f
             o.current_share
         );
     }
-    println!("RMS: open {:.3} mm, closed {:.3} mm", open.rms_mm, closed.rms_mm);
+    println!(
+        "RMS: open {:.3} mm, closed {:.3} mm; along the torch: open {:.3} mm, closed {:.3} mm",
+        open.rms_mm, closed.rms_mm, open.torch_rms_mm, closed.torch_rms_mm
+    );
     assert!(open.interrupted.is_none() && closed.interrupted.is_none());
     assert_eq!((open.layers.len(), closed.layers.len()), (10, 10));
     assert!(closed.rms_mm <= 0.7 * open.rms_mm, "closed {} vs open {}", closed.rms_mm, open.rms_mm);
+    // And on the error the torch sees (the true stick-out): the matrix measured 0.072 against
+    // 0.151 mm for this case.
+    assert!(
+        closed.torch_rms_mm <= 0.7 * open.torch_rms_mm,
+        "along the torch: closed {} vs open {}",
+        closed.torch_rms_mm,
+        open.torch_rms_mm
+    );
     // The drift sources, from the truth log: the part heats layer after layer, the feeder
     // delivers less than it is asked (the slip lies in [-4 %, 0], the fluctuation 1.5 %), the
     // wire's extension moves the current a little.

@@ -11,7 +11,7 @@ use std::path::Path;
 
 use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::{LogReader, TimeRange};
-use waam_schemas::rows::{LayerWaypoint, TrackLayer, TruthLayer};
+use waam_schemas::rows::{LayerWaypoint, TrackLayer, TruthLayer, TruthStickout};
 
 use super::options::{PrintOptions, PrintReport};
 use crate::{Error, Result};
@@ -53,6 +53,9 @@ pub struct ScoredLayer {
     /// The true top of the wall after it, and the height of the slice it followed (mm).
     pub true_top_mm: f64,
     pub slice_height_mm: f64,
+    /// The layer's mean true stick-out (mm; NaN without one): the wire tip on the slice
+    /// against the top of the bead just laid under it, along the torch.
+    pub true_stickout_mm: f64,
     /// What it was laid under (the truth log): interpass temperature above ambient (K),
     /// delivered feed over commanded, arc current over nominal.
     pub interpass_excess_k: f64,
@@ -69,6 +72,13 @@ pub struct LoopScore {
     /// Layer-height RMS error (mm) and the last layer's error (true top minus slice, mm).
     pub rms_mm: f64,
     pub final_error_mm: f64,
+    /// The same error seen along the torch (mm): layer 0's, then moved by how much the true
+    /// stick-out shortened since layer 0 (a wall the torch finds higher than its slice by
+    /// d has d less stick-out). Where the beads stand on the layer below (a vertical wall)
+    /// it is the sum-of-heights score; where they lean on it (the bell's flare, the cup's
+    /// base), the beads' own heights, each along its own `up`, overstate how far the wall
+    /// rose under the torch, and the two part. NaN without a stick-out truth.
+    pub torch_rms_mm: f64,
     /// Why the print stopped early, if it did.
     pub interrupted: Option<String>,
 }
@@ -78,7 +88,14 @@ pub fn score_run(session: &Path) -> Result<LoopScore> {
     let reader = LogReader::open(session)?;
     let waypoints: Vec<LayerWaypoint> = reader.read_rows(TimeRange::ALL)?;
     let truth_path = session.with_file_name("truth.mcap");
-    let truth: Vec<TruthLayer> = LogReader::open(&truth_path)?.read_rows(TimeRange::ALL)?;
+    let truth_log = LogReader::open(&truth_path)?;
+    let truth: Vec<TruthLayer> = truth_log.read_rows(TimeRange::ALL)?;
+    let stickout: Vec<TruthStickout> = truth_log.read_rows(TimeRange::ALL)?;
+    let mean_stickout = |layer: u32| {
+        let v: Vec<f64> =
+            stickout.iter().filter(|s| s.layer == layer).map(|s| s.stickout_mm).collect();
+        if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
+    };
     let mut top = 0.0;
     let mut layers = Vec::new();
     for t in &truth {
@@ -96,6 +113,7 @@ pub fn score_run(session: &Path) -> Result<LoopScore> {
             layer: t.layer,
             true_top_mm: top,
             slice_height_mm: first.height_mm,
+            true_stickout_mm: mean_stickout(t.layer),
             interpass_excess_k: t.interpass_excess_k,
             feed_share: t.feed_share,
             current_share: t.current_share,
@@ -111,7 +129,12 @@ pub fn score_run(session: &Path) -> Result<LoopScore> {
     let err = |l: &ScoredLayer| l.true_top_mm - l.slice_height_mm;
     let rms = (layers.iter().map(|l| err(l).powi(2)).sum::<f64>() / layers.len() as f64).sqrt();
     let final_error_mm = layers.last().map_or(0.0, err);
-    Ok(LoopScore { layers, rms_mm: rms, final_error_mm, interrupted: None })
+    let (e0, s0) = (err(&layers[0]), layers[0].true_stickout_mm);
+    let torch_rms_mm =
+        (layers.iter().map(|l| (e0 + (s0 - l.true_stickout_mm)).powi(2)).sum::<f64>()
+            / layers.len() as f64)
+            .sqrt();
+    Ok(LoopScore { layers, rms_mm: rms, final_error_mm, torch_rms_mm, interrupted: None })
 }
 
 /// Prints `case` in `mode` on an embedded virtual cell (runs under `runs_dir`, IR on, no
@@ -171,6 +194,13 @@ impl CaseResult {
     pub fn change(&self, mode: LoopMode) -> Option<f64> {
         Some(self.rms(mode)? / self.rms(LoopMode::Open)?.max(1e-12) - 1.0)
     }
+
+    /// The same on the error seen along the torch ([`LoopScore::torch_rms_mm`]).
+    pub fn torch_change(&self, mode: LoopMode) -> Option<f64> {
+        let rms =
+            |m: LoopMode| self.scores.iter().find(|(x, _)| *x == m).map(|(_, s)| s.torch_rms_mm);
+        Some(rms(mode)? / rms(LoopMode::Open)?.max(1e-12) - 1.0).filter(|c| c.is_finite())
+    }
 }
 
 /// The matrix: every part x wire x seed, each printed in every mode (`cases` of them, in
@@ -211,7 +241,15 @@ pub fn run_matrix(
 /// The matrix's summary, per mode other than the open loop: the median change of the RMS
 /// error against the open loop, the worst case's, and how many cases came out worse.
 pub fn summary(results: &[CaseResult], mode: LoopMode) -> (f64, f64, usize) {
-    let changes: Vec<f64> = results.iter().filter_map(|r| r.change(mode)).collect();
+    summary_of(results.iter().filter_map(|r| r.change(mode)).collect())
+}
+
+/// [`summary`] on the error seen along the torch.
+pub fn torch_summary(results: &[CaseResult], mode: LoopMode) -> (f64, f64, usize) {
+    summary_of(results.iter().filter_map(|r| r.torch_change(mode)).collect())
+}
+
+fn summary_of(changes: Vec<f64>) -> (f64, f64, usize) {
     let worst = changes.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     (median(&changes), worst, changes.iter().filter(|c| **c > 0.0).count())
 }
@@ -232,6 +270,7 @@ pub fn to_json(results: &[CaseResult], modes: &[LoopMode]) -> serde_json::Value 
                         m.name().to_string(),
                         serde_json::json!({
                             "rms_mm": s.rms_mm,
+                            "torch_rms_mm": s.torch_rms_mm,
                             "final_error_mm": s.final_error_mm,
                             "layers": s.layers.len(),
                             "last_interpass_excess_k": s.layers.last().map(|l| l.interpass_excess_k),
@@ -257,12 +296,18 @@ pub fn to_json(results: &[CaseResult], modes: &[LoopMode]) -> serde_json::Value 
         .filter(|m| **m != LoopMode::Open)
         .map(|m| {
             let (median, worst, worse) = summary(results, *m);
+            let (t_median, t_worst, t_worse) = torch_summary(results, *m);
             (
                 m.name().to_string(),
                 serde_json::json!({
                     "median_change_vs_open": median,
                     "worst_change_vs_open": worst,
                     "cases_worse_than_open": worse,
+                    "along_torch": {
+                        "median_change_vs_open": t_median,
+                        "worst_change_vs_open": t_worst,
+                        "cases_worse_than_open": t_worse,
+                    },
                 }),
             )
         })
