@@ -281,3 +281,35 @@ fn the_closed_loop_beats_the_planners_schedule_on_a_steel_bell_with_a_slipping_f
         open.final_error_mm
     );
 }
+
+/// The matrix's two scores agree where the beads stand on the layer below: on the blade (a
+/// vertical wall) the error seen along the torch (layer 0's, moved by how much the true
+/// stick-out shortened since) follows the sum of the bead heights layer by layer. (On the
+/// bell's flare they part by about 1 % of a layer's height per layer: see `torch_rms_mm`.)
+#[test]
+fn along_the_torch_and_by_the_sum_of_heights_agree_on_a_vertical_wall() {
+    let _one = serial();
+    let case = LoopCase { part: "blade".into(), material: "ER4043".into(), seed: 1, layers: 10 };
+    let dir = tempfile::tempdir().unwrap();
+    let (open, ..) = run_case(&case, LoopMode::Open, &dir.path().join("open"), 10.0).unwrap();
+    assert_eq!(open.layers.len(), 10);
+    let e = |l: &waam_ingest::print::loop_matrix::ScoredLayer| l.true_top_mm - l.slice_height_mm;
+    let (e0, s0) = (e(&open.layers[0]), open.layers[0].true_stickout_mm);
+    let worst = open
+        .layers
+        .iter()
+        .map(|l| (e0 + (s0 - l.true_stickout_mm) - e(l)).abs())
+        .fold(0.0, f64::max);
+    println!(
+        "blade: RMS {:.3} mm by the heights, {:.3} along the torch; layers apart by at most {worst:.3} mm",
+        open.rms_mm, open.torch_rms_mm
+    );
+    // Measured: 0.057 and 0.059 mm RMS, the layers within 0.009 mm (the bench: 0.056, 0.059).
+    assert!(worst < 0.03, "{worst} mm");
+    assert!(
+        (open.rms_mm - open.torch_rms_mm).abs() < 0.015,
+        "{} vs {}",
+        open.rms_mm,
+        open.torch_rms_mm
+    );
+}
