@@ -967,16 +967,17 @@ fn the_job_check_runs_the_testbeds_jobs_and_names_a_missing_call() {
         .collect();
     jobs.sort();
     assert_eq!(jobs.len(), 5, "{jobs:?}");
+    let mut refused = 0;
     for job in &jobs {
         match check_job(&cell, job, Some(&dir)) {
             Ok(r) => assert!(r.moves > 0 && r.duration_s > 0.0, "{r}"),
             Err(p) => {
                 assert!(p.job_file.ends_with("R1-R2-S1.JBI") && p.line == Some(46), "{p}");
                 assert!(p.message.contains("not as ///RCONF 1,0,0,0,0,0 asks"), "{p}");
+                refused += 1;
             }
         }
     }
-    let refused = jobs.iter().filter(|j| check_job(&cell, j, Some(&dir)).is_err()).count();
     assert_eq!(refused, 1);
     let tmp = tempfile::tempdir().unwrap();
     let caller = tmp.path().join("CALLER.JBI");

@@ -91,11 +91,13 @@ pub fn score_run(session: &Path) -> Result<LoopScore> {
     let truth_log = LogReader::open(&truth_path)?;
     let truth: Vec<TruthLayer> = truth_log.read_rows(TimeRange::ALL)?;
     let stickout: Vec<TruthStickout> = truth_log.read_rows(TimeRange::ALL)?;
-    let mean_stickout = |layer: u32| {
-        let v: Vec<f64> =
-            stickout.iter().filter(|s| s.layer == layer).map(|s| s.stickout_mm).collect();
-        if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
-    };
+    // Each layer's mean true stick-out, in one pass.
+    let mut sums: std::collections::BTreeMap<u32, (f64, f64)> = Default::default();
+    for s in &stickout {
+        let e = sums.entry(s.layer).or_default();
+        *e = (e.0 + s.stickout_mm, e.1 + 1.0);
+    }
+    let mean_stickout = |layer: u32| sums.get(&layer).map_or(f64::NAN, |(sum, n)| sum / n);
     let mut top = 0.0;
     let mut layers = Vec::new();
     for t in &truth {
@@ -187,19 +189,25 @@ pub struct CaseResult {
 impl CaseResult {
     /// The RMS error of `mode`, if it ran.
     pub fn rms(&self, mode: LoopMode) -> Option<f64> {
-        self.scores.iter().find(|(m, _)| *m == mode).map(|(_, s)| s.rms_mm)
+        self.score_of(mode, |s| s.rms_mm)
     }
 
     /// `mode`'s RMS error over the open loop's, less one (negative: better).
     pub fn change(&self, mode: LoopMode) -> Option<f64> {
-        Some(self.rms(mode)? / self.rms(LoopMode::Open)?.max(1e-12) - 1.0)
+        self.change_of(mode, |s| s.rms_mm)
     }
 
     /// The same on the error seen along the torch ([`LoopScore::torch_rms_mm`]).
     pub fn torch_change(&self, mode: LoopMode) -> Option<f64> {
-        let rms =
-            |m: LoopMode| self.scores.iter().find(|(x, _)| *x == m).map(|(_, s)| s.torch_rms_mm);
-        Some(rms(mode)? / rms(LoopMode::Open)?.max(1e-12) - 1.0).filter(|c| c.is_finite())
+        self.change_of(mode, |s| s.torch_rms_mm).filter(|c| c.is_finite())
+    }
+
+    fn score_of(&self, mode: LoopMode, f: fn(&LoopScore) -> f64) -> Option<f64> {
+        self.scores.iter().find(|(m, _)| *m == mode).map(|(_, s)| f(s))
+    }
+
+    fn change_of(&self, mode: LoopMode, f: fn(&LoopScore) -> f64) -> Option<f64> {
+        Some(self.score_of(mode, f)? / self.score_of(LoopMode::Open, f)?.max(1e-12) - 1.0)
     }
 }
 

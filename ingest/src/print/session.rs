@@ -660,27 +660,7 @@ impl Session {
             match self.drivers.hses.try_reply(id, kind)? {
                 Some(ReplyBody::Alarm(a)) => {
                     self.state.alarm_pending = None;
-                    self.state.alarm_code = Some(a.code);
-                    let t = self.now_ns();
-                    self.event(
-                        t,
-                        RunEventKind::Fault,
-                        "controller",
-                        format!("alarm {}: {}", a.code, a.name_text()),
-                    )?;
-                    let st = self.state.last_status.unwrap_or_default();
-                    self.rec.status.push(ControllerStatus {
-                        t_ns: t,
-                        controller: self.controller.clone(),
-                        running: st.0,
-                        servo_on: st.1,
-                        hold: st.2,
-                        alarm: st.3,
-                        alarm_code: i32::try_from(a.code).ok(),
-                        job_name: Some(self.state.job_name.clone()),
-                        job_line: 0,
-                        job_step: 0,
-                    })?;
+                    self.record_alarm(a.code, &a.name_text(), "")?;
                 }
                 Some(_) => self.state.alarm_pending = None,
                 None => {}
@@ -812,25 +792,41 @@ impl Session {
         if self.state.alarm_code.is_some() || self.state.alarm_seen_s.is_none() {
             return Ok(None);
         }
-        let t = self.now_ns();
         match self.hses(Request::ReadAlarm(1)) {
             Ok(ReplyBody::Alarm(a)) => {
-                self.state.alarm_code = Some(a.code);
-                let text = format!("alarm {}: {}", a.code, a.name_text());
-                self.event(
-                    t,
-                    RunEventKind::Fault,
-                    "controller",
-                    format!("{text} (read after the trip)"),
-                )?;
-                Ok(Some(text))
+                let text = a.name_text();
+                self.record_alarm(a.code, &text, " (read after the trip)")?;
+                Ok(Some(format!("alarm {}: {text}", a.code)))
             }
             Ok(_) => Ok(None),
             Err(e) => {
+                let t = self.now_ns();
                 self.event(t, RunEventKind::Note, "hses driver", format!("alarm not read: {e}"))?;
                 Ok(None)
             }
         }
+    }
+
+    /// The controller's alarm read back: its code kept, a controller fault event
+    /// (`alarm CODE: TEXT` and `suffix`) and a status row with the code.
+    fn record_alarm(&mut self, code: u32, text: &str, suffix: &str) -> Result<()> {
+        self.state.alarm_code = Some(code);
+        let t = self.now_ns();
+        self.event(t, RunEventKind::Fault, "controller", format!("alarm {code}: {text}{suffix}"))?;
+        let st = self.state.last_status.unwrap_or_default();
+        self.rec.status.push(ControllerStatus {
+            t_ns: t,
+            controller: self.controller.clone(),
+            running: st.0,
+            servo_on: st.1,
+            hold: st.2,
+            alarm: st.3,
+            alarm_code: i32::try_from(code).ok(),
+            job_name: Some(self.state.job_name.clone()),
+            job_line: 0,
+            job_step: 0,
+        })?;
+        Ok(())
     }
 
     /// Sleeps a little: 2 ms of cell time, at most 1 ms of host time.
