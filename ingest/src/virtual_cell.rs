@@ -83,11 +83,20 @@ pub fn burst_ms(speed: f64) -> f64 {
 }
 
 /// How late (ms of cell time) a device's timer that waits on the host clock may fire at
-/// `speed`: a burst of steps, plus 5 ms of host time for the thread to be scheduled on a
-/// loaded machine (2007 and 2014 ms were seen for a 2000 ms watchdog at 10x under CI's load).
+/// `speed`, or a reaction that crosses the host may come beyond its nominal path: a burst of
+/// steps, plus [`HOST_SCHEDULING_S`] of host time for a thread to be scheduled on a loaded
+/// machine. Tests bound host-crossing delays with it; nothing in the product waits on it.
 pub fn timer_slack_ms(speed: f64) -> f64 {
-    burst_ms(speed) + 5.0 * speed.max(1.0)
+    burst_ms(speed) + HOST_SCHEDULING_S * 1e3 * speed.max(1.0)
 }
+
+/// The host time a thread may wait to be scheduled on a loaded 2-core machine (s): 5 ms
+/// was too little (2007 and 2014 ms were seen for a 2000 ms watchdog at 10x under CI's load,
+/// and a weld start reached the source 33.8 ms of cell time after its command at 5x, where the
+/// nominal path is 25 ms). Stalls longer than this (a whole second was seen once) are not
+/// covered by any timing bound: the interlocks' floor ([`crate::print::interlocks::HOST_FLOOR_S`])
+/// is what the product itself tolerates.
+pub const HOST_SCHEDULING_S: f64 = 0.02;
 
 /// Where the virtual devices listen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

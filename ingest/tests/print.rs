@@ -20,6 +20,12 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     LOCK.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// How late (ms of cell time) a reaction that crosses the host may come beyond its nominal
+/// path on the print's clock: the host's scheduling on a loaded machine, in cell time.
+fn slack_ms(report: &waam_ingest::print::PrintReport) -> f64 {
+    waam_ingest::virtual_cell::timer_slack_ms(report.speed)
+}
+
 /// What the virtual devices received (the cell's truth log).
 fn device_log(report: &waam_ingest::print::PrintReport) -> Vec<TruthDevice> {
     let truth =
@@ -233,7 +239,8 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     // The feedback's offset is the controller's start on the host clock, within 20 ms.
     let fb = sync.iter().find(|r| r.device == "dx200 feedback").unwrap();
     let start = reader.read_rows::<RunEvent>(TimeRange::ALL).unwrap()[0].t_ns;
-    assert!((fb.offset_ns - start).abs() < 20_000_000, "{} vs {start}", fb.offset_ns);
+    let within_ns = ((20.0 + slack_ms(&report)) * 1e6) as i64;
+    assert!((fb.offset_ns - start).abs() < within_ns, "{} vs {start}", fb.offset_ns);
     let audio: Vec<AudioChunk> = reader.read_rows(TimeRange::ALL).unwrap();
     let samples: usize = audio.iter().map(|a| a.samples.len()).sum();
     assert_eq!(samples, audio.len() * 441, "{samples} audio samples");
@@ -255,13 +262,15 @@ fn a_virtual_print_records_every_stream_at_its_rate_and_follows_the_plan() {
     assert_eq!((starts.len(), stops.len()), (2, 2), "{rx:?}");
     assert!(rx.iter().any(|d| d.command == "job" && d.value == 211));
     // Each start reached the source within 25 ms of cell time of the driver's command (one
-    // 10 ms cycle and the transit, and a cycle more: 16.4 ms was seen under the full test
-    // suite's load, where 25 ms of cell time are 5 ms of host time).
+    // 10 ms cycle and the transit, and a cycle more), plus the slack of a thread that waits
+    // on the host clock (the master's cycle timer): 16.4 ms was seen under the full test
+    // suite's load and 33.8 ms once in CI, where 25 ms of cell time are 5 ms of host time.
+    let bound_ms = 25.0 + slack_ms(&report);
     for (c, d) in cmds.iter().filter(|c| c.weld_start()).zip(&starts) {
         let ms = (d.t_ns - c.t_ns) as f64 * 1e-6;
         assert!(
-            (0.0..25.0).contains(&ms),
-            "weld start reached the source {ms} ms after the command"
+            (0.0..bound_ms).contains(&ms),
+            "weld start reached the source {ms} ms after the command (bound {bound_ms} ms)"
         );
     }
     // Every topic of the catalogue is in the log (DESIGN.md §2).
@@ -445,11 +454,11 @@ fn silent_feedback_trips_the_interlock_and_the_arc_off_reaches_the_source_within
     let limit = report.limits.feedback_silence_s * 1e3;
     let ms = (off.t_ns - last_feedback) as f64 * 1e-6;
     assert!(
-        ms > limit - 2.0 && ms <= limit + 50.0,
+        ms > limit - 2.0 && ms <= limit + 50.0 + slack_ms(&report),
         "arc off at the source {ms} ms after the last feedback (limit {limit} ms)"
     );
     assert!(
-        off.t_ns - trip_ns < 20_000_000,
+        ((off.t_ns - trip_ns) as f64) < (20.0 + slack_ms(&report)) * 1e6,
         "arc off {} ms after the trip",
         (off.t_ns - trip_ns) / 1_000_000
     );
@@ -467,16 +476,29 @@ fn a_modbus_outage_while_welding_stops_the_arc_and_holds_the_robot() {
     let reader = LogReader::open(&report.path).unwrap();
     assert!(waam_schemas::log::check(&report.path).unwrap().ok);
     let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
-    let first_fault = events
-        .iter()
-        .find(|e| e.kind == RunEventKind::Fault && e.source == "weld driver")
-        .expect("the driver logs the lost link");
     let interlock =
         events.iter().find(|e| e.kind == RunEventKind::Fault && e.source == "interlock").unwrap();
+    // The weld driver's last "state unknown" before the trip: on a loaded host a single cycle
+    // can time out before the outage (a fault and, a cycle later, the note that the source
+    // answers again; seen once in CI at 0.1 s, 16 s before the outage's trip), and the
+    // interlock counts from the start of the silence it trips on, not from that one.
+    let driver = |kind: RunEventKind| {
+        move |e: &&RunEvent| e.kind == kind && e.source == "weld driver" && e.t_ns <= interlock.t_ns
+    };
+    let first_fault =
+        events.iter().rfind(driver(RunEventKind::Fault)).expect("the driver logs the lost link");
+    // Every earlier silence ended (the source answered again) before this one began.
+    let faults = events.iter().filter(driver(RunEventKind::Fault)).count();
+    let recoveries = events
+        .iter()
+        .filter(driver(RunEventKind::Note))
+        .filter(|e| e.message.contains("answering again") && e.t_ns < first_fault.t_ns)
+        .count();
+    assert_eq!(recoveries, faults - 1, "every earlier silence ended before the outage");
     let limit = report.limits.weld_unknown_s * 1e3;
     let ms = (interlock.t_ns - first_fault.t_ns) as f64 * 1e-6;
     assert!(
-        ms > limit && ms < limit + 60.0,
+        ms > limit && ms < limit + 60.0 + slack_ms(&report),
         "interlock {ms} ms after the weld state went unknown (limit {limit} ms)"
     );
     // The source's own watchdog put the arc out (100 ms of cell time, at least 100 ms of
@@ -489,7 +511,7 @@ fn a_modbus_outage_while_welding_stops_the_arc_and_holds_the_robot() {
     // load).
     let late_ms = dog.value as f64 - watchdog * 1e3;
     assert!(
-        (-0.5..=waam_ingest::virtual_cell::timer_slack_ms(report.speed)).contains(&late_ms),
+        (-0.5..=slack_ms(&report)).contains(&late_ms),
         "arc out after {} ms without a write (watchdog {} ms)",
         dog.value,
         watchdog * 1e3
@@ -509,13 +531,20 @@ fn a_short_modbus_outage_while_travelling_recovers_and_the_print_finishes() {
     assert!(report.interrupted.is_none(), "{:?}", report.interrupted);
     let reader = LogReader::open(&report.path).unwrap();
     let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
+    // The outage's fault is the driver's last (on a loaded host a single cycle can time out
+    // before it, a fault and the recovery a cycle later), and its recovery the first after it.
     let lost = events
         .iter()
-        .find(|e| e.kind == RunEventKind::Fault && e.source == "weld driver")
+        .rfind(|e| e.kind == RunEventKind::Fault && e.source == "weld driver")
         .expect("the outage is logged");
     let back = events
         .iter()
-        .find(|e| e.kind == RunEventKind::Note && e.source == "weld driver")
+        .find(|e| {
+            e.kind == RunEventKind::Note
+                && e.source == "weld driver"
+                && e.message.contains("answering again")
+                && e.t_ns > lost.t_ns
+        })
         .expect("so is the recovery");
     let ms = (back.t_ns - lost.t_ns) as f64 * 1e-6;
     assert!(
@@ -539,14 +568,15 @@ fn the_blade_prints_on_the_virtual_cell() {
 #[test]
 fn a_torch_leaving_the_path_trips_the_interlock() {
     use waam_ingest::print::PATH_DEVIATION_LIMIT_MM;
-    // Joint 1 of the welder drifts at 0.01 rad/s from 15 s in, mid-weld: about 20 mm/s at the torch.
+    // Joint 1 of the welder drifts at 0.01 rad/s from 15 s in, mid-weld: about 20 mm/s at the
+    // torch (0.02 mm a millisecond, for the host's lateness in checking a batch).
     let faults = FaultsConfig { welder_drift: Some([15.0, 0.01]), ..FaultsConfig::default() };
     let (_dir, report) = print_part("cup", 1, faults);
     let why = report.interrupted.clone().expect("the interlock stops the print");
     assert!(why.contains("left the planned path"), "{why}");
     assert!(
         report.worst_deviation_mm > PATH_DEVIATION_LIMIT_MM
-            && report.worst_deviation_mm < PATH_DEVIATION_LIMIT_MM + 0.5,
+            && report.worst_deviation_mm < PATH_DEVIATION_LIMIT_MM + 0.5 + 0.02 * slack_ms(&report),
         "{}",
         report.worst_deviation_mm
     );
@@ -597,14 +627,18 @@ fn an_arc_lost_mid_bead_is_the_controllers_alarm_and_the_host_stops_on_it() {
     let alarm = at("alarm").expect("the controller's alarm");
     assert!(alarm.detail.contains("arc shortage"), "{alarm:?}");
     let s = |t: i64| (t - lost.t_ns) as f64 * 1e-9;
-    assert!((s(alarm.t_ns) - 0.5).abs() < 0.05, "alarm {} s after the arc went out", s(alarm.t_ns));
+    // The shortage timer starts when the host's relay turns the input off: a cycle or two
+    // after the arc went out, and the host's scheduling.
+    let slack = slack_ms(&report) * 1e-3;
+    let alarm_s = s(alarm.t_ns);
+    assert!(alarm_s > 0.45 && alarm_s < 0.55 + slack, "alarm {alarm_s} s after the arc went out");
     let off = at("weld_stop").expect("the weld source received the arc-off");
     let hold = at("hold_on").expect("the controller received the hold");
     let (trip_ns, cause) = report.trip.clone().expect("the interlock tripped");
     assert_eq!(cause, "controller alarm");
-    assert!(s(off.t_ns) - s(alarm.t_ns) < 0.15, "arc-off {} s after the alarm", s(off.t_ns));
-    assert!(trip_ns >= alarm.t_ns && s(trip_ns) - s(alarm.t_ns) < 0.3, "tripped {} s", s(trip_ns));
-    assert!(hold.t_ns >= trip_ns - 1_000_000 && s(hold.t_ns) - s(trip_ns) < 0.15);
+    assert!(s(off.t_ns) - alarm_s < 0.15 + slack, "arc-off {} s after the alarm", s(off.t_ns));
+    assert!(trip_ns >= alarm.t_ns && s(trip_ns) - alarm_s < 0.3 + slack, "tripped {}", s(trip_ns));
+    assert!(hold.t_ns >= trip_ns - 1_000_000 && s(hold.t_ns) - s(trip_ns) < 0.15 + slack);
     // No second layer was started.
     assert_eq!(rx.iter().filter(|d| d.command == "start").count(), 1, "{rx:?}");
 }
@@ -670,7 +704,7 @@ fn a_sensor_that_stops_or_breaks_is_a_fault_and_the_recording_goes_on() {
     // Reported once three periods (12.5 ms, at least 50 ms) and the transport's slack have
     // passed, and a 50 ms margin for the poll and the batching.
     let at = (fault.t_ns - t0) as f64 * 1e-9;
-    let limit = 10.0 + 0.05 + report.limits.stream_slack_s + 0.05;
+    let limit = 10.0 + 0.05 + report.limits.stream_slack_s + 0.05 + slack_ms(&report) * 1e-3;
     assert!(at > 10.0 && at < limit, "reported {at} s in (stopped at 10 s, limit {limit})");
     let gap = events
         .iter()
@@ -706,7 +740,8 @@ fn a_sensor_that_stops_or_breaks_is_a_fault_and_the_recording_goes_on() {
     let broke = audio_events[0];
     assert!(broke.kind == RunEventKind::Fault && broke.message.contains("broken stream"));
     let at = (broke.t_ns - t0) as f64 * 1e-9;
-    assert!((14.0..14.2).contains(&at), "the break logged {at} s in (cut at 14 s)");
+    let by = 14.2 + slack_ms(&report) * 1e-3;
+    assert!((14.0..by).contains(&at), "the break logged {at} s in (cut at 14 s)");
     let audio: Vec<AudioChunk> = reader.read_rows(TimeRange::ALL).unwrap();
     let last = (audio.last().unwrap().t_ns - t0) as f64 * 1e-9;
     assert!((13.5..14.0).contains(&last), "the last audio chunk {last} s in");
@@ -770,8 +805,9 @@ fn a_stop_request_stops_the_arc_holds_the_robot_and_closes_the_log() {
     let events = events_of(&report);
     let (trip_ns, off, hold) = trip_effects(&report);
     let at = (trip_ns - events[0].t_ns) as f64 * 1e-9;
-    assert!((15.0..15.3).contains(&at), "stopped {at} s in");
-    assert!(off.t_ns - trip_ns < 150_000_000 && hold.t_ns >= off.t_ns);
+    let slack = slack_ms(&report);
+    assert!(at >= 15.0 && at < 15.3 + slack * 1e-3, "stopped {at} s in");
+    assert!(((off.t_ns - trip_ns) as f64) < (150.0 + slack) * 1e6 && hold.t_ns >= off.t_ns);
     let reader = LogReader::open(&report.path).unwrap();
     let cmds: Vec<WeldCommand> = reader.read_rows(TimeRange::ALL).unwrap();
     assert!(cmds.len() >= 2 && cmds.last().is_some_and(|c| !c.weld_start()), "{cmds:?}");

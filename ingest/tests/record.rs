@@ -103,6 +103,9 @@ fn record_beside_a_driving_client_records_the_job_and_writes_nothing() {
         assert_eq!(hses.call(r, Duration::from_secs(2)).unwrap(), ReplyBody::Done);
     }
     let mut weld = WeldDriver::connect(addr.modbus).unwrap();
+    // The script's master waits up to 1 s of host time a call (20 ms by default, which a
+    // loaded machine exceeds now and then): the recorder is under test, not this client.
+    weld.timeout = Duration::from_secs(1);
     let mut cycles = 0u64;
     let started = clock.elapsed_s();
     let deadline = Instant::now() + Duration::from_secs(60);
@@ -171,7 +174,12 @@ fn record_beside_a_driving_client_records_the_job_and_writes_nothing() {
     let on = events.iter().find(|e| e.kind == RunEventKind::ArcOn).unwrap();
     let off = events.iter().find(|e| e.kind == RunEventKind::ArcOff).unwrap();
     let arc_s = span(on.t_ns, off.t_ns);
-    assert!((arc_s - 2.0).abs() < 0.15, "arc for {arc_s} s (2 s commanded, less the ignition)");
+    // The script commands from its own loop on the host: its lateness, in cell time, too.
+    let slack = waam_ingest::virtual_cell::timer_slack_ms(cell.cell.clock_speed) * 1e-3;
+    assert!(
+        (arc_s - 2.0).abs() < 0.15 + slack,
+        "arc for {arc_s} s (2 s commanded, less the ignition)"
+    );
     assert!(
         log.read_rows::<WeldCommand>(TimeRange::ALL).unwrap().is_empty(),
         "no command recorded"

@@ -143,6 +143,9 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
     // the arc is established (the source's motion release) on its arc-start input, by a
     // network input write (the byte of IN#(8k+1)..IN#(8k+8) is 2701 + k), or ARCON waits.
     let mut weld = WeldDriver::connect(addr.modbus).unwrap();
+    // A call may wait 20 ms of host time by default, which a loaded machine exceeds now and
+    // then; this client is not what the test is about, so it waits longer instead of failing.
+    weld.timeout = Duration::from_secs(1);
     let arc_input = ctl.arc_established_input.expect("the reference cell confirms its arcs");
     let arc_byte = 2701 + (arc_input - 1) / 8;
     let arc_bit = 1u8 << ((arc_input - 1) % 8);
@@ -196,9 +199,18 @@ fn an_external_client_uploads_starts_holds_and_resumes_a_job_on_the_virtual_cell
                 cycle(&mut weld, &mut hses, last_feedback());
                 std::thread::sleep(Duration::from_millis(1));
             }
-            let b = last_feedback().unwrap();
+            // A datagram newer than `a` (the reader thread may be late on a loaded host).
+            let waiting = Instant::now() + Duration::from_secs(2);
+            let b = loop {
+                let b = last_feedback().unwrap();
+                if b.clock_ms > a.clock_ms || Instant::now() > waiting {
+                    break b;
+                }
+                cycle(&mut weld, &mut hses, Some(b));
+                std::thread::sleep(Duration::from_millis(1));
+            };
             assert_eq!(a.r1_pulses, b.r1_pulses, "the robot stands still on hold");
-            assert!(b.clock_ms > a.clock_ms);
+            assert!(b.clock_ms > a.clock_ms, "the feedback goes on while held");
             let w = cycle(&mut weld, &mut hses, last_feedback());
             assert!(w.current_a < 1.0, "arc out on hold: {} A", w.current_a);
             // Release and start again: the job resumes where it stopped.
