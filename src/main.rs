@@ -259,6 +259,28 @@ enum LogCommand {
         #[arg(long)]
         json: bool,
     },
+    /// The run in another tool's schemas: `waam log convert runs/<id> --to foxglove --out run.foxglove.mcap`
+    /// writes the cell's frames from the recorded joints, the paths, IR images, point clouds,
+    /// events and the weld and tracker signals in Foxglove's own schemas.
+    Convert {
+        /// The run's folder or its session.mcap.
+        run: PathBuf,
+        /// The target's schemas: foxglove.
+        #[arg(long, default_value = "foxglove", value_parser = ["foxglove"])]
+        to: String,
+        /// The file written (through <out>.part).
+        #[arg(long)]
+        out: PathBuf,
+        /// Robot poses a second on /tf and /cell (the feedback comes at 250 Hz).
+        #[arg(long, default_value_t = 50.0)]
+        joint_hz: f64,
+        /// IR frames as raw 16-bit counts (mono16), or 8-bit RGB through viridis, copper or
+        /// bone over the run's range of counts.
+        #[arg(long, default_value = "raw")]
+        colormap: String,
+        #[arg(long)]
+        json: bool,
+    },
     /// Rebuild a cut-off or damaged log from its complete chunks (the input is kept).
     Recover {
         file: PathBuf,
@@ -753,6 +775,22 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
                         }
                     }
                 }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        LogCommand::Convert { run, to: _, out, joint_hz, colormap, json } => {
+            if !(joint_hz > 0.0 && joint_hz.is_finite()) {
+                anyhow::bail!("--joint-hz {joint_hz}: expected a positive rate");
+            }
+            let opts = waam_analysis::view::foxglove::FoxgloveOptions {
+                joint_hz,
+                colormap: colormap.parse()?,
+            };
+            let summary = waam_analysis::view::foxglove::convert_to_foxglove(&run, &out, &opts)?;
+            if json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else {
+                println!("{summary}");
             }
             Ok(ExitCode::SUCCESS)
         }

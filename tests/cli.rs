@@ -58,6 +58,38 @@ fn demo(dir: &Path) -> PathBuf {
 }
 
 #[test]
+fn log_convert_writes_foxglove_and_refuses_bad_options() {
+    let _cores = alone();
+    let dir = tempfile::tempdir().unwrap();
+    let session = demo(dir.path());
+    let run = session.parent().unwrap().to_str().unwrap().to_string();
+    let o = waam(
+        &["log", "convert", &run, "--to", "foxglove", "--out", "f.mcap", "--json"],
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let topics = v["topics"].as_object().unwrap();
+    for t in ["/tf", "/cell", "/events", "/weld/state", "/ir/image"] {
+        assert!(topics.get(t).and_then(|n| n.as_u64()).is_some_and(|n| n > 0), "{t}: {v}");
+    }
+    assert!(dir.path().join("f.mcap").exists());
+    // Bad options: exit 2 naming the option, nothing written.
+    for (args, names) in [
+        (["--colormap", "neon"], "--colormap"),
+        (["--joint-hz", "0"], "--joint-hz"),
+        (["--to", "rosbag"], "--to"),
+    ] {
+        let mut a = vec!["log", "convert", run.as_str(), "--out", "g.mcap"];
+        a.extend(args);
+        let o = waam(&a, dir.path());
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(names), "{args:?}: {}", stderr(&o));
+        assert!(!dir.path().join("g.mcap").exists() && !dir.path().join("g.mcap.part").exists());
+    }
+}
+
+#[test]
 fn demo_info_cat_check() {
     let _cores = alone();
     let dir = tempfile::tempdir().unwrap();

@@ -234,20 +234,7 @@ pub fn write_ir_pngs(run: &Path, dir: &Path, colormap: Colormap) -> Result<PngRe
         )));
     };
     for f in &frames {
-        if f.format != "counts_u16"
-            || f.counts.len() != usize::from(f.width) * usize::from(f.height)
-        {
-            return Err(Error::Invalid(format!(
-                "{}: /ir/frame seq {}: format {:?} with {} counts for {}x{}: expected counts_u16, \
-                 width x height of them",
-                log.display(),
-                f.seq,
-                f.format,
-                f.counts.len(),
-                f.width,
-                f.height
-            )));
-        }
+        check_ir_frame(&log, f)?;
     }
     let (lo, hi) = frames
         .iter()
@@ -273,6 +260,41 @@ pub fn write_ir_pngs(run: &Path, dir: &Path, colormap: Colormap) -> Result<PngRe
     })
 }
 
+/// An IR frame's layout, as the exports read it: `counts_u16`, width x height of them. The
+/// error names the log and the frame's `seq`.
+pub(crate) fn check_ir_frame(log: &Path, f: &IrFrame) -> Result<()> {
+    if f.format != "counts_u16" || f.counts.len() != usize::from(f.width) * usize::from(f.height) {
+        return Err(Error::Invalid(format!(
+            "{}: /ir/frame seq {}: format {:?} with {} counts for {}x{}: expected counts_u16, \
+             width x height of them",
+            log.display(),
+            f.seq,
+            f.format,
+            f.counts.len(),
+            f.width,
+            f.height
+        )));
+    }
+    Ok(())
+}
+
+/// Counts as 8-bit RGB through `map` over `[lo, hi]` (a colour map, not [`Colormap::Raw`]).
+pub(crate) fn rgb8(counts: &[u16], map: Colormap, lo: u16, hi: u16) -> Vec<u8> {
+    let (lo, hi) = (f32::from(lo), f32::from(hi).max(f32::from(lo) + 1.0));
+    counts
+        .iter()
+        .flat_map(|c| {
+            let v = f32::from(*c);
+            let rgb = match map {
+                Colormap::Viridis => ViridisRGB.get_color_normalized(v, lo, hi),
+                Colormap::Copper => Copper.get_color_normalized(v, lo, hi),
+                _ => Bone.get_color_normalized(v, lo, hi),
+            };
+            [rgb.0, rgb.1, rgb.2]
+        })
+        .collect()
+}
+
 fn write_png(dir: &Path, f: &IrFrame, colormap: Colormap, lo: u16, hi: u16) -> Result<()> {
     let path = dir.join(format!("ir_{:06}.png", f.seq));
     let file = std::fs::File::create(&path).map_err(|e| io(&path, e))?;
@@ -288,19 +310,7 @@ fn write_png(dir: &Path, f: &IrFrame, colormap: Colormap, lo: u16, hi: u16) -> R
         map => {
             enc.set_color(png::ColorType::Rgb);
             enc.set_depth(png::BitDepth::Eight);
-            let (lo, hi) = (f32::from(lo), f32::from(hi).max(f32::from(lo) + 1.0));
-            f.counts
-                .iter()
-                .flat_map(|c| {
-                    let v = f32::from(*c);
-                    let rgb = match map {
-                        Colormap::Viridis => ViridisRGB.get_color_normalized(v, lo, hi),
-                        Colormap::Copper => Copper.get_color_normalized(v, lo, hi),
-                        _ => Bone.get_color_normalized(v, lo, hi),
-                    };
-                    [rgb.0, rgb.1, rgb.2]
-                })
-                .collect()
+            rgb8(&f.counts, map, lo, hi)
         }
     };
     let mut w = enc.write_header().map_err(|e| io(&path, e))?;

@@ -695,6 +695,7 @@ fn log_cell_pose(
 }
 
 mod blueprint;
+pub mod foxglove;
 mod plan;
 mod run;
 

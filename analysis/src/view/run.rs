@@ -132,19 +132,30 @@ pub(super) fn log_planned_layer(rec: &mut Rec, layer: i64, strips: &[Vec<[f64; 3
 
 /// Each layer's planned weld path at the time it was planned; returns the strips per layer.
 fn log_planned(rec: &mut Rec, rows: &[LayerWaypoint]) -> Result<BTreeMap<i64, Vec<Vec<[f64; 3]>>>> {
-    let mut by: BTreeMap<i64, Vec<&LayerWaypoint>> = BTreeMap::new();
-    for w in rows {
-        by.entry(i64::from(w.layer)).or_default().push(w);
-    }
     let mut planned = BTreeMap::new();
-    for (layer, mut rows) in by {
-        rows.sort_by_key(|w| (w.segment, w.index));
-        let strips = planned_weld_strips(&rows);
-        rec.at(rows[0].t_ns, Some(layer));
+    for (layer, (t_ns, strips)) in planned_by_layer(rows) {
+        rec.at(t_ns, Some(layer));
         log_planned_layer(rec, layer, &strips)?;
         planned.insert(layer, strips);
     }
     Ok(planned)
+}
+
+/// Polylines of points (mm).
+pub(super) type Strips = Vec<Vec<[f64; 3]>>;
+
+/// Each layer's planned weld path (part frame, mm) and the time it was planned.
+pub(super) fn planned_by_layer(rows: &[LayerWaypoint]) -> BTreeMap<i64, (i64, Strips)> {
+    let mut by: BTreeMap<i64, Vec<&LayerWaypoint>> = BTreeMap::new();
+    for w in rows {
+        by.entry(i64::from(w.layer)).or_default().push(w);
+    }
+    by.into_iter()
+        .map(|(layer, mut rows)| {
+            rows.sort_by_key(|w| (w.segment, w.index));
+            (layer, (rows[0].t_ns, planned_weld_strips(&rows)))
+        })
+        .collect()
 }
 
 /// The mechanisms at `joint_hz`, and the wire tip in the part frame while the arc burns (every
@@ -295,19 +306,19 @@ fn log_ir(
 /// that multiple even when its stamps jitter by a nanosecond (counting `1 / hz` from each
 /// kept row skips one row more whenever the next one comes a nanosecond early).
 #[derive(Debug)]
-struct Every {
+pub(super) struct Every {
     step_ns: i64,
     first_ns: Option<i64>,
     last_cell: i64,
 }
 
 impl Every {
-    fn new(hz: f64) -> Self {
+    pub(super) fn new(hz: f64) -> Self {
         Every { step_ns: ((1e9 / hz) as i64).max(1), first_ns: None, last_cell: i64::MIN }
     }
 
     /// Whether the row at `t_ns` is kept.
-    fn due(&mut self, t_ns: i64) -> bool {
+    pub(super) fn due(&mut self, t_ns: i64) -> bool {
         let first = *self.first_ns.get_or_insert(t_ns);
         let cell = (t_ns - first).div_euclid(self.step_ns);
         let keep = cell > self.last_cell;
