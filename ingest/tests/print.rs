@@ -1670,20 +1670,20 @@ fn evaluate_measures_the_diamond_as_built_and_finds_its_pose() {
 /// The blade (rotation observable, unlike the cup's about its axis): the registration
 /// against the scanner's true offset, as well as the figures. The blade is a curved wall:
 /// turning about its centre of curvature is nearly a symmetry of its faces, held only by the
-/// wall's ends. Measured (three prints): e_avg 0.063-0.067 (truth 0.063-0.068), e_max
-/// 0.33-0.36 (0.63-0.75: one foot at the wall's open end, where the truth's ray leaves
-/// through the end of the last bead), mu(w) 4.89-5.00 mm (4.89-5.03), sigma/mu 7.9-8.3%
-/// (8.1-8.7%); the pose 0.12-0.15 mm / 0.14-0.17 deg off, now partly a tilt (the turn's
-/// axis 10-25 deg off the build axis). Each layer's bead starts and ends within 0.03 mm of
-/// the CAD's ends: the controller holds ARCON until the arc is established and ARCOF until
-/// it is out (they started 0.50-0.61 mm short and the pose was 0.40-0.43 mm / 0.38-0.41 deg
-/// off; 0.08-0.11 / 0.10-0.12 with the start held and the end not, before the end's crater
-/// swelled the last element: the end faces are then not all as round as the wall is thick).
-/// Held to 0.25 mm / 0.25 deg; the issue's 0.1 mm / 0.1 deg is not met (issue 16, item 2).
+/// wall's ends. Measured (stop 37, five prints on an idle host): e_avg 0.065 (truth 0.067),
+/// e_max 0.36-0.38 (0.66-0.69: one foot at the wall's open end, where the truth's ray leaves
+/// through the end of the last bead), mu(w) 4.84-4.85 mm (4.85-4.86), sigma/mu 7.8-8.0%
+/// (8.0-8.2%); the pose 0.070-0.082 mm / 0.062-0.103 deg off (the issue's 0.1 mm / 0.1 deg in
+/// five of five and four of five), and with two busy loops beside it 0.082 and 0.132 mm /
+/// 0.066 and 0.048 deg: the ends' dwells, and with them the end faces the pose hangs on, grow
+/// with the host's latency at the arc's handshake. (Stop 32 measured 0.12-0.15 mm /
+/// 0.14-0.17 deg; before the controller held ARCON until the arc was established and ARCOF
+/// until it was out, 0.40-0.43 mm / 0.38-0.41 deg.) Each layer's bead starts and ends within
+/// 0.05 mm of the CAD's ends. Held to 0.2 mm / 0.2 deg for the loaded host.
 #[test]
 fn evaluate_measures_the_blade_as_built_and_finds_its_pose() {
     let (s, t, mm, deg) = evaluate_against_truth("blade", 3, true);
     assert_against_truth(&s, &t, [0.05, 1.0, 0.02, 0.01]);
     assert_coverage(&t, 0.95);
-    assert!(mm < 0.25 && deg < 0.25, "{mm} mm, {deg} deg");
+    assert!(mm < 0.2 && deg < 0.2, "{mm} mm, {deg} deg");
 }
