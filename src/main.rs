@@ -259,6 +259,25 @@ enum LogCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Some topics and a window of row time as a log of its own, attachments kept:
+    /// `waam log filter run.mcap --topic /weld/state --topic /run/event --from 10s --to 20s --out w.mcap`.
+    Filter {
+        file: PathBuf,
+        /// A topic kept (repeatable; default every topic).
+        #[arg(long)]
+        topic: Vec<String>,
+        /// Rows from: `1.5s`/`200ms` after the log's first row, or absolute ns since the epoch.
+        #[arg(long)]
+        from: Option<String>,
+        /// Rows to (exclusive), as for --from.
+        #[arg(long)]
+        to: Option<String>,
+        /// The log written (refused if it exists).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// The run in another tool's schemas: `waam log convert runs/<id> --to foxglove --out run.foxglove.mcap`
     /// writes the cell's frames from the recorded joints, the paths, IR images, point clouds,
     /// events and the weld and tracker signals in Foxglove's own schemas.
@@ -705,19 +724,7 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
                     }
                 }
             };
-            // Relative times count from the log's first row, as `log info` shows them.
-            let start = inspect::start_of(&reader.topics()?).unwrap_or(0);
-            let resolve = |flag: &str, v: &Option<String>| -> Result<Option<i64>> {
-                v.as_deref()
-                    .map(|s| {
-                        inspect::resolve_time(s, start).with_context(|| {
-                            format!("{flag} {s:?}: expected e.g. 1.5s, 250ms or ns since the epoch")
-                        })
-                    })
-                    .transpose()
-            };
-            let range =
-                TimeRange { start_ns: resolve("--from", &from)?, end_ns: resolve("--to", &to)? };
+            let range = row_window(&reader, &from, &to)?;
             let opts = CatOptions {
                 topic,
                 limit,
@@ -778,6 +785,19 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        LogCommand::Filter { file, topic, from, to, out, json } => {
+            let reader = LogReader::open(&file)?;
+            let rows = row_window(&reader, &from, &to)?;
+            drop(reader);
+            let opts = waam_schemas::log::FilterOptions { topics: topic, rows };
+            let report = waam_schemas::log::filter(&file, &out, &opts)?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print!("{report}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         LogCommand::Convert { run, to: _, out, joint_hz, colormap, json } => {
             if !(joint_hz > 0.0 && joint_hz.is_finite()) {
                 anyhow::bail!("--joint-hz {joint_hz}: expected a positive rate");
@@ -804,4 +824,20 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// `--from`/`--to` as a window of row time: relative times count from the log's first row,
+/// as `log info` shows them.
+fn row_window(reader: &LogReader, from: &Option<String>, to: &Option<String>) -> Result<TimeRange> {
+    let start = inspect::start_of(&reader.topics()?).unwrap_or(0);
+    let resolve = |flag: &str, v: &Option<String>| -> Result<Option<i64>> {
+        v.as_deref()
+            .map(|s| {
+                inspect::resolve_time(s, start).with_context(|| {
+                    format!("{flag} {s:?}: expected e.g. 1.5s, 250ms or ns since the epoch")
+                })
+            })
+            .transpose()
+    };
+    Ok(TimeRange { start_ns: resolve("--from", from)?, end_ns: resolve("--to", to)? })
 }

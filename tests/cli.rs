@@ -58,6 +58,35 @@ fn demo(dir: &Path) -> PathBuf {
 }
 
 #[test]
+fn log_filter_keeps_a_window_of_some_topics_as_a_log_of_its_own() {
+    let _cores = alone();
+    let dir = tempfile::tempdir().unwrap();
+    let session = demo(dir.path());
+    let s = session.to_str().unwrap();
+    let args = ["log", "filter", s, "--topic", "/weld/state", "--topic", "/run/event"];
+    let o = waam(
+        &[&args[..], &["--from", "1s", "--to", "2s", "--out", "w.mcap", "--json"]].concat(),
+        dir.path(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    // The synthetic weld source reads at 100 Hz: a second of it.
+    let rows = v["topics"]["/weld/state"]["rows"].as_u64().unwrap();
+    assert!((99..=101).contains(&rows), "{v}");
+    let o = waam(&["log", "info", "w.mcap", "--json"], dir.path());
+    let info: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let topics: Vec<&str> =
+        info["topics"].as_array().unwrap().iter().map(|t| t["topic"].as_str().unwrap()).collect();
+    assert!(topics.contains(&"/weld/state") && !topics.contains(&"/ir/frame"), "{topics:?}");
+    assert!(waam(&["log", "check", "w.mcap"], dir.path()).status.success());
+    // An unknown topic: exit 2 naming it, nothing written.
+    let o = waam(&["log", "filter", s, "--topic", "/no/such", "--out", "x.mcap"], dir.path());
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("/no/such"), "{}", stderr(&o));
+    assert!(!dir.path().join("x.mcap").exists());
+}
+
+#[test]
 fn log_convert_writes_foxglove_and_refuses_bad_options() {
     let _cores = alone();
     let dir = tempfile::tempdir().unwrap();

@@ -16,6 +16,7 @@
 //! files back with.
 
 pub mod check;
+pub mod filter;
 pub mod inspect;
 pub mod ipc;
 pub mod layers;
@@ -26,6 +27,7 @@ pub mod sink;
 pub mod writer;
 
 pub use check::{CheckReport, check};
+pub use filter::{FilterOptions, FilterReport, filter};
 pub use reader::{LogReader, MessageRef, Messages, MessagesOf, TimeRange, TopicInfo};
 pub use recover::{RecoverReport, recover};
 pub use writer::{CloseReport, LogWriter, Publish, Publisher, RawPublisher, WriterOptions};
