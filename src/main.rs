@@ -278,6 +278,33 @@ enum LogCommand {
         #[arg(long)]
         json: bool,
     },
+    /// A log cut into windows of row time (--every 60s) or pieces of about a size (--size 500MB),
+    /// each a log of its own with every topic and attachment: `waam log split run.mcap --every 60s --out pieces/`.
+    Split {
+        file: PathBuf,
+        /// The length of each piece's window: `60s`, `500ms`.
+        #[arg(long, conflicts_with = "size", required_unless_present = "size")]
+        every: Option<String>,
+        /// About this much a piece: `500MB`, `2GB`, `100kB` (cut at chunk boundaries).
+        #[arg(long)]
+        size: Option<String>,
+        /// The folder written (must not exist): <stem>_0000.mcap, ...
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Logs put together in log-time order (a topic keeps one schema; attachments once each):
+    /// `waam log merge a.mcap b.mcap --out ab.mcap`.
+    Merge {
+        #[arg(required = true, num_args = 1..)]
+        files: Vec<PathBuf>,
+        /// The log written (refused if it exists).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// The run in another tool's schemas: `waam log convert runs/<id> --to foxglove --out run.foxglove.mcap`
     /// writes the cell's frames from the recorded joints, the paths, IR images, point clouds,
     /// events and the weld and tracker signals in Foxglove's own schemas.
@@ -798,6 +825,36 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        LogCommand::Split { file, every, size, out, json } => {
+            let by = match (every, size) {
+                (Some(e), _) => {
+                    let ns = waam_schemas::Timestamp::parse_ns(&e)
+                        .filter(|ns| *ns > 0 && e.trim().ends_with('s'))
+                        .with_context(|| {
+                            format!("--every {e:?}: expected a duration, e.g. 60s or 500ms")
+                        })?;
+                    waam_schemas::log::SplitBy::Duration(ns)
+                }
+                (None, Some(s)) => waam_schemas::log::SplitBy::Bytes(parse_size(&s)?),
+                (None, None) => bail!("give --every or --size"),
+            };
+            let report = waam_schemas::log::split(&file, &out, by)?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print!("{report}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        LogCommand::Merge { files, out, json } => {
+            let report = waam_schemas::log::merge(&files, &out)?;
+            if json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print!("{report}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         LogCommand::Convert { run, to: _, out, joint_hz, colormap, json } => {
             if !(joint_hz > 0.0 && joint_hz.is_finite()) {
                 anyhow::bail!("--joint-hz {joint_hz}: expected a positive rate");
@@ -840,4 +897,25 @@ fn row_window(reader: &LogReader, from: &Option<String>, to: &Option<String>) ->
             .transpose()
     };
     Ok(TimeRange { start_ns: resolve("--from", from)?, end_ns: resolve("--to", to)? })
+}
+
+/// `500MB`, `2GB`, `100kB`, `4096` (bytes; decimal units).
+fn parse_size(s: &str) -> Result<u64> {
+    let t = s.trim();
+    let split = t.find(|c: char| !(c.is_ascii_digit() || c == '.')).unwrap_or(t.len());
+    let (n, unit) = t.split_at(split);
+    let scale = match unit.trim().to_ascii_lowercase().as_str() {
+        "" | "b" => 1.0,
+        "kb" | "k" => 1e3,
+        "mb" | "m" => 1e6,
+        "gb" | "g" => 1e9,
+        _ => bail!("--size {s:?}: expected e.g. 500MB, 2GB or 100kB"),
+    };
+    let v: f64 =
+        n.parse().with_context(|| format!("--size {s:?}: expected e.g. 500MB, 2GB or 100kB"))?;
+    let bytes = v * scale;
+    if !(bytes >= 1.0 && bytes.is_finite()) {
+        bail!("--size {s:?}: expected a positive size");
+    }
+    Ok(bytes as u64)
 }

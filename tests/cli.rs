@@ -58,7 +58,7 @@ fn demo(dir: &Path) -> PathBuf {
 }
 
 #[test]
-fn log_filter_keeps_a_window_of_some_topics_as_a_log_of_its_own() {
+fn log_filter_split_and_merge_keep_every_row_they_should() {
     let _cores = alone();
     let dir = tempfile::tempdir().unwrap();
     let session = demo(dir.path());
@@ -84,6 +84,40 @@ fn log_filter_keeps_a_window_of_some_topics_as_a_log_of_its_own() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("/no/such"), "{}", stderr(&o));
     assert!(!dir.path().join("x.mcap").exists());
+    // Split in 1 s windows and merged back: the same rows per topic.
+    let o = waam(&["log", "split", s, "--every", "1s", "--out", "pieces", "--json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let pieces: Vec<String> = v["pieces"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["output"].as_str().unwrap().to_string())
+        .collect();
+    assert!(pieces.len() >= 2, "{v}");
+    let mut args = vec!["log", "merge"];
+    args.extend(pieces.iter().map(String::as_str));
+    args.extend(["--out", "m.mcap"]);
+    assert!(waam(&args, dir.path()).status.success());
+    let rows = |file: &str| -> Vec<(String, u64)> {
+        let o = waam(&["log", "info", file, "--json"], dir.path());
+        let info: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+        let mut r: Vec<(String, u64)> = info["topics"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| (t["topic"].as_str().unwrap().to_string(), t["rows"].as_u64().unwrap_or(0)))
+            .collect();
+        r.sort();
+        r
+    };
+    assert_eq!(rows("m.mcap"), rows(s));
+    for bad in [["--every", "0s"], ["--size", "lots"]] {
+        let o = waam(&[&["log", "split", s, "--out", "p2"][..], &bad[..]].concat(), dir.path());
+        assert_eq!(o.status.code(), Some(2), "{bad:?}");
+        assert!(stderr(&o).contains(bad[0]), "{bad:?}: {}", stderr(&o));
+        assert!(!dir.path().join("p2").exists());
+    }
 }
 
 #[test]

@@ -27,7 +27,9 @@ pub mod sink;
 pub mod writer;
 
 pub use check::{CheckReport, check};
-pub use filter::{FilterOptions, FilterReport, filter};
+pub use filter::{
+    FilterOptions, FilterReport, MergeReport, SplitBy, SplitReport, filter, merge, split,
+};
 pub use reader::{LogReader, MessageRef, Messages, MessagesOf, TimeRange, TopicInfo};
 pub use recover::{RecoverReport, recover};
 pub use writer::{CloseReport, LogWriter, Publish, Publisher, RawPublisher, WriterOptions};

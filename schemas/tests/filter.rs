@@ -133,3 +133,95 @@ fn bad_input_is_refused_naming_it_and_nothing_is_left() {
     assert!(e.contains("bad.mcap") && e.contains("/weld/state"), "{e}");
     assert_eq!(left(), vec!["bad.mcap", "in.mcap"]);
 }
+
+#[test]
+fn a_split_holds_every_row_once_in_windows_and_a_merge_puts_it_back() {
+    use waam_schemas::log::{SplitBy, merge, split};
+    let dir = tempfile::tempdir().unwrap();
+    let input = source(dir.path());
+    let pieces = dir.path().join("pieces");
+    // 1 s of rows in windows of 300 ms: 0-300, 300-600, 600-900, 900-1000 (+ the clamp's).
+    let report = split(&input, &pieces, SplitBy::Duration(300 * MS)).unwrap();
+    assert!(!dir.path().join("pieces.part").exists());
+    assert_eq!(report.pieces.len(), 4);
+    let mut weld: Vec<WeldState> = Vec::new();
+    let mut clamp = 0;
+    for (k, p) in report.pieces.iter().enumerate() {
+        assert!(waam_schemas::log::check(&p.output).unwrap().ok);
+        let r = LogReader::open(&p.output).unwrap();
+        let rows: Vec<WeldState> = r.read_rows(TimeRange::ALL).unwrap();
+        // Each piece its window, no more.
+        let lo = T0 + k as i64 * 300 * MS;
+        assert!(rows.iter().all(|w| w.t_ns >= lo && w.t_ns < lo + 300 * MS), "piece {k}");
+        assert!(r.attachment("cell.toml").unwrap().is_some(), "piece {k} has the attachments");
+        clamp += r.read_rows::<CurrentSample>(TimeRange::ALL).unwrap().len();
+        weld.extend(rows);
+    }
+    assert_eq!(weld, (0..1000).map(weld_row).collect::<Vec<_>>());
+    assert_eq!(clamp, 200);
+    // Merged back: every row of both topics once, in time order, one attachment.
+    let paths: Vec<_> = report.pieces.iter().map(|p| p.output.clone()).collect();
+    let out = dir.path().join("merged.mcap");
+    let m = merge(&paths, &out).unwrap();
+    assert_eq!(m.attachments, 1);
+    let r = LogReader::open(&out).unwrap();
+    assert_eq!(
+        r.read_rows::<WeldState>(TimeRange::ALL).unwrap(),
+        (0..1000).map(weld_row).collect::<Vec<_>>()
+    );
+    assert_eq!(r.read_rows::<CurrentSample>(TimeRange::ALL).unwrap().len(), 200);
+    // Every message of the pieces, with its log time and payload (file order is the
+    // writer's: a fast topic has chunks of its own).
+    let mut merged: Vec<_> = messages(&out);
+    let mut all: Vec<_> = paths.iter().flat_map(|p| messages(p)).collect();
+    merged.sort();
+    all.sort();
+    assert_eq!(merged, all);
+    // By size: pieces at chunk boundaries that together hold every row.
+    let by_size = split(&input, &dir.path().join("sized"), SplitBy::Bytes(1)).unwrap();
+    assert!(by_size.pieces.len() >= 2, "{}", by_size.pieces.len());
+    let rows: usize = by_size
+        .pieces
+        .iter()
+        .map(|p| {
+            LogReader::open(&p.output)
+                .unwrap()
+                .read_rows::<WeldState>(TimeRange::ALL)
+                .unwrap()
+                .len()
+        })
+        .sum();
+    assert_eq!(rows, 1000);
+    // Refused: an existing folder; a merge of one topic with two schemas names both.
+    assert!(split(&input, &pieces, SplitBy::Duration(MS)).is_err());
+    let other = dir.path().join("other.mcap");
+    let log = LogWriter::create(&other, WriterOptions::default()).unwrap();
+    let schema = CurrentSample::schema();
+    let p = log
+        .raw_publisher(
+            WeldState::TOPIC.name,
+            "waam.Other/1",
+            &schema,
+            waam_schemas::topics::Compression::Zstd,
+        )
+        .unwrap();
+    let b = CurrentSample::to_batch(&[CurrentSample { t_ns: T0, current_a: 0.0 }]).unwrap();
+    p.publish_encoded_blocking(
+        waam_schemas::log::ipc::encode_batch(&b).unwrap(),
+        1,
+        (T0, T0),
+        T0,
+        T0,
+    )
+    .unwrap();
+    drop(p);
+    log.close().unwrap();
+    let bad = dir.path().join("bad.mcap");
+    let e = merge(&[input.clone(), other], &bad).unwrap_err().to_string();
+    assert!(e.contains("waam.Other/1") && e.contains("/weld/state"), "{e}");
+    assert!(!bad.exists() && !dir.path().join("bad.mcap.merging").exists());
+}
+
+fn weld_row(k: i64) -> WeldState {
+    weld(k)
+}
