@@ -26,6 +26,12 @@ fn source(dir: &std::path::Path) -> std::path::PathBuf {
         let rows: Vec<WeldState> = (m * 100..m * 100 + 100).map(weld).collect();
         p.publish_blocking(&rows, rows[99].t_ns + 3 * MS).unwrap();
     }
+    // A timeless row (as a plan's are, stamped 0).
+    let config = waam_schemas::rows::RunConfig { run_id: "r".into(), ..Default::default() };
+    log.publisher::<waam_schemas::rows::RunConfig>()
+        .unwrap()
+        .publish_blocking(&[config], 0)
+        .unwrap();
     let c = log.publisher::<CurrentSample>().unwrap();
     let rows: Vec<CurrentSample> =
         (0..200).map(|k| CurrentSample { t_ns: T0 + k * 5 * MS, current_a: 1.0 }).collect();
@@ -159,6 +165,16 @@ fn a_split_holds_every_row_once_in_windows_and_a_merge_puts_it_back() {
     }
     assert_eq!(weld, (0..1000).map(weld_row).collect::<Vec<_>>());
     assert_eq!(clamp, 200);
+    // The timeless row is in the first piece alone.
+    let configs: Vec<usize> = report
+        .pieces
+        .iter()
+        .map(|p| {
+            let r = LogReader::open(&p.output).unwrap();
+            r.read_rows::<waam_schemas::rows::RunConfig>(TimeRange::ALL).map_or(0, |v| v.len())
+        })
+        .collect();
+    assert_eq!(configs, vec![1, 0, 0, 0]);
     // Merged back: every row of both topics once, in time order, one attachment.
     let paths: Vec<_> = report.pieces.iter().map(|p| p.output.clone()).collect();
     let out = dir.path().join("merged.mcap");
@@ -192,8 +208,12 @@ fn a_split_holds_every_row_once_in_windows_and_a_merge_puts_it_back() {
         })
         .sum();
     assert_eq!(rows, 1000);
-    // Refused: an existing folder; a merge of one topic with two schemas names both.
+    // Refused: an existing folder; too many pieces; a merge of one topic with two schemas
+    // names both.
     assert!(split(&input, &pieces, SplitBy::Duration(MS)).is_err());
+    let e = split(&input, &dir.path().join("many"), SplitBy::Duration(1)).unwrap_err().to_string();
+    assert!(e.contains("pieces"), "{e}");
+    assert!(!dir.path().join("many").exists() && !dir.path().join("many.part").exists());
     let other = dir.path().join("other.mcap");
     let log = LogWriter::create(&other, WriterOptions::default()).unwrap();
     let schema = CurrentSample::schema();

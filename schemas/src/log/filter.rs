@@ -396,6 +396,9 @@ pub fn merge(inputs: &[PathBuf], output: &Path) -> Result<MergeReport> {
     })
 }
 
+/// The most pieces a split writes.
+pub const MAX_PIECES: usize = 10_000;
+
 /// How `waam log split` cuts.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SplitBy {
@@ -448,6 +451,7 @@ pub fn split(input: &Path, dir: &Path, by: SplitBy) -> Result<SplitReport> {
         SplitBy::Duration(d) if d > 0 => (1..)
             .map(|k| start.saturating_add(d.saturating_mul(k)))
             .take_while(|t| *t < end)
+            .take(MAX_PIECES)
             .collect(),
         SplitBy::Duration(d) => {
             return Err(Error::Invalid(format!("--every {d} ns: expected a positive duration")));
@@ -473,10 +477,19 @@ pub fn split(input: &Path, dir: &Path, by: SplitBy) -> Result<SplitReport> {
     };
     cuts.retain(|t| *t > start && *t < end);
     cuts.dedup();
-    let starts = std::iter::once(start).chain(cuts.iter().copied());
-    let ends = cuts.iter().copied().chain(std::iter::once(end));
+    if cuts.len() >= MAX_PIECES {
+        return Err(Error::Invalid(format!(
+            "{}: that would write {} pieces (at most {MAX_PIECES}): give a longer --every or a larger --size",
+            input.display(),
+            cuts.len() + 1
+        )));
+    }
+    // The first piece also holds the rows before the log's start (a plan's timeless rows,
+    // stamped 0), the last those after: every row is in one piece.
+    let starts = std::iter::once(None).chain(cuts.iter().map(|&t| Some(t)));
+    let ends = cuts.iter().map(|&t| Some(t)).chain(std::iter::once(None));
     let windows: Vec<TimeRange> =
-        starts.zip(ends).map(|(s, e)| TimeRange { start_ns: Some(s), end_ns: Some(e) }).collect();
+        starts.zip(ends).map(|(start_ns, end_ns)| TimeRange { start_ns, end_ns }).collect();
     let stem = input.file_stem().map_or("log".into(), |s| s.to_string_lossy().into_owned());
     let mut part = dir.as_os_str().to_os_string();
     part.push(".part");

@@ -154,9 +154,13 @@ fn relative(t: i64, start: i64) -> String {
     format!("+{:.3}s", (t - start) as f64 * 1e-9)
 }
 
-/// The earliest time of any topic (what `info` shows times relative to).
+/// The earliest time of any timed topic (what `info` shows times relative to, and what
+/// relative `--from`/`--to` count from).
 pub fn start_of(topics: &[TopicInfo]) -> Option<i64> {
-    topics.iter().filter_map(|t| t.first_ns).min()
+    // Timeless rows (a plan's, stamped 0) are not when the log starts: without them a run's
+    // times would count from 1970.
+    let timed = || topics.iter().filter(|t| t.last_ns != Some(0)).filter_map(|t| t.first_ns);
+    timed().min().or_else(|| topics.iter().filter_map(|t| t.first_ns).min())
 }
 
 /// How each device's clock maps onto the run's: the last `/clock/sync` row of each device,
