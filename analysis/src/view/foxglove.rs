@@ -99,36 +99,15 @@ pub fn convert_to_foxglove(
     opts: &FoxgloveOptions,
 ) -> Result<FoxgloveSummary> {
     let catalog = Catalog::discover(path)?;
-    let [run] = catalog.runs.as_slice() else {
-        return Err(Error::Invalid(format!(
-            "{}: holds {} runs; a conversion is of one run (name its folder)",
-            path.display(),
-            catalog.runs.len()
-        )));
-    };
-    let source = run.manifest.path.clone();
+    let run = one_run(&catalog, path, "a conversion")?;
     if run.logs.iter().any(|l| same_file(l.reader.path(), out)) {
         return Err(Error::Invalid(format!(
             "--out {}: is one of the run's own logs (give a new file)",
             out.display()
         )));
     }
-    let logs = RunLogs {
-        readers: run
-            .logs
-            .iter()
-            .filter(|l| !matches!(l.source, crate::catalog::Source::Replay(_)))
-            .map(|l| l.reader.as_ref())
-            .collect(),
-    };
-    let config = logs.rows::<RunConfig>()?.into_iter().next().ok_or_else(|| {
-        Error::Invalid(format!("{}: no /run/config row: not a waam run", source.display()))
-    })?;
+    let Recorded { logs, source, config, plate_from_part } = recorded(run)?;
     let (cell_config, cell) = cell_of(&config, &source)?;
-    let plate_from_part = match logs.rows::<PartPlacement>()?.first() {
-        Some(p) => placement_iso(p, &source)?,
-        None => Iso::identity(),
-    };
     let events = logs.rows::<RunEvent>()?;
     let part = part_path(out);
     let written = (|| {

@@ -633,6 +633,47 @@ fn slice_strips(rows: &[SlicePoint]) -> Vec<Vec<[f32; 3]>> {
         .collect()
 }
 
+/// The one run `catalog` (of `path`) holds; `what` is for the error ("a view").
+fn one_run<'c>(catalog: &'c Catalog, path: &Path, what: &str) -> Result<&'c crate::catalog::Run> {
+    match catalog.runs.as_slice() {
+        [run] => Ok(run),
+        runs => Err(Error::Invalid(format!(
+            "{}: holds {} runs; {what} is of one run (name its folder)",
+            path.display(),
+            runs.len()
+        ))),
+    }
+}
+
+/// A run as recorded: its logs (not its replays), where it is, its `/run/config` and its
+/// placement (identity when none was recorded).
+struct Recorded<'a> {
+    logs: RunLogs<'a>,
+    source: PathBuf,
+    config: RunConfig,
+    plate_from_part: Iso,
+}
+
+fn recorded(run: &crate::catalog::Run) -> Result<Recorded<'_>> {
+    let source = run.manifest.path.clone();
+    let logs = RunLogs {
+        readers: run
+            .logs
+            .iter()
+            .filter(|l| !matches!(l.source, crate::catalog::Source::Replay(_)))
+            .map(|l| l.reader.as_ref())
+            .collect(),
+    };
+    let config = logs.rows::<RunConfig>()?.into_iter().next().ok_or_else(|| {
+        Error::Invalid(format!("{}: no /run/config row: not a waam run", source.display()))
+    })?;
+    let plate_from_part = match logs.rows::<PartPlacement>()?.first() {
+        Some(p) => placement_iso(p, &source)?,
+        None => Iso::identity(),
+    };
+    Ok(Recorded { logs, source, config, plate_from_part })
+}
+
 /// The run's cell (`/run/config`) and its kinematics.
 fn cell_of(config: &RunConfig, source: &Path) -> Result<(CellConfig, CellKinematics)> {
     let cell =

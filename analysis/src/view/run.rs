@@ -15,29 +15,8 @@ struct RunCtx<'a> {
 
 pub(super) fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Result<ViewSummary> {
     let catalog = Catalog::discover(path)?;
-    let [run] = catalog.runs.as_slice() else {
-        return Err(Error::Invalid(format!(
-            "{}: holds {} runs; a view is of one run (name its folder)",
-            path.display(),
-            catalog.runs.len()
-        )));
-    };
-    let source = run.manifest.path.clone();
-    let logs = RunLogs {
-        readers: run
-            .logs
-            .iter()
-            .filter(|l| !matches!(l.source, crate::catalog::Source::Replay(_)))
-            .map(|l| l.reader.as_ref())
-            .collect(),
-    };
-    let config = logs.rows::<RunConfig>()?.into_iter().next().ok_or_else(|| {
-        Error::Invalid(format!("{}: no /run/config row: not a waam run", source.display()))
-    })?;
-    let plate_from_part = match logs.rows::<PartPlacement>()?.first() {
-        Some(p) => placement_iso(p, &source)?,
-        None => Iso::identity(),
-    };
+    let run = one_run(&catalog, path, "a view")?;
+    let Recorded { logs, source, config, plate_from_part } = recorded(run)?;
     let events = logs.rows::<RunEvent>()?;
     let (cell_config, cell) = cell_of(&config, &source)?;
     let ctx = RunCtx {
