@@ -1670,11 +1670,12 @@ fn evaluate_measures_the_diamond_as_built_and_finds_its_pose() {
 /// The blade (rotation observable, unlike the cup's about its axis): the registration
 /// against the scanner's true offset, as well as the figures. The blade is a curved wall:
 /// turning about its centre of curvature is nearly a symmetry of its faces, held only by the
-/// wall's ends. Measured (stop 37, five prints on an idle host): e_avg 0.065 (truth 0.067),
-/// e_max 0.36-0.38 (0.66-0.69: one foot at the wall's open end, where the truth's ray leaves
-/// through the end of the last bead), mu(w) 4.84-4.85 mm (4.85-4.86), sigma/mu 7.8-8.0%
-/// (8.0-8.2%); the pose 0.070-0.082 mm / 0.062-0.103 deg off (the 0.1 mm / 0.1 deg in
-/// five of five and four of five), and with two busy loops beside it 0.082 and 0.132 mm /
+/// wall's ends. Measured (stop 37, three prints, one idle and two beside two busy loops):
+/// e_avg 0.065 (truth 0.067-0.068), e_max 0.36-0.41 (0.66-0.85: one foot at the wall's open
+/// end, where the truth's ray leaves through the end of the last bead), mu(w) 4.84-4.85 mm
+/// (4.85-4.86), sigma/mu 7.8-8.0% (8.0-8.2%); the pose, in five idle prints, 0.070-0.082 mm /
+/// 0.062-0.103 deg off (the 0.1 mm / 0.1 deg in five of five and four of five), and
+/// with two busy loops beside it 0.082 and 0.132 mm /
 /// 0.066 and 0.048 deg: the ends' dwells, and with them the end faces the pose hangs on, grow
 /// with the host's latency at the arc's handshake. (Stop 32 measured 0.12-0.15 mm /
 /// 0.14-0.17 deg; before the controller held ARCON until the arc was established and ARCOF
