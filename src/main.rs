@@ -7,8 +7,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Parser, Subcommand};
 use waam_schemas::config::MaterialTable;
+use waam_schemas::log::LogReader;
 use waam_schemas::log::inspect::{self, CatFormat, CatOptions};
-use waam_schemas::log::{LogReader, TimeRange};
 
 /// `println!` that does not panic when stdout is a closed pipe (`waam ... | head`): the rest of
 /// the output is dropped and the command finishes its work, so a log it writes is still
@@ -726,13 +726,7 @@ fn demo(args: DemoArgs) -> Result<ExitCode> {
 fn log(cmd: LogCommand) -> Result<ExitCode> {
     match cmd {
         LogCommand::Info { file, json } => {
-            let info = inspect::info(&LogReader::open(&file)?)?;
-            if json {
-                println!("{}", serde_json::to_string(&info)?);
-            } else {
-                println!("{info}");
-            }
-            Ok(ExitCode::SUCCESS)
+            stages::show(&inspect::info(&LogReader::open(&file)?)?, json)
         }
         LogCommand::Cat { file, topic, limit, from, to, json } => {
             let reader = LogReader::open(&file)?;
@@ -751,7 +745,7 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
                     }
                 }
             };
-            let range = row_window(&reader, &from, &to)?;
+            let range = inspect::row_window(&reader, from.as_deref(), to.as_deref())?;
             let opts = CatOptions {
                 topic,
                 limit,
@@ -813,47 +807,30 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         LogCommand::Filter { file, topic, from, to, out, json } => {
-            let reader = LogReader::open(&file)?;
-            let rows = row_window(&reader, &from, &to)?;
-            drop(reader);
+            let rows =
+                inspect::row_window(&LogReader::open(&file)?, from.as_deref(), to.as_deref())?;
             let opts = waam_schemas::log::FilterOptions { topics: topic, rows };
-            let report = waam_schemas::log::filter(&file, &out, &opts)?;
-            if json {
-                println!("{}", serde_json::to_string(&report)?);
-            } else {
-                print!("{report}");
-            }
-            Ok(ExitCode::SUCCESS)
+            stages::show(&waam_schemas::log::filter(&file, &out, &opts)?, json)
         }
         LogCommand::Split { file, every, size, out, json } => {
+            use waam_schemas::log::SplitBy;
             let by = match (every, size) {
-                (Some(e), _) => {
-                    let ns = waam_schemas::Timestamp::parse_ns(&e)
+                (Some(e), _) => SplitBy::Duration(
+                    waam_schemas::Timestamp::parse_ns(&e)
                         .filter(|ns| *ns > 0 && e.trim().ends_with('s'))
-                        .with_context(|| {
-                            format!("--every {e:?}: expected a duration, e.g. 60s or 500ms")
-                        })?;
-                    waam_schemas::log::SplitBy::Duration(ns)
+                        .with_context(|| format!("--every {e:?}: expected e.g. 60s or 500ms"))?,
+                ),
+                (None, Some(s)) => {
+                    SplitBy::Bytes(inspect::parse_size(&s).with_context(|| {
+                        format!("--size {s:?}: expected e.g. 500MB, 2GB or 100kB")
+                    })?)
                 }
-                (None, Some(s)) => waam_schemas::log::SplitBy::Bytes(parse_size(&s)?),
                 (None, None) => bail!("give --every or --size"),
             };
-            let report = waam_schemas::log::split(&file, &out, by)?;
-            if json {
-                println!("{}", serde_json::to_string(&report)?);
-            } else {
-                print!("{report}");
-            }
-            Ok(ExitCode::SUCCESS)
+            stages::show(&waam_schemas::log::split(&file, &out, by)?, json)
         }
         LogCommand::Merge { files, out, json } => {
-            let report = waam_schemas::log::merge(&files, &out)?;
-            if json {
-                println!("{}", serde_json::to_string(&report)?);
-            } else {
-                print!("{report}");
-            }
-            Ok(ExitCode::SUCCESS)
+            stages::show(&waam_schemas::log::merge(&files, &out)?, json)
         }
         LogCommand::Convert { run, to: _, out, joint_hz, colormap, json } => {
             if !(joint_hz > 0.0 && joint_hz.is_finite()) {
@@ -863,59 +840,13 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
                 joint_hz,
                 colormap: colormap.parse()?,
             };
-            let summary = waam_analysis::view::foxglove::convert_to_foxglove(&run, &out, &opts)?;
-            if json {
-                println!("{}", serde_json::to_string(&summary)?);
-            } else {
-                println!("{summary}");
-            }
-            Ok(ExitCode::SUCCESS)
+            stages::show(
+                &waam_analysis::view::foxglove::convert_to_foxglove(&run, &out, &opts)?,
+                json,
+            )
         }
         LogCommand::Recover { file, out, json } => {
-            let report = waam_schemas::log::recover(&file, out.as_deref())?;
-            if json {
-                println!("{}", serde_json::to_string(&report)?);
-            } else {
-                println!("{report}");
-            }
-            Ok(ExitCode::SUCCESS)
+            stages::show(&waam_schemas::log::recover(&file, out.as_deref())?, json)
         }
     }
-}
-
-/// `--from`/`--to` as a window of row time: relative times count from the log's first row,
-/// as `log info` shows them.
-fn row_window(reader: &LogReader, from: &Option<String>, to: &Option<String>) -> Result<TimeRange> {
-    let start = inspect::start_of(&reader.topics()?).unwrap_or(0);
-    let resolve = |flag: &str, v: &Option<String>| -> Result<Option<i64>> {
-        v.as_deref()
-            .map(|s| {
-                inspect::resolve_time(s, start).with_context(|| {
-                    format!("{flag} {s:?}: expected e.g. 1.5s, 250ms or ns since the epoch")
-                })
-            })
-            .transpose()
-    };
-    Ok(TimeRange { start_ns: resolve("--from", from)?, end_ns: resolve("--to", to)? })
-}
-
-/// `500MB`, `2GB`, `100kB`, `4096` (bytes; decimal units).
-fn parse_size(s: &str) -> Result<u64> {
-    let t = s.trim();
-    let split = t.find(|c: char| !(c.is_ascii_digit() || c == '.')).unwrap_or(t.len());
-    let (n, unit) = t.split_at(split);
-    let scale = match unit.trim().to_ascii_lowercase().as_str() {
-        "" | "b" => 1.0,
-        "kb" | "k" => 1e3,
-        "mb" | "m" => 1e6,
-        "gb" | "g" => 1e9,
-        _ => bail!("--size {s:?}: expected e.g. 500MB, 2GB or 100kB"),
-    };
-    let v: f64 =
-        n.parse().with_context(|| format!("--size {s:?}: expected e.g. 500MB, 2GB or 100kB"))?;
-    let bytes = v * scale;
-    if !(bytes >= 1.0 && bytes.is_finite()) {
-        bail!("--size {s:?}: expected a positive size");
-    }
-    Ok(bytes as u64)
 }

@@ -1700,9 +1700,14 @@ fn a_modbus_outage_of_an_external_sim_mid_arc_trips_the_print_and_the_source_dro
     // second of it under load moved the arc 10 s of cell time, past the outage.
     let speed = 5.0;
     let mut cell = cell_on_free_ports(speed);
-    // The weld source's server down for 3 s from 22 s of the sim's time: the cup's first
-    // layer burns from about 10 s to 33 s of it (the sim starts first).
-    cell.faults = FaultsConfig { modbus_outage_s: Some([22.0, 3.0]), ..FaultsConfig::default() };
+    // The weld source's server down for 3 s from 17 s of the sim's time, mid-bead: the cup's
+    // first bead burns from about 12.3 s to 22.2 s of the print's clock, which starts 0.3-1 s
+    // of cell time after the sim's (host time to start a process, in cell time). An outage
+    // from 22 s of the sim's time fell at 21.2-21.5 s of the print's, and in three of seven
+    // runs the bead ended (ARCOF) before the interlock's 1 s of unknown state: the source's
+    // watchdog put the arc out with error 60, and the print tripped on that at the next
+    // layer's ARCON instead.
+    cell.faults = FaultsConfig { modbus_outage_s: Some([17.0, 3.0]), ..FaultsConfig::default() };
     std::fs::write(dir.path().join("cell.toml"), cell.to_toml_string()).unwrap();
     let sim = spawn_sim(dir.path(), &["--no-ir"]);
     let args = ["print", "--cell", "cell.toml", "--part", "cup", "--layers", "2", "--no-ir"];
@@ -1712,11 +1717,24 @@ fn a_modbus_outage_of_an_external_sim_mid_arc_trips_the_print_and_the_source_dro
     assert!(s.status.success(), "{}", stderr(&s));
     // The print stopped on the interlock with the reason, its log closed and whole.
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-    assert!(stderr(&o).contains("weld state unknown"), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    assert_eq!(v["check_ok"], true);
     let log = LogReader::open(dir.path().join(v["path"].as_str().unwrap())).unwrap();
     let events: Vec<RunEvent> = log.read_rows(TimeRange::ALL).unwrap();
+    // The events on the print's clock, for a failure's message.
+    let told: Vec<String> = events
+        .iter()
+        .map(|e| {
+            format!(
+                "{:.3} {:?} {}: {}",
+                (e.t_ns - events[0].t_ns) as f64 * 1e-9,
+                e.kind,
+                e.source,
+                e.message
+            )
+        })
+        .collect();
+    assert!(stderr(&o).contains("weld state unknown"), "{}\n{told:#?}", stderr(&o));
+    assert_eq!(v["check_ok"], true);
     let fault = |source: &str| {
         events.iter().find(|e| e.kind == RunEventKind::Fault && e.source == source).cloned()
     };

@@ -49,7 +49,7 @@ pub struct FilterReport {
 impl std::fmt::Display for FilterReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let rows: u64 = self.topics.values().map(|t| t.rows).sum();
-        writeln!(
+        write!(
             f,
             "wrote {} ({} bytes): {rows} rows of {} topics and {} attachments from {}",
             self.output.display(),
@@ -59,7 +59,7 @@ impl std::fmt::Display for FilterReport {
             self.input.display()
         )?;
         for (topic, k) in &self.topics {
-            writeln!(f, "  {topic}: {} rows in {} messages ({} cut)", k.rows, k.messages, k.cut)?;
+            write!(f, "\n  {topic}: {} rows in {} messages ({} cut)", k.rows, k.messages, k.cut)?;
         }
         Ok(())
     }
@@ -324,7 +324,7 @@ pub struct MergeReport {
 impl std::fmt::Display for MergeReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let rows: u64 = self.topics.values().map(|t| t.rows).sum();
-        writeln!(
+        write!(
             f,
             "wrote {} ({} bytes): {rows} rows of {} topics and {} attachments from {} logs",
             self.output.display(),
@@ -334,7 +334,7 @@ impl std::fmt::Display for MergeReport {
             self.inputs.len()
         )?;
         for (topic, k) in &self.topics {
-            writeln!(f, "  {topic}: {} rows in {} messages", k.rows, k.messages)?;
+            write!(f, "\n  {topic}: {} rows in {} messages", k.rows, k.messages)?;
         }
         Ok(())
     }
@@ -418,16 +418,11 @@ pub struct SplitReport {
 
 impl std::fmt::Display for SplitReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        writeln!(
-            f,
-            "wrote {} pieces of {} into {}",
-            self.pieces.len(),
-            self.input.display(),
-            self.dir.display()
-        )?;
+        let (n, from, to) = (self.pieces.len(), self.input.display(), self.dir.display());
+        write!(f, "wrote {n} pieces of {from} into {to}")?;
         for p in &self.pieces {
             let rows: u64 = p.topics.values().map(|t| t.rows).sum();
-            writeln!(f, "  {}: {rows} rows, {} bytes", p.output.display(), p.bytes)?;
+            write!(f, "\n  {}: {rows} rows, {} bytes", p.output.display(), p.bytes)?;
         }
         Ok(())
     }

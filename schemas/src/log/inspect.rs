@@ -37,6 +37,39 @@ pub fn resolve_time(spec: &str, log_start_ns: i64) -> Option<i64> {
     Some(if relative { log_start_ns.saturating_add(ns) } else { ns })
 }
 
+/// `--from`/`--to` as a window of row time: each relative (`1.5s`, `200ms` after the log's
+/// first timed row, [`start_of`]) or absolute (ns since the epoch). The error names the flag.
+pub fn row_window(reader: &LogReader, from: Option<&str>, to: Option<&str>) -> Result<TimeRange> {
+    let start = start_of(&reader.topics()?).unwrap_or(0);
+    let resolve = |flag: &str, v: Option<&str>| -> Result<Option<i64>> {
+        v.map(|s| {
+            resolve_time(s, start).ok_or_else(|| {
+                Error::Invalid(format!(
+                    "{flag} {s:?}: expected e.g. 1.5s, 250ms or ns since the epoch"
+                ))
+            })
+        })
+        .transpose()
+    };
+    Ok(TimeRange { start_ns: resolve("--from", from)?, end_ns: resolve("--to", to)? })
+}
+
+/// A size in bytes: `500MB`, `2GB`, `100kB`, `4096` (decimal units).
+pub fn parse_size(text: &str) -> Option<u64> {
+    let t = text.trim();
+    let split = t.find(|c: char| !(c.is_ascii_digit() || c == '.')).unwrap_or(t.len());
+    let (n, unit) = t.split_at(split);
+    let scale = match unit.trim().to_ascii_lowercase().as_str() {
+        "" | "b" => 1.0,
+        "kb" | "k" => 1e3,
+        "mb" | "m" => 1e6,
+        "gb" | "g" => 1e9,
+        _ => return None,
+    };
+    let bytes = n.parse::<f64>().ok()? * scale;
+    (bytes >= 1.0 && bytes.is_finite()).then_some(bytes as u64)
+}
+
 /// Prints rows of one topic; returns how many were printed.
 pub fn cat(reader: &LogReader, opts: &CatOptions, out: &mut dyn Write) -> Result<u64> {
     let io = |e: std::io::Error| Error::io("<stdout>", e);
