@@ -213,6 +213,13 @@ struct DemoArgs {
     json: bool,
 }
 
+/// The schemas `waam log convert` writes.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum ConvertTo {
+    /// Foxglove's own (protobuf messages of the `foxglove` crate, JSON signals).
+    Foxglove,
+}
+
 #[derive(Subcommand, Debug)]
 enum LogCommand {
     /// Topics with message and row counts, rates and time spans.
@@ -311,19 +318,19 @@ enum LogCommand {
     Convert {
         /// The run's folder or its session.mcap.
         run: PathBuf,
-        /// The target's schemas: foxglove.
-        #[arg(long, default_value = "foxglove", value_parser = ["foxglove"])]
-        to: String,
+        /// The target's schemas.
+        #[arg(long, value_enum, default_value_t = ConvertTo::Foxglove)]
+        to: ConvertTo,
         /// The file written (through <out>.part).
         #[arg(long)]
         out: PathBuf,
         /// Robot poses a second on /tf and /cell (the feedback comes at 250 Hz).
         #[arg(long, default_value_t = 50.0)]
         joint_hz: f64,
-        /// IR frames as raw 16-bit counts (mono16), or 8-bit RGB through viridis, copper or
-        /// bone over the run's range of counts.
-        #[arg(long, default_value = "raw")]
-        colormap: String,
+        /// IR frames as raw 16-bit counts (mono16), or 8-bit RGB through a colour map over the
+        /// run's range of counts.
+        #[arg(long, value_enum, default_value_t = query::ColormapArg::Raw)]
+        colormap: query::ColormapArg,
         #[arg(long)]
         json: bool,
     },
@@ -838,7 +845,7 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
             }
             let opts = waam_analysis::view::foxglove::FoxgloveOptions {
                 joint_hz,
-                colormap: colormap.parse()?,
+                colormap: colormap.into(),
             };
             stages::show(
                 &waam_analysis::view::foxglove::convert_to_foxglove(&run, &out, &opts)?,

@@ -130,12 +130,34 @@ pub struct ExportArgs {
     /// the raw counts, or 8-bit colour with --colormap.
     #[arg(long, value_name = "DIR")]
     ir_png: Option<PathBuf>,
-    /// With --ir-png: raw (16-bit counts), viridis, copper or bone (over the run's range of
-    /// counts, the same for every frame).
-    #[arg(long, default_value = "raw", requires = "ir_png")]
-    colormap: String,
+    /// With --ir-png: raw (16-bit counts), or a colour map over the run's range of counts
+    /// (the same for every frame).
+    #[arg(long, value_enum, default_value_t = ColormapArg::Raw, requires = "ir_png")]
+    colormap: ColormapArg,
     #[arg(long)]
     json: bool,
+}
+
+/// How IR counts become pixels (`--colormap`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ColormapArg {
+    /// 16-bit grayscale, the raw radiometric counts unchanged.
+    Raw,
+    Viridis,
+    Copper,
+    Bone,
+}
+
+impl From<ColormapArg> for waam_analysis::media::Colormap {
+    fn from(c: ColormapArg) -> Self {
+        use waam_analysis::media::Colormap;
+        match c {
+            ColormapArg::Raw => Colormap::Raw,
+            ColormapArg::Viridis => Colormap::Viridis,
+            ColormapArg::Copper => Colormap::Copper,
+            ColormapArg::Bone => Colormap::Bone,
+        }
+    }
 }
 
 #[derive(clap::Subcommand, Debug)]
@@ -154,9 +176,8 @@ pub fn export_cmd(args: ExportArgs) -> Result<ExitCode> {
         return crate::stages::show(&waam_analysis::media::write_wav(run, out)?, args.json);
     }
     if let (Some(run), Some(dir)) = (&args.runs, &args.ir_png) {
-        let map: waam_analysis::media::Colormap = args.colormap.parse()?;
         return crate::stages::show(
-            &waam_analysis::media::write_ir_pngs(run, dir, map)?,
+            &waam_analysis::media::write_ir_pngs(run, dir, args.colormap.into())?,
             args.json,
         );
     }
