@@ -162,23 +162,6 @@ impl Colormap {
     }
 }
 
-impl std::str::FromStr for Colormap {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        Ok(match s {
-            "raw" => Colormap::Raw,
-            "viridis" => Colormap::Viridis,
-            "copper" => Colormap::Copper,
-            "bone" => Colormap::Bone,
-            _ => {
-                return Err(Error::Invalid(format!(
-                    "--colormap {s:?}: expected raw, viridis, copper or bone"
-                )));
-            }
-        })
-    }
-}
-
 /// What `--ir-png` wrote.
 #[derive(Debug, Clone, Serialize)]
 pub struct PngReport {

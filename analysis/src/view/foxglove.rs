@@ -344,18 +344,6 @@ fn write_events(w: &mut Out<impl Write + std::io::Seek>, events: &[RunEvent]) ->
     Ok(())
 }
 
-/// A chain's joints as points (mm, world): base, each joint, the flange, the tool point.
-fn chain_points(chain: &Chain, q: &[f64], world_from_tool: &Iso) -> Vec<[f64; 3]> {
-    let f = chain.frames(q);
-    let w = &chain.world_from_base;
-    let p = |v: Point3<f64>| [v.x, v.y, v.z];
-    let mut s = vec![p(w * Point3::origin())];
-    s.extend(f.origin.iter().map(|o| p(w * Point3::from(*o))));
-    s.push(p(w * f.base_from_flange * Point3::origin()));
-    s.push(p(world_from_tool * Point3::origin()));
-    s
-}
-
 /// The cell at `joint_hz` on `/tf` and `/cell`, the planned paths, and the wire tip in the
 /// part frame while the arc burns (every sample) on `/paths`.
 fn write_motion(
@@ -378,8 +366,7 @@ fn write_motion(
     }
     let arcs = arc_windows(events);
     let mut due = Every::new(joint_hz.max(1e-3));
-    let mut executed: BTreeMap<i64, Vec<Vec<[f64; 3]>>> = BTreeMap::new();
-    let mut was_burning = false;
+    let mut executed = ExecutedTips::default();
     let mut last_ns = 0;
     logs.each::<JointState>(|rows| {
         for j in rows {
@@ -394,12 +381,12 @@ fn write_motion(
                 ];
                 let mut lines = vec![
                     strip(
-                        chain_points(&cell.welder.chain, &j.r1_rad, &world_from_tip),
+                        chain_points(&cell.welder.chain, &j.r1_rad, Some(&world_from_tip)),
                         0.05,
                         colour(230, 160, 30),
                     ),
                     strip(
-                        chain_points(&cell.positioner.chain, &s1, &world_from_plate),
+                        chain_points(&cell.positioner.chain, &s1, Some(&world_from_plate)),
                         0.08,
                         colour(120, 120, 130),
                     ),
@@ -410,7 +397,7 @@ fn write_motion(
                     let world_from_tool = mon.world_from_tcp(&j.r2_rad);
                     transforms.push(tf(j.t_ns, "world", "r2_tcp", &world_from_tool));
                     lines.push(strip(
-                        chain_points(&mon.chain, &j.r2_rad, &world_from_tool),
+                        chain_points(&mon.chain, &j.r2_rad, Some(&world_from_tool)),
                         0.04,
                         colour(70, 140, 220),
                     ));
@@ -422,23 +409,15 @@ fn write_motion(
                 };
                 w.write("/cell", j.t_ns, &update)?;
             }
-            let arc = burning(&arcs, j.t_ns);
-            if let (true, Some(l)) = (arc, layers.at(j.t_ns)) {
+            executed.add(layers.at(j.t_ns), burning(&arcs, j.t_ns), || {
                 let tip = (world_from_plate * plate_from_part).inverse()
                     * (world_from_tip * Point3::origin());
-                let strips = executed.entry(l).or_default();
-                if !was_burning || strips.is_empty() {
-                    strips.push(Vec::new());
-                }
-                if let Some(s) = strips.last_mut() {
-                    s.push([tip.x, tip.y, tip.z]);
-                }
-            }
-            was_burning = arc;
+                [tip.x, tip.y, tip.z]
+            });
         }
         Ok(())
     })?;
-    for (layer, strips) in executed {
+    for (layer, strips) in executed.strips {
         let t = layers.end_of(layer).unwrap_or(last_ns);
         let lines = strips.into_iter().map(|s| strip(s, 0.0008, colour(255, 80, 60))).collect();
         let update = SceneUpdate {

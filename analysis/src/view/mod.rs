@@ -494,10 +494,6 @@ impl RunLogs<'_> {
 
 const MM: f64 = 1e-3;
 
-fn m(p: &Point3<f64>) -> [f32; 3] {
-    [(p.x * MM) as f32, (p.y * MM) as f32, (p.z * MM) as f32]
-}
-
 fn mm3(v: &[f64]) -> [f32; 3] {
     let g = |i: usize| (v.get(i).copied().unwrap_or(0.0) * MM) as f32;
     [g(0), g(1), g(2)]
@@ -519,17 +515,58 @@ fn transform(iso: &Iso) -> Transform3D {
     )
 }
 
-/// A chain drawn as a strip: base, each joint, the flange, then the tool point if given.
-fn chain_strip(chain: &Chain, q: &[f64], world_from_tool: Option<&Iso>) -> Vec<[f32; 3]> {
+/// A chain's points in the world (mm): base, each joint, the flange, then the tool point if
+/// given.
+fn chain_points(chain: &Chain, q: &[f64], world_from_tool: Option<&Iso>) -> Vec<[f64; 3]> {
     let f = chain.frames(q);
     let w = &chain.world_from_base;
-    let mut s = vec![m(&(w * Point3::origin()))];
-    s.extend(f.origin.iter().map(|o| m(&(w * Point3::from(*o)))));
-    s.push(m(&(w * f.base_from_flange * Point3::origin())));
+    let p = |v: Point3<f64>| [v.x, v.y, v.z];
+    let mut s = vec![p(w * Point3::origin())];
+    s.extend(f.origin.iter().map(|o| p(w * Point3::from(*o))));
+    s.push(p(w * f.base_from_flange * Point3::origin()));
     if let Some(t) = world_from_tool {
-        s.push(m(&(t * Point3::origin())));
+        s.push(p(t * Point3::origin()));
     }
     s
+}
+
+/// A chain drawn as a strip ([`chain_points`], in metres).
+fn chain_strip(chain: &Chain, q: &[f64], world_from_tool: Option<&Iso>) -> Vec<[f32; 3]> {
+    to_m(&chain_points(chain, q, world_from_tool))
+}
+
+/// The wire tip in the part frame while the arc burns, per layer: a strip for each burn.
+#[derive(Debug, Default)]
+struct ExecutedTips {
+    strips: BTreeMap<i64, Vec<Vec<[f64; 3]>>>,
+    was_burning: bool,
+}
+
+impl ExecutedTips {
+    /// The sample at `tip` (part frame, mm) in `layer`, kept when the arc burns.
+    fn add(
+        &mut self,
+        layer: Option<i64>,
+        arc: bool,
+        tip: impl FnOnce() -> [f64; 3],
+    ) -> Option<[f64; 3]> {
+        let kept = match (arc, layer) {
+            (true, Some(l)) => {
+                let p = tip();
+                let strips = self.strips.entry(l).or_default();
+                if !self.was_burning || strips.is_empty() {
+                    strips.push(Vec::new());
+                }
+                if let Some(s) = strips.last_mut() {
+                    s.push(p);
+                }
+                Some(p)
+            }
+            _ => None,
+        };
+        self.was_burning = arc;
+        kept
+    }
 }
 
 /// Colour of `v` on a blue-green-red ramp over `[lo, hi]`.

@@ -146,10 +146,9 @@ fn log_motion(
     joint_hz: f64,
 ) -> Result<(u64, Deviation)> {
     let mut poses = 0u64;
-    let mut executed: BTreeMap<i64, Vec<Vec<[f64; 3]>>> = BTreeMap::new();
+    let mut executed = ExecutedTips::default();
     let mut deviation = Deviation::default();
     let mut pose_due = Every::new(joint_hz);
-    let mut was_burning = false;
     let cell = &ctx.cell;
     ctx.logs.each::<JointState>(|rows| {
         for j in rows {
@@ -161,27 +160,21 @@ fn log_motion(
                 log_cell_pose(rec, cell, &j.r1_rad, Some(&j.r2_rad), &s1)?;
                 poses += 1;
             }
-            if let (true, Some(l)) = (arc, layer) {
+            let tip = || {
                 let world_from_part = cell.positioner.world_from_plate(&s1) * ctx.plate_from_part;
                 let tip = world_from_part.inverse()
                     * (cell.welder.world_from_tcp(&j.r1_rad) * Point3::origin());
-                let p = [tip.x, tip.y, tip.z];
-                let strips = executed.entry(l).or_default();
-                if !was_burning || strips.is_empty() {
-                    strips.push(Vec::new());
-                }
-                if let Some(s) = strips.last_mut() {
-                    s.push(p);
-                }
-                if let Some(plan) = planned.get(&l) {
-                    deviation.add(distance_to_strips(&p, plan));
-                }
+                [tip.x, tip.y, tip.z]
+            };
+            if let (Some(p), Some(l)) = (executed.add(layer, arc, tip), layer)
+                && let Some(plan) = planned.get(&l)
+            {
+                deviation.add(distance_to_strips(&p, plan));
             }
-            was_burning = arc;
         }
         Ok(())
     })?;
-    for (layer, strips) in &executed {
+    for (layer, strips) in &executed.strips {
         rec.at(ctx.layers.end_of(*layer).unwrap_or(ctx.end_ns), Some(*layer));
         rec.log(
             &entity_layer("world/plate/part/path/executed", *layer),
