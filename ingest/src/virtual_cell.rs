@@ -604,6 +604,10 @@ pub struct VirtualCell {
     /// a hand-eye calibration).
     scanner_mount_error: Iso,
     stickout_rows: Vec<TruthStickout>,
+    /// Welds whose arc struck so far (the wire-stick fault counts them), and whether the
+    /// source's wire was stuck at the last step.
+    welds_struck: u32,
+    wire_was_stuck: bool,
     rng: SmallRng,
     seed: u64,
     seen_changes: Option<u32>,
@@ -765,6 +769,8 @@ impl VirtualCell {
             scan_rate_hz: cell.devices.scanner.rate_hz,
             scanner_mount_error: mount_error(seed),
             stickout_rows: Vec::new(),
+            welds_struck: 0,
+            wire_was_stuck: false,
             rng: SmallRng::seed_from_u64(seed ^ 0x5ca7),
             seed,
             seen_changes: None,
@@ -1097,6 +1103,7 @@ impl VirtualCell {
         }
         // The weld source, and the bead it lays while the arc burns.
         let mut watchdog_silence_s = None;
+        let mut stuck = None;
         let (burning, feed_ipm, material, current_a, droplet_hz) = {
             let quiet = self.tpsi.last_write_ns().map(|t| (self.clock.now_ns() - t) as f64 * 1e-9);
             let mut s = self.tpsi.source();
@@ -1111,6 +1118,16 @@ impl VirtualCell {
                 watchdog_silence_s = Some(s.since_write_s());
             }
             let burning = s.arc_state() == ArcState::Burning;
+            if burning && !self.burning {
+                self.welds_struck += 1;
+                if self.faults.wire_stick_at_weld_end == Some(self.welds_struck) {
+                    s.stick_wire_at_stop();
+                }
+            }
+            if s.wire_stuck() && !self.wire_was_stuck {
+                stuck = Some(s.read().error_code);
+            }
+            self.wire_was_stuck = s.wire_stuck();
             let feed = s.feed_m_per_min() / waam_schemas::units::M_PER_MIN_PER_IPM;
             (burning, feed, s.job_material().map(str::to_owned), s.current_a(), s.droplet_hz())
         };
@@ -1124,6 +1141,10 @@ impl VirtualCell {
                 detail: "no register write from the master: arc out".into(),
             };
             self.note_all(vec![row])?;
+        }
+        if let Some(code) = stuck {
+            let detail = format!("fault: wire_stick_at_weld_end, error {code} latched");
+            self.note("fronius-tpsi", "wire_stuck", i64::from(self.welds_struck), detail)?;
         }
         if burning != self.burning {
             self.burning = burning;

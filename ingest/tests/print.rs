@@ -643,6 +643,35 @@ fn an_arc_lost_mid_bead_is_the_controllers_alarm_and_the_host_stops_on_it() {
     assert_eq!(rx.iter().filter(|d| d.command == "start").count(), 1, "{rx:?}");
 }
 
+/// The wire sticks in the pool at the first bead's end (a failed burn-back): the weld source
+/// latches its wire-stuck error (54) with the arc already off, so no interlock trips. The
+/// next layer is not started: the controller receives no second job start, the source no
+/// second weld start, and the print ends naming the error. Before, the second layer's job ran
+/// and its ARCON met a source that ignores weld start while in error.
+#[test]
+fn a_wire_stuck_at_a_beads_end_is_not_welded_over_the_next_layer_is_not_started() {
+    let faults = FaultsConfig { wire_stick_at_weld_end: Some(1), ..FaultsConfig::default() };
+    let (_dir, report) = print_part("cup", 2, faults);
+    let why = report.interrupted.clone().expect("the latched error stops the print");
+    assert!(why.contains("error 54 (latched)") && why.contains("not started"), "{why}");
+    assert_eq!(report.layers, 1, "the first layer printed");
+    assert!(report.trip.is_none(), "the arc was off: no interlock trip {:?}", report.trip);
+    let rx = device_log(&report);
+    let stuck = rx.iter().find(|d| d.command == "wire_stuck").expect("the fault acted");
+    assert_eq!(stuck.value, 1, "at the first weld's end");
+    let count = |c: &str| rx.iter().filter(|d| d.command == c).count();
+    assert_eq!(count("start"), 1, "one job started over HSES: {rx:?}");
+    assert_eq!(count("weld_start"), 1, "one weld start at the source: {rx:?}");
+    let weld_stop = rx.iter().find(|d| d.command == "weld_stop").expect("the ARCOF's weld stop");
+    assert!(weld_stop.t_ns <= stuck.t_ns, "the wire stuck as the arc went out");
+    let events = events_of(&report);
+    let fault = events
+        .iter()
+        .find(|e| e.kind == RunEventKind::Fault && e.source == "weld driver")
+        .expect("the refusal recorded");
+    assert!(fault.message.contains("layer 1"), "{fault:?}");
+}
+
 #[test]
 fn a_refused_then_cut_upload_is_retried_and_the_print_goes_on() {
     let faults = FaultsConfig { ftp_refuse: 1, ftp_cut: 1, ..FaultsConfig::default() };

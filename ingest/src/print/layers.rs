@@ -81,6 +81,10 @@ pub(crate) fn run_layers(
             break;
         }
         let entry = layer_jobs.first().map(|j| j.name.clone()).unwrap_or_default();
+        if let Some(why) = source_ready(s, layer, &entry)? {
+            out.interrupted = Some(why);
+            break;
+        }
         if let Some(why) = start(s, &entry)? {
             out.interrupted = Some(why);
             break;
@@ -229,6 +233,25 @@ fn prepare(
         return Ok(Some(why));
     }
     Ok(None)
+}
+
+/// A layer starts only on a weld source with no error latched: a latched source ignores weld
+/// start, so the job would run its path with no arc until its ARCON's arc-start check stopped
+/// it on an alarm, the torch already over the part (a wire stuck at the last bead's end, a
+/// comms-lost error from an outage after the arc went out). The reading is a fresh cycle's,
+/// taken after the upload; why not, if the source is in error.
+fn source_ready(s: &mut Session, layer: u32, entry: &str) -> Result<Option<String>> {
+    s.cycle_now()?;
+    let code = s.state.weld_error;
+    if code == 0 {
+        return Ok(None);
+    }
+    let why = format!(
+        "the weld source reports error {code} (latched): layer {layer} (job {entry}) not started; reset the error at the source and print again"
+    );
+    let t = s.now_ns();
+    s.event(t, RunEventKind::Fault, "weld driver", why.clone())?;
+    Ok(Some(why))
 }
 
 /// Servo on, select the job, start it over HSES, every reply checked; why not, if refused.

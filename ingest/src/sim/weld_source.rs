@@ -295,6 +295,8 @@ pub struct WeldSource {
     feed_m_per_min: f64,
     error_code: u16,
     wire_stuck: bool,
+    /// The wire sticks at the next weld stop ([`WeldSource::stick_wire_at_stop`]).
+    stick_at_stop: bool,
     energy_j: f64,
     filtered_current_a: f64,
     filtered_voltage_v: f64,
@@ -339,6 +341,7 @@ impl WeldSource {
             feed_m_per_min: 0.0,
             error_code: 0,
             wire_stuck: false,
+            stick_at_stop: false,
             energy_j: 0.0,
             filtered_current_a: 0.0,
             filtered_voltage_v: 0.0,
@@ -417,6 +420,9 @@ impl WeldSource {
         if self.arc != Arc::Off {
             if !now.weld_start() {
                 self.extinguish();
+                if std::mem::take(&mut self.stick_at_stop) {
+                    self.inject_wire_stick();
+                }
             } else if !now.robot_ready() {
                 self.extinguish();
                 self.error_code = codes.robot_not_ready;
@@ -469,6 +475,18 @@ impl WeldSource {
         self.wire_stuck = true;
         self.error_code = self.model.error_codes.wire_stuck;
         self.extinguish();
+    }
+
+    /// The wire will stick in the pool at the next weld stop, as it does when the burn-back
+    /// fails: as the arc goes out on *weld start* cleared, *wire stuck* and
+    /// [`ErrorCodes::wire_stuck`] latch, with the arc already off.
+    pub fn stick_wire_at_stop(&mut self) {
+        self.stick_at_stop = true;
+    }
+
+    /// Whether the wire is stuck (until an error reset).
+    pub fn wire_stuck(&self) -> bool {
+        self.wire_stuck
     }
 
     /// Advances the simulation clock by `dt_s` (a non-positive or non-finite step does
@@ -940,6 +958,30 @@ mod tests {
         s.write(&block(ControlBits::WELD_START, ER4043_110));
         assert_eq!(s.arc_state(), ArcState::Off);
         assert_eq!(s.read().error_code, 56);
+    }
+
+    #[test]
+    fn a_wire_stuck_at_the_weld_stop_latches_with_the_arc_out() {
+        let mut s = burning(5);
+        s.stick_wire_at_stop();
+        run(&mut s, 0.1);
+        assert!(!s.wire_stuck(), "armed, not yet stuck");
+        assert_eq!(s.arc_state(), ArcState::Burning);
+        s.write(&block(READY, ER4043_110));
+        let r = s.read();
+        assert_eq!(s.arc_state(), ArcState::Off);
+        assert!(r.status.wire_stuck() && !r.status.ready(), "{r:?}");
+        assert_eq!(r.error_code, 54);
+        // A new weld start strikes nothing until the reset; the next stop does not stick again.
+        s.write(&block(START, ER4043_110));
+        run(&mut s, 0.1);
+        assert_eq!(s.arc_state(), ArcState::Off);
+        s.write(&block(READY | ControlBits::ERROR_RESET, ER4043_110));
+        s.write(&block(START, ER4043_110));
+        run(&mut s, 0.1);
+        assert_eq!(s.arc_state(), ArcState::Burning);
+        s.write(&block(READY, ER4043_110));
+        assert!(!s.wire_stuck() && s.read().error_code == 0);
     }
 
     #[test]

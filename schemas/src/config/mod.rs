@@ -113,6 +113,11 @@ pub struct FaultsConfig {
     /// controller's arc-shortage check is what sees it).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub arc_loss_at_s: Option<f64>,
+    /// The wire sticks in the pool as the arc of this weld (1: the first) goes out, as it does
+    /// when the burn-back fails: the weld source latches its wire-stuck error with the arc
+    /// already off, and strikes no arc until an error reset (the operator has cut the wire).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wire_stick_at_weld_end: Option<u32>,
     /// A servo fault: from `[from_s, rate_rad_per_s]` the welding robot's joint 1 drifts from
     /// its commanded value, as a failing drive or a collision would make it.
     #[serde(skip_serializing_if = "Option::is_none")]
