@@ -23,6 +23,15 @@ macro_rules! println {
     }};
 }
 
+/// A status line on stderr (`wrote ...`), left out with `-q`.
+macro_rules! status {
+    ($($arg:tt)*) => {{
+        if !$crate::quiet() {
+            eprintln!($($arg)*);
+        }
+    }};
+}
+
 mod jobcheck;
 mod ph;
 mod query;
@@ -43,6 +52,70 @@ mod stages;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Log what happens on stderr: -v the run's events as they are recorded (faults as
+    /// warnings), -vv the drivers' steps too, -vvv everything. `RUST_LOG` overrides it.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    /// Say nothing on stderr but errors and warnings: no progress bars, no status lines.
+    #[arg(short, long, global = true, conflicts_with = "verbose")]
+    quiet: bool,
+}
+
+/// A value of one of `values`, parsed by `T`'s own `FromStr`: clap lists the values in
+/// `--help`, completes them, and names them when a value is not one of them.
+fn one_of<T>(values: &'static [&'static str]) -> impl clap::builder::TypedValueParser<Value = T>
+where
+    T: std::str::FromStr + Clone + Send + Sync + 'static,
+    T::Err: std::fmt::Display,
+{
+    use clap::builder::TypedValueParser as _;
+    clap::builder::PossibleValuesParser::new(values)
+        .try_map(|s: String| s.parse::<T>().map_err(|e| e.to_string()))
+}
+
+/// `-q` (-1), nothing (0) or the count of `-v`: set once, in `main`.
+static VERBOSITY: std::sync::OnceLock<i8> = std::sync::OnceLock::new();
+
+fn verbosity() -> i8 {
+    VERBOSITY.get().copied().unwrap_or(0)
+}
+
+fn quiet() -> bool {
+    verbosity() < 0
+}
+
+/// A progress bar of `len` steps (a spinner without), on stderr; hidden with `-q` and with
+/// `-v` (the log lines are the progress then) and, by indicatif, when stderr is not a
+/// terminal.
+fn progress_bar(len: Option<u64>) -> indicatif::ProgressBar {
+    match len {
+        _ if verbosity() != 0 => indicatif::ProgressBar::hidden(),
+        Some(n) => indicatif::ProgressBar::new(n),
+        None => indicatif::ProgressBar::new_spinner(),
+    }
+}
+
+/// The log lines of `-v`: the waam crates' events at the level asked for, the dependencies'
+/// left out (RUST_LOG, when set, is the whole filter instead).
+fn init_logging(verbosity: i8) {
+    use tracing_subscriber::EnvFilter;
+    let env = std::env::var("RUST_LOG").ok().filter(|e| !e.is_empty());
+    let level = match (verbosity, &env) {
+        (..=-1, _) | (0, None) => return,
+        (0, Some(_)) | (1, _) => "info",
+        (2, _) => "debug",
+        _ => "trace",
+    };
+    let ours =
+        ["waam", "waam_schemas", "waam_codecs", "waam_pipeline", "waam_ingest", "waam_analysis"];
+    let directives = ours.iter().map(|c| format!("{c}={level}")).collect::<Vec<_>>().join(",");
+    let filter = EnvFilter::new(env.unwrap_or(format!("off,{directives}")));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(false)
+        .without_time()
+        .try_init();
 }
 
 #[derive(Subcommand, Debug)]
@@ -50,6 +123,9 @@ enum Command {
     /// Print the blade on the virtual cell (3 layers by default), check the log, summarise it
     /// per layer, score the scan against the CAD and write the run's report; `--synthetic`
     /// records the synthetic reference-cell workload instead.
+    #[command(
+        after_help = "Examples:\n  waam demo\n  waam demo --part cup --layers 2 --no-ir\n  waam demo --synthetic --json"
+    )]
     Demo(DemoArgs),
     /// Inspect, verify and repair event logs.
     #[command(subcommand)]
@@ -73,6 +149,9 @@ enum Command {
     /// running viewer (--connect).
     View(query::ViewArgs),
     /// Slice a mesh or a test part into dense non-planar layers (`/plan/slices`).
+    #[command(
+        after_help = "Examples:\n  waam slice blade --out slices.mcap\n  waam slice part.stl --units in --h 0.2 --spiral --out part-slices.mcap"
+    )]
     Slice(SliceArgs),
     /// Print a part on the virtual cell: slice, plan, program, execute layer by layer, record
     /// every sample, scan; writes runs/<run_id>/session.mcap.
@@ -109,6 +188,8 @@ enum Command {
     Bench(BenchCommand),
     /// Print a shell completion script: `waam completions bash > ~/.local/share/bash-completion/completions/waam`,
     /// `waam completions zsh > ~/.zfunc/_waam`, `waam completions fish > ~/.config/fish/completions/waam.fish`.
+    ///
+    /// Example: waam completions bash
     Completions {
         #[arg(value_enum)]
         shell: clap_complete::Shell,
@@ -129,8 +210,8 @@ struct SliceArgs {
     #[arg(long, default_value_t = 50)]
     neighbours: usize,
     /// Units of the mesh file: mm or in.
-    #[arg(long, default_value = "mm")]
-    units: String,
+    #[arg(long, default_value = "mm", value_parser = one_of::<waam_pipeline::mesh::Units>(&["mm", "in"]))]
+    units: waam_pipeline::mesh::Units,
     /// Join consecutive closed layers into one continuous spiral.
     #[arg(long)]
     spiral: bool,
@@ -153,6 +234,8 @@ struct SliceArgs {
 #[derive(Subcommand, Debug)]
 enum PartCommand {
     /// Write a test part's surface as a mesh (.stl binary, .obj, .ply; --ascii for ASCII STL).
+    ///
+    /// Example: waam part export cup --out cup.stl
     Export {
         name: String,
         #[arg(long)]
@@ -166,6 +249,9 @@ enum PartCommand {
 enum TrackCommand {
     /// Cut the torch template from IR frame N of a run (its edge map and the contact tip),
     /// or make it from a research tool's template image (`--from torch_template.npy`).
+    #[command(
+        after_help = "Examples:\n  waam track template runs/<run_id> --frame 120 --out torch-template.bin\n  waam track template --from torch_template.npy --span-counts 1500"
+    )]
     Template {
         /// A run folder or its session.mcap.
         #[arg(required_unless_present = "from")]
@@ -223,12 +309,17 @@ enum ConvertTo {
 #[derive(Subcommand, Debug)]
 enum LogCommand {
     /// Topics with message and row counts, rates and time spans.
+    ///
+    /// Example: waam log info runs/<run_id>/session.mcap --json
     Info {
         file: PathBuf,
         #[arg(long)]
         json: bool,
     },
     /// Print rows of a topic as a table or JSON lines.
+    #[command(
+        after_help = "Examples:\n  waam log cat run.mcap --topic /weld/state --from 10s --to 12s\n  waam log cat run.mcap --topic /run/event --json"
+    )]
     Cat {
         file: PathBuf,
         /// Topic to print (may be omitted when the log has only one).
@@ -248,6 +339,8 @@ enum LogCommand {
         json: bool,
     },
     /// Verify every record, CRC, index and payload; exit 1 if anything is wrong.
+    ///
+    /// Example: waam log check runs/<run_id>/session.mcap
     Check {
         file: PathBuf,
         #[arg(long)]
@@ -255,6 +348,9 @@ enum LogCommand {
     },
     /// List a log's attachments (the run's cell.toml, materials, part mesh, settings), or
     /// write them out with --extract: `waam log attachments run.mcap --extract cfg/ --name cell.toml`.
+    #[command(
+        after_help = "Examples:\n  waam log attachments run.mcap\n  waam log attachments run.mcap --extract cfg/ --name cell.toml"
+    )]
     Attachments {
         file: PathBuf,
         /// Write the attachments into this folder (made if missing), each under its name.
@@ -268,6 +364,8 @@ enum LogCommand {
     },
     /// Some topics and a window of row time as a log of its own, attachments kept:
     /// `waam log filter run.mcap --topic /weld/state --topic /run/event --from 10s --to 20s --out w.mcap`.
+    ///
+    /// Example: waam log filter run.mcap --topic /weld/state --from 10s --to 20s --out w.mcap
     Filter {
         file: PathBuf,
         /// A topic kept (repeatable; default every topic).
@@ -287,6 +385,9 @@ enum LogCommand {
     },
     /// A log cut into windows of row time (--every 60s) or pieces of about a size (--size 500MB),
     /// each a log of its own with every topic and attachment: `waam log split run.mcap --every 60s --out pieces/`.
+    #[command(
+        after_help = "Examples:\n  waam log split run.mcap --every 60s --out pieces/\n  waam log split run.mcap --size 500MB --out pieces/"
+    )]
     Split {
         file: PathBuf,
         /// The length of each piece's window: `60s`, `500ms`.
@@ -303,6 +404,8 @@ enum LogCommand {
     },
     /// Logs put together in log-time order (a topic keeps one schema; attachments once each):
     /// `waam log merge a.mcap b.mcap --out ab.mcap`.
+    ///
+    /// Example: waam log merge a.mcap b.mcap --out ab.mcap
     Merge {
         #[arg(required = true, num_args = 1..)]
         files: Vec<PathBuf>,
@@ -315,6 +418,8 @@ enum LogCommand {
     /// The run in another tool's schemas: `waam log convert runs/<id> --to foxglove --out run.foxglove.mcap`
     /// writes the cell's frames from the recorded joints, the paths, IR images, point clouds,
     /// events and the weld and tracker signals in Foxglove's own schemas.
+    ///
+    /// Example: waam log convert runs/<run_id> --to foxglove --out run.foxglove.mcap
     Convert {
         /// The run's folder or its session.mcap.
         run: PathBuf,
@@ -335,6 +440,8 @@ enum LogCommand {
         json: bool,
     },
     /// Rebuild a cut-off or damaged log from its complete chunks (the input is kept).
+    ///
+    /// Example: waam log recover runs/<run_id>/session.mcap.part
     Recover {
         file: PathBuf,
         /// Output (default: x.mcap.part -> x.mcap, x.mcap -> x.recovered.mcap).
@@ -348,6 +455,8 @@ enum LogCommand {
 #[derive(Subcommand, Debug)]
 enum BenchCommand {
     /// Write the reference-cell workload as fast as possible; compare with a plain file.
+    ///
+    /// Example: waam bench log --seconds 10 --json
     Log {
         /// Seconds of cell data to write.
         #[arg(long, default_value_t = 10.0)]
@@ -373,6 +482,8 @@ enum BenchCommand {
         json: bool,
     },
     /// Slice the dense blade and the cup; layers/s and points/s, against one thread.
+    ///
+    /// Example: waam bench slice --reps 3 --json
     Slice {
         #[arg(long, default_value_t = 3)]
         reps: usize,
@@ -381,6 +492,9 @@ enum BenchCommand {
     },
     /// Print layers of a part on the virtual cell with every sensor: the multiple of real time,
     /// the recorder's CPU share, resident memory through the print.
+    #[command(
+        after_help = "Examples:\n  waam bench print --part cup --layers 3 --speed 20\n  waam bench print --hours 1 --sim-process --json"
+    )]
     Print {
         /// A test part or a mesh file (a tall one for an hour of printing).
         #[arg(long, default_value = "cup")]
@@ -437,6 +551,8 @@ enum BenchCommand {
     },
     /// Tracker frames per second on recorded 320x240 IR frames (one core), against a pass
     /// that only reads every pixel; ICP and scoring of a 100k-point scan against its CAD.
+    ///
+    /// Example: waam bench track --json
     Track {
         #[arg(long, default_value_t = 3)]
         reps: usize,
@@ -445,6 +561,8 @@ enum BenchCommand {
     },
     /// SQL over synthetic runs: a per-run aggregate from MCAP and from its Parquet export
     /// (against the bare log reader), and a 10-second window of one run.
+    ///
+    /// Example: waam bench sql --runs 50 --minutes 10 --json
     Sql {
         #[arg(long, default_value_t = 50)]
         runs: usize,
@@ -459,7 +577,7 @@ enum BenchCommand {
     /// every part x wire x seed, each printed in every mode; the layer-height RMS error of
     /// each against the truth log, and the median change.
     ///
-    /// Example: waam bench closed-loop --parts cup,bell,blade --materials ER4043,ER70S-6 --seeds 3 --layers 10 --flame-speed --json
+    /// Example: waam bench closed-loop --parts cup,bell --materials ER4043 --seeds 3 --flame-speed
     ClosedLoop {
         #[arg(long, value_delimiter = ',', default_values_t = ["cup".to_string(), "bell".into(), "blade".into()])]
         parts: Vec<String>,
@@ -482,6 +600,8 @@ enum BenchCommand {
         json: bool,
     },
     /// IK solves per second against FK; plan and emit the dense blade and the cup.
+    ///
+    /// Example: waam bench plan --json
     Plan {
         #[arg(long, default_value_t = 3)]
         reps: usize,
@@ -493,6 +613,9 @@ enum BenchCommand {
 fn main() -> ExitCode {
     waam_schemas::log::ipc::quiet_guarded_panics();
     let cli = Cli::parse();
+    let verbosity = if cli.quiet { -1 } else { cli.verbose.min(3) as i8 };
+    let _ = VERBOSITY.set(verbosity);
+    init_logging(verbosity);
     match run(cli) {
         Ok(code) => code,
         Err(e) => {
@@ -630,8 +753,7 @@ fn slice(args: SliceArgs) -> Result<ExitCode> {
     use waam_pipeline::slice::{
         SliceConfig, SliceSummary, slice_source, spiral_warp, write_slices,
     };
-    let units: waam_pipeline::mesh::Units =
-        args.units.parse().map_err(|e: String| anyhow::anyhow!("--units: {e}"))?;
+    let units = args.units;
     let cfg = SliceConfig {
         h_mm: args.h,
         spacing_mm: args.spacing,
@@ -642,7 +764,7 @@ fn slice(args: SliceArgs) -> Result<ExitCode> {
     };
     cfg.validate().map_err(|e| anyhow::anyhow!("--{}", e.to_string().replace("_mm", "")))?;
     let pool = rayon_pool(args.threads)?;
-    let bar = indicatif::ProgressBar::new_spinner();
+    let bar = progress_bar(None);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{spinner} slicing {msg} {elapsed}")
             .expect("valid progress template"),
@@ -712,7 +834,7 @@ fn demo(args: DemoArgs) -> Result<ExitCode> {
         speed: args.speed,
         ..Default::default()
     };
-    let bar = indicatif::ProgressBar::new(1000);
+    let bar = progress_bar(Some(1000));
     bar.set_style(
         indicatif::ProgressStyle::with_template(
             "{spinner} recording [{bar:40}] {percent}% {elapsed}",
@@ -855,5 +977,168 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
         LogCommand::Recover { file, out, json } => {
             stages::show(&waam_schemas::log::recover(&file, out.as_deref())?, json)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Cli;
+    use clap::{CommandFactory, Parser};
+
+    /// Every command a user runs (leaves, and groups that take arguments of their own) with
+    /// its path of names and its long help.
+    fn commands(cmd: &clap::Command, path: &[String], out: &mut Vec<(Vec<String>, String)>) {
+        for sub in cmd.get_subcommands().filter(|s| s.get_name() != "help") {
+            let mut path = path.to_vec();
+            path.push(sub.get_name().to_string());
+            let own_args = sub
+                .get_arguments()
+                .any(|a| !a.is_global_set() && !["help", "version"].contains(&a.get_id().as_str()));
+            if sub.get_subcommands().next().is_none() || own_args {
+                // Unwrapped: an example too long for a terminal's 100 columns is caught below.
+                let help = sub.clone().term_width(10_000).render_long_help().to_string();
+                out.push((path.clone(), help));
+            }
+            commands(sub, &path, out);
+        }
+    }
+
+    /// The shell words of an example line: quoted words kept whole, leading `VAR=value`
+    /// assignments dropped, and nothing from a comment (`  #`), a redirection or a pipe on.
+    fn words(line: &str) -> Vec<String> {
+        let line = line.split("  #").next().unwrap_or(line);
+        let (mut out, mut word, mut quote, mut any) = (Vec::new(), String::new(), None, false);
+        for c in line.chars() {
+            match (quote, c) {
+                (Some(q), c) if c == q => quote = None,
+                (Some(_), c) => word.push(c),
+                (None, '"' | '\'') => (quote, any) = (Some(c), true),
+                (None, c) if c.is_whitespace() => {
+                    if any || !word.is_empty() {
+                        out.push(std::mem::take(&mut word));
+                    }
+                    any = false;
+                }
+                (None, c) => word.push(c),
+            }
+        }
+        if any || !word.is_empty() {
+            out.push(word);
+        }
+        let cut = out.iter().position(|w| [">", "|", "<", "&&"].contains(&w.as_str()));
+        out.truncate(cut.unwrap_or(out.len()));
+        let start = out.iter().position(|w| w == "waam").unwrap_or(out.len());
+        out.split_off(start)
+    }
+
+    /// Every command's `--help` shows how it is run, and every example there parses, to the
+    /// command whose help shows it: an option renamed or removed breaks this test, not a
+    /// user's first try.
+    #[test]
+    fn every_command_has_an_example_that_parses_to_it() {
+        let mut cli = Cli::command();
+        cli.build();
+        let mut all = Vec::new();
+        commands(&cli, &[], &mut all);
+        assert!(all.len() > 30, "{} commands", all.len());
+        let mut missing = Vec::new();
+        for (path, help) in &all {
+            // Not the usage block (`Usage: waam x [OPTIONS]`, one line per form, to a blank).
+            let mut in_usage = false;
+            let lines = help.lines().filter(|l| {
+                in_usage = l.starts_with("Usage:") || (in_usage && !l.trim().is_empty());
+                !in_usage
+            });
+            let examples: Vec<Vec<String>> = lines
+                .filter(|l| {
+                    let w = words(l);
+                    w.len() > path.len() && w[1..=path.len()] == path[..]
+                })
+                .map(|l| {
+                    let wraps = l.trim_end().chars().count() > 100;
+                    assert!(
+                        !wraps,
+                        "`waam {} --help`: an example wider than 100 columns: {l}",
+                        path.join(" ")
+                    );
+                    words(l)
+                })
+                .collect();
+            if examples.is_empty() {
+                missing.push(path.join(" "));
+            }
+            for w in examples {
+                if let Err(e) = Cli::try_parse_from(&w) {
+                    panic!(
+                        "the example `{}` in `waam {} --help` does not parse: {e}",
+                        w.join(" "),
+                        path.join(" ")
+                    );
+                }
+            }
+        }
+        assert!(missing.is_empty(), "no example in the --help of: {}", missing.join(", "));
+    }
+
+    /// Every option (and positional) that lists its values: `(command path, --long or None,
+    /// values)`.
+    fn listed(
+        cmd: &clap::Command,
+        path: &[String],
+        out: &mut Vec<(Vec<String>, Option<String>, Vec<String>)>,
+    ) {
+        for a in cmd.get_arguments().filter(|a| a.get_action().takes_values()) {
+            let values: Vec<String> =
+                a.get_possible_values().iter().map(|v| v.get_name().to_string()).collect();
+            if !values.is_empty() {
+                out.push((path.to_vec(), a.get_long().map(str::to_string), values));
+            }
+        }
+        for sub in cmd.get_subcommands().filter(|s| s.get_name() != "help") {
+            let mut path = path.to_vec();
+            path.push(sub.get_name().to_string());
+            listed(sub, &path, out);
+        }
+    }
+
+    /// Every value an option lists in `--help` is one its parser takes (the list and the
+    /// type's own `FromStr` agree), and a value not listed is refused naming those that are.
+    #[test]
+    fn every_listed_value_of_every_option_parses_and_others_are_refused() {
+        use clap::error::ErrorKind;
+        let mut cli = Cli::command();
+        cli.build();
+        let mut all = Vec::new();
+        listed(&cli, &[], &mut all);
+        let names: Vec<_> = all.iter().map(|(p, l, _)| format!("{} {l:?}", p.join(" "))).collect();
+        assert!(all.len() >= 8, "{names:?}");
+        let argv = |path: &[String], long: &Option<String>, v: &str| {
+            let mut a = vec!["waam".to_string()];
+            a.extend(path.iter().cloned());
+            a.extend(long.iter().map(|l| format!("--{l}")));
+            a.push(v.to_string());
+            a
+        };
+        for (path, long, values) in &all {
+            for v in values {
+                if let Err(e) = Cli::try_parse_from(argv(path, long, v))
+                    && matches!(e.kind(), ErrorKind::InvalidValue | ErrorKind::ValueValidation)
+                {
+                    panic!("waam {} {long:?} {v}: {e}", path.join(" "));
+                }
+            }
+            let e = Cli::try_parse_from(argv(path, long, "nope")).expect_err("nope refused");
+            assert_eq!(e.kind(), ErrorKind::InvalidValue, "{e}");
+            let text = e.to_string();
+            assert!(values.iter().all(|v| text.contains(v.as_str())), "{text}");
+        }
+    }
+
+    #[test]
+    fn example_lines_split_as_a_shell_would() {
+        let w = words(r#"  WAAM_X=1 waam sql "SELECT 1" --runs 'a b' > out.csv  # a comment"#);
+        assert_eq!(w, ["waam", "sql", "SELECT 1", "--runs", "a b"]);
+        assert_eq!(words("Example: waam log info run.mcap"), ["waam", "log", "info", "run.mcap"]);
+        assert!(words("no command here").is_empty());
     }
 }

@@ -12,6 +12,11 @@ use waam_analysis::export::export;
 use waam_analysis::sql::{Format, SqlSession, schema_text, write_file, write_text};
 
 #[derive(Args, Debug)]
+#[command(after_help = "Examples:
+  waam sql \"SELECT run_id, COUNT(*) AS n FROM weld_state GROUP BY run_id\"
+  waam sql --schema                                   # the tables and their columns
+  waam sql \"SELECT * FROM runs\" --format csv --out runs.csv
+  waam sql \"SELECT AVG(current_a) FROM current_samples\" --runs lake/   # a Parquet export")]
 pub struct SqlArgs {
     /// One read-only query (SELECT, WITH, EXPLAIN, SHOW TABLES). Tables: one per topic
     /// (`/weld/state` -> `weld_state`) with `run_id` and `t` added, `replay_*`, and `runs`.
@@ -19,9 +24,10 @@ pub struct SqlArgs {
     /// Runs: a folder of run folders, one run folder, an .mcap file, or a Parquet export.
     #[arg(long, default_value = "runs")]
     runs: PathBuf,
-    /// table, csv, json (an array of objects) or parquet (needs --out).
-    #[arg(long, default_value = "table")]
-    format: String,
+    /// table, csv, json (one array of objects), jsonl (JSON lines: an object per row) or
+    /// parquet (needs --out).
+    #[arg(long, default_value = "table", value_parser = crate::one_of::<Format>(&["table", "csv", "json", "jsonl", "parquet"]))]
+    format: Format,
     /// Write the answer to this file (written whole or not at all).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -31,7 +37,7 @@ pub struct SqlArgs {
 }
 
 pub fn sql_cmd(args: SqlArgs) -> Result<ExitCode> {
-    let format: Format = args.format.parse()?;
+    let format = args.format;
     let session = SqlSession::open(&args.runs)?;
     let mut stdout = std::io::stdout().lock();
     if args.schema {
@@ -45,7 +51,7 @@ pub fn sql_cmd(args: SqlArgs) -> Result<ExitCode> {
     match &args.out {
         Some(path) => {
             write_file(&answer, format, path)?;
-            eprintln!("wrote {} row(s) to {}", answer.num_rows(), path.display());
+            status!("wrote {} row(s) to {}", answer.num_rows(), path.display());
         }
         None => {
             let mut buf = Vec::new();
@@ -113,6 +119,10 @@ fn write_out(out: &mut dyn Write, text: &str) -> Result<()> {
 
 #[derive(Args, Debug)]
 #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+#[command(after_help = "Examples:
+  waam export runs --parquet lake/                    # every run, a folder per table
+  waam export runs/<run_id> --wav mic.wav
+  waam export runs/<run_id> --ir-png frames/ --colormap viridis")]
 pub struct ExportArgs {
     #[command(subcommand)]
     format: Option<ExportFormat>,
@@ -213,9 +223,11 @@ pub fn bench_sql_cmd(runs: usize, minutes: f64, reps: usize, json: bool) -> Resu
     let runs_dir = dir.join("runs");
     let t = Instant::now();
     let paths = waam_ingest::synthetic::record_sql_bench_runs(&runs_dir, runs, minutes, |i| {
-        eprint!("\rrecorded {i}/{runs} synthetic runs of {minutes} min")
+        if !crate::quiet() {
+            eprint!("\rrecorded {i}/{runs} synthetic runs of {minutes} min")
+        }
     })?;
-    eprintln!();
+    status!();
     let record = (t.elapsed().as_secs_f64(), minutes);
     let report =
         waam_analysis::bench::sql_bench(&runs_dir, &paths, &dir.join("lake"), reps, record)?;
@@ -232,6 +244,9 @@ impl Drop for Cleanup {
 }
 
 #[derive(Args, Debug)]
+#[command(after_help = "Examples:
+  waam report runs/<run_id>                           # <run>/artifacts/report/report.md
+  waam report --compare runs/ --out compare.md")]
 pub struct ReportArgs {
     /// The run (a run folder or its session.mcap); with --compare, any number of runs or
     /// folders of runs.
@@ -254,7 +269,7 @@ pub fn report_cmd(args: ReportArgs) -> Result<ExitCode> {
             println!("{}", serde_json::to_string_pretty(&figures)?);
         } else if let Some(out) = &args.out {
             std::fs::write(out, md).with_context(|| format!("{}", out.display()))?;
-            eprintln!("wrote {} ({} runs)", out.display(), figures.len());
+            status!("wrote {} ({} runs)", out.display(), figures.len());
         } else {
             let _ = std::io::stdout().lock().write_all(md.as_bytes());
         }
@@ -273,6 +288,10 @@ pub fn report_cmd(args: ReportArgs) -> Result<ExitCode> {
 }
 
 #[derive(Args, Debug)]
+#[command(after_help = "Examples:
+  waam view runs/<run_id>                             # writes <run>/artifacts/<run_id>.rrd
+  waam view runs/<run_id> --connect                   # to a running `rerun` viewer
+  waam view plan.mcap                                 # a plan's motion, before printing")]
 pub struct ViewArgs {
     /// A run folder (or its session.mcap), or a plan file from `waam plan`.
     path: PathBuf,

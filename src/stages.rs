@@ -13,6 +13,9 @@ use waam_schemas::config::{CellConfig, MaterialTable};
 use waam_schemas::log::LogReader;
 
 #[derive(Args, Debug)]
+#[command(after_help = "Examples:
+  waam plan slices.mcap --material ER4043 --layers 10 --out plan.mcap
+  waam plan slices.mcap --cell lab.toml --config plan.toml --no-monitor")]
 pub struct PlanArgs {
     /// A slice file from `waam slice`.
     slices: PathBuf,
@@ -87,6 +90,10 @@ pub fn plan_cmd(args: PlanArgs) -> Result<ExitCode> {
 
 #[derive(Args, Debug)]
 #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+#[command(after_help = "Examples:
+  waam program plan.mcap --out jobs/                  # Yaskawa INFORM, a job per layer
+  waam program plan.mcap --dialect rapid --out rapid/
+  waam program check jobs/*.JBI --jobs jobs/")]
 pub struct ProgramArgs {
     #[command(subcommand)]
     action: Option<ProgramAction>,
@@ -95,8 +102,8 @@ pub struct ProgramArgs {
     plan: Option<PathBuf>,
     /// inform (Yaskawa .JBI), rapid (ABB .mod), fanuc (TP .LS) or script (the universal
     /// motion script .wms).
-    #[arg(long, default_value = "inform")]
-    dialect: String,
+    #[arg(long, default_value = "inform", value_parser = crate::one_of::<Dialect>(&["inform", "rapid", "fanuc", "script"]))]
+    dialect: Dialect,
     /// Output folder (created if needed).
     #[arg(long, required = true)]
     out: Option<PathBuf>,
@@ -145,8 +152,7 @@ pub fn program_cmd(args: ProgramArgs) -> Result<ExitCode> {
     let (Some(plan_path), Some(out)) = (args.plan.clone(), args.out.clone()) else {
         bail!("waam program: give a plan and --out, or `check <job.JBI>...`");
     };
-    let dialect: Dialect =
-        args.dialect.parse().map_err(|e: String| anyhow::anyhow!("--dialect: {e}"))?;
+    let dialect = args.dialect;
     let date = match args.date {
         Some(d) => d,
         None => {
@@ -169,6 +175,9 @@ pub fn program_cmd(args: ProgramArgs) -> Result<ExitCode> {
 
 #[derive(Args, Debug)]
 #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+#[command(after_help = "Examples:
+  waam calibrate runs/<run_id> --out cell.toml --tcp  # bases (and the TCP) from motion capture
+  waam calibrate --ph ../shared/data/research/kinematics/MA2010_0516 --robot r1")]
 pub struct CalibrateArgs {
     #[command(subcommand)]
     action: Option<CalibrateAction>,
@@ -180,8 +189,6 @@ pub struct CalibrateArgs {
     /// layout), or a run with /robot/joint_state and /mocap/markers (its `<robot>_tool` body).
     /// Fitted on alternate blocks of 50 rows, scored on the others; with --out, the chain is
     /// written into the cell.
-    ///
-    /// Example: waam calibrate --ph ../shared/data/research/kinematics/MA2010_0516 --robot r1 --out cell.toml
     #[arg(long, value_name = "FOLDER|RUN")]
     ph: Option<PathBuf>,
     /// The robot --ph calibrates.
@@ -297,6 +304,11 @@ pub fn bench_plan_cmd(reps: usize, json: bool) -> Result<ExitCode> {
 }
 
 #[derive(Args, Debug)]
+#[command(after_help = "Examples:
+  waam print --part cup --layers 4                    # the embedded virtual cell, 5x
+  waam print --part bell --material ER70S-6 --open-loop --seed 2
+  waam print --part part.stl --config stages.toml --json
+  waam print --part blade --cell lab.toml --speed 1   # the cell lab.toml points at")]
 pub struct PrintArgs {
     /// A test part (blade, cup, bell, funnel, diamond) or a mesh file.
     #[arg(long, default_value = "blade")]
@@ -400,6 +412,9 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
 }
 
 #[derive(Args, Debug)]
+#[command(after_help = "Examples:
+  waam sim --speed 5 --seconds 600                    # on the cell.toml ports
+  waam sim --ephemeral-ports --no-ir --truth truth.mcap")]
 pub struct SimArgs {
     /// Cell configuration: the addresses and ports served (default: the reference cell).
     #[arg(long)]
@@ -473,6 +488,9 @@ pub fn sim_cmd(args: SimArgs) -> Result<ExitCode> {
 }
 
 #[derive(Args, Debug)]
+#[command(after_help = "Examples:
+  waam record --cell lab.toml --duration 600          # ten minutes, then the log closed
+  waam record --cell lab.toml --no-ir --json          # until Ctrl-C")]
 pub struct RecordArgs {
     /// The cell to record (its devices' addresses).
     #[arg(long)]
@@ -521,7 +539,7 @@ pub fn print_and_report(
     json: bool,
     evaluate_and_report: bool,
 ) -> Result<ExitCode> {
-    let bar = indicatif::ProgressBar::new(1);
+    let bar = crate::progress_bar(Some(1));
     bar.set_style(
         indicatif::ProgressStyle::with_template(
             "{spinner} printing [{bar:40}] layer {pos}/{len} {msg} {elapsed}",
@@ -562,7 +580,7 @@ pub fn print_and_report(
 /// run's report. Lines go to stderr under `--json` (stdout holds one JSON object).
 fn evaluate_and_write_report(session: &Path, json: bool) -> Result<()> {
     use waam_pipeline::evaluate::{EvaluateConfig, EvaluationRecord, evaluate_source};
-    let say = |s: String| if json { eprintln!("{s}") } else { println!("{s}") };
+    let say = |s: String| if json { status!("{s}") } else { println!("{s}") };
     let record = EvaluationRecord { part: None, config: EvaluateConfig::default() };
     let r = evaluate_source(session, &record, None, 0)?;
     let (summary, out) = (&r.summary, &r.out);
@@ -681,6 +699,10 @@ pub fn load_cell(path: Option<&std::path::Path>) -> Result<CellConfig> {
 }
 
 #[derive(Args, Debug)]
+#[command(after_help = "Examples:
+  waam evaluate runs/<run_id>                         # the run's scan against its own part
+  waam evaluate scan.stl --part cup --out cup-eval.mcap
+  waam evaluate runs/<run_id> --config evaluate.toml --json")]
 pub struct EvaluateArgs {
     /// A run folder (runs/<run_id>), its session.mcap, or a scan mesh (.stl, .obj, .ply).
     source: PathBuf,
@@ -742,7 +764,7 @@ pub struct ReplayArgs {
     /// A run folder or its session.mcap; with --all, a folder of runs.
     run: PathBuf,
     /// The stage to re-run.
-    #[arg(long, value_parser = |s: &str| s.parse::<waam_pipeline::replay::Stage>())]
+    #[arg(long, value_parser = crate::one_of::<waam_pipeline::replay::Stage>(&["track", "evaluate"]))]
     stage: waam_pipeline::replay::Stage,
     /// Settings put over the recorded ones (TOML: the stage's config keys at the top or
     /// under `[track]`/`[evaluate]`); keys not given keep their recorded values.

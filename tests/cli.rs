@@ -865,6 +865,16 @@ fn sql_queries_runs_refuses_writes_and_exports_parquet() {
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v[0]["status"], "complete");
+    // JSON lines: the same rows as the array, an object a line.
+    let q = "SELECT * FROM weld_state ORDER BY t";
+    let array = waam(&["sql", q, "--format", "json"], dir.path());
+    let lines = waam(&["sql", q, "--format", "jsonl"], dir.path());
+    assert!(lines.status.success(), "{}", stderr(&lines));
+    let array: Vec<serde_json::Value> = serde_json::from_str(&stdout(&array)).unwrap();
+    let lines: Vec<serde_json::Value> =
+        stdout(&lines).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), rows.len());
+    assert_eq!(lines, array);
     let o = waam(&["sql", "--schema"], dir.path());
     assert!(
         stdout(&o).contains("weld_state") && stdout(&o).contains("current_a"),
@@ -895,6 +905,15 @@ fn sql_queries_runs_refuses_writes_and_exports_parquet() {
         dir.path(),
     );
     assert!(o.status.success() && dir.path().join("w.parquet").exists(), "{}", stderr(&o));
+    let n = rows.len();
+    assert_eq!(stderr(&o), format!("wrote {n} row(s) to w.parquet\n"), "the status line");
+    // -q: the same file, no status line.
+    let o = waam(
+        &["sql", "-q", "SELECT * FROM weld_state", "--format", "parquet", "--out", "w2.parquet"],
+        dir.path(),
+    );
+    assert!(o.status.success() && dir.path().join("w2.parquet").exists(), "{}", stderr(&o));
+    assert_eq!(stderr(&o), "", "-q says nothing on success");
     let o = waam(&["export", "runs", "--parquet", "lake"], dir.path());
     assert!(o.status.success(), "{}", stderr(&o));
     let o = waam(
@@ -2014,13 +2033,26 @@ fn print_takes_its_stage_settings_from_a_run_file_and_records_them() {
     )
     .unwrap();
     let args = ["print", "--part", "cup", "--layers", "1", "--no-ir", "--no-scan"];
+    // With -v (the run's events on stderr as they are recorded): stdout is the JSON alone.
     let o = waam(
-        &[&args[..], &["--config", "run.toml", "--flame-speed", "--json"]].concat(),
+        &[&["-v"], &args[..], &["--config", "run.toml", "--flame-speed", "--json"]].concat(),
         dir.path(),
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     let session = LogReader::open(dir.path().join(v["path"].as_str().unwrap())).unwrap();
+    let said = stderr(&o);
+    let events: Vec<waam_schemas::rows::RunEvent> = session.read_rows(TimeRange::ALL).unwrap();
+    assert!(events.len() >= 6, "{events:?}");
+    for e in &events {
+        let line = said
+            .lines()
+            .find(|l| l.ends_with(&format!("{:?} {}: {}", e.kind, e.source, e.message)));
+        let line = line.unwrap_or_else(|| panic!("{e:?} not said on stderr:\n{said}"));
+        use waam_schemas::rows::RunEventKind as K;
+        let level = if matches!(e.kind, K::Fault | K::Gap) { "WARN" } else { "INFO" };
+        assert!(line.trim_start().starts_with(level), "{line}");
+    }
     let rows: Vec<LayerWaypoint> = session.read_rows(TimeRange::ALL).unwrap();
     assert!(!rows.is_empty());
     assert!(rows.iter().all(|w| w.travel_speed_mm_per_s == 9.0), "{:?}", rows[0]);
@@ -2036,8 +2068,10 @@ fn print_takes_its_stage_settings_from_a_run_file_and_records_them() {
     // An unknown key: named with its file, and no run made.
     std::fs::write(dir.path().join("bad.toml"), "[plan]\nleadin_mm = 2.0\n").unwrap();
     let before = std::fs::read_dir(dir.path().join("runs")).unwrap().count();
-    let o = waam(&[&args[..], &["--config", "bad.toml"]].concat(), dir.path());
+    // -q says no more than the error.
+    let o = waam(&[&["-q"], &args[..], &["--config", "bad.toml"]].concat(), dir.path());
     let e = stderr(&o);
     assert!(!o.status.success() && e.contains("bad.toml") && e.contains("leadin_mm"), "{e}");
+    assert_eq!(e.lines().count(), 1, "{e}");
     assert_eq!(std::fs::read_dir(dir.path().join("runs")).unwrap().count(), before);
 }

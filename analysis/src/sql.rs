@@ -41,7 +41,10 @@ pub const EXPORT_MARKER: &str = "waam-export.json";
 pub enum Format {
     Table,
     Csv,
+    /// One JSON array of row objects.
     Json,
+    /// JSON lines: an object per row, a line each (a stream a reader can take row by row).
+    JsonLines,
     Parquet,
 }
 
@@ -52,10 +55,11 @@ impl std::str::FromStr for Format {
             "table" => Ok(Format::Table),
             "csv" => Ok(Format::Csv),
             "json" => Ok(Format::Json),
+            "jsonl" => Ok(Format::JsonLines),
             "parquet" => Ok(Format::Parquet),
-            _ => {
-                Err(Error::Invalid(format!("--format {s:?}: expected table, csv, json or parquet")))
-            }
+            _ => Err(Error::Invalid(format!(
+                "--format {s:?}: expected table, csv, json, jsonl or parquet"
+            ))),
         }
     }
 }
@@ -443,6 +447,13 @@ pub fn write_text(answer: &Answer, format: Format, out: &mut dyn Write) -> Resul
         }
         Format::Json => {
             let mut w = datafusion::arrow::json::ArrayWriter::new(out);
+            for b in &answer.batches {
+                w.write(b).map_err(|e| Error::Invalid(e.to_string()))?;
+            }
+            w.finish().map_err(|e| Error::Invalid(e.to_string()))?;
+        }
+        Format::JsonLines => {
+            let mut w = datafusion::arrow::json::LineDelimitedWriter::new(out);
             for b in &answer.batches {
                 w.write(b).map_err(|e| Error::Invalid(e.to_string()))?;
             }

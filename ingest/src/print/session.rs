@@ -347,20 +347,40 @@ impl Session {
         if let Some(st) = self.stage.as_ref() {
             st.event(kind, t, layer)?;
         }
-        Ok(self.log.event_blocking(RunEvent {
+        self.write_event(RunEvent {
             t_ns: t,
             kind,
             source: source.into(),
             layer,
             message,
             ..Default::default()
-        })?)
+        })
+    }
+
+    /// Writes a run event to the log, and says it on stderr with `waam -v` (faults and gaps
+    /// as warnings), as it is recorded.
+    fn write_event(&mut self, e: RunEvent) -> Result<()> {
+        let t_s = (e.t_ns - self.t0) as f64 * 1e-9;
+        let layer = e.layer.map_or_else(|| "-".to_string(), |l| l.to_string());
+        let (kind, source, message) = (e.kind, &e.source, &e.message);
+        if matches!(kind, RunEventKind::Fault | RunEventKind::Gap) {
+            tracing::warn!("{t_s:.3} s, layer {layer}: {kind:?} {source}: {message}");
+        } else {
+            tracing::info!("{t_s:.3} s, layer {layer}: {kind:?} {source}: {message}");
+        }
+        Ok(self.log.event_blocking(e)?)
     }
 
     /// An HSES command, its reply checked: a refusal or no answer is an error naming the
     /// controller's code.
     pub fn hses(&mut self, request: Request) -> Result<ReplyBody> {
-        self.drivers.hses.call(request, HSES_TIMEOUT)
+        let what = request.kind();
+        let reply = self.drivers.hses.call(request, HSES_TIMEOUT);
+        match &reply {
+            Ok(_) => tracing::debug!("hses {what}: done"),
+            Err(e) => tracing::debug!("hses {what}: {e}"),
+        }
+        reply
     }
 
     /// One poll of every driver; a trip if an interlock fired.
@@ -434,7 +454,7 @@ impl Session {
                 SequenceEvent::Gap { missing, first_missing_ms, .. } => {
                     let first =
                         self.feedback_clock.to_host(i64::from(first_missing_ms) * 1_000_000);
-                    self.log.event_blocking(RunEvent {
+                    self.write_event(RunEvent {
                         t_ns: first,
                         kind: RunEventKind::Gap,
                         source: "feedback driver".into(),
@@ -703,7 +723,7 @@ impl Session {
             events.extend(w.watch.check(now_s));
         }
         for e in events {
-            self.log.event_blocking(watch_event(t0, self.state.layer, &e))?;
+            self.write_event(watch_event(t0, self.state.layer, &e))?;
         }
         Ok(())
     }
@@ -904,7 +924,7 @@ impl Session {
         // Every recorded frame is seen by the tracker, as on a replay.
         self.feed_tracker(true)?;
         for e in events {
-            self.log.event_blocking(watch_event(t0, self.state.layer, &e))?;
+            self.write_event(watch_event(t0, self.state.layer, &e))?;
         }
         Ok(())
     }
