@@ -718,7 +718,7 @@ fn replay_of_the_tracker_is_bit_identical_and_a_changed_setting_is_a_regression(
     assert!(stderr(&o).contains("bad.toml") && stderr(&o).contains("gain"), "{}", stderr(&o));
     let o = waam(&["replay", &run, "--stage", "paint"], dir.path());
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("track or evaluate"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("[possible values: track, evaluate]"), "{}", stderr(&o));
     // The demo evaluated the run: the evaluator replays without a difference.
     let o = waam(&["replay", &run, "--stage", "evaluate"], dir.path());
     assert!(o.status.success() && stdout(&o).contains("IDENTICAL"), "{}{}", stdout(&o), stderr(&o));
