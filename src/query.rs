@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use waam_analysis::export::export;
+use waam_analysis::export::export_to;
 use waam_analysis::sql::{Format, SqlSession, schema_text, write_file, write_text};
 
 #[derive(Args, Debug)]
@@ -21,7 +21,8 @@ pub struct SqlArgs {
     /// One read-only query (SELECT, WITH, EXPLAIN, SHOW TABLES). Tables: one per topic
     /// (`/weld/state` -> `weld_state`) with `run_id` and `t` added, `replay_*`, and `runs`.
     query: Option<String>,
-    /// Runs: a folder of run folders, one run folder, an .mcap file, or a Parquet export.
+    /// Runs: a folder of run folders, one run folder, an .mcap file, or a Parquet export
+    /// (a folder, or an object-store prefix such as `s3://bucket/lake`).
     #[arg(long, default_value = "runs")]
     runs: PathBuf,
     /// table, csv, json (one array of objects), jsonl (JSON lines: an object per row) or
@@ -38,7 +39,7 @@ pub struct SqlArgs {
 
 pub fn sql_cmd(args: SqlArgs) -> Result<ExitCode> {
     let format = args.format;
-    let session = SqlSession::open(&args.runs)?;
+    let session = SqlSession::open_location(&args.runs.to_string_lossy())?;
     let mut stdout = std::io::stdout().lock();
     if args.schema {
         write_out(&mut stdout, &schema_text(&session))?;
@@ -82,7 +83,8 @@ pub struct ServeArgs {
     /// `authorization: Bearer <token>`). Port 0 picks a free one, printed at the start.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = waam_analysis::flight::DEFAULT_ADDR, required = true)]
     flight_sql: Option<String>,
-    /// Runs: a folder of run folders, one run folder, an .mcap file, or a Parquet export.
+    /// Runs: a folder of run folders, one run folder, an .mcap file, or a Parquet export
+    /// (a folder, or an object-store prefix such as `s3://bucket/lake`).
     #[arg(long, default_value = "runs")]
     runs: PathBuf,
 }
@@ -96,7 +98,7 @@ pub fn serve_cmd(args: ServeArgs) -> Result<ExitCode> {
     let token = std::env::var(TOKEN_VAR).ok();
     // Refused before anything is opened or bound.
     check_bind(addr, token.as_deref())?;
-    let session = SqlSession::open(&args.runs)?;
+    let session = SqlSession::open_location(&args.runs.to_string_lossy())?;
     let listener = std::net::TcpListener::bind(addr)
         .with_context(|| format!("--flight-sql {addr}: cannot listen"))?;
     let at = listener.local_addr()?;
@@ -129,7 +131,8 @@ pub struct ExportArgs {
     /// Runs: a folder of run folders, one run folder or an .mcap file.
     #[arg(required = true)]
     runs: Option<PathBuf>,
-    /// The export's folder (must not exist): `<table>/run_id=<id>/part-0.parquet`.
+    /// The export's folder (must not exist), or an object-store prefix (`s3://bucket/lake`,
+    /// which must be empty; credentials from AWS_* variables): `<table>/run_id=<id>/part-0.parquet`.
     #[arg(long, required_unless_present_any = ["wav", "ir_png"], conflicts_with_all = ["wav", "ir_png"])]
     parquet: Option<PathBuf>,
     /// One run's microphone as a mono 32-bit float WAV at its recorded rate (gaps in the
@@ -198,7 +201,7 @@ pub fn export_cmd(args: ExportArgs) -> Result<ExitCode> {
     };
     let session = SqlSession::open(&runs)?;
     let t = Instant::now();
-    let report = export(&session, &parquet)?;
+    let report = export_to(&session, &parquet.to_string_lossy())?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -223,7 +226,7 @@ pub fn bench_sql_cmd(runs: usize, minutes: f64, reps: usize, json: bool) -> Resu
     let runs_dir = dir.join("runs");
     let t = Instant::now();
     let paths = waam_ingest::synthetic::record_sql_bench_runs(&runs_dir, runs, minutes, |i| {
-        if !crate::quiet() {
+        if crate::verbosity() == 0 {
             eprint!("\rrecorded {i}/{runs} synthetic runs of {minutes} min")
         }
     })?;

@@ -2075,3 +2075,139 @@ fn print_takes_its_stage_settings_from_a_run_file_and_records_them() {
     assert_eq!(e.lines().count(), 1, "{e}");
     assert_eq!(std::fs::read_dir(dir.path().join("runs")).unwrap().count(), before);
 }
+
+/// An S3-compatible server for a test: `moto_server` (the `moto` Python package's) on a free
+/// loopback port, stopped when dropped; `None` where it is not installed.
+struct MotoServer {
+    child: std::process::Child,
+    endpoint: String,
+}
+
+impl MotoServer {
+    fn start() -> Option<MotoServer> {
+        let port = std::net::TcpListener::bind("127.0.0.1:0").ok()?.local_addr().ok()?.port();
+        let child = Command::new("moto_server")
+            .args(["-H", "127.0.0.1", "-p", &port.to_string()])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .ok()?;
+        let mut server = MotoServer { child, endpoint: format!("http://127.0.0.1:{port}") };
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            let exited = server.child.try_wait().unwrap();
+            assert!(exited.is_none(), "moto_server exited before it listened: {exited:?}");
+            assert!(std::time::Instant::now() < deadline, "moto_server did not listen in 30 s");
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        Some(server)
+    }
+
+    /// A PUT of `body` at `path` (a bucket, or an object in one; moto takes unsigned requests).
+    fn put(&self, path: &str, body: &[u8]) {
+        use std::io::{Read, Write};
+        let host = self.endpoint.trim_start_matches("http://");
+        let mut s = std::net::TcpStream::connect(host).unwrap();
+        s.set_read_timeout(Some(std::time::Duration::from_secs(10))).unwrap();
+        let n = body.len();
+        write!(s, "PUT /{path} HTTP/1.1\r\nHost: {host}\r\nContent-Length: {n}\r\nConnection: close\r\n\r\n")
+            .unwrap();
+        s.write_all(body).unwrap();
+        let mut reply = String::new();
+        let _ = s.read_to_string(&mut reply);
+        let status = reply.split_whitespace().nth(1);
+        assert_eq!(status, Some("200"), "PUT /{path}: {reply}");
+    }
+
+    /// `waam` with the standard AWS variables pointing at this server.
+    fn waam(&self, args: &[&str], cwd: &Path) -> Output {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_waam"));
+        // None of the caller's own AWS settings (AWS_ENDPOINT_URL_S3 would win over ours).
+        for (k, _) in std::env::vars_os() {
+            if k.to_string_lossy().starts_with("AWS_") {
+                cmd.env_remove(k);
+            }
+        }
+        let out = cmd
+            .args(args)
+            .current_dir(cwd)
+            .env("AWS_ACCESS_KEY_ID", "testing")
+            .env("AWS_SECRET_ACCESS_KEY", "testing")
+            .env("AWS_REGION", "us-east-1")
+            .env("AWS_ENDPOINT_URL", &self.endpoint)
+            .env("AWS_ALLOW_HTTP", "true")
+            .output()
+            .expect("waam runs");
+        assert!(!stderr(&out).contains("panicked"), "waam {args:?} panicked: {}", stderr(&out));
+        out
+    }
+}
+
+impl Drop for MotoServer {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The lake on object storage (issue 18.2): `waam export --parquet s3://...` uploads the
+/// export to an S3-compatible server started on loopback (moto_server), and `waam sql --runs
+/// s3://...` answers the per-run and per-layer aggregates and a join with the same rows as
+/// over the local export. A prefix that holds objects is refused, as are a prefix that is not
+/// an export and the schemes not built in. Skipped, saying so, where moto_server is missing.
+#[test]
+fn a_parquet_lake_on_s3_answers_as_the_local_one() {
+    let _one = alone();
+    let Some(s3) = MotoServer::start() else {
+        eprintln!("skipped: moto_server (pip install 'moto[server]') is not installed");
+        return;
+    };
+    s3.put("waam-lab", b"");
+    let dir = tempfile::tempdir().unwrap();
+    demo(dir.path());
+    let o = waam(&["export", "runs", "--parquet", "lake"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let url = "s3://waam-lab/cell-1/lake";
+    let o = s3.waam(&["export", "runs", "--parquet", url, "--json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["dir"], format!("{url}/"));
+    assert!(v["files"].as_u64().unwrap() >= 5 && v["rows"].as_u64().unwrap() > 1000, "{v}");
+    for q in [
+        "SELECT run_id, COUNT(*) AS n, MAX(current_a) AS a, MAX(t) AS last FROM weld_state GROUP BY run_id ORDER BY run_id",
+        "SELECT layer, kind, COUNT(*) AS n FROM run_event GROUP BY layer, kind ORDER BY layer, kind",
+        "SELECT r.part, COUNT(*) AS n, MIN(w.voltage_v) AS v FROM weld_state w JOIN runs r ON r.run_id = w.run_id GROUP BY r.part ORDER BY r.part",
+    ] {
+        let local = waam(&["sql", q, "--runs", "lake", "--format", "csv"], dir.path());
+        let remote = s3.waam(&["sql", q, "--runs", url, "--format", "csv"], dir.path());
+        assert!(local.status.success() && remote.status.success(), "{q}: {}", stderr(&remote));
+        assert!(stdout(&local).lines().count() >= 2, "{q}: {}", stdout(&local));
+        assert_eq!(stdout(&remote), stdout(&local), "{q}");
+    }
+    // An export onto a prefix that holds objects is refused; the one there still answers.
+    let o = s3.waam(&["export", "runs", "--parquet", url], dir.path());
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("already holds an export"), "{}", stderr(&o));
+    let q = "SELECT COUNT(*) AS n FROM weld_state";
+    let o = s3.waam(&["sql", q, "--runs", url, "--format", "csv"], dir.path());
+    assert_eq!(
+        stdout(&o),
+        stdout(&waam(&["sql", q, "--runs", "lake", "--format", "csv"], dir.path()))
+    );
+    // A prefix with a table's file but no marker (an export cut off before its end) is not
+    // taken for an export, nor exported onto.
+    s3.put("waam-lab/cut/lake/weld_state/run_id=x/part-0.parquet", b"PAR1");
+    let o = s3.waam(&["export", "runs", "--parquet", "s3://waam-lab/cut/lake"], dir.path());
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("no marker"), "{}", stderr(&o));
+    // Not an export, and schemes not built in: named, exit 2.
+    for (bad, why) in [
+        ("s3://waam-lab/cut/lake", "not a waam Parquet export"),
+        ("s3://waam-lab/nothing", "not a waam Parquet export"),
+        ("gs://b/lake", "gcp"),
+    ] {
+        let o = s3.waam(&["sql", q, "--runs", bad], dir.path());
+        assert_eq!(o.status.code(), Some(2), "{bad}");
+        assert!(stderr(&o).contains(bad) && stderr(&o).contains(why), "{}", stderr(&o));
+    }
+}

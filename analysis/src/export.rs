@@ -54,6 +54,44 @@ fn partition_value(run_id: &str) -> Result<&str> {
     }
 }
 
+/// Exports every table of `session` (over runs) to `location`: a local folder ([`export`]) or
+/// an object-store prefix (`s3://bucket/prefix`, which must hold nothing yet): written to a
+/// local scratch folder, then uploaded file by file with the marker last, so that a reader
+/// never takes a half-uploaded prefix for an export; on a failure what was uploaded is
+/// removed.
+pub fn export_to(session: &SqlSession, location: &str) -> Result<ExportReport> {
+    let Some(remote) = crate::remote::Remote::parse(location)? else {
+        return export(session, Path::new(location));
+    };
+    // Two exports started at once onto one empty prefix both pass this check (S3 has no
+    // rename to make the marker's write exclusive): one prefix per export.
+    if !session.block_on(remote.is_empty())? {
+        let what = if session.block_on(remote.exists(EXPORT_MARKER))? {
+            "an export"
+        } else {
+            "objects but no marker (an export cut off before its end? remove them)"
+        };
+        return Err(Error::Invalid(format!(
+            "{}: already holds {what}; export into a new prefix (nothing was written)",
+            remote.url
+        )));
+    }
+    let scratch = tempfile::tempdir()
+        .map_err(|e| Error::Invalid(format!("a scratch folder for the export: {e}")))?;
+    let result = (|| {
+        let local = scratch.path().join("lake");
+        let mut report = export(session, &local)?;
+        let mut files = crate::remote::files_under(&local)?;
+        files.retain(|f| f != EXPORT_MARKER);
+        files.push(EXPORT_MARKER.to_string());
+        session.block_on(remote.upload(&local, &files))?;
+        report.dir = PathBuf::from(&remote.url);
+        Ok(report)
+    })();
+    drop(scratch);
+    result
+}
+
 /// Exports every table of `session` (over runs) to `out`.
 pub fn export(session: &SqlSession, out: &Path) -> Result<ExportReport> {
     let catalog = session

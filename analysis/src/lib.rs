@@ -17,6 +17,7 @@ pub mod error;
 pub mod export;
 pub mod flight;
 pub mod media;
+pub mod remote;
 pub mod report;
 pub mod sql;
 pub mod table;

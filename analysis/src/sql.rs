@@ -156,22 +156,65 @@ impl SqlSession {
         })
     }
 
+    /// Opens `location`: an object-store URL (`s3://bucket/prefix`, a Parquet export there:
+    /// [`crate::remote`]) or a local path ([`SqlSession::open`]).
+    pub fn open_location(location: &str) -> Result<SqlSession> {
+        match crate::remote::Remote::parse(location)? {
+            Some(remote) => Self::over_remote_export(remote),
+            None => Self::open(Path::new(location)),
+        }
+    }
+
+    /// Tables over a Parquet export on object storage, read through ranged requests of the
+    /// Parquet footers and the row groups a query needs.
+    pub fn over_remote_export(remote: crate::remote::Remote) -> Result<SqlSession> {
+        let ctx = context();
+        let rt = runtime()?;
+        ctx.register_object_store(&remote.root, remote.store.clone());
+        if !rt.block_on(remote.exists(EXPORT_MARKER))? {
+            return Err(Error::Invalid(format!(
+                "{}: no {EXPORT_MARKER}, so not a waam Parquet export (`waam export <runs> --parquet {}` writes one, its marker last; runs as MCAP files are read from local folders only)",
+                remote.url, remote.url
+            )));
+        }
+        let dirs = rt
+            .block_on(remote.folders())?
+            .into_iter()
+            .map(|name| (format!("{}{name}/", remote.url), name))
+            .collect();
+        Self::over_listing(ctx, rt, dirs, format!("the Parquet export at {}", remote.url))
+    }
+
     /// Tables over a Parquet export: one listing table per folder, `run_id` from the Hive
     /// partition.
     pub fn over_export(path: &Path) -> Result<SqlSession> {
-        let ctx = context();
-        let rt = runtime()?;
-        let mut tables = BTreeMap::new();
         let mut dirs: Vec<PathBuf> = std::fs::read_dir(path)
             .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.is_dir())
             .collect();
         dirs.sort();
-        for dir in dirs {
-            let name =
-                dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            let url = ListingTableUrl::parse(format!("{}/", dir.display()))?;
+        let dirs = dirs
+            .iter()
+            .map(|d| {
+                let name = d.file_name().map(|n| n.to_string_lossy().into_owned());
+                (format!("{}/", d.display()), name.unwrap_or_default())
+            })
+            .collect();
+        let origin = format!("the Parquet export at {}", path.display());
+        Self::over_listing(context(), runtime()?, dirs, origin)
+    }
+
+    /// A listing table per `(folder URL, table name)`.
+    fn over_listing(
+        ctx: SessionContext,
+        rt: tokio::runtime::Runtime,
+        dirs: Vec<(String, String)>,
+        origin: String,
+    ) -> Result<SqlSession> {
+        let mut tables = BTreeMap::new();
+        for (dir, name) in dirs {
+            let url = ListingTableUrl::parse(&dir)?;
             let options = ListingOptions::new(Arc::new(ParquetFormat::default()))
                 .with_file_extension(".parquet")
                 .with_table_partition_cols(vec![("run_id".to_string(), DataType::Utf8)]);
@@ -183,7 +226,7 @@ impl SqlSession {
             ctx.register_table(name.as_str(), Arc::new(table))?;
         }
         if tables.is_empty() {
-            return Err(Error::Invalid(format!("{}: the export holds no tables", path.display())));
+            return Err(Error::Invalid(format!("{origin}: the export holds no tables")));
         }
         Ok(SqlSession {
             ctx,
@@ -191,7 +234,7 @@ impl SqlSession {
             rt,
             catalog: None,
             tables,
-            origin: format!("the Parquet export at {}", path.display()),
+            origin,
         })
     }
 

@@ -113,7 +113,7 @@ pub struct FaultsConfig {
     /// controller's arc-shortage check is what sees it).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub arc_loss_at_s: Option<f64>,
-    /// The wire sticks in the pool as the arc of this weld (1: the first) goes out, as it does
+    /// The wire sticks in the pool as the arc of this weld (1: the first; 0: never) goes out, as it does
     /// when the burn-back fails: the weld source latches its wire-stuck error with the arc
     /// already off, and strikes no arc until an error reset (the operator has cut the wire).
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -1,0 +1,226 @@
+//! The Parquet lake on object storage: `waam export --parquet s3://bucket/prefix` writes an
+//! export there and `waam sql --runs s3://bucket/prefix` (and `waam serve`) query it, through
+//! `object_store`. Credentials and endpoint come from the standard environment:
+//! `AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY`, `AWS_SESSION_TOKEN`, `AWS_REGION` (or
+//! `AWS_DEFAULT_REGION`), `AWS_ENDPOINT_URL` for an S3-compatible server (MinIO, Ceph, moto)
+//! and `AWS_ALLOW_HTTP=true` for one without TLS.
+//!
+//! Only `s3://` is built in (`gs://` and `az://` are named and refused: they need
+//! object_store's `gcp` and `azure` features, not enabled). Runs as MCAP files are read from
+//! local folders only: over object storage, the lake is a Parquet export.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use futures::TryStreamExt;
+use object_store::aws::AmazonS3Builder;
+use object_store::path::Path as StorePath;
+use object_store::{ObjectStore, ObjectStoreExt, WriteMultipart};
+
+use crate::{Error, Result};
+
+/// A prefix in a bucket and the store that holds it.
+#[derive(Debug, Clone)]
+pub struct Remote {
+    /// `s3://bucket/prefix/`, as given (with one `/` at the end).
+    pub url: String,
+    /// `s3://bucket`: what DataFusion finds the store by.
+    pub root: url::Url,
+    pub prefix: StorePath,
+    pub store: Arc<dyn ObjectStore>,
+}
+
+/// Parts of an upload (S3's least part is 5 MiB; the last may be shorter).
+const PART_BYTES: usize = 8 << 20;
+
+impl Remote {
+    /// `location` as an object-store location, or `None` when it is a local path.
+    pub fn parse(location: &str) -> Result<Option<Remote>> {
+        let Some((scheme, _)) = location.split_once("://") else { return Ok(None) };
+        let bad = |why: String| Error::Invalid(format!("{location}: {why}"));
+        match scheme {
+            "s3" | "s3a" => {}
+            "gs" | "az" | "abfs" | "abfss" | "adl" => {
+                return Err(bad(format!(
+                    "{scheme}:// is not built into this waam (object_store's gcp and azure \
+                     features are off); s3:// and S3-compatible servers are"
+                )));
+            }
+            _ => {
+                return Err(bad(format!(
+                    "unknown scheme {scheme}://: expected s3://bucket/prefix or a local path"
+                )));
+            }
+        }
+        let url = url::Url::parse(location).map_err(|e| bad(e.to_string()))?;
+        let bucket =
+            url.host_str().filter(|b| !b.is_empty()).ok_or_else(|| bad("no bucket".into()))?;
+        let root =
+            url::Url::parse(&format!("{scheme}://{bucket}")).map_err(|e| bad(e.to_string()))?;
+        // from_env reads AWS_ENDPOINT_URL (and AWS_ENDPOINT), AWS_REGION, AWS_ALLOW_HTTP;
+        // requests to a custom endpoint are path-style (`endpoint/bucket/key`).
+        let store = AmazonS3Builder::from_env()
+            .with_url(location)
+            .build()
+            .map_err(|e| bad(e.to_string()))?;
+        // The URL's path is percent-encoded: decoded once here, as DataFusion's listing decodes it.
+        let prefix = StorePath::from_url_path(url.path()).map_err(|e| bad(e.to_string()))?;
+        let url = url.as_str().trim_end_matches('/').to_string() + "/";
+        Ok(Some(Remote { url, root, prefix, store: Arc::new(store) }))
+    }
+
+    /// The location of `rel` (`/`-separated) under the prefix.
+    pub fn child(&self, rel: &str) -> StorePath {
+        rel.split('/').filter(|p| !p.is_empty()).fold(self.prefix.clone(), |p, part| p.join(part))
+    }
+
+    /// The names of the "folders" right under the prefix, sorted.
+    pub async fn folders(&self) -> Result<Vec<String>> {
+        let list =
+            self.store.list_with_delimiter(Some(&self.prefix)).await.map_err(|e| self.err(e))?;
+        let mut names: Vec<String> =
+            list.common_prefixes.iter().filter_map(|p| p.filename().map(str::to_string)).collect();
+        names.sort();
+        Ok(names)
+    }
+
+    /// Whether anything at all is stored under the prefix.
+    pub async fn is_empty(&self) -> Result<bool> {
+        let first =
+            self.store.list(Some(&self.prefix)).try_next().await.map_err(|e| self.err(e))?;
+        Ok(first.is_none())
+    }
+
+    /// Whether `rel` exists.
+    pub async fn exists(&self, rel: &str) -> Result<bool> {
+        match self.store.head(&self.child(rel)).await {
+            Ok(_) => Ok(true),
+            Err(object_store::Error::NotFound { .. }) => Ok(false),
+            Err(e) => Err(self.err(e)),
+        }
+    }
+
+    /// Uploads `files` (paths relative to `dir`, `/`-separated) in order, each in parts; on a
+    /// failure removes what it uploaded and names the object.
+    pub async fn upload(&self, dir: &Path, files: &[String]) -> Result<u64> {
+        let mut done: Vec<StorePath> = Vec::new();
+        let mut bytes = 0;
+        for rel in files {
+            let to = self.child(rel);
+            match self.upload_one(&dir.join(rel), &to).await {
+                Ok(n) => {
+                    bytes += n;
+                    done.push(to);
+                }
+                Err(e) => {
+                    // The failed one too (a completion the server made but whose reply was
+                    // lost leaves the object there), and the last first: the marker, when it
+                    // was the one that failed, before the data.
+                    done.push(to);
+                    let mut left = Vec::new();
+                    for p in done.iter().rev() {
+                        match self.store.delete(p).await {
+                            Ok(()) | Err(object_store::Error::NotFound { .. }) => {}
+                            Err(d) => left.push(format!("{p} ({d})")),
+                        }
+                    }
+                    let after = if left.is_empty() {
+                        "what was uploaded is removed".to_string()
+                    } else {
+                        format!("could not remove {}", left.join(", "))
+                    };
+                    return Err(Error::Invalid(format!("{}{rel}: {e}; {after}", self.url)));
+                }
+            }
+        }
+        Ok(bytes)
+    }
+
+    async fn upload_one(&self, from: &Path, to: &StorePath) -> std::result::Result<u64, String> {
+        use std::io::Read;
+        let mut file = std::fs::File::open(from).map_err(|e| format!("{}: {e}", from.display()))?;
+        let upload = self.store.put_multipart(to).await.map_err(|e| e.to_string())?;
+        let mut writer = WriteMultipart::new_with_chunk_size(upload, PART_BYTES);
+        let mut buf = vec![0u8; PART_BYTES];
+        let mut total = 0u64;
+        loop {
+            let n = match file.read(&mut buf) {
+                Ok(0) => break,
+                Ok(n) => n,
+                Err(e) => {
+                    writer.abort().await.ok();
+                    return Err(format!("{}: {e}", from.display()));
+                }
+            };
+            // At most two parts in flight: memory stays bounded on a large partition.
+            if let Err(e) = writer.wait_for_capacity(2).await {
+                writer.abort().await.ok();
+                return Err(e.to_string());
+            }
+            writer.write(&buf[..n]);
+            total += n as u64;
+        }
+        // Every part in before the completion, so that a failed part aborts the upload
+        // (finish aborts only when the completion itself fails).
+        if let Err(e) = writer.wait_for_capacity(0).await {
+            writer.abort().await.ok();
+            return Err(e.to_string());
+        }
+        writer.finish().await.map_err(|e| e.to_string())?;
+        Ok(total)
+    }
+
+    fn err(&self, e: object_store::Error) -> Error {
+        Error::Invalid(format!("{}: {e}", self.url))
+    }
+}
+
+/// Every file under `dir`, relative and `/`-separated, sorted.
+pub fn files_under(dir: &Path) -> Result<Vec<String>> {
+    fn walk(root: &Path, dir: &Path, out: &mut Vec<String>) -> Result<()> {
+        let entries = std::fs::read_dir(dir)
+            .map_err(|e| Error::Invalid(format!("{}: {e}", dir.display())))?;
+        for e in entries {
+            let path: PathBuf =
+                e.map_err(|e| Error::Invalid(format!("{}: {e}", dir.display())))?.path();
+            if path.is_dir() {
+                walk(root, &path, out)?;
+            } else if let Ok(rel) = path.strip_prefix(root) {
+                let parts: Vec<String> =
+                    rel.iter().map(|p| p.to_string_lossy().into_owned()).collect();
+                out.push(parts.join("/"));
+            }
+        }
+        Ok(())
+    }
+    let mut out = Vec::new();
+    walk(dir, dir, &mut out)?;
+    out.sort();
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn locations_parse_to_a_bucket_and_prefix_or_are_refused_by_name() {
+        assert!(Remote::parse("runs/lake").unwrap().is_none());
+        let r = Remote::parse("s3://lab-bucket/waam/lake/").unwrap().unwrap();
+        assert_eq!(r.url, "s3://lab-bucket/waam/lake/");
+        assert_eq!(r.root.as_str(), "s3://lab-bucket");
+        assert_eq!(r.prefix.as_ref(), "waam/lake");
+        assert_eq!(
+            r.child("weld_state/run_id=a/part-0.parquet").as_ref(),
+            "waam/lake/weld_state/run_id=a/part-0.parquet"
+        );
+        let r = Remote::parse("s3://b").unwrap().unwrap();
+        assert_eq!((r.url.as_str(), r.prefix.as_ref()), ("s3://b/", ""));
+        for (bad, why) in
+            [("gs://b/x", "gcp"), ("ftp://b/x", "unknown scheme"), ("s3:///x", "bucket")]
+        {
+            let e = Remote::parse(bad).unwrap_err().to_string();
+            assert!(e.contains(bad) && e.contains(why), "{e}");
+        }
+    }
+}
