@@ -128,7 +128,7 @@ fn write_out(out: &mut dyn Write, text: &str) -> Result<()> {
 pub struct ExportArgs {
     #[command(subcommand)]
     format: Option<ExportFormat>,
-    /// Runs: a folder of run folders, one run folder or an .mcap file.
+    /// Runs: a folder of run folders, one run folder, an .mcap file, or runs on object storage (`s3://bucket/runs`).
     #[arg(required = true)]
     runs: Option<PathBuf>,
     /// The export's folder (must not exist), or an object-store prefix (`s3://bucket/lake`,
@@ -199,7 +199,7 @@ pub fn export_cmd(args: ExportArgs) -> Result<ExitCode> {
             "waam export: give the runs and --parquet <folder>, or `research <run> <folder>`"
         );
     };
-    let session = SqlSession::open(&runs)?;
+    let session = SqlSession::open_location(&runs.to_string_lossy())?;
     let t = Instant::now();
     let report = export_to(&session, &parquet.to_string_lossy())?;
     if args.json {

@@ -2153,10 +2153,12 @@ impl Drop for MotoServer {
 /// The lake on object storage (issue 18.2): `waam export --parquet s3://...` uploads the
 /// export to an S3-compatible server started on loopback (moto_server), and `waam sql --runs
 /// s3://...` answers the per-run and per-layer aggregates and a join with the same rows as
-/// over the local export. A prefix that holds objects is refused, as are a prefix that is not
-/// an export and the schemes not built in. Skipped, saying so, where moto_server is missing.
+/// over the local export; the run folder itself put there (its MCAP logs read by ranged
+/// requests) answers as the local one. A prefix that holds objects is refused, as are a
+/// prefix that is neither runs nor an export and the schemes not built in. Skipped, saying
+/// so, where moto_server is missing.
 #[test]
-fn a_parquet_lake_on_s3_answers_as_the_local_one() {
+fn a_parquet_lake_and_runs_on_s3_answer_as_the_local_ones() {
     let _one = alone();
     let Some(s3) = MotoServer::start() else {
         eprintln!("skipped: moto_server (pip install 'moto[server]') is not installed");
@@ -2182,6 +2184,25 @@ fn a_parquet_lake_on_s3_answers_as_the_local_one() {
         let remote = s3.waam(&["sql", q, "--runs", url, "--format", "csv"], dir.path());
         assert!(local.status.success() && remote.status.success(), "{q}: {}", stderr(&remote));
         assert!(stdout(&local).lines().count() >= 2, "{q}: {}", stdout(&local));
+        assert_eq!(stdout(&remote), stdout(&local), "{q}");
+    }
+    // The runs themselves (MCAP) on the server, read by ranged requests: the same answers.
+    for f in waam_analysis::remote::files_under(&dir.path().join("runs")).unwrap() {
+        s3.put(
+            &format!("waam-lab/cell-1/runs/{f}"),
+            &std::fs::read(dir.path().join("runs").join(&f)).unwrap(),
+        );
+    }
+    for q in [
+        "SELECT run_id, COUNT(*) AS n, MAX(current_a) AS a FROM weld_state GROUP BY run_id",
+        "SELECT run_id, part, status, layers FROM runs",
+    ] {
+        let local = waam(&["sql", q, "--runs", "runs", "--format", "csv"], dir.path());
+        let remote = s3.waam(
+            &["sql", q, "--runs", "s3://waam-lab/cell-1/runs", "--format", "csv"],
+            dir.path(),
+        );
+        assert!(remote.status.success(), "{q}: {}", stderr(&remote));
         assert_eq!(stdout(&remote), stdout(&local), "{q}");
     }
     // An export onto a prefix that holds objects is refused; the one there still answers.

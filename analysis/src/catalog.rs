@@ -108,6 +108,65 @@ impl Catalog {
                 path.display()
             )));
         }
+        Self::of(runs)
+    }
+
+    /// Discovers the runs under an object-store prefix as [`Catalog::discover`] does in a
+    /// folder: the prefix itself a run (it holds `session.mcap`), or a run per
+    /// `<folder>/session.mcap` under it, each with its other `.mcap` logs and `replay/*.mcap`.
+    /// Every log is read by ranged requests ([`crate::remote::RemoteObject`]).
+    pub fn discover_remote(remote: &crate::remote::Remote) -> Result<Catalog> {
+        let objects: BTreeMap<String, u64> = remote.objects()?.into_iter().collect();
+        let dirs: Vec<&str> = objects
+            .keys()
+            .filter_map(|k| match k.rsplit_once('/') {
+                None if k == "session.mcap" => Some(""),
+                Some((d, "session.mcap")) if !d.contains('/') => Some(d),
+                _ => None,
+            })
+            .collect();
+        let mut runs = Vec::new();
+        for d in dirs {
+            let rel =
+                |name: &str| if d.is_empty() { name.to_string() } else { format!("{d}/{name}") };
+            let mut files = vec![(Source::Session, PathBuf::from(rel("session.mcap")))];
+            let under = |folder: &str, k: &str| {
+                let rest = if folder.is_empty() {
+                    Some(k)
+                } else {
+                    k.strip_prefix(folder)?.strip_prefix('/')
+                };
+                rest.filter(|r| !r.contains('/'))?.strip_suffix(".mcap").map(str::to_string)
+            };
+            for k in objects.keys() {
+                if let Some(stem) = under(d, k).filter(|s| s != "session") {
+                    files.push((Source::Derived(stem), PathBuf::from(k)));
+                }
+            }
+            for k in objects.keys() {
+                if let Some(stem) = under(&rel("replay"), k) {
+                    files.push((Source::Replay(stem), PathBuf::from(k)));
+                }
+            }
+            let open = |p: &Path| -> Result<LogReader> {
+                let key = p.to_string_lossy();
+                let object = remote.object(&key, objects[key.as_ref()]);
+                Ok(LogReader::open_source(PathBuf::from(remote.url_of(&key)), Box::new(object))?)
+            };
+            runs.push(open_run_with(&PathBuf::from(remote.url_of(d)), files, &open)?);
+        }
+        if runs.is_empty() {
+            return Err(Error::Invalid(format!(
+                "{}: no runs here (no session.mcap under it) and not a waam Parquet export (no \
+                 waam-export.json)",
+                remote.url
+            )));
+        }
+        Self::of(runs)
+    }
+
+    /// The catalogue of `runs`, each run id once.
+    fn of(runs: Vec<Run>) -> Result<Catalog> {
         let mut seen = BTreeSet::new();
         for r in &runs {
             if !seen.insert(r.manifest.run_id.clone()) {
@@ -186,9 +245,18 @@ fn run_files(dir: &Path) -> Result<Vec<(Source, PathBuf)>> {
 }
 
 fn open_run(dir: &Path, files: Vec<(Source, PathBuf)>) -> Result<Run> {
+    open_run_with(dir, files, &|p: &Path| Ok(LogReader::open(p)?))
+}
+
+/// [`open_run`] with each log opened by `open` (a local file, or an object's ranged reads).
+fn open_run_with(
+    dir: &Path,
+    files: Vec<(Source, PathBuf)>,
+    open: &dyn Fn(&Path) -> Result<LogReader>,
+) -> Result<Run> {
     let mut logs: Vec<RunLog> = Vec::new();
     for (source, path) in files {
-        let reader = Arc::new(LogReader::open(&path)?);
+        let reader = Arc::new(open(&path)?);
         let mut topics = reader.topics()?;
         if let Source::Derived(_) = source {
             // Only what the session lacks: a derived log's own /run/config is not the run's.

@@ -65,8 +65,8 @@ pub fn export_to(session: &SqlSession, location: &str) -> Result<ExportReport> {
     };
     // Two exports started at once onto one empty prefix both pass this check (S3 has no
     // rename to make the marker's write exclusive): one prefix per export.
-    if !session.block_on(remote.is_empty())? {
-        let what = if session.block_on(remote.exists(EXPORT_MARKER))? {
+    if !remote.is_empty()? {
+        let what = if remote.exists(EXPORT_MARKER)? {
             "an export"
         } else {
             "objects but no marker (an export cut off before its end? remove them)"
@@ -84,7 +84,7 @@ pub fn export_to(session: &SqlSession, location: &str) -> Result<ExportReport> {
         let mut files = crate::remote::files_under(&local)?;
         files.retain(|f| f != EXPORT_MARKER);
         files.push(EXPORT_MARKER.to_string());
-        session.block_on(remote.upload(&local, &files))?;
+        remote.upload(&local, &files)?;
         report.dir = PathBuf::from(&remote.url);
         Ok(report)
     })();

@@ -5,21 +5,28 @@
 //! `AWS_DEFAULT_REGION`), `AWS_ENDPOINT_URL` for an S3-compatible server (MinIO, Ceph, moto)
 //! and `AWS_ALLOW_HTTP=true` for one without TLS.
 //!
+//! Runs as MCAP files are read there too (`waam sql --runs s3://bucket/runs`): each log by
+//! ranged requests of its footer, summary and the chunks a query needs ([`RemoteObject`]).
+//!
 //! Only `s3://` is built in (`gs://` and `az://` are named and refused: they need
-//! object_store's `gcp` and `azure` features, not enabled). Runs as MCAP files are read from
-//! local folders only: over object storage, the lake is a Parquet export.
+//! object_store's `gcp` and `azure` features, not enabled).
 
+use std::future::Future;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use futures::TryStreamExt;
 use object_store::aws::AmazonS3Builder;
 use object_store::path::Path as StorePath;
 use object_store::{ObjectStore, ObjectStoreExt, WriteMultipart};
 
+use waam_schemas::log::Source;
+
 use crate::{Error, Result};
 
-/// A prefix in a bucket and the store that holds it.
+/// A prefix in a bucket and the store that holds it. Its calls run on a small runtime of
+/// its own and are waited for, so they can be made from any thread, a query's included.
 #[derive(Debug, Clone)]
 pub struct Remote {
     /// `s3://bucket/prefix/`, as given (with one `/` at the end).
@@ -28,6 +35,22 @@ pub struct Remote {
     pub root: url::Url,
     pub prefix: StorePath,
     pub store: Arc<dyn ObjectStore>,
+    io: Arc<IoRuntime>,
+    /// Bytes fetched by the logs read through [`Remote::object`].
+    fetched: Arc<AtomicU64>,
+}
+
+/// The runtime of a [`Remote`]'s requests, shut down without waiting when the last clone
+/// goes (dropping a runtime inside another's task would panic).
+#[derive(Debug)]
+struct IoRuntime(Option<tokio::runtime::Runtime>);
+
+impl Drop for IoRuntime {
+    fn drop(&mut self) {
+        if let Some(rt) = self.0.take() {
+            rt.shutdown_background();
+        }
+    }
 }
 
 /// Parts of an upload (S3's least part is 5 MiB; the last may be shorter).
@@ -52,21 +75,53 @@ impl Remote {
                 )));
             }
         }
-        let url = url::Url::parse(location).map_err(|e| bad(e.to_string()))?;
-        let bucket =
-            url.host_str().filter(|b| !b.is_empty()).ok_or_else(|| bad("no bucket".into()))?;
-        let root =
-            url::Url::parse(&format!("{scheme}://{bucket}")).map_err(|e| bad(e.to_string()))?;
         // from_env reads AWS_ENDPOINT_URL (and AWS_ENDPOINT), AWS_REGION, AWS_ALLOW_HTTP;
         // requests to a custom endpoint are path-style (`endpoint/bucket/key`).
         let store = AmazonS3Builder::from_env()
             .with_url(location)
             .build()
             .map_err(|e| bad(e.to_string()))?;
+        Self::with_store(location, Arc::new(store)).map(Some)
+    }
+
+    /// The prefix of `location` (`scheme://bucket/prefix`) in `store`.
+    pub fn with_store(location: &str, store: Arc<dyn ObjectStore>) -> Result<Remote> {
+        let bad = |why: String| Error::Invalid(format!("{location}: {why}"));
+        let url = url::Url::parse(location).map_err(|e| bad(e.to_string()))?;
+        let bucket =
+            url.host_str().filter(|b| !b.is_empty()).ok_or_else(|| bad("no bucket".into()))?;
+        let root = url::Url::parse(&format!("{}://{bucket}", url.scheme()))
+            .map_err(|e| bad(e.to_string()))?;
         // The URL's path is percent-encoded: decoded once here, as DataFusion's listing decodes it.
         let prefix = StorePath::from_url_path(url.path()).map_err(|e| bad(e.to_string()))?;
-        let url = url.as_str().trim_end_matches('/').to_string() + "/";
-        Ok(Some(Remote { url, root, prefix, store: Arc::new(store) }))
+        let io = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("waam-object-store")
+            .enable_all()
+            .build()
+            .map_err(|e| bad(format!("cannot start the I/O runtime: {e}")))?;
+        Ok(Remote {
+            url: url.as_str().trim_end_matches('/').to_string() + "/",
+            root,
+            prefix,
+            store,
+            io: Arc::new(IoRuntime(Some(io))),
+            fetched: Arc::new(AtomicU64::new(0)),
+        })
+    }
+
+    /// Runs `f` on the I/O runtime and waits for its end.
+    fn wait<T: Send + 'static>(&self, f: impl Future<Output = T> + Send + 'static) -> Result<T> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let rt = self.io.0.as_ref().ok_or_else(|| self.stopped())?;
+        rt.spawn(async move {
+            let _ = tx.send(f.await);
+        });
+        rx.recv().map_err(|_| self.stopped())
+    }
+
+    fn stopped(&self) -> Error {
+        Error::Invalid(format!("{}: the object-store runtime stopped", self.url))
     }
 
     /// The location of `rel` (`/`-separated) under the prefix.
@@ -74,35 +129,79 @@ impl Remote {
         rel.split('/').filter(|p| !p.is_empty()).fold(self.prefix.clone(), |p, part| p.join(part))
     }
 
+    /// The URL of `rel` under the prefix.
+    pub fn url_of(&self, rel: &str) -> String {
+        format!("{}{rel}", self.url)
+    }
+
     /// The names of the "folders" right under the prefix, sorted.
-    pub async fn folders(&self) -> Result<Vec<String>> {
-        let list =
-            self.store.list_with_delimiter(Some(&self.prefix)).await.map_err(|e| self.err(e))?;
+    pub fn folders(&self) -> Result<Vec<String>> {
+        let (store, prefix) = (self.store.clone(), self.prefix.clone());
+        let list = self.wait(async move { store.list_with_delimiter(Some(&prefix)).await })?;
+        let list = list.map_err(|e| self.err(e))?;
         let mut names: Vec<String> =
             list.common_prefixes.iter().filter_map(|p| p.filename().map(str::to_string)).collect();
         names.sort();
         Ok(names)
     }
 
+    /// Every object under the prefix: its path relative to the prefix and its size, sorted.
+    pub fn objects(&self) -> Result<Vec<(String, u64)>> {
+        let (store, prefix) = (self.store.clone(), self.prefix.clone());
+        let metas =
+            self.wait(async move { store.list(Some(&prefix)).try_collect::<Vec<_>>().await })?;
+        let metas = metas.map_err(|e| self.err(e))?;
+        let mut out: Vec<(String, u64)> = metas
+            .into_iter()
+            .filter_map(|m| {
+                let rel: Vec<String> = m
+                    .location
+                    .prefix_match(&self.prefix)?
+                    .map(|p| p.as_ref().to_string())
+                    .collect();
+                Some((rel.join("/"), m.size))
+            })
+            .collect();
+        out.sort();
+        Ok(out)
+    }
+
     /// Whether anything at all is stored under the prefix.
-    pub async fn is_empty(&self) -> Result<bool> {
-        let first =
-            self.store.list(Some(&self.prefix)).try_next().await.map_err(|e| self.err(e))?;
-        Ok(first.is_none())
+    pub fn is_empty(&self) -> Result<bool> {
+        let (store, prefix) = (self.store.clone(), self.prefix.clone());
+        let first = self.wait(async move { store.list(Some(&prefix)).try_next().await })?;
+        Ok(first.map_err(|e| self.err(e))?.is_none())
     }
 
     /// Whether `rel` exists.
-    pub async fn exists(&self, rel: &str) -> Result<bool> {
-        match self.store.head(&self.child(rel)).await {
+    pub fn exists(&self, rel: &str) -> Result<bool> {
+        let (store, at) = (self.store.clone(), self.child(rel));
+        match self.wait(async move { store.head(&at).await })? {
             Ok(_) => Ok(true),
             Err(object_store::Error::NotFound { .. }) => Ok(false),
             Err(e) => Err(self.err(e)),
         }
     }
 
+    /// The log at `rel` (of `len` bytes), read by ranged requests: the footer, the summary,
+    /// then the chunks a query needs, never the whole object.
+    pub fn object(&self, rel: &str, len: u64) -> RemoteObject {
+        RemoteObject { remote: self.clone(), location: self.child(rel), len }
+    }
+
+    /// Bytes the logs of [`Remote::object`] have fetched so far.
+    pub fn bytes_fetched(&self) -> u64 {
+        self.fetched.load(Ordering::Relaxed)
+    }
+
     /// Uploads `files` (paths relative to `dir`, `/`-separated) in order, each in parts; on a
     /// failure removes what it uploaded and names the object.
-    pub async fn upload(&self, dir: &Path, files: &[String]) -> Result<u64> {
+    pub fn upload(&self, dir: &Path, files: &[String]) -> Result<u64> {
+        let (this, dir, files) = (self.clone(), dir.to_path_buf(), files.to_vec());
+        self.wait(async move { this.upload_all(&dir, &files).await })?
+    }
+
+    async fn upload_all(&self, dir: &Path, files: &[String]) -> Result<u64> {
         let mut done: Vec<StorePath> = Vec::new();
         let mut bytes = 0;
         for rel in files {
@@ -172,6 +271,40 @@ impl Remote {
 
     fn err(&self, e: object_store::Error) -> Error {
         Error::Invalid(format!("{}: {e}", self.url))
+    }
+}
+
+/// An object's bytes through ranged GETs on its [`Remote`]'s runtime: a log reader's
+/// [`Source`].
+#[derive(Debug)]
+pub struct RemoteObject {
+    remote: Remote,
+    location: StorePath,
+    len: u64,
+}
+
+impl Source for RemoteObject {
+    fn read_exact_at(&self, buf: &mut [u8], offset: u64) -> std::io::Result<()> {
+        if buf.is_empty() {
+            return Ok(());
+        }
+        let (store, at) = (self.remote.store.clone(), self.location.clone());
+        let end = offset + buf.len() as u64;
+        let got = self.remote.wait(async move { store.get_range(&at, offset..end).await });
+        let bytes = got.map_err(std::io::Error::other)?.map_err(std::io::Error::other)?;
+        if bytes.len() != buf.len() {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::UnexpectedEof,
+                format!("{} bytes asked at {offset}, {} returned", buf.len(), bytes.len()),
+            ));
+        }
+        buf.copy_from_slice(&bytes);
+        self.remote.fetched.fetch_add(bytes.len() as u64, Ordering::Relaxed);
+        Ok(())
+    }
+
+    fn size(&self) -> std::io::Result<u64> {
+        Ok(self.len)
     }
 }
 

@@ -156,11 +156,15 @@ impl SqlSession {
         })
     }
 
-    /// Opens `location`: an object-store URL (`s3://bucket/prefix`, a Parquet export there:
-    /// [`crate::remote`]) or a local path ([`SqlSession::open`]).
+    /// Opens `location`: an object-store URL (`s3://bucket/prefix`: a Parquet export there,
+    /// or runs, [`crate::remote`]) or a local path ([`SqlSession::open`]).
     pub fn open_location(location: &str) -> Result<SqlSession> {
         match crate::remote::Remote::parse(location)? {
-            Some(remote) => Self::over_remote_export(remote),
+            Some(remote) if remote.exists(EXPORT_MARKER)? => Self::over_remote_export(remote),
+            Some(remote) => {
+                let catalog = Catalog::discover_remote(&remote)?;
+                Self::over_runs(catalog, Path::new(&remote.url))
+            }
             None => Self::open(Path::new(location)),
         }
     }
@@ -171,14 +175,14 @@ impl SqlSession {
         let ctx = context();
         let rt = runtime()?;
         ctx.register_object_store(&remote.root, remote.store.clone());
-        if !rt.block_on(remote.exists(EXPORT_MARKER))? {
+        if !remote.exists(EXPORT_MARKER)? {
             return Err(Error::Invalid(format!(
                 "{}: no {EXPORT_MARKER}, so not a waam Parquet export (`waam export <runs> --parquet {}` writes one, its marker last; runs as MCAP files are read from local folders only)",
                 remote.url, remote.url
             )));
         }
-        let dirs = rt
-            .block_on(remote.folders())?
+        let dirs = remote
+            .folders()?
             .into_iter()
             .map(|name| (format!("{}{name}/", remote.url), name))
             .collect();

@@ -701,3 +701,74 @@ fn flight_sql_with_a_token_refuses_calls_without_it() {
     drop(rt);
     drop(served);
 }
+
+/// Runs on object storage (issue 18.2): a recorded run folder uploaded (by the export's own
+/// multipart upload) to object_store's in-memory store, which serves the same API as S3's,
+/// then discovered and queried there: the same answers as from the local files, and a 10 s
+/// window fetches the footer, the summary and that window's chunks only, a small share of the
+/// log's bytes (ranged reads, never the whole object). The same against an S3 server is
+/// `tests/cli.rs::a_parquet_lake_and_runs_on_s3_answer_as_the_local_ones`.
+#[test]
+fn runs_on_object_storage_answer_as_local_ones_through_ranged_reads() {
+    use waam_analysis::catalog::Catalog;
+    use waam_analysis::remote::{Remote, files_under};
+    use waam_analysis::sql::{Format, write_text};
+    let dir = tempfile::tempdir().unwrap();
+    let opts = SessionOptions {
+        runs_dir: dir.path().to_path_buf(),
+        layers: 24,
+        layer_secs: 4.0,
+        hop_secs: 1.0,
+        streams: vec![Stream::Weld, Stream::Current, Stream::Joints],
+        ..SessionOptions::default()
+    };
+    let r = record_session(&opts, &CellConfig::reference(), &MaterialTable::reference(), |_| {})
+        .unwrap();
+    let store = std::sync::Arc::new(object_store::memory::InMemory::new());
+    let remote = Remote::with_store("s3://lab/cell-1/runs", store).unwrap();
+    assert!(remote.is_empty().unwrap());
+    let files = files_under(dir.path()).unwrap();
+    assert!(files.iter().any(|f| f.ends_with("/session.mcap")), "{files:?}");
+    remote.upload(dir.path(), &files).unwrap();
+
+    let catalog = Catalog::discover_remote(&remote).unwrap();
+    assert_eq!(catalog.runs.len(), 1);
+    assert_eq!(catalog.runs[0].manifest.run_id, r.run_id.to_string());
+    let there = SqlSession::over_runs(catalog, Path::new(&remote.url)).unwrap();
+    let here = SqlSession::open(dir.path()).unwrap();
+    let samples: Vec<CurrentSample> = rows(&r.path);
+    let t0 = samples[0].t_ns;
+    let (a, b) = (t0 + 50_000_000_000, t0 + 60_000_000_000);
+    let window = format!(
+        "SELECT COUNT(*) AS n, MIN(current_a) AS lo, MAX(current_a) AS hi FROM current_samples WHERE t_ns >= {a} AND t_ns < {b}"
+    );
+    let csv = |s: &SqlSession, q: &str| {
+        let mut out = Vec::new();
+        write_text(&s.query(q).unwrap(), Format::Csv, &mut out).unwrap();
+        String::from_utf8(out).unwrap()
+    };
+    for q in [
+        "SELECT run_id, part, material, status, layers FROM runs",
+        "SELECT COUNT(*) AS n, MIN(t_ns) AS a, MAX(t_ns) AS b, MAX(current_a) AS hi FROM current_samples",
+        "SELECT layer, kind, COUNT(*) AS n FROM run_event GROUP BY layer, kind ORDER BY layer, kind",
+    ] {
+        assert_eq!(csv(&there, q), csv(&here, q), "{q}");
+    }
+    let before = remote.bytes_fetched();
+    let answer = csv(&there, &window);
+    let fetched = remote.bytes_fetched() - before;
+    assert_eq!(answer, csv(&here, &window));
+    let want = samples.iter().filter(|s| s.t_ns >= a && s.t_ns < b).count();
+    assert!(answer.contains(&format!("\n{want},")), "{answer}");
+    let size = std::fs::metadata(&r.path).unwrap().len();
+    println!("a 10 s window: {fetched} of the log's {size} bytes fetched");
+    assert!(fetched > 0 && fetched < size / 5, "{fetched} of {size} bytes");
+    // A prefix with neither runs nor an export's marker is named.
+    let empty = Remote::with_store(
+        "s3://lab/none",
+        std::sync::Arc::new(object_store::memory::InMemory::new()),
+    )
+    .unwrap();
+    let e = Catalog::discover_remote(&empty).unwrap_err().to_string();
+    assert!(e.contains("s3://lab/none/") && e.contains("no runs here"), "{e}");
+}

@@ -30,7 +30,7 @@ pub use check::{CheckReport, check};
 pub use filter::{
     FilterOptions, FilterReport, MergeReport, SplitBy, SplitReport, filter, merge, split,
 };
-pub use reader::{LogReader, MessageRef, Messages, MessagesOf, TimeRange, TopicInfo};
+pub use reader::{LogReader, MessageRef, Messages, MessagesOf, Source, TimeRange, TopicInfo};
 pub use recover::{RecoverReport, recover};
 pub use writer::{CloseReport, LogWriter, Publish, Publisher, RawPublisher, WriterOptions};
 

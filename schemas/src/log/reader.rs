@@ -68,11 +68,31 @@ pub struct MessageRef {
     pub payload: Vec<u8>,
 }
 
+/// Random access to a log's bytes: a local file (`pread`), or whatever else holds them (an
+/// object store's ranged reads, in `waam-analysis`). The reader asks for the footer, the
+/// summary and then only the chunks a read needs, each in one call.
+pub trait Source: Send + Sync + std::fmt::Debug {
+    /// Fills `buf` with the bytes from `offset`.
+    fn read_exact_at(&self, buf: &mut [u8], offset: u64) -> std::io::Result<()>;
+    /// The length in bytes.
+    fn size(&self) -> std::io::Result<u64>;
+}
+
+impl Source for File {
+    fn read_exact_at(&self, buf: &mut [u8], offset: u64) -> std::io::Result<()> {
+        FileExt::read_exact_at(self, buf, offset)
+    }
+
+    fn size(&self) -> std::io::Result<u64> {
+        Ok(self.metadata()?.len())
+    }
+}
+
 /// A log opened through its summary.
 #[derive(Debug)]
 pub struct LogReader {
     path: PathBuf,
-    file: File,
+    file: Box<dyn Source>,
     len: u64,
     pub profile: String,
     pub library: String,
@@ -94,8 +114,14 @@ impl LogReader {
     pub fn open(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref().to_path_buf();
         let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
-        let len = file.metadata().map_err(|e| Error::io(&path, e))?.len();
-        check_magic(&path, &file, len)?;
+        Self::open_source(path, Box::new(file))
+    }
+
+    /// Opens the log whose bytes `file` holds; `path` names it in errors and in [`Self::path`]
+    /// (an `s3://...` URL for an object, say).
+    pub fn open_source(path: PathBuf, file: Box<dyn Source>) -> Result<Self> {
+        let len = file.size().map_err(|e| Error::io(&path, e))?;
+        check_magic(&path, &*file, len)?;
         let corrupt =
             |offset: u64, what: String| Error::Corrupt { path: path.clone(), offset, what };
         let truncated =
@@ -106,7 +132,7 @@ impl LogReader {
             return Err(truncated("too short to hold a footer"));
         }
         let mut tail = vec![0; tail_len as usize];
-        read_at(&path, &file, len - tail_len, &mut tail)?;
+        read_at(&path, &*file, len - tail_len, &mut tail)?;
         if tail[FOOTER_RECORD_LEN..] != MAGIC {
             return Err(truncated("no closing magic, so no footer or summary"));
         }
@@ -141,7 +167,7 @@ impl LogReader {
             ));
         }
         let mut summary = vec![0; (footer_offset - footer.summary_start) as usize];
-        read_at(&path, &file, footer.summary_start, &mut summary)?;
+        read_at(&path, &*file, footer.summary_start, &mut summary)?;
         if footer.summary_crc != 0 {
             let mut h = crc32fast::Hasher::new();
             h.update(&summary);
@@ -236,7 +262,7 @@ impl LogReader {
 
     fn read_header(&mut self) -> Result<()> {
         let mut prefix = [0u8; records::RECORD_PREFIX];
-        read_at(&self.path, &self.file, MAGIC.len() as u64, &mut prefix)?;
+        read_at(&self.path, &*self.file, MAGIC.len() as u64, &mut prefix)?;
         let len = u64::from_le_bytes(prefix[1..].try_into().expect("8 bytes"));
         if prefix[0] != op::HEADER || len > 1 << 20 {
             return Err(Error::Corrupt {
@@ -246,7 +272,7 @@ impl LogReader {
             });
         }
         let mut body = vec![0; len as usize];
-        read_at(&self.path, &self.file, (MAGIC.len() + records::RECORD_PREFIX) as u64, &mut body)?;
+        read_at(&self.path, &*self.file, (MAGIC.len() + records::RECORD_PREFIX) as u64, &mut body)?;
         let mut d = Dec::new(&body);
         let bad = |e: records::DecodeError| Error::Corrupt {
             path: self.path.clone(),
@@ -579,7 +605,7 @@ impl LogReader {
             ));
         }
         let mut buf = vec![0; length as usize];
-        read_at(&self.path, &self.file, offset, &mut buf)?;
+        read_at(&self.path, &*self.file, offset, &mut buf)?;
         let (found, body) =
             Dec::new(&buf).record().map_err(|e| self.corrupt(offset, e.to_string()))?;
         if found != opcode {
@@ -615,11 +641,11 @@ pub fn decode_chunk_records(
     Ok(records)
 }
 
-pub(crate) fn read_at(path: &Path, file: &File, offset: u64, buf: &mut [u8]) -> Result<()> {
+pub(crate) fn read_at(path: &Path, file: &dyn Source, offset: u64, buf: &mut [u8]) -> Result<()> {
     file.read_exact_at(buf, offset).map_err(|e| Error::io(path, e))
 }
 
-pub(crate) fn check_magic(path: &Path, file: &File, len: u64) -> Result<()> {
+pub(crate) fn check_magic(path: &Path, file: &dyn Source, len: u64) -> Result<()> {
     let mut magic = [0u8; 8];
     let n = (len.min(8)) as usize;
     read_at(path, file, 0, &mut magic[..n])?;
