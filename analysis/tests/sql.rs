@@ -314,19 +314,23 @@ fn only_queries_run_and_mistakes_say_what_exists() {
     assert!(e.contains("parse"), "{e}");
 }
 
-#[test]
-fn a_narrow_time_window_reads_few_chunks() {
-    let dir = tempfile::tempdir().unwrap();
+/// One run of 24 layers of 4 s (about 100 s): weld state, current and joints.
+fn long_run(dir: &Path) -> waam_ingest::synthetic::SessionReport {
     let opts = SessionOptions {
-        runs_dir: dir.path().to_path_buf(),
+        runs_dir: dir.to_path_buf(),
         layers: 24,
         layer_secs: 4.0,
         hop_secs: 1.0,
         streams: vec![Stream::Weld, Stream::Current, Stream::Joints],
         ..SessionOptions::default()
     };
-    let r = record_session(&opts, &CellConfig::reference(), &MaterialTable::reference(), |_| {})
-        .unwrap();
+    record_session(&opts, &CellConfig::reference(), &MaterialTable::reference(), |_| {}).unwrap()
+}
+
+#[test]
+fn a_narrow_time_window_reads_few_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = long_run(dir.path());
     let samples: Vec<CurrentSample> = rows(&r.path);
     let t0 = samples[0].t_ns;
     let (a, b) = (t0 + 50_000_000_000, t0 + 60_000_000_000);
@@ -714,16 +718,7 @@ fn runs_on_object_storage_answer_as_local_ones_through_ranged_reads() {
     use waam_analysis::remote::{Remote, files_under};
     use waam_analysis::sql::{Format, write_text};
     let dir = tempfile::tempdir().unwrap();
-    let opts = SessionOptions {
-        runs_dir: dir.path().to_path_buf(),
-        layers: 24,
-        layer_secs: 4.0,
-        hop_secs: 1.0,
-        streams: vec![Stream::Weld, Stream::Current, Stream::Joints],
-        ..SessionOptions::default()
-    };
-    let r = record_session(&opts, &CellConfig::reference(), &MaterialTable::reference(), |_| {})
-        .unwrap();
+    let r = long_run(dir.path());
     let store = std::sync::Arc::new(object_store::memory::InMemory::new());
     let remote = Remote::with_store("s3://lab/cell-1/runs", store).unwrap();
     assert!(remote.is_empty().unwrap());
