@@ -75,6 +75,10 @@ impl Remote {
                 )));
             }
         }
+        let url = url::Url::parse(location).map_err(|e| bad(e.to_string()))?;
+        if url.host_str().is_none_or(str::is_empty) {
+            return Err(bad("no bucket".into()));
+        }
         // from_env reads AWS_ENDPOINT_URL (and AWS_ENDPOINT), AWS_REGION, AWS_ALLOW_HTTP;
         // requests to a custom endpoint are path-style (`endpoint/bucket/key`).
         let store = AmazonS3Builder::from_env()
