@@ -608,6 +608,10 @@ pub struct VirtualCell {
     /// source's wire was stuck at the last step.
     welds_struck: u32,
     wire_was_stuck: bool,
+    /// Welds ended on the master's weld stop, and whether the fault that cuts the source's
+    /// Modbus after one has acted.
+    welds_ended: u32,
+    modbus_cut: bool,
     rng: SmallRng,
     seed: u64,
     seen_changes: Option<u32>,
@@ -771,6 +775,8 @@ impl VirtualCell {
             stickout_rows: Vec::new(),
             welds_struck: 0,
             wire_was_stuck: false,
+            welds_ended: 0,
+            modbus_cut: false,
             rng: SmallRng::seed_from_u64(seed ^ 0x5ca7),
             seed,
             seen_changes: None,
@@ -1076,7 +1082,7 @@ impl VirtualCell {
         }
         self.sim_s += dt_s;
         let t_s = self.sim_s;
-        self.tpsi.set_down(self.faults.modbus_down(t_s));
+        self.tpsi.set_down(self.faults.modbus_down(t_s) || self.modbus_cut);
         if let Some(at) = self.faults.arc_loss_at_s
             && t_s >= at
             && t_s - dt_s < at
@@ -1145,6 +1151,15 @@ impl VirtualCell {
         if let Some(code) = stuck {
             let detail = format!("fault: wire_stick_at_weld_end, error {code} latched");
             self.note("fronius-tpsi", "wire_stuck", i64::from(self.welds_struck), detail)?;
+        }
+        if self.burning && !burning && watchdog_silence_s.is_none() {
+            self.welds_ended += 1;
+            if self.faults.modbus_down_after_weld_end == Some(self.welds_ended) {
+                // Down from the next step on, for good.
+                self.modbus_cut = true;
+                let detail = "fault: modbus_down_after_weld_end".to_string();
+                self.note("fronius-tpsi", "modbus_cut", i64::from(self.welds_ended), detail)?;
+            }
         }
         if burning != self.burning {
             self.burning = burning;

@@ -672,6 +672,34 @@ fn a_wire_stuck_at_a_beads_end_is_not_welded_over_the_next_layer_is_not_started(
     assert!(fault.message.contains("layer 1"), "{fault:?}");
 }
 
+/// The weld source's fieldbus cut as the first bead's arc goes out (already off: no watchdog
+/// error, no trip): the next layer is not started once the source has stayed silent for the
+/// interlock's limit. The controller receives one job start and the source one weld start in
+/// the whole run; the print ends naming the unknown state.
+#[test]
+fn a_weld_source_cut_off_between_beads_is_waited_for_and_the_next_layer_is_not_started() {
+    let faults = FaultsConfig { modbus_down_after_weld_end: Some(1), ..FaultsConfig::default() };
+    let (_dir, report) = print_part("cup", 2, faults);
+    let why = report.interrupted.clone().expect("the silent source stops the print");
+    assert!(why.contains("weld state unknown") && why.contains("layer 1"), "{why}");
+    assert!(why.contains("not started"), "{why}");
+    assert_eq!(report.layers, 1, "the first layer printed");
+    assert!(report.trip.is_none(), "the arc was off: no interlock trip {:?}", report.trip);
+    let rx = device_log(&report);
+    let cut = rx.iter().find(|d| d.command == "modbus_cut").expect("the fault acted");
+    assert_eq!(cut.value, 1, "at the first weld's end");
+    let count = |c: &str| rx.iter().filter(|d| d.command == c).count();
+    assert_eq!(count("start"), 1, "one job started over HSES: {rx:?}");
+    assert_eq!(count("weld_start"), 1, "one weld start at the source: {rx:?}");
+    let events = events_of(&report);
+    let refused = events
+        .iter()
+        .find(|e| e.kind == RunEventKind::Fault && e.message.contains("not started"))
+        .expect("the refusal recorded");
+    let waited_s = (refused.t_ns - cut.t_ns) as f64 * 1e-9;
+    assert!(waited_s >= report.limits.weld_unknown_s, "refused {waited_s} s after the cut");
+}
+
 #[test]
 fn a_refused_then_cut_upload_is_retried_and_the_print_goes_on() {
     let faults = FaultsConfig { ftp_refuse: 1, ftp_cut: 1, ..FaultsConfig::default() };

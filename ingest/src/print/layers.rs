@@ -235,13 +235,30 @@ fn prepare(
     Ok(None)
 }
 
-/// A layer starts only on a weld source with no error latched: a latched source ignores weld
-/// start, so the job would run its path with no arc until its ARCON's arc-start check stopped
-/// it on an alarm, the torch already over the part (a wire stuck at the last bead's end, a
-/// comms-lost error from an outage after the arc went out). The reading is a fresh cycle's,
-/// taken after the upload; why not, if the source is in error.
+/// A layer starts only on a weld source that answers and has no error latched: a latched
+/// source ignores weld start, so the job would run its path with no arc until its ARCON's
+/// arc-start check stopped it on an alarm, the torch already over the part (a wire stuck at
+/// the last bead's end, a comms-lost error from an outage after the arc went out); one that
+/// does not answer would trip the interlock at the ARCON. The reading is a fresh cycle's,
+/// taken after the upload; a source that does not answer is waited for as long as the
+/// interlock would wait while welding. Why not, if it is not ready.
 fn source_ready(s: &mut Session, layer: u32, entry: &str) -> Result<Option<String>> {
     s.cycle_now()?;
+    let from_s = s.clock.elapsed_s();
+    while s.state.weld_unknown_since_s.is_some()
+        && s.clock.elapsed_s() - from_s <= s.limits.weld_unknown_s
+    {
+        s.cycle_now()?;
+    }
+    if let Some(since) = s.state.weld_unknown_since_s {
+        let ms = (s.clock.elapsed_s() - since) * 1e3;
+        let why = format!(
+            "weld state unknown for {ms:.0} ms (the weld source does not answer): layer {layer} (job {entry}) not started"
+        );
+        let t = s.now_ns();
+        s.event(t, RunEventKind::Fault, "weld driver", why.clone())?;
+        return Ok(Some(why));
+    }
     let code = s.state.weld_error;
     if code == 0 {
         return Ok(None);

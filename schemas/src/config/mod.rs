@@ -118,6 +118,11 @@ pub struct FaultsConfig {
     /// already off, and strikes no arc until an error reset (the operator has cut the wire).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wire_stick_at_weld_end: Option<u32>,
+    /// The weld source's Modbus server goes down as the arc of this weld (1: the first; 0:
+    /// never) goes out on the master's weld stop, and stays down: a fieldbus cable pulled
+    /// between two beads.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub modbus_down_after_weld_end: Option<u32>,
     /// A servo fault: from `[from_s, rate_rad_per_s]` the welding robot's joint 1 drifts from
     /// its commanded value, as a failing drive or a collision would make it.
     #[serde(skip_serializing_if = "Option::is_none")]
