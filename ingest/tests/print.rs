@@ -778,12 +778,14 @@ fn a_sensor_that_stops_or_breaks_is_a_fault_and_the_recording_goes_on() {
     let inside = mocap.iter().filter(|m| m.t_ns - t0 > start && m.t_ns - t0 < end).count();
     assert_eq!(inside, 0);
     let span = (mocap.last().unwrap().t_ns - mocap[0].t_ns) as f64 * 1e-9;
-    // Less the gap as recorded (2 s within 10 ms at either end: up to 5 frames).
-    let expected = (240.0 * (span - (b - a))) as i64;
-    // A frame either way at each end of the gap and at the end of the run.
+    // Every frame slot of the span at 240 Hz (both ends included) less the frames the gap
+    // counts missing (by sequence number). The gap's recorded times are not used: each end is
+    // within 10 ms (up to 2.4 frames), and an earlier bound on them failed at 4 frames.
+    // Measured +1 in three runs.
+    let expected = (240.0 * span).round() as i64 + 1 - missing as i64;
     assert!(
         (mocap.len() as i64 - expected).abs() <= 3,
-        "{} mocap frames vs {expected}",
+        "{} mocap frames vs {expected} ({missing} missing)",
         mocap.len()
     );
     let current: Vec<CurrentSample> = reader.read_rows(TimeRange::ALL).unwrap();
