@@ -467,8 +467,14 @@ fn each_column_asked_alone_answers_as_in_the_whole_rows() {
             let mid = &times[times.len() / 2];
             let q = format!("SELECT t FROM \"{name}\" WHERE t >= '{mid}'");
             let a = runs.query(&q).unwrap();
-            let want: Vec<String> =
-                times.iter().filter(|x| x.as_str() >= mid.as_str()).cloned().collect();
+            // Compared as times, not as text: the display drops trailing zeros of the
+            // fraction (`.347Z` is before `.347695Z`, but sorts after it as text).
+            let key = |s: &str| {
+                let s = s.trim_end_matches('Z');
+                let (whole, frac) = s.split_once('.').unwrap_or((s, ""));
+                format!("{whole}.{frac:0<9}")
+            };
+            let want: Vec<String> = times.iter().filter(|x| key(x) >= key(mid)).cloned().collect();
             assert_eq!(row_set(&a.batches, &t), want, "{name}: {q}");
         }
     }
