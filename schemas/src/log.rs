@@ -24,6 +24,7 @@ pub mod reader;
 pub mod records;
 pub mod recover;
 pub mod sink;
+pub mod tail;
 pub mod writer;
 
 pub use check::{CheckReport, check};
