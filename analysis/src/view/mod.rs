@@ -332,10 +332,19 @@ impl Rec {
     }
 
     /// Flushes and closes the stream; an `.rrd` is renamed into place only when complete.
-    fn finish(mut self, target: &Target) -> Result<(Vec<String>, u64, Option<PathBuf>, u64)> {
+    fn finish(self, target: &Target) -> Result<(Vec<String>, u64, Option<PathBuf>, u64)> {
+        self.finish_within(target, CONNECT_FLUSH_TIMEOUT)
+    }
+
+    /// [`Rec::finish`], giving a connected viewer `timeout` to take what is queued.
+    fn finish_within(
+        mut self,
+        target: &Target,
+        timeout: std::time::Duration,
+    ) -> Result<(Vec<String>, u64, Option<PathBuf>, u64)> {
         let flushed = match target {
             Target::Rrd(_) => self.rec.flush_blocking(),
-            Target::Connect(_) => self.rec.flush_with_timeout(CONNECT_FLUSH_TIMEOUT),
+            Target::Connect(_) => self.rec.flush_with_timeout(timeout),
         };
         flushed.map_err(|e| Error::Invalid(format!("Rerun: sending the recording: {e}")))?;
         // The file sink writes the footer and closes the file when its stream is dropped.
@@ -774,6 +783,7 @@ fn log_cell_pose(
 
 mod blueprint;
 pub mod foxglove;
+pub mod live;
 mod plan;
 mod run;
 

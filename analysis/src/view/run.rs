@@ -63,7 +63,7 @@ pub(super) fn view_run(path: &Path, target: &Target, opts: &ViewOptions) -> Resu
 }
 
 /// The run events as text logs: faults as errors, gaps as warnings.
-fn log_events(rec: &mut Rec, events: &[RunEvent], layers: &Layers) -> Result<()> {
+pub(super) fn log_events(rec: &mut Rec, events: &[RunEvent], layers: &Layers) -> Result<()> {
     for e in events {
         rec.at(e.t_ns, layers.at(e.t_ns));
         let level = match e.kind {
@@ -297,6 +297,11 @@ impl Every {
         self.last_cell = self.last_cell.max(cell);
         keep
     }
+
+    /// Whether a row at `t_ns` would be kept, without keeping it.
+    pub(super) fn due_peek(&self, t_ns: i64) -> bool {
+        self.first_ns.is_none_or(|first| (t_ns - first).div_euclid(self.step_ns) > self.last_cell)
+    }
 }
 
 /// The laser-line profiles at `profile_hz` in the profiler's frame (x across the bead, z the
@@ -462,7 +467,7 @@ fn log_metrology(rec: &mut Rec, ctx: &RunCtx<'_>) -> Result<()> {
     )
 }
 
-fn log_overlays(rec: &mut Rec, t: &TrackFrame) -> Result<()> {
+pub(super) fn log_overlays(rec: &mut Rec, t: &TrackFrame) -> Result<()> {
     if t.torch_found {
         rec.log(
             "world/ir_camera/image/torch",

@@ -91,12 +91,13 @@ impl Tail {
 
     /// Reads every record complete so far, up to about `max_bytes`, calling `on` for each
     /// message (in chunks or loose). A record still being written is left for the next call.
-    /// Returns the bytes read.
-    pub fn poll(
+    /// Returns the bytes read. `on`'s error ends the call (any error type a log error
+    /// converts into).
+    pub fn poll<E: From<Error>>(
         &mut self,
         max_bytes: u64,
-        mut on: impl FnMut(&mut Decoders<'_>, TailMessage<'_>) -> Result<()>,
-    ) -> Result<u64> {
+        mut on: impl FnMut(&mut Decoders<'_>, TailMessage<'_>) -> std::result::Result<(), E>,
+    ) -> std::result::Result<u64, E> {
         let len = self.file.metadata().map_err(|e| Error::io(&self.path, e))?.len();
         if !self.magic_checked {
             if len < MAGIC.len() as u64 {
@@ -106,7 +107,8 @@ impl Tail {
             self.read_at(0, &mut magic)?;
             if magic != MAGIC {
                 let found = magic.iter().map(|b| format!("{b:02X}")).collect::<Vec<_>>();
-                return Err(Error::NotMcap { path: self.path.clone(), found: found.join(" ") });
+                let path = self.path.clone();
+                return Err(Error::NotMcap { path, found: found.join(" ") }.into());
             }
             self.magic_checked = true;
             self.pos = MAGIC.len() as u64;
@@ -126,7 +128,8 @@ impl Tail {
                     path: self.path.clone(),
                     offset: self.pos,
                     what: format!("a {} record of {rec_len} bytes", op::name(opcode)),
-                });
+                }
+                .into());
             }
             let body_at = self.pos + prefix_len;
             if rec_len > len - body_at {
@@ -143,12 +146,12 @@ impl Tail {
         Ok(self.pos - start)
     }
 
-    fn record(
+    fn record<E>(
         &mut self,
         opcode: u8,
         body: &[u8],
-        on: &mut impl FnMut(&mut Decoders<'_>, TailMessage<'_>) -> Result<()>,
-    ) -> Result<()> {
+        on: &mut impl FnMut(&mut Decoders<'_>, TailMessage<'_>) -> std::result::Result<(), E>,
+    ) -> std::result::Result<(), E> {
         match opcode {
             op::SCHEMA | op::CHANNEL => self.definition(opcode, body),
             op::MESSAGE => match MessageHeader::decode(body) {
@@ -201,12 +204,12 @@ impl Tail {
         }
     }
 
-    fn message(
+    fn message<E>(
         &mut self,
         header: MessageHeader,
         payload: &[u8],
-        on: &mut impl FnMut(&mut Decoders<'_>, TailMessage<'_>) -> Result<()>,
-    ) -> Result<()> {
+        on: &mut impl FnMut(&mut Decoders<'_>, TailMessage<'_>) -> std::result::Result<(), E>,
+    ) -> std::result::Result<(), E> {
         let Some(channel) = self.channels.get(&header.channel_id) else {
             self.bad_records += 1; // a message before its channel: cannot be read
             return Ok(());
@@ -300,7 +303,7 @@ mod tests {
                 if let Some(rows) = d.rows::<RunEvent>(&m)? {
                     seen.extend(rows.into_iter().map(|r| r.message));
                 }
-                Ok(())
+                Ok::<_, Error>(())
             })
             .unwrap()
         };
@@ -336,7 +339,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("x.mcap");
         std::fs::write(&path, b"not an mcap file").unwrap();
-        let e = Tail::open(&path).unwrap().poll(u64::MAX, |_, _| Ok(())).unwrap_err();
+        let e = Tail::open(&path).unwrap().poll(u64::MAX, |_, _| Ok::<_, Error>(())).unwrap_err();
         assert!(e.to_string().contains("x.mcap"), "{e}");
     }
 }

@@ -1,0 +1,427 @@
+//! A run shown while it is recorded (`waam view <run> --follow`, `waam print --view rerun`,
+//! `waam record --view rerun`): the follower reads the run's growing `session.mcap.part`
+//! ([`Tail`]) and logs what it reads to a Rerun viewer or an `.rrd`, thinned to what a viewer
+//! takes. The recorder does not know it is there: it writes its file and never waits, so a
+//! viewer that falls behind, stalls or goes away slows only the follower.
+//!
+//! Shown (the entities of a finished run's view, [`super::view`]): the three mechanisms from
+//! forward kinematics of the recorded joints, the torch frame, each layer's planned weld path
+//! and the wire tip while the arc burns, the IR camera at its recorded pose with its frames
+//! and the tracker's overlays, the weld source's current, voltage and wire speed, the clamp,
+//! the tracker's stick-out, the per-layer height estimate, and the run events.
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use waam_schemas::log::tail::{Decoders, Tail, TailMessage};
+
+use super::run::{Every, Strips, joints2, log_overlays, log_planned_layer};
+use super::*;
+
+/// How much of a live run is shown.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LiveOptions {
+    /// Robot poses per second.
+    pub joint_hz: f64,
+    /// IR frames per second (0 leaves them out).
+    pub ir_hz: f64,
+    /// Samples per second of each signal.
+    pub signal_hz: f64,
+    /// Wire-tip points per second while the arc burns.
+    pub tip_hz: f64,
+    /// How often the file is looked at when nothing new was read.
+    pub poll: Duration,
+}
+
+impl Default for LiveOptions {
+    fn default() -> Self {
+        LiveOptions {
+            joint_hz: 10.0,
+            ir_hz: 2.0,
+            signal_hz: 20.0,
+            tip_hz: 25.0,
+            poll: Duration::from_millis(100),
+        }
+    }
+}
+
+/// What a follower showed.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct LiveSummary {
+    pub source: PathBuf,
+    /// Messages read from the log (all of them, shown or not).
+    pub messages: u64,
+    /// Reads of the file that found something new: one when the whole run was there at the
+    /// start, about one per `poll` when it was followed as it was written.
+    pub reads: u64,
+    pub poses: u64,
+    pub ir_frames: u64,
+    pub track_overlays: u64,
+    pub series_points: u64,
+    pub events: u64,
+    /// Layers whose planned path was shown.
+    pub layers_planned: u64,
+    /// Whether the log's end was read (the recording closed its file).
+    pub finished: bool,
+    /// Every entity logged, sorted.
+    pub entities: Vec<String>,
+}
+
+impl std::fmt::Display for LiveSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "followed {} ({}): {} messages read; shown {} layers' plans, {} robot poses, {} IR frames ({} with tracker overlays), {} samples, {} events",
+            self.source.display(),
+            if self.finished { "to its end" } else { "stopped before its end" },
+            self.messages,
+            self.layers_planned,
+            self.poses,
+            self.ir_frames,
+            self.track_overlays,
+            self.series_points,
+            self.events
+        )
+    }
+}
+
+/// The log a run folder is being written to: its `session.mcap.part` while it is recorded,
+/// its `session.mcap` once closed (a path to a file is taken as it is).
+pub fn live_log(run: &Path) -> Option<PathBuf> {
+    if run.is_file() {
+        return Some(run.to_path_buf());
+    }
+    ["session.mcap.part", "session.mcap"].iter().map(|n| run.join(n)).find(|p| p.is_file())
+}
+
+/// The run folder that appears in `runs_dir` and is not in `before` (the folders there when
+/// the recording started), waited for until `give_up` says so; its live log.
+pub fn new_run_log(
+    runs_dir: &Path,
+    before: &BTreeSet<PathBuf>,
+    give_up: &dyn Fn() -> bool,
+) -> Option<PathBuf> {
+    loop {
+        let new = std::fs::read_dir(runs_dir).into_iter().flatten().flatten().find_map(|e| {
+            let p = e.path();
+            (!before.contains(&p)).then(|| live_log(&p)).flatten()
+        });
+        if new.is_some() || give_up() {
+            return new;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The folders in `runs_dir` now (for [`new_run_log`]).
+pub fn run_folders(runs_dir: &Path) -> BTreeSet<PathBuf> {
+    std::fs::read_dir(runs_dir).into_iter().flatten().flatten().map(|e| e.path()).collect()
+}
+
+/// Follows the log at `log` until its end is read or `stop` says so, showing it on `target`.
+/// A connected viewer is given `flush` to take what is still queued at the end.
+pub fn follow(
+    log: &Path,
+    target: &Target,
+    opts: &LiveOptions,
+    flush: Duration,
+    stop: &dyn Fn() -> bool,
+) -> Result<LiveSummary> {
+    if [opts.joint_hz, opts.signal_hz, opts.tip_hz].iter().any(|r| r.is_nan() || *r <= 0.0)
+        || opts.ir_hz.is_nan()
+        || opts.ir_hz < 0.0
+    {
+        return Err(Error::Invalid(format!("live view rates must be > 0: {opts:?}")));
+    }
+    let run_dir = log.parent().unwrap_or(Path::new("."));
+    let run_id = run_dir.file_name().map(|n| n.to_string_lossy().into_owned());
+    let mut tail = Tail::open(log)?;
+    let rec = Rec::open(target, run_id.as_deref().unwrap_or("live"), blueprint(false))?;
+    let mut live = Live::new(rec, log, opts);
+    while !stop() {
+        let read = tail.poll(64 << 20, |d, m| live.message(d, &m))?;
+        live.summary.reads += u64::from(read > 0);
+        live.flush_tips(false)?;
+        if tail.finished() {
+            break;
+        }
+        if read == 0 {
+            std::thread::sleep(opts.poll);
+        }
+    }
+    live.flush_tips(true)?;
+    live.summary.messages = tail.messages;
+    live.summary.finished = tail.finished();
+    live.summary.source = log.to_path_buf();
+    let mut summary = live.summary;
+    let (entities, series_points, _, _) = live.rec.finish_within(target, flush)?;
+    summary.entities = entities;
+    summary.series_points = series_points;
+    Ok(summary)
+}
+
+const CLAMP: &str = "series/clamp/current_a";
+
+/// The follower's state: what it has learnt of the run so far.
+struct Live {
+    rec: Rec,
+    source: PathBuf,
+    cell: Option<(CellConfig, CellKinematics)>,
+    plate_from_part: Iso,
+    layers: Layers,
+    arc: bool,
+    planned: BTreeMap<i64, Vec<LayerWaypoint>>,
+    /// The wire tip while the arc burned, per layer (part frame, mm), and whether it grew
+    /// since it was last logged.
+    tips: BTreeMap<i64, (Strips, bool)>,
+    tips_logged: Instant,
+    pose_due: Every,
+    tip_due: Every,
+    ir_due: Every,
+    signal_due: BTreeMap<&'static str, Every>,
+    /// The IR frames shown lately (sequence, time), for the tracker's overlays of them.
+    frames_shown: VecDeque<(u32, i64)>,
+    pinhole: bool,
+    opts: LiveOptions,
+    summary: LiveSummary,
+}
+
+impl Live {
+    fn new(rec: Rec, source: &Path, opts: &LiveOptions) -> Live {
+        Live {
+            rec,
+            source: source.to_path_buf(),
+            cell: None,
+            plate_from_part: Iso::identity(),
+            layers: Layers::default(),
+            arc: false,
+            planned: BTreeMap::new(),
+            tips: BTreeMap::new(),
+            tips_logged: Instant::now(),
+            pose_due: Every::new(opts.joint_hz),
+            tip_due: Every::new(opts.tip_hz),
+            ir_due: Every::new(opts.ir_hz.max(1e-9)),
+            signal_due: BTreeMap::new(),
+            frames_shown: VecDeque::new(),
+            pinhole: false,
+            opts: opts.clone(),
+            summary: LiveSummary::default(),
+        }
+    }
+
+    fn message(&mut self, d: &mut Decoders<'_>, m: &TailMessage<'_>) -> Result<()> {
+        let t = m.header.log_time as i64;
+        match m.channel.topic.as_str() {
+            topic if topic == RunConfig::TOPIC.name => {
+                if let Some(config) = d.rows::<RunConfig>(m)?.and_then(|r| r.into_iter().next()) {
+                    self.cell = Some(cell_of(&config, &self.source)?);
+                    log_cell_statics(&mut self.rec, &self.plate_from_part)?;
+                }
+            }
+            topic if topic == PartPlacement::TOPIC.name => {
+                if let Some(p) = d.rows::<PartPlacement>(m)?.and_then(|r| r.into_iter().next()) {
+                    self.plate_from_part = placement_iso(&p, &self.source)?;
+                    log_cell_statics(&mut self.rec, &self.plate_from_part)?;
+                }
+            }
+            topic if topic == LayerWaypoint::TOPIC.name => {
+                let rows = d.rows::<LayerWaypoint>(m)?.unwrap_or_default();
+                let layers: BTreeSet<i64> = rows.iter().map(|w| i64::from(w.layer)).collect();
+                for w in rows {
+                    self.planned.entry(i64::from(w.layer)).or_default().push(w);
+                }
+                for layer in layers {
+                    let mut rows: Vec<&LayerWaypoint> = self.planned[&layer].iter().collect();
+                    rows.sort_by_key(|w| (w.segment, w.index));
+                    self.rec.at(rows[0].t_ns, Some(layer));
+                    log_planned_layer(&mut self.rec, layer, &planned_weld_strips(&rows))?;
+                }
+                self.summary.layers_planned = self.planned.len() as u64;
+            }
+            topic if topic == RunEvent::TOPIC.name => {
+                let events = d.rows::<RunEvent>(m)?.unwrap_or_default();
+                for e in &events {
+                    match (e.kind, e.layer) {
+                        (RunEventKind::LayerStart, Some(n)) => {
+                            self.layers.starts.push((e.t_ns, i64::from(n)));
+                            self.layers.starts.sort_unstable();
+                        }
+                        (RunEventKind::LayerEnd, Some(n)) => {
+                            if let Some(&(s, _)) =
+                                self.layers.starts.iter().rev().find(|s| s.1 == i64::from(n))
+                            {
+                                self.layers.windows.push((s, e.t_ns, i64::from(n)));
+                            }
+                        }
+                        (RunEventKind::ArcOn, _) => self.arc = true,
+                        (RunEventKind::ArcOff, _) => self.arc = false,
+                        _ => {}
+                    }
+                }
+                super::run::log_events(&mut self.rec, &events, &self.layers)?;
+                self.summary.events += events.len() as u64;
+            }
+            topic if topic == JointState::TOPIC.name => {
+                // Every sample is decoded only while the arc burns (the tip's path); else
+                // only those due for a pose.
+                if !self.arc && !self.pose_due.due_peek(t) {
+                    return Ok(());
+                }
+                for j in d.rows::<JointState>(m)?.unwrap_or_default() {
+                    self.joints(&j)?;
+                }
+            }
+            topic
+                if topic == IrFrame::TOPIC.name && self.opts.ir_hz > 0.0 && self.ir_due.due(t) =>
+            {
+                for f in d.rows::<IrFrame>(m)?.unwrap_or_default() {
+                    self.ir(&f)?;
+                }
+            }
+            topic if topic == TrackFrame::TOPIC.name => {
+                for tf in d.rows::<TrackFrame>(m)?.unwrap_or_default() {
+                    if let Some(&(_, at)) =
+                        self.frames_shown.iter().find(|(seq, _)| *seq == tf.frame_seq)
+                    {
+                        self.rec.at(at, self.layers.at(at));
+                        log_overlays(&mut self.rec, &tf)?;
+                        self.summary.track_overlays += 1;
+                    }
+                    if tf.pool_found {
+                        self.scalar("series/track/stickout_mm", tf.t_ns, tf.stickout_mm)?;
+                        let s = tf.stickout_smoothed_mm;
+                        self.scalar("series/track/stickout_smoothed_mm", tf.t_ns, s)?;
+                    }
+                }
+            }
+            topic if topic == WeldState::TOPIC.name => {
+                for w in d.rows::<WeldState>(m)?.unwrap_or_default() {
+                    self.scalar("series/weld/current_a", w.t_ns, f64::from(w.current_a))?;
+                    self.scalar("series/weld/voltage_v", w.t_ns, f64::from(w.voltage_v))?;
+                    let wire = f64::from(w.wire_speed_m_per_min);
+                    self.scalar("series/weld/wire_speed_m_per_min", w.t_ns, wire)?;
+                }
+            }
+            topic
+                if topic == CurrentSample::TOPIC.name
+                    && self.signal_due.get(CLAMP).is_none_or(|e| e.due_peek(t)) =>
+            {
+                for c in d.rows::<CurrentSample>(m)?.unwrap_or_default() {
+                    self.scalar(CLAMP, c.t_ns, f64::from(c.current_a))?;
+                }
+            }
+            topic if topic == TrackLayer::TOPIC.name => {
+                for l in d.rows::<TrackLayer>(m)?.unwrap_or_default() {
+                    let layer = [i64::from(l.layer)];
+                    self.rec.per_layer(
+                        "layers/height_estimate_mm",
+                        &layer,
+                        &[l.height_estimate_mm],
+                    )?;
+                    self.rec.per_layer("layers/next_slice", &layer, &[f64::from(l.next_slice)])?;
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn joints(&mut self, j: &JointState) -> Result<()> {
+        let Some((_, cell)) = &self.cell else { return Ok(()) };
+        let layer = self.layers.at(j.t_ns);
+        let s1 = joints2(&j.s1_rad);
+        if self.pose_due.due(j.t_ns) {
+            self.rec.at(j.t_ns, layer);
+            log_cell_pose(&mut self.rec, cell, &j.r1_rad, Some(&j.r2_rad), &s1)?;
+            self.summary.poses += 1;
+        }
+        if let (true, Some(l)) = (self.arc, layer)
+            && self.tip_due.due(j.t_ns)
+        {
+            let world_from_part = cell.positioner.world_from_plate(&s1) * self.plate_from_part;
+            let tip = world_from_part.inverse()
+                * (cell.welder.world_from_tcp(&j.r1_rad) * Point3::origin());
+            let (strips, grown) = self.tips.entry(l).or_insert_with(|| (vec![Vec::new()], false));
+            strips.last_mut().expect("one strip").push([tip.x, tip.y, tip.z]);
+            *grown = true;
+        } else if let Some((strips, _)) = layer.and_then(|l| self.tips.get_mut(&l))
+            && strips.last().is_some_and(|s| !s.is_empty())
+        {
+            strips.push(Vec::new()); // the arc went out: the next bead is a new strip
+        }
+        Ok(())
+    }
+
+    /// Logs the layers' tip paths that grew, at most twice a second (`all`: now).
+    fn flush_tips(&mut self, all: bool) -> Result<()> {
+        if !all && self.tips_logged.elapsed() < Duration::from_millis(500) {
+            return Ok(());
+        }
+        self.tips_logged = Instant::now();
+        for (layer, (strips, grown)) in &mut self.tips {
+            if !std::mem::take(grown) {
+                continue;
+            }
+            let at = self.layers.starts.iter().rev().find(|s| s.1 == *layer).map_or(0, |s| s.0);
+            self.rec.at(at, Some(*layer));
+            self.rec.log(
+                &entity_layer("world/plate/part/path/executed", *layer),
+                &LineStrips3D::new(strips.iter().filter(|s| s.len() > 1).map(|s| to_m(s)))
+                    .with_radii([0.0004])
+                    .with_colors([Color::from_rgb(255, 80, 60)]),
+            )?;
+        }
+        Ok(())
+    }
+
+    fn ir(&mut self, f: &IrFrame) -> Result<()> {
+        let Some((config, _)) = &self.cell else { return Ok(()) };
+        if !self.pinhole {
+            let cam = &config.devices.ir_camera;
+            self.rec.log_static(
+                "world/ir_camera",
+                &Pinhole::from_focal_length_and_resolution(
+                    [cam.fx_px as f32, cam.fy_px as f32],
+                    [f32::from(f.width), f32::from(f.height)],
+                )
+                .with_principal_point([cam.cx_px as f32, cam.cy_px as f32])
+                .with_image_plane_distance(0.15),
+            )?;
+            self.pinhole = true;
+        }
+        self.rec.at(f.t_ns, self.layers.at(f.t_ns));
+        if let Some(pose) =
+            iso_of(&f.world_from_camera_translation_mm, &f.world_from_camera_rotation_wxyz)
+        {
+            self.rec.log("world/ir_camera", &transform(&pose))?;
+        }
+        if f.counts.len() == usize::from(f.width) * usize::from(f.height) {
+            self.rec.log(
+                "world/ir_camera/image",
+                &Image::from_elements(
+                    &f.counts,
+                    [u32::from(f.width), u32::from(f.height)],
+                    ColorModel::L,
+                ),
+            )?;
+            self.summary.ir_frames += 1;
+            self.frames_shown.push_back((f.seq, f.t_ns));
+            if self.frames_shown.len() > 64 {
+                self.frames_shown.pop_front();
+            }
+        }
+        Ok(())
+    }
+
+    /// One sample of a signal, if its entity is due one.
+    fn scalar(&mut self, entity: &'static str, t_ns: i64, v: f64) -> Result<()> {
+        let hz = self.opts.signal_hz;
+        if !self.signal_due.entry(entity).or_insert_with(|| Every::new(hz)).due(t_ns) {
+            return Ok(());
+        }
+        self.rec.at(t_ns, self.layers.at(t_ns));
+        self.rec.log(entity, &Scalars::single(v))?;
+        self.rec.series_points += 1;
+        Ok(())
+    }
+}

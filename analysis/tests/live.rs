@@ -1,0 +1,199 @@
+//! The live view: a follower of a run's log while it is recorded (`waam_analysis::view::live`).
+//! The runs are synthetic sessions of the reference cell, paced at real time and written
+//! through the same log writer as a print; their rows depend only on the seed and the start
+//! time, so two sessions of one seed are the same run shifted in time.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use arrow_array::{ArrayRef, Int64Array, RecordBatch};
+use waam_analysis::view::Target;
+use waam_analysis::view::live::{LiveOptions, LiveSummary, follow, new_run_log, run_folders};
+use waam_ingest::synthetic::{SessionOptions, SessionReport, record_session};
+use waam_schemas::config::{CellConfig, MaterialTable};
+use waam_schemas::log::{LogReader, TimeRange};
+use waam_schemas::rows::RunEvent;
+use waam_schemas::workload::Stream;
+
+fn options(runs: &Path) -> SessionOptions {
+    SessionOptions {
+        runs_dir: runs.to_path_buf(),
+        layers: 2,
+        layer_secs: 1.5,
+        hop_secs: 0.5,
+        speed: Some(1.0),
+        seed: 7,
+        streams: vec![Stream::Joints, Stream::Weld, Stream::Ir, Stream::Current],
+        ..SessionOptions::default()
+    }
+}
+
+fn record(runs: &Path) -> SessionReport {
+    record_session(&options(runs), &CellConfig::reference(), &MaterialTable::reference(), |_| {})
+        .unwrap()
+}
+
+/// Starts a follower of the next run to appear in `runs`, showing it on `target`; its
+/// result comes on the channel.
+fn follower(runs: &Path, target: Target) -> mpsc::Receiver<waam_analysis::Result<LiveSummary>> {
+    std::fs::create_dir_all(runs).unwrap();
+    let before = run_folders(runs);
+    let runs = runs.to_path_buf();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let t0 = std::time::Instant::now();
+        let give_up = || t0.elapsed() > Duration::from_secs(60);
+        let log = new_run_log(&runs, &before, &give_up).expect("a run appears");
+        let r = follow(&log, &target, &LiveOptions::default(), Duration::from_secs(1), &|| false);
+        let _ = tx.send(r);
+    });
+    rx
+}
+
+/// The run followed as it was written, to an .rrd: every message the writer wrote was read,
+/// over many reads while the file grew (not once at the end), and the cell, IR frames,
+/// signals and events were shown at the follower's rates.
+#[test]
+fn a_live_view_shows_a_run_while_it_is_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    let rrd = dir.path().join("live.rrd");
+    let rx = follower(&runs, Target::Rrd(rrd.clone()));
+    let report = record(&runs);
+    let live = rx.recv_timeout(Duration::from_secs(60)).expect("the follower ends").unwrap();
+    println!("{live}; {} reads", live.reads);
+    assert!(live.finished, "{live:?}");
+    assert_eq!(live.messages, report.log.messages, "every message written is read");
+    // 4 s of recording, looked at every 100 ms: a follower that read only the finished file
+    // would have read it in one go.
+    assert!(live.reads >= 10, "{} reads", live.reads);
+    let (t0, t1) = (report.layers[0].0, report.layers.last().unwrap().1);
+    let secs = (t1 - t0) as f64 * 1e-9;
+    let opts = LiveOptions::default();
+    // Poses at joint_hz over the whole session (the hops too), IR frames at ir_hz.
+    let reader = LogReader::open(&report.path).unwrap();
+    let span = |topic: &str| {
+        let t = reader.topics().unwrap();
+        let t = t.iter().find(|i| i.topic == topic).unwrap();
+        (t.last_ns.unwrap() - t.first_ns.unwrap()) as f64 * 1e-9
+    };
+    use waam_schemas::rows::{IrFrame, JointState, Row};
+    let want = span(JointState::TOPIC.name) * opts.joint_hz;
+    assert!((live.poses as f64 - want).abs() <= 2.0, "{} poses, {want:.1} expected", live.poses);
+    let want = span(IrFrame::TOPIC.name) * opts.ir_hz;
+    assert!(
+        (live.ir_frames as f64 - want).abs() <= 2.0,
+        "{} IR frames, {want:.1} expected",
+        live.ir_frames
+    );
+    let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
+    assert_eq!(live.events, events.len() as u64);
+    for e in [
+        "world/r1/links",
+        "world/r1/torch",
+        "world/ir_camera/image",
+        "series/weld/current_a",
+        "series/clamp/current_a",
+        "events",
+    ] {
+        assert!(live.entities.iter().any(|x| x == e), "{e} not in {:?}", live.entities);
+    }
+    assert!(secs > 3.0 && live.series_points > (secs * opts.signal_hz) as u64);
+    assert!(std::fs::metadata(&rrd).unwrap().len() > 0);
+}
+
+/// A viewer that accepts the connection and never reads: the run recorded with it following
+/// is the run recorded without (every row of every topic the same, once shifted by the
+/// sessions' start times), and nothing was dropped by the writer.
+#[test]
+fn a_stuck_viewer_changes_nothing_in_the_recording() {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = format!("rerun+http://{}/proxy", listener.local_addr().unwrap());
+    // Accepts up to four connections and holds them open, unread, for a minute.
+    let accepted = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let count = accepted.clone();
+    std::thread::spawn(move || {
+        let mut held = Vec::new();
+        listener.set_nonblocking(true).unwrap();
+        let t0 = std::time::Instant::now();
+        while held.len() < 4 && t0.elapsed() < Duration::from_secs(60) {
+            match listener.accept() {
+                Ok((s, _)) => {
+                    held.push(s);
+                    count.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                }
+                Err(_) => std::thread::sleep(Duration::from_millis(10)),
+            }
+        }
+        std::thread::sleep(Duration::from_secs(60).saturating_sub(t0.elapsed()));
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let (with, without) = (dir.path().join("with"), dir.path().join("without"));
+    let rx = follower(&with, Target::Connect(addr));
+    let a = record(&with);
+    let b = record(&without);
+    // The follower did reach the viewer (and got no further).
+    assert!(accepted.load(std::sync::atomic::Ordering::SeqCst) >= 1);
+    assert!(a.log.dropped.is_empty() && b.log.dropped.is_empty(), "{:?} {:?}", a.log, b.log);
+    assert_eq!(a.log.messages, b.log.messages);
+    let (ta, tb) = (a.layers[0].0, b.layers[0].0);
+    let (ra, rb) = (normalised(&a.path, ta), normalised(&b.path, tb));
+    assert_eq!(ra.keys().collect::<Vec<_>>(), rb.keys().collect::<Vec<_>>());
+    for (topic, batches) in &ra {
+        if batches != &rb[topic] {
+            let show = |b: &[RecordBatch]| {
+                arrow_cast::pretty::pretty_format_batches(b).unwrap().to_string()
+            };
+            panic!(
+                "{topic} differs with a stuck viewer following:\n{}\n{}",
+                show(batches),
+                show(&rb[topic])
+            );
+        }
+    }
+    // The follower could not hand its view to the viewer: it gave up on the flush, or is
+    // still waiting on it (either is the follower's own problem, not the recording's).
+    match rx.recv_timeout(Duration::from_secs(10)) {
+        Ok(r) => println!("the follower ended: {:?}", r.map(|s| s.to_string())),
+        Err(_) => println!("the follower is still waiting on the stuck viewer"),
+    }
+}
+
+/// Every topic's batches with their times made relative to `t0`: the values of `*_ns`
+/// columns within a day of `t0` (times in the session; offsets and durations are not), and
+/// the run's id (its start time and the process) left out.
+fn normalised(path: &PathBuf, t0: i64) -> BTreeMap<String, Vec<RecordBatch>> {
+    let reader = LogReader::open(path).unwrap();
+    let day = 86_400_000_000_000;
+    let relative = |v: i64| if (v - t0).abs() < day { v - t0 } else { v };
+    let mut out = BTreeMap::new();
+    for topic in reader.topics().unwrap() {
+        let mut batches = Vec::new();
+        for b in reader.batches(&topic.topic, TimeRange::ALL).unwrap() {
+            let mut b = b.unwrap();
+            if let Ok(i) = b.schema().index_of("run_id") {
+                b.remove_column(i);
+            }
+            let schema = b.schema();
+            let columns: Vec<ArrayRef> = b
+                .columns()
+                .iter()
+                .zip(schema.fields())
+                .map(|(c, f)| match c.as_any().downcast_ref::<Int64Array>() {
+                    Some(a) if f.name().ends_with("_ns") => std::sync::Arc::new(
+                        Int64Array::from_iter(a.iter().map(|v| v.map(relative))),
+                    ) as ArrayRef,
+                    _ => c.clone(),
+                })
+                .collect();
+            batches.push(RecordBatch::try_new(schema.clone(), columns).unwrap());
+        }
+        out.insert(topic.topic.clone(), batches);
+    }
+    out
+}
