@@ -294,7 +294,8 @@ pub fn report_cmd(args: ReportArgs) -> Result<ExitCode> {
 #[command(after_help = "Examples:
   waam view runs/<run_id>                             # writes <run>/artifacts/<run_id>.rrd
   waam view runs/<run_id> --connect                   # to a running `rerun` viewer
-  waam view plan.mcap                                 # a plan's motion, before printing")]
+  waam view plan.mcap                                 # a plan's motion, before printing
+  waam view runs/<run_id> --follow --connect          # a run being recorded, live")]
 pub struct ViewArgs {
     /// A run folder (or its session.mcap), or a plan file from `waam plan`.
     path: PathBuf,
@@ -317,6 +318,11 @@ pub struct ViewArgs {
     /// Most raw 3D-scanner points shown.
     #[arg(long, default_value_t = 200_000)]
     max_scan_points: usize,
+    /// Follow a run while it is recorded (its growing session.mcap.part), until its log
+    /// closes or Ctrl-C: the cell, IR, signals and events as they come, at --joint-hz and
+    /// --ir-hz. The recorder never waits on the view.
+    #[arg(long)]
+    follow: bool,
     #[arg(long)]
     json: bool,
 }
@@ -328,6 +334,18 @@ pub fn view_cmd(args: ViewArgs) -> Result<ExitCode> {
         (Some(file), None) => Target::Rrd(file.clone()),
         (None, None) => Target::Rrd(default_rrd(&args.path)?),
     };
+    if args.follow {
+        use waam_analysis::view::live::{LiveOptions, follow, live_log};
+        let log = live_log(&args.path).with_context(|| {
+            format!("{}: no session.mcap.part or session.mcap to follow", args.path.display())
+        })?;
+        let opts =
+            LiveOptions { joint_hz: args.joint_hz, ir_hz: args.ir_hz, ..LiveOptions::default() };
+        let stop = crate::stages::stop_on_ctrl_c()?;
+        let flush = std::time::Duration::from_secs(10);
+        let stopped = || stop.load(std::sync::atomic::Ordering::SeqCst);
+        return crate::stages::show(&follow(&log, &target, &opts, flush, &stopped)?, args.json);
+    }
     let opts = ViewOptions {
         joint_hz: args.joint_hz,
         ir_hz: args.ir_hz,

@@ -308,7 +308,8 @@ pub fn bench_plan_cmd(reps: usize, json: bool) -> Result<ExitCode> {
   waam print --part cup --layers 4                    # the embedded virtual cell, 5x
   waam print --part bell --material ER70S-6 --open-loop --seed 2
   waam print --part part.stl --config stages.toml --json
-  waam print --part blade --cell lab.toml --speed 1   # the cell lab.toml points at")]
+  waam print --part blade --cell lab.toml --speed 1   # the cell lab.toml points at
+  waam print --part cup --view rerun                  # live, in a running `rerun` viewer")]
 pub struct PrintArgs {
     /// A test part (blade, cup, bell, funnel, diamond) or a mesh file.
     #[arg(long, default_value = "blade")]
@@ -352,6 +353,14 @@ pub struct PrintArgs {
     /// flags above override it; the run records what it used (`run.toml` in session.mcap).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Show the run live while it is recorded: `rerun` streams it to the Rerun viewer at
+    /// --viewer (start one with `rerun`). The recording never waits on the viewer: a viewer
+    /// that falls behind or goes away costs the view, not the log.
+    #[arg(long, value_parser = crate::one_of::<String>(&["rerun"]))]
+    view: Option<String>,
+    /// The live viewer's gRPC address (with --view rerun).
+    #[arg(long, default_value = LIVE_VIEWER)]
+    viewer: String,
     #[arg(long)]
     json: bool,
 }
@@ -408,8 +417,71 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
             ..settings.track
         },
     };
-    print_and_report(&opts, &cell, &MaterialTable::reference(), args.json, false)
+    let live = LiveView::start(args.view.as_deref(), &args.viewer, &args.runs)?;
+    let r = print_and_report(&opts, &cell, &MaterialTable::reference(), args.json, false);
+    live.end();
+    r
 }
+
+/// Where `--view rerun` streams by default: a Rerun viewer on this machine.
+const LIVE_VIEWER: &str = "rerun+http://127.0.0.1:9876/proxy";
+
+/// A live view of the run a command records (`--view`): a follower thread on the run folder
+/// that appears in the runs folder, streaming what the recorder writes to a viewer.
+pub struct LiveView(Option<LiveFollower>);
+
+pub struct LiveFollower {
+    /// When the recording ended.
+    ended: std::sync::Arc<std::sync::OnceLock<std::time::Instant>>,
+    result: std::sync::mpsc::Receiver<
+        Option<waam_analysis::Result<waam_analysis::view::live::LiveSummary>>,
+    >,
+}
+
+impl LiveView {
+    /// Checks that a viewer listens at `addr` (before anything is recorded) and starts the
+    /// follower; nothing when `kind` is None.
+    pub fn start(kind: Option<&str>, addr: &str, runs: &Path) -> Result<LiveView> {
+        use waam_analysis::view::live::{LiveOptions, follow, new_run_log, run_folders};
+        use waam_analysis::view::{Target, viewer_listening};
+        let Some(_rerun) = kind else { return Ok(LiveView(None)) };
+        viewer_listening(addr)?;
+        std::fs::create_dir_all(runs).with_context(|| format!("{}", runs.display()))?;
+        let before = run_folders(runs);
+        let ended = std::sync::Arc::new(std::sync::OnceLock::<std::time::Instant>::new());
+        let (tx, result) = std::sync::mpsc::channel();
+        let (runs, addr, end) = (runs.to_path_buf(), addr.to_string(), ended.clone());
+        std::thread::spawn(move || {
+            // A run that ends without closing its log (a crash) is followed 3 s past the end.
+            let past_end = || end.get().is_some_and(|t| t.elapsed() > LIVE_GRACE);
+            let r = new_run_log(&runs, &before, &|| end.get().is_some()).map(|log| {
+                status!("live view of {} at {addr}", log.display());
+                let opts = LiveOptions::default();
+                follow(&log, &Target::Connect(addr), &opts, LIVE_GRACE, &past_end)
+            });
+            let _ = tx.send(r);
+        });
+        Ok(LiveView(Some(LiveFollower { ended, result })))
+    }
+
+    /// The recording ended: waits a little for the follower to show its end, then leaves it
+    /// (a viewer that stopped reading holds the follower, never the command).
+    pub fn end(self) {
+        let Some(f) = self.0 else { return };
+        let _ = f.ended.set(std::time::Instant::now());
+        match f.result.recv_timeout(3 * LIVE_GRACE) {
+            Ok(Some(Ok(s))) => status!("{s}"),
+            Ok(Some(Err(e))) => eprintln!("waam: warning: the live view: {e}"),
+            Ok(None) => eprintln!("waam: warning: the live view: no run was recorded"),
+            Err(_) => eprintln!(
+                "waam: warning: the live viewer did not take the whole view (it fell behind or stopped answering); the recording is complete"
+            ),
+        }
+    }
+}
+
+/// How long a live view may take to show the end of a run once it is recorded.
+const LIVE_GRACE: std::time::Duration = std::time::Duration::from_secs(3);
 
 #[derive(Args, Debug)]
 #[command(after_help = "Examples:
@@ -490,7 +562,8 @@ pub fn sim_cmd(args: SimArgs) -> Result<ExitCode> {
 #[derive(Args, Debug)]
 #[command(after_help = "Examples:
   waam record --cell lab.toml --duration 600          # ten minutes, then the log closed
-  waam record --cell lab.toml --no-ir --json          # until Ctrl-C")]
+  waam record --cell lab.toml --no-ir --json          # until Ctrl-C
+  waam record --cell lab.toml --view rerun            # watched live in `rerun`")]
 pub struct RecordArgs {
     /// The cell to record (its devices' addresses).
     #[arg(long)]
@@ -507,6 +580,14 @@ pub struct RecordArgs {
     /// Do not record the IR camera.
     #[arg(long)]
     no_ir: bool,
+    /// Show the run live while it is recorded: `rerun` streams it to the Rerun viewer at
+    /// --viewer (start one with `rerun`). The recording never waits on the viewer: a viewer
+    /// that falls behind or goes away costs the view, not the log.
+    #[arg(long, value_parser = crate::one_of::<String>(&["rerun"]))]
+    view: Option<String>,
+    /// The live viewer's gRPC address (with --view rerun).
+    #[arg(long, default_value = LIVE_VIEWER)]
+    viewer: String,
     #[arg(long)]
     json: bool,
 }
@@ -525,7 +606,10 @@ pub fn record_cmd(args: RecordArgs) -> Result<ExitCode> {
         speed: args.speed,
         stop: Some(stop_on_ctrl_c()?),
     };
-    let r = waam_ingest::print::record::record(&opts, &cell, &MaterialTable::reference())?;
+    let live = LiveView::start(args.view.as_deref(), &args.viewer, &args.runs)?;
+    let r = waam_ingest::print::record::record(&opts, &cell, &MaterialTable::reference());
+    live.end();
+    let r = r?;
     let summary = waam_ingest::print::record::RecordSummary::of(&r)?;
     show(&summary, args.json)?;
     Ok(if summary.check_ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })

@@ -2232,3 +2232,60 @@ fn a_parquet_lake_and_runs_on_s3_answer_as_the_local_ones() {
         assert!(stderr(&o).contains(bad) && stderr(&o).contains(why), "{}", stderr(&o));
     }
 }
+
+/// `print --view rerun`: where no viewer listens, refused before anything is printed; with a
+/// viewer that accepts and never reads, the print completes and its log checks (the view is
+/// what is lost, with a warning); and the finished run followed (`view --follow`) to an .rrd
+/// that Rerun's decoder reads: every message of the log read, the cell and the weld signals
+/// shown.
+#[test]
+fn a_live_view_never_holds_a_print_and_follows_a_run_to_its_end() {
+    let _cores = alone();
+    let dir = tempfile::tempdir().unwrap();
+    let args = ["print", "--part", "cup", "--layers", "1", "--no-ir", "--no-scan", "--json"];
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let nowhere = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let o = waam(&[&args[..], &["--view", "rerun", "--viewer", &nowhere]].concat(), dir.path());
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("no Rerun viewer listens"), "{}", stderr(&o));
+    assert!(!dir.path().join("runs").exists(), "nothing recorded");
+
+    // Accepts and holds its connections, never reading, until the test ends.
+    let stuck = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = format!("rerun+http://{}/proxy", stuck.local_addr().unwrap());
+    let accepted = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let count = accepted.clone();
+    std::thread::spawn(move || {
+        let mut held = Vec::new();
+        for s in stuck.incoming().take(4).flatten() {
+            held.push(s);
+            count.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        }
+        std::thread::sleep(std::time::Duration::from_secs(300));
+    });
+    let o = waam(&[&args[..], &["--view", "rerun", "--viewer", &addr]].concat(), dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(accepted.load(std::sync::atomic::Ordering::SeqCst) >= 1, "the viewer was reached");
+    assert!(stderr(&o).contains("live view"), "{}", stderr(&o));
+    println!("with a stuck viewer: {}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let session = dir.path().join(v["path"].as_str().unwrap());
+    let log = waam_schemas::log::LogReader::open(&session).unwrap();
+    let written: u64 = log.topics().unwrap().iter().map(|t| t.messages).sum();
+
+    let run = session.parent().unwrap().to_str().unwrap().to_string();
+    let o = waam(&["view", &run, "--follow", "--rrd", "live.rrd", "--json"], dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(s["finished"], true, "{s}");
+    assert_eq!(s["messages"].as_u64(), Some(written), "{s}");
+    let (chunks, blueprint) = rrd_chunks(&dir.path().join("live.rrd"));
+    assert!(blueprint > 0);
+    let entities = rrd_entities(&chunks);
+    for e in ["world/r1/links", "world/r1/torch", "series/weld/current_a", "events"] {
+        assert!(entities.get(e).is_some_and(|x| x.0 > 0), "{e} not in {:?}", entities.keys());
+    }
+    let planned = entities.keys().filter(|e| e.starts_with("world/plate/part/path/planned"));
+    assert_eq!(planned.count(), 1, "one layer's plan");
+    assert!(entities.keys().any(|e| e.starts_with("world/plate/part/path/executed")));
+}

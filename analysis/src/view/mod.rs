@@ -374,7 +374,7 @@ const CONNECT_FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_sec
 
 /// Fails fast when nothing listens at a viewer address (the SDK would buffer and wait
 /// forever): `rerun+http://host:port/proxy` or `rerun://host:port`.
-fn viewer_listening(addr: &str) -> Result<()> {
+pub fn viewer_listening(addr: &str) -> Result<()> {
     let rest = ["rerun+http://", "rerun+https://", "rerun://"]
         .iter()
         .find_map(|s| addr.strip_prefix(s))
