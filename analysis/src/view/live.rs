@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use waam_schemas::log::tail::{Decoders, Tail, TailMessage};
 
-use super::run::{Every, Strips, joints2, log_overlays, log_planned_layer};
+use super::run::{Every, Strips, joints2, log_ir_frame, log_overlays, log_planned_layer};
 use super::*;
 
 /// How much of a live run is shown.
@@ -376,34 +376,9 @@ impl Live {
 
     fn ir(&mut self, f: &IrFrame) -> Result<()> {
         let Some((config, _)) = &self.cell else { return Ok(()) };
-        if !self.pinhole {
-            let cam = &config.devices.ir_camera;
-            self.rec.log_static(
-                "world/ir_camera",
-                &Pinhole::from_focal_length_and_resolution(
-                    [cam.fx_px as f32, cam.fy_px as f32],
-                    [f32::from(f.width), f32::from(f.height)],
-                )
-                .with_principal_point([cam.cx_px as f32, cam.cy_px as f32])
-                .with_image_plane_distance(0.15),
-            )?;
-            self.pinhole = true;
-        }
         self.rec.at(f.t_ns, self.layers.at(f.t_ns));
-        if let Some(pose) =
-            iso_of(&f.world_from_camera_translation_mm, &f.world_from_camera_rotation_wxyz)
-        {
-            self.rec.log("world/ir_camera", &transform(&pose))?;
-        }
-        if f.counts.len() == usize::from(f.width) * usize::from(f.height) {
-            self.rec.log(
-                "world/ir_camera/image",
-                &Image::from_elements(
-                    &f.counts,
-                    [u32::from(f.width), u32::from(f.height)],
-                    ColorModel::L,
-                ),
-            )?;
+        let cam = &config.devices.ir_camera;
+        if log_ir_frame(&mut self.rec, cam, f, &mut self.pinhole)? {
             self.summary.ir_frames += 1;
             self.frames_shown.push_back((f.seq, f.t_ns));
             if self.frames_shown.len() > 64 {

@@ -232,37 +232,8 @@ fn log_ir(
             if !due.due(f.t_ns) {
                 continue;
             }
-            let (w, h) = (f64::from(f.width), f64::from(f.height));
-            if !pinhole_logged {
-                let (fx, fy, cx, cy) = (cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px);
-                rec.log_static(
-                    "world/ir_camera",
-                    &Pinhole::from_focal_length_and_resolution(
-                        [fx as f32, fy as f32],
-                        [w as f32, h as f32],
-                    )
-                    .with_principal_point([cx as f32, cy as f32])
-                    .with_image_plane_distance(0.15),
-                )?;
-                pinhole_logged = true;
-            }
             rec.at(f.t_ns, ctx.layers.at(f.t_ns));
-            if let Some(pose) =
-                iso_of(&f.world_from_camera_translation_mm, &f.world_from_camera_rotation_wxyz)
-            {
-                rec.log("world/ir_camera", &transform(&pose))?;
-            }
-            if f.counts.len() == usize::from(f.width) * usize::from(f.height) {
-                rec.log(
-                    "world/ir_camera/image",
-                    &Image::from_elements(
-                        &f.counts,
-                        [u32::from(f.width), u32::from(f.height)],
-                        ColorModel::L,
-                    ),
-                )?;
-                frames_logged += 1;
-            }
+            frames_logged += u64::from(log_ir_frame(rec, cam, &f, &mut pinhole_logged)?);
             if let Some(t) = track_by_seq.get(&f.seq) {
                 log_overlays(rec, t)?;
                 overlays += 1;
@@ -271,6 +242,41 @@ fn log_ir(
         Ok(())
     })?;
     Ok((frames_logged, overlays))
+}
+
+/// One IR frame at its time (set by the caller): the camera's pose, and the image when its
+/// counts fill it (returns whether it did); the pinhole of the cell's intrinsics first.
+pub(super) fn log_ir_frame(
+    rec: &mut Rec,
+    cam: &waam_schemas::config::IrCameraConfig,
+    f: &IrFrame,
+    pinhole_logged: &mut bool,
+) -> Result<bool> {
+    if !*pinhole_logged {
+        rec.log_static(
+            "world/ir_camera",
+            &Pinhole::from_focal_length_and_resolution(
+                [cam.fx_px as f32, cam.fy_px as f32],
+                [f32::from(f.width), f32::from(f.height)],
+            )
+            .with_principal_point([cam.cx_px as f32, cam.cy_px as f32])
+            .with_image_plane_distance(0.15),
+        )?;
+        *pinhole_logged = true;
+    }
+    if let Some(pose) =
+        iso_of(&f.world_from_camera_translation_mm, &f.world_from_camera_rotation_wxyz)
+    {
+        rec.log("world/ir_camera", &transform(&pose))?;
+    }
+    if f.counts.len() != usize::from(f.width) * usize::from(f.height) {
+        return Ok(false);
+    }
+    rec.log(
+        "world/ir_camera/image",
+        &Image::from_elements(&f.counts, [u32::from(f.width), u32::from(f.height)], ColorModel::L),
+    )?;
+    Ok(true)
 }
 
 /// Rows thinned to `hz`: time is cut into cells `1 / hz` long from the first row's, and the
