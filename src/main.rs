@@ -95,6 +95,19 @@ fn progress_bar(len: Option<u64>) -> indicatif::ProgressBar {
     }
 }
 
+/// A spinner with the elapsed time for a long step whose length is not known ahead (stderr,
+/// drawn only on a terminal, hidden under -v/-q); `finish_and_clear` it when done.
+fn busy(what: impl Into<std::borrow::Cow<'static, str>>) -> indicatif::ProgressBar {
+    let bar = progress_bar(None);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{spinner} {msg} {elapsed}")
+            .expect("valid progress template"),
+    );
+    bar.set_message(what);
+    bar.enable_steady_tick(std::time::Duration::from_millis(120));
+    bar
+}
+
 /// The log lines of `-v`: the waam crates' events at the level asked for, the dependencies'
 /// left out (RUST_LOG, when set, is the whole filter instead).
 fn init_logging(verbosity: i8) {
@@ -969,10 +982,10 @@ fn log(cmd: LogCommand) -> Result<ExitCode> {
                 joint_hz,
                 colormap: colormap.into(),
             };
-            stages::show(
-                &waam_analysis::view::foxglove::convert_to_foxglove(&run, &out, &opts)?,
-                json,
-            )
+            let bar = busy(format!("converting {} to Foxglove's schemas", run.display()));
+            let r = waam_analysis::view::foxglove::convert_to_foxglove(&run, &out, &opts);
+            bar.finish_and_clear();
+            stages::show(&r?, json)
         }
         LogCommand::Recover { file, out, json } => {
             stages::show(&waam_schemas::log::recover(&file, out.as_deref())?, json)

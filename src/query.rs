@@ -201,7 +201,10 @@ pub fn export_cmd(args: ExportArgs) -> Result<ExitCode> {
     };
     let session = SqlSession::open_location(&runs.to_string_lossy())?;
     let t = Instant::now();
-    let report = export_to(&session, &parquet.to_string_lossy())?;
+    let bar = crate::busy(format!("exporting to {}", parquet.display()));
+    let report = export_to(&session, &parquet.to_string_lossy());
+    bar.finish_and_clear();
+    let report = report?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -43,15 +43,32 @@ pub fn import_cmd(cmd: ImportCommand) -> Result<ExitCode> {
     let materials = MaterialTable::reference();
     let folders = import::recording_folders(&args.folder)?;
     // Read every folder first: without --partial, one bad file means no run is written.
+    let bar = crate::progress_bar(Some(2 * folders.len() as u64));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{spinner} importing [{bar:30}] {msg} {elapsed}")
+            .expect("valid progress template")
+            .progress_chars("=> "),
+    );
+    bar.enable_steady_tick(std::time::Duration::from_millis(120));
     let recordings = folders
         .iter()
-        .map(|f| import::read_folder(f, &cell, args.partial))
-        .collect::<waam_pipeline::Result<Vec<_>>>()?;
+        .map(|f| {
+            bar.set_message(format!("reading {}", f.display()));
+            let r = import::read_folder(f, &cell, args.partial);
+            bar.inc(1);
+            r
+        })
+        .collect::<waam_pipeline::Result<Vec<_>>>();
+    let recordings = recordings.inspect_err(|_| bar.finish_and_clear())?;
     let t = std::time::Instant::now();
     let mut reports = vec![];
     for rec in &recordings {
-        reports.push(import::import_folder(rec, &args.out, &cell, &materials)?);
+        bar.set_message("writing runs");
+        let r = import::import_folder(rec, &args.out, &cell, &materials);
+        bar.inc(1);
+        reports.push(r.inspect_err(|_| bar.finish_and_clear())?);
     }
+    bar.finish_and_clear();
     let secs = t.elapsed().as_secs_f64();
     if args.json {
         println!("{}", serde_json::to_string_pretty(&reports)?);

@@ -818,7 +818,10 @@ pub fn evaluate_cmd(args: EvaluateArgs) -> Result<ExitCode> {
         None => EvaluateConfig::default(),
     };
     let record = EvaluationRecord { part: args.part.clone(), config };
-    let r = evaluate_source(&args.source, &record, args.out.as_deref(), args.scan_points)?;
+    let bar = crate::busy(format!("evaluating {}", args.source.display()));
+    let r = evaluate_source(&args.source, &record, args.out.as_deref(), args.scan_points);
+    bar.finish_and_clear();
+    let r = r?;
     let Some(p) = &r.summary.problem else { return show(&r, args.json) };
     if args.json {
         show(&r, true)?;
@@ -911,9 +914,17 @@ pub fn replay_cmd(args: ReplayArgs) -> Result<ExitCode> {
         false => vec![session_of(&args.run)],
     };
     let mut clean = true;
-    for s in &sessions {
+    for (i, s) in sessions.iter().enumerate() {
         let wall = std::time::Instant::now();
-        let r = match replay(s, args.stage, &req) {
+        let bar = crate::busy(format!(
+            "replaying {section} on {} ({}/{})",
+            s.display(),
+            i + 1,
+            sessions.len()
+        ));
+        let r = replay(s, args.stage, &req);
+        bar.finish_and_clear();
+        let r = match r {
             Ok(r) => r,
             Err(e) if args.all => {
                 if args.json {

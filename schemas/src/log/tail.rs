@@ -310,9 +310,12 @@ mod tests {
         for i in 0..20 {
             events.publish(&[event(1_000 + i, &format!("e{i}"))], 1_000 + i).unwrap();
         }
-        // The writer flushes its chunks on its own clock: wait for the first 20 rows.
-        let t0 = std::time::Instant::now();
-        while seen.len() < 20 && t0.elapsed() < std::time::Duration::from_secs(10) {
+        // The writer flushes its chunks on its own clock: wait for the first 20 rows (at
+        // most 2,000 looks 5 ms apart).
+        for _ in 0..2000 {
+            if seen.len() >= 20 {
+                break;
+            }
             read(&mut tail, &mut seen);
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
