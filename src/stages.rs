@@ -486,7 +486,8 @@ const LIVE_GRACE: std::time::Duration = std::time::Duration::from_secs(3);
 #[derive(Args, Debug)]
 #[command(after_help = "Examples:
   waam sim --speed 5 --seconds 600                    # on the cell.toml ports
-  waam sim --ephemeral-ports --no-ir --truth truth.mcap")]
+  waam sim --ephemeral-ports --no-ir --truth truth.mcap
+  waam sim --seconds 60 --json > sim.jsonl            # JSON lines: serving, events, report")]
 pub struct SimArgs {
     /// Cell configuration: the addresses and ports served (default: the reference cell).
     #[arg(long)]
@@ -512,6 +513,10 @@ pub struct SimArgs {
     ephemeral_ports: bool,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// JSON lines on stdout: where it serves first, then one per event ({"t_s", "event"}),
+    /// then the report as one object.
+    #[arg(long)]
+    json: bool,
 }
 
 /// `waam sim`: serves the virtual cell until Ctrl-C or `--seconds`, printing what it does.
@@ -545,17 +550,32 @@ pub fn sim_cmd(args: SimArgs) -> Result<ExitCode> {
         truth: Some(truth.clone()),
     };
     let mut vcell = VirtualCell::start(&cell, opts, clock)?;
-    println!("virtual cell serving at {speed}x real time (Ctrl-C stops):");
-    println!("{}", vcell.addresses().describe(&cell));
-    println!("  ground truth           {}", truth.display());
+    if args.json {
+        let serving =
+            serde_json::json!({"serving": vcell.addresses(), "speed": speed, "truth": truth});
+        println!("{serving}");
+    } else {
+        println!("virtual cell serving at {speed}x real time (Ctrl-C stops):");
+        println!("{}", vcell.addresses().describe(&cell));
+        println!("  ground truth           {}", truth.display());
+    }
     let stop = stop_on_ctrl_c()?;
+    let json = args.json;
     let run =
         vcell.run(args.seconds, &|| stop.load(std::sync::atomic::Ordering::SeqCst), &mut |t, e| {
-            println!("{t:10.3} s  {e}")
+            if json {
+                println!("{}", serde_json::json!({"t_s": t, "event": e.to_string()}));
+            } else {
+                println!("{t:10.3} s  {e}")
+            }
         });
     let report = vcell.finish()?;
     run?;
-    println!("{report}");
+    if json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!("{report}");
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -640,6 +640,21 @@ fn sim_serves_the_virtual_cell_on_loopback_and_refuses_a_remote_address() {
         .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
         .collect();
     assert_eq!(truth.len(), 1, "{truth:?}");
+    // --json: JSON lines, where it serves first (loopback), the report last, as one object.
+    let args = ["sim", "--ephemeral-ports", "--seconds", "0.5", "--speed", "50", "--json"];
+    let o = waam(&[&args[..], &["--truth", "t.mcap", "--no-ir"]].concat(), dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let lines: Vec<serde_json::Value> =
+        stdout(&o).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let hses = lines[0]["serving"]["hses"].as_str().unwrap();
+    assert!(hses.starts_with("127.0.0.1:"), "{}", lines[0]);
+    assert_eq!(lines[0]["truth"], "t.mcap");
+    let report = lines.last().unwrap();
+    assert_eq!(report["feedback_sent"], 126, "{report}");
+    assert!(report["sim_time_s"].as_f64().unwrap() >= 0.5, "{report}");
+    for l in &lines[1..lines.len() - 1] {
+        assert!(l["t_s"].is_number() && l["event"].is_string(), "{l}");
+    }
     let cell =
         std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/cell.toml"))
             .unwrap()

@@ -140,7 +140,7 @@ impl Default for VirtualCellOptions {
 }
 
 /// Where the virtual cell's services listen, and where its feedback goes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct CellAddresses {
     pub ftp: SocketAddr,
     pub hses: SocketAddr,
@@ -316,7 +316,7 @@ impl std::fmt::Display for CellEvent {
 }
 
 /// What the virtual cell reports when it stops.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct CellReport {
     pub sim_time_s: f64,
     pub feedback_sent: u64,
