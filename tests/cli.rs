@@ -2220,6 +2220,30 @@ fn a_parquet_lake_and_runs_on_s3_answer_as_the_local_ones() {
         assert!(remote.status.success(), "{q}: {}", stderr(&remote));
         assert_eq!(stdout(&remote), stdout(&local), "{q}");
     }
+    // A run's report from the server is the local one's: the same Markdown (but for where
+    // the run is) and the same plots, byte for byte; without a local --out, refused.
+    let run = std::fs::read_dir(dir.path().join("runs")).unwrap().next().unwrap().unwrap();
+    let run = run.file_name().to_string_lossy().into_owned();
+    let remote_run = format!("s3://waam-lab/cell-1/runs/{run}");
+    let local = waam(&["report", &format!("runs/{run}"), "--out", "rep-local"], dir.path());
+    let remote = s3.waam(&["report", &remote_run, "--out", "rep-s3"], dir.path());
+    assert!(local.status.success() && remote.status.success(), "{}", stderr(&remote));
+    let md = |d: &str| std::fs::read_to_string(dir.path().join(d).join("report.md")).unwrap();
+    assert_eq!(md("rep-s3").replace(&remote_run, &format!("runs/{run}")), md("rep-local"));
+    let files = |d: &str| {
+        let mut f = waam_analysis::remote::files_under(&dir.path().join(d)).unwrap();
+        f.sort();
+        f
+    };
+    assert!(files("rep-local").iter().any(|f| f.ends_with(".png")));
+    assert_eq!(files("rep-s3"), files("rep-local"));
+    for f in files("rep-local").iter().filter(|f| f.ends_with(".png")) {
+        let read = |d: &str| std::fs::read(dir.path().join(d).join(f)).unwrap();
+        assert!(read("rep-s3") == read("rep-local"), "{f} differs");
+    }
+    let o = s3.waam(&["report", &remote_run], dir.path());
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--out"), "{}", stderr(&o));
     // An export onto a prefix that holds objects is refused; the one there still answers.
     let o = s3.waam(&["export", "runs", "--parquet", url], dir.path());
     assert_eq!(o.status.code(), Some(2));

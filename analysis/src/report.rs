@@ -401,8 +401,17 @@ fn query_plot(
 }
 
 /// Writes the report of the run at `run` into `out` (default `<run>/artifacts/report`).
+/// `run` may be a run on object storage (`s3://bucket/prefix/<run>`, read by ranged
+/// requests); its report then needs `out`, a local folder.
 pub fn report(run: &Path, out: Option<&Path>) -> Result<ReportFiles> {
-    let session = SqlSession::open(run)?;
+    let location = run.to_string_lossy();
+    let remote = crate::remote::Remote::parse(&location)?.is_some();
+    if remote && out.is_none() {
+        return Err(Error::Invalid(format!(
+            "{location}: a run on object storage: give the report a local folder with --out"
+        )));
+    }
+    let session = SqlSession::open_location(&location)?;
     let runs = session.catalog().map_or(0, |c| c.runs.len());
     if runs != 1 {
         return Err(Error::Invalid(format!(

@@ -163,7 +163,7 @@ impl SqlSession {
             Some(remote) if remote.exists(EXPORT_MARKER)? => Self::over_remote_export(remote),
             Some(remote) => {
                 let catalog = Catalog::discover_remote(&remote)?;
-                Self::over_runs(catalog, Path::new(&remote.url))
+                Self::over_runs(catalog, Path::new(remote.url.trim_end_matches('/')))
             }
             None => Self::open(Path::new(location)),
         }
