@@ -6,7 +6,8 @@
 //! and `AWS_ALLOW_HTTP=true` for one without TLS.
 //!
 //! Runs as MCAP files are read there too (`waam sql --runs s3://bucket/runs`): each log by
-//! ranged requests of its footer, summary and the chunks a query needs ([`RemoteObject`]).
+//! ranged requests of its footer, summary and the chunks a query needs ([`RemoteObject`]),
+//! a range read again served from a block cache ([`BlockCache`]).
 //!
 //! Only `s3://` is built in (`gs://` and `az://` are named and refused: they need
 //! object_store's `gcp` and `azure` features, not enabled).
@@ -38,6 +39,58 @@ pub struct Remote {
     io: Arc<IoRuntime>,
     /// Bytes fetched by the logs read through [`Remote::object`].
     fetched: Arc<AtomicU64>,
+    /// The ranges the logs read lately ([`BlockCache`]).
+    cache: Arc<std::sync::Mutex<BlockCache>>,
+}
+
+/// An object's location, a range's offset and its length.
+type RangeKey = (String, u64, usize);
+
+/// The byte ranges the logs of a [`Remote`] fetched lately, the least recently used let go
+/// past [`BlockCache::BUDGET`] bytes. A log reads its summary once and each chunk it needs
+/// whole (at its offset and length), so a range asked again is a chunk read again: by
+/// another query, or another table of a shared chunk.
+#[derive(Debug, Default)]
+pub struct BlockCache {
+    /// The bytes of each range, and when it was last used.
+    ranges: std::collections::HashMap<RangeKey, (Arc<[u8]>, u64)>,
+    bytes: usize,
+    tick: u64,
+    pub hits: u64,
+}
+
+impl BlockCache {
+    /// 256 MiB: a few hundred of the writer's 4 MiB chunks (less, compressed).
+    pub const BUDGET: usize = 256 << 20;
+
+    fn get(&mut self, key: &RangeKey) -> Option<Arc<[u8]>> {
+        self.tick += 1;
+        let tick = self.tick;
+        let (bytes, used) = self.ranges.get_mut(key)?;
+        *used = tick;
+        self.hits += 1;
+        Some(bytes.clone())
+    }
+
+    fn put(&mut self, key: RangeKey, bytes: Arc<[u8]>) {
+        if bytes.len() > Self::BUDGET {
+            return;
+        }
+        self.tick += 1;
+        self.bytes += bytes.len();
+        if let Some((old, _)) = self.ranges.insert(key, (bytes, self.tick)) {
+            self.bytes -= old.len();
+        }
+        while self.bytes > Self::BUDGET {
+            let Some(oldest) = self.ranges.iter().min_by_key(|(_, v)| v.1).map(|(k, _)| k.clone())
+            else {
+                break;
+            };
+            if let Some((b, _)) = self.ranges.remove(&oldest) {
+                self.bytes -= b.len();
+            }
+        }
+    }
 }
 
 /// The runtime of a [`Remote`]'s requests, shut down without waiting when the last clone
@@ -111,6 +164,7 @@ impl Remote {
             store,
             io: Arc::new(IoRuntime(Some(io))),
             fetched: Arc::new(AtomicU64::new(0)),
+            cache: Arc::default(),
         })
     }
 
@@ -196,6 +250,11 @@ impl Remote {
     /// Bytes the logs of [`Remote::object`] have fetched so far.
     pub fn bytes_fetched(&self) -> u64 {
         self.fetched.load(Ordering::Relaxed)
+    }
+
+    /// Reads of the logs answered from the block cache, not the store.
+    pub fn cache_hits(&self) -> u64 {
+        self.cache.lock().map_or(0, |c| c.hits)
     }
 
     /// Uploads `files` (paths relative to `dir`, `/`-separated) in order, each in parts; on a
@@ -292,6 +351,12 @@ impl Source for RemoteObject {
         if buf.is_empty() {
             return Ok(());
         }
+        let key = (self.location.to_string(), offset, buf.len());
+        let cached = self.remote.cache.lock().ok().and_then(|mut c| c.get(&key));
+        if let Some(bytes) = cached {
+            buf.copy_from_slice(&bytes);
+            return Ok(());
+        }
         let (store, at) = (self.remote.store.clone(), self.location.clone());
         let end = offset + buf.len() as u64;
         let got = self.remote.wait(async move { store.get_range(&at, offset..end).await });
@@ -304,6 +369,9 @@ impl Source for RemoteObject {
         }
         buf.copy_from_slice(&bytes);
         self.remote.fetched.fetch_add(bytes.len() as u64, Ordering::Relaxed);
+        if let Ok(mut c) = self.remote.cache.lock() {
+            c.put(key, Arc::from(&bytes[..]));
+        }
         Ok(())
     }
 

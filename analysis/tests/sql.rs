@@ -748,13 +748,7 @@ fn runs_on_object_storage_answer_as_local_ones_through_ranged_reads() {
         write_text(&s.query(q).unwrap(), Format::Csv, &mut out).unwrap();
         String::from_utf8(out).unwrap()
     };
-    for q in [
-        "SELECT run_id, part, material, status, layers FROM runs",
-        "SELECT COUNT(*) AS n, MIN(t_ns) AS a, MAX(t_ns) AS b, MAX(current_a) AS hi FROM current_samples",
-        "SELECT layer, kind, COUNT(*) AS n FROM run_event GROUP BY layer, kind ORDER BY layer, kind",
-    ] {
-        assert_eq!(csv(&there, q), csv(&here, q), "{q}");
-    }
+    // The window first, on a cold cache: only its chunks (and the summary) are fetched.
     let before = remote.bytes_fetched();
     let answer = csv(&there, &window);
     let fetched = remote.bytes_fetched() - before;
@@ -764,6 +758,18 @@ fn runs_on_object_storage_answer_as_local_ones_through_ranged_reads() {
     let size = std::fs::metadata(&r.path).unwrap().len();
     println!("a 10 s window: {fetched} of the log's {size} bytes fetched");
     assert!(fetched > 0 && fetched < size / 5, "{fetched} of {size} bytes");
+    for q in [
+        "SELECT run_id, part, material, status, layers FROM runs",
+        "SELECT COUNT(*) AS n, MIN(t_ns) AS a, MAX(t_ns) AS b, MAX(current_a) AS hi FROM current_samples",
+        "SELECT layer, kind, COUNT(*) AS n FROM run_event GROUP BY layer, kind ORDER BY layer, kind",
+    ] {
+        assert_eq!(csv(&there, q), csv(&here, q), "{q}");
+    }
+    // The same window again: its chunks come from the block cache, nothing is fetched.
+    let (before, hits) = (remote.bytes_fetched(), remote.cache_hits());
+    assert_eq!(csv(&there, &window), answer);
+    assert_eq!(remote.bytes_fetched(), before, "a range read twice was fetched twice");
+    assert!(remote.cache_hits() > hits);
     // A prefix with neither runs nor an export's marker is named.
     let empty = Remote::with_store(
         "s3://lab/none",
