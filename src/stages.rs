@@ -426,62 +426,33 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
 /// Where `--view rerun` streams by default: a Rerun viewer on this machine.
 const LIVE_VIEWER: &str = "rerun+http://127.0.0.1:9876/proxy";
 
-/// A live view of the run a command records (`--view`): a follower thread on the run folder
-/// that appears in the runs folder, streaming what the recorder writes to a viewer.
-pub struct LiveView(Option<LiveFollower>);
-
-pub struct LiveFollower {
-    /// When the recording ended.
-    ended: std::sync::Arc<std::sync::OnceLock<std::time::Instant>>,
-    result: std::sync::mpsc::Receiver<
-        Option<waam_analysis::Result<waam_analysis::view::live::LiveSummary>>,
-    >,
-}
+/// A live view of the run a command records (`--view`), if asked for.
+pub struct LiveView(Option<waam_analysis::view::live::Follower>);
 
 impl LiveView {
-    /// Checks that a viewer listens at `addr` (before anything is recorded) and starts the
-    /// follower; nothing when `kind` is None.
     pub fn start(kind: Option<&str>, addr: &str, runs: &Path) -> Result<LiveView> {
-        use waam_analysis::view::live::{LiveOptions, follow, new_run_log, run_folders};
-        use waam_analysis::view::{Target, viewer_listening};
+        use waam_analysis::view::live::{Follower, LiveOptions};
         let Some(_rerun) = kind else { return Ok(LiveView(None)) };
-        viewer_listening(addr)?;
-        std::fs::create_dir_all(runs).with_context(|| format!("{}", runs.display()))?;
-        let before = run_folders(runs);
-        let ended = std::sync::Arc::new(std::sync::OnceLock::<std::time::Instant>::new());
-        let (tx, result) = std::sync::mpsc::channel();
-        let (runs, addr, end) = (runs.to_path_buf(), addr.to_string(), ended.clone());
-        std::thread::spawn(move || {
-            // A run that ends without closing its log (a crash) is followed 3 s past the end.
-            let past_end = || end.get().is_some_and(|t| t.elapsed() > LIVE_GRACE);
-            let r = new_run_log(&runs, &before, &|| end.get().is_some()).map(|log| {
-                status!("live view of {} at {addr}", log.display());
-                let opts = LiveOptions::default();
-                follow(&log, &Target::Connect(addr), &opts, LIVE_GRACE, &past_end)
-            });
-            let _ = tx.send(r);
-        });
-        Ok(LiveView(Some(LiveFollower { ended, result })))
+        let f = Follower::start(addr, runs, LiveOptions::default())?;
+        status!("live view at {addr} of the run recorded in {}", runs.display());
+        Ok(LiveView(Some(f)))
     }
 
-    /// The recording ended: waits a little for the follower to show its end, then leaves it
-    /// (a viewer that stopped reading holds the follower, never the command).
     pub fn end(self) {
-        let Some(f) = self.0 else { return };
-        let _ = f.ended.set(std::time::Instant::now());
-        match f.result.recv_timeout(3 * LIVE_GRACE) {
-            Ok(Some(Ok(s))) => status!("{s}"),
-            Ok(Some(Err(e))) => eprintln!("waam: warning: the live view: {e}"),
-            Ok(None) => eprintln!("waam: warning: the live view: no run was recorded"),
-            Err(_) => eprintln!(
+        use waam_analysis::view::live::FollowEnd;
+        match self.0.map(|f| f.end()) {
+            None => {}
+            Some(FollowEnd::Shown(s)) => status!("{s}"),
+            Some(FollowEnd::Failed(e)) => eprintln!("waam: warning: the live view: {e}"),
+            Some(FollowEnd::NoRun) => {
+                eprintln!("waam: warning: the live view: no run was recorded")
+            }
+            Some(FollowEnd::LeftBehind) => eprintln!(
                 "waam: warning: the live viewer did not take the whole view (it fell behind or stopped answering); the recording is complete"
             ),
         }
     }
 }
-
-/// How long a live view may take to show the end of a run once it is recorded.
-const LIVE_GRACE: std::time::Duration = std::time::Duration::from_secs(3);
 
 #[derive(Args, Debug)]
 #[command(after_help = "Examples:

@@ -11,6 +11,7 @@
 //! the tracker's stick-out, the per-layer height estimate, and the run events.
 
 use std::collections::VecDeque;
+use std::sync::{Arc, OnceLock, mpsc};
 use std::time::{Duration, Instant};
 
 use waam_schemas::log::tail::{Decoders, Tail, TailMessage};
@@ -116,6 +117,65 @@ pub fn new_run_log(
 /// The folders in `runs_dir` now (for [`new_run_log`]).
 pub fn run_folders(runs_dir: &Path) -> BTreeSet<PathBuf> {
     std::fs::read_dir(runs_dir).into_iter().flatten().flatten().map(|e| e.path()).collect()
+}
+
+/// A live view of the run a command is about to record: a thread that waits for the new run
+/// folder in the runs folder and follows its log to a viewer ([`follow`]).
+#[derive(Debug)]
+pub struct Follower {
+    /// When the recording ended.
+    ended: Arc<OnceLock<Instant>>,
+    result: mpsc::Receiver<Option<Result<LiveSummary>>>,
+}
+
+/// How a [`Follower`] ended.
+#[derive(Debug)]
+pub enum FollowEnd {
+    /// It showed the run to its end (or as far as the recording wrote it).
+    Shown(LiveSummary),
+    Failed(Error),
+    /// No run folder appeared before the recording ended.
+    NoRun,
+    /// The viewer did not take the view within [`Follower::GRACE`] × 3 of the end; the
+    /// follower was left (blocked on the viewer, never on the recording).
+    LeftBehind,
+}
+
+impl Follower {
+    /// How long a follower may take to show the end of a run once it is recorded; a log
+    /// that never closes (a crash) is followed this long past the end.
+    pub const GRACE: Duration = Duration::from_secs(3);
+
+    /// Checks that a viewer listens at `addr` (before anything is recorded) and starts
+    /// following the next run folder to appear in `runs`.
+    pub fn start(addr: &str, runs: &Path, opts: LiveOptions) -> Result<Follower> {
+        viewer_listening(addr)?;
+        std::fs::create_dir_all(runs)
+            .map_err(|e| Error::Invalid(format!("{}: {e}", runs.display())))?;
+        let before = run_folders(runs);
+        let ended = Arc::new(OnceLock::<Instant>::new());
+        let (tx, result) = mpsc::channel();
+        let (runs, addr, end) = (runs.to_path_buf(), addr.to_string(), ended.clone());
+        std::thread::spawn(move || {
+            let past_end = || end.get().is_some_and(|t| t.elapsed() > Self::GRACE);
+            let r = new_run_log(&runs, &before, &|| end.get().is_some())
+                .map(|log| follow(&log, &Target::Connect(addr), &opts, Self::GRACE, &past_end));
+            let _ = tx.send(r);
+        });
+        Ok(Follower { ended, result })
+    }
+
+    /// The recording ended: waits up to three [`Follower::GRACE`]s for the follower to show
+    /// its end, then leaves it.
+    pub fn end(self) -> FollowEnd {
+        let _ = self.ended.set(Instant::now());
+        match self.result.recv_timeout(3 * Self::GRACE) {
+            Ok(Some(Ok(s))) => FollowEnd::Shown(s),
+            Ok(Some(Err(e))) => FollowEnd::Failed(e),
+            Ok(None) => FollowEnd::NoRun,
+            Err(_) => FollowEnd::LeftBehind,
+        }
+    }
 }
 
 /// Follows the log at `log` until its end is read or `stop` says so, showing it on `target`.
