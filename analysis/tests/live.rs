@@ -28,7 +28,7 @@ fn options(runs: &Path) -> SessionOptions {
         hop_secs: 0.5,
         speed: Some(1.0),
         seed: 7,
-        streams: vec![Stream::Joints, Stream::Weld, Stream::Ir, Stream::Current],
+        streams: vec![Stream::Joints, Stream::Weld, Stream::Ir, Stream::Current, Stream::Laser],
         ..SessionOptions::default()
     }
 }
@@ -82,7 +82,7 @@ fn a_live_view_shows_a_run_while_it_is_recorded() {
         let t = t.iter().find(|i| i.topic == topic).unwrap();
         (t.last_ns.unwrap() - t.first_ns.unwrap()) as f64 * 1e-9
     };
-    use waam_schemas::rows::{IrFrame, JointState, Row};
+    use waam_schemas::rows::{IrFrame, JointState, LaserProfile, Row};
     let want = span(JointState::TOPIC.name) * opts.joint_hz;
     assert!((live.poses as f64 - want).abs() <= 2.0, "{} poses, {want:.1} expected", live.poses);
     let want = span(IrFrame::TOPIC.name) * opts.ir_hz;
@@ -91,6 +91,8 @@ fn a_live_view_shows_a_run_while_it_is_recorded() {
         "{} IR frames, {want:.1} expected",
         live.ir_frames
     );
+    let want = span(LaserProfile::TOPIC.name) * opts.signal_hz / 4.0;
+    assert!((live.profiles as f64 - want).abs() <= 2.0, "{} profiles, {want:.1}", live.profiles);
     let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
     assert_eq!(live.events, events.len() as u64);
     for e in [
@@ -99,6 +101,7 @@ fn a_live_view_shows_a_run_while_it_is_recorded() {
         "world/ir_camera/image",
         "series/weld/current_a",
         "series/clamp/current_a",
+        "laser/profile",
         "events",
     ] {
         assert!(live.entities.iter().any(|x| x == e), "{e} not in {:?}", live.entities);

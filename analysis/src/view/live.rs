@@ -8,7 +8,8 @@
 //! forward kinematics of the recorded joints, the torch frame, each layer's planned weld path
 //! and the wire tip while the arc burns, the IR camera at its recorded pose with its frames
 //! and the tracker's overlays, the weld source's current, voltage and wire speed, the clamp,
-//! the tracker's stick-out, the per-layer height estimate, and the run events.
+//! the tracker's stick-out, the laser-line profiles, the per-layer height estimate, and the
+//! run events.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, OnceLock, mpsc};
@@ -16,7 +17,9 @@ use std::time::{Duration, Instant};
 
 use waam_schemas::log::tail::{Decoders, Tail, TailMessage};
 
-use super::run::{Every, Strips, joints2, log_ir_frame, log_overlays, log_planned_layer};
+use super::run::{
+    Every, Strips, joints2, log_ir_frame, log_overlays, log_planned_layer, log_profile,
+};
 use super::*;
 
 /// How much of a live run is shown.
@@ -58,6 +61,8 @@ pub struct LiveSummary {
     pub poses: u64,
     pub ir_frames: u64,
     pub track_overlays: u64,
+    /// Laser-line profiles shown (at a quarter of `signal_hz`).
+    pub profiles: u64,
     pub series_points: u64,
     pub events: u64,
     /// Layers whose planned path was shown.
@@ -72,7 +77,7 @@ impl std::fmt::Display for LiveSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "followed {} ({}): {} messages read; shown {} layers' plans, {} robot poses, {} IR frames ({} with tracker overlays), {} samples, {} events",
+            "followed {} ({}): {} messages read; shown {} layers' plans, {} robot poses, {} IR frames ({} with tracker overlays), {} laser profiles, {} samples, {} events",
             self.source.display(),
             if self.finished { "to its end" } else { "stopped before its end" },
             self.messages,
@@ -80,6 +85,7 @@ impl std::fmt::Display for LiveSummary {
             self.poses,
             self.ir_frames,
             self.track_overlays,
+            self.profiles,
             self.series_points,
             self.events
         )
@@ -238,6 +244,7 @@ struct Live {
     pose_due: Every,
     tip_due: Every,
     ir_due: Every,
+    profile_due: Every,
     signal_due: BTreeMap<&'static str, Every>,
     /// The IR frames shown lately (sequence, time), for the tracker's overlays of them.
     frames_shown: VecDeque<(u32, i64)>,
@@ -261,6 +268,7 @@ impl Live {
             pose_due: Every::new(opts.joint_hz),
             tip_due: Every::new(opts.tip_hz),
             ir_due: Every::new(opts.ir_hz.max(1e-9)),
+            profile_due: Every::new(opts.signal_hz / 4.0),
             signal_due: BTreeMap::new(),
             frames_shown: VecDeque::new(),
             pinhole: false,
@@ -336,6 +344,13 @@ impl Live {
             {
                 for f in d.rows::<IrFrame>(m)?.unwrap_or_default() {
                     self.ir(&f)?;
+                }
+            }
+            topic if topic == LaserProfile::TOPIC.name && self.profile_due.due(t) => {
+                for p in d.rows::<LaserProfile>(m)?.unwrap_or_default() {
+                    self.rec.at(p.t_ns, self.layers.at(p.t_ns));
+                    log_profile(&mut self.rec, &p)?;
+                    self.summary.profiles += 1;
                 }
             }
             topic if topic == TrackFrame::TOPIC.name => {

@@ -324,25 +324,28 @@ fn log_profiles(rec: &mut Rec, ctx: &RunCtx<'_>, profile_hz: f64) -> Result<()> 
             if !due.due(p.t_ns) {
                 continue;
             }
-            let mut strips: Vec<Vec<[f32; 2]>> = vec![Vec::new()];
-            for ((x, z), i) in p.x_mm.iter().zip(&p.z_mm).zip(&p.intensity) {
-                match (*i > 0, strips.last_mut()) {
-                    (true, Some(s)) => s.push([*x, *z]),
-                    (false, Some(s)) if !s.is_empty() => strips.push(Vec::new()),
-                    _ => {}
-                }
-            }
-            strips.retain(|s| !s.is_empty());
             rec.at(p.t_ns, ctx.layers.at(p.t_ns));
-            rec.log(
-                "laser/profile",
-                &LineStrips2D::new(strips)
-                    .with_radii([0.1])
-                    .with_colors([Color::from_rgb(255, 60, 60)]),
-            )?;
+            log_profile(rec, &p)?;
         }
         Ok(())
     })
+}
+
+/// One laser-line profile (its time set by the caller), the points with a return as strips.
+pub(super) fn log_profile(rec: &mut Rec, p: &LaserProfile) -> Result<()> {
+    let mut strips: Vec<Vec<[f32; 2]>> = vec![Vec::new()];
+    for ((x, z), i) in p.x_mm.iter().zip(&p.z_mm).zip(&p.intensity) {
+        match (*i > 0, strips.last_mut()) {
+            (true, Some(s)) => s.push([*x, *z]),
+            (false, Some(s)) if !s.is_empty() => strips.push(Vec::new()),
+            _ => {}
+        }
+    }
+    strips.retain(|s| !s.is_empty());
+    rec.log(
+        "laser/profile",
+        &LineStrips2D::new(strips).with_radii([0.1]).with_colors([Color::from_rgb(255, 60, 60)]),
+    )
 }
 
 /// A scalar series: times (ns) and values.
