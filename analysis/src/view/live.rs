@@ -67,6 +67,8 @@ pub struct LiveSummary {
     pub events: u64,
     /// Layers whose planned path was shown.
     pub layers_planned: u64,
+    /// Messages passed over because their payload did not decode against their schema.
+    pub unreadable: u64,
     /// Whether the log's end was read (the recording closed its file).
     pub finished: bool,
     /// Every entity logged, sorted.
@@ -108,13 +110,19 @@ pub fn new_run_log(
     before: &BTreeSet<PathBuf>,
     give_up: &dyn Fn() -> bool,
 ) -> Option<PathBuf> {
-    loop {
-        let new = std::fs::read_dir(runs_dir).into_iter().flatten().flatten().find_map(|e| {
+    let scan = || {
+        std::fs::read_dir(runs_dir).into_iter().flatten().flatten().find_map(|e| {
             let p = e.path();
-            (!before.contains(&p)).then(|| live_log(&p)).flatten()
-        });
-        if new.is_some() || give_up() {
-            return new;
+            (p.is_dir() && !before.contains(&p)).then(|| live_log(&p)).flatten()
+        })
+    };
+    loop {
+        if let Some(log) = scan() {
+            return Some(log);
+        }
+        if give_up() {
+            // A run that appeared and ended since the last look is still followed.
+            return scan();
         }
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -201,11 +209,27 @@ pub fn follow(
     }
     let run_dir = log.parent().unwrap_or(Path::new("."));
     let run_id = run_dir.file_name().map(|n| n.to_string_lossy().into_owned());
-    let mut tail = Tail::open(log)?;
+    // The writer renames its `.part` when it closes: one found just before that is opened
+    // under its final name.
+    let mut tail = match Tail::open(log) {
+        Err(_) if !log.exists() => Tail::open(&live_log(run_dir).unwrap_or(log.to_path_buf()))?,
+        t => t?,
+    };
     let rec = Rec::open(target, run_id.as_deref().unwrap_or("live"), blueprint(false))?;
     let mut live = Live::new(rec, log, opts);
     while !stop() {
-        let read = tail.poll(64 << 20, |d, m| live.message(d, &m))?;
+        // A message that does not decode is counted and passed over, as the tail does a
+        // damaged chunk: one bad payload must not end the view.
+        let read = tail.poll(64 << 20, |d, m| {
+            if let Err(e) = live.message(d, &m) {
+                if matches!(e, Error::Schemas(_)) {
+                    live.summary.unreadable += 1;
+                    return Ok(());
+                }
+                return Err(e);
+            }
+            Ok(())
+        })?;
         live.summary.reads += u64::from(read > 0);
         live.flush_tips(false)?;
         if tail.finished() {

@@ -116,8 +116,8 @@ impl Tail {
         let start = self.pos;
         while !self.finished && self.pos - start < max_bytes {
             let prefix_len = records::RECORD_PREFIX as u64;
-            if len - self.pos < prefix_len {
-                break;
+            if len.saturating_sub(self.pos) < prefix_len {
+                break; // still being written (or cut shorter by someone else: nothing to read)
             }
             let mut prefix = [0u8; records::RECORD_PREFIX];
             self.read_at(self.pos, &mut prefix)?;
