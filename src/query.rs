@@ -326,6 +326,10 @@ pub struct ViewArgs {
     /// --ir-hz. The recorder never waits on the view.
     #[arg(long)]
     follow: bool,
+    /// With --follow: stop when the log has not grown for this many seconds and has no end
+    /// (its recorder stopped; a crash leaves the .part). 0 follows until Ctrl-C.
+    #[arg(long, default_value_t = 30.0, requires = "follow")]
+    stalled_after: f64,
     #[arg(long)]
     json: bool,
 }
@@ -342,12 +346,23 @@ pub fn view_cmd(args: ViewArgs) -> Result<ExitCode> {
         let log = live_log(&args.path).with_context(|| {
             format!("{}: no session.mcap.part or session.mcap to follow", args.path.display())
         })?;
-        let opts =
-            LiveOptions { joint_hz: args.joint_hz, ir_hz: args.ir_hz, ..LiveOptions::default() };
+        let stalled_after = (args.stalled_after > 0.0)
+            .then(|| std::time::Duration::try_from_secs_f64(args.stalled_after))
+            .transpose()
+            .with_context(|| format!("--stalled-after {}", args.stalled_after))?;
+        let opts = LiveOptions {
+            joint_hz: args.joint_hz,
+            ir_hz: args.ir_hz,
+            stalled_after,
+            ..LiveOptions::default()
+        };
         let stop = crate::stages::stop_on_ctrl_c()?;
         let flush = std::time::Duration::from_secs(10);
         let stopped = || stop.load(std::sync::atomic::Ordering::SeqCst);
-        return crate::stages::show(&follow(&log, &target, &opts, flush, &stopped)?, args.json);
+        let summary = follow(&log, &target, &opts, flush, &stopped)?;
+        crate::stages::show(&summary, args.json)?;
+        // A log that stopped growing without its end is a finding about the run (exit 1).
+        return Ok(if summary.stalled { ExitCode::from(1) } else { ExitCode::SUCCESS });
     }
     let opts = ViewOptions {
         joint_hz: args.joint_hz,

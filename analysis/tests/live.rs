@@ -200,3 +200,36 @@ fn normalised(path: &PathBuf, t0: i64) -> BTreeMap<String, Vec<RecordBatch>> {
     }
     out
 }
+
+/// A run whose recorder stopped (a crash leaves its `.part`, cut anywhere): the follower
+/// shows what is there and, once the file has not grown for `stalled_after`, gives up and
+/// says so, instead of waiting forever on a file nobody writes.
+#[test]
+fn a_log_that_stops_growing_without_its_end_is_given_up_and_said() {
+    let dir = tempfile::tempdir().unwrap();
+    let report = record_session(
+        &SessionOptions { speed: None, ..options(&dir.path().join("runs")) },
+        &CellConfig::reference(),
+        &MaterialTable::reference(),
+        |_| {},
+    )
+    .unwrap();
+    let bytes = std::fs::read(&report.path).unwrap();
+    let crashed = dir.path().join("crashed");
+    std::fs::create_dir_all(&crashed).unwrap();
+    let part = crashed.join("session.mcap.part");
+    std::fs::write(&part, &bytes[..bytes.len() * 3 / 5]).unwrap();
+    let opts =
+        LiveOptions { stalled_after: Some(Duration::from_millis(300)), ..LiveOptions::default() };
+    let rrd = Target::Rrd(dir.path().join("crashed.rrd"));
+    let live = follow(&part, &rrd, &opts, Duration::from_secs(1), &|| false).unwrap();
+    println!("{live}");
+    assert!(live.stalled && !live.finished, "{live:?}");
+    assert!(live.messages > 0 && live.messages < report.log.messages, "{live:?}");
+    assert!(live.to_string().contains("waam log recover"), "{live}");
+    // Without the bound it follows until told to stop.
+    let polls = std::sync::atomic::AtomicUsize::new(0);
+    let stop = || polls.fetch_add(1, std::sync::atomic::Ordering::SeqCst) >= 5;
+    let live = follow(&part, &rrd, &LiveOptions::default(), Duration::from_secs(1), &stop).unwrap();
+    assert!(!live.stalled && !live.finished, "{live:?}");
+}

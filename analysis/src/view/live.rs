@@ -35,6 +35,10 @@ pub struct LiveOptions {
     pub tip_hz: f64,
     /// How often the file is looked at when nothing new was read.
     pub poll: Duration,
+    /// Stop following a log that has not grown for this long and has no end (its recorder
+    /// has likely stopped: a crash leaves the `.part`, which `waam log recover` closes).
+    /// `None` follows until `stop` says so.
+    pub stalled_after: Option<Duration>,
 }
 
 impl Default for LiveOptions {
@@ -45,6 +49,7 @@ impl Default for LiveOptions {
             signal_hz: 20.0,
             tip_hz: 25.0,
             poll: Duration::from_millis(100),
+            stalled_after: None,
         }
     }
 }
@@ -71,6 +76,9 @@ pub struct LiveSummary {
     pub unreadable: u64,
     /// Whether the log's end was read (the recording closed its file).
     pub finished: bool,
+    /// Whether the follower gave up on a log that stopped growing without an end
+    /// ([`LiveOptions::stalled_after`]).
+    pub stalled: bool,
     /// Every entity logged, sorted.
     pub entities: Vec<String>,
 }
@@ -81,7 +89,13 @@ impl std::fmt::Display for LiveSummary {
             f,
             "followed {} ({}): {} messages read; shown {} layers' plans, {} robot poses, {} IR frames ({} with tracker overlays), {} laser profiles, {} samples, {} events",
             self.source.display(),
-            if self.finished { "to its end" } else { "stopped before its end" },
+            match (self.finished, self.stalled) {
+                (true, _) => "to its end",
+                (false, true) =>
+                    "it stopped growing before its end: its recorder may have \
+                    stopped; `waam log recover` closes a crashed run's .part",
+                (false, false) => "stopped before its end",
+            },
             self.messages,
             self.layers_planned,
             self.poses,
@@ -217,6 +231,7 @@ pub fn follow(
     };
     let rec = Rec::open(target, run_id.as_deref().unwrap_or("live"), blueprint(false))?;
     let mut live = Live::new(rec, log, opts);
+    let mut grew = Instant::now();
     while !stop() {
         // A message that does not decode is counted and passed over, as the tail does a
         // damaged chunk: one bad payload must not end the view.
@@ -235,7 +250,12 @@ pub fn follow(
         if tail.finished() {
             break;
         }
-        if read == 0 {
+        if read > 0 {
+            grew = Instant::now();
+        } else if opts.stalled_after.is_some_and(|s| grew.elapsed() >= s) {
+            live.summary.stalled = true;
+            break;
+        } else {
             std::thread::sleep(opts.poll);
         }
     }
@@ -333,20 +353,10 @@ impl Live {
             topic if topic == RunEvent::TOPIC.name => {
                 let events = d.rows::<RunEvent>(m)?.unwrap_or_default();
                 for e in &events {
-                    match (e.kind, e.layer) {
-                        (RunEventKind::LayerStart, Some(n)) => {
-                            self.layers.starts.push((e.t_ns, i64::from(n)));
-                            self.layers.starts.sort_unstable();
-                        }
-                        (RunEventKind::LayerEnd, Some(n)) => {
-                            if let Some(&(s, _)) =
-                                self.layers.starts.iter().rev().find(|s| s.1 == i64::from(n))
-                            {
-                                self.layers.windows.push((s, e.t_ns, i64::from(n)));
-                            }
-                        }
-                        (RunEventKind::ArcOn, _) => self.arc = true,
-                        (RunEventKind::ArcOff, _) => self.arc = false,
+                    self.layers.push(e);
+                    match e.kind {
+                        RunEventKind::ArcOn => self.arc = true,
+                        RunEventKind::ArcOff => self.arc = false,
                         _ => {}
                     }
                 }
@@ -461,7 +471,7 @@ impl Live {
             if !std::mem::take(grown) {
                 continue;
             }
-            let at = self.layers.starts.iter().rev().find(|s| s.1 == *layer).map_or(0, |s| s.0);
+            let at = self.layers.start_of(*layer).unwrap_or(0);
             self.rec.at(at, Some(*layer));
             self.rec.log(
                 &entity_layer("world/plate/part/path/executed", *layer),

@@ -421,18 +421,33 @@ impl Layers {
     fn from_events(events: &[RunEvent]) -> Layers {
         let mut l = Layers::default();
         for e in events {
-            match (e.kind, e.layer) {
-                (RunEventKind::LayerStart, Some(n)) => l.starts.push((e.t_ns, i64::from(n))),
-                (RunEventKind::LayerEnd, Some(n)) => {
-                    if let Some(&(s, _)) = l.starts.iter().rev().find(|s| s.1 == i64::from(n)) {
-                        l.windows.push((s, e.t_ns, i64::from(n)));
-                    }
-                }
-                _ => {}
-            }
+            l.push(e);
         }
-        l.starts.sort_unstable();
         l
+    }
+
+    /// Takes one event: a layer's start opens its window, its end closes the window last
+    /// opened for that layer; other events are passed over. Events may come out of order
+    /// (the starts stay sorted by time).
+    fn push(&mut self, e: &RunEvent) {
+        match (e.kind, e.layer) {
+            (RunEventKind::LayerStart, Some(n)) => {
+                let start = (e.t_ns, i64::from(n));
+                let i = self.starts.partition_point(|s| *s <= start);
+                self.starts.insert(i, start);
+            }
+            (RunEventKind::LayerEnd, Some(n)) => {
+                if let Some(s) = self.start_of(i64::from(n)) {
+                    self.windows.push((s, e.t_ns, i64::from(n)));
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// When `layer` last started.
+    fn start_of(&self, layer: i64) -> Option<i64> {
+        self.starts.iter().rev().find(|s| s.1 == layer).map(|s| s.0)
     }
 
     /// The layer last started at or before `t_ns`.
