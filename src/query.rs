@@ -298,7 +298,8 @@ pub fn report_cmd(args: ReportArgs) -> Result<ExitCode> {
   waam view runs/<run_id>                             # writes <run>/artifacts/<run_id>.rrd
   waam view runs/<run_id> --connect                   # to a running `rerun` viewer
   waam view plan.mcap                                 # a plan's motion, before printing
-  waam view runs/<run_id> --follow --connect          # a run being recorded, live")]
+  waam view runs/<run_id> --follow --connect          # a run being recorded, live
+  waam view runs/<run_id> --follow --foxglove         # the same, served to Foxglove")]
 pub struct ViewArgs {
     /// A run folder (or its session.mcap), or a plan file from `waam plan`.
     path: PathBuf,
@@ -309,6 +310,16 @@ pub struct ViewArgs {
     /// Stream to a running Rerun viewer instead (its gRPC address).
     #[arg(long, num_args = 0..=1, default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
     connect: Option<String>,
+    /// With --follow: serve the run over the Foxglove WebSocket protocol at this address
+    /// instead (in Foxglove: Open connection > Foxglove WebSocket).
+    #[arg(
+        long,
+        num_args = 0..=1,
+        default_missing_value = waam_analysis::view::foxglove_live::DEFAULT_ADDR,
+        requires = "follow",
+        conflicts_with_all = ["rrd", "connect"]
+    )]
+    foxglove: Option<String>,
     /// Robot poses per second (the feedback is 250 Hz).
     #[arg(long, default_value_t = 50.0)]
     joint_hz: f64,
@@ -359,7 +370,19 @@ pub fn view_cmd(args: ViewArgs) -> Result<ExitCode> {
         let stop = crate::stages::stop_on_ctrl_c()?;
         let flush = std::time::Duration::from_secs(10);
         let stopped = || stop.load(std::sync::atomic::Ordering::SeqCst);
-        let summary = follow(&log, &target, &opts, flush, &stopped)?;
+        let summary = match &args.foxglove {
+            Some(addr) => {
+                use waam_analysis::view::foxglove_live::{FoxgloveServer, follow_foxglove};
+                let server = FoxgloveServer::start(addr)?;
+                status!(
+                    "serving {} at {} (Foxglove: Open connection > Foxglove WebSocket)",
+                    log.display(),
+                    server.url()
+                );
+                follow_foxglove(&log, &server, &opts, &stopped)?
+            }
+            None => follow(&log, &target, &opts, flush, &stopped)?,
+        };
         crate::stages::show(&summary, args.json)?;
         // A log that stopped growing without its end is a finding about the run (exit 1).
         return Ok(if summary.stalled { ExitCode::from(1) } else { ExitCode::SUCCESS });

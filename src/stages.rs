@@ -309,7 +309,8 @@ pub fn bench_plan_cmd(reps: usize, json: bool) -> Result<ExitCode> {
   waam print --part bell --material ER70S-6 --open-loop --seed 2
   waam print --part part.stl --config stages.toml --json
   waam print --part blade --cell lab.toml --speed 1   # the cell lab.toml points at
-  waam print --part cup --view rerun                  # live, in a running `rerun` viewer")]
+  waam print --part cup --view rerun                  # live, in a running `rerun` viewer
+  waam print --part cup --view foxglove               # live, at ws://127.0.0.1:8765")]
 pub struct PrintArgs {
     /// A test part (blade, cup, bell, funnel, diamond) or a mesh file.
     #[arg(long, default_value = "blade")]
@@ -353,14 +354,8 @@ pub struct PrintArgs {
     /// flags above override it; the run records what it used (`run.toml` in session.mcap).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Show the run live while it is recorded: `rerun` streams it to the Rerun viewer at
-    /// --viewer (start one with `rerun`). The recording never waits on the viewer: a viewer
-    /// that falls behind or goes away costs the view, not the log.
-    #[arg(long, value_parser = crate::one_of::<String>(&["rerun"]))]
-    view: Option<String>,
-    /// The live viewer's gRPC address (with --view rerun).
-    #[arg(long, default_value = LIVE_VIEWER)]
-    viewer: String,
+    #[command(flatten)]
+    live: LiveArgs,
     #[arg(long)]
     json: bool,
 }
@@ -417,7 +412,7 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
             ..settings.track
         },
     };
-    let live = LiveView::start(args.view.as_deref(), &args.viewer, &args.runs)?;
+    let live = LiveView::start(&args.live, &args.runs)?;
     let r = print_and_report(&opts, &cell, &MaterialTable::reference(), args.json, false);
     live.end();
     r
@@ -426,15 +421,50 @@ pub fn print_cmd(args: PrintArgs) -> Result<ExitCode> {
 /// Where `--view rerun` streams by default: a Rerun viewer on this machine.
 const LIVE_VIEWER: &str = "rerun+http://127.0.0.1:9876/proxy";
 
+/// `--view` and `--viewer` of the recording commands.
+#[derive(Args, Debug)]
+pub struct LiveArgs {
+    /// Show the run live while it is recorded: `rerun` streams it to the Rerun viewer at
+    /// --viewer (start one with `rerun`); `foxglove` serves it over the Foxglove WebSocket
+    /// protocol at --viewer (in Foxglove: Open connection > Foxglove WebSocket). The
+    /// recording never waits on the viewer: one that falls behind or goes away costs the
+    /// view, not the log.
+    #[arg(long, value_parser = crate::one_of::<String>(&["rerun", "foxglove"]))]
+    view: Option<String>,
+    /// The live viewer's address: the Rerun viewer's gRPC address (default
+    /// rerun+http://127.0.0.1:9876/proxy), or where the Foxglove server binds (default
+    /// 127.0.0.1:8765; port 0 takes a free one).
+    #[arg(long, requires = "view")]
+    viewer: Option<String>,
+}
+
 /// A live view of the run a command records (`--view`), if asked for.
 pub struct LiveView(Option<waam_analysis::view::live::Follower>);
 
 impl LiveView {
-    pub fn start(kind: Option<&str>, addr: &str, runs: &Path) -> Result<LiveView> {
+    pub fn start(args: &LiveArgs, runs: &Path) -> Result<LiveView> {
+        use waam_analysis::view::foxglove_live::{DEFAULT_ADDR, FoxgloveServer};
         use waam_analysis::view::live::{Follower, LiveOptions};
-        let Some(_rerun) = kind else { return Ok(LiveView(None)) };
-        let f = Follower::start(addr, runs, LiveOptions::default())?;
-        status!("live view at {addr} of the run recorded in {}", runs.display());
+        let opts = LiveOptions::default();
+        let f = match args.view.as_deref() {
+            None => return Ok(LiveView(None)),
+            Some("foxglove") => {
+                let server = FoxgloveServer::start(args.viewer.as_deref().unwrap_or(DEFAULT_ADDR))?;
+                let url = server.url();
+                let f = Follower::start_foxglove(std::sync::Arc::new(server), runs, opts)?;
+                status!(
+                    "live view: open {url} in Foxglove (Open connection > Foxglove WebSocket); the run recorded in {}",
+                    runs.display()
+                );
+                f
+            }
+            Some(_) => {
+                let addr = args.viewer.as_deref().unwrap_or(LIVE_VIEWER);
+                let f = Follower::start(addr, runs, opts)?;
+                status!("live view at {addr} of the run recorded in {}", runs.display());
+                f
+            }
+        };
         Ok(LiveView(Some(f)))
     }
 
@@ -571,14 +601,8 @@ pub struct RecordArgs {
     /// Do not record the IR camera.
     #[arg(long)]
     no_ir: bool,
-    /// Show the run live while it is recorded: `rerun` streams it to the Rerun viewer at
-    /// --viewer (start one with `rerun`). The recording never waits on the viewer: a viewer
-    /// that falls behind or goes away costs the view, not the log.
-    #[arg(long, value_parser = crate::one_of::<String>(&["rerun"]))]
-    view: Option<String>,
-    /// The live viewer's gRPC address (with --view rerun).
-    #[arg(long, default_value = LIVE_VIEWER)]
-    viewer: String,
+    #[command(flatten)]
+    live: LiveArgs,
     #[arg(long)]
     json: bool,
 }
@@ -597,7 +621,7 @@ pub fn record_cmd(args: RecordArgs) -> Result<ExitCode> {
         speed: args.speed,
         stop: Some(stop_on_ctrl_c()?),
     };
-    let live = LiveView::start(args.view.as_deref(), &args.viewer, &args.runs)?;
+    let live = LiveView::start(&args.live, &args.runs)?;
     let r = waam_ingest::print::record::record(&opts, &cell, &MaterialTable::reference());
     live.end();
     let r = r?;

@@ -2288,6 +2288,19 @@ fn a_live_view_never_holds_a_print_and_follows_a_run_to_its_end() {
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(stderr(&o).contains("no Rerun viewer listens"), "{}", stderr(&o));
     assert!(!dir.path().join("runs").exists(), "nothing recorded");
+    // `--view foxglove` where the port is taken: refused before anything is printed.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let at = taken.local_addr().unwrap().to_string();
+    let o = waam(&[&args[..], &["--view", "foxglove", "--viewer", &at]].concat(), dir.path());
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains(&format!("--viewer {at}")), "{}", stderr(&o));
+    assert!(!dir.path().join("runs").exists(), "nothing recorded");
+    // A print served to Foxglove on a free port, no client connected: it completes.
+    let o =
+        waam(&[&args[..], &["--view", "foxglove", "--viewer", "127.0.0.1:0"]].concat(), dir.path());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("open ws://127.0.0.1:"), "{}", stderr(&o));
+    std::fs::remove_dir_all(dir.path().join("runs")).unwrap();
 
     // Accepts and holds its connections, never reading, until the test ends.
     let stuck = std::net::TcpListener::bind("127.0.0.1:0").unwrap();

@@ -106,6 +106,9 @@ fn a_live_view_shows_a_run_while_it_is_recorded() {
     ] {
         assert!(live.entities.iter().any(|x| x == e), "{e} not in {:?}", live.entities);
     }
+    // The wire tip's path while the arc burned, for both layers.
+    let executed = live.entities.iter().filter(|e| e.contains("path/executed")).count();
+    assert_eq!(executed, 2, "{:?}", live.entities);
     assert!(secs > 3.0 && live.series_points > (secs * opts.signal_hz) as u64);
     assert!(std::fs::metadata(&rrd).unwrap().len() > 0);
 }
@@ -232,4 +235,242 @@ fn a_log_that_stops_growing_without_its_end_is_given_up_and_said() {
     let stop = || polls.fetch_add(1, std::sync::atomic::Ordering::SeqCst) >= 5;
     let live = follow(&part, &rrd, &LiveOptions::default(), Duration::from_secs(1), &stop).unwrap();
     assert!(!live.stalled && !live.finished, "{live:?}");
+}
+
+/// A Foxglove WebSocket client written here from the protocol's specification
+/// (github.com/foxglove/ws-protocol, v1, the `foxglove.sdk.v1` subprotocol): the server's
+/// `advertise` (JSON) names each channel with its schema, a `subscribe` asks for channels, and
+/// each message comes as a binary frame: opcode 1, the subscription id (u32 LE), the log time
+/// (u64 LE), the payload.
+struct FoxgloveClient {
+    ws: tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>>,
+    /// Channel id -> (topic, message encoding, schema name, schema encoding, schema bytes).
+    channels: BTreeMap<u64, (String, String, String, String, Vec<u8>)>,
+    /// Subscription id -> channel id.
+    subscriptions: BTreeMap<u32, u64>,
+}
+
+impl FoxgloveClient {
+    /// Connects and reads the advertisements until `topics` channels are known.
+    fn connect(port: u16, topics: usize) -> FoxgloveClient {
+        use base64::Engine as _;
+        use tungstenite::client::IntoClientRequest;
+        let mut req = format!("ws://127.0.0.1:{port}").into_client_request().unwrap();
+        req.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+        let (mut ws, response) = tungstenite::connect(req).unwrap();
+        assert_eq!(response.headers()["sec-websocket-protocol"], "foxglove.sdk.v1");
+        if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_mut() {
+            s.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+        }
+        let mut channels = BTreeMap::new();
+        let t0 = std::time::Instant::now();
+        while channels.len() < topics {
+            assert!(t0.elapsed() < Duration::from_secs(10), "advertised: {channels:?}");
+            let Ok(tungstenite::Message::Text(text)) = ws.read() else { continue };
+            let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            if v["op"] != "advertise" {
+                continue;
+            }
+            for c in v["channels"].as_array().unwrap() {
+                let s = |k: &str| c[k].as_str().unwrap().to_string();
+                let schema = if s("schemaEncoding") == "protobuf" {
+                    base64::engine::general_purpose::STANDARD.decode(s("schema")).unwrap()
+                } else {
+                    s("schema").into_bytes()
+                };
+                let id = c["id"].as_u64().unwrap();
+                channels.insert(
+                    id,
+                    (s("topic"), s("encoding"), s("schemaName"), s("schemaEncoding"), schema),
+                );
+            }
+        }
+        FoxgloveClient { ws, channels, subscriptions: BTreeMap::new() }
+    }
+
+    fn subscribe_all(&mut self) {
+        let subs: Vec<serde_json::Value> = self
+            .channels
+            .keys()
+            .enumerate()
+            .map(|(i, id)| serde_json::json!({ "id": i as u32 + 1, "channelId": id }))
+            .collect();
+        self.subscriptions =
+            self.channels.keys().enumerate().map(|(i, id)| (i as u32 + 1, *id)).collect();
+        let msg = serde_json::json!({ "op": "subscribe", "subscriptions": subs });
+        self.ws.send(tungstenite::Message::Text(msg.to_string().into())).unwrap();
+    }
+
+    /// The messages received from the first one until none came for `quiet` (at most
+    /// `limit` in all), as (channel id, log time, payload).
+    fn read_until_quiet(&mut self, quiet: Duration, limit: Duration) -> Vec<(u64, u64, Vec<u8>)> {
+        let t0 = std::time::Instant::now();
+        let mut last: Option<std::time::Instant> = None;
+        let mut out = Vec::new();
+        while t0.elapsed() < limit && last.is_none_or(|l| l.elapsed() < quiet) {
+            let Ok(tungstenite::Message::Binary(b)) = self.ws.read() else { continue };
+            last = Some(std::time::Instant::now());
+            assert_eq!(b[0], 1, "a message-data frame");
+            let sub = u32::from_le_bytes(b[1..5].try_into().unwrap());
+            let t = u64::from_le_bytes(b[5..13].try_into().unwrap());
+            out.push((self.subscriptions[&sub], t, b[13..].to_vec()));
+        }
+        out
+    }
+}
+
+/// `print --view foxglove` as the library runs it: a Foxglove server started before the
+/// recording, a follower of the new run, and two clients connected first: one reads, one
+/// subscribes and never reads again. The follower ends with the run (the stuck client holds
+/// nothing), and the reading client received every message the follower published, each
+/// decoded against the schema its channel advertised (protobuf by `prost-reflect` from the
+/// advertised descriptor set, not by the types that encoded it): the IR frames' counts equal
+/// the log's frames at the same log time, the events are every run event, the weld state is
+/// the log's row at its time.
+#[test]
+fn a_run_is_served_live_to_foxglove_and_a_stuck_client_holds_nothing() {
+    use prost_reflect::{DescriptorPool, DynamicMessage, Value};
+    use waam_analysis::view::foxglove_live::FoxgloveServer;
+    use waam_analysis::view::live::{FollowEnd, Follower};
+    use waam_schemas::rows::{IrFrame, Row, WeldState};
+    let server = std::sync::Arc::new(FoxgloveServer::start("127.0.0.1:0").unwrap());
+    let topics = server.topics().len();
+    let mut client = FoxgloveClient::connect(server.port(), topics);
+    client.subscribe_all();
+    let mut stuck = FoxgloveClient::connect(server.port(), topics);
+    stuck.subscribe_all();
+    // The reading client reads from the start, as a viewer does.
+    let reading = std::thread::spawn(move || {
+        let got = client.read_until_quiet(Duration::from_secs(3), Duration::from_secs(90));
+        (client, got)
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    let follower = Follower::start_foxglove(server.clone(), &runs, LiveOptions::default()).unwrap();
+    let report = record(&runs);
+    let live = match follower.end() {
+        FollowEnd::Shown(s) => s,
+        other => panic!("the follower did not end with the run: {other:?}"),
+    };
+    println!("{live}");
+    assert!(live.finished, "{live:?}");
+    assert_eq!(live.messages, report.log.messages, "every message written is read");
+    let (client, got) = reading.join().unwrap();
+    drop(stuck);
+
+    let reader = LogReader::open(&report.path).unwrap();
+    let frames: BTreeMap<i64, IrFrame> = reader
+        .read_rows::<IrFrame>(TimeRange::ALL)
+        .unwrap()
+        .into_iter()
+        .map(|f| (f.t_ns, f))
+        .collect();
+    let weld: BTreeMap<i64, WeldState> = reader
+        .read_rows::<WeldState>(TimeRange::ALL)
+        .unwrap()
+        .into_iter()
+        .map(|w| (w.t_ns, w))
+        .collect();
+    let events: Vec<RunEvent> = reader.read_rows(TimeRange::ALL).unwrap();
+    let mut per_topic: BTreeMap<String, u64> = BTreeMap::new();
+    let mut pools: BTreeMap<u64, DescriptorPool> = BTreeMap::new();
+    let mut torch = 0;
+    // The most points an entity of /paths had (each update replaces its entity).
+    let mut path_points: BTreeMap<String, usize> = BTreeMap::new();
+    for (channel, t, payload) in &got {
+        let (topic, encoding, schema_name, schema_encoding, schema) = &client.channels[channel];
+        *per_topic.entry(topic.clone()).or_default() += 1;
+        match (encoding.as_str(), schema_encoding.as_str()) {
+            ("protobuf", "protobuf") => {
+                let pool = pools
+                    .entry(*channel)
+                    .or_insert_with(|| DescriptorPool::decode(schema.as_slice()).unwrap());
+                let desc = pool.get_message_by_name(schema_name).unwrap();
+                let msg = DynamicMessage::decode(desc, payload.as_slice())
+                    .unwrap_or_else(|e| panic!("{topic} does not decode as {schema_name}: {e}"));
+                let field =
+                    |m: &DynamicMessage, k: &str| m.get_field_by_name(k).unwrap().into_owned();
+                match topic.as_str() {
+                    "/ir/image" => {
+                        let f = &frames[&(*t as i64)];
+                        assert_eq!(field(&msg, "encoding"), Value::String("mono16".into()));
+                        let counts: Vec<u8> =
+                            f.counts.iter().flat_map(|c| c.to_le_bytes()).collect();
+                        assert_eq!(
+                            field(&msg, "data"),
+                            Value::Bytes(counts.into()),
+                            "the frame at {t}"
+                        );
+                    }
+                    "/events" => {
+                        let Value::String(text) = field(&msg, "message") else { panic!() };
+                        let mut at = events.iter().filter(|e| e.t_ns == *t as i64);
+                        assert!(at.any(|e| text.contains(&e.message)), "{text} at {t}");
+                    }
+                    "/paths" => {
+                        let Value::List(entities) = field(&msg, "entities") else { panic!() };
+                        for e in entities {
+                            let e = e.as_message().unwrap();
+                            let Value::String(id) = field(e, "id") else { panic!() };
+                            let Value::List(lines) = field(e, "lines") else { panic!() };
+                            let points: usize = lines
+                                .iter()
+                                .map(|l| match field(l.as_message().unwrap(), "points") {
+                                    Value::List(p) => p.len(),
+                                    _ => 0,
+                                })
+                                .sum();
+                            let n = path_points.entry(id).or_insert(0);
+                            *n = (*n).max(points);
+                        }
+                    }
+                    "/tf" => {
+                        let Value::List(tfs) = field(&msg, "transforms") else { panic!() };
+                        torch += tfs
+                            .iter()
+                            .filter(|v| {
+                                let m = v.as_message().unwrap();
+                                field(m, "child_frame_id") == Value::String("torch".into())
+                            })
+                            .count();
+                    }
+                    _ => {}
+                }
+            }
+            ("json", "jsonschema") => {
+                let v: serde_json::Value = serde_json::from_slice(payload).unwrap();
+                if topic == WeldState::TOPIC.name {
+                    let w = &weld[&(*t as i64)];
+                    assert_eq!(v["current_a"].as_f64().unwrap() as f32, w.current_a);
+                    assert_eq!(v["t_ns"].as_i64().unwrap(), w.t_ns);
+                }
+            }
+            other => panic!("{topic}: unexpected encodings {other:?}"),
+        }
+    }
+    println!("received per topic: {per_topic:?}");
+    // The reading client got all the follower published (the stuck one cost it nothing).
+    let sent = server.sent();
+    for (topic, n) in &sent {
+        assert_eq!(per_topic.get(topic), Some(n), "{topic}: sent {n}, received {per_topic:?}");
+    }
+    assert_eq!(per_topic["/ir/image"], live.ir_frames);
+    assert_eq!(per_topic["/events"], events.len() as u64);
+    let opts = LiveOptions::default();
+    let span = |topic: &str| {
+        let t = reader.topics().unwrap();
+        let t = t.iter().find(|i| i.topic == topic).unwrap();
+        (t.last_ns.unwrap() - t.first_ns.unwrap()) as f64 * 1e-9
+    };
+    let want = span(IrFrame::TOPIC.name) * opts.ir_hz;
+    assert!((live.ir_frames as f64 - want).abs() <= 2.0, "{} frames, {want:.1}", live.ir_frames);
+    let want = span(waam_schemas::rows::JointState::TOPIC.name) * opts.joint_hz;
+    assert!((torch as f64 - want).abs() <= 2.0, "{torch} torch poses, {want:.1}");
+    // The wire tip's path while the arc burned, for both layers (a synthetic session plans
+    // no paths).
+    let executed = path_points.iter().filter(|(id, n)| id.starts_with("executed/") && **n > 10);
+    assert_eq!(executed.count(), 2, "{path_points:?}");
+    for t in ["/cell", "/laser/profile", "/ir/calibration", WeldState::TOPIC.name] {
+        assert!(per_topic.get(t).is_some_and(|n| *n > 0), "nothing on {t}: {per_topic:?}");
+    }
 }

@@ -277,7 +277,7 @@ fn quat(iso: &Iso) -> FQuat {
 }
 
 /// `parent_from_child` as a transform of `child` in `parent` (metres).
-fn tf(t_ns: i64, parent: &str, child: &str, parent_from_child: &Iso) -> FrameTransform {
+pub(super) fn tf(t_ns: i64, parent: &str, child: &str, parent_from_child: &Iso) -> FrameTransform {
     FrameTransform {
         timestamp: stamp(t_ns),
         parent_frame_id: parent.into(),
@@ -321,33 +321,136 @@ fn layer_id(prefix: &str, layer: i64) -> String {
     format!("{prefix}/L{layer:04}")
 }
 
-fn write_events(w: &mut Out<impl Write + std::io::Seek>, events: &[RunEvent]) -> Result<()> {
+/// Where Foxglove messages go: the converted MCAP file, or a live server's clients.
+pub(super) trait Publish {
+    /// One message of a Foxglove schema on `topic` at `t_ns`.
+    fn write<T: Encode>(&mut self, topic: &str, t_ns: i64, msg: &T) -> Result<()>;
+}
+
+impl<W: Write + std::io::Seek> Publish for Out<W> {
+    fn write<T: Encode>(&mut self, topic: &str, t_ns: i64, msg: &T) -> Result<()> {
+        Out::write(self, topic, t_ns, msg)
+    }
+}
+
+/// A run event as a Foxglove log line: faults as errors, gaps as warnings.
+pub(super) fn event_log(e: &RunEvent) -> Log {
+    let level = match e.kind {
+        RunEventKind::Fault => log::Level::Error,
+        RunEventKind::Gap => log::Level::Warning,
+        _ => log::Level::Info,
+    };
+    let mut message = format!("{}: {}", e.kind.as_str(), e.message);
+    if let Some(l) = e.layer {
+        message = format!("[layer {l}] {message}");
+    }
+    Log {
+        timestamp: stamp(e.t_ns),
+        level: level as i32,
+        message,
+        name: e.source.clone(),
+        ..Default::default()
+    }
+}
+
+fn write_events(w: &mut impl Publish, events: &[RunEvent]) -> Result<()> {
     for e in events {
-        let level = match e.kind {
-            RunEventKind::Fault => log::Level::Error,
-            RunEventKind::Gap => log::Level::Warning,
-            _ => log::Level::Info,
-        };
-        let mut message = format!("{}: {}", e.kind.as_str(), e.message);
-        if let Some(l) = e.layer {
-            message = format!("[layer {l}] {message}");
-        }
-        let msg = Log {
-            timestamp: stamp(e.t_ns),
-            level: level as i32,
-            message,
-            name: e.source.clone(),
-            ..Default::default()
-        };
-        w.write("/events", e.t_ns, &msg)?;
+        w.write("/events", e.t_ns, &event_log(e))?;
     }
     Ok(())
+}
+
+/// One entity of line strips (mm) in `frame`, as a scene update.
+fn strips_update(
+    t_ns: i64,
+    frame: &str,
+    id: String,
+    strips: &[Vec<[f64; 3]>],
+    thickness_m: f64,
+    c: Option<FColor>,
+) -> SceneUpdate {
+    let lines = strips
+        .iter()
+        .filter(|s| s.len() > 1)
+        .map(|s| strip(s.iter().copied(), thickness_m, c))
+        .collect();
+    SceneUpdate { entities: vec![entity(t_ns, frame, id, lines)], ..Default::default() }
+}
+
+/// A layer's planned weld path (part frame).
+pub(super) fn planned_update(layer: i64, t_ns: i64, strips: &[Vec<[f64; 3]>]) -> SceneUpdate {
+    strips_update(t_ns, "part", layer_id("planned", layer), strips, 0.0012, colour(90, 200, 255))
+}
+
+/// The wire tip of a layer while the arc burned (part frame).
+pub(super) fn executed_update(layer: i64, t_ns: i64, strips: &[Vec<[f64; 3]>]) -> SceneUpdate {
+    strips_update(t_ns, "part", layer_id("executed", layer), strips, 0.0008, colour(255, 80, 60))
+}
+
+/// A layer's as-built beads (plate frame), each as thick as it is wide.
+pub(super) fn deposited_update(layer: i64, t_ns: i64, beads: &[TruthBead]) -> SceneUpdate {
+    let p = |v: &[f64]| {
+        [
+            v.first().copied().unwrap_or(0.0),
+            v.get(1).copied().unwrap_or(0.0),
+            v.get(2).copied().unwrap_or(0.0),
+        ]
+    };
+    let lines = beads
+        .iter()
+        .map(|b| strip([p(&b.start_mm), p(&b.end_mm)], b.width_mm * MM, colour(200, 120, 60)))
+        .collect();
+    let id = layer_id("deposited", layer);
+    SceneUpdate { entities: vec![entity(t_ns, "plate", id, lines)], ..Default::default() }
+}
+
+/// The cell at one joint sample: `/tf` (plate, torch, the monitoring robot's tool) and `/cell`
+/// (the mechanisms through their joints), given the plate's and the tip's poses.
+pub(super) fn cell_pose(
+    cell: &CellKinematics,
+    j: &JointState,
+    world_from_plate: &Iso,
+    world_from_tip: &Iso,
+) -> (FrameTransforms, SceneUpdate) {
+    let s1 = joints2(&j.s1_rad);
+    let mut transforms = vec![
+        tf(j.t_ns, "world", "plate", world_from_plate),
+        tf(j.t_ns, "world", "torch", world_from_tip),
+    ];
+    let mut lines = vec![
+        strip(
+            chain_points(&cell.welder.chain, &j.r1_rad, Some(world_from_tip)),
+            0.05,
+            colour(230, 160, 30),
+        ),
+        strip(
+            chain_points(&cell.positioner.chain, &s1, Some(world_from_plate)),
+            0.08,
+            colour(120, 120, 130),
+        ),
+    ];
+    if let Some(mon) = &cell.monitor
+        && j.r2_rad.len() == mon.chain.dof()
+    {
+        let world_from_tool = mon.world_from_tcp(&j.r2_rad);
+        transforms.push(tf(j.t_ns, "world", "r2_tcp", &world_from_tool));
+        lines.push(strip(
+            chain_points(&mon.chain, &j.r2_rad, Some(&world_from_tool)),
+            0.04,
+            colour(70, 140, 220),
+        ));
+    }
+    let update = SceneUpdate {
+        entities: vec![entity(j.t_ns, "world", "links".into(), lines)],
+        ..Default::default()
+    };
+    (FrameTransforms { transforms }, update)
 }
 
 /// The cell at `joint_hz` on `/tf` and `/cell`, the planned paths, and the wire tip in the
 /// part frame while the arc burns (every sample) on `/paths`.
 fn write_motion(
-    w: &mut Out<impl Write + std::io::Seek>,
+    w: &mut impl Publish,
     logs: &RunLogs<'_>,
     cell: &CellKinematics,
     plate_from_part: &Iso,
@@ -356,13 +459,7 @@ fn write_motion(
     joint_hz: f64,
 ) -> Result<()> {
     for (layer, (t, strips)) in planned_by_layer(&logs.rows::<LayerWaypoint>()?) {
-        let lines =
-            strips.iter().map(|s| strip(s.iter().copied(), 0.0012, colour(90, 200, 255))).collect();
-        let update = SceneUpdate {
-            entities: vec![entity(t, "part", layer_id("planned", layer), lines)],
-            ..Default::default()
-        };
-        w.write("/paths", t, &update)?;
+        w.write("/paths", t, &planned_update(layer, t, &strips))?;
     }
     let arcs = arc_windows(events);
     let mut due = Every::new(joint_hz.max(1e-3));
@@ -370,44 +467,13 @@ fn write_motion(
     let mut last_ns = 0;
     logs.each::<JointState>(|rows| {
         for j in rows {
-            let s1 = joints2(&j.s1_rad);
-            let world_from_plate = cell.positioner.world_from_plate(&s1);
+            let world_from_plate = cell.positioner.world_from_plate(&joints2(&j.s1_rad));
             let world_from_tip = cell.welder.world_from_tcp(&j.r1_rad);
             last_ns = j.t_ns;
             if due.due(j.t_ns) {
-                let mut transforms = vec![
-                    tf(j.t_ns, "world", "plate", &world_from_plate),
-                    tf(j.t_ns, "world", "torch", &world_from_tip),
-                ];
-                let mut lines = vec![
-                    strip(
-                        chain_points(&cell.welder.chain, &j.r1_rad, Some(&world_from_tip)),
-                        0.05,
-                        colour(230, 160, 30),
-                    ),
-                    strip(
-                        chain_points(&cell.positioner.chain, &s1, Some(&world_from_plate)),
-                        0.08,
-                        colour(120, 120, 130),
-                    ),
-                ];
-                if let Some(mon) = &cell.monitor
-                    && j.r2_rad.len() == mon.chain.dof()
-                {
-                    let world_from_tool = mon.world_from_tcp(&j.r2_rad);
-                    transforms.push(tf(j.t_ns, "world", "r2_tcp", &world_from_tool));
-                    lines.push(strip(
-                        chain_points(&mon.chain, &j.r2_rad, Some(&world_from_tool)),
-                        0.04,
-                        colour(70, 140, 220),
-                    ));
-                }
-                w.write("/tf", j.t_ns, &FrameTransforms { transforms })?;
-                let update = SceneUpdate {
-                    entities: vec![entity(j.t_ns, "world", "links".into(), lines)],
-                    ..Default::default()
-                };
-                w.write("/cell", j.t_ns, &update)?;
+                let (transforms, links) = cell_pose(cell, &j, &world_from_plate, &world_from_tip);
+                w.write("/tf", j.t_ns, &transforms)?;
+                w.write("/cell", j.t_ns, &links)?;
             }
             executed.add(layers.at(j.t_ns), burning(&arcs, j.t_ns), || {
                 let tip = (world_from_plate * plate_from_part).inverse()
@@ -419,52 +485,84 @@ fn write_motion(
     })?;
     for (layer, strips) in executed.strips {
         let t = layers.end_of(layer).unwrap_or(last_ns);
-        let lines = strips.into_iter().map(|s| strip(s, 0.0008, colour(255, 80, 60))).collect();
-        let update = SceneUpdate {
-            entities: vec![entity(t, "part", layer_id("executed", layer), lines)],
-            ..Default::default()
-        };
-        w.write("/paths", t, &update)?;
+        w.write("/paths", t, &executed_update(layer, t, &strips))?;
     }
     Ok(())
 }
 
-/// The as-built beads, each layer's as it ends (plate frame, each bead as thick as it is wide).
-fn write_beads(
-    w: &mut Out<impl Write + std::io::Seek>,
-    logs: &RunLogs<'_>,
-    layers: &Layers,
-) -> Result<()> {
+/// The as-built beads, each layer's as it ends (plate frame).
+fn write_beads(w: &mut impl Publish, logs: &RunLogs<'_>, layers: &Layers) -> Result<()> {
     let mut by_layer: BTreeMap<i64, Vec<TruthBead>> = BTreeMap::new();
     for b in logs.rows::<TruthBead>()? {
         by_layer.entry(i64::from(b.layer)).or_default().push(b);
     }
     for (layer, beads) in by_layer {
         let t = layers.end_of(layer).unwrap_or(beads[0].t_ns);
-        let lines = beads
-            .iter()
-            .map(|b| {
-                let p = |v: &[f64]| {
-                    [
-                        v.first().copied().unwrap_or(0.0),
-                        v.get(1).copied().unwrap_or(0.0),
-                        v.get(2).copied().unwrap_or(0.0),
-                    ]
-                };
-                strip([p(&b.start_mm), p(&b.end_mm)], b.width_mm * MM, colour(200, 120, 60))
-            })
-            .collect();
-        let update = SceneUpdate {
-            entities: vec![entity(t, "plate", layer_id("deposited", layer), lines)],
-            ..Default::default()
-        };
-        w.write("/paths", t, &update)?;
+        w.write("/paths", t, &deposited_update(layer, t, &beads))?;
     }
     Ok(())
 }
 
+/// One IR frame: the camera's recorded pose (`/tf`, when the frame has one), the image
+/// (raw counts as `mono16`, or `rgb8` through `colormap` over `[lo, hi]`) and the
+/// calibration (`/ir/calibration`).
+pub(super) fn ir_messages(
+    f: &IrFrame,
+    cam: &waam_schemas::config::IrCameraConfig,
+    colormap: Colormap,
+    (lo, hi): (u16, u16),
+) -> (Option<FrameTransforms>, RawImage, CameraCalibration) {
+    let pose = iso_of(&f.world_from_camera_translation_mm, &f.world_from_camera_rotation_wxyz)
+        .map(|pose| FrameTransforms { transforms: vec![tf(f.t_ns, "world", "ir_camera", &pose)] });
+    let (width, height) = (u32::from(f.width), u32::from(f.height));
+    let (encoding, step, data): (&str, u32, Vec<u8>) = match colormap {
+        Colormap::Raw => {
+            ("mono16", 2 * width, f.counts.iter().flat_map(|c| c.to_le_bytes()).collect())
+        }
+        map => ("rgb8", 3 * width, rgb8(&f.counts, map, lo, hi)),
+    };
+    let image = RawImage {
+        timestamp: stamp(f.t_ns),
+        frame_id: "ir_camera".into(),
+        width,
+        height,
+        encoding: encoding.into(),
+        step,
+        data: data.into(),
+    };
+    let (fx, fy, cx, cy) = (cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px);
+    let calibration = CameraCalibration {
+        timestamp: stamp(f.t_ns),
+        frame_id: "ir_camera".into(),
+        width,
+        height,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+    };
+    (pose, image, calibration)
+}
+
+/// Writes one IR frame's messages ([`ir_messages`]).
+pub(super) fn write_ir_frame(
+    w: &mut impl Publish,
+    f: &IrFrame,
+    cam: &waam_schemas::config::IrCameraConfig,
+    colormap: Colormap,
+    range: (u16, u16),
+) -> Result<()> {
+    let (pose, image, calibration) = ir_messages(f, cam, colormap, range);
+    if let Some(pose) = pose {
+        w.write("/tf", f.t_ns, &pose)?;
+    }
+    w.write("/ir/image", f.t_ns, &image)?;
+    w.write("/ir/calibration", f.t_ns, &calibration)
+}
+
 fn write_ir(
-    w: &mut Out<impl Write + std::io::Seek>,
+    w: &mut impl Publish,
     logs: &RunLogs<'_>,
     cam: &waam_schemas::config::IrCameraConfig,
     colormap: Colormap,
@@ -485,45 +583,7 @@ fn write_ir(
     logs.each::<IrFrame>(|frames| {
         for f in &frames {
             check_ir_frame(source, f)?;
-            if let Some(pose) =
-                iso_of(&f.world_from_camera_translation_mm, &f.world_from_camera_rotation_wxyz)
-            {
-                w.write(
-                    "/tf",
-                    f.t_ns,
-                    &FrameTransforms { transforms: vec![tf(f.t_ns, "world", "ir_camera", &pose)] },
-                )?;
-            }
-            let (width, height) = (u32::from(f.width), u32::from(f.height));
-            let (encoding, step, data): (&str, u32, Vec<u8>) = match colormap {
-                Colormap::Raw => {
-                    ("mono16", 2 * width, f.counts.iter().flat_map(|c| c.to_le_bytes()).collect())
-                }
-                map => ("rgb8", 3 * width, rgb8(&f.counts, map, lo, hi)),
-            };
-            let image = RawImage {
-                timestamp: stamp(f.t_ns),
-                frame_id: "ir_camera".into(),
-                width,
-                height,
-                encoding: encoding.into(),
-                step,
-                data: data.into(),
-            };
-            w.write("/ir/image", f.t_ns, &image)?;
-            let (fx, fy, cx, cy) = (cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px);
-            let calibration = CameraCalibration {
-                timestamp: stamp(f.t_ns),
-                frame_id: "ir_camera".into(),
-                width,
-                height,
-                distortion_model: "plumb_bob".into(),
-                d: vec![0.0; 5],
-                k: vec![fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
-                r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                p: vec![fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-            };
-            w.write("/ir/calibration", f.t_ns, &calibration)?;
+            write_ir_frame(w, f, cam, colormap, (lo, hi))?;
         }
         Ok(())
     })
@@ -550,52 +610,59 @@ fn cloud(t_ns: i64, frame: &str, fields: &[&str], values: &[f32]) -> PointCloud 
     }
 }
 
-/// The laser-line profiles in the profiler's frame (`laser`: x across, z down from it, m);
+/// A laser-line profile in the profiler's frame (`laser`: x across, z down from it, m);
 /// points with no return (intensity 0) are left out.
-fn write_profiles(w: &mut Out<impl Write + std::io::Seek>, logs: &RunLogs<'_>) -> Result<()> {
+pub(super) fn profile_cloud(p: &LaserProfile) -> PointCloud {
     let m = MM as f32;
+    let values: Vec<f32> = p
+        .x_mm
+        .iter()
+        .zip(&p.z_mm)
+        .zip(&p.intensity)
+        .filter(|(_, i)| **i > 0)
+        .flat_map(|((x, z), i)| [x * m, 0.0, z * m, f32::from(*i)])
+        .collect();
+    cloud(p.t_ns, "laser", &["x", "y", "z", "intensity"], &values)
+}
+
+fn write_profiles(w: &mut impl Publish, logs: &RunLogs<'_>) -> Result<()> {
     logs.each::<LaserProfile>(|profiles| {
         for p in &profiles {
-            let values: Vec<f32> = p
-                .x_mm
-                .iter()
-                .zip(&p.z_mm)
-                .zip(&p.intensity)
-                .filter(|(_, i)| **i > 0)
-                .flat_map(|((x, z), i)| [x * m, 0.0, z * m, f32::from(*i)])
-                .collect();
-            w.write(
-                "/laser/profile",
-                p.t_ns,
-                &cloud(p.t_ns, "laser", &["x", "y", "z", "intensity"], &values),
-            )?;
+            w.write("/laser/profile", p.t_ns, &profile_cloud(p))?;
         }
         Ok(())
     })
 }
 
-/// The scanner's frames, each with its newly seen surface, in `scanner`: the frame of the
-/// scan's first frame (where a fused scan keeps all its points), placed by that frame's pose.
-fn write_scans(w: &mut Out<impl Write + std::io::Seek>, logs: &RunLogs<'_>) -> Result<()> {
-    let mut placed = false;
+/// One scanner frame with its newly seen surface, in `scanner`: the frame of the scan's first
+/// frame (where a fused scan keeps all its points), placed by that frame's pose on `/tf` the
+/// first time (`placed`).
+pub(super) fn write_scan_frame(
+    w: &mut impl Publish,
+    f: &ScanFrame,
+    placed: &mut bool,
+) -> Result<()> {
+    if !*placed
+        && let Some(pose) =
+            iso_of(&f.world_from_scanner_translation_mm, &f.world_from_scanner_rotation_wxyz)
+    {
+        w.write(
+            "/tf",
+            f.t_ns,
+            &FrameTransforms { transforms: vec![tf(f.t_ns, "world", "scanner", &pose)] },
+        )?;
+        *placed = true;
+    }
     let m = MM as f32;
+    let values: Vec<f32> = f.points_mm.iter().map(|v| v * m).collect();
+    w.write("/scan/points", f.t_ns, &cloud(f.t_ns, "scanner", &["x", "y", "z"], &values))
+}
+
+fn write_scans(w: &mut impl Publish, logs: &RunLogs<'_>) -> Result<()> {
+    let mut placed = false;
     logs.each::<ScanFrame>(|frames| {
         for f in &frames {
-            if !placed
-                && let Some(pose) = iso_of(
-                    &f.world_from_scanner_translation_mm,
-                    &f.world_from_scanner_rotation_wxyz,
-                )
-            {
-                w.write(
-                    "/tf",
-                    f.t_ns,
-                    &FrameTransforms { transforms: vec![tf(f.t_ns, "world", "scanner", &pose)] },
-                )?;
-                placed = true;
-            }
-            let values: Vec<f32> = f.points_mm.iter().map(|v| v * m).collect();
-            w.write("/scan/points", f.t_ns, &cloud(f.t_ns, "scanner", &["x", "y", "z"], &values))?;
+            write_scan_frame(w, f, &mut placed)?;
         }
         Ok(())
     })
@@ -603,7 +670,7 @@ fn write_scans(w: &mut Out<impl Write + std::io::Seek>, logs: &RunLogs<'_>) -> R
 
 /// The evaluated wall (`evaluate.mcap`): its centres in the part frame, with the error from
 /// the CAD and the width (mm).
-fn write_metrology(w: &mut Out<impl Write + std::io::Seek>, logs: &RunLogs<'_>) -> Result<()> {
+fn write_metrology(w: &mut impl Publish, logs: &RunLogs<'_>) -> Result<()> {
     let points = logs.rows::<MetrologyPoint>()?;
     let Some(first) = points.first() else { return Ok(()) };
     let values: Vec<f32> = points
@@ -634,19 +701,28 @@ fn write_json<R: Row + Serialize>(
     if logs.reader_of(topic).is_none() {
         return Ok(());
     }
-    let schema = json_schema(&R::schema().fields().iter().map(|f| f.as_ref()).collect::<Vec<_>>());
-    let schema =
-        serde_json::to_vec(&schema).map_err(|e| Error::Invalid(format!("{topic}: {e}")))?;
-    let id =
-        w.channel(topic, &format!("waam.{}", R::TOPIC.schema), "jsonschema", &schema, "json")?;
+    let (name, schema) = row_json_schema::<R>()?;
+    let id = w.channel(topic, &name, "jsonschema", &schema, "json")?;
     logs.each::<R>(|rows| {
         for r in &rows {
-            let data =
-                serde_json::to_vec(r).map_err(|e| Error::Invalid(format!("{topic}: {e}")))?;
-            w.put(topic, id, r.t_ns(), &data)?;
+            w.put(topic, id, r.t_ns(), &row_json(r)?)?;
         }
         Ok(())
     })
+}
+
+/// The name and JSON schema of `R`'s rows as JSON messages (`waam.<schema>`).
+pub(super) fn row_json_schema<R: Row>() -> Result<(String, Vec<u8>)> {
+    let topic = R::TOPIC.name;
+    let schema = json_schema(&R::schema().fields().iter().map(|f| f.as_ref()).collect::<Vec<_>>());
+    let schema =
+        serde_json::to_vec(&schema).map_err(|e| Error::Invalid(format!("{topic}: {e}")))?;
+    Ok((format!("waam.{}", R::TOPIC.schema), schema))
+}
+
+/// One row as a JSON message.
+pub(super) fn row_json<R: Row + Serialize>(r: &R) -> Result<Vec<u8>> {
+    serde_json::to_vec(r).map_err(|e| Error::Invalid(format!("{}: {e}", R::TOPIC.name)))
 }
 
 /// A JSON schema (draft 2020-12's vocabulary, as Foxglove reads it) of Arrow fields.

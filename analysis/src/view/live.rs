@@ -178,16 +178,37 @@ impl Follower {
     /// following the next run folder to appear in `runs`.
     pub fn start(addr: &str, runs: &Path, opts: LiveOptions) -> Result<Follower> {
         viewer_listening(addr)?;
+        let target = Target::Connect(addr.to_string());
+        Self::spawn(runs, move |log, past_end| follow(log, &target, &opts, Self::GRACE, past_end))
+    }
+
+    /// Starts following the next run folder to appear in `runs` to the clients of a
+    /// Foxglove server (started by the caller, so that a port in use fails before anything
+    /// is recorded).
+    pub fn start_foxglove(
+        server: Arc<super::foxglove_live::FoxgloveServer>,
+        runs: &Path,
+        opts: LiveOptions,
+    ) -> Result<Follower> {
+        Self::spawn(runs, move |log, past_end| {
+            super::foxglove_live::follow_foxglove(log, &server, &opts, past_end)
+        })
+    }
+
+    fn spawn(
+        runs: &Path,
+        show: impl FnOnce(&Path, &dyn Fn() -> bool) -> Result<LiveSummary> + Send + 'static,
+    ) -> Result<Follower> {
         std::fs::create_dir_all(runs)
             .map_err(|e| Error::Invalid(format!("{}: {e}", runs.display())))?;
         let before = run_folders(runs);
         let ended = Arc::new(OnceLock::<Instant>::new());
         let (tx, result) = mpsc::channel();
-        let (runs, addr, end) = (runs.to_path_buf(), addr.to_string(), ended.clone());
+        let (runs, end) = (runs.to_path_buf(), ended.clone());
         std::thread::spawn(move || {
             let past_end = || end.get().is_some_and(|t| t.elapsed() > Self::GRACE);
             let r = new_run_log(&runs, &before, &|| end.get().is_some())
-                .map(|log| follow(&log, &Target::Connect(addr), &opts, Self::GRACE, &past_end));
+                .map(|log| show(&log, &past_end));
             let _ = tx.send(r);
         });
         Ok(Follower { ended, result })
@@ -215,59 +236,140 @@ pub fn follow(
     flush: Duration,
     stop: &dyn Fn() -> bool,
 ) -> Result<LiveSummary> {
+    check_rates(opts)?;
+    let mut tail = open_tail(log)?;
+    let run_id = log.parent().and_then(|d| d.file_name()).map(|n| n.to_string_lossy());
+    let rec = Rec::open(target, run_id.as_deref().unwrap_or("live"), blueprint(false))?;
+    let mut live = Live::new(rec, log, opts);
+    pump(&mut tail, &mut live, opts, stop)?;
+    let mut summary = live.summary;
+    let (entities, series_points, _, _) = live.rec.finish_within(target, flush)?;
+    summary.entities = entities;
+    summary.series_points = series_points;
+    Ok(summary)
+}
+
+/// What a follower shows the run on (a Rerun recording, a Foxglove server's clients).
+pub(super) trait Shows {
+    /// One message read from the log.
+    fn message(&mut self, d: &mut Decoders<'_>, m: &TailMessage<'_>) -> Result<()>;
+    /// After each look at the file; `last` after the final one.
+    fn after_read(&mut self, last: bool) -> Result<()>;
+    fn summary(&mut self) -> &mut LiveSummary;
+}
+
+pub(super) fn check_rates(opts: &LiveOptions) -> Result<()> {
     if [opts.joint_hz, opts.signal_hz, opts.tip_hz].iter().any(|r| r.is_nan() || *r <= 0.0)
         || opts.ir_hz.is_nan()
         || opts.ir_hz < 0.0
     {
         return Err(Error::Invalid(format!("live view rates must be > 0: {opts:?}")));
     }
+    Ok(())
+}
+
+/// The tail of `log`. The writer renames its `.part` when it closes: one found just before
+/// that is opened under its final name.
+pub(super) fn open_tail(log: &Path) -> Result<Tail> {
     let run_dir = log.parent().unwrap_or(Path::new("."));
-    let run_id = run_dir.file_name().map(|n| n.to_string_lossy().into_owned());
-    // The writer renames its `.part` when it closes: one found just before that is opened
-    // under its final name.
-    let mut tail = match Tail::open(log) {
+    Ok(match Tail::open(log) {
         Err(_) if !log.exists() => Tail::open(&live_log(run_dir).unwrap_or(log.to_path_buf()))?,
         t => t?,
-    };
-    let rec = Rec::open(target, run_id.as_deref().unwrap_or("live"), blueprint(false))?;
-    let mut live = Live::new(rec, log, opts);
+    })
+}
+
+/// Reads `tail` until the log's end, `stop`, or (with [`LiveOptions::stalled_after`]) a
+/// log that stopped growing, showing every message on `show`; the summary's counts of the
+/// reading itself are set.
+pub(super) fn pump(
+    tail: &mut Tail,
+    show: &mut impl Shows,
+    opts: &LiveOptions,
+    stop: &dyn Fn() -> bool,
+) -> Result<()> {
     let mut grew = Instant::now();
     while !stop() {
         // A message that does not decode is counted and passed over, as the tail does a
         // damaged chunk: one bad payload must not end the view.
         let read = tail.poll(64 << 20, |d, m| {
-            if let Err(e) = live.message(d, &m) {
+            if let Err(e) = show.message(d, &m) {
                 if matches!(e, Error::Schemas(_)) {
-                    live.summary.unreadable += 1;
+                    show.summary().unreadable += 1;
                     return Ok(());
                 }
                 return Err(e);
             }
             Ok(())
         })?;
-        live.summary.reads += u64::from(read > 0);
-        live.flush_tips(false)?;
+        show.summary().reads += u64::from(read > 0);
+        show.after_read(false)?;
         if tail.finished() {
             break;
         }
         if read > 0 {
             grew = Instant::now();
         } else if opts.stalled_after.is_some_and(|s| grew.elapsed() >= s) {
-            live.summary.stalled = true;
+            show.summary().stalled = true;
             break;
         } else {
             std::thread::sleep(opts.poll);
         }
     }
-    live.flush_tips(true)?;
-    live.summary.messages = tail.messages;
-    live.summary.finished = tail.finished();
-    live.summary.source = log.to_path_buf();
-    let mut summary = live.summary;
-    let (entities, series_points, _, _) = live.rec.finish_within(target, flush)?;
-    summary.entities = entities;
-    summary.series_points = series_points;
-    Ok(summary)
+    show.after_read(true)?;
+    let summary = show.summary();
+    summary.messages = tail.messages;
+    summary.finished = tail.finished();
+    summary.source = tail.path().to_path_buf();
+    Ok(())
+}
+
+/// The wire tip while the arc burns, per layer (part frame, mm), at `tip_hz`, and which
+/// layers' paths grew since they were last shown.
+pub(super) struct LiveTips {
+    tips: BTreeMap<i64, (Strips, bool)>,
+    due: Every,
+    shown: Instant,
+}
+
+impl LiveTips {
+    pub(super) fn new(tip_hz: f64) -> Self {
+        LiveTips { tips: BTreeMap::new(), due: Every::new(tip_hz), shown: Instant::now() }
+    }
+
+    /// A joint sample at `t_ns`: while the arc burns in `layer`, `tip` is taken when due;
+    /// once the arc went out, the layer's next bead starts a new strip.
+    pub(super) fn sample(
+        &mut self,
+        t_ns: i64,
+        arc: bool,
+        layer: Option<i64>,
+        tip: impl FnOnce() -> [f64; 3],
+    ) {
+        if let (true, Some(l)) = (arc, layer)
+            && self.due.due(t_ns)
+        {
+            let (strips, grown) = self.tips.entry(l).or_insert_with(|| (vec![Vec::new()], false));
+            strips.last_mut().expect("one strip").push(tip());
+            *grown = true;
+        } else if !arc
+            && let Some((strips, _)) = layer.and_then(|l| self.tips.get_mut(&l))
+            && strips.last().is_some_and(|s| !s.is_empty())
+        {
+            strips.push(Vec::new());
+        }
+    }
+
+    /// The layers whose paths grew since last asked, at most twice a second (`all`: now).
+    pub(super) fn grown(&mut self, all: bool) -> Vec<(i64, Strips)> {
+        if !all && self.shown.elapsed() < Duration::from_millis(500) {
+            return Vec::new();
+        }
+        self.shown = Instant::now();
+        self.tips
+            .iter_mut()
+            .filter_map(|(l, (strips, grown))| std::mem::take(grown).then(|| (*l, strips.clone())))
+            .collect()
+    }
 }
 
 const CLAMP: &str = "series/clamp/current_a";
@@ -281,12 +383,8 @@ struct Live {
     layers: Layers,
     arc: bool,
     planned: BTreeMap<i64, Vec<LayerWaypoint>>,
-    /// The wire tip while the arc burned, per layer (part frame, mm), and whether it grew
-    /// since it was last logged.
-    tips: BTreeMap<i64, (Strips, bool)>,
-    tips_logged: Instant,
+    tips: LiveTips,
     pose_due: Every,
-    tip_due: Every,
     ir_due: Every,
     profile_due: Every,
     signal_due: BTreeMap<&'static str, Every>,
@@ -295,6 +393,20 @@ struct Live {
     pinhole: bool,
     opts: LiveOptions,
     summary: LiveSummary,
+}
+
+impl Shows for Live {
+    fn message(&mut self, d: &mut Decoders<'_>, m: &TailMessage<'_>) -> Result<()> {
+        Live::message(self, d, m)
+    }
+
+    fn after_read(&mut self, last: bool) -> Result<()> {
+        self.flush_tips(last)
+    }
+
+    fn summary(&mut self) -> &mut LiveSummary {
+        &mut self.summary
+    }
 }
 
 impl Live {
@@ -307,10 +419,8 @@ impl Live {
             layers: Layers::default(),
             arc: false,
             planned: BTreeMap::new(),
-            tips: BTreeMap::new(),
-            tips_logged: Instant::now(),
+            tips: LiveTips::new(opts.tip_hz),
             pose_due: Every::new(opts.joint_hz),
-            tip_due: Every::new(opts.tip_hz),
             ir_due: Every::new(opts.ir_hz.max(1e-9)),
             profile_due: Every::new(opts.signal_hz / 4.0),
             signal_due: BTreeMap::new(),
@@ -444,37 +554,23 @@ impl Live {
             log_cell_pose(&mut self.rec, cell, &j.r1_rad, Some(&j.r2_rad), &s1)?;
             self.summary.poses += 1;
         }
-        if let (true, Some(l)) = (self.arc, layer)
-            && self.tip_due.due(j.t_ns)
-        {
-            let world_from_part = cell.positioner.world_from_plate(&s1) * self.plate_from_part;
+        let plate_from_part = self.plate_from_part;
+        self.tips.sample(j.t_ns, self.arc, layer, || {
+            let world_from_part = cell.positioner.world_from_plate(&s1) * plate_from_part;
             let tip = world_from_part.inverse()
                 * (cell.welder.world_from_tcp(&j.r1_rad) * Point3::origin());
-            let (strips, grown) = self.tips.entry(l).or_insert_with(|| (vec![Vec::new()], false));
-            strips.last_mut().expect("one strip").push([tip.x, tip.y, tip.z]);
-            *grown = true;
-        } else if let Some((strips, _)) = layer.and_then(|l| self.tips.get_mut(&l))
-            && strips.last().is_some_and(|s| !s.is_empty())
-        {
-            strips.push(Vec::new()); // the arc went out: the next bead is a new strip
-        }
+            [tip.x, tip.y, tip.z]
+        });
         Ok(())
     }
 
     /// Logs the layers' tip paths that grew, at most twice a second (`all`: now).
     fn flush_tips(&mut self, all: bool) -> Result<()> {
-        if !all && self.tips_logged.elapsed() < Duration::from_millis(500) {
-            return Ok(());
-        }
-        self.tips_logged = Instant::now();
-        for (layer, (strips, grown)) in &mut self.tips {
-            if !std::mem::take(grown) {
-                continue;
-            }
-            let at = self.layers.start_of(*layer).unwrap_or(0);
-            self.rec.at(at, Some(*layer));
+        for (layer, strips) in self.tips.grown(all) {
+            let at = self.layers.start_of(layer).unwrap_or(0);
+            self.rec.at(at, Some(layer));
             self.rec.log(
-                &entity_layer("world/plate/part/path/executed", *layer),
+                &entity_layer("world/plate/part/path/executed", layer),
                 &LineStrips3D::new(strips.iter().filter(|s| s.len() > 1).map(|s| to_m(s)))
                     .with_radii([0.0004])
                     .with_colors([Color::from_rgb(255, 80, 60)]),

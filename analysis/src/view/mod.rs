@@ -798,6 +798,7 @@ fn log_cell_pose(
 
 mod blueprint;
 pub mod foxglove;
+pub mod foxglove_live;
 pub mod live;
 mod plan;
 mod run;
