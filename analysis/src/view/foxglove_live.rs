@@ -25,7 +25,9 @@ use super::foxglove::{
     Publish, cell_pose, deposited_update, event_log, executed_update, planned_update,
     profile_cloud, row_json, row_json_schema, tf, write_ir_frame, write_scan_frame,
 };
-use super::live::{LiveOptions, LiveSummary, LiveTips, Shows, check_rates, open_tail, pump};
+use super::live::{
+    Learnt, LiveOptions, LiveSummary, LiveTips, RunState, Shows, check_rates, open_tail, pump,
+};
 use super::run::{Every, joints2};
 use super::*;
 use crate::media::Colormap;
@@ -217,12 +219,7 @@ pub fn follow_foxglove(
 /// The follower's state for Foxglove: what it has learnt of the run so far.
 struct FoxLive<'a> {
     out: ToServer<'a>,
-    source: PathBuf,
-    cell: Option<(CellConfig, CellKinematics)>,
-    plate_from_part: Iso,
-    layers: Layers,
-    arc: bool,
-    planned: BTreeMap<i64, Vec<LayerWaypoint>>,
+    state: RunState,
     tips: LiveTips,
     beads: BTreeMap<i64, Vec<TruthBead>>,
     scan_placed: bool,
@@ -252,12 +249,7 @@ impl<'a> FoxLive<'a> {
     fn new(server: &'a FoxgloveServer, source: &Path, opts: &LiveOptions) -> Self {
         FoxLive {
             out: ToServer(server),
-            source: source.to_path_buf(),
-            cell: None,
-            plate_from_part: Iso::identity(),
-            layers: Layers::default(),
-            arc: false,
-            planned: BTreeMap::new(),
+            state: RunState::new(source),
             tips: LiveTips::new(opts.tip_hz),
             beads: BTreeMap::new(),
             scan_placed: false,
@@ -272,54 +264,31 @@ impl<'a> FoxLive<'a> {
 
     fn message(&mut self, d: &mut Decoders<'_>, m: &TailMessage<'_>) -> Result<()> {
         let t = m.header.log_time as i64;
-        match m.channel.topic.as_str() {
-            topic if topic == RunConfig::TOPIC.name => {
-                if let Some(config) = d.rows::<RunConfig>(m)?.and_then(|r| r.into_iter().next()) {
-                    self.cell = Some(cell_of(&config, &self.source)?);
+        if let Some(learnt) = self.state.take(d, m)? {
+            match learnt {
+                Learnt::Cell => {}
+                Learnt::Placement(at) => {
+                    let transforms = vec![tf(at, "plate", "part", &self.state.plate_from_part)];
+                    self.out.write("/tf", at, &FrameTransforms { transforms })?;
                 }
-            }
-            topic if topic == PartPlacement::TOPIC.name => {
-                if let Some(p) = d.rows::<PartPlacement>(m)?.and_then(|r| r.into_iter().next()) {
-                    self.plate_from_part = placement_iso(&p, &self.source)?;
-                    let transforms = vec![tf(t, "plate", "part", &self.plate_from_part)];
-                    self.out.write("/tf", t, &FrameTransforms { transforms })?;
-                }
-            }
-            topic if topic == LayerWaypoint::TOPIC.name => {
-                let rows = d.rows::<LayerWaypoint>(m)?.unwrap_or_default();
-                let layers: BTreeSet<i64> = rows.iter().map(|w| i64::from(w.layer)).collect();
-                for w in rows {
-                    self.planned.entry(i64::from(w.layer)).or_default().push(w);
-                }
-                for layer in layers {
-                    let mut rows: Vec<&LayerWaypoint> = self.planned[&layer].iter().collect();
-                    rows.sort_by_key(|w| (w.segment, w.index));
-                    let at = rows[0].t_ns;
-                    self.out.write(
-                        "/paths",
-                        at,
-                        &planned_update(layer, at, &planned_weld_strips(&rows)),
-                    )?;
-                }
-                self.summary.layers_planned = self.planned.len() as u64;
-            }
-            topic if topic == RunEvent::TOPIC.name => {
-                let events = d.rows::<RunEvent>(m)?.unwrap_or_default();
-                for e in &events {
-                    self.layers.push(e);
-                    match e.kind {
-                        RunEventKind::ArcOn => self.arc = true,
-                        RunEventKind::ArcOff => self.arc = false,
-                        _ => {}
+                Learnt::Planned(layers) => {
+                    for (layer, at, strips) in layers {
+                        self.out.write("/paths", at, &planned_update(layer, at, &strips))?;
                     }
-                    self.out.write("/events", e.t_ns, &event_log(e))?;
+                    self.summary.layers_planned = self.state.layers_planned();
                 }
-                self.summary.events += events.len() as u64;
+                Learnt::Events(events) => {
+                    for e in &events {
+                        self.out.write("/events", e.t_ns, &event_log(e))?;
+                    }
+                    self.summary.events += events.len() as u64;
+                }
             }
+            return Ok(());
+        }
+        match m.channel.topic.as_str() {
             topic if topic == JointState::TOPIC.name => {
-                // Every sample is decoded only while the arc burns (the tip's path); else
-                // only those due for a pose.
-                if !self.arc && !self.pose_due.due_peek(t) {
+                if !self.state.wants_joints(&self.pose_due, t) {
                     return Ok(());
                 }
                 for j in d.rows::<JointState>(m)?.unwrap_or_default() {
@@ -329,10 +298,10 @@ impl<'a> FoxLive<'a> {
             topic
                 if topic == IrFrame::TOPIC.name && self.opts.ir_hz > 0.0 && self.ir_due.due(t) =>
             {
-                let Some((config, _)) = &self.cell else { return Ok(()) };
+                let Some((config, _)) = &self.state.cell else { return Ok(()) };
                 let cam = config.devices.ir_camera.clone();
                 for f in d.rows::<IrFrame>(m)?.unwrap_or_default() {
-                    crate::media::check_ir_frame(&self.source, &f)?;
+                    crate::media::check_ir_frame(&self.state.source, &f)?;
                     write_ir_frame(&mut self.out, &f, &cam, Colormap::Raw, (0, u16::MAX))?;
                     self.summary.ir_frames += 1;
                 }
@@ -406,8 +375,8 @@ impl<'a> FoxLive<'a> {
     }
 
     fn joints(&mut self, j: &JointState) -> Result<()> {
-        let Some((_, cell)) = &self.cell else { return Ok(()) };
-        let layer = self.layers.at(j.t_ns);
+        let Some((_, cell)) = &self.state.cell else { return Ok(()) };
+        let layer = self.state.layers.at(j.t_ns);
         let world_from_plate = cell.positioner.world_from_plate(&joints2(&j.s1_rad));
         let world_from_tip = cell.welder.world_from_tcp(&j.r1_rad);
         if self.pose_due.due(j.t_ns) {
@@ -416,8 +385,8 @@ impl<'a> FoxLive<'a> {
             self.out.write("/cell", j.t_ns, &links)?;
             self.summary.poses += 1;
         }
-        let world_from_part = world_from_plate * self.plate_from_part;
-        self.tips.sample(j.t_ns, self.arc, layer, || {
+        let world_from_part = world_from_plate * self.state.plate_from_part;
+        self.tips.sample(j.t_ns, self.state.arc, layer, || {
             let tip = world_from_part.inverse() * (world_from_tip * Point3::origin());
             [tip.x, tip.y, tip.z]
         });
@@ -427,7 +396,7 @@ impl<'a> FoxLive<'a> {
     /// Publishes the layers' tip paths that grew, at most twice a second (`all`: now).
     fn flush_tips(&mut self, all: bool) -> Result<()> {
         for (layer, strips) in self.tips.grown(all) {
-            let at = self.layers.start_of(layer).unwrap_or(0);
+            let at = self.state.layers.start_of(layer).unwrap_or(0);
             self.out.write("/paths", at, &executed_update(layer, at, &strips))?;
         }
         Ok(())

@@ -323,6 +323,105 @@ pub(super) fn pump(
     Ok(())
 }
 
+/// What a follower has learnt of the run's own state so far (its cell, the part's placement,
+/// the layers' windows, the arc, the plan), whatever it shows the run on.
+pub(super) struct RunState {
+    pub(super) source: PathBuf,
+    pub(super) cell: Option<(CellConfig, CellKinematics)>,
+    pub(super) plate_from_part: Iso,
+    pub(super) layers: Layers,
+    pub(super) arc: bool,
+    planned: BTreeMap<i64, Vec<LayerWaypoint>>,
+}
+
+/// What a message told a [`RunState`].
+pub(super) enum Learnt {
+    /// The run's configuration: the cell.
+    Cell,
+    /// The part's placement on the plate.
+    Placement(i64),
+    /// Planned waypoints: each layer they touched, when it was planned, its weld strips.
+    Planned(Vec<(i64, i64, Strips)>),
+    /// Run events (the layers' windows and the arc already taken).
+    Events(Vec<RunEvent>),
+}
+
+impl RunState {
+    pub(super) fn new(source: &Path) -> Self {
+        RunState {
+            source: source.to_path_buf(),
+            cell: None,
+            plate_from_part: Iso::identity(),
+            layers: Layers::default(),
+            arc: false,
+            planned: BTreeMap::new(),
+        }
+    }
+
+    /// Takes a message of the run's own state; `None` for any other topic.
+    pub(super) fn take(
+        &mut self,
+        d: &mut Decoders<'_>,
+        m: &TailMessage<'_>,
+    ) -> Result<Option<Learnt>> {
+        let topic = m.channel.topic.as_str();
+        Ok(if topic == RunConfig::TOPIC.name {
+            let config = d.rows::<RunConfig>(m)?.and_then(|r| r.into_iter().next());
+            match config {
+                Some(config) => {
+                    self.cell = Some(cell_of(&config, &self.source)?);
+                    Some(Learnt::Cell)
+                }
+                None => None,
+            }
+        } else if topic == PartPlacement::TOPIC.name {
+            match d.rows::<PartPlacement>(m)?.and_then(|r| r.into_iter().next()) {
+                Some(p) => {
+                    self.plate_from_part = placement_iso(&p, &self.source)?;
+                    Some(Learnt::Placement(m.header.log_time as i64))
+                }
+                None => None,
+            }
+        } else if topic == LayerWaypoint::TOPIC.name {
+            let rows = d.rows::<LayerWaypoint>(m)?.unwrap_or_default();
+            let layers: BTreeSet<i64> = rows.iter().map(|w| i64::from(w.layer)).collect();
+            for w in rows {
+                self.planned.entry(i64::from(w.layer)).or_default().push(w);
+            }
+            let planned = layers.into_iter().map(|layer| {
+                let mut rows: Vec<&LayerWaypoint> = self.planned[&layer].iter().collect();
+                rows.sort_by_key(|w| (w.segment, w.index));
+                (layer, rows[0].t_ns, planned_weld_strips(&rows))
+            });
+            Some(Learnt::Planned(planned.collect()))
+        } else if topic == RunEvent::TOPIC.name {
+            let events = d.rows::<RunEvent>(m)?.unwrap_or_default();
+            for e in &events {
+                self.layers.push(e);
+                match e.kind {
+                    RunEventKind::ArcOn => self.arc = true,
+                    RunEventKind::ArcOff => self.arc = false,
+                    _ => {}
+                }
+            }
+            Some(Learnt::Events(events))
+        } else {
+            None
+        })
+    }
+
+    /// Layers whose plan was seen.
+    pub(super) fn layers_planned(&self) -> u64 {
+        self.planned.len() as u64
+    }
+
+    /// Whether a joint message at `t_ns` is worth decoding: every one while the arc burns (the
+    /// tip's path), else only one due for a pose.
+    pub(super) fn wants_joints(&self, pose_due: &Every, t_ns: i64) -> bool {
+        self.arc || pose_due.due_peek(t_ns)
+    }
+}
+
 /// The wire tip while the arc burns, per layer (part frame, mm), at `tip_hz`, and which
 /// layers' paths grew since they were last shown.
 pub(super) struct LiveTips {
@@ -377,12 +476,7 @@ const CLAMP: &str = "series/clamp/current_a";
 /// The follower's state: what it has learnt of the run so far.
 struct Live {
     rec: Rec,
-    source: PathBuf,
-    cell: Option<(CellConfig, CellKinematics)>,
-    plate_from_part: Iso,
-    layers: Layers,
-    arc: bool,
-    planned: BTreeMap<i64, Vec<LayerWaypoint>>,
+    state: RunState,
     tips: LiveTips,
     pose_due: Every,
     ir_due: Every,
@@ -413,12 +507,7 @@ impl Live {
     fn new(rec: Rec, source: &Path, opts: &LiveOptions) -> Live {
         Live {
             rec,
-            source: source.to_path_buf(),
-            cell: None,
-            plate_from_part: Iso::identity(),
-            layers: Layers::default(),
-            arc: false,
-            planned: BTreeMap::new(),
+            state: RunState::new(source),
             tips: LiveTips::new(opts.tip_hz),
             pose_due: Every::new(opts.joint_hz),
             ir_due: Every::new(opts.ir_hz.max(1e-9)),
@@ -433,50 +522,28 @@ impl Live {
 
     fn message(&mut self, d: &mut Decoders<'_>, m: &TailMessage<'_>) -> Result<()> {
         let t = m.header.log_time as i64;
-        match m.channel.topic.as_str() {
-            topic if topic == RunConfig::TOPIC.name => {
-                if let Some(config) = d.rows::<RunConfig>(m)?.and_then(|r| r.into_iter().next()) {
-                    self.cell = Some(cell_of(&config, &self.source)?);
-                    log_cell_statics(&mut self.rec, &self.plate_from_part)?;
+        if let Some(learnt) = self.state.take(d, m)? {
+            match learnt {
+                Learnt::Cell | Learnt::Placement(_) => {
+                    log_cell_statics(&mut self.rec, &self.state.plate_from_part)?;
                 }
-            }
-            topic if topic == PartPlacement::TOPIC.name => {
-                if let Some(p) = d.rows::<PartPlacement>(m)?.and_then(|r| r.into_iter().next()) {
-                    self.plate_from_part = placement_iso(&p, &self.source)?;
-                    log_cell_statics(&mut self.rec, &self.plate_from_part)?;
-                }
-            }
-            topic if topic == LayerWaypoint::TOPIC.name => {
-                let rows = d.rows::<LayerWaypoint>(m)?.unwrap_or_default();
-                let layers: BTreeSet<i64> = rows.iter().map(|w| i64::from(w.layer)).collect();
-                for w in rows {
-                    self.planned.entry(i64::from(w.layer)).or_default().push(w);
-                }
-                for layer in layers {
-                    let mut rows: Vec<&LayerWaypoint> = self.planned[&layer].iter().collect();
-                    rows.sort_by_key(|w| (w.segment, w.index));
-                    self.rec.at(rows[0].t_ns, Some(layer));
-                    log_planned_layer(&mut self.rec, layer, &planned_weld_strips(&rows))?;
-                }
-                self.summary.layers_planned = self.planned.len() as u64;
-            }
-            topic if topic == RunEvent::TOPIC.name => {
-                let events = d.rows::<RunEvent>(m)?.unwrap_or_default();
-                for e in &events {
-                    self.layers.push(e);
-                    match e.kind {
-                        RunEventKind::ArcOn => self.arc = true,
-                        RunEventKind::ArcOff => self.arc = false,
-                        _ => {}
+                Learnt::Planned(layers) => {
+                    for (layer, at, strips) in layers {
+                        self.rec.at(at, Some(layer));
+                        log_planned_layer(&mut self.rec, layer, &strips)?;
                     }
+                    self.summary.layers_planned = self.state.layers_planned();
                 }
-                super::run::log_events(&mut self.rec, &events, &self.layers)?;
-                self.summary.events += events.len() as u64;
+                Learnt::Events(events) => {
+                    super::run::log_events(&mut self.rec, &events, &self.state.layers)?;
+                    self.summary.events += events.len() as u64;
+                }
             }
+            return Ok(());
+        }
+        match m.channel.topic.as_str() {
             topic if topic == JointState::TOPIC.name => {
-                // Every sample is decoded only while the arc burns (the tip's path); else
-                // only those due for a pose.
-                if !self.arc && !self.pose_due.due_peek(t) {
+                if !self.state.wants_joints(&self.pose_due, t) {
                     return Ok(());
                 }
                 for j in d.rows::<JointState>(m)?.unwrap_or_default() {
@@ -492,7 +559,7 @@ impl Live {
             }
             topic if topic == LaserProfile::TOPIC.name && self.profile_due.due(t) => {
                 for p in d.rows::<LaserProfile>(m)?.unwrap_or_default() {
-                    self.rec.at(p.t_ns, self.layers.at(p.t_ns));
+                    self.rec.at(p.t_ns, self.state.layers.at(p.t_ns));
                     log_profile(&mut self.rec, &p)?;
                     self.summary.profiles += 1;
                 }
@@ -502,7 +569,7 @@ impl Live {
                     if let Some(&(_, at)) =
                         self.frames_shown.iter().find(|(seq, _)| *seq == tf.frame_seq)
                     {
-                        self.rec.at(at, self.layers.at(at));
+                        self.rec.at(at, self.state.layers.at(at));
                         log_overlays(&mut self.rec, &tf)?;
                         self.summary.track_overlays += 1;
                     }
@@ -546,16 +613,16 @@ impl Live {
     }
 
     fn joints(&mut self, j: &JointState) -> Result<()> {
-        let Some((_, cell)) = &self.cell else { return Ok(()) };
-        let layer = self.layers.at(j.t_ns);
+        let Some((_, cell)) = &self.state.cell else { return Ok(()) };
+        let layer = self.state.layers.at(j.t_ns);
         let s1 = joints2(&j.s1_rad);
         if self.pose_due.due(j.t_ns) {
             self.rec.at(j.t_ns, layer);
             log_cell_pose(&mut self.rec, cell, &j.r1_rad, Some(&j.r2_rad), &s1)?;
             self.summary.poses += 1;
         }
-        let plate_from_part = self.plate_from_part;
-        self.tips.sample(j.t_ns, self.arc, layer, || {
+        let plate_from_part = self.state.plate_from_part;
+        self.tips.sample(j.t_ns, self.state.arc, layer, || {
             let world_from_part = cell.positioner.world_from_plate(&s1) * plate_from_part;
             let tip = world_from_part.inverse()
                 * (cell.welder.world_from_tcp(&j.r1_rad) * Point3::origin());
@@ -567,7 +634,7 @@ impl Live {
     /// Logs the layers' tip paths that grew, at most twice a second (`all`: now).
     fn flush_tips(&mut self, all: bool) -> Result<()> {
         for (layer, strips) in self.tips.grown(all) {
-            let at = self.layers.start_of(layer).unwrap_or(0);
+            let at = self.state.layers.start_of(layer).unwrap_or(0);
             self.rec.at(at, Some(layer));
             self.rec.log(
                 &entity_layer("world/plate/part/path/executed", layer),
@@ -580,8 +647,8 @@ impl Live {
     }
 
     fn ir(&mut self, f: &IrFrame) -> Result<()> {
-        let Some((config, _)) = &self.cell else { return Ok(()) };
-        self.rec.at(f.t_ns, self.layers.at(f.t_ns));
+        let Some((config, _)) = &self.state.cell else { return Ok(()) };
+        self.rec.at(f.t_ns, self.state.layers.at(f.t_ns));
         let cam = &config.devices.ir_camera;
         if log_ir_frame(&mut self.rec, cam, f, &mut self.pinhole)? {
             self.summary.ir_frames += 1;
@@ -599,7 +666,7 @@ impl Live {
         if !self.signal_due.entry(entity).or_insert_with(|| Every::new(hz)).due(t_ns) {
             return Ok(());
         }
-        self.rec.at(t_ns, self.layers.at(t_ns));
+        self.rec.at(t_ns, self.state.layers.at(t_ns));
         self.rec.log(entity, &Scalars::single(v))?;
         self.rec.series_points += 1;
         Ok(())
